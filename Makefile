@@ -1,0 +1,40 @@
+# ibc-jax: every target installs what it needs into .venv first.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+export TF_CPP_MIN_LOG_LEVEL ?= 2
+export PYTHONUNBUFFERED := 1
+
+.PHONY: install run test test-slow test-all bench lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[test]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## The main job: see README.md.
+run: install
+	$(BIN)/python -m experiments.demo_bimodal
+
+## Default (fast) test suite; slow tests are marked and run by `make test-slow`.
+test: install
+	$(BIN)/python -m pytest -q
+
+test-slow: install
+	$(BIN)/python -m pytest -q -m slow
+
+test-all: install
+	$(BIN)/python -m pytest -q -m "slow or not slow"
+
+bench: install
+	$(BIN)/python -m experiments.bench_core --out experiments/results/bench_core.json
+
+lint: install
+	$(BIN)/ruff check ibc_jax data_prep experiments tests
+
+clean:
+	rm -rf $(VENV) build *.egg-info
