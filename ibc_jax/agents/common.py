@@ -1,0 +1,101 @@
+"""What both agents share: the optimiser of the original IBC and the agent state pytree."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from ibc_jax.networks import validate_trunk
+from ibc_jax.normalizers import Normalization
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """The ResNet dense trunk: `width` units, `depth` layers (even), `norm` none/layer/batch."""
+
+    width: int = 256
+    depth: int = 2
+    dropout_rate: float = 0.0
+    norm: str = "none"
+    kernel_init: str = "normal"
+
+    def __post_init__(self):
+        validate_trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizerConfig:
+    """Adam with `lr * decay_rate ** (step / decay_steps)` (not staircase), as the original."""
+
+    learning_rate: float = 1e-3
+    decay_rate: float = 0.99
+    decay_steps: int = 100
+
+    def __post_init__(self):
+        if self.learning_rate <= 0:
+            raise ValueError(f"optimizer.learning_rate must be positive, got {self.learning_rate}")
+        if self.decay_steps < 1 or not 0 < self.decay_rate <= 1:
+            raise ValueError(
+                f"optimizer.decay_steps must be >= 1 and decay_rate in (0, 1], "
+                f"got {self.decay_steps}, {self.decay_rate}"
+            )
+
+    def schedule(self) -> optax.Schedule:
+        return optax.exponential_decay(self.learning_rate, self.decay_steps, self.decay_rate)
+
+    def make(self) -> optax.GradientTransformation:
+        return optax.adam(self.schedule())
+
+
+class AgentState(struct.PyTreeNode):
+    """Everything that changes during training; a pytree, so it jits, shards and checkpoints.
+
+    `step`: optimiser steps taken (int32 scalar); `params`, `batch_stats`: flax collections
+    (`batch_stats` is `{}` without batch norm); `opt_state`: optax state; `normalization`:
+    the data normalisers and sampling bounds fitted on the training set.
+    """
+
+    step: jnp.ndarray
+    params: Any
+    batch_stats: Any
+    opt_state: Any
+    normalization: Normalization
+
+    def variables(self) -> dict:
+        if self.batch_stats:
+            return {"params": self.params, "batch_stats": self.batch_stats}
+        return {"params": self.params}
+
+
+def apply_gradients(state: AgentState, tx: optax.GradientTransformation, grads, batch_stats):
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    return state.replace(
+        step=state.step + 1,
+        params=optax.apply_updates(state.params, updates),
+        opt_state=opt_state,
+        batch_stats=batch_stats,
+    )
+
+
+def as_batch(obs: jnp.ndarray, obs_dim: int) -> tuple[jnp.ndarray, bool]:
+    """Accepts `[obs_dim]` or `[B, obs_dim]`; returns `[B, obs_dim]` and whether it was single."""
+    if obs.shape[-1] != obs_dim:
+        raise ValueError(f"observation has last dimension {obs.shape[-1]}, the agent expects {obs_dim}")
+    if obs.ndim == 1:
+        return obs[None], True
+    return obs, False
+
+
+def check_batch(batch: dict, obs_dim: int, act_dim: int) -> None:
+    """Shape checks at trace time, naming the field that is off."""
+    for field, dim in (("observation", obs_dim), ("action", act_dim)):
+        if field not in batch:
+            raise KeyError(f"batch has no field {field!r} (fields: {sorted(batch)})")
+        if batch[field].ndim != 2 or batch[field].shape[-1] != dim:
+            raise ValueError(f"batch[{field!r}] has shape {batch[field].shape}, expected [B, {dim}]")
+    if batch["observation"].shape[0] != batch["action"].shape[0]:
+        raise ValueError("batch['observation'] and batch['action'] differ in batch size")
