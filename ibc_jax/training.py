@@ -11,6 +11,7 @@ the parameters are replicated; XLA inserts the gradient all-reduce.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 from collections.abc import Callable
@@ -55,8 +56,12 @@ def data_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices if devices is not None else jax.devices()), ("data",))
 
 
+@functools.lru_cache(maxsize=64)
 def make_train_chunk(agent, batch_size: int, num_steps: int, mesh: Mesh | None = None):
-    """`chunk(state, data, key) -> (state, mean metrics)`: `num_steps` steps in one `lax.scan`."""
+    """`chunk(state, data, key) -> (state, mean metrics)`: `num_steps` steps in one `lax.scan`.
+
+    Cached on its (hashable) arguments, so runs of the same agent share one compilation.
+    """
     if mesh is not None and batch_size % mesh.size:
         raise ValueError(f"train.batch_size ({batch_size}) must divide by the {mesh.size} devices")
     batch_sharding = NamedSharding(mesh, PartitionSpec("data")) if mesh is not None else None
@@ -173,7 +178,6 @@ def train(
     start = int(state.step)
     log = _MetricsLog(workdir, start)
     key = jax.random.key(cfg.seed)
-    chunks: dict[int, Callable] = {}
     history: list[dict] = []
     bar = None
     if progress:
@@ -185,9 +189,7 @@ def train(
     try:
         while step < end:
             n = min(cfg.log_every - step % cfg.log_every, end - step)
-            if n not in chunks:
-                chunks[n] = make_train_chunk(agent, cfg.batch_size, n, mesh)
-            state, metrics = chunks[n](state, data, key)
+            state, metrics = make_train_chunk(agent, cfg.batch_size, n, mesh)(state, data, key)
             step += n
             row = {f"train/{k}": float(v) for k, v in metrics.items()}
             if eval_fn is not None and (

@@ -1,0 +1,134 @@
+"""Agents: MSE fits a linear map; IBC keeps both branches of a bimodal map where MSE averages."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ibc_jax.agents import IBCAgent, IBCConfig, InferenceConfig, MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.normalizers import fit_normalization
+from ibc_jax.samplers import LangevinConfig
+from ibc_jax.training import TrainConfig, train
+
+
+def bimodal_data(n=4096, seed=0):
+    """y = +x or −x with equal probability, x ∈ [−1, 1]."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+    y = (x * rng.choice([-1.0, 1.0], (n, 1))).astype(np.float32)
+    return {"observation": x, "action": y}
+
+
+TINY_IBC = IBCConfig(
+    network=NetworkConfig(width=64, depth=2),
+    num_counter_examples=16,
+    langevin=LangevinConfig(num_iterations=10),
+    inference=InferenceConfig(num_action_samples=128),
+)
+TINY_MSE = MSEConfig(network=NetworkConfig(width=64, depth=2, dropout_rate=0.0))
+
+
+def fit(agent, data, steps, seed=0, action_norm="minmax"):
+    norm = fit_normalization(data["observation"], data["action"], -1.0, 1.0, action_norm=action_norm)
+    state = agent.init(jax.random.key(seed), norm)
+    cfg = TrainConfig(num_steps=steps, batch_size=128, seed=seed, log_every=steps, checkpoint_every=0)
+    return train(agent, state, data, cfg, progress=False)
+
+
+def branch_fractions(actions, x):
+    """Fraction of predictions within 0.1 of either branch, and of the +x branch."""
+    near_plus = np.abs(actions - x) < 0.1
+    near_minus = np.abs(actions + x) < 0.1
+    return float(np.mean(near_plus | near_minus)), float(np.mean(near_plus & ~near_minus))
+
+
+def test_mse_step_fits_a_linear_map():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1, 1, (2048, 3)).astype(np.float32)
+    w = np.array([[1.0, -2.0], [0.5, 0.0], [0.0, 3.0]], np.float32)
+    data = {"observation": x, "action": x @ w}
+    agent = MSEAgent(TINY_MSE, 3, 2)
+    norm = fit_normalization(x, x @ w, -10.0, 10.0, action_norm="standard")
+    state, history = train(agent, agent.init(jax.random.key(0), norm), data,
+                           TrainConfig(num_steps=600, batch_size=128, log_every=100,
+                                       checkpoint_every=0), progress=False)
+    assert history[-1]["train/loss"] < 0.05 * history[0]["train/loss"]
+    test_x = rng.uniform(-0.8, 0.8, (100, 3)).astype(np.float32)
+    np.testing.assert_allclose(agent.act(state, test_x), test_x @ w, atol=0.15)
+
+
+def test_ibc_covers_both_branches_where_mse_collapses_to_the_mean():
+    data = bimodal_data()
+    ibc = IBCAgent(TINY_IBC, 1, 1)
+    mse = MSEAgent(TINY_MSE, 1, 1)
+    ibc_state, _ = fit(ibc, data, 400)
+    mse_state, _ = fit(mse, data, 400, action_norm="standard")
+    x = np.linspace(-0.9, 0.9, 64, dtype=np.float32)[:, None]
+    x = x[np.abs(x[:, 0]) > 0.2]  # near x = 0 the branches meet and every model is "near both"
+    keys = jax.random.split(jax.random.key(7), len(x))
+    ibc_actions = np.asarray(jax.vmap(lambda o, k: ibc.act(ibc_state, o, k))(x, keys))
+    mse_actions = np.asarray(mse.act(mse_state, x))
+    ibc_near, ibc_plus = branch_fractions(ibc_actions, x)
+    mse_near, _ = branch_fractions(mse_actions, x)
+    assert ibc_near > 0.9, ibc_near
+    assert 0.15 < ibc_plus < 0.85, ibc_plus  # both branches are used, not one
+    assert mse_near < 0.2, mse_near
+    assert np.mean(np.abs(mse_actions)) < 0.2  # the mean of ±x is 0
+
+
+def test_training_is_reproducible_for_a_fixed_seed():
+    data = bimodal_data(512)
+    agent = IBCAgent(dataclasses.replace(TINY_IBC, network=NetworkConfig(width=16, depth=2)), 1, 1)
+    (s1, h1), (s2, h2) = fit(agent, data, 20, seed=3), fit(agent, data, 20, seed=3)
+    assert h1 == h2
+    jax.tree_util.tree_map(np.testing.assert_array_equal, s1.params, s2.params)
+    a1 = agent.act(s1, jnp.array([0.5]), jax.random.key(0))
+    a2 = agent.act(s2, jnp.array([0.5]), jax.random.key(0))
+    np.testing.assert_array_equal(a1, a2)
+    s3, _ = fit(agent, data, 20, seed=4)
+    assert not np.allclose(s1.params["Dense_0"]["kernel"], s3.params["Dense_0"]["kernel"])
+
+
+def test_counter_example_split_and_samplers():
+    cfg = dataclasses.replace(TINY_IBC, num_counter_examples=8, fraction_langevin=0.5,
+                              fraction_dfo=0.25)
+    assert cfg.counter_example_split() == (4, 2, 2)
+    agent = IBCAgent(cfg, 1, 1)
+    data = bimodal_data(256)
+    state, history = fit(agent, data, 5)
+    assert np.isfinite(history[-1]["train/loss"])
+    norm = state.normalization
+    counter = agent.counter_examples(state.variables(), norm, jnp.zeros((3, 1)), jax.random.key(0))
+    assert counter.shape == (3, 8, 1)
+    assert np.all(np.asarray(counter) >= norm.bounds.low) and np.all(counter <= norm.bounds.high)
+
+
+def test_policies_accept_single_and_batched_observations():
+    data = bimodal_data(256)
+    for agent, action_norm in ((IBCAgent(TINY_IBC, 1, 1), "minmax"),
+                               (MSEAgent(TINY_MSE, 1, 1), "standard")):
+        norm = fit_normalization(data["observation"], data["action"], -1.0, 1.0, action_norm)
+        state = agent.init(jax.random.key(0), norm)
+        assert agent.act(state, jnp.zeros(1), jax.random.key(0)).shape == (1,)
+        assert agent.act(state, jnp.zeros((5, 1)), jax.random.key(0)).shape == (5, 1)
+        with pytest.raises(ValueError, match="expects 1"):
+            agent.act(state, jnp.zeros((5, 2)), jax.random.key(0))
+
+
+def test_bad_batch_and_config_are_named():
+    agent = MSEAgent(TINY_MSE, 2, 1)
+    norm = fit_normalization(np.zeros((4, 2)), np.zeros((4, 1)), -1, 1, "standard")
+    state = agent.init(jax.random.key(0), norm)
+    with pytest.raises(ValueError, match="observation"):
+        agent.train_step(state, {"observation": jnp.zeros((4, 3)), "action": jnp.zeros((4, 1))},
+                         jax.random.key(0))
+    with pytest.raises(KeyError, match="action"):
+        agent.train_step(state, {"observation": jnp.zeros((4, 2))}, jax.random.key(0))
+    with pytest.raises(ValueError, match="fraction_langevin"):
+        IBCConfig(fraction_langevin=0.8, fraction_dfo=0.5)
+    with pytest.raises(ValueError, match="num_counter_examples"):
+        IBCConfig(num_counter_examples=0)
+    with pytest.raises(ValueError, match="num_action_samples"):
+        InferenceConfig(num_action_samples=0)

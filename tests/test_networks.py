@@ -1,0 +1,66 @@
+"""Networks: shapes, the original initialisation, normalisation variants, bad configs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ibc_jax.networks import MSEMLP, EnergyMLP, ResNetDenseTrunk
+
+
+def test_energy_mlp_shapes_and_concatenated_input():
+    net = EnergyMLP(width=16, depth=4)
+    variables = net.init(jax.random.key(0), jnp.zeros((1, 5)), jnp.zeros((1, 2)))
+    assert variables["params"]["ResNetDenseTrunk_0"]["Dense_0"]["kernel"].shape == (7, 16)
+    out = net.apply(variables, jnp.ones((8, 5)), jnp.ones((8, 2)))
+    assert out.shape == (8,)
+    # depth 4 = projection + 2 blocks × 2 layers, + the energy head.
+    assert len(variables["params"]["ResNetDenseTrunk_0"]) == 5
+
+
+def test_original_init_is_normal_005():
+    net = ResNetDenseTrunk(width=512, depth=2)
+    params = net.init(jax.random.key(0), jnp.zeros((1, 256)))["params"]
+    kernel = np.asarray(params["Dense_1"]["kernel"])
+    bias = np.asarray(params["Dense_1"]["bias"])
+    assert kernel.std() == pytest.approx(0.05, rel=0.02)
+    assert abs(kernel.mean()) < 1e-3 and bias.std() == pytest.approx(0.05, rel=0.2)
+
+
+def test_residual_block_matches_manual_forward():
+    net = ResNetDenseTrunk(width=4, depth=2)
+    x = jax.random.normal(jax.random.key(1), (3, 6))
+    params = net.init(jax.random.key(2), x)["params"]
+    dense = lambda name, h: h @ params[name]["kernel"] + params[name]["bias"]
+    h = dense("Dense_0", x)
+    y = dense("Dense_2", jax.nn.relu(dense("Dense_1", jax.nn.relu(h))))
+    np.testing.assert_allclose(net.apply({"params": params}, x), h + y, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("norm", ["layer", "batch"])
+def test_normalisation_variants_run(norm):
+    net = MSEMLP(act_dim=3, width=8, depth=2, norm=norm, dropout_rate=0.1)
+    variables = net.init(jax.random.key(0), jnp.zeros((4, 5)))
+    assert ("batch_stats" in variables) == (norm == "batch")
+    out = net.apply(variables, jnp.ones((4, 5)))
+    assert out.shape == (4, 3) and np.all(np.isfinite(out))
+
+
+def test_dropout_only_in_training():
+    net = MSEMLP(act_dim=1, width=32, depth=2, dropout_rate=0.5)
+    x = jnp.ones((2, 3))
+    variables = net.init(jax.random.key(0), x)
+    eval_a, eval_b = net.apply(variables, x), net.apply(variables, x)
+    np.testing.assert_array_equal(eval_a, eval_b)
+    train = net.apply(variables, x, train=True, rngs={"dropout": jax.random.key(1)})
+    assert not np.allclose(train, eval_a)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [({"depth": 3}, "depth"), ({"norm": "group"}, "norm"), ({"width": 0}, "width"),
+     ({"dropout_rate": 1.0}, "dropout_rate"), ({"kernel_init": "he"}, "kernel_init")],
+)
+def test_bad_network_config_names_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        ResNetDenseTrunk(**kwargs).init(jax.random.key(0), jnp.zeros((1, 2)))

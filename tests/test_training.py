@@ -1,0 +1,110 @@
+"""The training loop: resume-after-kill equality, logs, multi-device equality, bad schedules."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from ibc_jax.agents import MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.normalizers import fit_normalization
+from ibc_jax.training import TrainConfig, restore_latest, train
+
+RNG = np.random.default_rng(0)
+X = RNG.uniform(-1, 1, (512, 3)).astype(np.float32)
+DATA = {"observation": X, "action": (X[:, :2] * 2.0).astype(np.float32)}
+AGENT = MSEAgent(MSEConfig(network=NetworkConfig(width=16, depth=2, dropout_rate=0.1)), 3, 2)
+NORM = fit_normalization(DATA["observation"], DATA["action"], -3.0, 3.0, action_norm="standard")
+CFG = TrainConfig(num_steps=60, batch_size=32, log_every=10, checkpoint_every=20)
+
+
+def fresh_state():
+    return AGENT.init(jax.random.key(0), NORM)
+
+
+def test_resume_after_kill_gives_the_same_run(tmp_path):
+    full, full_hist = train(AGENT, fresh_state(), DATA, CFG, workdir=str(tmp_path / "a"),
+                            progress=False)
+    killed_dir = str(tmp_path / "b")
+    _, partial = train(AGENT, fresh_state(), DATA, CFG, workdir=killed_dir, progress=False,
+                       stop_after=30)  # killed after step 30: the last checkpoint is step 30
+    assert partial[-1]["step"] == 30
+    resumed, resumed_hist = train(AGENT, fresh_state(), DATA, CFG, workdir=killed_dir,
+                                  progress=False)
+    assert resumed_hist[0]["step"] == 40 and int(resumed.step) == 60
+    jax.tree_util.tree_map(np.testing.assert_array_equal, full.params, resumed.params)
+    assert resumed_hist == full_hist[3:]
+    # metrics.jsonl holds each step once, in order, as the uninterrupted run's.
+    with open(os.path.join(killed_dir, "metrics.jsonl")) as f:
+        rows = [json.loads(line) for line in f]
+    assert [r["step"] for r in rows] == list(range(10, 61, 10))
+    assert rows == full_hist
+    restored = restore_latest(killed_dir, fresh_state())
+    assert int(restored.step) == 60
+    assert os.listdir(os.path.join(killed_dir, "tensorboard"))
+
+
+def test_eval_fn_runs_on_schedule_and_at_end():
+    calls = []
+    cfg = TrainConfig(num_steps=50, batch_size=16, log_every=10, checkpoint_every=0, eval_every=20)
+    _, hist = train(AGENT, fresh_state(), DATA, cfg, progress=False,
+                    eval_fn=lambda s: calls.append(int(s.step)) or {"score": 1.0})
+    assert calls == [20, 40, 50]
+    assert [r["step"] for r in hist if "eval/score" in r] == [20, 40, 50]
+
+
+def test_caller_state_survives_buffer_donation():
+    state = fresh_state()
+    train(AGENT, state, DATA, TrainConfig(num_steps=10, batch_size=16, log_every=10,
+                                          checkpoint_every=0), progress=False)
+    assert int(state.step) == 0 and np.isfinite(np.asarray(state.params["Dense_0"]["kernel"])).all()
+
+
+@pytest.mark.parametrize("kwargs, field", [({"checkpoint_every": 15}, "checkpoint_every"),
+                                           ({"num_steps": 0}, "num_steps"),
+                                           ({"eval_every": 5}, "eval_every")])
+def test_bad_schedule_names_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(log_every=10, **kwargs)
+
+
+def test_bad_data_is_rejected():
+    with pytest.raises(ValueError, match="share a non-zero length"):
+        train(AGENT, fresh_state(), {"observation": X, "action": X[:10, :2]}, CFG, progress=False)
+
+
+MULTI_DEVICE_SCRIPT = textwrap.dedent("""
+    import jax, numpy as np
+    from ibc_jax.agents import IBCAgent, IBCConfig, NetworkConfig
+    from ibc_jax.samplers import LangevinConfig
+    from ibc_jax.normalizers import fit_normalization
+    from ibc_jax.training import TrainConfig, data_mesh, train
+    assert jax.device_count() == 2, jax.devices()
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (256, 2)).astype(np.float32)
+    data = {"observation": x, "action": x[:, :1] * x[:, 1:]}
+    agent = IBCAgent(IBCConfig(network=NetworkConfig(width=16, depth=2),
+                               langevin=LangevinConfig(num_iterations=5)), 2, 1)
+    norm = fit_normalization(data["observation"], data["action"], -1, 1)
+    cfg = TrainConfig(num_steps=20, batch_size=32, log_every=10, checkpoint_every=0)
+    out = []
+    for mesh in (None, data_mesh()):
+        _, hist = train(agent, agent.init(jax.random.key(0), norm), data, cfg, mesh=mesh,
+                        progress=False)
+        out.append([h["train/loss"] for h in hist])
+    print("LOSSES", out)
+    np.testing.assert_allclose(out[0], out[1], rtol=1e-4)
+    print("MULTI_DEVICE_OK")
+""")
+
+
+def test_two_devices_give_the_same_losses_as_one():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "JAX_PLATFORMS": "cpu"}
+    result = subprocess.run([sys.executable, "-c", MULTI_DEVICE_SCRIPT], env=env,
+                            capture_output=True, text=True, timeout=300)
+    assert "MULTI_DEVICE_OK" in result.stdout, result.stdout + result.stderr
