@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install run test test-slow test-all bench lint clean
+.PHONY: install run demo test test-slow test-all bench lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,10 @@ run: install
 	$(BIN)/python -m experiments.demo_bimodal
 
 ## Default (fast) test suite; slow tests are marked and run by `make test-slow`.
+## The library's classic picture: IBC keeps both branches of y = ±x, MSE averages them.
+demo: install
+	$(BIN)/python -m experiments.demo_bimodal
+
 test: install
 	$(BIN)/python -m pytest -q
 

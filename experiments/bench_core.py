@@ -1,0 +1,147 @@
+"""Core benchmark: Langevin inference latency, IBC / MSE train steps/s, against matmul peak.
+
+    python -m experiments.bench_core --out experiments/results/bench_core.json
+
+Each kernel's achieved GFLOP/s is its model FLOPs (dense layers only: 2·in·out per sample and
+layer forward; a backward pass to the inputs counts 1× forward, one that also forms weight
+gradients 2×) divided by its median wall time, and is printed with
+its ratio to the machine's measured dense f32 matmul throughput.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import app, flags
+
+from ibc_jax.agents import IBCAgent, IBCConfig, InferenceConfig, MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.normalizers import fit_normalization
+from ibc_jax.samplers import LangevinConfig
+from ibc_jax.training import make_train_chunk
+
+flags.DEFINE_string("out", "experiments/results/bench_core.json", "Where to write the figures.")
+flags.DEFINE_integer("repeats", 5, "Timed repetitions per kernel (median reported).")
+flags.DEFINE_integer("train_steps", 3, "Train steps per timed repetition.")
+FLAGS = flags.FLAGS
+
+WIDTH, DEPTH = 256, 2
+
+
+def timed(fn, repeats: int) -> float:
+    """Median seconds of `fn()` (blocked until ready) after one warm-up call (compilation)."""
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def matmul_peak(repeats: int) -> float:
+    """Best dense f32 matmul throughput over a few sizes, GFLOP/s."""
+    best = 0.0
+    for n in (512, 1024, 2048):
+        a = jax.random.normal(jax.random.key(0), (n, n))
+        b = jax.random.normal(jax.random.key(1), (n, n))
+        f = jax.jit(lambda x, y: x @ y)
+        best = max(best, 2 * n**3 / timed(lambda: f(a, b), repeats) / 1e9)
+    return best
+
+
+def trunk_forward_flops(in_dim: int, out_dim: int) -> int:
+    """Dense FLOPs of one sample through Dense(width) + depth layers + the head."""
+    return 2 * (in_dim * WIDTH + DEPTH * WIDTH * WIDTH + WIDTH * out_dim)
+
+
+def normalization(obs_dim: int, act_dim: int, action_norm: str):
+    rng = np.random.default_rng(0)
+    return fit_normalization(rng.normal(size=(1024, obs_dim)), rng.uniform(-1, 1, (1024, act_dim)),
+                             -1.0, 1.0, action_norm=action_norm)
+
+
+def bench_langevin_inference(batch: int, repeats: int) -> dict:
+    obs_dim, act_dim, samples, iters = 32, 2, 512, 100
+    agent = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH), langevin=LangevinConfig(iters),
+                               inference=InferenceConfig(num_action_samples=samples)),
+                     obs_dim, act_dim)
+    state = agent.init(jax.random.key(0), normalization(obs_dim, act_dim, "minmax"))
+    act = jax.jit(agent.act)
+    obs = jax.random.normal(jax.random.key(1), (batch, obs_dim))
+    seconds = timed(lambda: act(state, obs, jax.random.key(2)), repeats)
+    # Each iteration: a forward pass and a backward pass to the inputs only (≈ 1× forward: no
+    # weight gradients), then one final forward for the energies.
+    flops = batch * samples * (2 * iters + 1) * trunk_forward_flops(obs_dim + act_dim, 1)
+    return {"name": f"langevin_inference_b{batch}", "batch": batch, "samples": samples,
+            "iterations": iters, "seconds_per_call": seconds,
+            "ms_per_action": 1e3 * seconds / batch, "gflops": flops / seconds / 1e9}
+
+
+def bench_train(agent, obs_dim: int, act_dim: int, action_norm: str, flops_per_step: float,
+                name: str, repeats: int, steps: int) -> dict:
+    state = agent.init(jax.random.key(0), normalization(obs_dim, act_dim, action_norm))
+    rng = np.random.default_rng(1)
+    data = {"observation": jnp.asarray(rng.normal(size=(4096, obs_dim)), jnp.float32),
+            "action": jnp.asarray(rng.uniform(-1, 1, (4096, act_dim)), jnp.float32)}
+    chunk = make_train_chunk(agent, 512, steps)
+    holder = {"state": state}
+
+    def run():
+        holder["state"], metrics = chunk(holder["state"], data, jax.random.key(0))
+        return metrics
+
+    seconds = timed(run, repeats) / steps
+    return {"name": name, "batch": 512, "steps_per_second": 1.0 / seconds,
+            "gflops": flops_per_step / seconds / 1e9}
+
+
+def main(argv):
+    del argv
+    repeats = FLAGS.repeats
+    peak = matmul_peak(repeats)
+    results = [bench_langevin_inference(1, repeats), bench_langevin_inference(64, repeats)]
+
+    # The original 2-D particle setup: observation = 2 frames × (pos, vel, goal 1, goal 2) × 2-D.
+    obs_dim, act_dim, batch, negatives, iters = 16, 2, 512, 8, 100
+    ibc = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH), num_counter_examples=negatives,
+                             langevin=LangevinConfig(iters)), obs_dim, act_dim)
+    fwd = trunk_forward_flops(obs_dim + act_dim, 1)
+    # Langevin negatives (fwd + input-bwd per iteration, 2×), InfoNCE fwd + full bwd (3×) on the
+    # N + 1 candidates, and the gradient penalty: its action-gradient (2×) differentiated again
+    # into the weights (≈ 2× that).
+    ibc_flops = batch * fwd * (negatives * 2 * iters + (negatives + 1) * (3 + 6))
+    results.append(bench_train(ibc, obs_dim, act_dim, "minmax", ibc_flops,
+                               "ibc_train_step_particle", repeats, FLAGS.train_steps))
+    mse = MSEAgent(MSEConfig(network=NetworkConfig(WIDTH, DEPTH, dropout_rate=0.1)), obs_dim,
+                   act_dim)
+    mse_flops = batch * 3 * trunk_forward_flops(obs_dim, act_dim)
+    results.append(bench_train(mse, obs_dim, act_dim, "standard", mse_flops,
+                               "mse_train_step_particle", repeats, 50 * FLAGS.train_steps))
+
+    print(f"\nDevice: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
+          f"{os.cpu_count()} CPU cores; dense f32 matmul peak {peak:.1f} GFLOP/s\n")
+    print(f"{'kernel':28s} {'figure':>24s} {'GFLOP/s':>9s} {'of peak':>8s}")
+    for r in results:
+        r["fraction_of_peak"] = r["gflops"] / peak
+        figure = (f"{r['ms_per_action']:.2f} ms/action" if "ms_per_action" in r
+                  else f"{r['steps_per_second']:.2f} steps/s")
+        print(f"{r['name']:28s} {figure:>24s} {r['gflops']:9.1f} {r['fraction_of_peak']:8.1%}")
+    report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
+              "cpu_count": os.cpu_count(), "machine": platform.machine(),
+              "jax_version": jax.__version__, "matmul_peak_gflops": peak, "kernels": results}
+    os.makedirs(os.path.dirname(FLAGS.out) or ".", exist_ok=True)
+    tmp = FLAGS.out + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(report, f, indent=2)
+    os.replace(tmp, FLAGS.out)
+    print(f"\nwritten {FLAGS.out}")
+
+
+if __name__ == "__main__":
+    app.run(main)
