@@ -51,7 +51,7 @@ def matmul_peak(repeats: int) -> float:
         a = jax.random.normal(jax.random.key(0), (n, n))
         b = jax.random.normal(jax.random.key(1), (n, n))
         f = jax.jit(lambda x, y: x @ y)
-        best = max(best, 2 * n**3 / timed(lambda: f(a, b), repeats) / 1e9)
+        best = max(best, 2 * n**3 / timed(lambda f=f, a=a, b=b: f(a, b), repeats) / 1e9)
     return best
 
 
