@@ -1,0 +1,13 @@
+"""From 360° (equirectangular) video to per-frame gaze tables.
+
+Modules (one concept each):
+  equirect        pixel <-> angles <-> direction, gnomonic crops with seam wrap, rotations.
+  faces           face detectors (Haar cascade, optional YuNet ONNX).
+  seats           seats config (JSON) and seat discovery by face detection.
+  l2cs            L2CS-Net gaze estimator in Flax (ResNet trunk + two binned heads).
+  torch_checkpoint  restricted reader of PyTorch zip state_dicts (never imports torch).
+  convert         state_dict -> Flax variables.
+  world_gaze      crop-frame gaze -> world frame; who looks at whom.
+  gaze_table_io   gaze-table CSV + meta sidecar writer/reader (atomic).
+  pipeline, cli   the end-to-end video -> gaze table job.
+"""

@@ -1,0 +1,132 @@
+"""Equirect geometry and crop-frame -> world gaze."""
+import numpy as np
+import pytest
+
+from data_prep.video import equirect as eq
+from data_prep.video import world_gaze as wg
+
+W, H = 512, 256
+
+
+def test_known_pixels():
+    th, ph = eq.pixel_to_angles(np.array([-0.5, W / 2 - 0.5, W - 0.5]), np.array([-0.5, H / 2 - 0.5, H - 0.5]), W, H)
+    np.testing.assert_allclose(th, [-np.pi, 0.0, np.pi], atol=1e-12)
+    np.testing.assert_allclose(ph, [np.pi / 2, 0.0, -np.pi / 2], atol=1e-12)
+    # pixel (0, 0) centre: theta = 2pi*0.5/W - pi.
+    th, ph = eq.pixel_to_angles(0, 0, W, H)
+    assert th == pytest.approx(np.pi / W - np.pi)
+    assert ph == pytest.approx(np.pi / 2 - np.pi * 0.5 / H)
+
+
+def test_pixel_angle_direction_round_trip():
+    rng = np.random.default_rng(0)
+    u = rng.uniform(0, W - 1, 200)
+    v = rng.uniform(0, H - 1, 200)
+    th, ph = eq.pixel_to_angles(u, v, W, H)
+    d = eq.angles_to_dir(th, ph)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1.0, atol=1e-12)
+    th2, ph2 = eq.dir_to_angles(d)
+    u2, v2 = eq.angles_to_pixel(th2, ph2, W, H)
+    np.testing.assert_allclose(u2, u, atol=1e-9)
+    np.testing.assert_allclose(v2, v, atol=1e-9)
+
+
+def test_known_directions():
+    d = eq.angles_to_dir(np.array([0, np.pi / 2, -np.pi / 2, 0.3]), np.array([0, 0, 0, np.pi / 2]))
+    np.testing.assert_allclose(d, [[0, 0, 1], [1, 0, 0], [-1, 0, 0], [0, 1, 0]], atol=1e-12)
+
+
+def test_view_rotation_and_crop_centre():
+    th0, ph0 = np.deg2rad(130.0), np.deg2rad(-25.0)
+    R = eq.view_rotation(th0, ph0)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R @ [0, 0, 1], eq.angles_to_dir(th0, ph0), atol=1e-12)
+    w, h, fov = 64, 48, np.deg2rad(60)
+    d = eq.crop_pixel_to_dir(w / 2 - 0.5, h / 2 - 0.5, th0, ph0, fov, w, h)
+    np.testing.assert_allclose(eq.dir_to_angles(d), (th0, ph0), atol=1e-12)
+    # Right-edge pixel centre is (w/2 - 0.5)/f to the right: angle atan((w/2-0.5)/f) in-plane.
+    f = (w / 2) / np.tan(fov / 2)
+    d0 = eq.crop_pixel_to_dir(w - 1, h / 2 - 0.5, 0.0, 0.0, fov, w, h)
+    assert eq.dir_to_angles(d0)[0] == pytest.approx(np.arctan((w / 2 - 0.5) / f))
+    # crop pixel -> dir -> crop pixel round trip
+    xs, ys = np.meshgrid(np.arange(w), np.arange(h))
+    x2, y2, front = eq.dir_to_crop_pixel(eq.crop_pixel_to_dir(xs, ys, th0, ph0, fov, w, h),
+                                         th0, ph0, fov, w, h)
+    assert front.all()
+    np.testing.assert_allclose(x2, xs, atol=1e-9)
+    np.testing.assert_allclose(y2, ys, atol=1e-9)
+
+
+def _smooth_frame():
+    vs, us = np.mgrid[0:H, 0:W]
+    th, ph = eq.pixel_to_angles(us, vs, W, H)
+    return (100 + 60 * np.sin(th) + 40 * ph).astype(np.float32)
+
+
+def test_crop_matches_analytic_and_wraps_seam():
+    frame = _smooth_frame()
+    w = h = 96
+    fov = np.deg2rad(70)
+    crop = eq.perspective_crop(frame[..., None].repeat(3, -1), np.pi, 0.1, fov, w, h)[..., 0]
+    ys, xs = np.mgrid[0:h, 0:w]
+    th, ph = eq.dir_to_angles(eq.crop_pixel_to_dir(xs, ys, np.pi, 0.1, fov, w, h))
+    expected = 100 + 60 * np.sin(th) + 40 * ph
+    # Left half of the crop comes from the right image edge (theta near +pi, sin > 0 small)
+    # and the right half from the left edge: both sides present and continuous.
+    assert (th[:, : w // 2 - 2] > 0).all() and (th[:, w // 2 + 2:] < 0).all()
+    np.testing.assert_allclose(crop, expected, atol=0.6)
+    # No jump across the seam: neighbouring columns in the middle differ by a small step.
+    step = np.abs(np.diff(crop[h // 2], axis=0))
+    assert step.max() < 2.0
+
+
+def test_seam_sampling_without_wrap_would_fail():
+    # Sanity that the test above can fail: zeroing the edge columns breaks it.
+    frame = _smooth_frame()
+    frame[:, :3] = 0
+    crop = eq.perspective_crop(frame[..., None].repeat(3, -1), np.pi, 0.0, np.deg2rad(70), 96, 96)
+    assert np.abs(np.diff(crop[48, :, 0])).max() > 20
+
+
+def test_face_at_100_20_looking_into_camera_maps_back():
+    yw, pw = wg.crop_gaze_to_world(0.0, 0.0, np.deg2rad(100), np.deg2rad(20))
+    assert np.rad2deg(yw) == pytest.approx(-80.0, abs=1e-9)
+    assert np.rad2deg(pw) == pytest.approx(-20.0, abs=1e-9)
+
+
+def test_crop_gaze_axes():
+    # Face straight ahead (az 0): gaze yaw +90° (toward image-left) -> world azimuth -90°.
+    yw, pw = wg.crop_gaze_to_world(np.deg2rad([90.0, 0.0]), np.deg2rad([0.0, 30.0]), 0.0, 0.0)
+    np.testing.assert_allclose(np.rad2deg(yw[0]), -90.0, atol=1e-9)
+    np.testing.assert_allclose(np.rad2deg(pw[0]), 0.0, atol=1e-9)
+    # Pitch +30 (up) while facing the camera: world points back (az ±180) and up 30°.
+    assert abs(np.rad2deg(yw[1])) == pytest.approx(180.0, abs=1e-9)
+    assert np.rad2deg(pw[1]) == pytest.approx(30.0, abs=1e-9)
+    # NaN propagates.
+    yn, pn = wg.crop_gaze_to_world(np.nan, 0.0, 0.0, 0.0)
+    assert np.isnan(yn) and np.isnan(pn)
+
+
+def test_crop_gaze_matches_matrix_formula():
+    rng = np.random.default_rng(1)
+    y, p = rng.uniform(-1.5, 1.5, 20), rng.uniform(-0.8, 0.8, 20)
+    tf, pf = rng.uniform(-3, 3, 20), rng.uniform(-0.5, 0.5, 20)
+    yw, pw = wg.crop_gaze_to_world(y, p, tf, pf)
+    for i in range(20):
+        gc = np.array([-np.cos(p[i]) * np.sin(y[i]), -np.sin(p[i]), -np.cos(p[i]) * np.cos(y[i])])
+        g = eq.rot_y(tf[i]) @ eq.rot_x(pf[i]) @ np.diag([1, -1, 1]) @ gc
+        assert yw[i] == pytest.approx(np.arctan2(g[0], g[2]), abs=1e-9)
+        assert pw[i] == pytest.approx(np.arcsin(g[1]), abs=1e-9)
+
+
+def test_looked_at_four_seats():
+    seats = np.deg2rad([0.0, 90.0, 180.0, -90.0])
+    # Person 0 at az 0 looks at person 1 (az 90): direction p1 - p0 = (1, 0, -1) -> az 135°.
+    # Person 2 (az 180) looks at person 0 via the centre: direction (0,0,2) -> az 0.
+    gy = np.deg2rad([135.0, 0.0, 0.0, np.nan])
+    gp = np.zeros(4)
+    t = wg.looked_at(gy, gp, seats)
+    assert t[0] == 1 and t[2] == 0 and t[3] == -1
+    # Person 1 at az 90 with gaze az 0 (toward +z): p - p1 for seat 0 is (-1,0,1) az -45,
+    # seat 2 (-1,0,-1) az -135, seat 3 (-2,0,0) az -90 -> nearest to az 0 is seat 0.
+    assert t[1] == 0
