@@ -1,0 +1,186 @@
+"""L2CS-Net gaze estimator in Flax (inference only).
+
+Architecture (torchvision ResNet layout): conv1 7x7/2 (pad 3) -> BN -> ReLU -> maxpool 3x3/2
+(pad 1, -inf) -> Bottleneck stages (stride on the 3x3 conv; downsample = 1x1 conv + BN on the
+first block of a stage) -> global average pool -> two linear heads `fc_yaw_gaze`,
+`fc_pitch_gaze` (features -> bins). BatchNorm uses running statistics (eps 1e-5).
+
+Input: NHWC float32 images, normalised as in `preprocess` (448x448 for the real model).
+Output: (yaw_logits, pitch_logits), each (N, bins). Convention of this project: the head named
+`fc_yaw_gaze` gives yaw (the authors' demo unpacks the two the other way round).
+Decoded angles are L2CS crop-frame gaze in radians (yaw > 0 = toward image-left, pitch > 0 up).
+"""
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import cv2
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class BinSpec:
+    """Gaze angle bins: angle_deg = width_deg * E[i] - offset_deg."""
+
+    num_bins: int
+    width_deg: float
+    offset_deg: float
+
+
+GAZE360 = BinSpec(90, 4.0, 180.0)
+MPIIGAZE = BinSpec(28, 3.0, 42.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class L2CSArch:
+    """Trunk sizes. `full()` is ResNet-50; tests use small variants."""
+
+    blocks: tuple[int, ...] = (3, 4, 6, 3)
+    widths: tuple[int, ...] = (64, 128, 256, 512)
+    stem_width: int = 64
+    expansion: int = 4
+    num_bins: int = 90
+    image_size: int = 448
+
+    @staticmethod
+    def full(bins: BinSpec = GAZE360) -> L2CSArch:
+        return L2CSArch(num_bins=bins.num_bins)
+
+    @staticmethod
+    def tiny(bins: BinSpec = GAZE360) -> L2CSArch:
+        """1 block per stage, widths (4, 8, 8, 16), 64x64 input: for tests only."""
+        return L2CSArch(blocks=(1, 1, 1, 1), widths=(4, 8, 8, 16), stem_width=8,
+                        num_bins=bins.num_bins, image_size=64)
+
+
+def _bn(name: str) -> nn.BatchNorm:
+    return nn.BatchNorm(use_running_average=True, epsilon=1e-5, momentum=0.9, name=name)
+
+
+class Bottleneck(nn.Module):
+    """torchvision Bottleneck: 1x1 -> 3x3 (stride) -> 1x1 (x expansion), residual add."""
+
+    width: int
+    stride: int
+    expansion: int
+    downsample: bool
+
+    @nn.compact
+    def __call__(self, x):
+        out = nn.Conv(self.width, (1, 1), use_bias=False, name="conv1")(x)
+        out = nn.relu(_bn("bn1")(out))
+        out = nn.Conv(self.width, (3, 3), strides=(self.stride, self.stride),
+                      padding=((1, 1), (1, 1)), use_bias=False, name="conv2")(out)
+        out = nn.relu(_bn("bn2")(out))
+        out = nn.Conv(self.width * self.expansion, (1, 1), use_bias=False, name="conv3")(out)
+        out = _bn("bn3")(out)
+        if self.downsample:
+            x = nn.Conv(self.width * self.expansion, (1, 1), strides=(self.stride, self.stride),
+                        use_bias=False, name="downsample_conv")(x)
+            x = _bn("downsample_bn")(x)
+        return nn.relu(out + x)
+
+
+class L2CS(nn.Module):
+    """L2CS-Net: (N, S, S, 3) normalised images -> (yaw_logits, pitch_logits) (N, bins) each."""
+
+    arch: L2CSArch
+
+    @nn.compact
+    def __call__(self, x):
+        a = self.arch
+        x = nn.Conv(a.stem_width, (7, 7), strides=(2, 2), padding=((3, 3), (3, 3)),
+                    use_bias=False, name="conv1")(x)
+        x = nn.relu(_bn("bn1")(x))
+        x = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), constant_values=-jnp.inf)
+        x = nn.max_pool(x, (3, 3), strides=(2, 2), padding="VALID")
+        in_ch = a.stem_width
+        for li, (nb, w) in enumerate(zip(a.blocks, a.widths, strict=True)):
+            for b in range(nb):
+                stride = 2 if (b == 0 and li > 0) else 1
+                down = b == 0 and (stride != 1 or in_ch != w * a.expansion)
+                x = Bottleneck(w, stride, a.expansion, down, name=f"layer{li + 1}_{b}")(x)
+                in_ch = w * a.expansion
+        feat = jnp.mean(x, axis=(1, 2))
+        yaw = nn.Dense(a.num_bins, name="fc_yaw_gaze")(feat)
+        pitch = nn.Dense(a.num_bins, name="fc_pitch_gaze")(feat)
+        return yaw, pitch
+
+
+def init_variables(arch: L2CSArch, key: jax.Array):
+    """Random variables {'params', 'batch_stats'} for `arch` (for tests/benchmarks)."""
+    x = jnp.zeros((1, arch.image_size, arch.image_size, 3), jnp.float32)
+    return L2CS(arch).init(key, x)
+
+
+def decode_bins(logits, bins: BinSpec = GAZE360):
+    """Binned logits (..., num_bins) -> angle in radians: width * E_softmax[i] - offset (deg)."""
+    logits = jnp.asarray(logits)
+    if logits.shape[-1] != bins.num_bins:
+        raise ValueError(f"decode_bins: expected {bins.num_bins} bins, got {logits.shape[-1]}")
+    p = jax.nn.softmax(logits, axis=-1)
+    idx = jnp.arange(bins.num_bins, dtype=p.dtype)
+    deg = bins.width_deg * jnp.sum(p * idx, axis=-1) - bins.offset_deg
+    return jnp.deg2rad(deg)
+
+
+def preprocess(faces_bgr: Sequence[np.ndarray], image_size: int = 448) -> np.ndarray:
+    """Face crops (list of (h, w, 3) uint8 BGR) -> (N, S, S, 3) float32 normalised RGB.
+
+    Steps (as L2CS): BGR->RGB, resize to 224x224, then to S x S, /255, ImageNet mean/std.
+    """
+    out = np.empty((len(faces_bgr), image_size, image_size, 3), np.float32)
+    for i, f in enumerate(faces_bgr):
+        if f.ndim != 3 or f.shape[2] != 3:
+            raise ValueError(f"preprocess: face {i} must be HxWx3 BGR, got shape {f.shape}")
+        rgb = cv2.cvtColor(f, cv2.COLOR_BGR2RGB)
+        rgb = cv2.resize(rgb, (224, 224), interpolation=cv2.INTER_LINEAR)
+        if image_size != 224:
+            rgb = cv2.resize(rgb, (image_size, image_size), interpolation=cv2.INTER_LINEAR)
+        out[i] = (rgb.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+    return out
+
+
+def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360):
+    """Jitted predict(variables, images (N,S,S,3)) -> (yaw_rad, pitch_rad), each (N,)."""
+    model = L2CS(arch)
+
+    @jax.jit
+    def predict(variables, images):
+        yaw_l, pitch_l = model.apply(variables, images)
+        return decode_bins(yaw_l, bins), decode_bins(pitch_l, bins)
+
+    return predict
+
+
+class GazeEstimator:
+    """Batched L2CS inference with a fixed batch size (pads, so one compilation)."""
+
+    def __init__(self, arch: L2CSArch, variables, bins: BinSpec = GAZE360, batch_size: int = 8):
+        if arch.num_bins != bins.num_bins:
+            raise ValueError(f"arch has {arch.num_bins} bins but BinSpec has {bins.num_bins}")
+        self.arch, self.variables, self.bins, self.batch_size = arch, variables, bins, batch_size
+        self._predict = make_predict(arch, bins)
+
+    def __call__(self, faces_bgr: Sequence[np.ndarray]):
+        """Face crops (BGR uint8) -> (yaw, pitch) float64 arrays (N,), crop-frame radians."""
+        n = len(faces_bgr)
+        yaw = np.full(n, np.nan)
+        pitch = np.full(n, np.nan)
+        bs = self.batch_size
+        for s in range(0, n, bs):
+            x = preprocess(faces_bgr[s:s + bs], self.arch.image_size)
+            k = x.shape[0]
+            if k < bs:
+                x = np.concatenate([x, np.zeros((bs - k,) + x.shape[1:], x.dtype)])
+            y, p = self._predict(self.variables, x)
+            yaw[s:s + k] = np.asarray(y)[:k]
+            pitch[s:s + k] = np.asarray(p)[:k]
+        return yaw, pitch

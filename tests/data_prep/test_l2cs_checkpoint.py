@@ -1,0 +1,221 @@
+"""L2CS decoding, Flax model vs NumPy reference, torch-zip reader and converter errors."""
+import io
+import os
+import pickle
+import zipfile
+
+import jax
+import numpy as np
+import pytest
+
+from data_prep.video import convert, l2cs
+from data_prep.video import torch_checkpoint as tc
+from tests.data_prep.torch_fixtures import (numpy_l2cs_forward, random_l2cs_state_dict,
+                                            write_torch_zip)
+
+TINY = l2cs.L2CSArch.tiny()
+
+
+def _tiny_sd(seed=0, **kw):
+    a = TINY
+    return random_l2cs_state_dict(np.random.default_rng(seed), a.blocks, a.widths, a.stem_width,
+                                  a.expansion, a.num_bins, **kw)
+
+
+# ---------------------------------------------------------------- decoding
+def test_decode_one_hot_gaze360():
+    for i in (0, 1, 45, 89):
+        z = np.full(90, -1e4, np.float32)
+        z[i] = 0.0
+        assert float(np.rad2deg(l2cs.decode_bins(z))) == pytest.approx(4 * i - 180, abs=1e-3)
+
+
+def test_decode_uniform_and_mpii():
+    # Uniform: E[i] = 44.5 -> 4*44.5 - 180 = -2 degrees.
+    assert float(np.rad2deg(l2cs.decode_bins(np.zeros(90)))) == pytest.approx(-2.0, abs=1e-4)
+    # MPIIGaze: 28 bins x 3°, offset 42: uniform -> 3*13.5 - 42 = -1.5; one-hot bin 20 -> 18.
+    assert float(np.rad2deg(l2cs.decode_bins(np.zeros(28), l2cs.MPIIGAZE))) == pytest.approx(-1.5, abs=1e-4)
+    z = np.full((2, 28), -1e4)
+    z[0, 20] = 0
+    z[1, 3] = z[1, 5] = 0  # two equal bins -> mean index 4 -> 3*4-42 = -30
+    np.testing.assert_allclose(np.rad2deg(l2cs.decode_bins(z, l2cs.MPIIGAZE)), [18.0, -30.0], atol=1e-3)
+    with pytest.raises(ValueError, match="90 bins"):
+        l2cs.decode_bins(np.zeros(28))
+
+
+def test_decode_matches_hand_softmax():
+    z = np.random.default_rng(3).standard_normal(90)
+    p = np.exp(z - z.max())
+    p /= p.sum()
+    expected = np.deg2rad(4 * (p * np.arange(90)).sum() - 180)
+    assert float(l2cs.decode_bins(z)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_preprocess_values():
+    face = np.zeros((50, 40, 3), np.uint8)
+    face[..., 0] = 255  # blue channel in BGR
+    x = l2cs.preprocess([face], 448)
+    assert x.shape == (1, 448, 448, 3)
+    np.testing.assert_allclose(x[0, 10, 10], [(0 - .485) / .229, (0 - .456) / .224, (1 - .406) / .225], rtol=1e-5)
+
+
+# ---------------------------------------------------------------- model vs NumPy reference
+def test_flax_matches_numpy_reference_via_torch_zip(tmp_path):
+    sd = _tiny_sd()
+    path = tmp_path / "tiny.pkl"
+    # Exercise non-contiguous storage layouts too.
+    write_torch_zip(path, sd, layouts={"fc_yaw_gaze.weight": "fortran",
+                                       "layer2.0.conv1.weight": ("offset", 5)})
+    loaded = tc.load_state_dict(path)
+    assert set(loaded) == set(sd)
+    for k in sd:
+        np.testing.assert_array_equal(loaded[k], sd[k])
+    variables = convert.load_l2cs_weights(path, TINY)
+    x = np.random.default_rng(1).standard_normal((2, 64, 64, 3)).astype(np.float32)
+    yaw_l, pitch_l = l2cs.L2CS(TINY).apply(variables, x)
+    ry, rp = numpy_l2cs_forward(sd, x, TINY.blocks)
+    np.testing.assert_allclose(np.asarray(yaw_l), ry, rtol=2e-4, atol=2e-4)
+    np.testing.assert_allclose(np.asarray(pitch_l), rp, rtol=2e-4, atol=2e-4)
+    # Jitted predict decodes the fc_yaw_gaze head as yaw.
+    yaw, pitch = l2cs.make_predict(TINY)(variables, x)
+    py = np.exp(ry - ry.max(1, keepdims=True))
+    py /= py.sum(1, keepdims=True)
+    np.testing.assert_allclose(np.asarray(yaw), np.deg2rad(4 * py @ np.arange(90) - 180), atol=1e-4)
+    # Batched estimator with padding gives the same per-face result.
+    faces = [np.random.default_rng(i).integers(0, 255, (30, 30, 3), dtype=np.uint8) for i in range(3)]
+    est = l2cs.GazeEstimator(TINY, variables, batch_size=2)
+    ey, ep = est(faces)
+    xf = l2cs.preprocess(faces, 64)
+    ry2, rp2 = numpy_l2cs_forward(sd, xf, TINY.blocks)
+    dec = lambda z: np.deg2rad(4 * (np.exp(z - z.max(1, keepdims=True)) / np.exp(z - z.max(1, keepdims=True)).sum(1, keepdims=True)) @ np.arange(90) - 180)
+    np.testing.assert_allclose(ey, dec(ry2), atol=1e-4)
+    np.testing.assert_allclose(ep, dec(rp2), atol=1e-4)
+
+
+def test_module_prefix_and_round_trip(tmp_path):
+    sd = _tiny_sd(seed=2)
+    write_torch_zip(tmp_path / "m.pkl", sd, module_prefix=True)
+    loaded = tc.load_state_dict(tmp_path / "m.pkl")
+    assert set(loaded) == set(sd)
+    v = convert.state_dict_to_variables(loaded, TINY)
+    back = convert.variables_to_state_dict(v)
+    for k, arr in back.items():
+        np.testing.assert_array_equal(arr, sd[k])
+
+
+def test_full_resnet50_key_count():
+    shapes = convert.expected_shapes(l2cs.L2CSArch.full())
+    # 269 tensors + 53 num_batches_tracked + fc_finetune (2) = 324 state_dict entries.
+    assert len(shapes) == 269
+    n = sum(int(np.prod(s)) for p, s in shapes.items() if p[0] == "params")
+    # torchvision resnet50 without fc: 23,508,032 params; + 2 heads 2048*90+90.
+    assert n == 23_508_032 + 2 * (2048 * 90 + 90)
+
+
+# ---------------------------------------------------------------- errors
+def test_non_zip_file(tmp_path):
+    p = tmp_path / "weights.pkl"
+    p.write_bytes(b"\x80\x02}q\x00." + b"x" * 100)
+    with pytest.raises(tc.CheckpointError, match=r"weights\.pkl.*not a PyTorch zip"):
+        tc.load_state_dict(p)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(tc.CheckpointError, match="not found"):
+        tc.load_state_dict(tmp_path / "nope.pkl")
+
+
+def test_truncated_zip(tmp_path):
+    p = tmp_path / "t.pkl"
+    write_torch_zip(p, _tiny_sd())
+    data = p.read_bytes()
+    for cut in (len(data) // 2, len(data) - 30):
+        q = tmp_path / f"trunc{cut}.pkl"
+        q.write_bytes(data[:cut])
+        with pytest.raises(tc.CheckpointError, match=f"trunc{cut}"):
+            tc.load_state_dict(q)
+
+
+def test_foreign_zip(tmp_path):
+    p = tmp_path / "foreign.zip"
+    with zipfile.ZipFile(p, "w") as zf:
+        zf.writestr("readme.txt", "hello")
+    with pytest.raises(tc.CheckpointError, match="foreign.zip.*data.pkl"):
+        tc.load_state_dict(p)
+
+
+class _Evil:
+    def __init__(self, cmd):
+        self.cmd = cmd
+
+    def __reduce__(self):
+        return os.system, (self.cmd,)
+
+
+def test_malicious_pickle_is_refused(tmp_path):
+    marker = tmp_path / "pwned"
+    buf = io.BytesIO()
+    pickle.dump({"conv1.weight": _Evil(f"touch {marker}")}, buf, protocol=2)
+    p = tmp_path / "evil.pkl"
+    with zipfile.ZipFile(p, "w") as zf:
+        zf.writestr("archive/data.pkl", buf.getvalue())
+    with pytest.raises(tc.UnsafeCheckpointError, match=r"evil\.pkl.*(posix|os|nt)\.system"):
+        tc.load_state_dict(p)
+    assert not marker.exists()
+    # Sanity: the same pickle really would run a command under the stock unpickler.
+    assert b"system" in buf.getvalue()
+
+
+def test_short_storage(tmp_path):
+    sd = {"a": np.arange(10, dtype=np.float32)}
+    p = tmp_path / "s.pkl"
+    write_torch_zip(p, sd)
+    with zipfile.ZipFile(p) as zf:
+        entries = {n: zf.read(n) for n in zf.namelist()}
+    entries["archive/data/0"] = entries["archive/data/0"][:12]
+    q = tmp_path / "short.pkl"
+    with zipfile.ZipFile(q, "w") as zf:
+        for n, b in entries.items():
+            zf.writestr(n, b)
+    with pytest.raises(tc.CheckpointError, match="short.pkl.*12 bytes"):
+        tc.load_state_dict(q)
+
+
+def test_missing_and_unexpected_keys():
+    sd = _tiny_sd()
+    del sd["layer3.0.conv2.weight"]
+    sd["layer9.0.conv1.weight"] = np.zeros((1, 1, 1, 1), np.float32)
+    with pytest.raises(convert.ConversionError) as e:
+        convert.state_dict_to_variables(sd, TINY, source="ckpt.pkl")
+    msg = str(e.value)
+    assert "ckpt.pkl" in msg and "missing keys [layer3.0.conv2.weight]" in msg
+    assert "unexpected keys [layer9.0.conv1.weight]" in msg
+
+
+def test_shape_mismatch():
+    sd = _tiny_sd()
+    sd["fc_yaw_gaze.bias"] = np.zeros(28, np.float32)
+    with pytest.raises(convert.ConversionError, match=r"fc_yaw_gaze.bias: got \(28,\)"):
+        convert.state_dict_to_variables(sd, TINY)
+
+
+def test_torchvision_resnet50_matches():
+    torch = pytest.importorskip("torch")
+    tv = pytest.importorskip("torchvision")
+    torch.manual_seed(0)
+    net = tv.models.resnet50()
+    net.eval()
+    sd = {k: v.detach().numpy() for k, v in net.state_dict().items() if not k.startswith("fc.")}
+    rng = np.random.default_rng(0)
+    for h in ("fc_yaw_gaze", "fc_pitch_gaze"):
+        sd[f"{h}.weight"] = (rng.standard_normal((90, 2048)) * 0.01).astype(np.float32)
+        sd[f"{h}.bias"] = np.zeros(90, np.float32)
+    arch = l2cs.L2CSArch(image_size=224)
+    variables = convert.state_dict_to_variables(sd, arch)
+    x = rng.standard_normal((1, 224, 224, 3)).astype(np.float32)
+    with torch.no_grad():
+        trunk = torch.nn.Sequential(*list(net.children())[:-1])
+        feat = trunk(torch.from_numpy(x.transpose(0, 3, 1, 2))).flatten(1).numpy()
+    ref = feat @ sd["fc_yaw_gaze.weight"].T
+    yaw_l, _ = jax.jit(l2cs.L2CS(arch).apply)(variables, x)
+    np.testing.assert_allclose(np.asarray(yaw_l), ref, rtol=1e-3, atol=1e-3)
