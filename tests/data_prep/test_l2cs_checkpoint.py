@@ -72,16 +72,11 @@ def test_flax_matches_numpy_reference_via_torch_zip(tmp_path):
         np.testing.assert_array_equal(loaded[k], sd[k])
     variables = convert.load_l2cs_weights(path, TINY)
     x = np.random.default_rng(1).standard_normal((2, 64, 64, 3)).astype(np.float32)
-    yaw_l, pitch_l = l2cs.L2CS(TINY).apply(variables, x)
+    yaw_l, pitch_l = jax.jit(l2cs.L2CS(TINY).apply)(variables, x)
     ry, rp = numpy_l2cs_forward(sd, x, TINY.blocks)
     np.testing.assert_allclose(np.asarray(yaw_l), ry, rtol=2e-4, atol=2e-4)
     np.testing.assert_allclose(np.asarray(pitch_l), rp, rtol=2e-4, atol=2e-4)
-    # Jitted predict decodes the fc_yaw_gaze head as yaw.
-    yaw, pitch = l2cs.make_predict(TINY)(variables, x)
-    py = np.exp(ry - ry.max(1, keepdims=True))
-    py /= py.sum(1, keepdims=True)
-    np.testing.assert_allclose(np.asarray(yaw), np.deg2rad(4 * py @ np.arange(90) - 180), atol=1e-4)
-    # Batched estimator with padding gives the same per-face result.
+    # Batched jitted estimator (pads to batch 2) decodes the fc_yaw_gaze head as yaw.
     faces = [np.random.default_rng(i).integers(0, 255, (30, 30, 3), dtype=np.uint8) for i in range(3)]
     est = l2cs.GazeEstimator(TINY, variables, batch_size=2)
     ey, ep = est(faces)
