@@ -1,0 +1,52 @@
+"""CLI: 360° video -> gaze table CSV.
+
+  python -m data_prep.video.cli --video=session.mp4 --out=gaze.csv \
+      [--weights=L2CSNet_gaze360.pkl] [--seats=seats.json] [--chunk_frames=300]
+"""
+from __future__ import annotations
+
+from absl import app, flags, logging
+
+from data_prep.video import pipeline
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("video", None, "Equirectangular 360° video (W = 2H).")
+flags.DEFINE_string("weights", None, "L2CS-Net weights (L2CSNet_gaze360.pkl), user-supplied. "
+                    "Without it: detection only, NaN gaze.")
+flags.DEFINE_string("seats", None, "Seats JSON (see docs/video.md); default: discover seats.")
+flags.DEFINE_string("out", None, "Output gaze table CSV; parts go to <out>.parts/.")
+flags.DEFINE_integer("chunk_frames", 300, "Frames per resumable part file.")
+flags.DEFINE_integer("max_frames", None, "Only frames with index < max_frames.")
+flags.DEFINE_integer("stride", 1, "Process every stride-th frame.")
+flags.DEFINE_enum("detector", "haar", ["haar", "yunet"], "Face detector.")
+flags.DEFINE_string("yunet_model", None, "ONNX model for --detector=yunet (user-supplied).")
+flags.DEFINE_enum("l2cs_arch", "full", ["full", "tiny"], "L2CS trunk (tiny: tests only).")
+flags.DEFINE_enum("bins", "gaze360", ["gaze360", "mpiigaze"], "Weights' bin layout.")
+flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
+flags.DEFINE_float("seat_fov_deg", 75.0, "Horizontal FOV of the per-seat crop (degrees).")
+flags.DEFINE_integer("facilitator_seat", 0, "Facilitator seat index for discovered seats.")
+flags.DEFINE_string("facilitator_type", "unknown", "Facilitator type recorded in the meta.")
+flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
+
+
+def config_from_flags() -> pipeline.PipelineConfig:
+    return pipeline.PipelineConfig(
+        video=FLAGS.video, out=FLAGS.out, weights=FLAGS.weights or None,
+        seats=FLAGS.seats or None, chunk_frames=FLAGS.chunk_frames, max_frames=FLAGS.max_frames,
+        stride=FLAGS.stride, detector=FLAGS.detector, yunet_model=FLAGS.yunet_model,
+        l2cs_arch=FLAGS.l2cs_arch, bins=FLAGS.bins, batch_size=FLAGS.batch_size,
+        seat_fov_deg=FLAGS.seat_fov_deg, facilitator_seat=FLAGS.facilitator_seat,
+        facilitator_type=FLAGS.facilitator_type, progress=FLAGS.progress)
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    if not FLAGS.video or not FLAGS.out:
+        raise app.UsageError("--video and --out are required")
+    summary = pipeline.run(config_from_flags())
+    logging.info("done: %d rows, %d frames", summary["rows"], summary["frames_in_table"])
+
+
+if __name__ == "__main__":
+    app.run(main)

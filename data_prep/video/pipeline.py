@@ -1,0 +1,348 @@
+"""360° video -> gaze table: decode, per-seat crop, face detection, L2CS, world gaze.
+
+Work is split into chunks of `chunk_frames` frame indices. Each finished chunk is written
+atomically to `<out>.parts/part-NNNNNN.csv`; a restart skips chunks whose part exists (the
+parts folder's `manifest.json` must match the run's settings and fixes the seats), then all
+parts are merged atomically into `<out>` with its `.meta.json` sidecar.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from absl import logging
+
+from data_prep.video import equirect, faces, gaze_table_io, l2cs, seats as seats_lib, world_gaze
+
+WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which the user must "
+                "supply (--weights=...); writing detection/valid flags with NaN gaze")
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineConfig:
+    video: str
+    out: str
+    weights: str | None = None
+    seats: str | None = None
+    chunk_frames: int = 300
+    max_frames: int | None = None
+    stride: int = 1
+    detector: str = "haar"
+    yunet_model: str | None = None
+    l2cs_arch: str = "full"  # 'full' (ResNet-50) | 'tiny' (tests)
+    bins: str = "gaze360"  # 'gaze360' | 'mpiigaze'
+    batch_size: int = 8
+    seat_fov_deg: float = 75.0
+    face_margin: float = 1.3
+    face_size: int = 224
+    discover_frames: int = 8
+    facilitator_seat: int = 0
+    facilitator_type: str = "unknown"
+    progress: bool = True
+
+    def validate(self):
+        if self.chunk_frames < 1:
+            raise ValueError(f"--chunk_frames must be >= 1, got {self.chunk_frames}")
+        if self.stride < 1:
+            raise ValueError(f"--stride must be >= 1, got {self.stride}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ValueError(f"--max_frames must be >= 1, got {self.max_frames}")
+        if not self.out:
+            raise ValueError("--out (gaze table CSV path) is required")
+        if self.l2cs_arch not in ("full", "tiny"):
+            raise ValueError(f"--l2cs_arch must be 'full' or 'tiny', got {self.l2cs_arch!r}")
+        if self.bins not in ("gaze360", "mpiigaze"):
+            raise ValueError(f"--bins must be 'gaze360' or 'mpiigaze', got {self.bins!r}")
+
+
+def bin_spec(name: str) -> l2cs.BinSpec:
+    return {"gaze360": l2cs.GAZE360, "mpiigaze": l2cs.MPIIGAZE}[name]
+
+
+def make_arch(cfg: PipelineConfig) -> l2cs.L2CSArch:
+    b = bin_spec(cfg.bins)
+    return l2cs.L2CSArch.full(b) if cfg.l2cs_arch == "full" else l2cs.L2CSArch.tiny(b)
+
+
+def build_estimator(cfg: PipelineConfig):
+    """GazeEstimator from the user's weights file, or None when no weights are given."""
+    if not cfg.weights:
+        return None
+    from data_prep.video import convert
+
+    arch = make_arch(cfg)
+    variables = convert.load_l2cs_weights(cfg.weights, arch)
+    return l2cs.GazeEstimator(arch, variables, bin_spec(cfg.bins), cfg.batch_size)
+
+
+def open_video(path: str):
+    """-> (cv2.VideoCapture, fps, frame_count or -1, width, height); clear errors."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"--video '{path}' not found")
+    cap = cv2.VideoCapture(path)
+    if not cap.isOpened():
+        raise ValueError(f"--video '{path}': OpenCV cannot open it (unsupported codec/container?)")
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    if not fps or not math.isfinite(fps) or fps <= 0:
+        raise ValueError(f"--video '{path}': no valid frame rate (CAP_PROP_FPS = {fps})")
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or -1)
+    w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+    h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    if w != 2 * h:
+        cap.release()
+        raise ValueError(f"--video '{path}': {w}x{h} is not equirectangular (needs W = 2H)")
+    return cap, float(fps), n, w, h
+
+
+def sample_frames(path: str, count: int, total: int, k: int):
+    """`k` frames spread evenly over the first `total` frames (for seat discovery)."""
+    cap = cv2.VideoCapture(path)
+    idx = np.unique(np.linspace(0, max(total - 1, 0), max(1, k)).round().astype(int))
+    out = []
+    for i in idx:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, int(i))
+        ok, fr = cap.read()
+        if ok:
+            out.append(fr)
+    cap.release()
+    if not out:
+        raise ValueError(f"--video '{path}': could not decode any frame")
+    return out
+
+
+class SeatProcessor:
+    """Per-frame work for fixed seats: seat crops (precomputed maps), face detection,
+    face-centred crops. Pure w.r.t. its inputs; holds only cached remap tables."""
+
+    def __init__(self, seats: seats_lib.Seats, width: int, height: int, detector,
+                 seat_fov_deg: float, face_margin: float, face_size: int):
+        self.seats, self.w, self.h, self.detector = seats, width, height, detector
+        self.fov = math.radians(seat_fov_deg)
+        self.size = int(np.clip(equirect.native_crop_width(width, self.fov), 160, 640))
+        self.maps = [equirect.crop_maps(width, height, a, e, self.fov, self.size, self.size)
+                     for a, e in zip(seats.azimuths_rad, seats.elevations_rad)]
+        self.face_margin, self.face_size = face_margin, face_size
+
+    def detect(self, frame: np.ndarray):
+        """-> list over seats of (theta_f, phi_f, score, padded_frame-crop or None)."""
+        if frame.shape[:2] != (self.h, self.w):
+            raise ValueError(f"frame size {frame.shape[1]}x{frame.shape[0]} changed mid-video")
+        padded = equirect.pad_wrap(frame)
+        out = []
+        for s, maps in enumerate(self.maps):
+            crop = equirect.remap_padded(padded, maps)
+            boxes, scores = self.detector(crop)
+            j = faces.pick_central(boxes, scores, self.size, self.size)
+            if j < 0:
+                out.append(None)
+                continue
+            th, ph, width = faces.box_to_angles(boxes[j], self.seats.azimuths_rad[s],
+                                                self.seats.elevations_rad[s], self.fov,
+                                                self.size, self.size)
+            fov = float(np.clip(width * self.face_margin, math.radians(3), math.radians(120)))
+            fmaps = equirect.crop_maps(self.w, self.h, th, ph, fov, self.face_size, self.face_size)
+            out.append((th, ph, float(scores[j]), equirect.remap_padded(padded, fmaps)))
+        return out
+
+
+def _chunk_rows(frame_ids, dets, seats, fps, estimator):
+    """Rows for one chunk. dets[k][s] is None or (theta, phi, score, face_crop)."""
+    found = [(k, s) for k, d in enumerate(dets) for s in range(seats.num) if d[s] is not None]
+    yaw_w = np.full((len(dets), seats.num), np.nan)
+    pitch_w = np.full_like(yaw_w, np.nan)
+    if estimator is not None and found:
+        cy, cp = estimator([dets[k][s][3] for k, s in found])
+        ft = np.array([dets[k][s][0] for k, s in found])
+        fp = np.array([dets[k][s][1] for k, s in found])
+        wy, wp = world_gaze.crop_gaze_to_world(cy, cp, ft, fp)
+        for n, (k, s) in enumerate(found):
+            yaw_w[k, s], pitch_w[k, s] = wy[n], wp[n]
+    lines = []
+    for k, fi in enumerate(frame_ids):
+        for s in range(seats.num):
+            d = dets[k][s]
+            ok = d is not None and (estimator is None or np.isfinite(yaw_w[k, s]))
+            lines.append(gaze_table_io.format_row(
+                fi, fi / fps, s, seats.role(s), seats.azimuths_rad[s], yaw_w[k, s],
+                pitch_w[k, s], ok, d[2] if d is not None else 0.0))
+    return lines
+
+
+def _file_sig(path):
+    if not path:
+        return None
+    st = os.stat(path)
+    return {"path": os.path.abspath(path), "bytes": st.st_size}
+
+
+def _manifest(cfg: PipelineConfig, seats, estimator_tag: str) -> dict:
+    return {"video": _file_sig(cfg.video), "weights": _file_sig(cfg.weights),
+            "estimator": estimator_tag, "stride": cfg.stride, "chunk_frames": cfg.chunk_frames,
+            "detector": cfg.detector, "l2cs_arch": cfg.l2cs_arch, "bins": cfg.bins,
+            "seat_fov_deg": cfg.seat_fov_deg, "face_margin": cfg.face_margin,
+            "face_size": cfg.face_size, "seats": seats.to_json_dict() if seats else None}
+
+
+def parts_dir(out: str) -> Path:
+    return Path(str(out) + ".parts")
+
+
+def part_path(out: str, chunk: int) -> Path:
+    return parts_dir(out) / f"part-{chunk:06d}.csv"
+
+
+def _resolve_seats(cfg, parts, first_frames_fn):
+    saved = None
+    mpath = parts / "manifest.json"
+    if mpath.exists():
+        with open(mpath) as f:
+            saved = json.load(f)
+    if cfg.seats:
+        s = seats_lib.load_seats_json(cfg.seats)
+        if cfg.facilitator_type != "unknown":
+            s = dataclasses.replace(s, facilitator_type=cfg.facilitator_type)
+        return s, saved
+    if saved and saved.get("seats"):
+        logging.info("resume: using the seats saved in %s", mpath)
+        return seats_lib.seats_from_dict(saved["seats"], str(mpath)), saved
+    return first_frames_fn(), saved
+
+
+def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
+    """Run the pipeline; returns a summary dict (rows, coverage, timings, paths).
+
+    gaze_estimator: optional callable(list of BGR face crops) -> (yaw, pitch) crop-frame rad,
+    used when cfg.weights is None (tests / benchmarks inject random-weight models here).
+    """
+    from tqdm import tqdm
+
+    cfg.validate()
+    t_start = time.time()
+    detector = detector or faces.make_detector(cfg.detector, cfg.yunet_model)
+    estimator = build_estimator(cfg) if cfg.weights else gaze_estimator
+    if cfg.weights:
+        tag = f"l2cs-{cfg.bins}"
+    elif estimator is not None:
+        tag = f"l2cs-{cfg.bins}-injected"
+    else:
+        tag = "detection-only"
+        logging.warning(WEIGHTS_HINT)
+    cap, fps, n_total, width, height = open_video(cfg.video)
+    limit = cfg.max_frames if cfg.max_frames is not None else (1 << 62)
+    parts = parts_dir(cfg.out)
+
+    def discover():
+        logging.info("discovering seats from %d sampled frames", cfg.discover_frames)
+        total = n_total if n_total > 0 else cfg.discover_frames
+        frames = sample_frames(cfg.video, cfg.discover_frames, total, cfg.discover_frames)
+        return seats_lib.discover_seats(frames, detector, facilitator=cfg.facilitator_seat,
+                                        facilitator_type=cfg.facilitator_type)
+
+    seats, saved = _resolve_seats(cfg, parts, discover)
+    manifest = _manifest(cfg, seats, tag)
+    if saved is not None and saved != manifest:
+        diff = sorted(k for k in manifest if saved.get(k) != manifest[k])
+        cap.release()
+        raise ValueError(
+            f"{parts}: existing partial results were made with different settings ({diff}); "
+            f"delete {parts} or choose another --out")
+    parts.mkdir(parents=True, exist_ok=True)
+    gaze_table_io.atomic_write_text(parts / "manifest.json", json.dumps(manifest, indent=2))
+    logging.info("seats (deg): %s; facilitator = %d",
+                 [round(math.degrees(a), 1) for a in seats.azimuths_rad], seats.facilitator)
+
+    proc = SeatProcessor(seats, width, height, detector, cfg.seat_fov_deg, cfg.face_margin,
+                         cfg.face_size)
+    total_frames = min(n_total if n_total > 0 else limit, limit)
+    bar = tqdm(total=total_frames, unit="frame", disable=not cfg.progress, dynamic_ncols=True)
+    chunk, frame_idx, eof = 0, 0, False
+    skipped, written, partial_lines = [], [], []
+    processed_frames = 0
+    while not eof and frame_idx < limit:
+        start, end = chunk * cfg.chunk_frames, (chunk + 1) * cfg.chunk_frames
+        if part_path(cfg.out, chunk).exists():
+            while frame_idx < end:
+                if not cap.grab():
+                    eof = True
+                    break
+                frame_idx += 1
+                bar.update(1)
+            skipped.append(chunk)
+            chunk += 1
+            continue
+        ids, dets = [], []
+        while frame_idx < min(end, limit):
+            ok, frame = cap.read()
+            if not ok:
+                eof = True
+                break
+            if frame_idx % cfg.stride == 0:
+                ids.append(frame_idx)
+                dets.append(proc.detect(frame))
+                processed_frames += 1
+            frame_idx += 1
+            bar.update(1)
+        lines = _chunk_rows(ids, dets, seats, fps, estimator)
+        if frame_idx >= end or eof:
+            if ids or start < frame_idx:
+                gaze_table_io.write_lines(part_path(cfg.out, chunk), lines)
+                written.append(chunk)
+        else:
+            partial_lines = lines  # stopped by --max_frames mid-chunk: not a finished part
+        chunk += 1
+    bar.close()
+    cap.release()
+
+    # Merge every finished part below the frame limit, in chunk order, plus a partial tail.
+    all_lines = []
+    for c in range(chunk):
+        p = part_path(cfg.out, c)
+        if p.exists():
+            all_lines += [ln for ln in gaze_table_io.read_rows(p)
+                          if int(ln.split(",", 1)[0]) < limit]
+    all_lines += partial_lines
+    coverage, frames_seen = _coverage(all_lines, seats.num)
+    gaze_table_io.write_lines(cfg.out, all_lines)
+    meta = {
+        "fps": fps, "num_people": seats.num, "facilitator_type": seats.facilitator_type,
+        "facilitator_person": seats.facilitator,
+        "seat_azimuths_rad": list(seats.azimuths_rad),
+        "seat_elevations_rad": list(seats.elevations_rad),
+        "seat_names": list(seats.names),
+        "source": f"{cfg.video}:{tag}", "gaze_available": estimator is not None,
+        "stride": cfg.stride, "frames_in_table": frames_seen,
+        "coverage": {str(k): v for k, v in coverage.items()},
+        "frame_size": [width, height],
+        "conventions": "yaw = world azimuth of gaze (rad, + right, equirect theta), "
+                       "pitch = world elevation (rad, + up)",
+    }
+    meta_file = gaze_table_io.write_meta(cfg.out, meta)
+    elapsed = time.time() - t_start
+    logging.info("wrote %s (%d rows) and %s in %.1f s", cfg.out, len(all_lines), meta_file,
+                 elapsed)
+    for s in range(seats.num):
+        logging.info("coverage person %d (%s, az %.1f°): %.1f%% of %d frames", s, seats.role(s),
+                     math.degrees(seats.azimuths_rad[s]), 100 * coverage[s], frames_seen)
+    if estimator is None:
+        logging.warning(WEIGHTS_HINT)
+    return {"out": cfg.out, "meta": str(meta_file), "rows": len(all_lines),
+            "frames_in_table": frames_seen, "frames_processed": processed_frames,
+            "chunks_written": written, "chunks_skipped": skipped, "coverage": coverage,
+            "seats": seats, "seconds": elapsed}
+
+
+def _coverage(lines, num_people):
+    valid = np.zeros(num_people)
+    frames = set()
+    for ln in lines:
+        f = ln.split(",")
+        frames.add(int(f[0]))
+        valid[int(f[2])] += int(f[7])
+    n = len(frames)
+    return {s: (float(valid[s] / n) if n else 0.0) for s in range(num_people)}, n
