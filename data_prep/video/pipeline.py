@@ -186,7 +186,14 @@ def _manifest(cfg: PipelineConfig, seats, estimator_tag: str) -> dict:
             "estimator": estimator_tag, "stride": cfg.stride, "chunk_frames": cfg.chunk_frames,
             "detector": cfg.detector, "l2cs_arch": cfg.l2cs_arch, "bins": cfg.bins,
             "seat_fov_deg": cfg.seat_fov_deg, "face_margin": cfg.face_margin,
-            "face_size": cfg.face_size, "seats": seats.to_json_dict() if seats else None}
+            "face_size": cfg.face_size, "seats": _seats_exact(seats)}
+
+
+def _seats_exact(seats: seats_lib.Seats) -> dict:
+    """Seats as exact radians (JSON floats round-trip), so a resumed run is bit-identical."""
+    return {"azimuths_rad": list(seats.azimuths_rad), "elevations_rad": list(seats.elevations_rad),
+            "facilitator": seats.facilitator, "names": list(seats.names),
+            "facilitator_type": seats.facilitator_type}
 
 
 def parts_dir(out: str) -> Path:
@@ -210,7 +217,13 @@ def _resolve_seats(cfg, parts, first_frames_fn):
         return s, saved
     if saved and saved.get("seats"):
         logging.info("resume: using the seats saved in %s", mpath)
-        return seats_lib.seats_from_dict(saved["seats"], str(mpath)), saved
+        d = saved["seats"]
+        try:
+            s = seats_lib.Seats(tuple(d["azimuths_rad"]), tuple(d["elevations_rad"]),
+                                d["facilitator"], tuple(d["names"]), d["facilitator_type"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{mpath}: bad saved seats ({e}); delete {parts}") from None
+        return s, saved
     return first_frames_fn(), saved
 
 

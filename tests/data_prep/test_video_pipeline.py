@@ -1,0 +1,168 @@
+"""End-to-end: synthetic 360° video -> gaze table (CLI + in-process), resume, no-weights mode."""
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from data_prep.video import equirect as eq
+from data_prep.video import gaze_table_io as gio
+from data_prep.video import l2cs, pipeline
+from tests.data_prep import synth
+from tests.data_prep.torch_fixtures import random_l2cs_state_dict, write_torch_zip
+
+W, H = 512, 256
+AZ = [-120.0, 0.0, 120.0]
+EL = [0.0, 10.0, -5.0]
+N_FRAMES = 10
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@pytest.fixture(scope="module")
+def assets(tmp_path_factory):
+    d = tmp_path_factory.mktemp("video")
+    frames = [synth.frame_with_faces(W, H, AZ, EL, seed=i) for i in range(N_FRAMES)]
+    video = d / "session.avi"
+    synth.write_video(video, frames, fps=10.0)
+    # Second video: the face at seat 2 is absent in frames 5..9.
+    frames2 = frames[:5] + [synth.frame_with_faces(W, H, AZ[:2], EL[:2], seed=i) for i in range(5, 10)]
+    video2 = d / "leaves.avi"
+    synth.write_video(video2, frames2, fps=10.0)
+    a = l2cs.L2CSArch.tiny()
+    sd = random_l2cs_state_dict(np.random.default_rng(0), a.blocks, a.widths, a.stem_width,
+                                a.expansion, a.num_bins)
+    weights = d / "tiny_l2cs.pkl"
+    write_torch_zip(weights, sd)
+    return {"dir": d, "video": str(video), "video2": str(video2), "weights": str(weights)}
+
+
+def _cfg(assets, out, **kw):
+    base = dict(video=assets["video"], out=str(out), chunk_frames=4, progress=False,
+                weights=assets["weights"], l2cs_arch="tiny", batch_size=4)
+    base.update(kw)
+    return pipeline.PipelineConfig(**base)
+
+
+def _check_table(path, n_frames, n_people):
+    with open(path) as f:
+        assert f.readline().strip().split(",") == list(gio.COLUMNS)
+    t = gio.read_gaze_table(path)
+    assert len(t["frame"]) == n_frames * n_people
+    np.testing.assert_array_equal(t["frame"], np.repeat(np.arange(n_frames), n_people))
+    np.testing.assert_array_equal(t["person"], np.tile(np.arange(n_people), n_frames))
+    np.testing.assert_allclose(t["time_s"], t["frame"] / 10.0)
+    assert set(t["role"][t["person"] == 0]) == {"facilitator"}
+    assert set(t["role"][t["person"] != 0]) == {"participant"}
+    assert np.all((t["confidence"] >= 0) & (t["confidence"] <= 1))
+    return t
+
+
+def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
+    out = tmp_path / "gaze.csv"
+    cmd = [sys.executable, "-m", "data_prep.video.cli", f"--video={assets['video']}",
+           f"--weights={assets['weights']}", f"--out={out}", "--chunk_frames=4",
+           "--max_frames=4", "--l2cs_arch=tiny", "--batch_size=4", "--noprogress"]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "coverage person 2" in r.stderr
+    t = _check_table(out, 4, 3)
+    assert t["valid"].all() and np.isfinite(t["yaw"]).all() and np.isfinite(t["pitch"]).all()
+    np.testing.assert_allclose(np.rad2deg(t["seat_azimuth_rad"][:3]), AZ, atol=3.0)
+    meta = gio.read_meta(out)
+    assert meta["num_people"] == 3 and meta["facilitator_person"] == 0
+    assert meta["fps"] == pytest.approx(10.0) and meta["gaze_available"] is True
+    assert meta["source"].endswith(":l2cs-gaze360") and meta["coverage"] == {"0": 1.0, "1": 1.0, "2": 1.0}
+    part0 = pipeline.part_path(str(out), 0)
+    assert part0.exists() and not pipeline.part_path(str(out), 1).exists()
+    before = (part0.stat().st_mtime_ns, part0.read_bytes())
+
+    # "Restart" without --max_frames: chunk 0 is skipped, 1 and 2 are computed.
+    s = pipeline.run(_cfg(assets, out))
+    assert s["chunks_skipped"] == [0] and s["chunks_written"] == [1, 2]
+    assert s["frames_processed"] == N_FRAMES - 4
+    assert (part0.stat().st_mtime_ns, part0.read_bytes()) == before
+    t = _check_table(out, N_FRAMES, 3)
+
+    # Same table as an uninterrupted run.
+    out2 = tmp_path / "straight.csv"
+    s2 = pipeline.run(_cfg(assets, out2))
+    assert s2["chunks_written"] == [0, 1, 2] and s2["chunks_skipped"] == []
+    assert out.read_bytes() == out2.read_bytes()
+    m1, m2 = gio.read_meta(out), gio.read_meta(out2)
+    assert m1["seat_azimuths_rad"] == m2["seat_azimuths_rad"]
+
+    # Changed settings with existing parts -> clear refusal, no output touched.
+    with pytest.raises(ValueError, match=r"different settings.*stride"):
+        pipeline.run(_cfg(assets, out, stride=2))
+
+
+def test_world_gaze_with_constant_estimator(assets, tmp_path):
+    """A model that always says 'looking into the camera' must give world gaze = -face dir."""
+    calls = []
+
+    def looks_at_camera(faces_bgr):
+        calls.append(len(faces_bgr))
+        assert all(f.shape == (224, 224, 3) for f in faces_bgr)
+        return np.zeros(len(faces_bgr)), np.zeros(len(faces_bgr))
+
+    out = tmp_path / "g.csv"
+    s = pipeline.run(pipeline.PipelineConfig(video=assets["video"], out=str(out), chunk_frames=4,
+                                             progress=False, stride=3),
+                     gaze_estimator=looks_at_camera)
+    # stride 3 -> frames 0, 3, 6, 9; chunks of 4 -> faces batched per chunk: 2, 1, 1 frames.
+    assert calls == [6, 3, 3]
+    t = gio.read_gaze_table(out)
+    np.testing.assert_array_equal(np.unique(t["frame"]), [0, 3, 6, 9])
+    assert t["valid"].all()
+    for p in range(3):
+        m = t["person"] == p
+        expected_yaw = eq.wrap_angle(np.deg2rad(AZ[p]) + np.pi)
+        err = np.rad2deg(np.abs(eq.wrap_angle(t["yaw"][m] - expected_yaw)))
+        assert err.max() < 3.0, (p, err)
+        np.testing.assert_allclose(np.rad2deg(t["pitch"][m]), -EL[p], atol=3.0)
+    assert s["coverage"] == {0: 1.0, 1: 1.0, 2: 1.0}
+
+
+def test_without_weights_nan_gaze_and_coverage(assets, tmp_path, caplog):
+    seats_json = tmp_path / "seats.json"
+    seats_json.write_text(json.dumps({"seats": [{"azimuth_deg": a, "elevation_deg": e}
+                                                for a, e in zip(AZ, EL)],
+                                      "facilitator": 1, "facilitator_type": "robot"}))
+    out = tmp_path / "nogaze.csv"
+    with caplog.at_level(logging.INFO):
+        s = pipeline.run(pipeline.PipelineConfig(video=assets["video2"], out=str(out),
+                                                 seats=str(seats_json), chunk_frames=3,
+                                                 progress=False))
+    assert "L2CSNet_gaze360.pkl" in caplog.text and "must supply" in caplog.text
+    t = gio.read_gaze_table(out)
+    assert np.isnan(t["yaw"]).all() and np.isnan(t["pitch"]).all()
+    v = t["valid"].reshape(N_FRAMES, 3)
+    np.testing.assert_array_equal(v[:, :2], 1)
+    np.testing.assert_array_equal(v[:5, 2], 1)
+    np.testing.assert_array_equal(v[5:, 2], 0)
+    assert s["coverage"] == {0: 1.0, 1: 1.0, 2: 0.5}
+    meta = gio.read_meta(out)
+    assert meta["facilitator_person"] == 1 and meta["facilitator_type"] == "robot"
+    assert meta["gaze_available"] is False and meta["coverage"]["2"] == 0.5
+    np.testing.assert_allclose(meta["seat_azimuths_rad"], np.deg2rad(AZ))
+    assert set(t["role"][t["person"] == 1]) == {"facilitator"}
+    assert s["chunks_written"] == [0, 1, 2, 3]
+    assert "coverage person 2 (participant, az 120.0°): 50.0% of 10 frames" in caplog.text
+
+
+def test_bad_inputs(assets, tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.mp4"):
+        pipeline.run(pipeline.PipelineConfig(video=str(tmp_path / "nope.mp4"), out=str(tmp_path / "o.csv"),
+                                             progress=False))
+    with pytest.raises(ValueError, match="--chunk_frames"):
+        pipeline.run(pipeline.PipelineConfig(video=assets["video"], out=str(tmp_path / "o.csv"),
+                                             chunk_frames=0))
+    bad = tmp_path / "narrow.avi"
+    synth.write_video(bad, [np.zeros((100, 100, 3), np.uint8)] * 2)
+    with pytest.raises(ValueError, match=r"narrow.avi.*100x100 is not equirectangular"):
+        pipeline.run(pipeline.PipelineConfig(video=str(bad), out=str(tmp_path / "o.csv"), progress=False))
+    assert not (tmp_path / "o.csv").exists()
