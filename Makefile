@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install run test test-slow test-all bench lint clean
+.PHONY: install run test test-slow test-all bench lint clean video-gaze bench-video
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,17 @@ test-all: install
 
 bench: install
 	$(BIN)/python -m experiments.bench_core --out experiments/results/bench_core.json
+
+## 360° video -> gaze table (docs/video.md). WEIGHTS and SEATS are optional.
+VIDEO   ?=
+OUT     ?= gaze.csv
+WEIGHTS ?=
+SEATS   ?=
+video-gaze: install
+	$(BIN)/python -m data_prep.video.cli --video=$(VIDEO) --weights=$(WEIGHTS) --seats=$(SEATS) --out=$(OUT)
+
+bench-video: install
+	$(BIN)/python -m experiments.bench_video
 
 lint: install
 	$(BIN)/ruff check ibc_jax data_prep experiments tests
