@@ -25,7 +25,8 @@ import jax
 import numpy as np
 from absl import app, flags
 
-from data_prep.video import equirect, faces, l2cs, pipeline, seats as seats_lib
+from data_prep.video import equirect, faces, l2cs, pipeline
+from data_prep.video import seats as seats_lib
 
 FLAGS = flags.FLAGS
 flags.DEFINE_integer("width", 3840, "Equirect width (height = width / 2).")

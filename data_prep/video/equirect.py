@@ -131,7 +131,7 @@ def remap_padded(padded: np.ndarray, maps) -> np.ndarray:
 
 
 def perspective_crop(frame: np.ndarray, theta0, phi0, fov_rad, out_w: int, out_h: int):
-    """Gnomonic crop of an equirect frame (H, W, C) centred at (theta0, phi0) -> (out_h, out_w, C)."""
+    """Gnomonic crop of an equirect frame (H, W, C) at (theta0, phi0) -> (out_h, out_w, C)."""
     h, w = frame.shape[:2]
     if w != 2 * h:
         raise ValueError(f"equirect frame must have W = 2H, got {w}x{h}")

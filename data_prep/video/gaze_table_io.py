@@ -93,9 +93,9 @@ def read_gaze_table(path) -> dict[str, np.ndarray]:
         if header is None or tuple(header) != COLUMNS:
             raise ValueError(f"{path}: columns {header} != expected {list(COLUMNS)}")
         rows = list(reader)
-    cols = list(zip(*rows)) if rows else [()] * len(COLUMNS)
+    cols = list(zip(*rows, strict=False)) if rows else [()] * len(COLUMNS)
     out = {}
-    for name, vals in zip(COLUMNS, cols):
+    for name, vals in zip(COLUMNS, cols, strict=False):
         if name in ("frame", "person", "valid"):
             out[name] = np.array([int(v) for v in vals], np.int64)
         elif name == "role":

@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 from absl import logging
 
-from data_prep.video import equirect, faces, gaze_table_io, l2cs, seats as seats_lib, world_gaze
+from data_prep.video import equirect, faces, gaze_table_io, l2cs, world_gaze
+from data_prep.video import seats as seats_lib
 
 WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which the user must "
                 "supply (--weights=...); writing detection/valid flags with NaN gaze")
@@ -126,7 +127,7 @@ class SeatProcessor:
         self.fov = math.radians(seat_fov_deg)
         self.size = int(np.clip(equirect.native_crop_width(width, self.fov), 160, 640))
         self.maps = [equirect.crop_maps(width, height, a, e, self.fov, self.size, self.size)
-                     for a, e in zip(seats.azimuths_rad, seats.elevations_rad)]
+                     for a, e in zip(seats.azimuths_rad, seats.elevations_rad, strict=False)]
         self.face_margin, self.face_size = face_margin, face_size
 
     def detect(self, frame: np.ndarray):

@@ -94,7 +94,8 @@ def seats_from_dict(d: dict, source: str = "seats") -> Seats:
             raise ValueError(f"{source}: seat {i} elevation {e}° must be in (-90, 90)")
     fac = d.get("facilitator", 0)
     if isinstance(fac, bool) or not isinstance(fac, int) or not 0 <= fac < len(az):
-        raise ValueError(f"{source}: 'facilitator' must be a seat index in [0, {len(az)}), got {fac!r}")
+        raise ValueError(
+            f"{source}: 'facilitator' must be a seat index in [0, {len(az)}), got {fac!r}")
     ftype = d.get("facilitator_type", "unknown")
     if not isinstance(ftype, str):
         raise ValueError(f"{source}: 'facilitator_type' must be a string, got {ftype!r}")
@@ -140,14 +141,14 @@ def detect_faces_360(frame: np.ndarray, detector, fov_rad: float = math.radians(
         maps = equirect.crop_maps(w, h, th0, elevation_rad, fov_rad, size, size)
         crop = equirect.remap_padded(padded, maps)
         boxes, scores = detector(crop)
-        for b, s in zip(boxes, scores):
+        for b, s in zip(boxes, scores, strict=False):
             th, ph, _ = faces.box_to_angles(b, th0, elevation_rad, fov_rad, size, size)
             out.append((th, ph, s))
     return np.array(out, float).reshape(-1, 3)
 
 
 def cluster_azimuths(theta, merge_rad: float):
-    """Circular 1-D clustering: split sorted azimuths at gaps > merge_rad. -> list of index arrays."""
+    """Circular 1-D clustering: split sorted azimuths at gaps > merge_rad -> index arrays."""
     theta = np.asarray(theta, float)
     if theta.size == 0:
         return []
@@ -161,7 +162,7 @@ def cluster_azimuths(theta, merge_rad: float):
     rolled = np.roll(order, -start)
     rgaps = np.roll(gaps, -start)
     clusters, cur = [], []
-    for idx, g in zip(rolled, rgaps):
+    for idx, g in zip(rolled, rgaps, strict=False):
         cur.append(idx)
         if g > merge_rad:
             clusters.append(np.array(cur))
@@ -203,6 +204,7 @@ def discover_seats(frames, detector, min_fraction: float = 0.3,
             "pass a seats JSON file (--seats)")
     seats.sort()
     if not 0 <= facilitator < len(seats):
-        raise ValueError(f"facilitator seat {facilitator} not in [0, {len(seats)}) discovered seats")
+        raise ValueError(
+            f"facilitator seat {facilitator} not in [0, {len(seats)}) discovered seats")
     return Seats(tuple(s[0] for s in seats), tuple(s[1] for s in seats), facilitator,
                  tuple(f"person{i}" for i in range(len(seats))), facilitator_type)

@@ -53,7 +53,7 @@ def _rebuild_tensor_v2(storage, storage_offset, size, stride, requires_grad=Fals
         raise CheckpointError(f"bad tensor size {size} / stride {stride}")
     if 0 in size:
         return np.zeros(size, storage.dtype)
-    last = offset + sum((n - 1) * st for n, st in zip(size, stride))
+    last = offset + sum((n - 1) * st for n, st in zip(size, stride, strict=False))
     if offset < 0 or last >= storage.size:
         raise CheckpointError(
             f"tensor (offset {offset}, size {size}, stride {stride}) exceeds its storage of "

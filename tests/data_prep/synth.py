@@ -24,7 +24,8 @@ def background(width: int, height: int, seed: int = 0) -> np.ndarray:
     vs, us = np.mgrid[0:height, 0:width]
     th, ph = eq.pixel_to_angles(us, vs, width, height)
     base = 110 + 30 * np.sin(3 * th) + 40 * ph
-    img = np.stack([base, base * 0.9 + 10, base * 0.8 + 20], -1) + rng.normal(0, 3, (height, width, 3))
+    img = np.stack([base, base * 0.9 + 10, base * 0.8 + 20], -1)
+    img = img + rng.normal(0, 3, (height, width, 3))
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -34,7 +35,7 @@ def frame_with_faces(width, height, azimuths_deg, elevations_deg=None, fov_deg=6
     patch = face_patch_bgr() if patch is None else patch
     el = elevations_deg if elevations_deg is not None else [0.0] * len(azimuths_deg)
     fr = background(width, height, seed)
-    for a, e in zip(azimuths_deg, el):
+    for a, e in zip(azimuths_deg, el, strict=False):
         fr = eq.paste_perspective(fr, patch, np.deg2rad(a), np.deg2rad(e), np.deg2rad(fov_deg))
     return fr
 

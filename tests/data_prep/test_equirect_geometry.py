@@ -9,7 +9,9 @@ W, H = 512, 256
 
 
 def test_known_pixels():
-    th, ph = eq.pixel_to_angles(np.array([-0.5, W / 2 - 0.5, W - 0.5]), np.array([-0.5, H / 2 - 0.5, H - 0.5]), W, H)
+    u = np.array([-0.5, W / 2 - 0.5, W - 0.5])
+    v = np.array([-0.5, H / 2 - 0.5, H - 0.5])
+    th, ph = eq.pixel_to_angles(u, v, W, H)
     np.testing.assert_allclose(th, [-np.pi, 0.0, np.pi], atol=1e-12)
     np.testing.assert_allclose(ph, [np.pi / 2, 0.0, -np.pi / 2], atol=1e-12)
     # pixel (0, 0) centre: theta = 2pi*0.5/W - pi.

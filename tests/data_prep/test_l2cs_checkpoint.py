@@ -10,8 +10,11 @@ import pytest
 
 from data_prep.video import convert, l2cs
 from data_prep.video import torch_checkpoint as tc
-from tests.data_prep.torch_fixtures import (numpy_l2cs_forward, random_l2cs_state_dict,
-                                            write_torch_zip)
+from tests.data_prep.torch_fixtures import (
+    numpy_l2cs_forward,
+    random_l2cs_state_dict,
+    write_torch_zip,
+)
 
 TINY = l2cs.L2CSArch.tiny()
 
@@ -34,11 +37,13 @@ def test_decode_uniform_and_mpii():
     # Uniform: E[i] = 44.5 -> 4*44.5 - 180 = -2 degrees.
     assert float(np.rad2deg(l2cs.decode_bins(np.zeros(90)))) == pytest.approx(-2.0, abs=1e-4)
     # MPIIGaze: 28 bins x 3°, offset 42: uniform -> 3*13.5 - 42 = -1.5; one-hot bin 20 -> 18.
-    assert float(np.rad2deg(l2cs.decode_bins(np.zeros(28), l2cs.MPIIGAZE))) == pytest.approx(-1.5, abs=1e-4)
+    mpii = float(np.rad2deg(l2cs.decode_bins(np.zeros(28), l2cs.MPIIGAZE)))
+    assert mpii == pytest.approx(-1.5, abs=1e-4)
     z = np.full((2, 28), -1e4)
     z[0, 20] = 0
     z[1, 3] = z[1, 5] = 0  # two equal bins -> mean index 4 -> 3*4-42 = -30
-    np.testing.assert_allclose(np.rad2deg(l2cs.decode_bins(z, l2cs.MPIIGAZE)), [18.0, -30.0], atol=1e-3)
+    np.testing.assert_allclose(np.rad2deg(l2cs.decode_bins(z, l2cs.MPIIGAZE)), [18.0, -30.0],
+                               atol=1e-3)
     with pytest.raises(ValueError, match="90 bins"):
         l2cs.decode_bins(np.zeros(28))
 
@@ -56,7 +61,8 @@ def test_preprocess_values():
     face[..., 0] = 255  # blue channel in BGR
     x = l2cs.preprocess([face], 448)
     assert x.shape == (1, 448, 448, 3)
-    np.testing.assert_allclose(x[0, 10, 10], [(0 - .485) / .229, (0 - .456) / .224, (1 - .406) / .225], rtol=1e-5)
+    expected = [(0 - .485) / .229, (0 - .456) / .224, (1 - .406) / .225]  # RGB order
+    np.testing.assert_allclose(x[0, 10, 10], expected, rtol=1e-5)
 
 
 # ---------------------------------------------------------------- model vs NumPy reference
@@ -77,12 +83,16 @@ def test_flax_matches_numpy_reference_via_torch_zip(tmp_path):
     np.testing.assert_allclose(np.asarray(yaw_l), ry, rtol=2e-4, atol=2e-4)
     np.testing.assert_allclose(np.asarray(pitch_l), rp, rtol=2e-4, atol=2e-4)
     # Batched jitted estimator (pads to batch 2) decodes the fc_yaw_gaze head as yaw.
-    faces = [np.random.default_rng(i).integers(0, 255, (30, 30, 3), dtype=np.uint8) for i in range(3)]
+    faces = [np.random.default_rng(i).integers(0, 255, (30, 30, 3), dtype=np.uint8)
+             for i in range(3)]
     est = l2cs.GazeEstimator(TINY, variables, batch_size=2)
     ey, ep = est(faces)
     xf = l2cs.preprocess(faces, 64)
     ry2, rp2 = numpy_l2cs_forward(sd, xf, TINY.blocks)
-    dec = lambda z: np.deg2rad(4 * (np.exp(z - z.max(1, keepdims=True)) / np.exp(z - z.max(1, keepdims=True)).sum(1, keepdims=True)) @ np.arange(90) - 180)
+    def dec(z):
+        e = np.exp(z - z.max(1, keepdims=True))
+        return np.deg2rad(4 * (e / e.sum(1, keepdims=True)) @ np.arange(90) - 180)
+
     np.testing.assert_allclose(ey, dec(ry2), atol=1e-4)
     np.testing.assert_allclose(ep, dec(rp2), atol=1e-4)
 

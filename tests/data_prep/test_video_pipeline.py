@@ -1,7 +1,6 @@
 """End-to-end: synthetic 360° video -> gaze table (CLI + in-process), resume, no-weights mode."""
 import json
 import logging
-import math
 import os
 import subprocess
 import sys
@@ -29,7 +28,8 @@ def assets(tmp_path_factory):
     video = d / "session.avi"
     synth.write_video(video, frames, fps=10.0)
     # Second video: the face at seat 2 is absent in frames 5..9.
-    frames2 = frames[:5] + [synth.frame_with_faces(W, H, AZ[:2], EL[:2], seed=i) for i in range(5, 10)]
+    frames2 = frames[:5] + [synth.frame_with_faces(W, H, AZ[:2], EL[:2], seed=i)
+                            for i in range(5, 10)]
     video2 = d / "leaves.avi"
     synth.write_video(video2, frames2, fps=10.0)
     a = l2cs.L2CSArch.tiny()
@@ -75,7 +75,8 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
     meta = gio.read_meta(out)
     assert meta["num_people"] == 3 and meta["facilitator_person"] == 0
     assert meta["fps"] == pytest.approx(10.0) and meta["gaze_available"] is True
-    assert meta["source"].endswith(":l2cs-gaze360") and meta["coverage"] == {"0": 1.0, "1": 1.0, "2": 1.0}
+    assert meta["source"].endswith(":l2cs-gaze360")
+    assert meta["coverage"] == {"0": 1.0, "1": 1.0, "2": 1.0}
     part0 = pipeline.part_path(str(out), 0)
     assert part0.exists() and not pipeline.part_path(str(out), 1).exists()
     before = (part0.stat().st_mtime_ns, part0.read_bytes())
@@ -130,7 +131,7 @@ def test_world_gaze_with_constant_estimator(assets, tmp_path):
 def test_without_weights_nan_gaze_and_coverage(assets, tmp_path, caplog):
     seats_json = tmp_path / "seats.json"
     seats_json.write_text(json.dumps({"seats": [{"azimuth_deg": a, "elevation_deg": e}
-                                                for a, e in zip(AZ, EL)],
+                                                for a, e in zip(AZ, EL, strict=False)],
                                       "facilitator": 1, "facilitator_type": "robot"}))
     out = tmp_path / "nogaze.csv"
     with caplog.at_level(logging.INFO):
@@ -156,13 +157,14 @@ def test_without_weights_nan_gaze_and_coverage(assets, tmp_path, caplog):
 
 def test_bad_inputs(assets, tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.mp4"):
-        pipeline.run(pipeline.PipelineConfig(video=str(tmp_path / "nope.mp4"), out=str(tmp_path / "o.csv"),
-                                             progress=False))
+        pipeline.run(pipeline.PipelineConfig(video=str(tmp_path / "nope.mp4"),
+                                             out=str(tmp_path / "o.csv"), progress=False))
     with pytest.raises(ValueError, match="--chunk_frames"):
         pipeline.run(pipeline.PipelineConfig(video=assets["video"], out=str(tmp_path / "o.csv"),
                                              chunk_frames=0))
     bad = tmp_path / "narrow.avi"
     synth.write_video(bad, [np.zeros((100, 100, 3), np.uint8)] * 2)
     with pytest.raises(ValueError, match=r"narrow.avi.*100x100 is not equirectangular"):
-        pipeline.run(pipeline.PipelineConfig(video=str(bad), out=str(tmp_path / "o.csv"), progress=False))
+        pipeline.run(pipeline.PipelineConfig(video=str(bad), out=str(tmp_path / "o.csv"),
+                                             progress=False))
     assert not (tmp_path / "o.csv").exists()

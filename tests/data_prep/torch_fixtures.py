@@ -122,7 +122,7 @@ def random_l2cs_state_dict(rng, blocks, widths, stem, expansion, bins, with_extr
     conv("conv1", stem, 3, 7)
     bn("bn1", stem)
     cin = stem
-    for li, (nb, w) in enumerate(zip(blocks, widths), start=1):
+    for li, (nb, w) in enumerate(zip(blocks, widths, strict=False), start=1):
         for b in range(nb):
             p = f"layer{li}.{b}"
             conv(f"{p}.conv1", w, cin, 1)
