@@ -24,6 +24,7 @@ flags.DEFINE_enum("l2cs_arch", "full", ["full", "tiny"], "L2CS trunk (tiny: test
 flags.DEFINE_enum("bins", "gaze360", ["gaze360", "mpiigaze"], "Weights' bin layout.")
 flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
 flags.DEFINE_float("seat_fov_deg", 75.0, "Horizontal FOV of the per-seat crop (degrees).")
+flags.DEFINE_integer("discover_frames", 8, "Frames sampled for seat discovery (no --seats).")
 flags.DEFINE_integer("facilitator_seat", 0, "Facilitator seat index for discovered seats.")
 flags.DEFINE_string("facilitator_type", "unknown", "Facilitator type recorded in the meta.")
 flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
@@ -35,7 +36,8 @@ def config_from_flags() -> pipeline.PipelineConfig:
         seats=FLAGS.seats or None, chunk_frames=FLAGS.chunk_frames, max_frames=FLAGS.max_frames,
         stride=FLAGS.stride, detector=FLAGS.detector, yunet_model=FLAGS.yunet_model,
         l2cs_arch=FLAGS.l2cs_arch, bins=FLAGS.bins, batch_size=FLAGS.batch_size,
-        seat_fov_deg=FLAGS.seat_fov_deg, facilitator_seat=FLAGS.facilitator_seat,
+        seat_fov_deg=FLAGS.seat_fov_deg, discover_frames=FLAGS.discover_frames,
+        facilitator_seat=FLAGS.facilitator_seat,
         facilitator_type=FLAGS.facilitator_type, progress=FLAGS.progress)
 
 

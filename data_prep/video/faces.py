@@ -31,9 +31,11 @@ class HaarDetector:
 
     def __call__(self, bgr: np.ndarray):
         gray = cv2.equalizeHist(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY))
+        # Faces smaller than 1/16 of a seat crop are not the seated person: skip those scales.
+        m = max(self.min_size, min(gray.shape) // 16)
         boxes, neighbours = self._clf.detectMultiScale2(
             gray, scaleFactor=self.scale_factor, minNeighbors=self.min_neighbors,
-            minSize=(self.min_size, self.min_size))
+            minSize=(m, m))
         if len(boxes) == 0:
             return np.zeros((0, 4)), np.zeros(0)
         scores = np.minimum(1.0, np.asarray(neighbours, float) / (2.0 * self.min_neighbors))

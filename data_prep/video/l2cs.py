@@ -13,6 +13,7 @@ Decoded angles are L2CS crop-frame gaze in radians (yaw > 0 = toward image-left,
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 
 import cv2
@@ -148,8 +149,13 @@ def preprocess(faces_bgr: Sequence[np.ndarray], image_size: int = 448) -> np.nda
     return out
 
 
+@functools.lru_cache(maxsize=8)
 def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360):
-    """Jitted predict(variables, images (N,S,S,3)) -> (yaw_rad, pitch_rad), each (N,)."""
+    """Jitted predict(variables, images (N,S,S,3)) -> (yaw_rad, pitch_rad), each (N,).
+
+    Memoised on the (frozen, hashable) arch/bins so repeated pipeline runs in one process
+    reuse the compiled function instead of recompiling.
+    """
     model = L2CS(arch)
 
     @jax.jit

@@ -128,3 +128,18 @@ def test_seats_json_not_json(tmp_path):
     p.write_text("{nope")
     with pytest.raises(ValueError, match="x.json.*invalid JSON"):
         seats.load_seats_json(p)
+
+
+def test_detector_factory_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"missing\.onnx.*user-supplied ONNX"):
+        faces.make_detector("yunet", str(tmp_path / "missing.onnx"))
+    with pytest.raises(ValueError, match="'haar' or 'yunet'.*'dlib'"):
+        faces.make_detector("dlib")
+    assert isinstance(faces.make_detector("haar"), faces.HaarDetector)
+
+
+def test_pick_central_prefers_score_then_centre():
+    boxes = np.array([[0, 0, 20, 20], [40, 40, 20, 20], [45, 45, 20, 20]], float)
+    assert faces.pick_central(boxes, np.array([1.0, 1.0, 1.0]), 100, 100) == 1  # centre (50,50)
+    assert faces.pick_central(boxes, np.array([1.0, 0.2, 0.2]), 100, 100) == 0
+    assert faces.pick_central(np.zeros((0, 4)), np.zeros(0), 100, 100) == -1

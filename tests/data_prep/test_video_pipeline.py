@@ -42,7 +42,8 @@ def assets(tmp_path_factory):
 
 def _cfg(assets, out, **kw):
     base = dict(video=assets["video"], out=str(out), chunk_frames=4, progress=False,
-                weights=assets["weights"], l2cs_arch="tiny", batch_size=4)
+                weights=assets["weights"], l2cs_arch="tiny", batch_size=4,
+                discover_frames=3)
     base.update(kw)
     return pipeline.PipelineConfig(**base)
 
@@ -65,7 +66,8 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
     out = tmp_path / "gaze.csv"
     cmd = [sys.executable, "-m", "data_prep.video.cli", f"--video={assets['video']}",
            f"--weights={assets['weights']}", f"--out={out}", "--chunk_frames=4",
-           "--max_frames=4", "--l2cs_arch=tiny", "--batch_size=4", "--noprogress"]
+           "--max_frames=4", "--l2cs_arch=tiny", "--batch_size=4", "--noprogress",
+           "--discover_frames=3"]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "coverage person 2" in r.stderr
@@ -112,7 +114,7 @@ def test_world_gaze_with_constant_estimator(assets, tmp_path):
 
     out = tmp_path / "g.csv"
     s = pipeline.run(pipeline.PipelineConfig(video=assets["video"], out=str(out), chunk_frames=4,
-                                             progress=False, stride=3),
+                                             progress=False, stride=3, discover_frames=3),
                      gaze_estimator=looks_at_camera)
     # stride 3 -> frames 0, 3, 6, 9; chunks of 4 -> faces batched per chunk: 2, 1, 1 frames.
     assert calls == [6, 3, 3]
