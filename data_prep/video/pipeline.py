@@ -274,6 +274,7 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
     proc = SeatProcessor(seats, width, height, detector, cfg.seat_fov_deg, cfg.face_margin,
                          cfg.face_size)
     total_frames = min(n_total if n_total > 0 else limit, limit)
+    total_frames = None if total_frames >= (1 << 62) else total_frames  # unknown length
     bar = tqdm(total=total_frames, unit="frame", disable=not cfg.progress, dynamic_ncols=True)
     chunk, frame_idx, eof = 0, 0, False
     skipped, written, partial_lines = [], [], []
