@@ -224,3 +224,21 @@ def test_torchvision_resnet50_matches():
     ref = feat @ sd["fc_yaw_gaze.weight"].T
     yaw_l, _ = jax.jit(l2cs.L2CS(arch).apply)(variables, x)
     np.testing.assert_allclose(np.asarray(yaw_l), ref, rtol=1e-3, atol=1e-3)
+
+
+def test_full_size_state_dict_converts():
+    """A torchvision-layout ResNet-50 L2CS state_dict (324 entries) maps onto the Flax model."""
+    a = l2cs.L2CSArch.full()
+    sd = random_l2cs_state_dict(np.random.default_rng(0), a.blocks, a.widths, a.stem_width,
+                                a.expansion, a.num_bins)
+    assert len(sd) == 324
+    n_params = sum(v.size for k, v in sd.items()
+                   if not k.endswith(("running_mean", "running_var", "num_batches_tracked")))
+    assert round(n_params / 1e6, 1) == 23.9
+    v = convert.state_dict_to_variables({"module." + k: x for k, x in sd.items()}, a)
+    np.testing.assert_array_equal(np.asarray(v["params"]["layer4_0"]["downsample_conv"]["kernel"]),
+                                  sd["layer4.0.downsample.0.weight"].transpose(2, 3, 1, 0))
+    np.testing.assert_array_equal(np.asarray(v["batch_stats"]["layer3_5"]["bn2"]["var"]),
+                                  sd["layer3.5.bn2.running_var"])
+    np.testing.assert_array_equal(np.asarray(v["params"]["fc_pitch_gaze"]["kernel"]),
+                                  sd["fc_pitch_gaze.weight"].T)
