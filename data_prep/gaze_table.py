@@ -1,0 +1,267 @@
+"""The gaze table: every person's gaze, frame by frame, for one recorded (or simulated) session.
+
+In memory a `GazeTable` holds NumPy arrays of shape `[T, P]` (T frames, P people; person index =
+seat index). On disk it is a long-format CSV, one row per (frame, person), with the columns
+
+    frame, time_s, person, role, seat_azimuth_rad, yaw, pitch, valid, confidence
+
+and a JSON sidecar `<table>.meta.json` with `fps`, `num_people`, `facilitator_type`,
+`facilitator_person`, `seat_azimuths_rad`, `source`.
+
+Angles are radians in the L2CS-Net convention, relative to the line from the person's face to the
+360° camera at the centre of the group: (0, 0) = looking at the camera, yaw > 0 = toward the
+image-left of a camera view centred on the face, pitch > 0 = up. `to_world` maps them to world
+azimuth / elevation. Rows with `valid == 0` carry no usable angle (written as `nan`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+
+import numpy as np
+
+COLUMNS = (
+    "frame", "time_s", "person", "role", "seat_azimuth_rad", "yaw", "pitch", "valid", "confidence",
+)
+META_FIELDS = (
+    "fps", "num_people", "facilitator_type", "facilitator_person", "seat_azimuths_rad", "source",
+)
+ROLES = ("facilitator", "participant")
+FACILITATOR_TYPES = ("teacher", "music_teacher", "musician")
+
+
+class GazeTableError(ValueError):
+    """A gaze table (or its sidecar) that does not follow the format; names file, line, field."""
+
+
+@dataclasses.dataclass
+class GazeTable:
+    """One session. Arrays are `[T, P]`; `yaw`, `pitch` in radians, `valid` bool,
+    `confidence` in [0, 1]; `seat_azimuths_rad [P]` world azimuth of each seat (+ = right)."""
+
+    yaw: np.ndarray
+    pitch: np.ndarray
+    valid: np.ndarray
+    confidence: np.ndarray
+    fps: float
+    facilitator_person: int
+    facilitator_type: str
+    seat_azimuths_rad: np.ndarray
+    source: str = "unknown"
+    name: str = "session"
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.yaw.shape[0])
+
+    @property
+    def num_people(self) -> int:
+        return int(self.yaw.shape[1])
+
+    @property
+    def participants(self) -> list[int]:
+        return [p for p in range(self.num_people) if p != self.facilitator_person]
+
+    def meta(self) -> dict:
+        return {
+            "fps": float(self.fps),
+            "num_people": self.num_people,
+            "facilitator_type": self.facilitator_type,
+            "facilitator_person": int(self.facilitator_person),
+            "seat_azimuths_rad": [float(a) for a in self.seat_azimuths_rad],
+            "source": self.source,
+        }
+
+    def validate(self, where: str = "gaze table") -> GazeTable:
+        """Raises `GazeTableError` naming the offending field; returns self."""
+        shape = self.yaw.shape
+        if len(shape) != 2 or shape[0] < 1 or shape[1] < 2:
+            raise GazeTableError(f"{where}: yaw must be [T >= 1, P >= 2], got shape {shape}")
+        for field in ("pitch", "valid", "confidence"):
+            if getattr(self, field).shape != shape:
+                raise GazeTableError(
+                    f"{where}: {field} has shape {getattr(self, field).shape}, yaw has {shape}")
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise GazeTableError(f"{where}: fps must be positive, got {self.fps}")
+        if self.facilitator_type not in FACILITATOR_TYPES:
+            raise GazeTableError(f"{where}: facilitator_type {self.facilitator_type!r} is not one "
+                                 f"of {FACILITATOR_TYPES}")
+        if not 0 <= self.facilitator_person < shape[1]:
+            raise GazeTableError(f"{where}: facilitator_person {self.facilitator_person} is not a "
+                                 f"person index in [0, {shape[1]})")
+        if np.shape(self.seat_azimuths_rad) != (shape[1],):
+            raise GazeTableError(f"{where}: seat_azimuths_rad needs {shape[1]} values, got "
+                                 f"{np.shape(self.seat_azimuths_rad)}")
+        valid = self.valid.astype(bool)
+        for field in ("yaw", "pitch"):
+            values = getattr(self, field)
+            bad = valid & ~np.isfinite(values)
+            if bad.any():
+                t, p = np.argwhere(bad)[0]
+                raise GazeTableError(f"{where}: {field} is not finite on a valid row "
+                                     f"(frame {t}, person {p})")
+            if (np.abs(values[valid]) > np.pi + 1e-6).any():
+                t, p = np.argwhere(valid & (np.abs(np.nan_to_num(values)) > np.pi + 1e-6))[0]
+                raise GazeTableError(f"{where}: {field} = {values[t, p]} rad outside [-pi, pi] "
+                                     f"(frame {t}, person {p})")
+        c = self.confidence
+        if (~np.isfinite(c) | (c < 0) | (c > 1)).any():
+            t, p = np.argwhere(~np.isfinite(c) | (c < 0) | (c > 1))[0]
+            raise GazeTableError(f"{where}: confidence = {c[t, p]} outside [0, 1] "
+                                 f"(frame {t}, person {p})")
+        return self
+
+
+def meta_path(path: str) -> str:
+    return (path[:-4] if path.endswith(".csv") else path) + ".meta.json"
+
+
+def _atomic_write(path: str, write_fn) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "w", newline="") as f:
+            write_fn(f)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_table(table: GazeTable, path: str) -> None:
+    """Writes `path` (CSV) and its sidecar, each atomically (tmp file + rename)."""
+    table.validate(path)
+    t, p = table.yaw.shape
+    frames = np.repeat(np.arange(t), p)
+    persons = np.tile(np.arange(p), t)
+    valid = table.valid.astype(bool).reshape(-1)
+    yaw = np.where(valid, table.yaw.reshape(-1), np.nan)
+    pitch = np.where(valid, table.pitch.reshape(-1), np.nan)
+    roles = np.where(persons == table.facilitator_person, "facilitator", "participant")
+    az = np.asarray(table.seat_azimuths_rad)[persons]
+
+    def write_csv(f):
+        f.write(",".join(COLUMNS) + "\n")
+        lines = [
+            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}\n"
+            for fr, pe, ro, a, y, pi, v, c in zip(
+                frames, persons, roles, az, yaw, pitch, valid, table.confidence.reshape(-1))
+        ]
+        f.writelines(lines)
+
+    _atomic_write(path, write_csv)
+    _atomic_write(meta_path(path), lambda f: json.dump(table.meta(), f, indent=2))
+
+
+def read_meta(path: str) -> dict:
+    mpath = meta_path(path)
+    if not os.path.exists(mpath):
+        raise GazeTableError(f"{mpath}: metadata sidecar of {path} is missing")
+    try:
+        with open(mpath) as f:
+            meta = json.load(f)
+    except json.JSONDecodeError as e:
+        raise GazeTableError(f"{mpath}: line {e.lineno}, column {e.colno}: invalid JSON ({e.msg})")
+    missing = [k for k in META_FIELDS if k not in meta]
+    if missing:
+        raise GazeTableError(f"{mpath}: missing field(s) {missing}")
+    return meta
+
+
+def read_table(path: str) -> GazeTable:
+    """Reads and validates a table; errors name the file, line and column."""
+    meta = read_meta(path)
+    num_people = int(meta["num_people"])
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or tuple(h.strip() for h in header) != COLUMNS:
+            raise GazeTableError(f"{path}: line 1: header must be {','.join(COLUMNS)}, got {header}")
+        rows = list(reader)
+    if len(rows) % num_people:
+        raise GazeTableError(f"{path}: {len(rows)} rows is not a multiple of num_people "
+                             f"({num_people})")
+    t = len(rows) // num_people
+    out = {k: np.zeros((t, num_people)) for k in ("yaw", "pitch", "valid", "confidence")}
+    parsers = {"frame": int, "person": int, "valid": int, "yaw": float, "pitch": float,
+               "confidence": float, "time_s": float, "seat_azimuth_rad": float}
+    facilitator = int(meta["facilitator_person"])
+    for i, row in enumerate(rows):
+        line = i + 2
+        if len(row) != len(COLUMNS):
+            raise GazeTableError(f"{path}: line {line}: expected {len(COLUMNS)} columns, "
+                                 f"got {len(row)}")
+        values = {}
+        for col, text in zip(COLUMNS, row):
+            if col == "role":
+                values[col] = text.strip()
+                continue
+            try:
+                values[col] = parsers[col](text)
+            except ValueError:
+                raise GazeTableError(f"{path}: line {line}, column {col!r}: cannot parse "
+                                     f"{text!r} as {parsers[col].__name__}") from None
+        fr, pe = i // num_people, i % num_people
+        if values["frame"] != fr or values["person"] != pe:
+            raise GazeTableError(f"{path}: line {line}: expected frame {fr}, person {pe} (rows "
+                                 f"sorted by frame then person), got {values['frame']}, "
+                                 f"{values['person']}")
+        expected_role = "facilitator" if pe == facilitator else "participant"
+        if values["role"] != expected_role:
+            raise GazeTableError(f"{path}: line {line}, column 'role': {values['role']!r}, "
+                                 f"expected {expected_role!r}")
+        if values["valid"] not in (0, 1):
+            raise GazeTableError(f"{path}: line {line}, column 'valid': must be 0 or 1, "
+                                 f"got {values['valid']}")
+        for k in out:
+            out[k][fr, pe] = values[k]
+    name = os.path.basename(path)
+    table = GazeTable(
+        yaw=out["yaw"], pitch=out["pitch"], valid=out["valid"].astype(bool),
+        confidence=out["confidence"], fps=float(meta["fps"]), facilitator_person=facilitator,
+        facilitator_type=meta["facilitator_type"],
+        seat_azimuths_rad=np.asarray(meta["seat_azimuths_rad"], float), source=meta["source"],
+        name=name[:-4] if name.endswith(".csv") else name,
+    )
+    return table.validate(path)
+
+
+def gaze_vector_camera(yaw, pitch):
+    """L2CS gaze angles → unit vector in the crop camera frame (x right, y down, z forward)."""
+    return np.stack([-np.cos(pitch) * np.sin(yaw), -np.sin(pitch), -np.cos(pitch) * np.cos(yaw)], -1)
+
+
+def _rot(azimuth, elevation):
+    """R_y(azimuth) · R_x(elevation), `[..., 3, 3]`."""
+    ca, sa, ce, se = np.cos(azimuth), np.sin(azimuth), np.cos(elevation), np.sin(elevation)
+    one, zero = np.ones_like(ca), np.zeros_like(ca)
+    ry = np.stack([np.stack([ca, zero, sa], -1), np.stack([zero, one, zero], -1),
+                   np.stack([-sa, zero, ca], -1)], -2)
+    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, ce, se], -1),
+                   np.stack([zero, -se, ce], -1)], -2)
+    return ry @ rx
+
+
+def to_world(yaw, pitch, face_azimuth, face_elevation=0.0):
+    """Camera-relative gaze of a face seen at (azimuth, elevation) → world (azimuth, elevation).
+
+    World: x right, y up, z toward the image-centre column. All angles in radians, broadcastable.
+    """
+    g = gaze_vector_camera(np.asarray(yaw, float), np.asarray(pitch, float)) * np.array([1, -1, 1])
+    r = _rot(*np.broadcast_arrays(np.asarray(face_azimuth, float),
+                                  np.asarray(face_elevation, float)))
+    d = np.einsum("...ij,...j->...i", r, g)
+    return np.arctan2(d[..., 0], d[..., 2]), np.arcsin(np.clip(d[..., 1], -1, 1))
+
+
+def from_world(azimuth, elevation, face_azimuth, face_elevation=0.0):
+    """Inverse of `to_world`: world gaze direction → camera-relative (yaw, pitch)."""
+    az, el = np.asarray(azimuth, float), np.asarray(elevation, float)
+    d = np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], -1)
+    r = _rot(*np.broadcast_arrays(np.asarray(face_azimuth, float),
+                                  np.asarray(face_elevation, float)))
+    g = np.einsum("...ji,...j->...i", r, d) * np.array([1, -1, 1])
+    return np.arctan2(-g[..., 0], -g[..., 2]), np.arcsin(np.clip(-g[..., 1], -1, 1))
