@@ -1,0 +1,93 @@
+"""Train / test splits of the gaze corpus, always by session (never by episode).
+
+A split scheme maps `(facilitator_type, fold)` to `(train_sessions, test_sessions)`:
+
+* `paper_2fold`: the paper's 2-fold validation on the 7 six-person sessions — fold 0 holds out 3
+  of them (train : test = 4 : 3), fold 1 holds out 2 others (5 : 2). Held-out sessions are chosen
+  round-robin over facilitator types. For a type, the model trains on every session of that type
+  that the fold does not hold out (its four-person sessions included) and is tested on the
+  fold's held-out sessions of that type; a (type, fold) without one is left out.
+* `kfold`: k folds over all sessions of each type separately (sessions sorted by name, shuffled
+  with `seed`, dealt round-robin).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from data_prep.gaze_table import FACILITATOR_TYPES
+
+SCHEMES = ("paper_2fold", "kfold")
+
+
+def _by_type(sessions):
+    out = {ft: [] for ft in FACILITATOR_TYPES}
+    for name, num_people, ft in sorted(sessions):
+        out[ft].append((name, num_people))
+    return out
+
+
+def paper_2fold(sessions) -> dict:
+    """`sessions`: iterable of `(name, num_people, facilitator_type)`."""
+    six = [s for s in sorted(sessions) if s[1] == 6]
+    if len(six) < 5:
+        raise ValueError(f"paper_2fold needs >= 5 six-person sessions, got {len(six)}")
+    # Round-robin over types: order the six-person sessions type by type, interleaved.
+    by_type = {ft: [s for s in six if s[2] == ft] for ft in FACILITATOR_TYPES}
+    order = []
+    for i in range(max(len(v) for v in by_type.values())):
+        order += [v[i] for v in by_type.values() if i < len(v)]
+    held = {0: {s[0] for s in order[:3]}, 1: {s[0] for s in order[3:5]}}
+    splits = {}
+    for fold, test in held.items():
+        for ft in FACILITATOR_TYPES:
+            test_ft = sorted(n for n, _, t in sessions if t == ft and n in test)
+            if not test_ft:
+                continue
+            train_ft = sorted(n for n, _, t in sessions if t == ft and n not in test)
+            splits[(ft, fold)] = (train_ft, test_ft)
+    return splits
+
+
+def kfold(sessions, k: int = 3, seed: int = 0) -> dict:
+    if k < 2:
+        raise ValueError(f"k must be >= 2, got {k}")
+    splits = {}
+    for ft, items in _by_type(sessions).items():
+        names = [n for n, _ in items]
+        if len(names) < k:
+            if names:
+                raise ValueError(f"{ft}: {len(names)} sessions cannot make {k} folds")
+            continue
+        rng = np.random.default_rng(seed)
+        names = [names[i] for i in rng.permutation(len(names))]
+        for fold in range(k):
+            test = sorted(names[fold::k])
+            splits[(ft, fold)] = (sorted(set(names) - set(test)), test)
+    return splits
+
+
+def make_splits(sessions, scheme: str, k: int = 3, seed: int = 0) -> dict:
+    sessions = [tuple(s) for s in sessions]
+    if scheme == "paper_2fold":
+        splits = paper_2fold(sessions)
+    elif scheme == "kfold":
+        splits = kfold(sessions, k, seed)
+    else:
+        raise ValueError(f"split scheme must be one of {SCHEMES}, got {scheme!r}")
+    check_no_leak(splits)
+    return splits
+
+
+def check_no_leak(splits: dict) -> None:
+    """Raises if a session is both in a train and a test set of the same (type, fold)."""
+    for key, (train, test) in splits.items():
+        both = set(train) & set(test)
+        if both:
+            raise ValueError(f"split {key}: sessions {sorted(both)} in both train and test")
+        if not train or not test:
+            raise ValueError(f"split {key}: empty train or test set")
+
+
+def split_name(facilitator_type: str, fold: int, part: str) -> str:
+    return f"{facilitator_type}_fold{fold}_{part}"
