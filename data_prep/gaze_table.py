@@ -185,39 +185,53 @@ def read_table(path: str) -> GazeTable:
         raise GazeTableError(f"{path}: {len(rows)} rows is not a multiple of num_people "
                              f"({num_people})")
     t = len(rows) // num_people
-    out = {k: np.zeros((t, num_people)) for k in ("yaw", "pitch", "valid", "confidence")}
-    parsers = {"frame": int, "person": int, "valid": int, "yaw": float, "pitch": float,
-               "confidence": float, "time_s": float, "seat_azimuth_rad": float}
+    lengths = np.array([len(r) for r in rows])
+    if (lengths != len(COLUMNS)).any():
+        i = int(np.flatnonzero(lengths != len(COLUMNS))[0])
+        raise GazeTableError(f"{path}: line {i + 2}: expected {len(COLUMNS)} columns, "
+                             f"got {lengths[i]}")
+    cells = np.array(rows, dtype=object).reshape(len(rows), len(COLUMNS)) if rows else \
+        np.zeros((0, len(COLUMNS)), object)
+    cols = {}
+    for j, col in enumerate(COLUMNS):
+        if col == "role":
+            cols[col] = np.char.strip(cells[:, j].astype(str))
+            continue
+        try:
+            values = cells[:, j].astype(float)
+        except ValueError:
+            for i, text in enumerate(cells[:, j]):
+                try:
+                    float(text)
+                except ValueError:
+                    raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: cannot parse "
+                                         f"{text!r} as a number") from None
+        if col in ("frame", "person", "valid") and (values != np.round(values)).any():
+            i = int(np.flatnonzero(values != np.round(values))[0])
+            raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: {cells[i, j]!r} is not "
+                                 f"an integer")
+        cols[col] = values
+    expect_frame = np.repeat(np.arange(t), num_people)
+    expect_person = np.tile(np.arange(num_people), t)
+    bad = (cols["frame"] != expect_frame) | (cols["person"] != expect_person)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise GazeTableError(f"{path}: line {i + 2}: expected frame {expect_frame[i]}, person "
+                             f"{expect_person[i]} (rows sorted by frame then person), got "
+                             f"{cells[i, 0]}, {cells[i, 2]}")
     facilitator = int(meta["facilitator_person"])
-    for i, row in enumerate(rows):
-        line = i + 2
-        if len(row) != len(COLUMNS):
-            raise GazeTableError(f"{path}: line {line}: expected {len(COLUMNS)} columns, "
-                                 f"got {len(row)}")
-        values = {}
-        for col, text in zip(COLUMNS, row):
-            if col == "role":
-                values[col] = text.strip()
-                continue
-            try:
-                values[col] = parsers[col](text)
-            except ValueError:
-                raise GazeTableError(f"{path}: line {line}, column {col!r}: cannot parse "
-                                     f"{text!r} as {parsers[col].__name__}") from None
-        fr, pe = i // num_people, i % num_people
-        if values["frame"] != fr or values["person"] != pe:
-            raise GazeTableError(f"{path}: line {line}: expected frame {fr}, person {pe} (rows "
-                                 f"sorted by frame then person), got {values['frame']}, "
-                                 f"{values['person']}")
-        expected_role = "facilitator" if pe == facilitator else "participant"
-        if values["role"] != expected_role:
-            raise GazeTableError(f"{path}: line {line}, column 'role': {values['role']!r}, "
-                                 f"expected {expected_role!r}")
-        if values["valid"] not in (0, 1):
-            raise GazeTableError(f"{path}: line {line}, column 'valid': must be 0 or 1, "
-                                 f"got {values['valid']}")
-        for k in out:
-            out[k][fr, pe] = values[k]
+    expect_role = np.where(expect_person == facilitator, "facilitator", "participant")
+    bad = cols["role"] != expect_role
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise GazeTableError(f"{path}: line {i + 2}, column 'role': {cols['role'][i]!r}, "
+                             f"expected {expect_role[i]!r}")
+    bad = ~np.isin(cols["valid"], (0, 1))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise GazeTableError(f"{path}: line {i + 2}, column 'valid': must be 0 or 1, got "
+                             f"{cells[i, 7]!r}")
+    out = {k: cols[k].reshape(t, num_people) for k in ("yaw", "pitch", "valid", "confidence")}
     name = os.path.basename(path)
     table = GazeTable(
         yaw=out["yaw"], pitch=out["pitch"], valid=out["valid"].astype(bool),

@@ -1,0 +1,179 @@
+"""TFDS builder of the gaze-facilitation episodes, and the reader the training pipeline uses.
+
+`GazeFacilitation` reads a corpus directory of gaze tables (`<session>.csv` + `.meta.json`, see
+data_prep/gaze_table.py) given as the TFDS manual dir, cuts episodes (data_prep/episodes.py) and
+writes them as TFRecord shards, one TFDS split per (facilitator type, fold, train|test) of the
+config's split scheme, e.g. `teacher_fold0_train`. One BuilderConfig per split scheme
+(`paper_2fold`, `kfold3`); a custom `GazeConfig` (other stride / gap / folds) may be passed.
+
+`load_split` reads a split back into `data_prep.episodes.Episodes` (NumPy, in memory), checking
+each shard: a missing or corrupt shard raises `ShardError` naming the file.
+This module is the only place in the gaze task that imports TensorFlow.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+
+import numpy as np
+import tensorflow as tf
+import tensorflow_datasets as tfds
+from etils import epath
+
+from data_prep.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, Episodes, make_episodes
+from data_prep.gaze_table import read_meta, read_table
+from data_prep.splits import make_splits, split_name
+
+
+class ShardError(IOError):
+    """A TFRecord shard of a split is missing or unreadable."""
+
+
+class GazeConfig(tfds.core.BuilderConfig):
+    """`scheme`: 'paper_2fold' or 'kfold' (with `k`); episodes every `stride` frames; gaps of at
+    most `max_gap` frames interpolated; `folds`: which folds to write (None = all)."""
+
+    def __init__(self, *, scheme: str, k: int = 3, stride: int = 10, max_gap: int = 5,
+                 folds: tuple | None = None, **kwargs):
+        kwargs.setdefault("version", GazeFacilitation.VERSION)
+        super().__init__(**kwargs)
+        self.scheme, self.k, self.stride, self.max_gap = scheme, k, stride, max_gap
+        self.folds = None if folds is None else tuple(folds)
+
+
+class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
+    """Facilitator-gaze episodes (50 frames, goal = gaze at frame 49) from multiparty sessions."""
+
+    VERSION = tfds.core.Version("1.0.0")
+    RELEASE_NOTES = {"1.0.0": "Episodes of 50 frames; participants padded to 5 with a mask."}
+    MANUAL_DOWNLOAD_INSTRUCTIONS = (
+        "Pass the corpus directory (gaze tables <session>.csv + <session>.meta.json) as "
+        "download_config=tfds.download.DownloadConfig(manual_dir=...). `make run` builds the "
+        "default simulated corpus with experiments/gaze/build_corpus.py."
+    )
+
+    # TFDS locates the builder's source file through importlib_resources, which this
+    # environment lacks for editable installs; the file is simply this one.
+    @tfds.core.utils.classproperty
+    @classmethod
+    def code_path(cls):
+        return epath.Path(__file__)
+
+    def _info(self) -> tfds.core.DatasetInfo:
+        k = EPISODE_LENGTH
+        f32 = lambda shape: tfds.features.Tensor(shape=shape, dtype=np.float32)
+        return self.dataset_info_from_configs(
+            description=(
+                "Episodes of a facilitator's gaze in group sessions: facilitator (yaw, pitch) "
+                "[rad], its velocity [rad/s], every participant's gaze (padded to 5, mask), "
+                "the session and facilitator type. Config: " + self.builder_config.name
+            ),
+            features=tfds.features.FeaturesDict({
+                "fac": f32((k, 2)),
+                "vel": f32((k, 2)),
+                "participants": f32((k, MAX_PARTICIPANTS, 2)),
+                "mask": f32((MAX_PARTICIPANTS,)),
+                "session": tfds.features.Text(),
+                "facilitator_type": tfds.features.Text(),
+                "start": tfds.features.Scalar(dtype=np.int64),
+            }),
+            supervised_keys=None,
+            homepage="docs/gaze.md",
+        )
+
+    def _sessions(self, corpus: str):
+        paths = sorted(glob.glob(os.path.join(corpus, "*.csv")))
+        if not paths:
+            raise FileNotFoundError(f"{corpus}: no gaze tables (*.csv) in the corpus directory")
+        out = []
+        for path in paths:
+            meta = read_meta(path)
+            out.append((os.path.basename(path)[:-4], int(meta["num_people"]),
+                        meta["facilitator_type"]))
+        return out
+
+    def _split_generators(self, dl_manager):
+        cfg = self.builder_config
+        corpus = os.fspath(dl_manager.manual_dir)
+        splits = make_splits(self._sessions(corpus), cfg.scheme, k=cfg.k)
+        gens = {}
+        for (ft, fold), (train, test) in sorted(splits.items()):
+            if cfg.folds is not None and fold not in cfg.folds:
+                continue
+            gens[split_name(ft, fold, "train")] = self._generate_examples(corpus, train)
+            gens[split_name(ft, fold, "test")] = self._generate_examples(corpus, test)
+        return gens
+
+    def _generate_examples(self, corpus: str, sessions):
+        cfg = self.builder_config
+        for name in sessions:
+            table = read_table(os.path.join(corpus, f"{name}.csv"))
+            eps, _ = make_episodes(table, stride=cfg.stride, max_gap=cfg.max_gap)
+            for i in range(len(eps)):
+                yield f"{name}_{int(eps.start[i]):06d}", {
+                    "fac": eps.fac[i].astype(np.float32),
+                    "vel": eps.vel[i].astype(np.float32),
+                    "participants": eps.participants[i].astype(np.float32),
+                    "mask": eps.mask[i].astype(np.float32),
+                    "session": name,
+                    "facilitator_type": table.facilitator_type,
+                    "start": int(eps.start[i]),
+                }
+
+
+GazeFacilitation.BUILDER_CONFIGS = [
+    GazeConfig(name="paper_2fold", scheme="paper_2fold",
+               description="The paper's 2-fold scheme on the six-person sessions (4:3, 5:2)."),
+    GazeConfig(name="kfold3", scheme="kfold", k=3,
+               description="3-fold by session within each facilitator type."),
+]
+
+
+def make_builder(data_dir: str, config: GazeConfig | str = "paper_2fold"):
+    return GazeFacilitation(data_dir=data_dir, config=config)
+
+
+def build(data_dir: str, corpus_dir: str, config: GazeConfig | str = "paper_2fold"):
+    """Writes the shards (no-op if this version/config is already complete); returns builder."""
+    builder = make_builder(data_dir, config)
+    builder.download_and_prepare(
+        download_config=tfds.download.DownloadConfig(manual_dir=corpus_dir))
+    return builder
+
+
+def shard_paths(builder, split: str) -> list[str]:
+    if split not in builder.info.splits:
+        raise KeyError(f"split {split!r} not in {builder.data_dir}; splits: "
+                       f"{sorted(builder.info.splits)}")
+    return [os.path.join(builder.data_dir, f) for f in builder.info.splits[split].filenames]
+
+
+def load_split(builder, split: str) -> Episodes:
+    """All episodes of `split` as NumPy `Episodes`; a missing / corrupt shard names the file."""
+    features = builder.info.features
+    parts = {k: [] for k in ("fac", "vel", "participants", "mask", "session",
+                             "facilitator_type", "start")}
+    expected = builder.info.splits[split].num_examples if split in builder.info.splits else None
+    total = 0
+    for path in shard_paths(builder, split):
+        if not os.path.exists(path):
+            raise ShardError(f"{path}: shard of split {split!r} is missing")
+        ds = tf.data.TFRecordDataset(path).map(features.deserialize_example).batch(4096)
+        try:
+            for batch in tfds.as_numpy(ds):
+                for k in parts:
+                    parts[k].append(batch[k])
+                total += len(batch["start"])
+        except (tf.errors.DataLossError, tf.errors.InvalidArgumentError) as e:
+            raise ShardError(f"{path}: corrupt shard of split {split!r} "
+                             f"({type(e).__name__}: {e.message.splitlines()[0]})") from None
+    if expected is not None and total != expected:
+        raise ShardError(f"{builder.data_dir}: split {split!r} has {total} episodes, the dataset "
+                         f"info says {expected}")
+    if total == 0:
+        raise ShardError(f"{builder.data_dir}: split {split!r} is empty")
+    cat = {k: np.concatenate(v) for k, v in parts.items()}
+    for k in ("session", "facilitator_type"):
+        cat[k] = np.array([s.decode() if isinstance(s, bytes) else s for s in cat[k]], object)
+    return Episodes(**cat)
