@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install run test test-slow test-all bench lint clean
+.PHONY: install run gaze-table gaze-sim-report test test-slow test-all bench lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,9 +16,19 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## The main job: see README.md.
+## The main job (docs/gaze.md): default corpus → shards → IBC + MSE → the paper's three tables.
 run: install
-	$(BIN)/python -m experiments.demo_bimodal
+	$(BIN)/python -m experiments.gaze.run --noprogress \
+	  --ibc_config=experiments/configs/gaze_ibc.py:run --mse_config=experiments/configs/gaze_mse.py:run
+
+## Every facilitator type and fold of the paper's scheme, larger CPU schedule (docs/gaze.md).
+gaze-table: install
+	$(BIN)/python -m experiments.gaze.run --noprogress \
+	  --ibc_config=experiments/configs/gaze_ibc.py:table --mse_config=experiments/configs/gaze_mse.py:table
+
+## Simulator statistics against the literature (experiments/results/gaze_simulator_stats.md).
+gaze-sim-report: install
+	$(BIN)/python -m experiments.gaze.sim_report
 
 ## Default (fast) test suite; slow tests are marked and run by `make test-slow`.
 test: install

@@ -69,7 +69,7 @@ class SimConfig:
     dwell_sigma: float = 0.55
     reorient_prob: float = 0.9  # listeners re-orient after a turn change ...
     reorient_latency_s: tuple = (0.2, 0.8)  # ... this long after it (uniform)
-    min_segment_s: float = 0.3
+    min_segment_s: float = 0.5
     # Head shifts: duration = shift_t0 + shift_k * amplitude (s, rad), capped by the dwell.
     shift_t0_s: float = 0.25
     shift_k_s_per_rad: float = 0.22
@@ -198,14 +198,14 @@ def render(seg_starts_s, targets, fps, num_frames, t0, k, start=None):
     """Vectorised minimum-jerk trajectory `[T, 2]` through `targets [S, 2]`.
 
     Segment `i` starts at `seg_starts_s[i]`; the shift from target i-1 to i takes
-    `t0 + k * |Δ|` seconds, capped at 80 % of the segment. `start`: the gaze before the first
+    `t0 + k * |Δ|` seconds, capped at the segment length. `start`: the gaze before the first
     shift (default: the first target, i.e. no initial shift).
     """
     t = np.arange(num_frames) / fps
     prev = np.concatenate([[targets[0] if start is None else start], targets[:-1]])
     amp = np.linalg.norm(targets - prev, axis=1)
     seg_len = np.diff(np.concatenate([seg_starts_s, [np.inf]]))
-    dur = np.minimum(t0 + k * amp, 0.8 * seg_len)
+    dur = np.minimum(t0 + k * amp, seg_len)
     i = np.searchsorted(seg_starts_s, t, side="right") - 1
     tau = (t - seg_starts_s[i]) / dur[i]
     return prev[i] + (targets[i] - prev[i]) * min_jerk(tau)[:, None]

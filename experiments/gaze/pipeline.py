@@ -1,0 +1,129 @@
+"""The gaze task end to end, as functions the absl scripts call.
+
+corpus (gaze tables) → TFDS shards (one split per facilitator type × fold × train/test) →
+in-memory training pairs → `ibc_jax.training.train` → closed-loop rollouts in the gaze env on
+held-out sessions → ASM / R² / SPARC → tables and plots.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+
+import jax
+import ml_collections
+import numpy as np
+
+from data_prep.episodes import Episodes, training_pairs
+from ibc_jax import metrics
+from ibc_jax.configs import make_agent, make_train_config
+from ibc_jax.envs.gaze import EpisodeData, GazeParams, make_rollout
+from ibc_jax.normalizers import fit_normalization
+from ibc_jax.training import train
+
+
+def config_tag(config: ml_collections.ConfigDict) -> str:
+    """`<schedule>-<hash>`: runs of different configurations never share a workdir."""
+    text = json.dumps(config.to_dict(), sort_keys=True, default=str)
+    return f"{config.schedule}-{hashlib.sha1(text.encode()).hexdigest()[:8]}"
+
+
+def shard_config(config):
+    from ibc_jax.data.gaze_tfds import GazeConfig
+
+    g = config.gaze
+    name = f"{g.scheme}_s{g.stride}_g{g.max_gap}" + (
+        "" if tuple(g.folds) == (0, 1) else "_f" + "".join(map(str, g.folds)))
+    return GazeConfig(name=name, scheme=g.scheme, k=g.k, stride=g.stride, max_gap=g.max_gap,
+                      folds=tuple(g.folds))
+
+
+def write_shards(config):
+    """Builds the corpus' shards for `config` (no-op if present); returns the TFDS builder."""
+    from ibc_jax.data.gaze_tfds import build
+
+    return build(config.gaze.data_dir, config.gaze.corpus_dir, shard_config(config))
+
+
+def load_fold(builder, facilitator_type: str, fold: int) -> tuple[Episodes, Episodes]:
+    from data_prep.splits import split_name
+    from ibc_jax.data.gaze_tfds import load_split
+
+    return (load_split(builder, split_name(facilitator_type, fold, "train")),
+            load_split(builder, split_name(facilitator_type, fold, "test")))
+
+
+def eval_subset(eps: Episodes, n: int, seed: int) -> Episodes:
+    """At most `n` episodes, drawn without replacement (seeded), in recording order."""
+    if len(eps) <= n:
+        return eps
+    idx = np.sort(np.random.default_rng(seed).choice(len(eps), n, replace=False))
+    return eps.take(idx)
+
+
+def prepare_training(config, train_eps: Episodes):
+    """Training pairs (shuffled, seeded), env params from the data's action range, agent, state."""
+    data = training_pairs(train_eps)
+    perm = np.random.default_rng(config.train.seed).permutation(len(data["action"]))
+    data = {k: v[perm] for k, v in data.items()}
+    params = GazeParams.from_actions(data["action"])
+    agent = make_agent(config, data["observation"].shape[1], 2)
+    norm = fit_normalization(
+        data["observation"], data["action"], np.asarray(params.action_low),
+        np.asarray(params.action_high), action_norm="minmax" if config.agent == "ibc"
+        else "standard")
+    state = agent.init(jax.random.key(config.train.seed), norm)
+    return data, params, agent, state
+
+
+def evaluate_policy(agent, state, params, eps: Episodes, seed: int, fps: float = 30.0):
+    """Closed-loop rollouts of `agent` on `eps`; returns `(metrics, predicted [E, 50, 2])`."""
+    rollout = make_rollout(agent.act)
+    pred, _ = rollout(state, params, EpisodeData.from_episodes(eps), jax.random.key(seed))
+    pred = np.asarray(pred)
+    return metrics.evaluate(pred, eps.fac, eps.goal, fps), pred
+
+
+def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool = True) -> dict:
+    """Trains one agent on one (type, fold) and evaluates it on the held-out sessions.
+
+    Writes `<runs_dir>/<tag>/<agent>/<type>_fold<f>/` (checkpoints, metrics.jsonl, eval.json,
+    rollouts.npz); returns the evaluation row.
+    """
+    g = config.gaze
+    workdir = os.path.join(g.runs_dir, config_tag(config), config.agent,
+                           f"{facilitator_type}_fold{fold}")
+    train_eps, test_eps = load_fold(builder, facilitator_type, fold)
+    data, params, agent, state = prepare_training(config, train_eps)
+    t0 = time.time()
+    state, history = train(agent, state, data, make_train_config(config), workdir=workdir,
+                           progress=progress)
+    train_s = time.time() - t0
+    sel = eval_subset(test_eps, g.eval_episodes, g.eval_seed)
+    t0 = time.time()
+    row, pred = evaluate_policy(agent, state, params, sel, g.eval_seed)
+    row.update({
+        "agent": config.agent, "facilitator_type": facilitator_type, "fold": fold,
+        "train_sessions": sorted(set(train_eps.session)),
+        "test_sessions": sorted(set(test_eps.session)),
+        "train_pairs": int(len(data["action"])), "train_steps": int(state.step),
+        "train_s": round(train_s, 1), "eval_s": round(time.time() - t0, 1),
+        "final_loss": history[-1].get("train/loss") if history else None,
+        "workdir": workdir,
+    })
+    os.makedirs(workdir, exist_ok=True)
+    _atomic_json(os.path.join(workdir, "eval.json"), row)
+    tmp = os.path.join(workdir, "rollouts.tmp.npz")
+    np.savez(tmp, pred=pred, true=sel.fac, goal=sel.goal, session=sel.session.astype(str),
+             start=sel.start)
+    os.replace(tmp, os.path.join(workdir, "rollouts.npz"))
+    return row
+
+
+def _atomic_json(path: str, obj) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, default=float)
+    os.replace(tmp, path)

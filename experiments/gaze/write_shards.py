@@ -1,0 +1,23 @@
+"""Writes the TFDS shards of the gaze episodes for a config (corpus must exist).
+
+    python -m experiments.gaze.write_shards --config=experiments/configs/gaze_ibc.py:run
+"""
+
+from absl import app, flags
+from ml_collections import config_flags
+
+from experiments.gaze import pipeline
+
+FLAGS = flags.FLAGS
+config_flags.DEFINE_config_file("config", "experiments/configs/gaze_ibc.py:run", "Config file.")
+
+
+def main(_):
+    builder = pipeline.write_shards(FLAGS.config)
+    for name, split in sorted(builder.info.splits.items()):
+        print(f"{name}: {split.num_examples} episodes, {split.num_shards} shard(s)")
+    print(f"shards in {builder.data_dir}")
+
+
+if __name__ == "__main__":
+    app.run(main)
