@@ -1,0 +1,58 @@
+import os
+
+import numpy as np
+import pytest
+
+from data_prep.episodes import make_episodes
+from data_prep.gaze_table import read_table, write_table
+from data_prep.simulator import SimConfig, simulate_session
+from ibc_jax.data.gaze_tfds import GazeConfig, ShardError, build, load_split, shard_paths
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gaze")
+    corpus = root / "corpus"
+    for i, ft in enumerate(["teacher", "teacher", "musician", "musician"]):
+        table, _ = simulate_session(SimConfig(num_people=4 + 2 * (i % 2), num_frames=400,
+                                              facilitator_type=ft), seed=i, name=f"s{i}")
+        write_table(table, str(corpus / f"s{i}_{ft}.csv"))
+    cfg = GazeConfig(name="tiny_kfold2", scheme="kfold", k=2, stride=40)
+    builder = build(str(root / "tfds"), str(corpus), cfg)
+    return builder, corpus
+
+
+def test_round_trip(built):
+    builder, corpus = built
+    assert builder.info.version == "1.0.0"
+    assert set(builder.info.splits) == {f"{ft}_fold{f}_{p}" for ft in ("teacher", "musician")
+                                        for f in (0, 1) for p in ("train", "test")}
+    eps = load_split(builder, "musician_fold0_test")
+    (name,) = set(eps.session)
+    expected, _ = make_episodes(read_table(str(corpus / f"{name}.csv")), stride=40)
+    order = np.argsort(eps.start)
+    np.testing.assert_array_equal(eps.start[order], expected.start)
+    np.testing.assert_allclose(eps.fac[order], expected.fac, atol=1e-6)
+    np.testing.assert_allclose(eps.vel[order], expected.vel, atol=1e-4)
+    np.testing.assert_allclose(eps.participants[order], expected.participants, atol=1e-6)
+    np.testing.assert_array_equal(eps.mask[order], expected.mask)
+    assert set(eps.facilitator_type) == {"musician"}
+    # Train and test of a fold never share a session.
+    train = load_split(builder, "musician_fold0_train")
+    assert not set(train.session) & set(eps.session)
+
+
+def test_missing_and_corrupt_shard_named(built):
+    builder, _ = built
+    (path,) = shard_paths(builder, "teacher_fold1_test")
+    data = open(path, "rb").read()
+    os.rename(path, path + ".bak")
+    try:
+        with pytest.raises(ShardError, match=f"{os.path.basename(path)}.*missing"):
+            load_split(builder, "teacher_fold1_test")
+        with open(path, "wb") as f:
+            f.write(data[:20] + b"\xff" * 64 + data[84:])
+        with pytest.raises(ShardError, match=f"{os.path.basename(path)}.*corrupt"):
+            load_split(builder, "teacher_fold1_test")
+    finally:
+        os.replace(path + ".bak", path)
