@@ -8,7 +8,7 @@ Per frame k of an episode the observation is (`FRAME_OBS_DIM` = 21 values):
                                                first frame
      goal_yaw, goal_pitch,                     G_f at the episode's last frame
      p1_yaw, p1_pitch, ..., p5_yaw, p5_pitch,  participants in seat order, zero-padded to 5
-     m1, ..., m5]                              1 = participant present (4-person sessions: 1,1,1,0,0)
+     m1, ..., m5]                              1 = participant present (4 people: 1,1,1,0,0)
 
 Padding to 5 participants lets 4- and 6-person sessions share one model (and one obs_dim).
 The action at frame k (k = 0..48) is G_f[k + 1] - G_f[k]: 49 actions per 50-frame episode; the
@@ -49,7 +49,7 @@ def fill_gaps(values: np.ndarray, valid: np.ndarray, max_gap: int):
     starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
     inner = (starts > 0) & (ends < len(values)) & (ends - starts <= max_gap)
     interp = np.interp(t, t[valid], np.asarray(values, float)[valid])
-    for a, b in zip(starts[inner], ends[inner]):
+    for a, b in zip(starts[inner], ends[inner], strict=True):
         filled[a:b] = interp[a:b]
         usable[a:b] = True
     return filled, usable

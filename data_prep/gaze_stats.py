@@ -53,12 +53,12 @@ def shifts_and_dwells(yaw, pitch, valid, fps, shift_speed_rad_s=0.6):
     s, e = _runs(moving)
     # Require both ends on valid frames and at least 2 frames of movement.
     good = (e - s >= 2) & (s > 0) & (e < len(speed))
-    good &= np.array([ok[max(a - 1, 0):b + 1].all() for a, b in zip(s, e)], bool) if len(s) \
-        else good
+    if len(s):
+        good &= np.array([ok[max(a - 1, 0):b + 1].all() for a, b in zip(s, e, strict=True)])
     s, e = s[good], e[good]
     # Extend each run to where speed falls below a quarter of the threshold (onset / offset).
     amp, dur, peak = [], [], []
-    for a, b in zip(s, e):
+    for a, b in zip(s, e, strict=True):
         a0, b0 = a, b
         while a0 > 0 and ok[a0 - 1] and speed[a0 - 1] > shift_speed_rad_s / 4:
             a0 -= 1

@@ -148,7 +148,8 @@ def write_table(table: GazeTable, path: str) -> None:
         lines = [
             f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}\n"
             for fr, pe, ro, a, y, pi, v, c in zip(
-                frames, persons, roles, az, yaw, pitch, valid, table.confidence.reshape(-1))
+                frames, persons, roles, az, yaw, pitch, valid, table.confidence.reshape(-1),
+                strict=True)
         ]
         f.writelines(lines)
 
@@ -164,7 +165,8 @@ def read_meta(path: str) -> dict:
         with open(mpath) as f:
             meta = json.load(f)
     except json.JSONDecodeError as e:
-        raise GazeTableError(f"{mpath}: line {e.lineno}, column {e.colno}: invalid JSON ({e.msg})")
+        raise GazeTableError(
+            f"{mpath}: line {e.lineno}, column {e.colno}: invalid JSON ({e.msg})") from None
     missing = [k for k in META_FIELDS if k not in meta]
     if missing:
         raise GazeTableError(f"{mpath}: missing field(s) {missing}")
@@ -179,7 +181,8 @@ def read_table(path: str) -> GazeTable:
         reader = csv.reader(f)
         header = next(reader, None)
         if header is None or tuple(h.strip() for h in header) != COLUMNS:
-            raise GazeTableError(f"{path}: line 1: header must be {','.join(COLUMNS)}, got {header}")
+            raise GazeTableError(
+                f"{path}: line 1: header must be {','.join(COLUMNS)}, got {header}")
         rows = list(reader)
     if len(rows) % num_people:
         raise GazeTableError(f"{path}: {len(rows)} rows is not a multiple of num_people "
@@ -245,7 +248,8 @@ def read_table(path: str) -> GazeTable:
 
 def gaze_vector_camera(yaw, pitch):
     """L2CS gaze angles → unit vector in the crop camera frame (x right, y down, z forward)."""
-    return np.stack([-np.cos(pitch) * np.sin(yaw), -np.sin(pitch), -np.cos(pitch) * np.cos(yaw)], -1)
+    return np.stack([-np.cos(pitch) * np.sin(yaw), -np.sin(pitch),
+                     -np.cos(pitch) * np.cos(yaw)], -1)
 
 
 def _rot(azimuth, elevation):

@@ -7,7 +7,15 @@ from data_prep.episodes import make_episodes, training_pairs
 from data_prep.simulator import SimConfig, simulate_session
 from ibc_jax import metrics
 from ibc_jax.envs.gaze import (
-    EpisodeData, GazeGymEnv, GazeParams, make_replay, make_rollout, pd_frame, reset, step)
+    EpisodeData,
+    GazeGymEnv,
+    GazeParams,
+    make_replay,
+    make_rollout,
+    pd_frame,
+    reset,
+    step,
+)
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,12 @@
 import numpy as np
 
 from data_prep.episodes import (
-    FRAME_OBS_DIM, episode_observations, fill_gaps, make_episodes, training_pairs)
+    FRAME_OBS_DIM,
+    episode_observations,
+    fill_gaps,
+    make_episodes,
+    training_pairs,
+)
 from tests.gaze.conftest import small_table
 
 

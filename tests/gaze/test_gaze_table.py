@@ -2,7 +2,14 @@ import numpy as np
 import pytest
 
 from data_prep.gaze_table import (
-    COLUMNS, GazeTableError, from_world, meta_path, read_table, to_world, write_table)
+    COLUMNS,
+    GazeTableError,
+    from_world,
+    meta_path,
+    read_table,
+    to_world,
+    write_table,
+)
 from tests.gaze.conftest import small_table
 
 

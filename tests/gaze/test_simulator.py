@@ -3,7 +3,14 @@ import pytest
 
 from data_prep.gaze_stats import LITERATURE, session_statistics
 from data_prep.simulator import (
-    CORPUS, SimConfig, look_at_angles, min_jerk, render, seat_azimuths, simulate_session)
+    CORPUS,
+    SimConfig,
+    look_at_angles,
+    min_jerk,
+    render,
+    seat_azimuths,
+    simulate_session,
+)
 
 
 @pytest.fixture(scope="module")
