@@ -83,7 +83,14 @@ def evaluate_policy(agent, state, params, eps: Episodes, seed: int, fps: float =
     rollout = make_rollout(agent.act)
     pred, _ = rollout(state, params, EpisodeData.from_episodes(eps), jax.random.key(seed))
     pred = np.asarray(pred)
-    return metrics.evaluate(pred, eps.fac, eps.goal, fps), pred
+    out = metrics.evaluate(pred, eps.fac, eps.goal, fps)
+    # Context: a policy that never moves (its ASM = episodes whose goal is the start already).
+    hold = metrics.evaluate(np.repeat(eps.fac[:, :1], eps.fac.shape[1], axis=1), eps.fac,
+                            eps.goal, fps)
+    out.update({"hold_asm": hold["asm"], "hold_r2_pitch": hold["r2_pitch"],
+                "hold_r2_yaw": hold["r2_yaw"],
+                "goal_distance": float(np.mean(np.linalg.norm(eps.goal - eps.fac[:, 0], axis=-1)))})
+    return out, pred
 
 
 def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool = True) -> dict:

@@ -28,13 +28,14 @@ PAPER = {
 def aggregate(rows: list[dict]) -> dict:
     """`{(agent, type): {metric: mean over folds}}` plus `(agent, "average")` over types."""
     out = {}
-    keys = ("asm", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw", "num_episodes")
+    keys = ("asm", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw", "num_episodes",
+            "hold_asm", "goal_distance", "final_distance")
     for agent in ("ibc", "mse"):
         per_type = {}
         for ft in TYPES:
             rs = [r for r in rows if r["agent"] == agent and r["facilitator_type"] == ft]
             if rs:
-                per_type[ft] = {k: float(np.mean([r[k] for r in rs])) for k in keys}
+                per_type[ft] = {k: float(np.mean([r.get(k, np.nan) for r in rs])) for k in keys}
                 per_type[ft]["folds"] = len(rs)
                 per_type[ft]["num_episodes"] = int(sum(r["num_episodes"] for r in rs))
         out.update({(agent, ft): v for ft, v in per_type.items()})
@@ -57,13 +58,17 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
     get = lambda a, ft, k: agg.get((a, ft), {}).get(k)
     md = io.StringIO()
     md.write("### Table 1: average success metric (ASM, final gaze within 0.02 rad)\n\n")
-    md.write("| | IBC (ours) | MSE (ours) | IBC (paper) | MSE (paper) | episodes |\n")
-    md.write("|---|---|---|---|---|---|\n")
+    md.write("| | IBC (ours) | MSE (ours) | IBC (paper) | MSE (paper) | episodes | no-move "
+             "ASM | mean ‖goal − start‖ (rad) | final error IBC / MSE (rad) |\n")
+    md.write("|---|---|---|---|---|---|---|---|---|\n")
     for ft in order:
         p = PAPER["asm"][ft]
         md.write(f"| {LABELS.get(ft, 'Average')} | {_f(get('ibc', ft, 'asm'))} | "
                  f"{_f(get('mse', ft, 'asm'))} | {p[0]:.2f} | {p[1]:.2f} | "
-                 f"{get('ibc', ft, 'num_episodes') or '–'} |\n")
+                 f"{get('ibc', ft, 'num_episodes') or '–'} | {_f(get('ibc', ft, 'hold_asm'))} | "
+                 f"{_f(get('ibc', ft, 'goal_distance'), 3)} | "
+                 f"{_f(get('ibc', ft, 'final_distance'), 3)} / "
+                 f"{_f(get('mse', ft, 'final_distance'), 3)} |\n")
     md.write("\n### Table 2: R² of the trajectory (pitch / yaw)\n\n")
     md.write("| | IBC (ours) | MSE (ours) | IBC (paper) | MSE (paper) |\n|---|---|---|---|---|\n")
     for ft in order:
