@@ -4,9 +4,9 @@ Schedules (the `get_config` argument, e.g. `experiments/configs/gaze_ibc.py:run`
 
 * `original`: the original particle hyper-parameters unchanged (256 x 2, batch 512, 100
   Langevin iterations, 512 inference samples, 100k / 50k steps): a GPU schedule.
-* `table` (`make gaze-table`, CPU): every fold of the paper's scheme, stride 10, 256 x 2,
-  batch 256, 20 Langevin iterations, 3,000 IBC / 5,000 MSE steps, 128 inference samples x 20
-  Langevin iterations, 64 evaluation episodes per (type, fold).
+* `table` (`make gaze-table`, CPU, roughly an hour or more on 2 cores): every fold of the
+  paper's scheme, stride 10, 256 x 2, batch 128, 10 Langevin iterations, 3,000 IBC / 6,000 MSE
+  steps, 128 inference samples x 10 Langevin iterations, 64 evaluation episodes per (type, fold).
 * `run` (`make run`, CPU, fits in 20 minutes on 2 cores): fold 0 only, stride 25, 128 x 2,
   batch 128, 10 Langevin iterations, 1,500 IBC / 3,000 MSE steps, 64 inference samples x 10
   Langevin iterations, 32 evaluation episodes per type.
@@ -54,9 +54,9 @@ def gaze_config(agent: str, schedule: str) -> ml_collections.ConfigDict:
         c.train.checkpoint_every = 10_000
         return c
     if schedule == "table":
-        c.train.batch_size = 256
-        c.train.num_steps = 3_000 if agent == "ibc" else 5_000
-        c.langevin.num_iterations = 20
+        c.train.batch_size = 128
+        c.train.num_steps = 3_000 if agent == "ibc" else 6_000
+        c.langevin.num_iterations = 10
         c.inference.num_action_samples = 128
     else:  # run
         c.gaze.stride = 25
