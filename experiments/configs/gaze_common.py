@@ -8,7 +8,7 @@ Schedules (the `get_config` argument, e.g. `experiments/configs/gaze_ibc.py:run`
   paper's scheme, stride 10, 256 x 2, batch 128, 10 Langevin iterations, 3,000 IBC / 6,000 MSE
   steps, 128 inference samples x 10 Langevin iterations, 64 evaluation episodes per (type, fold).
 * `run` (`make run`, CPU, fits in 20 minutes on 2 cores): fold 0 only, stride 25, 128 x 2,
-  batch 128, 10 Langevin iterations, 1,500 IBC / 3,000 MSE steps, 64 inference samples x 10
+  batch 128, 10 Langevin iterations, 3,000 IBC / 5,000 MSE steps, 64 inference samples x 10
   Langevin iterations, 32 evaluation episodes per type.
 """
 
@@ -65,7 +65,7 @@ def gaze_config(agent: str, schedule: str) -> ml_collections.ConfigDict:
         c.gaze.results_dir = "experiments/results/gaze_run"
         c.network.width = 128
         c.train.batch_size = 128
-        c.train.num_steps = 1_500 if agent == "ibc" else 3_000
+        c.train.num_steps = 3_000 if agent == "ibc" else 5_000
         c.langevin.num_iterations = 10
         c.inference.num_action_samples = 64
     return c

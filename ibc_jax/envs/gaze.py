@@ -8,7 +8,8 @@ gymnax style: `GazeParams` (gains, rates, action bounds) and `EpisodeData` are d
 Action semantics (consistent with the training data, where the action is the change of the
 facilitator's gaze between consecutive frames): each frame the policy outputs a change `a`
 (rad), clipped to `[action_low, action_high]` (the data's [a_min, a_max] within [-π/2, π/2]);
-the PD setpoint for that frame is `current gaze + a`, held for one frame (1/fps s) while the PD
+the PD setpoint for that frame is `current gaze + a` (clipped to the head's range ±π/2, the
+paper's [-π/2, π/2] action space read as a position range), held for one frame (1/fps s) while the PD
 law `u = kp (setpoint - x) - kv v` is integrated with `substeps` semi-implicit Euler steps.
 The default gains are critically damped with ω = 300 rad/s (kp = ω², kv = 2ω), so the head
 settles within a frame (residual (1 + ω/fps) e^(-ω/fps) ≈ 5e-4 of the commanded change) and
@@ -35,6 +36,7 @@ class GazeParams:
 
     action_low: jnp.ndarray
     action_high: jnp.ndarray
+    gaze_limit: float = float(np.pi / 2)  # head range: setpoints clipped to ±this (rad)
     kp: float = 9.0e4
     kv: float = 600.0
     fps: float = 30.0
@@ -112,7 +114,8 @@ def step(params: GazeParams, state: GazeState, action, data: EpisodeData):
     """One control step (one frame). Returns `(observation [42], state, reward, done)`;
     reward = −distance to the goal (rad); done after frame 49 is reached."""
     a = jnp.clip(action, params.action_low, params.action_high)
-    pos, vel = pd_frame(params, state.pos, state.vel, state.pos + a)
+    setpoint = jnp.clip(state.pos + a, -params.gaze_limit, params.gaze_limit)
+    pos, vel = pd_frame(params, state.pos, state.vel, setpoint)
     obs_vel = (pos - state.pos) * params.fps
     k = state.k + 1
     obs = _frame_obs(pos, obs_vel, data, k)
