@@ -75,3 +75,22 @@ def test_scan_rollout_matches_gym_loop(episodes):
             traj.append(info["pos"])
         assert done
         np.testing.assert_allclose(np.stack(traj), pos[e], atol=1e-6)
+
+
+def test_env_observations_match_training_data(episodes):
+    """Fed the recorded actions, the env shows the policy what the training pairs contain."""
+    ep = episodes.take(np.arange(1))
+    pairs = training_pairs(ep)
+    params = GazeParams.from_actions(ep.actions)
+    env = GazeGymEnv(ep, params)
+    obs, _ = env.reset(options={"episode": 0})
+    seen = [obs]
+    for k in range(48):
+        obs, *_ = env.step(ep.actions[0, k])
+        seen.append(obs)
+    seen = np.stack(seen)
+    assert seen.shape == pairs["observation"].shape
+    vel = np.r_[2:4, 23:25]
+    other = np.setdiff1d(np.arange(42), vel)
+    np.testing.assert_allclose(seen[:, other], pairs["observation"][:, other], atol=2e-3)
+    np.testing.assert_allclose(seen[:, vel], pairs["observation"][:, vel], atol=0.1)
