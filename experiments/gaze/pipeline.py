@@ -30,12 +30,29 @@ def config_tag(config: ml_collections.ConfigDict) -> str:
     return f"{config.schedule}-{hashlib.sha1(text.encode()).hexdigest()[:8]}"
 
 
+def corpus_fingerprint(corpus_dir: str) -> str:
+    """Short hash of the corpus' table names, sizes and sidecars: shards of another corpus
+    (e.g. one rebuilt with another seed) are never reused."""
+    import glob
+
+    h = hashlib.sha1()
+    for path in sorted(glob.glob(os.path.join(corpus_dir, "*.csv"))):
+        h.update(os.path.basename(path).encode())
+        h.update(str(os.path.getsize(path)).encode())
+        meta = path[:-4] + ".meta.json"
+        if os.path.exists(meta):
+            with open(meta, "rb") as f:
+                h.update(f.read())
+    return h.hexdigest()[:8]
+
+
 def shard_config(config):
     from ibc_jax.data.gaze_tfds import GazeConfig
 
     g = config.gaze
     name = f"{g.scheme}_s{g.stride}_g{g.max_gap}" + (
-        "" if tuple(g.folds) == (0, 1) else "_f" + "".join(map(str, g.folds)))
+        "" if tuple(g.folds) == (0, 1) else "_f" + "".join(map(str, g.folds))) + (
+        f"_c{corpus_fingerprint(g.corpus_dir)}")
     return GazeConfig(name=name, scheme=g.scheme, k=g.k, stride=g.stride, max_gap=g.max_gap,
                       folds=tuple(g.folds))
 
