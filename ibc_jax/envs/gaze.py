@@ -9,8 +9,9 @@ Action semantics (consistent with the training data, where the action is the cha
 facilitator's gaze between consecutive frames): each frame the policy outputs a change `a`
 (rad), clipped to `[action_low, action_high]` (the data's [a_min, a_max] within [-π/2, π/2]);
 the PD setpoint for that frame is `current gaze + a` (clipped to the head's range ±π/2, the
-paper's [-π/2, π/2] action space read as a position range), held for one frame (1/fps s) while the PD
-law `u = kp (setpoint - x) - kv v` is integrated with `substeps` semi-implicit Euler steps.
+paper's [-π/2, π/2] action space read as a position range), held for one frame (1/fps s)
+while the PD law `u = kp (setpoint - x) - kv v` is integrated with `substeps` semi-implicit
+Euler steps.
 The default gains are critically damped with ω = 300 rad/s (kp = ω², kv = 2ω), so the head
 settles within a frame (residual (1 + ω/fps) e^(-ω/fps) ≈ 5e-4 of the commanded change) and
 fed the ground-truth actions the particle reproduces the human trajectory (see tests and
@@ -22,12 +23,13 @@ last two frames concatenated (42), the first frame tiled at the episode start.
 
 from __future__ import annotations
 
+import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from data_prep.episodes import HISTORY, Episodes, frame_observations
+from data_prep.episodes import FRAME_OBS_DIM, HISTORY, Episodes, frame_observations
 
 
 @struct.dataclass
@@ -171,45 +173,38 @@ def make_replay(num_steps: int = 49):
     return replay
 
 
-class GazeGymEnv:
+class GazeGymEnv(gym.Env):
     """gymnasium.Env over recorded episodes, stepping the same pure `reset` / `step`.
 
     `reset(seed=None, options={"episode": i})` picks episode `i` (default: random).
     Observation: `[42]` float32; action: `[2]` change of gaze (rad) in the data's bounds.
     """
 
-    def __new__(cls, *args, **kwargs):
-        import gymnasium as gym
+    metadata = {"render_modes": []}
 
-        class _Env(gym.Env):
-            metadata = {"render_modes": []}
+    def __init__(self, episodes: Episodes, params: GazeParams):
+        self.data = EpisodeData.from_episodes(episodes)
+        self.params = params
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2 * FRAME_OBS_DIM,),
+                                                np.float32)
+        self.action_space = gym.spaces.Box(np.asarray(params.action_low),
+                                           np.asarray(params.action_high), (2,), np.float32)
+        self._reset = jax.jit(reset)
+        self._step = jax.jit(step)
+        self._episode = None
+        self._state = None
 
-            def __init__(self, episodes: Episodes, params: GazeParams):
-                self.data = EpisodeData.from_episodes(episodes)
-                self.params = params
-                self.observation_space = gym.spaces.Box(-np.inf, np.inf, (42,), np.float32)
-                self.action_space = gym.spaces.Box(np.asarray(params.action_low),
-                                                   np.asarray(params.action_high), (2,),
-                                                   np.float32)
-                self._reset = jax.jit(reset)
-                self._step = jax.jit(step)
-                self._episode = None
-                self._state = None
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        n = self.data.goal.shape[0]
+        i = (options or {}).get("episode")
+        i = int(self.np_random.integers(n)) if i is None else int(i)
+        self._episode = jax.tree_util.tree_map(lambda x: x[i], self.data)
+        obs, self._state = self._reset(self.params, self._episode)
+        return np.asarray(obs, np.float32), {"episode": i}
 
-            def reset(self, *, seed=None, options=None):
-                super().reset(seed=seed)
-                n = self.data.goal.shape[0]
-                i = (options or {}).get("episode")
-                i = int(self.np_random.integers(n)) if i is None else int(i)
-                self._episode = jax.tree_util.tree_map(lambda x: x[i], self.data)
-                obs, self._state = self._reset(self.params, self._episode)
-                return np.asarray(obs, np.float32), {"episode": i}
-
-            def step(self, action):
-                obs, self._state, reward, done = self._step(
-                    self.params, self._state, jnp.asarray(action, jnp.float32), self._episode)
-                dist = float(-reward)
-                info = {"pos": np.asarray(self._state.pos), "distance": dist}
-                return np.asarray(obs, np.float32), float(reward), bool(done), False, info
-
-        return _Env(*args, **kwargs)
+    def step(self, action):
+        obs, self._state, reward, done = self._step(
+            self.params, self._state, jnp.asarray(action, jnp.float32), self._episode)
+        info = {"pos": np.asarray(self._state.pos), "distance": float(-reward)}
+        return np.asarray(obs, np.float32), float(reward), bool(done), False, info
