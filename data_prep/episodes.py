@@ -141,19 +141,32 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
     return eps, counts
 
 
-def frame_observations(fac, vel, goal, participants, mask, xp=np):
+def frame_observations(fac, vel, goal, participants, mask, xp=np, time_left=None):
     """Per-frame observation `[..., K, 21]` from `fac [..., K, 2]`, `vel [..., K, 2]`,
-    `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]`; `xp`: numpy or jax.numpy."""
+    `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]`; `xp`: numpy or jax.numpy.
+
+    `time_left [..., K, 1]` (optional, an ablation outside the paper's observation): the
+    fraction of the episode still to go, (49 - k) / 49, appended as a 22nd value."""
     k = fac.shape[-2]
     goal_k = xp.broadcast_to(goal[..., None, :], fac.shape[:-1] + (2,))
     flat_p = participants.reshape(participants.shape[:-2] + (2 * MAX_PARTICIPANTS,))
     mask_k = xp.broadcast_to(mask[..., None, :], fac.shape[:-2] + (k, MAX_PARTICIPANTS))
-    return xp.concatenate([fac, vel, goal_k, flat_p, mask_k], axis=-1)
+    parts = [fac, vel, goal_k, flat_p, mask_k]
+    if time_left is not None:
+        parts.append(xp.broadcast_to(time_left, fac.shape[:-1] + (1,)))
+    return xp.concatenate(parts, axis=-1)
 
 
-def episode_observations(eps: Episodes) -> np.ndarray:
-    """`[E, 50, 21]` frame observations of the recorded episodes."""
-    return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.mask)
+def time_left(length: int = EPISODE_LENGTH) -> np.ndarray:
+    """`[length, 1]`: (length - 1 - k) / (length - 1)."""
+    return ((length - 1 - np.arange(length)) / (length - 1))[:, None]
+
+
+def episode_observations(eps: Episodes, time_feature: bool = False) -> np.ndarray:
+    """`[E, 50, 21]` (22 with `time_feature`) frame observations of the recorded episodes."""
+    tl = time_left(eps.fac.shape[1]) if time_feature else None
+    return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.mask,
+                              time_left=tl)
 
 
 def stack_history(frame_obs: np.ndarray) -> np.ndarray:
@@ -162,9 +175,10 @@ def stack_history(frame_obs: np.ndarray) -> np.ndarray:
     return np.concatenate([prev, frame_obs], axis=-1)
 
 
-def training_pairs(eps: Episodes) -> dict[str, np.ndarray]:
-    """Flattened `{"observation": [E*49, 42], "action": [E*49, 2]}` (float32)."""
-    obs = stack_history(episode_observations(eps))[:, :-1]
+def training_pairs(eps: Episodes, time_feature: bool = False) -> dict[str, np.ndarray]:
+    """Flattened `{"observation": [E*49, 42], "action": [E*49, 2]}` (float32; 44 values with
+    `time_feature`)."""
+    obs = stack_history(episode_observations(eps, time_feature))[:, :-1]
     act = eps.actions
     return {"observation": obs.reshape(-1, obs.shape[-1]).astype(np.float32),
             "action": act.reshape(-1, 2).astype(np.float32)}

@@ -40,6 +40,7 @@ def gaze_config(agent: str, schedule: str) -> ml_collections.ConfigDict:
         eval_episodes=64,
         eval_seed=0,
         runs_dir="runs/gaze",
+        time_to_go=False,  # ablation (not the paper's observation): append (49 - k) / 49
         results_dir="experiments/results/gaze_table",
     ))
     c.train.log_every = 100

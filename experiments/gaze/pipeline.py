@@ -82,10 +82,11 @@ def eval_subset(eps: Episodes, n: int, seed: int) -> Episodes:
 
 def prepare_training(config, train_eps: Episodes):
     """Training pairs (shuffled, seeded), env params from the data's action range, agent, state."""
-    data = training_pairs(train_eps)
+    time_feature = bool(config.gaze.get("time_to_go", False))
+    data = training_pairs(train_eps, time_feature)
     perm = np.random.default_rng(config.train.seed).permutation(len(data["action"]))
     data = {k: v[perm] for k, v in data.items()}
-    params = GazeParams.from_actions(data["action"])
+    params = GazeParams.from_actions(data["action"], time_feature=time_feature)
     agent = make_agent(config, data["observation"].shape[1], 2)
     norm = fit_normalization(
         data["observation"], data["action"], np.asarray(params.action_low),

@@ -43,6 +43,8 @@ class GazeParams:
     kv: float = 600.0
     fps: float = 30.0
     substeps: int = struct.field(pytree_node=False, default=50)
+    # Ablation outside the paper: append the fraction of the episode still to go.
+    time_feature: bool = struct.field(pytree_node=False, default=False)
 
     @classmethod
     def from_actions(cls, actions: np.ndarray, **kwargs) -> GazeParams:
@@ -83,17 +85,18 @@ class GazeState:
     prev_obs: jnp.ndarray
 
 
-def _frame_obs(state_pos, obs_vel, data: EpisodeData, k):
+def _frame_obs(params: GazeParams, state_pos, obs_vel, data: EpisodeData, k):
     parts = jax.lax.dynamic_index_in_dim(data.participants, k, axis=0, keepdims=True)
+    last = data.participants.shape[0] - 1
+    tl = jnp.reshape((last - k) / last, (1, 1)) if params.time_feature else None
     return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, data.mask,
-                              xp=jnp)[0]
+                              xp=jnp, time_left=tl)[0]
 
 
 def reset(params: GazeParams, data: EpisodeData):
     """`(observation [42], state)` at frame 0 of one episode."""
-    del params
     k = jnp.zeros((), jnp.int32)
-    obs = _frame_obs(data.start, data.start_vel, data, k)
+    obs = _frame_obs(params, data.start, data.start_vel, data, k)
     state = GazeState(pos=data.start, vel=jnp.zeros(2), obs_vel=data.start_vel, k=k,
                       prev_obs=obs)
     return jnp.concatenate([obs] * HISTORY), state
@@ -120,7 +123,7 @@ def step(params: GazeParams, state: GazeState, action, data: EpisodeData):
     pos, vel = pd_frame(params, state.pos, state.vel, setpoint)
     obs_vel = (pos - state.pos) * params.fps
     k = state.k + 1
-    obs = _frame_obs(pos, obs_vel, data, k)
+    obs = _frame_obs(params, pos, obs_vel, data, k)
     new = GazeState(pos=pos, vel=vel, obs_vel=obs_vel, k=k, prev_obs=obs)
     reward = -jnp.linalg.norm(pos - data.goal)
     done = k >= data.participants.shape[0] - 1
@@ -185,8 +188,8 @@ class GazeGymEnv(gym.Env):
     def __init__(self, episodes: Episodes, params: GazeParams):
         self.data = EpisodeData.from_episodes(episodes)
         self.params = params
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2 * FRAME_OBS_DIM,),
-                                                np.float32)
+        dim = HISTORY * (FRAME_OBS_DIM + int(params.time_feature))
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
         self.action_space = gym.spaces.Box(np.asarray(params.action_low),
                                            np.asarray(params.action_high), (2,), np.float32)
         self._reset = jax.jit(reset)

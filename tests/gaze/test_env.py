@@ -77,11 +77,12 @@ def test_scan_rollout_matches_gym_loop(episodes):
         np.testing.assert_allclose(np.stack(traj), pos[e], atol=1e-6)
 
 
-def test_env_observations_match_training_data(episodes):
+@pytest.mark.parametrize("time_feature", [False, True])
+def test_env_observations_match_training_data(episodes, time_feature):
     """Fed the recorded actions, the env shows the policy what the training pairs contain."""
     ep = episodes.take(np.arange(1))
-    pairs = training_pairs(ep)
-    params = GazeParams.from_actions(ep.actions)
+    pairs = training_pairs(ep, time_feature)
+    params = GazeParams.from_actions(ep.actions, time_feature=time_feature)
     env = GazeGymEnv(ep, params)
     obs, _ = env.reset(options={"episode": 0})
     seen = [obs]
@@ -90,7 +91,10 @@ def test_env_observations_match_training_data(episodes):
         seen.append(obs)
     seen = np.stack(seen)
     assert seen.shape == pairs["observation"].shape
-    vel = np.r_[2:4, 23:25]
-    other = np.setdiff1d(np.arange(42), vel)
+    d = 22 if time_feature else 21
+    vel = np.r_[2:4, d + 2:d + 4]
+    other = np.setdiff1d(np.arange(2 * d), vel)
+    if time_feature:
+        np.testing.assert_allclose(seen[[0, 1, 48], d - 1], [1.0, 1.0, 1 / 49], atol=1e-6)
     np.testing.assert_allclose(seen[:, other], pairs["observation"][:, other], atol=2e-3)
     np.testing.assert_allclose(seen[:, vel], pairs["observation"][:, vel], atol=0.1)
