@@ -95,6 +95,6 @@ def test_env_observations_match_training_data(episodes, time_feature):
     vel = np.r_[2:4, d + 2:d + 4]
     other = np.setdiff1d(np.arange(2 * d), vel)
     if time_feature:
-        np.testing.assert_allclose(seen[[0, 1, 48], d - 1], [1.0, 1.0, 1 / 49], atol=1e-6)
+        np.testing.assert_allclose(seen[[0, 1, 48], 2 * d - 1], [1.0, 48 / 49, 1 / 49], atol=1e-6)
     np.testing.assert_allclose(seen[:, other], pairs["observation"][:, other], atol=2e-3)
     np.testing.assert_allclose(seen[:, vel], pairs["observation"][:, vel], atol=0.1)
