@@ -6,12 +6,14 @@ seat index). On disk it is a long-format CSV, one row per (frame, person), with 
     frame, time_s, person, role, seat_azimuth_rad, yaw, pitch, valid, confidence
 
 and a JSON sidecar `<table>.meta.json` with `fps`, `num_people`, `facilitator_type`,
-`facilitator_person`, `seat_azimuths_rad`, `source`.
+`facilitator_person`, `seat_azimuths_rad`, `source`; any other sidecar keys (e.g. the video
+pipeline's `seat_elevations_rad`, `gaze_available`, `coverage`) are kept in `GazeTable.extra`.
 
 Angles are radians in the L2CS-Net convention, relative to the line from the person's face to the
 360° camera at the centre of the group: (0, 0) = looking at the camera, yaw > 0 = toward the
 image-left of a camera view centred on the face, pitch > 0 = up. `to_world` maps them to world
-azimuth / elevation. Rows with `valid == 0` carry no usable angle (written as `nan`).
+azimuth / elevation. Rows with `valid == 0` carry no usable angle (written as `nan`); their
+`confidence` may still be > 0 (e.g. a face was detected but no gaze was estimated).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ class GazeTable:
     seat_azimuths_rad: np.ndarray
     source: str = "unknown"
     name: str = "session"
+    extra: dict = dataclasses.field(default_factory=dict)  # further sidecar keys (JSON values)
 
     @property
     def num_frames(self) -> int:
@@ -66,7 +69,9 @@ class GazeTable:
         return [p for p in range(self.num_people) if p != self.facilitator_person]
 
     def meta(self) -> dict:
+        """The sidecar: `extra` first, then the format's own fields (which win on a clash)."""
         return {
+            **self.extra,
             "fps": float(self.fps),
             "num_people": self.num_people,
             "facilitator_type": self.facilitator_type,
@@ -119,7 +124,8 @@ def meta_path(path: str) -> str:
     return (path[:-4] if path.endswith(".csv") else path) + ".meta.json"
 
 
-def _atomic_write(path: str, write_fn) -> None:
+def atomic_write(path: str, write_fn) -> None:
+    """Calls `write_fn(f)` on a temp file next to `path`, then renames it onto `path`."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f"{path}.tmp-{os.getpid()}"
     try:
@@ -153,8 +159,8 @@ def write_table(table: GazeTable, path: str) -> None:
         ]
         f.writelines(lines)
 
-    _atomic_write(path, write_csv)
-    _atomic_write(meta_path(path), lambda f: json.dump(table.meta(), f, indent=2))
+    atomic_write(path, write_csv)
+    atomic_write(meta_path(path), lambda f: json.dump(table.meta(), f, indent=2, allow_nan=False))
 
 
 def read_meta(path: str) -> dict:
@@ -242,6 +248,7 @@ def read_table(path: str) -> GazeTable:
         facilitator_type=meta["facilitator_type"],
         seat_azimuths_rad=np.asarray(meta["seat_azimuths_rad"], float), source=meta["source"],
         name=name[:-4] if name.endswith(".csv") else name,
+        extra={k: v for k, v in meta.items() if k not in META_FIELDS},
     )
     return table.validate(path)
 

@@ -119,6 +119,7 @@ def main(argv):
             cfg = pipeline.PipelineConfig(video=video, out=os.path.join(d, f"g{p}.csv"),
                                           seats=seats_json, max_frames=FLAGS.full_frames,
                                           chunk_frames=FLAGS.full_frames, progress=False,
+                                          facilitator_type="teacher",
                                           batch_size=FLAGS.batch_size)
             t = time.perf_counter()
             summ = pipeline.run(cfg, gaze_estimator=est)

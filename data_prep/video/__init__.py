@@ -7,7 +7,7 @@ Modules (one concept each):
   l2cs            L2CS-Net gaze estimator in Flax (ResNet trunk + two binned heads).
   torch_checkpoint  restricted reader of PyTorch zip state_dicts (never imports torch).
   convert         state_dict -> Flax variables.
-  world_gaze      crop-frame gaze -> world frame; who looks at whom.
-  gaze_table_io   gaze-table CSV + meta sidecar writer/reader (atomic).
-  pipeline, cli   the end-to-end video -> gaze table job.
+  world_gaze      crop-frame gaze -> world frame (via data_prep.gaze_table); who looks at whom.
+  pipeline, cli   the end-to-end video -> gaze table job; the table is written with
+                  data_prep.gaze_table (its format and face-relative angle convention).
 """

@@ -26,7 +26,8 @@ flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
 flags.DEFINE_float("seat_fov_deg", 75.0, "Horizontal FOV of the per-seat crop (degrees).")
 flags.DEFINE_integer("discover_frames", 8, "Frames sampled for seat discovery (no --seats).")
 flags.DEFINE_integer("facilitator_seat", 0, "Facilitator seat index for discovered seats.")
-flags.DEFINE_string("facilitator_type", "unknown", "Facilitator type recorded in the meta.")
+flags.DEFINE_string("facilitator_type", "unknown", "Facilitator type of the gaze table: teacher, "
+                    "music_teacher or musician (needed unless the seats file gives one).")
 flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
 
 

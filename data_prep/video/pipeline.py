@@ -1,9 +1,18 @@
-"""360° video -> gaze table: decode, per-seat crop, face detection, L2CS, world gaze.
+"""360° video -> gaze table: decode, per-seat crop, face detection, L2CS in a face crop.
 
-Work is split into chunks of `chunk_frames` frame indices. Each finished chunk is written
-atomically to `<out>.parts/part-NNNNNN.csv`; a restart skips chunks whose part exists (the
-parts folder's `manifest.json` must match the run's settings and fixes the seats), then all
-parts are merged atomically into `<out>` with its `.meta.json` sidecar.
+The output is a `data_prep.gaze_table` table (written by `gaze_table.write_table`). Its yaw /
+pitch are the raw L2CS angles of the crop centred on the detected face, which is exactly the
+gaze-table convention (relative to the line face -> camera; (0, 0) = looking at the camera);
+`gaze_table.to_world(yaw, pitch, face_azimuth, face_elevation)` gives the world direction.
+Without gaze (no weights) every row has `valid = 0` and NaN gaze; `confidence` keeps the face
+detection score (> 0 iff a face was detected), and the meta's `coverage` the detection rate.
+With `stride` > 1 the table holds every stride-th video frame, so its `fps` is video fps /
+stride (meta `video_fps`, `stride`; table frame k = video frame k * stride).
+
+Work is split into chunks of `chunk_frames` video frame indices. Each finished chunk is written
+atomically to `<out>.parts/part-NNNNNN.csv` (an internal format, `PART_HEADER`); a restart
+skips chunks whose part exists (the parts folder's `manifest.json` must match the run's
+settings and fixes the seats), then all parts are merged into `<out>` and its sidecar.
 """
 from __future__ import annotations
 
@@ -18,11 +27,16 @@ import cv2
 import numpy as np
 from absl import logging
 
-from data_prep.video import equirect, faces, gaze_table_io, l2cs, world_gaze
+from data_prep import gaze_table
+from data_prep.video import equirect, faces, l2cs
 from data_prep.video import seats as seats_lib
 
 WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which the user must "
-                "supply (--weights=...); writing detection/valid flags with NaN gaze")
+                "supply (--weights=...); writing NaN gaze with valid = 0 and the face detection "
+                "score as confidence")
+# Part files (internal, resumable): one row per (video frame, person), crop-frame gaze.
+PART_HEADER = "video_frame,person,yaw,pitch,detected,score\n"
+PART_FORMAT = 2  # in the manifest: parts of an older layout are refused, not misread
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,27 +166,41 @@ class SeatProcessor:
         return out
 
 
-def _chunk_rows(frame_ids, dets, seats, fps, estimator):
-    """Rows for one chunk. dets[k][s] is None or (theta, phi, score, face_crop)."""
+def _f(x) -> str:
+    x = float(x)
+    return "nan" if math.isnan(x) else repr(x)
+
+
+def _chunk_rows(frame_ids, dets, seats, estimator):
+    """Part-file lines for one chunk. dets[k][s] is None or (theta, phi, score, face_crop).
+
+    yaw / pitch are the estimator's crop-frame (= gaze-table, face-relative) angles."""
     found = [(k, s) for k, d in enumerate(dets) for s in range(seats.num) if d[s] is not None]
-    yaw_w = np.full((len(dets), seats.num), np.nan)
-    pitch_w = np.full_like(yaw_w, np.nan)
+    yaw = np.full((len(dets), seats.num), np.nan)
+    pitch = np.full_like(yaw, np.nan)
     if estimator is not None and found:
         cy, cp = estimator([dets[k][s][3] for k, s in found])
-        ft = np.array([dets[k][s][0] for k, s in found])
-        fp = np.array([dets[k][s][1] for k, s in found])
-        wy, wp = world_gaze.crop_gaze_to_world(cy, cp, ft, fp)
         for n, (k, s) in enumerate(found):
-            yaw_w[k, s], pitch_w[k, s] = wy[n], wp[n]
+            yaw[k, s], pitch[k, s] = float(cy[n]), float(cp[n])
     lines = []
     for k, fi in enumerate(frame_ids):
         for s in range(seats.num):
             d = dets[k][s]
-            ok = d is not None and (estimator is None or np.isfinite(yaw_w[k, s]))
-            lines.append(gaze_table_io.format_row(
-                fi, fi / fps, s, seats.role(s), seats.azimuths_rad[s], yaw_w[k, s],
-                pitch_w[k, s], ok, d[2] if d is not None else 0.0))
+            lines.append(f"{int(fi)},{s},{_f(yaw[k, s])},{_f(pitch[k, s])},{int(d is not None)},"
+                         f"{_f(d[2] if d is not None else 0.0)}\n")
     return lines
+
+
+def _write_part(path, lines) -> None:
+    gaze_table.atomic_write(str(path), lambda f: f.write(PART_HEADER + "".join(lines)))
+
+
+def _read_part(path) -> list[str]:
+    with open(path, newline="") as f:
+        if f.readline() != PART_HEADER:
+            raise ValueError(f"{path}: not a part file of this pipeline (header != "
+                             f"{PART_HEADER.strip()!r}); delete {Path(path).parent}")
+        return [ln if ln.endswith("\n") else ln + "\n" for ln in f if ln.strip()]
 
 
 def _file_sig(path):
@@ -187,7 +215,7 @@ def _manifest(cfg: PipelineConfig, seats, estimator_tag: str) -> dict:
             "estimator": estimator_tag, "stride": cfg.stride, "chunk_frames": cfg.chunk_frames,
             "detector": cfg.detector, "l2cs_arch": cfg.l2cs_arch, "bins": cfg.bins,
             "seat_fov_deg": cfg.seat_fov_deg, "face_margin": cfg.face_margin,
-            "face_size": cfg.face_size, "seats": _seats_exact(seats)}
+            "face_size": cfg.face_size, "seats": _seats_exact(seats), "part_format": PART_FORMAT}
 
 
 def _seats_exact(seats: seats_lib.Seats) -> dict:
@@ -259,6 +287,10 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
                                         facilitator_type=cfg.facilitator_type)
 
     seats, saved = _resolve_seats(cfg, parts, discover)
+    if seats.facilitator_type not in gaze_table.FACILITATOR_TYPES:
+        cap.release()
+        raise ValueError(f"facilitator type {seats.facilitator_type!r} (--facilitator_type or the "
+                         f"seats file) must be one of {gaze_table.FACILITATOR_TYPES}")
     manifest = _manifest(cfg, seats, tag)
     if saved is not None and saved != manifest:
         diff = sorted(k for k in manifest if saved.get(k) != manifest[k])
@@ -267,7 +299,8 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
             f"{parts}: existing partial results were made with different settings ({diff}); "
             f"delete {parts} or choose another --out")
     parts.mkdir(parents=True, exist_ok=True)
-    gaze_table_io.atomic_write_text(parts / "manifest.json", json.dumps(manifest, indent=2))
+    gaze_table.atomic_write(str(parts / "manifest.json"),
+                            lambda f: f.write(json.dumps(manifest, indent=2)))
     logging.info("seats (deg): %s; facilitator = %d",
                  [round(math.degrees(a), 1) for a in seats.azimuths_rad], seats.facilitator)
 
@@ -303,10 +336,10 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
                 processed_frames += 1
             frame_idx += 1
             bar.update(1)
-        lines = _chunk_rows(ids, dets, seats, fps, estimator)
+        lines = _chunk_rows(ids, dets, seats, estimator)
         if frame_idx >= end or eof:
             if ids or start < frame_idx:
-                gaze_table_io.write_lines(part_path(cfg.out, chunk), lines)
+                _write_part(part_path(cfg.out, chunk), lines)
                 written.append(chunk)
         else:
             partial_lines = lines  # stopped by --max_frames mid-chunk: not a finished part
@@ -319,25 +352,13 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
     for c in range(chunk):
         p = part_path(cfg.out, c)
         if p.exists():
-            all_lines += [ln for ln in gaze_table_io.read_rows(p)
-                          if int(ln.split(",", 1)[0]) < limit]
+            all_lines += [ln for ln in _read_part(p) if int(ln.split(",", 1)[0]) < limit]
     all_lines += partial_lines
-    coverage, frames_seen = _coverage(all_lines, seats.num)
-    gaze_table_io.write_lines(cfg.out, all_lines)
-    meta = {
-        "fps": fps, "num_people": seats.num, "facilitator_type": seats.facilitator_type,
-        "facilitator_person": seats.facilitator,
-        "seat_azimuths_rad": list(seats.azimuths_rad),
-        "seat_elevations_rad": list(seats.elevations_rad),
-        "seat_names": list(seats.names),
-        "source": f"{cfg.video}:{tag}", "gaze_available": estimator is not None,
-        "stride": cfg.stride, "frames_in_table": frames_seen,
-        "coverage": {str(k): v for k, v in coverage.items()},
-        "frame_size": [width, height],
-        "conventions": "yaw = world azimuth of gaze (rad, + right, equirect theta), "
-                       "pitch = world elevation (rad, + up)",
-    }
-    meta_file = gaze_table_io.write_meta(cfg.out, meta)
+    table = _merge(all_lines, seats, fps, cfg, tag, estimator is not None, (width, height))
+    gaze_table.write_table(table, cfg.out)
+    coverage = {s: table.extra["coverage"][str(s)] for s in range(seats.num)}
+    frames_seen = table.num_frames
+    meta_file = gaze_table.meta_path(cfg.out)
     elapsed = time.time() - t_start
     logging.info("wrote %s (%d rows) and %s in %.1f s", cfg.out, len(all_lines), meta_file,
                  elapsed)
@@ -352,12 +373,35 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
             "seats": seats, "seconds": elapsed}
 
 
-def _coverage(lines, num_people):
-    valid = np.zeros(num_people)
-    frames = set()
-    for ln in lines:
-        f = ln.split(",")
-        frames.add(int(f[0]))
-        valid[int(f[2])] += int(f[7])
-    n = len(frames)
-    return {s: (float(valid[s] / n) if n else 0.0) for s in range(num_people)}, n
+def _merge(lines, seats, fps, cfg, tag, gaze_available, frame_size) -> gaze_table.GazeTable:
+    """Part lines (sorted by video frame, then person) -> the gaze table."""
+    if not lines:
+        raise ValueError(f"--video '{cfg.video}': no frames decoded, nothing to write")
+    cells = np.array([ln.rstrip("\n").split(",") for ln in lines], dtype=float)
+    t, p = len(cells) // seats.num, seats.num
+    cells = cells.reshape(t, p, 6)
+    video_frames = cells[:, 0, 0].astype(np.int64)
+    if (video_frames != np.arange(t) * cfg.stride).any() or (cells[..., 1] != np.arange(p)).any():
+        raise ValueError(f"{parts_dir(cfg.out)}: part files do not hold every {cfg.stride}-th "
+                         f"frame for each of the {p} seats; delete the folder and rerun")
+    yaw, pitch = cells[..., 2], cells[..., 3]
+    detected = cells[..., 4] > 0
+    ok = detected & (np.isfinite(yaw) & np.isfinite(pitch) if gaze_available else True)
+    coverage = ok.mean(axis=0)
+    return gaze_table.GazeTable(
+        yaw=yaw, pitch=pitch, valid=ok if gaze_available else np.zeros((t, p), bool),
+        confidence=np.where(detected, np.clip(cells[..., 5], 0, 1), 0.0),
+        fps=fps / cfg.stride, facilitator_person=seats.facilitator,
+        facilitator_type=seats.facilitator_type, seat_azimuths_rad=np.asarray(seats.azimuths_rad),
+        source=f"{cfg.video}:{tag}",
+        extra={
+            "seat_elevations_rad": list(seats.elevations_rad), "seat_names": list(seats.names),
+            "gaze_available": gaze_available, "video_fps": fps, "stride": cfg.stride,
+            "frames_in_table": t,
+            "coverage": {str(s): float(coverage[s]) for s in range(p)},
+            "frame_size": list(frame_size),
+            "conventions": "gaze-table (L2CS) angles relative to the line face -> camera, "
+                           "(0, 0) = looking at the camera; gaze_table.to_world for world "
+                           "azimuth/elevation. No gaze (gaze_available false): valid = 0, "
+                           "confidence = face detection score (> 0 iff a face was found).",
+        })

@@ -5,38 +5,33 @@ pitch > 0 = up, (0, 0) = looking into the camera; gaze vector
     g_c = (-cos p sin y, -sin p, -cos p cos y).
 For a face-centred crop at (theta_f, phi_f): g_w = R(theta_f, phi_f) diag(1, -1, 1) g_c.
 World yaw/pitch are the equirect azimuth/elevation of g_w (+ right, + up). Radians throughout.
+The crop-frame angles are exactly the gaze-table convention (`data_prep.gaze_table`), and the
+map itself is `gaze_table.to_world` (inverse `gaze_table.from_world`).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from data_prep import gaze_table
 from data_prep.video import equirect
 
 
 def camera_gaze_vector(yaw, pitch):
     """L2CS (yaw, pitch) radians, shape S -> camera-frame unit vectors S + (3,)."""
-    yaw = np.asarray(yaw, dtype=np.float64)
-    pitch = np.asarray(pitch, dtype=np.float64)
-    cp = np.cos(pitch)
-    return np.stack([-cp * np.sin(yaw), -np.sin(pitch), -cp * np.cos(yaw)], axis=-1)
+    return gaze_table.gaze_vector_camera(np.asarray(yaw, np.float64), np.asarray(pitch, np.float64))
 
 
 def crop_gaze_to_world(yaw, pitch, face_theta, face_phi):
     """Crop-frame gaze (rad) of faces at (face_theta, face_phi) (rad) -> world (yaw, pitch) rad.
 
-    All inputs broadcast to a common shape S; NaN gaze propagates to NaN outputs.
+    The same map as `gaze_table.to_world` (one implementation: this calls it). All inputs
+    broadcast to a common shape S; NaN gaze propagates to NaN outputs.
     """
     yaw, pitch, face_theta, face_phi = np.broadcast_arrays(
         *(np.asarray(a, dtype=np.float64) for a in (yaw, pitch, face_theta, face_phi)))
-    g = camera_gaze_vector(yaw, pitch) * np.array([1.0, -1.0, 1.0])
-    ct, st = np.cos(face_theta), np.sin(face_theta)
-    cf, sf = np.cos(face_phi), np.sin(face_phi)
-    # R_y(t) R_x(f) applied per element (see equirect.view_rotation).
-    x1, y1, z1 = g[..., 0], cf * g[..., 1] + sf * g[..., 2], -sf * g[..., 1] + cf * g[..., 2]
-    gw = np.stack([ct * x1 + st * z1, y1, -st * x1 + ct * z1], axis=-1)
-    nan = ~np.all(np.isfinite(gw), axis=-1)
-    gw = np.where(nan[..., None], 1.0, gw)
-    wy, wp = equirect.dir_to_angles(gw)
+    nan = ~(np.isfinite(yaw) & np.isfinite(pitch))
+    wy, wp = gaze_table.to_world(np.where(nan, 0.0, yaw), np.where(nan, 0.0, pitch),
+                                 face_theta, face_phi)
     return np.where(nan, np.nan, wy), np.where(nan, np.nan, wp)
 
 
