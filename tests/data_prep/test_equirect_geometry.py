@@ -121,6 +121,23 @@ def test_crop_gaze_matches_matrix_formula():
         assert pw[i] == pytest.approx(np.arcsin(g[1]), abs=1e-9)
 
 
+def test_crop_angles_are_gaze_table_angles():
+    """The face-centred crop's L2CS angles are the gaze-table (face-relative) angles: world gaze
+    from the crop, mapped back with gaze_table.from_world at the face direction, is the same."""
+    from data_prep import gaze_table as gt
+
+    rng = np.random.default_rng(2)
+    y, p = rng.uniform(-1.5, 1.5, 50), rng.uniform(-1.2, 1.2, 50)
+    tf, pf = rng.uniform(-3, 3, 50), rng.uniform(-0.6, 0.6, 50)
+    yw, pw = wg.crop_gaze_to_world(y, p, tf, pf)
+    y2, p2 = gt.from_world(yw, pw, tf, pf)
+    np.testing.assert_allclose(y2, y, atol=1e-9)
+    np.testing.assert_allclose(p2, p, atol=1e-9)
+    tw, tp = gt.to_world(y, p, tf, pf)
+    np.testing.assert_allclose(tw, yw, atol=1e-12)
+    np.testing.assert_allclose(tp, pw, atol=1e-12)
+
+
 def test_looked_at_four_seats():
     seats = np.deg2rad([0.0, 90.0, 180.0, -90.0])
     # Person 0 at az 0 looks at person 1 (az 90): direction p1 - p0 = (1, 0, -1) -> az 135°.

@@ -1,4 +1,7 @@
-"""End-to-end: synthetic 360° video -> gaze table (CLI + in-process), resume, no-weights mode."""
+"""End-to-end: synthetic 360° video -> gaze table (CLI + in-process), resume, no-weights mode.
+
+The output is a `data_prep.gaze_table` table (face-relative L2CS angles), read back with
+`gaze_table.read_table` (which validates it)."""
 import json
 import logging
 import os
@@ -8,8 +11,9 @@ import sys
 import numpy as np
 import pytest
 
+from data_prep import gaze_table as gt
+from data_prep.episodes import make_episodes
 from data_prep.video import equirect as eq
-from data_prep.video import gaze_table_io as gio
 from data_prep.video import l2cs, pipeline
 from tests.data_prep import synth
 from tests.data_prep.torch_fixtures import random_l2cs_state_dict, write_torch_zip
@@ -43,22 +47,20 @@ def assets(tmp_path_factory):
 def _cfg(assets, out, **kw):
     base = dict(video=assets["video"], out=str(out), chunk_frames=4, progress=False,
                 weights=assets["weights"], l2cs_arch="tiny", batch_size=4,
-                discover_frames=3)
+                discover_frames=3, facilitator_type="teacher")
     base.update(kw)
     return pipeline.PipelineConfig(**base)
 
 
-def _check_table(path, n_frames, n_people):
+def _check_table(path, n_frames, n_people, fps=10.0):
     with open(path) as f:
-        assert f.readline().strip().split(",") == list(gio.COLUMNS)
-    t = gio.read_gaze_table(path)
-    assert len(t["frame"]) == n_frames * n_people
-    np.testing.assert_array_equal(t["frame"], np.repeat(np.arange(n_frames), n_people))
-    np.testing.assert_array_equal(t["person"], np.tile(np.arange(n_people), n_frames))
-    np.testing.assert_allclose(t["time_s"], t["frame"] / 10.0)
-    assert set(t["role"][t["person"] == 0]) == {"facilitator"}
-    assert set(t["role"][t["person"] != 0]) == {"participant"}
-    assert np.all((t["confidence"] >= 0) & (t["confidence"] <= 1))
+        assert f.readline().strip().split(",") == list(gt.COLUMNS)
+    t = gt.read_table(str(path))  # the gaze task's reader; validates the table
+    assert (t.num_frames, t.num_people) == (n_frames, n_people)
+    assert t.fps == pytest.approx(fps)
+    assert t.facilitator_type in gt.FACILITATOR_TYPES
+    assert np.all((t.confidence >= 0) & (t.confidence <= 1))
+    assert not (t.valid & ~np.isfinite(t.yaw)).any()
     return t
 
 
@@ -67,18 +69,16 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
     cmd = [sys.executable, "-m", "data_prep.video.cli", f"--video={assets['video']}",
            f"--weights={assets['weights']}", f"--out={out}", "--chunk_frames=4",
            "--max_frames=4", "--l2cs_arch=tiny", "--batch_size=4", "--noprogress",
-           "--discover_frames=3"]
+           "--discover_frames=3", "--facilitator_type=teacher"]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "coverage person 2" in r.stderr
     t = _check_table(out, 4, 3)
-    assert t["valid"].all() and np.isfinite(t["yaw"]).all() and np.isfinite(t["pitch"]).all()
-    np.testing.assert_allclose(np.rad2deg(t["seat_azimuth_rad"][:3]), AZ, atol=3.0)
-    meta = gio.read_meta(out)
-    assert meta["num_people"] == 3 and meta["facilitator_person"] == 0
-    assert meta["fps"] == pytest.approx(10.0) and meta["gaze_available"] is True
-    assert meta["source"].endswith(":l2cs-gaze360")
-    assert meta["coverage"] == {"0": 1.0, "1": 1.0, "2": 1.0}
+    assert t.valid.all() and np.isfinite(t.yaw).all() and np.isfinite(t.pitch).all()
+    np.testing.assert_allclose(np.rad2deg(t.seat_azimuths_rad), AZ, atol=3.0)
+    assert t.facilitator_person == 0 and t.facilitator_type == "teacher"
+    assert t.extra["gaze_available"] is True and t.source.endswith(":l2cs-gaze360")
+    assert t.extra["coverage"] == {"0": 1.0, "1": 1.0, "2": 1.0}
     part0 = pipeline.part_path(str(out), 0)
     assert part0.exists() and not pipeline.part_path(str(out), 1).exists()
     before = (part0.stat().st_mtime_ns, part0.read_bytes())
@@ -89,13 +89,17 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
     assert s["frames_processed"] == N_FRAMES - 4
     assert (part0.stat().st_mtime_ns, part0.read_bytes()) == before
     t = _check_table(out, N_FRAMES, 3)
+    # The gaze task turns it into episodes (short ones: the video has 10 frames).
+    eps, counts = make_episodes(t, stride=2, length=4)
+    assert counts["candidates"] == 4 and len(eps) == 4 and eps.fac.shape == (4, 4, 2)
+    assert set(eps.facilitator_type) == {"teacher"}
 
     # Same table as an uninterrupted run.
     out2 = tmp_path / "straight.csv"
     s2 = pipeline.run(_cfg(assets, out2))
     assert s2["chunks_written"] == [0, 1, 2] and s2["chunks_skipped"] == []
     assert out.read_bytes() == out2.read_bytes()
-    m1, m2 = gio.read_meta(out), gio.read_meta(out2)
+    m1, m2 = gt.read_meta(str(out)), gt.read_meta(str(out2))
     assert m1["seat_azimuths_rad"] == m2["seat_azimuths_rad"]
 
     # Changed settings with existing parts -> clear refusal, no output touched.
@@ -103,8 +107,10 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
         pipeline.run(_cfg(assets, out, stride=2))
 
 
-def test_world_gaze_with_constant_estimator(assets, tmp_path):
-    """A model that always says 'looking into the camera' must give world gaze = -face dir."""
+def test_looking_into_camera_is_zero_and_maps_back(assets, tmp_path):
+    """A model that always says 'looking into the camera' (astronaut faces) gives table rows
+    yaw = pitch = 0 (face-relative), and gaze_table.to_world of them is the reversed face
+    direction: the gaze points back at the camera."""
     calls = []
 
     def looks_at_camera(faces_bgr):
@@ -114,19 +120,23 @@ def test_world_gaze_with_constant_estimator(assets, tmp_path):
 
     out = tmp_path / "g.csv"
     s = pipeline.run(pipeline.PipelineConfig(video=assets["video"], out=str(out), chunk_frames=4,
-                                             progress=False, stride=3, discover_frames=3),
+                                             progress=False, stride=3, discover_frames=3,
+                                             facilitator_type="musician"),
                      gaze_estimator=looks_at_camera)
     # stride 3 -> frames 0, 3, 6, 9; chunks of 4 -> faces batched per chunk: 2, 1, 1 frames.
     assert calls == [6, 3, 3]
-    t = gio.read_gaze_table(out)
-    np.testing.assert_array_equal(np.unique(t["frame"]), [0, 3, 6, 9])
-    assert t["valid"].all()
+    t = _check_table(out, 4, 3, fps=10.0 / 3)  # table frame k = video frame 3k
+    assert t.extra["stride"] == 3 and t.extra["video_fps"] == pytest.approx(10.0)
+    assert t.valid.all()
+    np.testing.assert_allclose(t.yaw, 0.0, atol=1e-6)
+    np.testing.assert_allclose(t.pitch, 0.0, atol=1e-6)
+    np.testing.assert_allclose(np.rad2deg(t.extra["seat_elevations_rad"]), EL, atol=3.0)
+    az, el = gt.to_world(t.yaw, t.pitch, t.seat_azimuths_rad, t.extra["seat_elevations_rad"])
     for p in range(3):
-        m = t["person"] == p
-        expected_yaw = eq.wrap_angle(np.deg2rad(AZ[p]) + np.pi)
-        err = np.rad2deg(np.abs(eq.wrap_angle(t["yaw"][m] - expected_yaw)))
+        expected_az = eq.wrap_angle(np.deg2rad(AZ[p]) + np.pi)
+        err = np.rad2deg(np.abs(eq.wrap_angle(az[:, p] - expected_az)))
         assert err.max() < 3.0, (p, err)
-        np.testing.assert_allclose(np.rad2deg(t["pitch"][m]), -EL[p], atol=3.0)
+        np.testing.assert_allclose(np.rad2deg(el[:, p]), -EL[p], atol=3.0)
     assert s["coverage"] == {0: 1.0, 1: 1.0, 2: 1.0}
 
 
@@ -134,27 +144,35 @@ def test_without_weights_nan_gaze_and_coverage(assets, tmp_path, caplog):
     seats_json = tmp_path / "seats.json"
     seats_json.write_text(json.dumps({"seats": [{"azimuth_deg": a, "elevation_deg": e}
                                                 for a, e in zip(AZ, EL, strict=False)],
-                                      "facilitator": 1, "facilitator_type": "robot"}))
+                                      "facilitator": 1, "facilitator_type": "music_teacher"}))
     out = tmp_path / "nogaze.csv"
     with caplog.at_level(logging.INFO):
         s = pipeline.run(pipeline.PipelineConfig(video=assets["video2"], out=str(out),
                                                  seats=str(seats_json), chunk_frames=3,
                                                  progress=False))
     assert "L2CSNet_gaze360.pkl" in caplog.text and "must supply" in caplog.text
-    t = gio.read_gaze_table(out)
-    assert np.isnan(t["yaw"]).all() and np.isnan(t["pitch"]).all()
-    v = t["valid"].reshape(N_FRAMES, 3)
-    np.testing.assert_array_equal(v[:, :2], 1)
-    np.testing.assert_array_equal(v[:5, 2], 1)
-    np.testing.assert_array_equal(v[5:, 2], 0)
+    t = _check_table(out, N_FRAMES, 3)
+    # No gaze: valid = 0 everywhere (NaN angles); confidence > 0 iff a face was detected.
+    assert np.isnan(t.yaw).all() and np.isnan(t.pitch).all() and not t.valid.any()
+    found = t.confidence > 0
+    assert found[:, :2].all() and found[:5, 2].all() and not found[5:, 2].any()
     assert s["coverage"] == {0: 1.0, 1: 1.0, 2: 0.5}
-    meta = gio.read_meta(out)
-    assert meta["facilitator_person"] == 1 and meta["facilitator_type"] == "robot"
-    assert meta["gaze_available"] is False and meta["coverage"]["2"] == 0.5
-    np.testing.assert_allclose(meta["seat_azimuths_rad"], np.deg2rad(AZ))
-    assert set(t["role"][t["person"] == 1]) == {"facilitator"}
+    assert t.facilitator_person == 1 and t.facilitator_type == "music_teacher"
+    assert t.extra["gaze_available"] is False and t.extra["coverage"]["2"] == 0.5
+    np.testing.assert_allclose(t.seat_azimuths_rad, np.deg2rad(AZ))
+    rows = open(out).read().splitlines()[1:]
+    assert {r.split(",")[3] for r in rows if r.split(",")[2] == "1"} == {"facilitator"}
     assert s["chunks_written"] == [0, 1, 2, 3]
     assert "coverage person 2 (participant, az 120.0°): 50.0% of 10 frames" in caplog.text
+    eps, counts = make_episodes(t, stride=2, length=4)  # the gaze task copes: no episodes
+    assert len(eps) == 0 and counts["candidates"] == 4
+
+
+def test_facilitator_type_must_be_a_gaze_table_type(assets, tmp_path):
+    with pytest.raises(ValueError, match=r"facilitator type 'unknown'.*teacher"):
+        pipeline.run(pipeline.PipelineConfig(video=assets["video"], out=str(tmp_path / "o.csv"),
+                                             progress=False, discover_frames=3))
+    assert not (tmp_path / "o.csv").exists() and not pipeline.parts_dir(tmp_path / "o.csv").exists()
 
 
 def test_bad_inputs(assets, tmp_path):

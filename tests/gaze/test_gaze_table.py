@@ -69,3 +69,27 @@ def test_world_geometry_reference_case():
     np.testing.assert_allclose(np.rad2deg([az, el]), [-80.0, -20.0], atol=1e-9)
     y, p = from_world(az, el, np.deg2rad(100), np.deg2rad(20))
     np.testing.assert_allclose([y, p], [0.0, 0.0], atol=1e-9)
+
+
+def test_extra_meta_and_no_gaze_rows(tmp_path, table):
+    """Extra sidecar keys round-trip; a table with no gaze at all (valid = 0, NaN angles, a
+    face-detection confidence) is valid and yields no episodes rather than an error."""
+    from data_prep.episodes import make_episodes
+
+    table.extra = {"gaze_available": False, "coverage": {"0": 0.5}, "fps": "ignored"}
+    table.yaw[:] = np.nan
+    table.pitch[:] = np.nan
+    table.valid[:] = False
+    path = str(tmp_path / "s.csv")
+    write_table(table, path)
+    back = read_table(path)
+    assert back.extra == {"gaze_available": False, "coverage": {"0": 0.5}}
+    assert back.fps == 30.0 and back.meta()["fps"] == 30.0
+    assert not back.valid.any() and np.isnan(back.yaw).all()
+    np.testing.assert_allclose(back.confidence, 0.9)
+    eps, counts = make_episodes(back, length=4, stride=1)
+    assert len(eps) == 0 and counts["invalid_frames"] == back.valid.size
+    bad = small_table()
+    bad.yaw[0, 0] = np.nan  # NaN gaze on a valid row is refused
+    with pytest.raises(GazeTableError, match="yaw is not finite on a valid row"):
+        bad.validate()
