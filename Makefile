@@ -51,9 +51,11 @@ bench: install
 VIDEO   ?=
 OUT     ?= gaze.csv
 WEIGHTS ?=
+TYPE    ?=
 SEATS   ?=
 video-gaze: install
-	$(BIN)/python -m data_prep.video.cli --video=$(VIDEO) --weights=$(WEIGHTS) --seats=$(SEATS) --out=$(OUT)
+	$(BIN)/python -m data_prep.video.cli --video=$(VIDEO) --weights=$(WEIGHTS) --seats=$(SEATS) --out=$(OUT) \
+	  $(if $(TYPE),--facilitator_type=$(TYPE))
 
 bench-video: install
 	$(BIN)/python -m experiments.bench_video
