@@ -1,0 +1,12 @@
+"""MSE 'best' particle configuration: 2048 × 2, otherwise as `particle_mse`."""
+
+from experiments.configs import particle_mse
+
+
+def get_config(schedule=None):
+    c = particle_mse.get_config(schedule)
+    if c.schedule != "tiny":
+        c.network.width = 2048
+    if c.schedule == "original":
+        c.eval.num_episodes = 50
+    return c
