@@ -82,11 +82,18 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     train_cfg = configs.make_train_config(config)
     state = agent.init(jax.random.key(train_cfg.seed), norm)
     params = particle.EnvParams(dim=dim)
-    eval_fn = None
+    eval_fn, eval_time = None, [0.0]
     if not skip_eval:
-        eval_fn = rollout.make_evaluator(
+        evaluate = rollout.make_evaluator(
             lambda s: rollout.agent_policy(agent, s), params, config.eval.num_episodes,
             config.eval.seed, seq)
+
+        def eval_fn(s):
+            t0 = time.time()
+            out = evaluate(s)
+            eval_time[0] += time.time() - t0
+            logging.info("step %d eval %s (%.1f s)", int(s.step), out, time.time() - t0)
+            return out
     mesh = training.data_mesh() if (data_parallel or jax.device_count() > 1) else None
     start = time.time()
     state, history = training.train(agent, state, data, train_cfg, workdir=workdir,
@@ -96,6 +103,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     final = history[-1] if history else {}
     summary = {
         "config": config.agent, "dim": dim, "steps": int(state.step), "wall_s": round(wall, 1),
+        "eval_s": round(eval_time[0], 1), "train_s": round(wall - eval_time[0], 1),
         "num_examples": int(data["action"].shape[0]), "devices": jax.device_count(),
         "eval_episodes": 0 if skip_eval else config.eval.num_episodes,
         **{k: v for k, v in final.items() if k.startswith("eval/")},

@@ -165,7 +165,11 @@ def _check_files(paths: list[str]) -> None:
 
 
 def read_episodes(data_dir: str, dim: int, split: str = "train") -> list[dict]:
-    """Every episode of every shard, in shard order, as numpy; bad shards raise naming the file."""
+    """Every episode of every shard, in shard order, as numpy; bad shards raise naming the file.
+
+    Each: {"observation": {k: [T, dim]}, "action": [T, dim], "episode_id": int} (TFDS shuffles
+    episodes across shards at write time; `episode_id` is the collection index).
+    """
     paths = shard_paths(data_dir, dim, split)
     _check_files(paths)
     features = _features(dim)
@@ -193,7 +197,7 @@ def _check_episode(ex: dict, dim: int, path: str) -> dict:
                 f"{path}: episode {ex.get('episode_id')} field {name} has shape {value.shape}, "
                 f"expected [{action.shape[0]}, {dim}]"
             )
-    return {"observation": obs, "action": action}
+    return {"observation": obs, "action": action, "episode_id": int(ex["episode_id"])}
 
 
 def episode_windows(episode: dict, sequence_length: int) -> dict:

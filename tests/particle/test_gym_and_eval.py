@@ -1,0 +1,78 @@
+"""Gymnasium wrapper, and the scanned evaluator against a plain Python loop over it."""
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import ibc_jax.envs  # noqa: F401  (registers the id)
+from ibc_jax import normalizers
+from ibc_jax.agents import MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.envs import particle, rollout
+from ibc_jax.envs.particle_gym import ENV_ID, flatten_observation
+
+
+def test_check_env_and_render():
+    env = gym.make(ENV_ID, dim=2, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    img = env.render()
+    assert img.shape == (256, 256, 3) and img.dtype == np.uint8
+    assert (img < 255).any()
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3, np.float32))
+
+
+def test_flatten_observation_matches_data_layout():
+    env = gym.make(ENV_ID, dim=3)
+    obs, _ = env.reset(seed=5)
+    flat = flatten_observation(obs)
+    assert flat.shape == (12,)
+    np.testing.assert_array_equal(flat[:3], obs["pos_agent"])
+    np.testing.assert_array_equal(flat[9:], obs["vel_agent"])
+
+
+def loop_metrics(env, act, seed, num_episodes, seq=2):
+    """Plain Python loop over the gymnasium env; `act(carry, obs, hist, key)` as a Policy."""
+    out = []
+    for i in range(num_episodes):
+        _, k_init, k_act = rollout.episode_keys(jax.random.key(seed + i))
+        obs, _ = env.reset(seed=seed + i)
+        carry = act.init(k_init, obs)
+        hist = [flatten_observation(obs)] * seq
+        for t in range(50):
+            action, carry = act.act(carry, obs, np.concatenate(hist), jax.random.fold_in(k_act, t))
+            obs, _, terminated, truncated, info = env.step(np.asarray(action))
+            hist = hist[1:] + [flatten_observation(obs)]
+        assert truncated and not terminated
+        out.append([info[k] for k in particle.METRIC_KEYS])
+    return dict(zip(particle.METRIC_KEYS, np.mean(out, axis=0), strict=True))
+
+
+def test_scan_evaluator_equals_python_loop_oracle():
+    params = particle.EnvParams(dim=2)
+    scanned = rollout.make_evaluator(lambda _: rollout.oracle_policy(), params, 6, 100)(0)
+    jit_act = jax.jit(lambda c, o: particle.oracle_act(c, o))
+    policy = rollout.Policy(init=lambda k, o: particle.oracle_reset(k),
+                            act=lambda c, o, h, k: jit_act(c, o))
+    looped = loop_metrics(gym.make(ENV_ID, dim=2).unwrapped, policy, 100, 6)
+    assert scanned["success"] == looped["success"] == 1.0
+    for k in particle.METRIC_KEYS:
+        np.testing.assert_allclose(scanned[k], looped[k], rtol=1e-5, atol=1e-6)
+
+
+def test_scan_evaluator_equals_python_loop_mse_agent():
+    rng = np.random.default_rng(0)
+    obs, act = rng.uniform(size=(64, 16)), rng.uniform(size=(64, 2))
+    agent = MSEAgent(MSEConfig(network=NetworkConfig(width=16)), 16, 2)
+    state = agent.init(jax.random.key(0), normalizers.fit_normalization(obs, act, 0, 1, "standard"))
+    params = particle.EnvParams(dim=2)
+    scanned = rollout.make_evaluator(lambda s: rollout.agent_policy(agent, s), params, 4, 7)(state)
+    jit_act = jax.jit(agent.act)
+    policy = rollout.Policy(init=lambda k, o: 0,
+                            act=lambda c, o, h, k: (jit_act(state, h, k), c))
+    looped = loop_metrics(gym.make(ENV_ID, dim=2).unwrapped, policy, 7, 4)
+    for k in particle.METRIC_KEYS:
+        np.testing.assert_allclose(scanned[k], looped[k], rtol=1e-4, atol=1e-5)
