@@ -1,0 +1,98 @@
+"""TFDS shards: round trip, window layout, and errors naming the bad shard."""
+
+import os
+
+import numpy as np
+import pytest
+
+from ibc_jax.data import particle_tfds as P
+from ibc_jax.envs import particle
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    data_dir = str(tmp_path_factory.mktemp("tfds"))
+    episodes = P.collect_episodes(dim=2, num_episodes=6, seed=0)
+    P.write_dataset(episodes, 2, data_dir, num_shards=3)
+    return data_dir, episodes
+
+
+def _copy(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_round_trip(dataset):
+    data_dir, episodes = dataset
+    paths = P.shard_paths(data_dir, 2)
+    assert len(paths) == 3 and all(os.path.getsize(p) > 0 for p in paths)
+    read = sorted(P.read_episodes(data_dir, 2), key=lambda e: e["episode_id"])
+    assert [e["episode_id"] for e in read] == list(range(6))
+    for i, ep in enumerate(read):
+        np.testing.assert_array_equal(ep["action"], episodes["action"][i])
+        for k in particle.OBS_KEYS:
+            np.testing.assert_array_equal(ep["observation"][k], episodes["observation"][k][i])
+
+
+def test_windows_tile_first_observation(dataset):
+    data_dir, episodes = dataset
+    w = P.load_windows(data_dir, 2, sequence_length=2)
+    assert w["observation"].shape == (6 * 50, 16) and w["action"].shape == (6 * 50, 2)
+    ep = sorted(P.read_episodes(data_dir, 2), key=lambda e: e["episode_id"])[0]
+    flat = np.concatenate([ep["observation"][k] for k in particle.OBS_KEYS], axis=-1)
+    win = P.episode_windows(ep, 2)
+    np.testing.assert_array_equal(win["observation"][0], np.concatenate([flat[0], flat[0]]))
+    np.testing.assert_array_equal(win["observation"][7], np.concatenate([flat[6], flat[7]]))
+    np.testing.assert_array_equal(win["action"], ep["action"])
+    w3 = P.episode_windows(ep, 3)["observation"]
+    np.testing.assert_array_equal(w3[1], np.concatenate([flat[0], flat[0], flat[1]]))
+
+
+def test_tf_dataset_batches(dataset):
+    data_dir, _ = dataset
+    w = P.load_windows(data_dir, 2)
+    batch = next(iter(P.tf_dataset(data_dir, 2, batch_size=32, shuffle_buffer=100)))
+    obs, act = batch["observation"].numpy(), batch["action"].numpy()
+    assert obs.shape == (32, 16) and act.shape == (32, 2)
+    # Every streamed window is one of the in-memory windows.
+    known = {tuple(r) for r in np.concatenate([w["observation"], w["action"]], 1)}
+    assert all(tuple(r) in known for r in np.concatenate([obs, act], 1))
+    # drop_remainder over one pass: 300 windows → 9 full batches of 32.
+    one_pass = list(P.tf_dataset(data_dir, 2, batch_size=32, repeat=False))
+    assert len(one_pass) == 9
+
+
+def test_corrupt_shard_names_file(dataset, tmp_path):
+    data_dir = _copy(dataset[0], str(tmp_path / "d"))
+    bad = P.shard_paths(data_dir, 2)[1]
+    raw = bytearray(open(bad, "rb").read())
+    raw[len(raw) // 2: len(raw) // 2 + 64] = b"\xff" * 64
+    open(bad, "wb").write(bytes(raw))
+    with pytest.raises(ValueError, match="corrupt.*" + os.path.basename(bad)):
+        P.load_windows(data_dir, 2)
+
+
+def test_truncated_shard_names_file(dataset, tmp_path):
+    data_dir = _copy(dataset[0], str(tmp_path / "d"))
+    bad = P.shard_paths(data_dir, 2)[2]
+    raw = open(bad, "rb").read()
+    open(bad, "wb").write(raw[: len(raw) - 100])
+    with pytest.raises(ValueError, match=os.path.basename(bad)):
+        P.load_windows(data_dir, 2)
+
+
+def test_missing_and_empty_shards(dataset, tmp_path):
+    data_dir = _copy(dataset[0], str(tmp_path / "d"))
+    paths = P.shard_paths(data_dir, 2)
+    open(paths[0], "wb").close()
+    with pytest.raises(ValueError, match="empty.*" + os.path.basename(paths[0])):
+        P.load_windows(data_dir, 2)
+    with pytest.raises(ValueError, match="empty"):
+        P.tf_dataset(data_dir, 2, 8)
+    os.remove(paths[0])
+    with pytest.raises(FileNotFoundError, match="missing.*" + os.path.basename(paths[0])):
+        P.load_windows(data_dir, 2)
+    with pytest.raises(FileNotFoundError, match="dataset_info.json"):
+        P.load_windows(data_dir, 4)
