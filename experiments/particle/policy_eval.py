@@ -11,9 +11,8 @@ vectorised, jitted environment; episode `i` uses seed `--seed + i`.
 from __future__ import annotations
 
 import os
-import time
 
-from absl import app, flags, logging
+from absl import app, flags
 
 FLAGS = flags.FLAGS
 flags.DEFINE_integer("num_episodes", 200, "Episodes per replica (shard).")
@@ -26,33 +25,13 @@ flags.DEFINE_enum("policy", "particle_green_then_blue",
 flags.DEFINE_enum("task", "PARTICLE", ["PARTICLE"], "Task (only PARTICLE here).")
 
 
-POLICIES = {"particle_green_then_blue": "oracle", "particle_multimodal": "oracle_multimodal"}
-
-
-def collect(dim: int, num_episodes: int, replicas: int, dataset_path: str, seed: int,
-            policy: str = "particle_green_then_blue") -> dict:
-    from ibc_jax.data import particle_tfds
-
-    total = num_episodes * replicas
-    if total < replicas or replicas < 1:
-        raise ValueError(f"need num_episodes >= 1 and replicas >= 1, got {num_episodes}, {replicas}")
-    start = time.time()
-    episodes = particle_tfds.collect_episodes(dim, total, seed, POLICIES[policy])
-    rollout_s = time.time() - start
-    success = float(episodes["metrics"]["success"].mean())
-    particle_tfds.write_dataset(episodes, dim, dataset_path, replicas, POLICIES[policy])
-    summary = dict(dim=dim, episodes=total, shards=replicas, oracle_success=success,
-                   rollout_s=round(rollout_s, 2), total_s=round(time.time() - start, 2),
-                   path=particle_tfds.dataset_dir(dataset_path, dim))
-    logging.info("collected %s", summary)
-    return summary
-
-
 def main(argv):
     del argv
     os.makedirs(FLAGS.dataset_path, exist_ok=True)
-    print(collect(FLAGS.dim, FLAGS.num_episodes, FLAGS.replicas, FLAGS.dataset_path, FLAGS.seed,
-                  FLAGS.policy))
+    from ibc_jax.data.particle_tfds import collect_dataset
+
+    print(collect_dataset(FLAGS.dim, FLAGS.num_episodes, FLAGS.replicas, FLAGS.dataset_path,
+                          FLAGS.seed, FLAGS.policy))
 
 
 if __name__ == "__main__":

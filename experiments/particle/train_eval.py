@@ -57,10 +57,8 @@ def ensure_dataset(cfg) -> None:
     info = os.path.join(particle_tfds.dataset_dir(cfg.dataset_path, cfg.dim), "dataset_info.json")
     if os.path.isfile(info):
         return
-    from experiments.particle.policy_eval import collect
-
     logging.info("no dataset at %s: collecting oracle demonstrations", info)
-    collect(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path, cfg.seed, cfg.policy)
+    particle_tfds.collect_dataset(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path, cfg.seed, cfg.policy)
 
 
 def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = False,
@@ -106,7 +104,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
         "eval_s": round(eval_time[0], 1), "train_s": round(wall - eval_time[0], 1),
         "num_examples": int(data["action"].shape[0]), "devices": jax.device_count(),
         "eval_episodes": 0 if skip_eval else config.eval.num_episodes,
-        **{k: v for k, v in final.items() if k.startswith("eval/")},
+        **{k: v for k, v in final.items() if k != "step"},
     }
     if video:
         summary["video"] = write_video(agent, state, params, config, workdir)

@@ -127,6 +127,28 @@ def write_dataset(episodes: dict, dim: int, data_dir: str, num_shards: int,
     return builder
 
 
+POLICIES = {"particle_green_then_blue": "oracle", "particle_multimodal": "oracle_multimodal"}
+
+
+def collect_dataset(dim: int, num_episodes: int, replicas: int, dataset_path: str, seed: int,
+                    policy: str = "particle_green_then_blue") -> dict:
+    """`num_episodes * replicas` episodes of `policy` (original names) in `replicas` shards."""
+    import time
+
+    if num_episodes < 1 or replicas < 1:
+        raise ValueError(f"need num_episodes >= 1 and replicas >= 1, got {num_episodes}, {replicas}")
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {sorted(POLICIES)}, got {policy!r}")
+    start = time.time()
+    episodes = collect_episodes(dim, num_episodes * replicas, seed, POLICIES[policy])
+    rollout_s = time.time() - start
+    write_dataset(episodes, dim, dataset_path, replicas, POLICIES[policy])
+    return dict(dim=dim, episodes=num_episodes * replicas, shards=replicas,
+                oracle_success=float(episodes["metrics"]["success"].mean()),
+                rollout_s=round(rollout_s, 2), total_s=round(time.time() - start, 2),
+                path=dataset_dir(dataset_path, dim))
+
+
 # -- reading ---------------------------------------------------------------------------------------
 
 def dataset_dir(data_dir: str, dim: int) -> str:
