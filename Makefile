@@ -38,3 +38,33 @@ lint: install
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+
+## N-D particle task (docs/particle.md). Long jobs take turns on the shared CPU via flock.
+DIM    ?= 2
+LOCK   ?= flock /tmp/ibc-cpu.lock
+PARTICLE_DATA ?= data/tfds
+SCHEDULE ?= cpu
+.PHONY: particle-data particle-ibc particle-mse particle-sweep test-particle
+
+particle-data: install
+	test -f $(PARTICLE_DATA)/particle_oracle/dim_$(DIM)/1.0.0/dataset_info.json || \
+	  $(BIN)/python -m experiments.particle.policy_eval --dim=$(DIM) --num_episodes=200 \
+	    --replicas=10 --dataset_path=$(PARTICLE_DATA)
+
+particle-ibc: particle-data
+	$(LOCK) $(BIN)/python -m experiments.particle.train_eval --task=PARTICLE --dim=$(DIM) \
+	  --config=experiments/configs/particle_ibc_langevin.py:$(SCHEDULE) --tag=dim_$(DIM) \
+	  --dataset_path=$(PARTICLE_DATA) --video
+
+particle-mse: particle-data
+	$(LOCK) $(BIN)/python -m experiments.particle.train_eval --task=PARTICLE --dim=$(DIM) \
+	  --config=experiments/configs/particle_mse.py:$(SCHEDULE) --tag=dim_$(DIM) \
+	  --dataset_path=$(PARTICLE_DATA) --video
+
+SWEEP_STEPS ?= 1500
+particle-sweep: install
+	$(LOCK) $(BIN)/python -m experiments.particle.sweep --dims=1,2,4,8,16,32 \
+	  --num_steps=$(SWEEP_STEPS) --dataset_path=$(PARTICLE_DATA)
+
+test-particle: install
+	$(BIN)/python -m pytest -q tests/particle -m "slow or not slow"

@@ -58,7 +58,8 @@ def ensure_dataset(cfg) -> None:
     if os.path.isfile(info):
         return
     logging.info("no dataset at %s: collecting oracle demonstrations", info)
-    particle_tfds.collect_dataset(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path, cfg.seed, cfg.policy)
+    particle_tfds.collect_dataset(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path,
+                                  cfg.seed, cfg.policy)
 
 
 def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = False,

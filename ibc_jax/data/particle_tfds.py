@@ -136,7 +136,8 @@ def collect_dataset(dim: int, num_episodes: int, replicas: int, dataset_path: st
     import time
 
     if num_episodes < 1 or replicas < 1:
-        raise ValueError(f"need num_episodes >= 1 and replicas >= 1, got {num_episodes}, {replicas}")
+        raise ValueError(
+            f"need num_episodes >= 1 and replicas >= 1, got {num_episodes}, {replicas}")
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {sorted(POLICIES)}, got {policy!r}")
     start = time.time()

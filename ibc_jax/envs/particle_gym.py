@@ -80,7 +80,8 @@ class ParticleEnv(gym.Env):
         done = bool(done)
         info = {"success": bool(info["success"])}
         if done:
-            info.update({k: float(v) for k, v in particle.metrics(self._state, self.params).items()})
+            final = particle.metrics(self._state, self.params)
+            info.update({k: float(v) for k, v in final.items()})
         return obs, float(reward), False, done, info
 
     def render(self):

@@ -1,0 +1,116 @@
+"""Success vs task dimension for IBC and MSE (the original's N-D particle figure), CPU-sized.
+
+    python -m experiments.particle.sweep --dims=1,2,4,8,16,32 --num_steps=1500
+
+trains `particle_ibc_langevin.py:cpu` and `particle_mse.py:cpu` per dimension with the step count
+overridden by `--num_steps` (the paper's schedule is 100 k / 50 k steps; see docs/particle.md),
+then writes `experiments/results/particle_sweep.{md,csv,png}` (each via tmp file + rename).
+Runs already finished (a `results.json` in their run directory) are reused.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import time
+
+from absl import app, flags
+
+FLAGS = flags.FLAGS
+flags.DEFINE_list("dims", ["1", "2", "4", "8", "16", "32"], "Task dimensions.")
+flags.DEFINE_list("agents", ["ibc", "mse"], "Agents to compare.")
+flags.DEFINE_integer("num_steps", 1500, "Training steps per run (CPU schedule).")
+flags.DEFINE_integer("eval_episodes", 20, "Evaluation episodes per run.")
+flags.DEFINE_string("root_dir", "ibc_logs/sweep", "Where the runs go.")
+flags.DEFINE_string("dataset_path", "data/tfds", "TFDS data dir.")
+flags.DEFINE_string("out_dir", "experiments/results", "Where the table and plot go.")
+
+CONFIGS = {"ibc": "particle_ibc_langevin", "mse": "particle_mse"}
+COLUMNS = ("agent", "dim", "success", "avg_final_dist_second_goal", "steps", "train_s", "eval_s",
+           "eval_episodes")
+
+
+def run_one(agent: str, dim: int, num_steps: int, eval_episodes: int, root_dir: str,
+            dataset_path: str) -> dict:
+    import importlib
+
+    from experiments.particle import train_eval
+
+    workdir = os.path.join(root_dir, CONFIGS[agent], f"dim_{dim}_steps_{num_steps}")
+    done = os.path.join(workdir, "results.json")
+    if os.path.isfile(done):
+        return json.load(open(done))
+    config = importlib.import_module(f"experiments.configs.{CONFIGS[agent]}").get_config("cpu")
+    config.data.dim = dim
+    config.data.dataset_path = dataset_path
+    config.train.num_steps = num_steps
+    config.train.checkpoint_every = 0
+    config.eval.num_episodes = eval_episodes
+    return train_eval.train_eval(config, workdir, progress=False)
+
+
+def _atomic(path: str, data: bytes) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def write_outputs(rows: list[dict], out_dir: str, note: str) -> None:
+    os.makedirs(out_dir, exist_ok=True)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic(os.path.join(out_dir, "particle_sweep.csv"), buf.getvalue().encode())
+    lines = [f"# Particle sweep: success vs dimension\n\n{note}\n",
+             "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(str(r[c]) for c in COLUMNS) + " |" for r in rows]
+    _atomic(os.path.join(out_dir, "particle_sweep.md"), ("\n".join(lines) + "\n").encode())
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for agent in sorted({r["agent"] for r in rows}):
+        rs = sorted((r for r in rows if r["agent"] == agent), key=lambda r: r["dim"])
+        ax.plot([r["dim"] for r in rs], [r["success"] for r in rs], "o-", label=agent.upper())
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("dimension")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend()
+    ax.set_title("N-D particle (CPU schedule)")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    _atomic(os.path.join(out_dir, "particle_sweep.png"), buf.getvalue())
+
+
+def main(argv):
+    del argv
+    rows = []
+    start = time.time()
+    for dim in map(int, FLAGS.dims):
+        for agent in FLAGS.agents:
+            r = run_one(agent, dim, FLAGS.num_steps, FLAGS.eval_episodes, FLAGS.root_dir,
+                        FLAGS.dataset_path)
+            rows.append({
+                "agent": agent, "dim": dim, "success": round(r["eval/success"], 3),
+                "avg_final_dist_second_goal": round(r["eval/avg_final_dist_second_goal"], 4),
+                "steps": r["steps"], "train_s": r["train_s"], "eval_s": r["eval_s"],
+                "eval_episodes": r["eval_episodes"],
+            })
+            print(rows[-1], flush=True)
+            note = (f"CPU schedule: `:cpu` configs with {FLAGS.num_steps} training steps per run "
+                    f"({FLAGS.eval_episodes} evaluation episodes); the paper trains 100 k (IBC) / "
+                    f"50 k (MSE) steps. Sweep wall time so far {time.time() - start:.0f} s.")
+            write_outputs(rows, FLAGS.out_dir, note)
+
+
+if __name__ == "__main__":
+    app.run(main)
