@@ -1,7 +1,9 @@
 """IBC with Langevin counter-examples on the N-D particle task (original: 256 × 2, 100 k steps).
 
-`cpu` schedule: batch 128, 10 training Langevin iterations, inference with 128 samples and 30
-Langevin iterations, 15 k steps (see docs/particle.md for measured wall time and success).
+`cpu` schedule (sized for ~30 min on 2 CPU cores, ~14 steps/s): batch 128, 10 training Langevin
+iterations, learning-rate decay every 400 steps (the original's decay per *sample* at a quarter of
+its batch), 24 k steps; inference with 256 samples and 50 Langevin iterations. See
+docs/particle.md for the measured wall time and success.
 """
 
 from experiments.configs.particle_common import (
@@ -22,11 +24,12 @@ def get_config(schedule=None):
     c.inference.langevin_num_iterations = 0  # = training (100)
     c.eval.num_episodes = 20
     if c.schedule == "cpu":
-        apply_cpu_schedule(c, num_steps=15_000)
+        apply_cpu_schedule(c, num_steps=24_000)
         c.train.batch_size = 128
+        c.optimizer.decay_steps = 400
         c.langevin.num_iterations = 10
-        c.inference.num_action_samples = 128
-        c.inference.langevin_num_iterations = 30
+        c.inference.num_action_samples = 256
+        c.inference.langevin_num_iterations = 50
         c.eval.num_episodes = 50
     elif c.schedule == "tiny":
         apply_tiny_schedule(c)
