@@ -48,19 +48,34 @@ def loop_metrics(env, act, seed, num_episodes, seq=2):
             hist = hist[1:] + [flatten_observation(obs)]
         assert truncated and not terminated
         out.append([info[k] for k in particle.METRIC_KEYS])
-    return dict(zip(particle.METRIC_KEYS, np.mean(out, axis=0), strict=True))
+    return dict(zip(particle.METRIC_KEYS, np.asarray(out, np.float32).T, strict=True))
+
+
+def assert_same(policy_fn, state, loop_policy, seed, n, exact=True):
+    """Per-episode metrics of the scan equal the loop's; the jitted evaluator's means too.
+
+    A network evaluated on a batch of episodes may round differently (1 ulp) from one on a
+    single observation, so learned policies are compared to 1e-6 (success exactly).
+    """
+    params = particle.EnvParams(dim=2)
+    per_episode = jax.jit(lambda s: rollout.rollouts(policy_fn(s), seed, n, params)[1])(state)
+    means = rollout.make_evaluator(policy_fn, params, n, seed)(state)
+    looped = loop_metrics(gym.make(ENV_ID, dim=2).unwrapped, loop_policy, seed, n)
+    for k in particle.METRIC_KEYS:
+        if exact or k == "success":
+            np.testing.assert_array_equal(np.asarray(per_episode[k]), looped[k], err_msg=k)
+        else:
+            np.testing.assert_allclose(np.asarray(per_episode[k]), looped[k], rtol=1e-6)
+        np.testing.assert_allclose(means[k], looped[k].mean(), rtol=1e-6, err_msg=k)
+    return looped
 
 
 def test_scan_evaluator_equals_python_loop_oracle():
-    params = particle.EnvParams(dim=2)
-    scanned = rollout.make_evaluator(lambda _: rollout.oracle_policy(), params, 6, 100)(0)
     jit_act = jax.jit(lambda c, o: particle.oracle_act(c, o))
     policy = rollout.Policy(init=lambda k, o: particle.oracle_reset(k),
                             act=lambda c, o, h, k: jit_act(c, o))
-    looped = loop_metrics(gym.make(ENV_ID, dim=2).unwrapped, policy, 100, 6)
-    assert scanned["success"] == looped["success"] == 1.0
-    for k in particle.METRIC_KEYS:
-        np.testing.assert_allclose(scanned[k], looped[k], rtol=1e-5, atol=1e-6)
+    looped = assert_same(lambda _: rollout.oracle_policy(), 0, policy, 100, 6)
+    assert looped["success"].mean() == 1.0
 
 
 def test_scan_evaluator_equals_python_loop_mse_agent():
@@ -68,11 +83,7 @@ def test_scan_evaluator_equals_python_loop_mse_agent():
     obs, act = rng.uniform(size=(64, 16)), rng.uniform(size=(64, 2))
     agent = MSEAgent(MSEConfig(network=NetworkConfig(width=16)), 16, 2)
     state = agent.init(jax.random.key(0), normalizers.fit_normalization(obs, act, 0, 1, "standard"))
-    params = particle.EnvParams(dim=2)
-    scanned = rollout.make_evaluator(lambda s: rollout.agent_policy(agent, s), params, 4, 7)(state)
     jit_act = jax.jit(agent.act)
     policy = rollout.Policy(init=lambda k, o: 0,
                             act=lambda c, o, h, k: (jit_act(state, h, k), c))
-    looped = loop_metrics(gym.make(ENV_ID, dim=2).unwrapped, policy, 7, 4)
-    for k in particle.METRIC_KEYS:
-        np.testing.assert_allclose(scanned[k], looped[k], rtol=1e-4, atol=1e-5)
+    assert_same(lambda s: rollout.agent_policy(agent, s), state, policy, 7, 4, exact=False)
