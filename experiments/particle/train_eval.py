@@ -56,6 +56,11 @@ def ensure_dataset(cfg) -> None:
 
     info = os.path.join(particle_tfds.dataset_dir(cfg.dataset_path, cfg.dim), "dataset_info.json")
     if os.path.isfile(info):
+        found = particle_tfds.dataset_policy(cfg.dataset_path, cfg.dim)
+        wanted = particle_tfds.POLICIES[cfg.policy]
+        if found is not None and found != wanted:
+            raise ValueError(f"{os.path.dirname(info)} holds {found!r} demonstrations, "
+                             f"config.data.policy asks for {wanted!r}")
         return
     logging.info("no dataset at %s: collecting oracle demonstrations", info)
     particle_tfds.collect_dataset(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path,

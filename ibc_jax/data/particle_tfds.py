@@ -116,7 +116,14 @@ def collect_episodes(dim: int, num_episodes: int, seed: int, policy: str = "orac
 
 def write_dataset(episodes: dict, dim: int, data_dir: str, num_shards: int,
                   policy: str = "oracle") -> ParticleOracle:
-    """Writes `episodes` as `num_shards` TFRecord shards under `data_dir` (TFDS layout)."""
+    """Writes `episodes` as `num_shards` TFRecord shards under `data_dir` (TFDS layout).
+
+    Refuses to touch an existing dataset (TFDS would silently reuse it, whatever its policy).
+    """
+    existing = os.path.join(dataset_dir(data_dir, dim), "dataset_info.json")
+    if os.path.exists(existing):
+        raise FileExistsError(f"a particle dataset already exists at {os.path.dirname(existing)}; "
+                              "remove it or choose another --dataset_path")
     builder = ParticleOracle(config=f"dim_{dim}", data_dir=data_dir, episodes=episodes,
                              policy=policy)
     builder.download_and_prepare(
@@ -173,6 +180,15 @@ def shard_paths(data_dir: str, dim: int, split: str = "train") -> list[str]:
     n = len(splits[split]["shardLengths"])
     filepattern = f"{NAME}-{split}.tfrecord-{{:05d}}-of-{n:05d}"
     return [os.path.join(root, filepattern.format(i)) for i in range(n)]
+
+
+def dataset_policy(data_dir: str, dim: int) -> str | None:
+    """The demonstration policy recorded with the dataset (`metadata.json`), if any."""
+    path = os.path.join(dataset_dir(data_dir, dim), "metadata.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return json.load(f).get("policy")
 
 
 def _features(dim: int) -> tfds.features.FeaturesDict:

@@ -96,3 +96,10 @@ def test_missing_and_empty_shards(dataset, tmp_path):
         P.load_windows(data_dir, 2)
     with pytest.raises(FileNotFoundError, match="dataset_info.json"):
         P.load_windows(data_dir, 4)
+
+
+def test_existing_dataset_is_not_overwritten(dataset):
+    data_dir, episodes = dataset
+    assert P.dataset_policy(data_dir, 2) == "oracle"
+    with pytest.raises(FileExistsError, match="already exists"):
+        P.write_dataset(episodes, 2, data_dir, num_shards=3, policy="oracle_multimodal")
