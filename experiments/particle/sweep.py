@@ -36,7 +36,7 @@ def run_one(agent: str, dim: int, num_steps: int, eval_episodes: int, root_dir: 
             dataset_path: str) -> dict:
     import importlib
 
-    from experiments.particle import train_eval
+    from experiments.particle import pipeline
 
     workdir = os.path.join(root_dir, CONFIGS[agent], f"dim_{dim}_steps_{num_steps}")
     done = os.path.join(workdir, "results.json")
@@ -48,7 +48,7 @@ def run_one(agent: str, dim: int, num_steps: int, eval_episodes: int, root_dir: 
     config.train.num_steps = num_steps
     config.train.checkpoint_every = 0
     config.eval.num_episodes = eval_episodes
-    return train_eval.train_eval(config, workdir, progress=False)
+    return pipeline.train_eval(config, workdir, progress=False)
 
 
 def _atomic(path: str, data: bytes) -> None:

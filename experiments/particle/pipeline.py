@@ -1,0 +1,116 @@
+"""The particle experiment as a function (no flags): data, agent, training, evaluation, video.
+
+`experiments/particle/train_eval.py` is its command line; `sweep.py` calls it per dimension.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import jax
+from absl import logging
+
+
+def _atomic_json(path: str, obj) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, sort_keys=True)
+    os.replace(tmp, path)
+
+
+def run_dir(root_dir: str, config_path: str, tag: str, add_time: bool) -> str:
+    name = os.path.splitext(os.path.basename(config_path.split(":")[0]))[0]
+    parts = [root_dir, name, tag]
+    if add_time:
+        parts.append(time.strftime("%Y%m%d-%H%M%S"))
+    return os.path.join(*parts)
+
+
+def ensure_dataset(cfg) -> None:
+    from ibc_jax.data import particle_tfds
+
+    info = os.path.join(particle_tfds.dataset_dir(cfg.dataset_path, cfg.dim), "dataset_info.json")
+    if os.path.isfile(info):
+        found = particle_tfds.dataset_policy(cfg.dataset_path, cfg.dim)
+        wanted = particle_tfds.POLICIES[cfg.policy]
+        if found is not None and found != wanted:
+            raise ValueError(f"{os.path.dirname(info)} holds {found!r} demonstrations, "
+                             f"config.data.policy asks for {wanted!r}")
+        return
+    logging.info("no dataset at %s: collecting oracle demonstrations", info)
+    particle_tfds.collect_dataset(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path,
+                                  cfg.seed, cfg.policy)
+
+
+def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = False,
+               data_parallel: bool = False, progress: bool = True, stop_after=None) -> dict:
+    """The whole experiment; returns the summary also written to `workdir/results.json`."""
+    from ibc_jax import configs, normalizers, training
+    from ibc_jax.data import particle_tfds
+    from ibc_jax.envs import particle, rollout
+
+    os.makedirs(workdir, exist_ok=True)
+    _atomic_json(os.path.join(workdir, "operative_config.json"), json.loads(config.to_json()))
+    dim, seq = config.data.dim, config.data.sequence_length
+    ensure_dataset(config.data)
+    data = particle_tfds.load_windows(config.data.dataset_path, dim, seq)
+    action_norm = "minmax" if config.agent == "ibc" else "standard"
+    norm = normalizers.fit_normalization(data["observation"], data["action"], 0.0, 1.0,
+                                         action_norm)
+    agent = configs.make_agent(config, data["observation"].shape[1], dim)
+    train_cfg = configs.make_train_config(config)
+    state = agent.init(jax.random.key(train_cfg.seed), norm)
+    params = particle.EnvParams(dim=dim)
+    eval_fn, eval_time = None, [0.0]
+    if not skip_eval:
+        evaluate = rollout.make_evaluator(
+            lambda s: rollout.agent_policy(agent, s), params, config.eval.num_episodes,
+            config.eval.seed, seq)
+
+        def eval_fn(s):
+            t0 = time.time()
+            out = evaluate(s)
+            eval_time[0] += time.time() - t0
+            logging.info("step %d eval %s (%.1f s)", int(s.step), out, time.time() - t0)
+            return out
+    mesh = training.data_mesh() if (data_parallel or jax.device_count() > 1) else None
+    start = time.time()
+    state, history = training.train(agent, state, data, train_cfg, workdir=workdir,
+                                    eval_fn=eval_fn, mesh=mesh, progress=progress,
+                                    stop_after=stop_after)
+    wall = time.time() - start
+    final = history[-1] if history else {}
+    summary = {
+        "config": config.agent, "dim": dim, "steps": int(state.step), "wall_s": round(wall, 1),
+        "eval_s": round(eval_time[0], 1), "train_s": round(wall - eval_time[0], 1),
+        "num_examples": int(data["action"].shape[0]), "devices": jax.device_count(),
+        "eval_episodes": 0 if skip_eval else config.eval.num_episodes,
+        **{k: v for k, v in final.items() if k != "step"},
+    }
+    if video:
+        summary["video"] = write_video(agent, state, params, config, workdir)
+    _atomic_json(os.path.join(workdir, "results.json"), summary)
+    return summary
+
+
+def write_video(agent, state, params, config, workdir: str, num: int = 4) -> str:
+    """`workdir/rollouts.png`: `num` evaluation episodes side by side."""
+    import numpy as np
+
+    from ibc_jax.envs import render, rollout
+
+    episode, metrics = jax.jit(lambda s: rollout.rollouts(
+        rollout.agent_policy(agent, s), config.eval.seed, num, params,
+        config.data.sequence_length))(state)
+    episode = jax.device_get(episode)
+    obs = episode["observation"]
+    images = [render.draw(obs["pos_agent"][i], obs["pos_first_goal"][i, 0],
+                          obs["pos_second_goal"][i, 0]) for i in range(num)]
+    path = os.path.join(workdir, "rollouts.png")
+    render.write_png(path, images)
+    logging.info("rollout picture %s (success %s)", path, np.asarray(metrics["success"]))
+    return path
+
+
