@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from experiments.configs import particle_ibc_langevin, particle_mse
-from experiments.particle import train_eval as te
+from experiments.particle import pipeline as te
 from ibc_jax import training
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
