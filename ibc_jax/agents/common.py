@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
@@ -71,14 +72,30 @@ class AgentState(struct.PyTreeNode):
         return {"params": self.params}
 
 
-def apply_gradients(state: AgentState, tx: optax.GradientTransformation, grads, batch_stats):
-    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+def init_state(variables: dict, tx: optax.GradientTransformation, normalization) -> AgentState:
+    """A step-0 `AgentState` from freshly initialised flax `variables`."""
+    params = variables["params"]
+    return AgentState(
+        step=jnp.zeros((), jnp.int32),
+        params=params,
+        batch_stats=variables.get("batch_stats", {}),
+        opt_state=tx.init(params),
+        normalization=normalization,
+    )
+
+
+def gradient_step(loss_fn, optimizer: OptimizerConfig, state: AgentState, batch: dict, key):
+    """One optimiser step on `loss_fn(params, state, batch, key) -> (loss, (metrics, stats))`."""
+    grads, (metrics, batch_stats) = jax.grad(loss_fn, has_aux=True)(state.params, state, batch, key)
+    metrics["grad_norm"] = optax.global_norm(grads)
+    metrics["learning_rate"] = optimizer.schedule()(state.step)
+    updates, opt_state = optimizer.make().update(grads, state.opt_state, state.params)
     return state.replace(
         step=state.step + 1,
         params=optax.apply_updates(state.params, updates),
         opt_state=opt_state,
         batch_stats=batch_stats,
-    )
+    ), metrics
 
 
 def as_batch(obs: jnp.ndarray, obs_dim: int) -> tuple[jnp.ndarray, bool]:

@@ -18,9 +18,10 @@ from ibc_jax.agents.common import (
     AgentState,
     NetworkConfig,
     OptimizerConfig,
-    apply_gradients,
     as_batch,
     check_batch,
+    gradient_step,
+    init_state,
 )
 from ibc_jax.networks import EnergyMLP
 from ibc_jax.normalizers import Normalization
@@ -103,14 +104,7 @@ class IBCAgent:
         variables = self.network.init(
             key, jnp.zeros((1, self.obs_dim)), jnp.zeros((1, self.act_dim)), train=False
         )
-        params = variables["params"]
-        return AgentState(
-            step=jnp.zeros((), jnp.int32),
-            params=params,
-            batch_stats=variables.get("batch_stats", {}),
-            opt_state=self.tx.init(params),
-            normalization=normalization,
-        )
+        return init_state(variables, self.tx, normalization)
 
     def energies(self, variables, obs, actions, train=False, rng=None):
         """`obs [B, D]`, `actions [B, M, A]` (normalised) → `(energies [B, M], batch_stats)`."""
@@ -182,12 +176,7 @@ class IBCAgent:
 
     def train_step(self, state: AgentState, batch: dict, key: jax.Array):
         """One Adam step on `batch`; returns `(new_state, metrics)`."""
-        grads, (metrics, batch_stats) = jax.grad(self.loss, has_aux=True)(
-            state.params, state, batch, key
-        )
-        metrics["grad_norm"] = optax.global_norm(grads)
-        metrics["learning_rate"] = self.config.optimizer.schedule()(state.step)
-        return apply_gradients(state, self.tx, grads, batch_stats), metrics
+        return gradient_step(self.loss, self.config.optimizer, state, batch, key)
 
     # -- policy --------------------------------------------------------------------------------
     def act(self, state: AgentState, obs: jnp.ndarray, key: jax.Array) -> jnp.ndarray:

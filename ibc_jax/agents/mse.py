@@ -18,9 +18,10 @@ from ibc_jax.agents.common import (
     AgentState,
     NetworkConfig,
     OptimizerConfig,
-    apply_gradients,
     as_batch,
     check_batch,
+    gradient_step,
+    init_state,
 )
 from ibc_jax.networks import MSEMLP
 from ibc_jax.normalizers import Normalization
@@ -50,14 +51,7 @@ class MSEAgent:
 
     def init(self, key: jax.Array, normalization: Normalization) -> AgentState:
         variables = self.network.init(key, jnp.zeros((1, self.obs_dim)), train=False)
-        params = variables["params"]
-        return AgentState(
-            step=jnp.zeros((), jnp.int32),
-            params=params,
-            batch_stats=variables.get("batch_stats", {}),
-            opt_state=self.tx.init(params),
-            normalization=normalization,
-        )
+        return init_state(variables, self.tx, normalization)
 
     def predict(self, variables, obs_n, train=False, rng=None):
         """Normalised `obs [B, D]` → `(normalised actions [B, A], batch_stats)`."""
@@ -79,12 +73,7 @@ class MSEAgent:
         return loss, ({"loss": loss, "mse": loss}, batch_stats)
 
     def train_step(self, state: AgentState, batch: dict, key: jax.Array):
-        grads, (metrics, batch_stats) = jax.grad(self.loss, has_aux=True)(
-            state.params, state, batch, key
-        )
-        metrics["grad_norm"] = optax.global_norm(grads)
-        metrics["learning_rate"] = self.config.optimizer.schedule()(state.step)
-        return apply_gradients(state, self.tx, grads, batch_stats), metrics
+        return gradient_step(self.loss, self.config.optimizer, state, batch, key)
 
     def act(self, state: AgentState, obs: jnp.ndarray, key: jax.Array | None = None) -> jnp.ndarray:
         """Deterministic policy: `obs [B, obs_dim]` or `[obs_dim]` → actions in env units.
