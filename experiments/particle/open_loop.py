@@ -32,47 +32,64 @@ flags.mark_flag_as_required("run_dir")
 FLAGS = flags.FLAGS
 
 
-def report(name: str, pred: np.ndarray, target: np.ndarray, goals: tuple, tol: float) -> None:
+def accuracy(pred: np.ndarray, target: np.ndarray, goals: tuple, tol: float) -> dict:
+    """Per oracle target (`first`, `second` goal): action count, fraction within `tol`, median error."""
     err = np.abs(pred - target).max(axis=1)
-    for label, goal in zip(("first goal", "second goal"), goals, strict=True):
+    out = {}
+    for label, goal in zip(("first", "second"), goals, strict=True):
         mask = np.abs(target - goal).max(axis=1) < 1e-6
-        if mask.any():
-            print(f"{name:28s} target {label:11s}: {mask.sum():5d} actions, "
-                  f"{np.mean(err[mask] < tol):6.1%} within {tol}, median error {np.median(err[mask]):.4f}")
+        out[label] = {"actions": int(mask.sum()),
+                      "within_tol": float(np.mean(err[mask] < tol)) if mask.any() else float("nan"),
+                      "median_error": float(np.median(err[mask])) if mask.any() else float("nan")}
+    return out
 
 
-def main(argv):
-    del argv
-    path = os.path.join(FLAGS.run_dir, "operative_config.json")
+def open_loop(run_dir: str, dataset_path: str, num_windows: int, num_episodes: int,
+              tol: float = 0.02) -> dict:
+    """Open-loop accuracy of the run's last checkpoint on training windows and oracle rollouts."""
+    path = os.path.join(run_dir, "operative_config.json")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path} not found: --run_dir must be a train_eval run directory")
     with open(path) as f:
         config = ml_collections.ConfigDict(json.load(f))
     dim, seq = config.data.dim, config.data.sequence_length
-    data = particle_tfds.load_windows(FLAGS.dataset_path, dim, seq)
+    data = particle_tfds.load_windows(dataset_path, dim, seq)
     action_norm = "minmax" if config.agent == "ibc" else "standard"
     norm = normalizers.fit_normalization(data["observation"], data["action"], 0.0, 1.0, action_norm)
     agent = configs.make_agent(config, data["observation"].shape[1], dim)
-    state = training.restore_latest(FLAGS.run_dir, agent.init(jax.random.key(0), norm))
+    state = training.restore_latest(run_dir, agent.init(jax.random.key(0), norm))
     if state is None:
-        raise FileNotFoundError(f"no checkpoint under {FLAGS.run_dir}/checkpoints")
+        raise FileNotFoundError(f"no checkpoint under {run_dir}/checkpoints")
     act = jax.jit(jax.vmap(agent.act, in_axes=(None, 0, 0)))
     obs_dim = 4 * dim  # flat layout: pos_agent, pos_first_goal, pos_second_goal, vel_agent
 
-    def check(name, histories, actions, seed):
+    def check(histories, actions, seed):
         pred = np.asarray(act(state, histories, jax.random.split(jax.random.key(seed), len(histories))))
         current = histories[:, (seq - 1) * obs_dim:]
-        report(name, pred, actions, (current[:, dim:2 * dim], current[:, 2 * dim:3 * dim]),
-               FLAGS.tolerance)
+        return accuracy(pred, actions, (current[:, dim:2 * dim], current[:, 2 * dim:3 * dim]), tol)
 
-    idx = np.random.default_rng(0).choice(len(data["action"]), FLAGS.num_windows, replace=False)
-    check("training windows", data["observation"][idx], data["action"][idx], 1)
+    n = min(num_windows, len(data["action"]))
+    idx = np.random.default_rng(0).choice(len(data["action"]), n, replace=False)
     params = particle.EnvParams(dim=dim)
     episodes, metrics = jax.jit(lambda: rollout.rollouts(
-        rollout.oracle_policy(), config.eval.seed, FLAGS.num_episodes, params, seq))()
-    print(f"oracle success in the evaluation env: {float(np.mean(metrics['success'])):.0%}")
-    check("oracle rollouts (eval env)", np.asarray(episodes["history"]).reshape(-1, seq * obs_dim),
-          np.asarray(episodes["action"]).reshape(-1, dim), 2)
+        rollout.oracle_policy(), config.eval.seed, num_episodes, params, seq))()
+    return {
+        "training_windows": check(data["observation"][idx], data["action"][idx], 1),
+        "oracle_rollouts": check(np.asarray(episodes["history"]).reshape(-1, seq * obs_dim),
+                                 np.asarray(episodes["action"]).reshape(-1, dim), 2),
+        "oracle_success": float(np.mean(metrics["success"])),
+    }
+
+
+def main(argv):
+    del argv
+    out = open_loop(FLAGS.run_dir, FLAGS.dataset_path, FLAGS.num_windows, FLAGS.num_episodes,
+                    FLAGS.tolerance)
+    print(f"oracle success in the evaluation env: {out['oracle_success']:.0%}")
+    for states in ("training_windows", "oracle_rollouts"):
+        for target, r in out[states].items():
+            print(f"{states:18s} target {target:6s} goal: {r['actions']:5d} actions, "
+                  f"{r['within_tol']:6.1%} within {FLAGS.tolerance}, median error {r['median_error']:.4f}")
 
 
 if __name__ == "__main__":

@@ -76,3 +76,23 @@ def test_cli_two_devices_matches_one_device(data_dir, tmp_path):
     two = json.load(open(tmp_path / "particle_ibc_langevin" / "two" / "results.json"))
     assert two["devices"] == 2 and one["devices"] == 1
     np.testing.assert_allclose(two["train/loss"], one["train/loss"], rtol=1e-4)
+
+
+def test_open_loop_accuracy_splits_actions_by_oracle_target(data_dir, tmp_path):
+    from experiments.particle.open_loop import accuracy, open_loop
+
+    goals = (np.array([[0.1, 0.1], [0.1, 0.1], [0.5, 0.5]]), np.array([[0.9, 0.9]] * 3))
+    target = np.array([[0.1, 0.1], [0.1, 0.1], [0.9, 0.9]])
+    pred = np.array([[0.11, 0.1], [0.2, 0.1], [0.9, 0.95]])
+    out = accuracy(pred, target, goals, tol=0.02)
+    assert out["first"] == {"actions": 2, "within_tol": 0.5, "median_error": pytest.approx(0.055)}
+    assert out["second"]["actions"] == 1 and out["second"]["within_tol"] == 0.0
+
+    c = tiny(particle_mse, data_dir)
+    te.train_eval(c, str(tmp_path / "run"), skip_eval=True, progress=False)
+    res = open_loop(str(tmp_path / "run"), data_dir, num_windows=50, num_episodes=2)
+    assert res["oracle_success"] == 1.0
+    counts = res["training_windows"]["first"]["actions"] + res["training_windows"]["second"]["actions"]
+    assert counts == 50  # every oracle action is one of the two goals
+    with pytest.raises(FileNotFoundError, match="operative_config.json"):
+        open_loop(str(tmp_path / "nowhere"), data_dir, 10, 1)
