@@ -66,9 +66,9 @@ lint: install
 clean:
 	rm -rf $(VENV) build *.egg-info
 
-## N-D particle task (docs/particle.md). Long jobs take turns on the shared CPU via flock.
+## N-D particle task (docs/particle.md). LOCK="flock /tmp/ibc-cpu.lock" serialises long jobs on a shared machine.
 DIM    ?= 2
-LOCK   ?= flock /tmp/ibc-cpu.lock
+LOCK   ?=
 PARTICLE_DATA ?= data/tfds
 SCHEDULE ?= cpu
 .PHONY: particle-data particle-ibc particle-mse particle-sweep test-particle
