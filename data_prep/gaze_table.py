@@ -25,6 +25,8 @@ import os
 
 import numpy as np
 
+from ibc_jax.io import atomic_write  # noqa: F401  (used by data_prep.video too)
+
 COLUMNS = (
     "frame", "time_s", "person", "role", "seat_azimuth_rad", "yaw", "pitch", "valid", "confidence",
 )
@@ -122,19 +124,6 @@ class GazeTable:
 
 def meta_path(path: str) -> str:
     return (path[:-4] if path.endswith(".csv") else path) + ".meta.json"
-
-
-def atomic_write(path: str, write_fn) -> None:
-    """Calls `write_fn(f)` on a temp file next to `path`, then renames it onto `path`."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "w", newline="") as f:
-            write_fn(f)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def write_table(table: GazeTable, path: str) -> None:

@@ -10,7 +10,6 @@ its ratio to the machine's measured dense f32 matmul throughput.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time
@@ -21,6 +20,7 @@ import numpy as np
 from absl import app, flags
 
 from ibc_jax.agents import IBCAgent, IBCConfig, InferenceConfig, MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.io import atomic_json
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.samplers import LangevinConfig
 from ibc_jax.training import make_train_chunk
@@ -135,11 +135,7 @@ def main(argv):
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
               "cpu_count": os.cpu_count(), "machine": platform.machine(),
               "jax_version": jax.__version__, "matmul_peak_gflops": peak, "kernels": results}
-    os.makedirs(os.path.dirname(FLAGS.out) or ".", exist_ok=True)
-    tmp = FLAGS.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(report, f, indent=2)
-    os.replace(tmp, FLAGS.out)
+    atomic_json(FLAGS.out, report)
     print(f"\nwritten {FLAGS.out}")
 
 

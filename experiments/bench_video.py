@@ -13,7 +13,6 @@ Writes a table to stdout and JSON to --out.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
@@ -27,6 +26,7 @@ from absl import app, flags
 
 from data_prep.video import equirect, faces, l2cs, pipeline
 from data_prep.video import seats as seats_lib
+from ibc_jax.io import atomic_json
 
 FLAGS = flags.FLAGS
 flags.DEFINE_integer("width", 3840, "Equirect width (height = width / 2).")
@@ -138,11 +138,7 @@ def main(argv):
     for c in results["cases"]:
         print(f"{c['people']:>6} | {c['decode_fps']:>10.2f} | {c['decode_detect_fps']:>11.2f} | "
               f"{c['full_fps']:>8.3f} | {c['detection_rate']:.0%}")
-    os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
-    tmp = FLAGS.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(results, f, indent=2)
-    os.replace(tmp, FLAGS.out)
+    atomic_json(FLAGS.out, results)
     print(f"wrote {FLAGS.out}")
 
 

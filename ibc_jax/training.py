@@ -24,6 +24,7 @@ import orbax.checkpoint as ocp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ibc_jax.agents.common import AgentState
+from ibc_jax.io import atomic_write
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +96,7 @@ class _MetricsLog:
             with open(self.path) as f:
                 rows = [r for r in (json.loads(line) for line in f if line.strip())
                         if r["step"] <= resume_step]
-            _atomic_write(self.path, "".join(json.dumps(r) + "\n" for r in rows))
+            atomic_write(self.path, lambda f: f.writelines(json.dumps(r) + "\n" for r in rows))
         try:
             from tensorboardX import SummaryWriter
 
@@ -116,13 +117,6 @@ class _MetricsLog:
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()
-
-
-def _atomic_write(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def checkpoint_manager(workdir: str, max_to_keep: int = 2) -> ocp.CheckpointManager:

@@ -20,6 +20,7 @@ from data_prep.episodes import Episodes, training_pairs
 from ibc_jax import metrics
 from ibc_jax.configs import make_agent, make_train_config
 from ibc_jax.envs.gaze import EpisodeData, GazeParams, make_rollout
+from ibc_jax.io import atomic_json
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.training import train
 
@@ -139,7 +140,7 @@ def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool
         "workdir": workdir,
     })
     os.makedirs(workdir, exist_ok=True)
-    _atomic_json(os.path.join(workdir, "eval.json"), row)
+    atomic_json(os.path.join(workdir, "eval.json"), row, default=float)
     tmp = os.path.join(workdir, "rollouts.tmp.npz")
     np.savez(tmp, pred=pred, true=sel.fac, goal=sel.goal, session=sel.session.astype(str),
              start=sel.start)
@@ -147,8 +148,3 @@ def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool
     return row
 
 
-def _atomic_json(path: str, obj) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, default=float)
-    os.replace(tmp, path)

@@ -12,12 +12,7 @@ import time
 import jax
 from absl import logging
 
-
-def _atomic_json(path: str, obj) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, sort_keys=True)
-    os.replace(tmp, path)
+from ibc_jax.io import atomic_json
 
 
 def run_dir(root_dir: str, config_path: str, tag: str, add_time: bool) -> str:
@@ -52,7 +47,8 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     from ibc_jax.envs import particle, rollout
 
     os.makedirs(workdir, exist_ok=True)
-    _atomic_json(os.path.join(workdir, "operative_config.json"), json.loads(config.to_json()))
+    atomic_json(os.path.join(workdir, "operative_config.json"), json.loads(config.to_json()),
+                sort_keys=True)
     dim, seq = config.data.dim, config.data.sequence_length
     ensure_dataset(config.data)
     data = particle_tfds.load_windows(config.data.dataset_path, dim, seq)
@@ -91,7 +87,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     }
     if video:
         summary["video"] = write_video(agent, state, params, config, workdir)
-    _atomic_json(os.path.join(workdir, "results.json"), summary)
+    atomic_json(os.path.join(workdir, "results.json"), summary, sort_keys=True)
     return summary
 
 

@@ -18,6 +18,8 @@ import time
 
 from absl import app, flags
 
+from ibc_jax.io import atomic_write
+
 FLAGS = flags.FLAGS
 flags.DEFINE_list("dims", ["1", "2", "4", "8", "16", "32"], "Task dimensions.")
 flags.DEFINE_list("agents", ["ibc", "mse"], "Agents to compare.")
@@ -52,10 +54,7 @@ def run_one(agent: str, dim: int, num_steps: int, eval_episodes: int, root_dir: 
 
 
 def _atomic(path: str, data: bytes) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: f.write(data), binary=True)
 
 
 def write_outputs(rows: list[dict], out_dir: str, note: str) -> None:

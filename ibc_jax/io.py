@@ -1,0 +1,26 @@
+"""Atomic file writes: a temp file next to the target, renamed onto it, so no output is half-written."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from typing import IO, Any
+
+
+def atomic_write(path: str, write_fn: Callable[[IO], Any], binary: bool = False) -> None:
+    """Calls `write_fn(f)` on a temp file next to `path`, then renames it onto `path`."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "wb") if binary else open(tmp, "w", newline="") as f:
+            write_fn(f)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def atomic_json(path: str, obj, **json_kwargs) -> None:
+    """`obj` as indented JSON at `path`, atomically; `json_kwargs` go to `json.dump`."""
+    atomic_write(path, lambda f: json.dump(obj, f, indent=2, **json_kwargs))
