@@ -71,6 +71,7 @@ DIM    ?= 2
 LOCK   ?=
 PARTICLE_DATA ?= data/tfds
 SCHEDULE ?= cpu
+IBC    ?= dfo
 .PHONY: particle-data particle-ibc particle-mse particle-sweep test-particle
 
 particle-data: install
@@ -80,7 +81,7 @@ particle-data: install
 
 particle-ibc: particle-data
 	$(LOCK) $(BIN)/python -m experiments.particle.train_eval --task=PARTICLE --dim=$(DIM) \
-	  --config=experiments/configs/particle_ibc_langevin.py:$(SCHEDULE) --tag=dim_$(DIM) \
+	  --config=experiments/configs/particle_ibc_$(IBC).py:$(SCHEDULE) --tag=dim_$(DIM) \
 	  --dataset_path=$(PARTICLE_DATA) --video
 
 particle-mse: particle-data
@@ -88,10 +89,10 @@ particle-mse: particle-data
 	  --config=experiments/configs/particle_mse.py:$(SCHEDULE) --tag=dim_$(DIM) \
 	  --dataset_path=$(PARTICLE_DATA) --video
 
-SWEEP_STEPS ?= 1500
+SWEEP_STEPS ?= 5000
 particle-sweep: install
 	$(LOCK) $(BIN)/python -m experiments.particle.sweep --dims=1,2,4,8,16,32 \
-	  --num_steps=$(SWEEP_STEPS) --dataset_path=$(PARTICLE_DATA)
+	  --num_steps=$(SWEEP_STEPS) --dataset_path=$(PARTICLE_DATA) --ibc_config=particle_ibc_$(IBC)
 
 test-particle: install
 	$(BIN)/python -m pytest -q tests/particle -m "slow or not slow"

@@ -2,6 +2,9 @@
 
 * `asm`: average success metric — an episode succeeds when the Euclidean distance between its
   final gaze and the target is <= 0.02 rad.
+* `asm_reached`: the same threshold on the *closest* approach over the episode — the original
+  particle env's `min_dist_to_first_goal < goal_distance` and the paper's "training and
+  inference conclude after reaching the first goal" (shared/seed/paper.tex §Environment).
 * `r2`: coefficient of determination of the predicted trajectory against the ground truth, per
   axis, pooled over all frames of all episodes, on the displacement from the episode's start
   (both start at the same recorded gaze, so the start itself explains nothing):
@@ -24,6 +27,13 @@ def asm(final: np.ndarray, goal: np.ndarray, threshold: float = SUCCESS_RAD) -> 
     """`final [E, 2]`, `goal [E, 2]` (rad) → fraction of episodes within `threshold`."""
     d = np.linalg.norm(np.asarray(final) - np.asarray(goal), axis=-1)
     return float(np.mean(d <= threshold))
+
+
+def asm_reached(traj: np.ndarray, goal: np.ndarray, threshold: float = SUCCESS_RAD) -> float:
+    """`traj [E, K, 2]`, `goal [E, 2]` (rad) → fraction of episodes that come within `threshold`
+    of the goal at any frame."""
+    d = np.linalg.norm(np.asarray(traj) - np.asarray(goal)[:, None], axis=-1)
+    return float(np.mean(d.min(axis=1) <= threshold))
 
 
 def r2(pred: np.ndarray, true: np.ndarray) -> float:
@@ -71,6 +81,7 @@ def evaluate(pred: np.ndarray, true: np.ndarray, goal: np.ndarray, fs: float) ->
     nanmean = lambda x: float(np.nanmean(x)) if np.isfinite(x).any() else float("nan")
     return {
         "asm": asm(pred[:, -1], goal),
+        "asm_reached": asm_reached(pred, goal),
         "final_distance": float(np.mean(np.linalg.norm(pred[:, -1] - goal, axis=-1))),
         "r2_pitch": r2(pred[..., 1], true[..., 1]),
         "r2_yaw": r2(pred[..., 0], true[..., 0]),

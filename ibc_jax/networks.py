@@ -1,4 +1,8 @@
-"""Networks of the original IBC: a pre-activation ResNet dense trunk, the energy MLP and the MSE MLP.
+"""Networks of the original IBC: dense trunks (pre-activation ResNet or plain MLP + dropout), the
+energy MLP and the MSE MLP.
+
+`layers` picks the trunk as the original's `MLPEBM.layers` does: "resnet" = 'ResNetPreActivation'
+(the Langevin configs), "mlp" = 'MLPDropout' (the particle DFO config).
 
 All modules are `flax.linen` modules, i.e. pure functions of (params, inputs) once `apply`-ed.
 Shapes: observations are flat vectors `[..., obs_dim]` (history already stacked), actions
@@ -16,14 +20,22 @@ import jax.numpy as jnp
 Norm = Literal["none", "layer", "batch"]
 NORMS = ("none", "layer", "batch")
 KERNEL_INITS = ("normal", "lecun")
+LAYERS = ("resnet", "mlp")
 
 
-def validate_trunk(width: int, depth: int, dropout_rate: float, norm: str, kernel_init: str) -> None:
+def validate_trunk(width: int, depth: int, dropout_rate: float, norm: str, kernel_init: str,
+                   layers: str = "resnet") -> None:
     """Raises ValueError naming the first bad field of a trunk configuration."""
+    if layers not in LAYERS:
+        raise ValueError(f"network.layers must be one of {LAYERS}, got {layers!r}")
     if width <= 0:
         raise ValueError(f"network.width must be positive, got {width}")
-    if depth < 2 or depth % 2:
+    if layers == "resnet" and (depth < 2 or depth % 2):
         raise ValueError(f"network.depth must be an even number >= 2 (blocks of two layers), got {depth}")
+    if layers == "mlp" and depth < 1:
+        raise ValueError(f"network.depth must be >= 1, got {depth}")
+    if layers == "mlp" and norm != "none":
+        raise ValueError(f"network.norm must be 'none' with layers='mlp' (as the original), got {norm!r}")
     if not 0.0 <= dropout_rate < 1.0:
         raise ValueError(f"network.dropout_rate must be in [0, 1), got {dropout_rate}")
     if norm not in NORMS:
@@ -74,6 +86,35 @@ class ResNetDenseTrunk(nn.Module):
         return x
 
 
+class MLPDropoutTrunk(nn.Module):
+    """`depth` × [Dense(width) → relu → dropout] (the original's MLPDropoutLayer).
+
+    Input `[B, D]` → output `[B, width]`.
+    """
+
+    width: int = 256
+    depth: int = 2
+    dropout_rate: float = 0.0
+    kernel_init: str = "normal"
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray, train: bool = False) -> jnp.ndarray:
+        k_init, b_init = _initializers(self.kernel_init)
+        for _ in range(self.depth):
+            x = nn.relu(nn.Dense(self.width, kernel_init=k_init, bias_init=b_init)(x))
+            x = nn.Dropout(self.dropout_rate, deterministic=not train)(x)
+        return x
+
+
+def trunk(width: int, depth: int, dropout_rate: float, norm: str, kernel_init: str,
+          layers: str) -> nn.Module:
+    """The dense trunk named by `layers` ("resnet" or "mlp"), validated."""
+    validate_trunk(width, depth, dropout_rate, norm, kernel_init, layers)
+    if layers == "mlp":
+        return MLPDropoutTrunk(width, depth, dropout_rate, kernel_init)
+    return ResNetDenseTrunk(width, depth, dropout_rate, norm, kernel_init)
+
+
 class EnergyMLP(nn.Module):
     """E(o, a): concat(observation, action) → trunk → Dense(1); lower energy = better action.
 
@@ -85,13 +126,13 @@ class EnergyMLP(nn.Module):
     dropout_rate: float = 0.0
     norm: Norm = "none"
     kernel_init: str = "normal"
+    layers: str = "resnet"
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, act: jnp.ndarray, train: bool = False) -> jnp.ndarray:
         x = jnp.concatenate([obs, act], axis=-1)
-        x = ResNetDenseTrunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init)(
-            x, train
-        )
+        x = trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init,
+                  self.layers)(x, train)
         k_init, b_init = _initializers(self.kernel_init)
         return nn.Dense(1, kernel_init=k_init, bias_init=b_init)(x)[..., 0]
 
@@ -108,11 +149,11 @@ class MSEMLP(nn.Module):
     dropout_rate: float = 0.1
     norm: Norm = "none"
     kernel_init: str = "normal"
+    layers: str = "resnet"
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, train: bool = False) -> jnp.ndarray:
-        x = ResNetDenseTrunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init)(
-            obs, train
-        )
+        x = trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init,
+                  self.layers)(obs, train)
         k_init, b_init = _initializers(self.kernel_init)
         return nn.Dense(self.act_dim, kernel_init=k_init, bias_init=b_init)(x)

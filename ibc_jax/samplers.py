@@ -169,6 +169,18 @@ def langevin(
     return actions, energies
 
 
+def resample_indices(key: jax.Array, logits: jnp.ndarray, num: int) -> jnp.ndarray:
+    """`num` indices drawn i.i.d. from softmax(`logits [N]`) (multinomial resampling).
+
+    Inverse-CDF sampling: O(N log N) time and O(N) memory, where `jax.random.categorical` with
+    `shape=(num,)` draws a `[num, N]` Gumbel array, which dominates DFO with thousands of samples.
+    """
+    p = jax.nn.softmax(logits)
+    cdf = jnp.cumsum(p)
+    u = jax.random.uniform(key, (num,), cdf.dtype) * cdf[-1]
+    return jnp.minimum(jnp.searchsorted(cdf, u, side="right"), logits.shape[0] - 1)
+
+
 def dfo(
     energy_fn: EnergyFn,
     obs: jnp.ndarray,
@@ -186,8 +198,7 @@ def dfo(
     def body(carry, k):
         a, std = carry
         k_idx, k_noise = jax.random.split(k)
-        logits = -energy_fn(obs, a) / cfg.temperature
-        idx = jax.random.categorical(k_idx, logits, shape=(n,))
+        idx = resample_indices(k_idx, -energy_fn(obs, a) / cfg.temperature, n)
         a = bounds.clip(a[idx] + std * jax.random.normal(k_noise, a.shape, a.dtype))
         return (a, std * cfg.noise_shrink), None
 

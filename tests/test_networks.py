@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ibc_jax.networks import MSEMLP, EnergyMLP, ResNetDenseTrunk
+from ibc_jax.networks import MSEMLP, EnergyMLP, MLPDropoutTrunk, ResNetDenseTrunk
 
 
 def test_energy_mlp_shapes_and_concatenated_input():
@@ -35,6 +35,32 @@ def test_residual_block_matches_manual_forward():
     h = dense("Dense_0", x)
     y = dense("Dense_2", jax.nn.relu(dense("Dense_1", jax.nn.relu(h))))
     np.testing.assert_allclose(net.apply({"params": params}, x), h + y, rtol=1e-5, atol=1e-6)
+
+
+def test_mlp_dropout_trunk_matches_manual_forward():
+    net = MLPDropoutTrunk(width=5, depth=3)
+    x = jax.random.normal(jax.random.key(3), (4, 6))
+    params = net.init(jax.random.key(4), x)["params"]
+    h = x
+    for i in range(3):
+        h = jax.nn.relu(h @ params[f"Dense_{i}"]["kernel"] + params[f"Dense_{i}"]["bias"])
+    np.testing.assert_allclose(net.apply({"params": params}, x), h, rtol=1e-5, atol=1e-6)
+
+
+def test_energy_mlp_with_mlp_layers_uses_plain_trunk():
+    net = EnergyMLP(width=8, depth=3, layers="mlp")
+    variables = net.init(jax.random.key(0), jnp.zeros((1, 5)), jnp.zeros((1, 2)))
+    assert set(variables["params"]) == {"MLPDropoutTrunk_0", "Dense_0"}
+    assert len(variables["params"]["MLPDropoutTrunk_0"]) == 3  # odd depth is fine for "mlp"
+    assert net.apply(variables, jnp.ones((6, 5)), jnp.ones((6, 2))).shape == (6,)
+
+
+@pytest.mark.parametrize("kwargs, field", [({"layers": "transformer"}, "layers"),
+                                           ({"layers": "mlp", "norm": "layer"}, "norm"),
+                                           ({"layers": "mlp", "depth": 0}, "depth")])
+def test_bad_trunk_choice_names_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        EnergyMLP(**kwargs).init(jax.random.key(0), jnp.zeros((1, 2)), jnp.zeros((1, 1)))
 
 
 @pytest.mark.parametrize("norm", ["layer", "batch"])

@@ -81,6 +81,15 @@ def test_langevin_chain_and_second_pass():
     assert float(jnp.max(jnp.abs(actions))) <= 1.0
 
 
+def test_resample_indices_follow_the_softmax():
+    logits = jnp.log(jnp.array([0.1, 0.0, 0.6, 0.3]) + 1e-30)  # index 1 has probability 0
+    idx = np.asarray(samplers.resample_indices(jax.random.key(0), logits, 200_000))
+    freq = np.bincount(idx, minlength=4) / idx.size
+    # Binomial standard error at p = 0.6 and n = 2e5 is 0.0011: 5 sigma.
+    np.testing.assert_allclose(freq, [0.1, 0.0, 0.6, 0.3], atol=0.0055)
+    assert idx.min() >= 0 and idx.max() <= 3 and freq[1] == 0
+
+
 def test_dfo_converges_to_quadratic_minimum():
     cfg = samplers.DFOConfig(num_iterations=6, noise_scale=0.33, noise_shrink=0.5, temperature=0.1)
     init = samplers.uniform(jax.random.key(3), BOUNDS, (2, 512))

@@ -106,7 +106,8 @@ def evaluate_policy(agent, state, params, eps: Episodes, seed: int, fps: float =
     # Context: a policy that never moves (its ASM = episodes whose goal is the start already).
     hold = metrics.evaluate(np.repeat(eps.fac[:, :1], eps.fac.shape[1], axis=1), eps.fac,
                             eps.goal, fps)
-    out.update({"hold_asm": hold["asm"], "hold_r2_pitch": hold["r2_pitch"],
+    out.update({"hold_asm": hold["asm"], "hold_asm_reached": hold["asm_reached"],
+                "hold_r2_pitch": hold["r2_pitch"],
                 "hold_r2_yaw": hold["r2_yaw"],
                 "goal_distance": float(np.mean(np.linalg.norm(eps.goal - eps.fac[:, 0], axis=-1)))})
     return out, pred

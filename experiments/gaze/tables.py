@@ -28,8 +28,8 @@ PAPER = {
 def aggregate(rows: list[dict]) -> dict:
     """`{(agent, type): {metric: mean over folds}}` plus `(agent, "average")` over types."""
     out = {}
-    keys = ("asm", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw", "num_episodes",
-            "hold_asm", "goal_distance", "final_distance")
+    keys = ("asm", "asm_reached", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw",
+            "num_episodes", "hold_asm", "hold_asm_reached", "goal_distance", "final_distance")
     for agent in ("ibc", "mse"):
         per_type = {}
         for ft in TYPES:
@@ -57,15 +57,19 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
     order = [ft for ft in TYPES if ("ibc", ft) in agg or ("mse", ft) in agg] + ["average"]
     get = lambda a, ft, k: agg.get((a, ft), {}).get(k)
     md = io.StringIO()
-    md.write("### Table 1: average success metric (ASM, final gaze within 0.02 rad)\n\n")
+    md.write("### Table 1: average success metric (ASM, final gaze within 0.02 rad; "
+             "*reached*: within 0.02 rad at any frame, the original particle env's form)\n\n")
     md.write("| | IBC (ours) | MSE (ours) | IBC (paper) | MSE (paper) | episodes | no-move "
-             "ASM | mean ‖goal − start‖ (rad) | final error IBC / MSE (rad) |\n")
-    md.write("|---|---|---|---|---|---|---|---|---|\n")
+             "ASM | reached IBC / MSE / no-move | mean ‖goal − start‖ (rad) | "
+             "final error IBC / MSE (rad) |\n")
+    md.write("|---|---|---|---|---|---|---|---|---|---|\n")
     for ft in order:
         p = PAPER["asm"][ft]
         md.write(f"| {LABELS.get(ft, 'Average')} | {_f(get('ibc', ft, 'asm'))} | "
                  f"{_f(get('mse', ft, 'asm'))} | {p[0]:.2f} | {p[1]:.2f} | "
                  f"{get('ibc', ft, 'num_episodes') or '–'} | {_f(get('ibc', ft, 'hold_asm'))} | "
+                 f"{_f(get('ibc', ft, 'asm_reached'))} / {_f(get('mse', ft, 'asm_reached'))} / "
+                 f"{_f(get('ibc', ft, 'hold_asm_reached'))} | "
                  f"{_f(get('ibc', ft, 'goal_distance'), 3)} | "
                  f"{_f(get('ibc', ft, 'final_distance'), 3)} / "
                  f"{_f(get('mse', ft, 'final_distance'), 3)} |\n")
@@ -93,6 +97,7 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
         for ai, a in enumerate(("ibc", "mse")):
             folds, n = get(a, ft, "folds"), get(a, ft, "num_episodes")
             w.writerow(["asm", ft, a, get(a, ft, "asm"), "", PAPER["asm"][ft][ai], "", folds, n])
+            w.writerow(["asm_reached", ft, a, get(a, ft, "asm_reached"), "", "", "", folds, n])
             w.writerow(["r2", ft, a, get(a, ft, "r2_pitch"), get(a, ft, "r2_yaw"),
                         *PAPER["r2"][ft][ai], folds, n])
             w.writerow(["sparc", ft, a, get(a, ft, "sparc_pitch"), get(a, ft, "sparc_yaw"),

@@ -1,8 +1,10 @@
 """Success vs task dimension for IBC and MSE (the original's N-D particle figure), CPU-sized.
 
-    python -m experiments.particle.sweep --dims=1,2,4,8,16,32 --num_steps=1500
+    python -m experiments.particle.sweep --dims=1,2,4,8,16,32 --num_steps=5000 \
+        [--ibc_config=particle_ibc_dfo|particle_ibc_langevin]
 
-trains `particle_ibc_langevin.py:cpu` and `particle_mse.py:cpu` per dimension with the step count
+trains the IBC config named by `--ibc_config` (default `particle_ibc_dfo`, the one that fits a
+CPU) and `particle_mse`, both with their `cpu` schedule, per dimension with the step count
 overridden by `--num_steps` (the paper's schedule is 100 k / 50 k steps; see docs/particle.md),
 then writes `experiments/results/particle_sweep.{md,csv,png}` (each via tmp file + rename).
 Runs already finished (a `results.json` in their run directory) are reused.
@@ -22,29 +24,36 @@ from ibc_jax.io import atomic_write
 
 FLAGS = flags.FLAGS
 flags.DEFINE_list("dims", ["1", "2", "4", "8", "16", "32"], "Task dimensions.")
-flags.DEFINE_list("agents", ["ibc", "mse"], "Agents to compare.")
+flags.DEFINE_list("agents", ["ibc", "mse"], "Agents to compare (ibc, mse).")
 flags.DEFINE_integer("num_steps", 1500, "Training steps per run (CPU schedule).")
 flags.DEFINE_integer("eval_episodes", 20, "Evaluation episodes per run.")
 flags.DEFINE_string("root_dir", "ibc_logs/sweep", "Where the runs go.")
 flags.DEFINE_string("dataset_path", "data/tfds", "TFDS data dir.")
 flags.DEFINE_string("out_dir", "experiments/results", "Where the table and plot go.")
+flags.DEFINE_enum("ibc_config", "particle_ibc_dfo",
+                  ["particle_ibc_dfo", "particle_ibc_langevin", "particle_ibc_best"],
+                  "Config file (experiments/configs/<name>.py) of the IBC runs.")
 
-CONFIGS = {"ibc": "particle_ibc_langevin", "mse": "particle_mse"}
+MSE_CONFIG = "particle_mse"
 COLUMNS = ("agent", "dim", "success", "avg_final_dist_second_goal", "steps", "train_s", "eval_s",
            "eval_episodes")
 
 
-def run_one(agent: str, dim: int, num_steps: int, eval_episodes: int, root_dir: str,
-            dataset_path: str) -> dict:
+def run_one(config_name: str, dim: int, num_steps: int, eval_episodes: int, root_dir: str,
+            dataset_path: str, schedule: str = "cpu") -> dict:
+    """Trains + evaluates `experiments/configs/<config_name>.py:<schedule>` on `dim`; a run whose
+    `results.json` exists is reused, not retrained."""
     import importlib
 
     from experiments.particle import pipeline
 
-    workdir = os.path.join(root_dir, CONFIGS[agent], f"dim_{dim}_steps_{num_steps}")
+    suffix = "" if schedule == "cpu" else f"_{schedule}"
+    workdir = os.path.join(root_dir, config_name, f"dim_{dim}_steps_{num_steps}{suffix}")
     done = os.path.join(workdir, "results.json")
     if os.path.isfile(done):
-        return json.load(open(done))
-    config = importlib.import_module(f"experiments.configs.{CONFIGS[agent]}").get_config("cpu")
+        with open(done) as f:
+            return json.load(f)
+    config = importlib.import_module(f"experiments.configs.{config_name}").get_config(schedule)
     config.data.dim = dim
     config.data.dataset_path = dataset_path
     config.train.num_steps = num_steps
@@ -90,14 +99,16 @@ def write_outputs(rows: list[dict], out_dir: str, note: str) -> None:
     _atomic(os.path.join(out_dir, "particle_sweep.png"), buf.getvalue())
 
 
-def main(argv):
-    del argv
+def sweep(dims, agents, ibc_config: str, num_steps: int, eval_episodes: int, root_dir: str,
+          dataset_path: str, out_dir: str, schedule: str = "cpu") -> list[dict]:
+    """Runs every (dimension, agent), rewriting the table and plot after each; returns the rows."""
     rows = []
     start = time.time()
-    for dim in map(int, FLAGS.dims):
-        for agent in FLAGS.agents:
-            r = run_one(agent, dim, FLAGS.num_steps, FLAGS.eval_episodes, FLAGS.root_dir,
-                        FLAGS.dataset_path)
+    config_names = {"ibc": ibc_config, "mse": MSE_CONFIG}
+    for dim in map(int, dims):
+        for agent in agents:
+            r = run_one(config_names[agent], dim, num_steps, eval_episodes, root_dir,
+                        dataset_path, schedule)
             rows.append({
                 "agent": agent, "dim": dim, "success": round(r["eval/success"], 3),
                 "avg_final_dist_second_goal": round(r["eval/avg_final_dist_second_goal"], 4),
@@ -105,10 +116,18 @@ def main(argv):
                 "eval_episodes": r["eval_episodes"],
             })
             print(rows[-1], flush=True)
-            note = (f"CPU schedule: `:cpu` configs with {FLAGS.num_steps} training steps per run "
-                    f"({FLAGS.eval_episodes} evaluation episodes); the paper trains 100 k (IBC) / "
-                    f"50 k (MSE) steps. Sweep wall time so far {time.time() - start:.0f} s.")
-            write_outputs(rows, FLAGS.out_dir, note)
+            note = (f"Schedule: `{ibc_config}:{schedule}` and `{MSE_CONFIG}:{schedule}` with "
+                    f"{num_steps} training steps per run ({eval_episodes} evaluation episodes); "
+                    f"the paper trains 100 k (IBC) / 50 k (MSE) steps. Sweep wall time so far "
+                    f"{time.time() - start:.0f} s.")
+            write_outputs(rows, out_dir, note)
+    return rows
+
+
+def main(argv):
+    del argv
+    sweep(FLAGS.dims, FLAGS.agents, FLAGS.ibc_config, FLAGS.num_steps, FLAGS.eval_episodes,
+          FLAGS.root_dir, FLAGS.dataset_path, FLAGS.out_dir)
 
 
 if __name__ == "__main__":

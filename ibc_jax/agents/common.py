@@ -16,16 +16,19 @@ from ibc_jax.normalizers import Normalization
 
 @dataclasses.dataclass(frozen=True)
 class NetworkConfig:
-    """The ResNet dense trunk: `width` units, `depth` layers (even), `norm` none/layer/batch."""
+    """The dense trunk: `layers` "resnet" (pre-activation ResNet, `depth` even, `norm`
+    none/layer/batch) or "mlp" (`depth` × Dense + relu + dropout), `width` units."""
 
     width: int = 256
     depth: int = 2
     dropout_rate: float = 0.0
     norm: str = "none"
     kernel_init: str = "normal"
+    layers: str = "resnet"
 
     def __post_init__(self):
-        validate_trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init)
+        validate_trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init,
+                       self.layers)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,6 +1,6 @@
 import numpy as np
 
-from ibc_jax.metrics import asm, evaluate, r2, sparc, sparc_axes
+from ibc_jax.metrics import asm, asm_reached, evaluate, r2, sparc, sparc_axes
 
 
 def test_asm_threshold_inclusive():
@@ -8,6 +8,18 @@ def test_asm_threshold_inclusive():
     final = np.array([[0.01, 0.0], [0.012, 0.016], [0.02, 0.001], [0.0, -0.019]])
     # distances: 0.01, 0.02 (3-4-5 triangle), 0.02002, 0.019
     assert asm(final, goal) == 0.75
+
+
+def test_asm_reached_uses_the_closest_approach():
+    goal = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    traj = np.zeros((3, 4, 2))
+    traj[0, :, 0] = [0.0, 0.5, 0.985, 0.7]    # passes within 0.015 at frame 2, ends 0.3 away
+    traj[1, :, 1] = [0.5, 0.3, 0.1, 0.021]    # never within 0.02
+    traj[2, :, 0] = [0.02, 0.3, 0.3, 0.3]     # within (inclusive) at the first frame only
+    assert asm_reached(traj, goal) == 2 / 3
+    assert asm(traj[:, -1], goal) == 0.0      # no episode ends within the threshold
+    out = evaluate(traj, traj, goal, fs=30.0)
+    assert out["asm_reached"] == 2 / 3 and out["asm"] == 0.0
 
 
 def test_r2_against_independent_formula():

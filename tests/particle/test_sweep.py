@@ -1,0 +1,35 @@
+"""The dimension sweep on the tiny schedule: every (dim, agent) runs once, outputs are written,
+finished runs are reused."""
+
+import csv
+import os
+
+import pytest
+
+from experiments.particle import pipeline, sweep
+
+
+@pytest.mark.slow
+def test_sweep_writes_table_and_plot_and_reuses_runs(tmp_path, monkeypatch):
+    kwargs = dict(dims=["1", "2"], agents=["ibc", "mse"], ibc_config="particle_ibc_dfo",
+                  num_steps=3, eval_episodes=2, root_dir=str(tmp_path / "runs"),
+                  dataset_path=str(tmp_path / "tfds"), out_dir=str(tmp_path / "out"),
+                  schedule="tiny")
+    rows = sweep.sweep(**kwargs)
+    assert [(r["agent"], r["dim"]) for r in rows] == [("ibc", 1), ("mse", 1), ("ibc", 2), ("mse", 2)]
+    assert all(0.0 <= r["success"] <= 1.0 and r["steps"] == 3 and r["eval_episodes"] == 2
+               for r in rows)
+    with open(tmp_path / "out" / "particle_sweep.csv") as f:
+        table = list(csv.DictReader(f))
+    assert [(t["agent"], t["dim"]) for t in table] == [("ibc", "1"), ("mse", "1"), ("ibc", "2"),
+                                                      ("mse", "2")]
+    md = (tmp_path / "out" / "particle_sweep.md").read_text()
+    assert "particle_ibc_dfo:tiny" in md and md.count("\n| ibc |") == 2
+    assert os.path.getsize(tmp_path / "out" / "particle_sweep.png") > 1000
+    assert os.path.isfile(tmp_path / "runs" / "particle_ibc_dfo" / "dim_2_steps_3_tiny" / "results.json")
+
+    def must_not_train(*args, **kw):
+        raise AssertionError("a finished run was trained again")
+
+    monkeypatch.setattr(pipeline, "train_eval", must_not_train)
+    assert sweep.sweep(**kwargs) == rows
