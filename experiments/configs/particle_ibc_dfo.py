@@ -6,8 +6,10 @@ training), no gradient penalty, inference by DFO (512 uniform samples, 3 resampl
 iterations, noise 0.33 halved each time), batch 512, Adam 1e-3 × 0.99 per 100 steps, 100 k steps.
 
 Training needs only forward/backward passes over 9 candidates per example (no MCMC), so it runs
-at CPU speed; the `cpu` schedule is the original with 10 k steps and 100 evaluation episodes.
-See docs/particle.md for measured success and wall time.
+at CPU speed. The `cpu` schedule is the original with 10 k steps, the learning rate decayed
+×0.99 every 25 steps instead of 100 (the original's curve compressed 4×: at 10 k steps it is
+where the original is at 40 k, 1.8e-5), and 100 evaluation episodes. See docs/particle.md for
+the measured success and wall time.
 """
 
 from experiments.configs.particle_common import (
@@ -31,6 +33,7 @@ def get_config(schedule=None):
     c.eval.num_episodes = 20
     if c.schedule == "cpu":
         apply_cpu_schedule(c, num_steps=10_000)
+        c.optimizer.decay_steps = 25
         c.eval.num_episodes = 100
     elif c.schedule == "tiny":
         apply_tiny_schedule(c)
