@@ -92,7 +92,8 @@ particle-mse: particle-data
 SWEEP_STEPS ?= 5000
 particle-sweep: install
 	$(LOCK) $(BIN)/python -m experiments.particle.sweep --dims=1,2,4,8,16,32 \
-	  --num_steps=$(SWEEP_STEPS) --dataset_path=$(PARTICLE_DATA) --ibc_config=particle_ibc_$(IBC)
+	  --num_steps=$(SWEEP_STEPS) --eval_episodes=50 --dataset_path=$(PARTICLE_DATA) \
+	  --ibc_config=particle_ibc_$(IBC)
 
 test-particle: install
 	$(BIN)/python -m pytest -q tests/particle -m "slow or not slow"
