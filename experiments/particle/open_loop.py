@@ -11,16 +11,11 @@ the policy drifts off the demonstrations (compounding error), not that data and 
 
 from __future__ import annotations
 
-import json
-import os
-
 import jax
-import ml_collections
 import numpy as np
 from absl import app, flags
 
-from ibc_jax import configs, normalizers, training
-from ibc_jax.data import particle_tfds
+from experiments.particle.pipeline import load_run
 from ibc_jax.envs import particle, rollout
 
 flags.DEFINE_string("run_dir", None, "A train_eval run directory (operative_config.json, checkpoints).")
@@ -47,19 +42,8 @@ def accuracy(pred: np.ndarray, target: np.ndarray, goals: tuple, tol: float) -> 
 def open_loop(run_dir: str, dataset_path: str, num_windows: int, num_episodes: int,
               tol: float = 0.02) -> dict:
     """Open-loop accuracy of the run's last checkpoint on training windows and oracle rollouts."""
-    path = os.path.join(run_dir, "operative_config.json")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path} not found: --run_dir must be a train_eval run directory")
-    with open(path) as f:
-        config = ml_collections.ConfigDict(json.load(f))
+    config, data, agent, state = load_run(run_dir, dataset_path)
     dim, seq = config.data.dim, config.data.sequence_length
-    data = particle_tfds.load_windows(dataset_path, dim, seq)
-    action_norm = "minmax" if config.agent == "ibc" else "standard"
-    norm = normalizers.fit_normalization(data["observation"], data["action"], 0.0, 1.0, action_norm)
-    agent = configs.make_agent(config, data["observation"].shape[1], dim)
-    state = training.restore_latest(run_dir, agent.init(jax.random.key(0), norm))
-    if state is None:
-        raise FileNotFoundError(f"no checkpoint under {run_dir}/checkpoints")
     act = jax.jit(jax.vmap(agent.act, in_axes=(None, 0, 0)))
     obs_dim = 4 * dim  # flat layout: pos_agent, pos_first_goal, pos_second_goal, vel_agent
 

@@ -39,10 +39,20 @@ def ensure_dataset(cfg) -> None:
                                   cfg.seed, cfg.policy)
 
 
+def agent_and_normalization(config, data: dict):
+    """The config's agent and the normalisation fitted on `data` windows (min/max actions for
+    IBC, mean/std for MSE; actions live in the unit cube)."""
+    from ibc_jax import configs, normalizers
+
+    action_norm = "minmax" if config.agent == "ibc" else "standard"
+    norm = normalizers.fit_normalization(data["observation"], data["action"], 0.0, 1.0, action_norm)
+    return configs.make_agent(config, data["observation"].shape[1], config.data.dim), norm
+
+
 def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = False,
                data_parallel: bool = False, progress: bool = True, stop_after=None) -> dict:
     """The whole experiment; returns the summary also written to `workdir/results.json`."""
-    from ibc_jax import configs, normalizers, training
+    from ibc_jax import configs, training
     from ibc_jax.data import particle_tfds
     from ibc_jax.envs import particle, rollout
 
@@ -52,10 +62,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     dim, seq = config.data.dim, config.data.sequence_length
     ensure_dataset(config.data)
     data = particle_tfds.load_windows(config.data.dataset_path, dim, seq)
-    action_norm = "minmax" if config.agent == "ibc" else "standard"
-    norm = normalizers.fit_normalization(data["observation"], data["action"], 0.0, 1.0,
-                                         action_norm)
-    agent = configs.make_agent(config, data["observation"].shape[1], dim)
+    agent, norm = agent_and_normalization(config, data)
     train_cfg = configs.make_train_config(config)
     state = agent.init(jax.random.key(train_cfg.seed), norm)
     params = particle.EnvParams(dim=dim)
@@ -110,3 +117,25 @@ def write_video(agent, state, params, config, workdir: str, num: int = 4) -> str
     return path
 
 
+
+
+def load_run(run_dir: str, dataset_path: str):
+    """`(config, data windows, agent, restored state)` of a finished train_eval run directory,
+    the normalisation refitted on the run's oracle dataset as in training."""
+    import ml_collections
+
+    from ibc_jax import training
+    from ibc_jax.data import particle_tfds
+
+    path = os.path.join(run_dir, "operative_config.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path} not found: --run_dir must be a train_eval run directory")
+    with open(path) as f:
+        config = ml_collections.ConfigDict(json.load(f))
+    dim, seq = config.data.dim, config.data.sequence_length
+    data = particle_tfds.load_windows(dataset_path, dim, seq)
+    agent, norm = agent_and_normalization(config, data)
+    state = training.restore_latest(run_dir, agent.init(jax.random.key(0), norm))
+    if state is None:
+        raise FileNotFoundError(f"no checkpoint under {run_dir}/checkpoints")
+    return config, data, agent, state

@@ -96,3 +96,36 @@ def test_open_loop_accuracy_splits_actions_by_oracle_target(data_dir, tmp_path):
     assert counts == 50  # every oracle action is one of the two goals
     with pytest.raises(FileNotFoundError, match="operative_config.json"):
         open_loop(str(tmp_path / "nowhere"), data_dir, 10, 1)
+
+
+def test_closed_loop_outcomes_by_hand():
+    from experiments.particle.closed_loop import classify, summarize
+
+    g1, g2 = np.array([[0.0, 0.0]] * 4), np.array([[1.0, 0.0]] * 4)
+    x = lambda *v: np.stack([np.array(v), np.zeros(len(v))], axis=-1)
+    pos = np.stack([x(0.5, 0.2, 0.005, 0.5),     # success: arrives at step 2, switches at 2
+                    x(0.9, 0.95, 0.97, 0.99),    # aims at the second goal straight away
+                    x(0.5, 0.2, 0.03, 0.02),     # stalls near the first goal, never switches
+                    x(0.5, 0.2, 0.008, 0.006)])  # arrives at step 2, switches at 3, fails
+    act = np.stack([x(0, 0, 1, 1), x(1, 1, 1, 1), x(0, 0, 0, 0), x(0, 0, 0, 1)])
+    rows = classify(pos, act, g1, g2, success=np.array([1.0, 0.0, 0.0, 0.0]))
+    assert [r["outcome"] for r in rows] == ["success", "second_goal_first", "never_switched",
+                                            "late_switch"]
+    assert (rows[0]["switch_step"], rows[0]["arrival_step"], rows[0]["delay"]) == (2, 2, 0)
+    assert (rows[3]["switch_step"], rows[3]["arrival_step"], rows[3]["delay"]) == (3, 2, 1)
+    assert rows[2]["switch_step"] is None and rows[2]["delay"] is None
+    assert rows[1]["start_dist_second"] == pytest.approx(0.1)
+    assert summarize(rows) == {"success": 1, "second_goal_first": 1, "never_switched": 1,
+                               "late_switch": 1}
+
+
+def test_closed_loop_on_a_tiny_run(data_dir, tmp_path):
+    from experiments.particle.closed_loop import OUTCOMES, closed_loop, summarize
+
+    c = tiny(particle_mse, data_dir)
+    te.train_eval(c, str(tmp_path / "run"), skip_eval=True, progress=False)
+    rows = closed_loop(str(tmp_path / "run"), data_dir, num_episodes=3)
+    assert len(rows) == 3 and all(r["outcome"] in OUTCOMES for r in rows)
+    assert sum(summarize(rows).values()) == 3
+    with pytest.raises(FileNotFoundError, match="operative_config.json"):
+        closed_loop(str(tmp_path / "nowhere"), data_dir, 1)
