@@ -22,18 +22,6 @@ from absl import app, flags
 
 from ibc_jax.io import atomic_write
 
-FLAGS = flags.FLAGS
-flags.DEFINE_list("dims", ["1", "2", "4", "8", "16", "32"], "Task dimensions.")
-flags.DEFINE_list("agents", ["ibc", "mse"], "Agents to compare (ibc, mse).")
-flags.DEFINE_integer("num_steps", 1500, "Training steps per run (CPU schedule).")
-flags.DEFINE_integer("eval_episodes", 20, "Evaluation episodes per run.")
-flags.DEFINE_string("root_dir", "ibc_logs/sweep", "Where the runs go.")
-flags.DEFINE_string("dataset_path", "data/tfds", "TFDS data dir.")
-flags.DEFINE_string("out_dir", "experiments/results", "Where the table and plot go.")
-flags.DEFINE_enum("ibc_config", "particle_ibc_dfo",
-                  ["particle_ibc_dfo", "particle_ibc_langevin", "particle_ibc_best"],
-                  "Config file (experiments/configs/<name>.py) of the IBC runs.")
-
 MSE_CONFIG = "particle_mse"
 COLUMNS = ("agent", "dim", "success", "avg_final_dist_second_goal", "steps", "train_s", "eval_s",
            "eval_episodes")
@@ -124,11 +112,28 @@ def sweep(dims, agents, ibc_config: str, num_steps: int, eval_episodes: int, roo
     return rows
 
 
+def define_flags() -> None:
+    """Defined only when run as a script: importing this module (tests) next to other scripts
+    with the same flag names (`ibc_config`, `root_dir`, …) must not clash."""
+    flags.DEFINE_list("dims", ["1", "2", "4", "8", "16", "32"], "Task dimensions.")
+    flags.DEFINE_list("agents", ["ibc", "mse"], "Agents to compare (ibc, mse).")
+    flags.DEFINE_integer("num_steps", 5000, "Training steps per run (CPU schedule).")
+    flags.DEFINE_integer("eval_episodes", 50, "Evaluation episodes per run.")
+    flags.DEFINE_string("root_dir", "ibc_logs/sweep", "Where the runs go.")
+    flags.DEFINE_string("dataset_path", "data/tfds", "TFDS data dir.")
+    flags.DEFINE_string("out_dir", "experiments/results", "Where the table and plot go.")
+    flags.DEFINE_enum("ibc_config", "particle_ibc_dfo",
+                      ["particle_ibc_dfo", "particle_ibc_langevin", "particle_ibc_best"],
+                      "Config file (experiments/configs/<name>.py) of the IBC runs.")
+
+
 def main(argv):
     del argv
-    sweep(FLAGS.dims, FLAGS.agents, FLAGS.ibc_config, FLAGS.num_steps, FLAGS.eval_episodes,
-          FLAGS.root_dir, FLAGS.dataset_path, FLAGS.out_dir)
+    f = flags.FLAGS
+    sweep(f.dims, f.agents, f.ibc_config, f.num_steps, f.eval_episodes, f.root_dir,
+          f.dataset_path, f.out_dir)
 
 
 if __name__ == "__main__":
+    define_flags()
     app.run(main)

@@ -3,6 +3,8 @@ finished runs are reused."""
 
 import csv
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -33,3 +35,14 @@ def test_sweep_writes_table_and_plot_and_reuses_runs(tmp_path, monkeypatch):
 
     monkeypatch.setattr(pipeline, "train_eval", must_not_train)
     assert sweep.sweep(**kwargs) == rows
+
+
+@pytest.mark.parametrize("script, flag", [("experiments.particle.sweep", "--ibc_config"),
+                                          ("experiments.particle.closed_loop", "--run_dir")])
+def test_scripts_define_their_flags(script, flag):
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run([sys.executable, "-m", script, "--helpshort"], cwd=root,
+                         capture_output=True, text=True, timeout=300)
+    # absl's help flags exit with status 1 after printing; a bad flag definition raises instead.
+    assert "Traceback" not in out.stderr, out.stderr[-2000:]
+    assert flag in out.stdout
