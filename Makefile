@@ -89,11 +89,12 @@ particle-mse: particle-data
 	  --config=experiments/configs/particle_mse.py:$(SCHEDULE) --tag=dim_$(DIM) \
 	  --dataset_path=$(PARTICLE_DATA) --video
 
+# SWEEP_STEPS=0: the schedule's own step count (SCHEDULE=original: 100k IBC / 50k MSE).
 SWEEP_STEPS ?= 5000
 particle-sweep: install
 	$(LOCK) $(BIN)/python -m experiments.particle.sweep --dims=1,2,4,8,16,32 \
 	  --num_steps=$(SWEEP_STEPS) --eval_episodes=50 --dataset_path=$(PARTICLE_DATA) \
-	  --ibc_config=particle_ibc_$(IBC)
+	  --ibc_config=particle_ibc_$(IBC) --schedule=$(SCHEDULE)
 
 test-particle: install
 	$(BIN)/python -m pytest -q tests/particle -m "slow or not slow"

@@ -1,7 +1,7 @@
 """Success vs task dimension for IBC and MSE (the original's N-D particle figure), CPU-sized.
 
     python -m experiments.particle.sweep --dims=1,2,4,8,16,32 --num_steps=5000 \
-        [--ibc_config=particle_ibc_dfo|particle_ibc_langevin]
+        [--ibc_config=particle_ibc_dfo|particle_ibc_langevin] [--schedule=cpu|original]
 
 trains the IBC config named by `--ibc_config` (default `particle_ibc_dfo`, the one that fits a
 CPU) and `particle_mse`, both with their `cpu` schedule, per dimension with the step count
@@ -35,13 +35,14 @@ def run_one(config_name: str, dim: int, num_steps: int, eval_episodes: int, root
 
     from experiments.particle import pipeline
 
+    config = importlib.import_module(f"experiments.configs.{config_name}").get_config(schedule)
+    num_steps = num_steps or config.train.num_steps  # 0: the schedule's own step count
     suffix = "" if schedule == "cpu" else f"_{schedule}"
     workdir = os.path.join(root_dir, config_name, f"dim_{dim}_steps_{num_steps}{suffix}")
     done = os.path.join(workdir, "results.json")
     if os.path.isfile(done):
         with open(done) as f:
             return json.load(f)
-    config = importlib.import_module(f"experiments.configs.{config_name}").get_config(schedule)
     config.data.dim = dim
     config.data.dataset_path = dataset_path
     config.train.num_steps = num_steps
@@ -117,7 +118,8 @@ def define_flags() -> None:
     with the same flag names (`ibc_config`, `root_dir`, …) must not clash."""
     flags.DEFINE_list("dims", ["1", "2", "4", "8", "16", "32"], "Task dimensions.")
     flags.DEFINE_list("agents", ["ibc", "mse"], "Agents to compare (ibc, mse).")
-    flags.DEFINE_integer("num_steps", 5000, "Training steps per run (CPU schedule).")
+    flags.DEFINE_integer("num_steps", 5000, "Training steps per run; 0 = the schedule's own.")
+    flags.DEFINE_enum("schedule", "cpu", ["cpu", "original", "tiny"], "Config schedule.")
     flags.DEFINE_integer("eval_episodes", 50, "Evaluation episodes per run.")
     flags.DEFINE_string("root_dir", "ibc_logs/sweep", "Where the runs go.")
     flags.DEFINE_string("dataset_path", "data/tfds", "TFDS data dir.")
@@ -131,7 +133,7 @@ def main(argv):
     del argv
     f = flags.FLAGS
     sweep(f.dims, f.agents, f.ibc_config, f.num_steps, f.eval_episodes, f.root_dir,
-          f.dataset_path, f.out_dir)
+          f.dataset_path, f.out_dir, f.schedule)
 
 
 if __name__ == "__main__":
