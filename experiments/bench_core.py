@@ -1,4 +1,5 @@
-"""Core benchmark: Langevin inference latency, IBC / MSE train steps/s, against matmul peak.
+"""Core benchmark: Langevin and DFO inference latency, IBC (Langevin / DFO) and MSE train steps/s,
+against matmul peak.
 
     python -m experiments.bench_core --out experiments/results/bench_core.json
 
@@ -22,7 +23,7 @@ from absl import app, flags
 from ibc_jax.agents import IBCAgent, IBCConfig, InferenceConfig, MSEAgent, MSEConfig, NetworkConfig
 from ibc_jax.io import atomic_json
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.samplers import LangevinConfig
+from ibc_jax.samplers import DFOConfig, LangevinConfig
 from ibc_jax.training import make_train_chunk
 
 flags.DEFINE_string("out", "experiments/results/bench_core.json", "Where to write the figures.")
@@ -55,9 +56,11 @@ def matmul_peak(repeats: int) -> float:
     return best
 
 
-def trunk_forward_flops(in_dim: int, out_dim: int) -> int:
-    """Dense FLOPs of one sample through Dense(width) + depth layers + the head."""
-    return 2 * (in_dim * WIDTH + DEPTH * WIDTH * WIDTH + WIDTH * out_dim)
+def trunk_forward_flops(in_dim: int, out_dim: int, layers: str = "resnet") -> int:
+    """Dense FLOPs of one sample through the trunk and the head: ResNet = Dense(width) + depth
+    width² layers; MLP = depth layers, the first from the input."""
+    hidden = DEPTH if layers == "resnet" else DEPTH - 1
+    return 2 * (in_dim * WIDTH + hidden * WIDTH * WIDTH + WIDTH * out_dim)
 
 
 def normalization(obs_dim: int, act_dim: int, action_norm: str):
@@ -79,6 +82,23 @@ def bench_langevin_inference(batch: int, repeats: int) -> dict:
     # weight gradients), then one final forward for the energies.
     flops = batch * samples * (2 * iters + 1) * trunk_forward_flops(obs_dim + act_dim, 1)
     return {"name": f"langevin_inference_b{batch}", "batch": batch, "samples": samples,
+            "iterations": iters, "seconds_per_call": seconds,
+            "ms_per_action": 1e3 * seconds / batch, "gflops": flops / seconds / 1e9}
+
+
+def bench_dfo_inference(batch: int, repeats: int) -> dict:
+    """The particle DFO config's policy: 512 uniform samples, 3 DFO iterations, MLP trunk."""
+    obs_dim, act_dim, samples, iters = 16, 2, 512, 3
+    agent = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH, layers="mlp"),
+                               dfo=DFOConfig(num_iterations=iters),
+                               inference=InferenceConfig(num_action_samples=samples, sampler="dfo")),
+                     obs_dim, act_dim)
+    state = agent.init(jax.random.key(0), normalization(obs_dim, act_dim, "minmax"))
+    act = jax.jit(agent.act)
+    obs = jax.random.normal(jax.random.key(1), (batch, obs_dim))
+    seconds = timed(lambda: act(state, obs, jax.random.key(2)), repeats)
+    flops = batch * samples * (iters + 1) * trunk_forward_flops(obs_dim + act_dim, 1, "mlp")
+    return {"name": f"dfo_inference_b{batch}", "batch": batch, "samples": samples,
             "iterations": iters, "seconds_per_call": seconds,
             "ms_per_action": 1e3 * seconds / batch, "gflops": flops / seconds / 1e9}
 
@@ -105,7 +125,8 @@ def main(argv):
     del argv
     repeats = FLAGS.repeats
     peak = matmul_peak(repeats)
-    results = [bench_langevin_inference(1, repeats), bench_langevin_inference(64, repeats)]
+    results = [bench_langevin_inference(1, repeats), bench_langevin_inference(64, repeats),
+               bench_dfo_inference(1, repeats), bench_dfo_inference(64, repeats)]
 
     # The original 2-D particle setup: observation = 2 frames × (pos, vel, goal 1, goal 2) × 2-D.
     obs_dim, act_dim, batch, negatives, iters = 16, 2, 512, 8, 100
@@ -118,6 +139,14 @@ def main(argv):
     ibc_flops = batch * fwd * (negatives * 2 * iters + (negatives + 1) * (3 + 6))
     results.append(bench_train(ibc, obs_dim, act_dim, "minmax", ibc_flops,
                                "ibc_train_step_particle", repeats, FLAGS.train_steps))
+    # The original DFO particle config: 8 uniform negatives, no gradient penalty, MLP trunk;
+    # InfoNCE forward + full backward (3×) on the 9 candidates.
+    dfo = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH, layers="mlp"),
+                             num_counter_examples=negatives, fraction_langevin=0.0,
+                             gradient_penalty=None), obs_dim, act_dim)
+    dfo_flops = batch * trunk_forward_flops(obs_dim + act_dim, 1, "mlp") * (negatives + 1) * 3
+    results.append(bench_train(dfo, obs_dim, act_dim, "minmax", dfo_flops,
+                               "ibc_dfo_train_step_particle", repeats, 20 * FLAGS.train_steps))
     mse = MSEAgent(MSEConfig(network=NetworkConfig(WIDTH, DEPTH, dropout_rate=0.1)), obs_dim,
                    act_dim)
     mse_flops = batch * 3 * trunk_forward_flops(obs_dim, act_dim)
