@@ -1,0 +1,19 @@
+"""The core benchmark's FLOP model and one of its kernels (timings themselves are not asserted)."""
+
+import numpy as np
+
+from experiments import bench_core
+
+
+def test_trunk_flops_by_hand():
+    w = bench_core.WIDTH
+    assert bench_core.trunk_forward_flops(18, 1) == 2 * (18 * w + 2 * w * w + w)
+    assert bench_core.trunk_forward_flops(18, 1, "mlp") == 2 * (18 * w + w * w + w)
+
+
+def test_dfo_inference_kernel_reports_consistent_figures():
+    r = bench_core.bench_dfo_inference(batch=2, repeats=1)
+    assert r["name"] == "dfo_inference_b2" and r["samples"] == 512 and r["iterations"] == 3
+    assert r["seconds_per_call"] > 0 and np.isclose(r["ms_per_action"], 1e3 * r["seconds_per_call"] / 2)
+    flops = 2 * 512 * 4 * bench_core.trunk_forward_flops(18, 1, "mlp")
+    assert np.isclose(r["gflops"], flops / r["seconds_per_call"] / 1e9)
