@@ -94,7 +94,16 @@ def sweep(dims, agents, ibc_config: str, num_steps: int, eval_episodes: int, roo
     rows = []
     start = time.time()
     config_names = {"ibc": ibc_config, "mse": MSE_CONFIG}
-    for dim in map(int, dims):
+    bad = [a for a in agents if a not in config_names]
+    if bad:
+        raise ValueError(f"--agents: unknown agent(s) {bad}; choose from {sorted(config_names)}")
+    try:
+        dims = [int(d) for d in dims]
+    except ValueError as e:
+        raise ValueError(f"--dims must be integers, got {list(dims)}") from e
+    if any(d < 1 for d in dims):
+        raise ValueError(f"--dims must be >= 1, got {dims}")
+    for dim in dims:
         for agent in agents:
             r = run_one(config_names[agent], dim, num_steps, eval_episodes, root_dir,
                         dataset_path, schedule)

@@ -46,3 +46,14 @@ def test_scripts_define_their_flags(script, flag):
     # absl's help flags exit with status 1 after printing; a bad flag definition raises instead.
     assert "Traceback" not in out.stderr, out.stderr[-2000:]
     assert flag in out.stdout
+
+
+@pytest.mark.parametrize("kwargs, match", [({"dims": ["two"]}, "--dims"), ({"dims": ["0"]}, "--dims"),
+                                           ({"agents": ["mdn"]}, "--agents")])
+def test_bad_sweep_arguments_are_named(kwargs, match, tmp_path):
+    args = dict(dims=["1"], agents=["ibc"], ibc_config="particle_ibc_dfo", num_steps=1,
+                eval_episodes=1, root_dir=str(tmp_path), dataset_path=str(tmp_path),
+                out_dir=str(tmp_path / "out"), schedule="tiny")
+    with pytest.raises(ValueError, match=match):
+        sweep.sweep(**{**args, **kwargs})
+    assert not (tmp_path / "out").exists()  # nothing written
