@@ -26,11 +26,6 @@ from ibc_jax.normalizers import fit_normalization
 from ibc_jax.samplers import DFOConfig, LangevinConfig
 from ibc_jax.training import make_train_chunk
 
-flags.DEFINE_string("out", "experiments/results/bench_core.json", "Where to write the figures.")
-flags.DEFINE_integer("repeats", 5, "Timed repetitions per kernel (median reported).")
-flags.DEFINE_integer("train_steps", 3, "Train steps per timed repetition.")
-FLAGS = flags.FLAGS
-
 WIDTH, DEPTH = 256, 2
 
 
@@ -121,9 +116,17 @@ def bench_train(agent, obs_dim: int, act_dim: int, action_norm: str, flops_per_s
             "gflops": flops_per_step / seconds / 1e9}
 
 
+def define_flags() -> None:
+    """Defined only when run as a script (tests import this module next to other scripts)."""
+    flags.DEFINE_string("out", "experiments/results/bench_core.json", "Where to write the figures.")
+    flags.DEFINE_integer("repeats", 5, "Timed repetitions per kernel (median reported).")
+    flags.DEFINE_integer("train_steps", 3, "Train steps per timed repetition.")
+
+
 def main(argv):
     del argv
-    repeats = FLAGS.repeats
+    f = flags.FLAGS
+    repeats = f.repeats
     peak = matmul_peak(repeats)
     results = [bench_langevin_inference(1, repeats), bench_langevin_inference(64, repeats),
                bench_dfo_inference(1, repeats), bench_dfo_inference(64, repeats)]
@@ -138,7 +141,7 @@ def main(argv):
     # into the weights (≈ 2× that).
     ibc_flops = batch * fwd * (negatives * 2 * iters + (negatives + 1) * (3 + 6))
     results.append(bench_train(ibc, obs_dim, act_dim, "minmax", ibc_flops,
-                               "ibc_train_step_particle", repeats, FLAGS.train_steps))
+                               "ibc_train_step_particle", repeats, f.train_steps))
     # The original DFO particle config: 8 uniform negatives, no gradient penalty, MLP trunk;
     # InfoNCE forward + full backward (3×) on the 9 candidates.
     dfo = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH, layers="mlp"),
@@ -146,12 +149,12 @@ def main(argv):
                              gradient_penalty=None), obs_dim, act_dim)
     dfo_flops = batch * trunk_forward_flops(obs_dim + act_dim, 1, "mlp") * (negatives + 1) * 3
     results.append(bench_train(dfo, obs_dim, act_dim, "minmax", dfo_flops,
-                               "ibc_dfo_train_step_particle", repeats, 20 * FLAGS.train_steps))
+                               "ibc_dfo_train_step_particle", repeats, 20 * f.train_steps))
     mse = MSEAgent(MSEConfig(network=NetworkConfig(WIDTH, DEPTH, dropout_rate=0.1)), obs_dim,
                    act_dim)
     mse_flops = batch * 3 * trunk_forward_flops(obs_dim, act_dim)
     results.append(bench_train(mse, obs_dim, act_dim, "standard", mse_flops,
-                               "mse_train_step_particle", repeats, 50 * FLAGS.train_steps))
+                               "mse_train_step_particle", repeats, 50 * f.train_steps))
 
     print(f"\nDevice: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
           f"{os.cpu_count()} CPU cores; dense f32 matmul peak {peak:.1f} GFLOP/s\n")
@@ -164,9 +167,10 @@ def main(argv):
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
               "cpu_count": os.cpu_count(), "machine": platform.machine(),
               "jax_version": jax.__version__, "matmul_peak_gflops": peak, "kernels": results}
-    atomic_json(FLAGS.out, report)
-    print(f"\nwritten {FLAGS.out}")
+    atomic_json(f.out, report)
+    print(f"\nwritten {f.out}")
 
 
 if __name__ == "__main__":
+    define_flags()
     app.run(main)
