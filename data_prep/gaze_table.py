@@ -25,6 +25,7 @@ import os
 
 import numpy as np
 
+from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write  # noqa: F401  (used by data_prep.video too)
 
 COLUMNS = (
@@ -37,7 +38,7 @@ ROLES = ("facilitator", "participant")
 FACILITATOR_TYPES = ("teacher", "music_teacher", "musician")
 
 
-class GazeTableError(ValueError):
+class GazeTableError(UserError):
     """A gaze table (or its sidecar) that does not follow the format; names file, line, field."""
 
 

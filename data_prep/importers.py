@@ -13,7 +13,7 @@
   yaw = sign_yaw · x, pitch = sign_pitch · y (default -1, -1: OpenFace's y grows downward and
   its x grows toward the person's left, i.e. image right).
 
-Frames with no row for a person are invalid. A malformed file raises `ImportError_` naming the
+Frames with no row for a person are invalid. A malformed file raises `EstimatorFileError` naming the
 file, line and column.
 """
 
@@ -24,9 +24,10 @@ import csv
 import numpy as np
 
 from data_prep.gaze_table import GazeTable
+from ibc_jax.errors import UserError
 
 
-class ImportError_(ValueError):  # noqa: N801 (not the builtin ImportError)
+class EstimatorFileError(UserError):
     """A malformed estimator file; the message names file, line and column."""
 
 
@@ -35,16 +36,16 @@ def _read_columns(path: str, required: tuple, optional: tuple = ()) -> dict[str,
     try:
         f = open(path, newline="")
     except OSError as e:
-        raise ImportError_(f"{path}: cannot open ({e.strerror})") from None
+        raise EstimatorFileError(f"{path}: cannot open ({e.strerror})") from None
     with f:
         reader = csv.reader(f)
         header = next(reader, None)
         if header is None:
-            raise ImportError_(f"{path}: line 1: empty file, expected a header")
+            raise EstimatorFileError(f"{path}: line 1: empty file, expected a header")
         names = [h.strip() for h in header]
         missing = [c for c in required if c not in names]
         if missing:
-            raise ImportError_(f"{path}: line 1: missing column(s) {missing} (header: {names})")
+            raise EstimatorFileError(f"{path}: line 1: missing column(s) {missing} (header: {names})")
         wanted = [c for c in required + optional if c in names]
         idx = {c: names.index(c) for c in wanted}
         out = {c: [] for c in wanted}
@@ -52,18 +53,18 @@ def _read_columns(path: str, required: tuple, optional: tuple = ()) -> dict[str,
             if not row or all(not cell.strip() for cell in row):
                 continue
             if len(row) != len(names):
-                raise ImportError_(f"{path}: line {line}: {len(row)} cells, header has "
+                raise EstimatorFileError(f"{path}: line {line}: {len(row)} cells, header has "
                                    f"{len(names)}")
             for c in wanted:
                 text = row[idx[c]].strip()
                 try:
                     value = float(text)
                 except ValueError:
-                    raise ImportError_(f"{path}: line {line}, column {c!r} (column "
+                    raise EstimatorFileError(f"{path}: line {line}, column {c!r} (column "
                                        f"{idx[c] + 1}): cannot parse {text!r} as a number") \
                         from None
                 if not np.isfinite(value):
-                    raise ImportError_(f"{path}: line {line}, column {c!r} (column "
+                    raise EstimatorFileError(f"{path}: line {line}, column {c!r} (column "
                                        f"{idx[c] + 1}): value {text!r} is not finite")
                 out[c].append(value)
     return {c: np.asarray(v, float) for c, v in out.items()}
@@ -73,7 +74,7 @@ def _check_frames(path, frames, first_line=2):
     bad = (frames < 0) | (frames != np.round(frames))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise ImportError_(f"{path}: line {i + first_line}, column 'frame': {frames[i]} is not a "
+        raise EstimatorFileError(f"{path}: line {i + first_line}, column 'frame': {frames[i]} is not a "
                            f"frame index")
 
 
@@ -100,27 +101,27 @@ def import_l2cs(path: str, face_to_person: dict, seat_azimuths, facilitator_pers
     unknown = sorted(set(ids.tolist()) - set(int(k) for k in face_to_person))
     if unknown:
         i = int(np.flatnonzero(ids == unknown[0])[0])
-        raise ImportError_(f"{path}: line {i + 2}, column 'face_id': face {unknown[0]} has no "
+        raise EstimatorFileError(f"{path}: line {i + 2}, column 'face_id': face {unknown[0]} has no "
                            f"person in face_to_person {dict(face_to_person)}")
     person = np.array([face_to_person[k] for k in ids], int)
     if ((person < 0) | (person >= p)).any():
-        raise ImportError_(f"{path}: face_to_person maps to persons outside [0, {p})")
+        raise EstimatorFileError(f"{path}: face_to_person maps to persons outside [0, {p})")
     box_bad = (cols["x_max"] <= cols["x_min"]) | (cols["y_max"] <= cols["y_min"])
     if box_bad.any():
         i = int(np.flatnonzero(box_bad)[0])
-        raise ImportError_(f"{path}: line {i + 2}, column 'x_max'/'y_max': empty face box")
+        raise EstimatorFileError(f"{path}: line {i + 2}, column 'x_max'/'y_max': empty face box")
     scale = np.pi / 180 if degrees else 1.0
     t = int(frames.max()) + 1 if num_frames is None else num_frames
     if len(frames) and frames.max() >= t:
         i = int(np.argmax(frames))
-        raise ImportError_(f"{path}: line {i + 2}, column 'frame': {int(frames[i])} >= "
+        raise EstimatorFileError(f"{path}: line {i + 2}, column 'frame': {int(frames[i])} >= "
                            f"num_frames {t}")
     fr = frames.astype(int)
     key = fr * p + person
     dup = np.flatnonzero(np.bincount(key, minlength=t * p) > 1)
     if len(dup):
         i = int(np.flatnonzero(key == dup[0])[1])
-        raise ImportError_(f"{path}: line {i + 2}, column 'face_id': second row for person "
+        raise EstimatorFileError(f"{path}: line {i + 2}, column 'face_id': second row for person "
                            f"{dup[0] % p} on frame {dup[0] // p}")
     yaw, pitch, conf = np.zeros((t, p)), np.zeros((t, p)), np.zeros((t, p))
     valid = np.zeros((t, p), bool)
@@ -155,7 +156,7 @@ def import_openface(paths: dict, seat_azimuths, facilitator_person: int, facilit
     for person, (path, fr, cols) in per.items():
         if len(fr) and fr.max() >= t:
             i = int(np.argmax(fr))
-            raise ImportError_(f"{path}: line {i + 2}, column 'frame': {fr[i] + 1} beyond "
+            raise EstimatorFileError(f"{path}: line {i + 2}, column 'frame': {fr[i] + 1} beyond "
                                f"num_frames {t}")
         yaw[fr, person] = sign_yaw * cols[xcol]
         pitch[fr, person] = sign_pitch * cols[ycol]

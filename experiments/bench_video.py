@@ -22,10 +22,11 @@ import time
 import cv2
 import jax
 import numpy as np
-from absl import app, flags
+from absl import flags
 
 from data_prep.video import equirect, faces, l2cs, pipeline
 from data_prep.video import seats as seats_lib
+from ibc_jax import cli
 from ibc_jax.io import atomic_json
 
 FLAGS = flags.FLAGS
@@ -143,4 +144,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

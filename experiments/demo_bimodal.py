@@ -13,8 +13,9 @@ import os
 
 import jax
 import numpy as np
-from absl import app, flags
+from absl import flags
 
+from ibc_jax import cli
 from ibc_jax.agents import IBCAgent, IBCConfig, InferenceConfig, MSEAgent, MSEConfig, NetworkConfig
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.samplers import LangevinConfig
@@ -82,4 +83,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -59,22 +59,56 @@ def test_mse_step_fits_a_linear_map():
     np.testing.assert_allclose(agent.act(state, test_x), test_x @ w, atol=0.15)
 
 
-def test_ibc_covers_both_branches_where_mse_collapses_to_the_mean():
-    data = bimodal_data()
+def energy_landscape(agent, state, x, y):
+    """Energies `[len(x), len(y)]` of every (x, y) pair, both in environment units."""
+    norm = state.normalization
+    obs = norm.obs.normalize(jnp.asarray(x))
+    actions = norm.act.normalize(jnp.asarray(y)[:, None])
+    grid = jnp.broadcast_to(actions[None], (len(x), len(y), 1))
+    return np.asarray(agent.energies(state.variables(), obs, grid)[0])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ibc_learns_both_branches_as_energy_modes(seed):
+    """The property itself, not one seed's argmin: y = +x and y = −x are both low-energy modes,
+    far below the mean y = 0, and actions *sampled* from the model's Boltzmann distribution
+    exp(−E) land on both branches in comparable amounts (the data's 50/50)."""
+    data = bimodal_data(seed=seed)
     ibc = IBCAgent(TINY_IBC, 1, 1)
+    state, _ = fit(ibc, data, 400, seed=seed)
+    x = np.linspace(-0.9, 0.9, 64, dtype=np.float32)[:, None]
+    x = x[np.abs(x[:, 0]) > 0.3]  # near x = 0 the branches meet and every model is "near both"
+    energy_at = lambda y: energy_landscape(ibc, state, x, np.asarray(y, np.float32))
+    branch_energy = np.stack([np.diag(energy_at(x[:, 0])), np.diag(energy_at(-x[:, 0]))])
+    mean_energy = energy_at([0.0])[:, 0]
+    gap = mean_energy - branch_energy  # [2, X]: how far each branch lies below y = 0
+    assert np.mean(gap > 1.0) > 0.9, gap.min(axis=1)
+
+    y = np.linspace(-1.0, 1.0, 401, dtype=np.float32)
+    logits = -energy_at(y)
+    probs = np.exp(logits - logits.max(axis=1, keepdims=True))
+    probs /= probs.sum(axis=1, keepdims=True)
+    rng = np.random.default_rng(seed)
+    samples = np.stack([rng.choice(y, size=32, p=p) for p in probs])  # [X, 32]
+    near_plus = np.abs(samples - x) < 0.1
+    near_minus = np.abs(samples + x) < 0.1
+    assert np.mean(near_plus | near_minus) > 0.8
+    plus_share = np.sum(near_plus) / np.sum(near_plus | near_minus)
+    assert 0.2 < plus_share < 0.8, plus_share  # both branches carry mass, not one
+
+    keys = jax.random.split(jax.random.key(7), len(x))
+    greedy = np.asarray(jax.vmap(lambda o, k: ibc.act(state, o, k))(x, keys))
+    assert branch_fractions(greedy, x)[0] > 0.9  # the greedy policy picks a branch, never the mean
+
+
+def test_mse_collapses_to_the_mean_of_a_bimodal_map():
+    data = bimodal_data()
     mse = MSEAgent(TINY_MSE, 1, 1)
-    ibc_state, _ = fit(ibc, data, 400)
     mse_state, _ = fit(mse, data, 400, action_norm="standard")
     x = np.linspace(-0.9, 0.9, 64, dtype=np.float32)[:, None]
-    x = x[np.abs(x[:, 0]) > 0.2]  # near x = 0 the branches meet and every model is "near both"
-    keys = jax.random.split(jax.random.key(7), len(x))
-    ibc_actions = np.asarray(jax.vmap(lambda o, k: ibc.act(ibc_state, o, k))(x, keys))
+    x = x[np.abs(x[:, 0]) > 0.3]
     mse_actions = np.asarray(mse.act(mse_state, x))
-    ibc_near, ibc_plus = branch_fractions(ibc_actions, x)
-    mse_near, _ = branch_fractions(mse_actions, x)
-    assert ibc_near > 0.9, ibc_near
-    assert 0.15 < ibc_plus < 0.85, ibc_plus  # both branches are used, not one
-    assert mse_near < 0.2, mse_near
+    assert branch_fractions(mse_actions, x)[0] < 0.2
     assert np.mean(np.abs(mse_actions)) < 0.2  # the mean of ±x is 0
 
 

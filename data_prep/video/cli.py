@@ -8,6 +8,7 @@ from __future__ import annotations
 from absl import app, flags, logging
 
 from data_prep.video import pipeline
+from ibc_jax import cli
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("video", None, "Equirectangular 360° video (W = 2H).")
@@ -52,4 +53,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

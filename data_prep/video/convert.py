@@ -13,12 +13,13 @@ import numpy as np
 from flax.traverse_util import flatten_dict, unflatten_dict
 
 from data_prep.video import l2cs
+from ibc_jax.errors import UserError
 
 IGNORED_SUFFIXES = (".num_batches_tracked",)
 IGNORED_PREFIXES = ("fc_finetune.",)
 
 
-class ConversionError(ValueError):
+class ConversionError(UserError):
     """State dict does not fit the requested architecture."""
 
 

@@ -19,8 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ibc_jax.errors import UserError
 
-class CheckpointError(ValueError):
+
+class CheckpointError(UserError):
     """A checkpoint file that cannot be read (not zip, truncated, malformed)."""
 
 

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import os
 
-from absl import app, flags
+from absl import flags
 
 from data_prep.gaze_table import meta_path, write_table
 from data_prep.simulator import CORPUS, default_corpus
+from ibc_jax import cli
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("out", "data/gaze/corpus", "Corpus directory.")
@@ -43,4 +44,4 @@ def main(_):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

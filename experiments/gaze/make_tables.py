@@ -7,9 +7,10 @@ import json
 import os
 
 import numpy as np
-from absl import app, flags
+from absl import flags
 
 from experiments.gaze import tables
+from ibc_jax import cli
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("rows", "experiments/results/gaze_run/rows.jsonl", "Eval rows (jsonl).")
@@ -33,4 +34,4 @@ def main(_):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

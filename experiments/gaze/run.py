@@ -15,11 +15,12 @@ import json
 import os
 import time
 
-from absl import app, flags, logging
+from absl import flags, logging
 from ml_collections import config_flags
 
 from experiments.gaze import pipeline, tables
 from experiments.gaze.build_corpus import build_corpus
+from ibc_jax import cli
 
 FLAGS = flags.FLAGS
 config_flags.DEFINE_config_file("ibc_config", "experiments/configs/gaze_ibc.py:run",
@@ -96,4 +97,4 @@ def main(_):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

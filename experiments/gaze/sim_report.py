@@ -11,11 +11,12 @@ session plus per-style means, next to the literature's ranges.
 from __future__ import annotations
 
 import numpy as np
-from absl import app, flags
+from absl import flags
 
 from data_prep.gaze_stats import LITERATURE, session_statistics
 from data_prep.simulator import default_corpus
 from experiments.gaze.tables import write_text
+from ibc_jax import cli
 
 FLAGS = flags.FLAGS
 flags.DEFINE_integer("num_frames", 30_000, "Frames per session.")
@@ -65,4 +66,4 @@ def main(_):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -6,10 +6,11 @@
 
 import json
 
-from absl import app, flags
+from absl import flags
 from ml_collections import config_flags
 
 from experiments.gaze import pipeline
+from ibc_jax import cli
 
 FLAGS = flags.FLAGS
 config_flags.DEFINE_config_file("config", "experiments/configs/gaze_ibc.py:run", "Config file.")
@@ -24,4 +25,4 @@ def main(_):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -3,10 +3,11 @@
     python -m experiments.gaze.write_shards --config=experiments/configs/gaze_ibc.py:run
 """
 
-from absl import app, flags
+from absl import flags
 from ml_collections import config_flags
 
 from experiments.gaze import pipeline
+from ibc_jax import cli
 
 FLAGS = flags.FLAGS
 config_flags.DEFINE_config_file("config", "experiments/configs/gaze_ibc.py:run", "Config file.")
@@ -20,4 +21,4 @@ def main(_):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

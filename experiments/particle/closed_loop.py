@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import jax
 import numpy as np
-from absl import app, flags
+from absl import flags
 
 from experiments.particle.pipeline import load_run
+from ibc_jax import cli
 from ibc_jax.envs import particle, rollout
 
 OUTCOMES = ("success", "second_goal_first", "never_switched", "late_switch")
@@ -103,4 +104,4 @@ def main(argv):
 
 if __name__ == "__main__":
     define_flags()
-    app.run(main)
+    cli.run(main)

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import jax
 import numpy as np
-from absl import app, flags
+from absl import flags
 
 from experiments.particle.pipeline import load_run
+from ibc_jax import cli
 from ibc_jax.envs import particle, rollout
 
 flags.DEFINE_string("run_dir", None, "A train_eval run directory (operative_config.json, checkpoints).")
@@ -77,4 +78,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import os
 
-from absl import app, flags
+from absl import flags
+
+from ibc_jax import cli
 
 FLAGS = flags.FLAGS
 flags.DEFINE_integer("num_episodes", 200, "Episodes per replica (shard).")
@@ -35,4 +37,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -18,8 +18,9 @@ import json
 import os
 import time
 
-from absl import app, flags
+from absl import flags
 
+from ibc_jax import cli
 from ibc_jax.io import atomic_write
 
 MSE_CONFIG = "particle_mse"
@@ -147,4 +148,4 @@ def main(argv):
 
 if __name__ == "__main__":
     define_flags()
-    app.run(main)
+    cli.run(main)

@@ -24,9 +24,10 @@ from etils import epath
 from data_prep.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, Episodes, make_episodes
 from data_prep.gaze_table import read_meta, read_table
 from data_prep.splits import make_splits, split_name
+from ibc_jax.errors import UserError
 
 
-class ShardError(IOError):
+class ShardError(UserError):
     """A TFRecord shard of a split is missing or unreadable."""
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from data_prep.importers import ImportError_, import_l2cs, import_openface
+from data_prep.importers import EstimatorFileError, import_l2cs, import_openface
 
 AZ = [0.0, 1.57, 3.14, -1.57]
 
@@ -35,14 +35,14 @@ def test_l2cs_errors_name_file_line_column(tmp_path):
     path = write(tmp_path / "bad.csv", "frame,face_id,x_min,y_min,x_max,y_max,pitch,yaw\n"
                                        "0,1,0,0,5,5,0.1,0.2\n"
                                        "1,1,0,0,5,5,oops,0.2\n")
-    with pytest.raises(ImportError_, match=r"bad\.csv: line 3, column 'pitch' \(column 7\)"):
+    with pytest.raises(EstimatorFileError, match=r"bad\.csv: line 3, column 'pitch' \(column 7\)"):
         import_l2cs(path, {1: 0}, AZ, 0, "teacher")
     path = write(tmp_path / "nocol.csv", "frame,face_id,pitch\n0,1,0.1\n")
-    with pytest.raises(ImportError_, match=r"nocol\.csv: line 1: missing column"):
+    with pytest.raises(EstimatorFileError, match=r"nocol\.csv: line 1: missing column"):
         import_l2cs(path, {1: 0}, AZ, 0, "teacher")
     path = write(tmp_path / "face.csv", "frame,face_id,x_min,y_min,x_max,y_max,pitch,yaw\n"
                                         "0,1,0,0,5,5,0.1,0.2\n0,9,0,0,5,5,0.1,0.2\n")
-    with pytest.raises(ImportError_, match=r"face\.csv: line 3, column 'face_id'"):
+    with pytest.raises(EstimatorFileError, match=r"face\.csv: line 3, column 'face_id'"):
         import_l2cs(path, {1: 0}, AZ, 0, "teacher")
 
 
@@ -62,5 +62,5 @@ def test_openface(tmp_path):
 def test_openface_error(tmp_path):
     head = "frame, confidence, success, gaze_angle_x, gaze_angle_y\n"
     a = write(tmp_path / "of.csv", head + "1, 0.9, 1, 0.1, 0.2\n2, 0.9, 1, 0.1\n")
-    with pytest.raises(ImportError_, match=r"of\.csv: line 3: 4 cells"):
+    with pytest.raises(EstimatorFileError, match=r"of\.csv: line 3: 4 cells"):
         import_openface({a: 0}, AZ, 0, "teacher")
