@@ -7,7 +7,10 @@ config's split scheme, e.g. `teacher_fold0_train`. One BuilderConfig per split s
 (`paper_2fold`, `kfold3`); a custom `GazeConfig` (other stride / gap / folds) may be passed.
 
 `load_split` reads a split back into `data_prep.episodes.Episodes` (NumPy, in memory), checking
-each shard: a missing or corrupt shard raises `ShardError` naming the file.
+each shard with `ibc_jax.data.shards` (also used by the particle reader): a missing, corrupt or
+truncated shard, one whose size / SHA-256 differs from `shard_checksums.json` (written by `build`)
+or whose episode count differs from `dataset_info.json`'s shard length raises `ShardError`
+naming the file.
 This module is the only place in the gaze task that imports TensorFlow.
 """
 
@@ -24,11 +27,11 @@ from etils import epath
 from data_prep.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, Episodes, make_episodes
 from data_prep.gaze_table import read_meta, read_table
 from data_prep.splits import make_splits, split_name
-from ibc_jax.errors import UserError
+from ibc_jax.data import shards
+from ibc_jax.data.shards import ShardError
 
-
-class ShardError(UserError):
-    """A TFRecord shard of a split is missing or unreadable."""
+__all__ = ["GazeConfig", "GazeFacilitation", "ShardError", "build", "load_split", "make_builder",
+           "shard_paths"]
 
 
 class GazeConfig(tfds.core.BuilderConfig):
@@ -138,15 +141,19 @@ def make_builder(data_dir: str, config: GazeConfig | str = "paper_2fold"):
 def build(data_dir: str, corpus_dir: str, config: GazeConfig | str = "paper_2fold"):
     """Writes the shards (no-op if this version/config is already complete); returns builder."""
     builder = make_builder(data_dir, config)
+    fresh = not builder.is_prepared()
     builder.download_and_prepare(
         download_config=tfds.download.DownloadConfig(manual_dir=corpus_dir))
+    if fresh:
+        shards.write_checksums(builder.data_dir, [f for split in builder.info.splits.values()
+                                                  for f in split.filenames])
     return builder
 
 
 def shard_paths(builder, split: str) -> list[str]:
     if split not in builder.info.splits:
-        raise KeyError(f"split {split!r} not in {builder.data_dir}; splits: "
-                       f"{sorted(builder.info.splits)}")
+        raise ShardError(f"split {split!r} not in {builder.data_dir}; splits: "
+                         f"{sorted(builder.info.splits)}")
     return [os.path.join(builder.data_dir, f) for f in builder.info.splits[split].filenames]
 
 
@@ -155,23 +162,24 @@ def load_split(builder, split: str) -> Episodes:
     features = builder.info.features
     parts = {k: [] for k in ("fac", "vel", "participants", "mask", "session",
                              "facilitator_type", "start")}
-    expected = builder.info.splits[split].num_examples if split in builder.info.splits else None
+    paths = shard_paths(builder, split)
+    lengths = list(builder.info.splits[split].shard_lengths)
+    what = f"split {split!r}"
+    shards.check_files(paths, what)
     total = 0
-    for path in shard_paths(builder, split):
-        if not os.path.exists(path):
-            raise ShardError(f"{path}: shard of split {split!r} is missing")
+    for path, expected in zip(paths, lengths, strict=True):
         ds = tf.data.TFRecordDataset(path).map(features.deserialize_example).batch(4096)
+        count = 0
         try:
             for batch in tfds.as_numpy(ds):
                 for k in parts:
                     parts[k].append(batch[k])
-                total += len(batch["start"])
+                count += len(batch["start"])
         except (tf.errors.DataLossError, tf.errors.InvalidArgumentError) as e:
-            raise ShardError(f"{path}: corrupt shard of split {split!r} "
+            raise ShardError(f"{path}: corrupt shard of {what} "
                              f"({type(e).__name__}: {e.message.splitlines()[0]})") from None
-    if expected is not None and total != expected:
-        raise ShardError(f"{builder.data_dir}: split {split!r} has {total} episodes, the dataset "
-                         f"info says {expected}")
+        shards.check_count(path, count, expected, what)
+        total += count
     if total == 0:
         raise ShardError(f"{builder.data_dir}: split {split!r} is empty")
     cat = {k: np.concatenate(v) for k, v in parts.items()}

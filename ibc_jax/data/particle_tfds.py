@@ -10,11 +10,15 @@ One example = one episode: `observation/{pos_agent, pos_first_goal, pos_second_g
 `[T, N]` float32 (the observation each action was chosen from), `action [T, N]` float32,
 `episode_id` int64.
 
-Reading: `load_windows` verifies every shard (exists, non-empty, parses — a bad shard raises an
-error naming the file, nothing is skipped) and cuts windows of `sequence_length` observations
-inside episodes (the first observation tiled at the start): `{"observation":
-[N, sequence_length * 4 dim], "action": [N, dim]}`. `tf_dataset` streams the same windows with
-shuffle and `batch(drop_remainder=True)`.
+`write_dataset` also writes `shard_checksums.json` (byte size and SHA-256 of each shard, see
+`ibc_jax.data.shards`).
+
+Reading: `load_windows` verifies every shard (exists, non-empty, size and checksum as written,
+parses, holds the number of episodes `dataset_info.json` records for it, no episode id twice —
+a bad shard raises `ShardError` naming the file, nothing is skipped) and cuts windows of
+`sequence_length` observations inside episodes (the first observation tiled at the start):
+`{"observation": [N, sequence_length * 4 dim], "action": [N, dim]}`. `tf_dataset` streams the
+same windows with shuffle and `batch(drop_remainder=True)`.
 
 TensorFlow is imported here only (the data layer).
 """
@@ -29,10 +33,17 @@ import tensorflow as tf
 import tensorflow_datasets as tfds
 from etils import epath
 
+from ibc_jax.data import shards
+from ibc_jax.data.shards import MissingShardError, ShardError
 from ibc_jax.envs import particle
+from ibc_jax.errors import UserError
 
 DIMS = (1, 2, 4, 8, 16, 32)
 NAME = "particle_oracle"
+
+
+class DatasetExistsError(UserError, FileExistsError):
+    """`write_dataset` was pointed at an existing dataset."""
 
 
 class ParticleConfig(tfds.core.BuilderConfig):
@@ -122,7 +133,7 @@ def write_dataset(episodes: dict, dim: int, data_dir: str, num_shards: int,
     """
     existing = os.path.join(dataset_dir(data_dir, dim), "dataset_info.json")
     if os.path.exists(existing):
-        raise FileExistsError(f"a particle dataset already exists at {os.path.dirname(existing)}; "
+        raise DatasetExistsError(f"a particle dataset already exists at {os.path.dirname(existing)}; "
                               "remove it or choose another --dataset_path")
     builder = ParticleOracle(config=f"dim_{dim}", data_dir=data_dir, episodes=episodes,
                              policy=policy)
@@ -131,6 +142,8 @@ def write_dataset(episodes: dict, dim: int, data_dir: str, num_shards: int,
         download_config=tfds.download.DownloadConfig(num_shards=num_shards,
                                                      try_download_gcs=False),
     )
+    root = dataset_dir(data_dir, dim)
+    shards.write_checksums(root, [os.path.basename(p) for p in shard_paths(data_dir, dim)])
     return builder
 
 
@@ -143,10 +156,10 @@ def collect_dataset(dim: int, num_episodes: int, replicas: int, dataset_path: st
     import time
 
     if num_episodes < 1 or replicas < 1:
-        raise ValueError(
+        raise UserError(
             f"need num_episodes >= 1 and replicas >= 1, got {num_episodes}, {replicas}")
     if policy not in POLICIES:
-        raise ValueError(f"policy must be one of {sorted(POLICIES)}, got {policy!r}")
+        raise UserError(f"policy must be one of {sorted(POLICIES)}, got {policy!r}")
     start = time.time()
     episodes = collect_episodes(dim, num_episodes * replicas, seed, POLICIES[policy])
     rollout_s = time.time() - start
@@ -163,21 +176,38 @@ def dataset_dir(data_dir: str, dim: int) -> str:
     return os.path.join(data_dir, NAME, f"dim_{dim}", str(ParticleOracle.VERSION))
 
 
-def shard_paths(data_dir: str, dim: int, split: str = "train") -> list[str]:
-    """The shard files `dataset_info.json` lists for `split`; errors name what is missing."""
+def shard_lengths(data_dir: str, dim: int, split: str = "train") -> list[int]:
+    """Episodes per shard of `split`, as `dataset_info.json` records them (in shard order)."""
     root = dataset_dir(data_dir, dim)
     info_path = os.path.join(root, "dataset_info.json")
     if not os.path.isfile(info_path):
-        raise FileNotFoundError(
+        raise MissingShardError(
             f"no particle dataset for dim {dim}: {info_path} is missing (collect it with "
             f"`python -m experiments.particle.policy_eval --dim={dim} --dataset_path={data_dir}`)"
         )
-    with open(info_path) as f:
-        info = json.load(f)
-    splits = {s["name"]: s for s in info.get("splits", [])}
+    try:
+        with open(info_path, "rb") as f:
+            info = json.loads(f.read().decode("utf-8"))
+        splits = {s["name"]: s for s in info.get("splits", [])}
+    except (UnicodeDecodeError, json.JSONDecodeError, AttributeError, KeyError, TypeError) as e:
+        raise ShardError(f"{info_path}: not a TFDS dataset_info.json ({e})") from None
     if split not in splits:
-        raise ValueError(f"{info_path} has no split {split!r} (splits: {sorted(splits)})")
-    n = len(splits[split]["shardLengths"])
+        raise ShardError(f"{info_path} has no split {split!r} (splits: {sorted(splits)})")
+    lengths = splits[split].get("shardLengths")
+    try:
+        lengths = [int(n) for n in lengths]
+    except (TypeError, ValueError):
+        raise ShardError(f"{info_path}: split {split!r}: shardLengths must be a list of "
+                         f"integers, got {lengths!r}") from None
+    if not lengths:
+        raise ShardError(f"{info_path}: split {split!r} lists no shard")
+    return lengths
+
+
+def shard_paths(data_dir: str, dim: int, split: str = "train") -> list[str]:
+    """The shard files `dataset_info.json` lists for `split`; errors name what is missing."""
+    root = dataset_dir(data_dir, dim)
+    n = len(shard_lengths(data_dir, dim, split))
     filepattern = f"{NAME}-{split}.tfrecord-{{:05d}}-of-{n:05d}"
     return [os.path.join(root, filepattern.format(i)) for i in range(n)]
 
@@ -195,14 +225,6 @@ def _features(dim: int) -> tfds.features.FeaturesDict:
     return ParticleOracle(config=f"dim_{dim}").info.features
 
 
-def _check_files(paths: list[str]) -> None:
-    for path in paths:
-        if not os.path.isfile(path):
-            raise FileNotFoundError(f"particle dataset shard is missing: {path}")
-        if os.path.getsize(path) == 0:
-            raise ValueError(f"particle dataset shard is empty: {path}")
-
-
 def read_episodes(data_dir: str, dim: int, split: str = "train") -> list[dict]:
     """Every episode of every shard, in shard order, as numpy; bad shards raise naming the file.
 
@@ -210,20 +232,28 @@ def read_episodes(data_dir: str, dim: int, split: str = "train") -> list[dict]:
     episodes across shards at write time; `episode_id` is the collection index).
     """
     paths = shard_paths(data_dir, dim, split)
-    _check_files(paths)
+    what = f"the particle dataset (split {split!r})"
+    shards.check_files(paths, what)
     features = _features(dim)
-    episodes = []
-    for path in paths:
+    episodes, seen = [], {}
+    for path, expected in zip(paths, shard_lengths(data_dir, dim, split), strict=True):
         count = 0
         try:
             for record in tf.data.TFRecordDataset(path):
                 ex = features.deserialize_example_np(record.numpy())
-                episodes.append(_check_episode(ex, dim, path))
+                episode = _check_episode(ex, dim, path)
+                first = seen.get(episode["episode_id"])
+                if first is not None:
+                    raise ShardError(
+                        f"{path}: episode_id {episode['episode_id']} was already read from "
+                        f"{first} and again from {path} (a shard replaced by a copy?)")
+                seen[episode["episode_id"]] = path
+                episodes.append(episode)
                 count += 1
         except (tf.errors.DataLossError, tf.errors.InvalidArgumentError) as e:
-            raise ValueError(f"particle dataset shard is corrupt: {path} ({e.message})") from e
-        if count == 0:
-            raise ValueError(f"particle dataset shard holds no episode: {path}")
+            raise ShardError(f"{path}: corrupt shard of {what} "
+                             f"({type(e).__name__}: {e.message.splitlines()[0]})") from None
+        shards.check_count(path, count, expected, what)
     return episodes
 
 
@@ -232,7 +262,7 @@ def _check_episode(ex: dict, dim: int, path: str) -> dict:
     action = np.asarray(ex["action"], np.float32)
     for name, value in [*obs.items(), ("action", action)]:
         if value.ndim != 2 or value.shape[1] != dim or value.shape[0] != action.shape[0]:
-            raise ValueError(
+            raise ShardError(
                 f"{path}: episode {ex.get('episode_id')} field {name} has shape {value.shape}, "
                 f"expected [{action.shape[0]}, {dim}]"
             )
@@ -252,7 +282,7 @@ def load_windows(data_dir: str, dim: int, sequence_length: int = 2, split: str =
                  max_episodes: int | None = None) -> dict:
     """All training windows as numpy: {"observation": [N, seq * 4 dim], "action": [N, dim]}."""
     if sequence_length < 1:
-        raise ValueError(f"sequence_length must be >= 1, got {sequence_length}")
+        raise UserError(f"sequence_length must be >= 1, got {sequence_length}")
     episodes = read_episodes(data_dir, dim, split)[:max_episodes]
     windows = [episode_windows(e, sequence_length) for e in episodes]
     return {k: np.concatenate([w[k] for w in windows]) for k in ("observation", "action")}
@@ -262,7 +292,7 @@ def tf_dataset(data_dir: str, dim: int, batch_size: int, sequence_length: int = 
                shuffle_buffer: int = 10_000, seed: int = 0, repeat: bool = True) -> tf.data.Dataset:
     """Streaming windows: shards interleaved, shuffled, `batch(batch_size, drop_remainder=True)`."""
     paths = shard_paths(data_dir, dim)
-    _check_files(paths)
+    shards.check_files(paths, "the particle dataset (split 'train')")
     features = _features(dim)
     obs_dim = len(particle.OBS_KEYS) * dim
 

@@ -52,7 +52,50 @@ def test_missing_and_corrupt_shard_named(built):
             load_split(builder, "teacher_fold1_test")
         with open(path, "wb") as f:
             f.write(data[:20] + b"\xff" * 64 + data[84:])
-        with pytest.raises(ShardError, match=f"{os.path.basename(path)}.*corrupt"):
+        with pytest.raises(ShardError, match=f"{os.path.basename(path)}.*sha256"):
             load_split(builder, "teacher_fold1_test")
+        sidecar = os.path.join(builder.data_dir, "shard_checksums.json")
+        os.rename(sidecar, sidecar + ".bak")
+        try:
+            with pytest.raises(ShardError, match=f"{os.path.basename(path)}.*corrupt"):
+                load_split(builder, "teacher_fold1_test")
+        finally:
+            os.replace(sidecar + ".bak", sidecar)
     finally:
         os.replace(path + ".bak", path)
+
+
+def test_cut_or_replaced_shard_named(built):
+    """A shard cut after its first record (valid TFRecord framing, so TensorFlow reads it
+    without error) or replaced by another split's shard: the checksum sidecar names it, and
+    without the sidecar the per-shard length from dataset_info.json still does."""
+    import struct
+
+    from ibc_jax.data.shards import CHECKSUMS
+
+    builder, _ = built
+    (path,) = shard_paths(builder, "teacher_fold0_train")
+    (other,) = shard_paths(builder, "teacher_fold0_test")
+    n = builder.info.splits["teacher_fold0_train"].num_examples
+    assert n >= 2 and builder.info.splits["teacher_fold0_test"].num_examples != n
+    data = open(path, "rb").read()
+    (first_len,) = struct.unpack("<Q", data[:8])
+    sidecar = os.path.join(builder.data_dir, CHECKSUMS)
+    os.rename(path, path + ".bak")
+    try:
+        for replacement, count in ((data[: 16 + first_len], 1), (open(other, "rb").read(), None)):
+            with open(path, "wb") as f:
+                f.write(replacement)
+            with pytest.raises(ShardError, match=f"{os.path.basename(path)}.*(bytes|sha256)"):
+                load_split(builder, "teacher_fold0_train")
+            os.rename(sidecar, sidecar + ".bak")
+            try:
+                holds = f"holds {count} record" if count else "holds"
+                with pytest.raises(ShardError, match=f"{os.path.basename(path)}.*{holds}.*says "
+                                                     f"{n}"):
+                    load_split(builder, "teacher_fold0_train")
+            finally:
+                os.replace(sidecar + ".bak", sidecar)
+    finally:
+        os.replace(path + ".bak", path)
+    assert len(load_split(builder, "teacher_fold0_train").start) == n

@@ -70,7 +70,10 @@ def test_corrupt_shard_names_file(dataset, tmp_path):
     raw = bytearray(open(bad, "rb").read())
     raw[len(raw) // 2: len(raw) // 2 + 64] = b"\xff" * 64
     open(bad, "wb").write(bytes(raw))
-    with pytest.raises(ValueError, match="corrupt.*" + os.path.basename(bad)):
+    with pytest.raises(ValueError, match=os.path.basename(bad) + ".*sha256"):
+        P.load_windows(data_dir, 2)
+    os.remove(os.path.join(P.dataset_dir(data_dir, 2), "shard_checksums.json"))
+    with pytest.raises(ValueError, match=os.path.basename(bad) + ".*corrupt"):
         P.load_windows(data_dir, 2)
 
 
@@ -79,6 +82,9 @@ def test_truncated_shard_names_file(dataset, tmp_path):
     bad = P.shard_paths(data_dir, 2)[2]
     raw = open(bad, "rb").read()
     open(bad, "wb").write(raw[: len(raw) - 100])
+    with pytest.raises(ValueError, match=os.path.basename(bad) + ".*bytes"):
+        P.load_windows(data_dir, 2)
+    os.remove(os.path.join(P.dataset_dir(data_dir, 2), "shard_checksums.json"))
     with pytest.raises(ValueError, match=os.path.basename(bad)):
         P.load_windows(data_dir, 2)
 
@@ -87,12 +93,12 @@ def test_missing_and_empty_shards(dataset, tmp_path):
     data_dir = _copy(dataset[0], str(tmp_path / "d"))
     paths = P.shard_paths(data_dir, 2)
     open(paths[0], "wb").close()
-    with pytest.raises(ValueError, match="empty.*" + os.path.basename(paths[0])):
+    with pytest.raises(ValueError, match=os.path.basename(paths[0]) + ".*empty"):
         P.load_windows(data_dir, 2)
     with pytest.raises(ValueError, match="empty"):
         P.tf_dataset(data_dir, 2, 8)
     os.remove(paths[0])
-    with pytest.raises(FileNotFoundError, match="missing.*" + os.path.basename(paths[0])):
+    with pytest.raises(FileNotFoundError, match=os.path.basename(paths[0]) + ".*missing"):
         P.load_windows(data_dir, 2)
     with pytest.raises(FileNotFoundError, match="dataset_info.json"):
         P.load_windows(data_dir, 4)
@@ -103,3 +109,60 @@ def test_existing_dataset_is_not_overwritten(dataset):
     assert P.dataset_policy(data_dir, 2) == "oracle"
     with pytest.raises(FileExistsError, match="already exists"):
         P.write_dataset(episodes, 2, data_dir, num_shards=3, policy="oracle_multimodal")
+
+
+def test_shard_cut_at_a_record_boundary_names_file(dataset, tmp_path):
+    """A shard cut to half (exactly one of its two records left) parses cleanly; the count in
+    dataset_info.json and the checksum sidecar catch it, naming the file."""
+    from ibc_jax.errors import UserError
+
+    data_dir = _copy(dataset[0], str(tmp_path / "d"))
+    bad = P.shard_paths(data_dir, 2)[1]
+    raw = open(bad, "rb").read()
+    open(bad, "wb").write(raw[: len(raw) // 2])
+    assert sum(1 for _ in P.tf.data.TFRecordDataset(bad)) == 1  # no DataLossError by itself
+    name = os.path.basename(bad)
+    with pytest.raises(UserError, match=rf"{name}.*\b{len(raw)}\b.*\b{len(raw) // 2}\b"):
+        P.load_windows(data_dir, 2)
+    with pytest.raises(UserError, match=os.path.basename(bad)):
+        P.tf_dataset(data_dir, 2, 8)
+    # Without the checksum sidecar (a dataset written before it existed) the record count
+    # recorded by TFDS still catches it.
+    os.remove(os.path.join(P.dataset_dir(data_dir, 2), "shard_checksums.json"))
+    with pytest.raises(UserError, match=os.path.basename(bad) + r".*1 record.*2"):
+        P.load_windows(data_dir, 2)
+
+
+def test_shard_replaced_by_a_copy_names_file(dataset, tmp_path):
+    """Shards of equal length and size: a copy of another passes count and size checks; the
+    checksum (or, without the sidecar, the duplicated episode ids) names it."""
+    import shutil
+
+    from ibc_jax.errors import UserError
+
+    data_dir = _copy(dataset[0], str(tmp_path / "d"))
+    paths = P.shard_paths(data_dir, 2)
+    assert os.path.getsize(paths[0]) == os.path.getsize(paths[2])
+    shutil.copyfile(paths[0], paths[2])
+    with pytest.raises(UserError, match=os.path.basename(paths[2]) + ".*sha256"):
+        P.load_windows(data_dir, 2)
+    with pytest.raises(UserError, match=os.path.basename(paths[2]) + ".*sha256"):
+        P.tf_dataset(data_dir, 2, 8)
+    os.remove(os.path.join(P.dataset_dir(data_dir, 2), "shard_checksums.json"))
+    with pytest.raises(UserError, match="episode_id .*" + os.path.basename(paths[0]) + ".*"
+                       + os.path.basename(paths[2])):
+        P.load_windows(data_dir, 2)
+
+
+def test_checksum_sidecar_lists_every_shard(dataset):
+    import hashlib
+    import json
+
+    data_dir, _ = dataset
+    root = P.dataset_dir(data_dir, 2)
+    sums = json.load(open(os.path.join(root, "shard_checksums.json")))
+    assert sorted(sums) == sorted(os.path.basename(p) for p in P.shard_paths(data_dir, 2))
+    for p in P.shard_paths(data_dir, 2):
+        raw = open(p, "rb").read()
+        assert sums[os.path.basename(p)] == {"bytes": len(raw),
+                                             "sha256": hashlib.sha256(raw).hexdigest()}
