@@ -2,6 +2,7 @@
 import io
 import os
 import pickle
+import tracemalloc
 import zipfile
 
 import jax
@@ -12,7 +13,12 @@ from data_prep.video import convert, l2cs
 from data_prep.video import torch_checkpoint as tc
 from tests.data_prep.torch_fixtures import (
     numpy_l2cs_forward,
+    op_build,
     random_l2cs_state_dict,
+    raw_state_dict_pickle,
+    raw_storage,
+    raw_tensor,
+    write_raw_torch_zip,
     write_torch_zip,
 )
 
@@ -184,6 +190,130 @@ def test_short_storage(tmp_path):
             zf.writestr(n, b)
     with pytest.raises(tc.CheckpointError, match="short.pkl.*12 bytes"):
         tc.load_state_dict(q)
+
+
+# ---------------------------------------------------------------- hand-built malicious zips
+F4 = np.arange(4, dtype=np.float32)
+
+
+def _raw_zip(tmp_path, name, tensors, storages=None, build=b"", **kw):
+    """Zip with {key: raw_tensor bytes}; storages default to '0' = F4."""
+    p = tmp_path / f"{name}.pkl"
+    write_raw_torch_zip(p, raw_state_dict_pickle(tensors, build=build),
+                        storages if storages is not None else {"0": F4.tobytes()}, **kw)
+    return p
+
+
+def _load_small(p):
+    """Load `p`, asserting the reader never allocates more than 4 MB while doing it."""
+    tracemalloc.start()
+    try:
+        return tc.load_state_dict(p)
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert peak < 4e6, f"reading {p} allocated {peak / 1e6:.0f} MB"
+
+
+def test_raw_fixture_round_trip(tmp_path):
+    """The hand-built zips are real checkpoints: a legit one (with torch's `_metadata` BUILD,
+    a transposed view, a tied weight, two disjoint views of one storage) loads exactly."""
+    st = raw_storage("0", 4)
+    p = _raw_zip(tmp_path, "ok", {"w": raw_tensor(st, 0, (2, 2), (1, 2)),
+                                  "tied": raw_tensor(st, 0, (2, 2), (1, 2)),
+                                  "lo": raw_tensor(raw_storage("1", 6), 0, (3,), (1,)),
+                                  "hi": raw_tensor(raw_storage("1", 6), 3, (3,), (1,))},
+                 storages={"0": F4.tobytes(), "1": np.arange(6, dtype=np.float32).tobytes()},
+                 build=op_build({"_metadata": {"": {"version": 1}}}))
+    sd = _load_small(p)
+    np.testing.assert_array_equal(sd["w"], F4.reshape(2, 2).T)
+    np.testing.assert_array_equal(sd["tied"], sd["w"])
+    np.testing.assert_array_equal(np.concatenate([sd["lo"], sd["hi"]]), np.arange(6))
+    assert sd["w"].dtype == np.float32
+
+
+@pytest.mark.parametrize("size, stride, offset, match", [
+    ((16384, 16384), (0, 0), 0, r"stride 0 on dimension 0 of size 16384"),
+    ((2 ** 40,), (0,), 0, r"stride 0 on dimension 0"),
+    ((1, 16384), (4, 0), 0, r"stride 0 on dimension 1"),
+    ((2 ** 40,), (1,), 0, r"exceeds its storage of 4 elements"),
+    ((16384, 16384), (1, 1), 0, r"overlap"),
+    ((2, 2), (2, 1), 1, r"exceeds its storage of 4 elements"),
+])
+def test_declared_size_is_bounded_by_the_storage(tmp_path, size, stride, offset, match):
+    """A 600-byte file may not declare a GiB tensor: zero / overlapping strides and extents
+    past the storage are refused, naming the file, the tensor and its storage record, before
+    anything big is allocated."""
+    p = _raw_zip(tmp_path, "big", {"conv1.weight": raw_tensor(raw_storage("0", 4), offset,
+                                                              size, stride)})
+    assert p.stat().st_size < 1000
+    with pytest.raises(tc.CheckpointError,
+                       match=rf"big\.pkl: tensor 'conv1\.weight' \(storage record "
+                             rf"'archive/data/0'.*{match}"):
+        _load_small(p)
+
+
+def test_overlapping_views_of_one_storage_are_bounded(tmp_path):
+    """Many distinct views of one storage may not add up to more bytes than it holds."""
+    st = raw_storage("0", 4)
+    p = _raw_zip(tmp_path, "views", {f"v{i}": raw_tensor(st, i, (3,), (1,)) for i in range(2)})
+    with pytest.raises(tc.CheckpointError, match=r"views\.pkl: .*'v1'.*24 bytes.*"
+                                                 r"'archive/data/0', which holds 16"):
+        _load_small(p)
+
+
+def test_compressed_storage_is_refused(tmp_path):
+    """A 1 MB deflated storage that inflates to 256 MB (torch never compresses storages)."""
+    n = 1 << 26
+    p = _raw_zip(tmp_path, "bomb", {"w": raw_tensor(raw_storage("0", n), 0, (n,), (1,))},
+                 storages={"0": bytes(4 * n)}, compress_storages=True)
+    assert p.stat().st_size < 2e6
+    with pytest.raises(tc.CheckpointError,
+                       match=r"bomb\.pkl: storage record 'archive/data/0' is compressed"):
+        _load_small(p)
+
+
+def test_pickle_size_cap(tmp_path, monkeypatch):
+    p = _raw_zip(tmp_path, "ok", {"w": raw_tensor(raw_storage("0", 4), 0, (4,), (1,))})
+    monkeypatch.setattr(tc, "MAX_PICKLE_BYTES", 100)
+    with pytest.raises(tc.CheckpointError, match=r"ok\.pkl: 'archive/data.pkl' declares \d+ "
+                                                 r"bytes, over the 100-byte limit"):
+        tc.load_state_dict(p)
+
+
+@pytest.mark.parametrize("where, target", [
+    ("type", "torch.FloatStorage"),         # would make the storage '<U1' / 'V4' / '<M8[s]'
+    ("storage", "storage record 'archive/data/0'"),
+    ("tensor", "a tensor on storage record"),
+    ("dict", "an OrderedDict"),
+])
+@pytest.mark.parametrize("state", [{"dtype": "<U1"}, {"dtype": "<M8[s]"},
+                                   (None, {"dtype": "V4"})], ids=["U1", "M8", "slots-V4"])
+def test_build_cannot_swap_dtype(tmp_path, where, target, state):
+    """pickle BUILD (`__setstate__`) is refused on storage types, storages, tensors and on the
+    state_dict itself (beyond torch's `_metadata`): no dtype swap, no shadowed methods."""
+    b = op_build(state)
+    st = raw_storage("0", 4, type_build=b if where == "type" else b"",
+                     build=b if where == "storage" else b"")
+    p = _raw_zip(tmp_path, "swap", {"w": raw_tensor(st, 0, (4,), (1,),
+                                                    build=b if where == "tensor" else b"")},
+                 build=b if where == "dict" else b"")
+    with pytest.raises(tc.UnsafeCheckpointError,
+                       match=rf"swap\.pkl: checkpoint pickle tries to modify {target}"):
+        tc.load_state_dict(p)
+
+
+def test_loaded_dtypes_are_numeric(tmp_path):
+    """Every storage type the reader knows gives a plain numeric array (or is refused)."""
+    for name in tc._STORAGE_DTYPES:
+        p = _raw_zip(tmp_path, name, {"w": raw_tensor(raw_storage("0", 2, stype=name), 0, (2,),
+                                                      (1,))}, storages={"0": bytes(16)})
+        if name == "BFloat16Storage":
+            with pytest.raises(tc.CheckpointError, match=r"BFloat16Storage.*not supported"):
+                tc.load_state_dict(p)
+            continue
+        a = tc.load_state_dict(p)["w"]
+        assert a.dtype.kind in "biuf" and a.dtype.isnative and a.shape == (2,), name
 
 
 def test_missing_and_unexpected_keys():

@@ -5,6 +5,7 @@ import collections
 import contextlib
 import io
 import pickle
+import pickletools
 import sys
 import types
 import zipfile
@@ -188,3 +189,58 @@ def numpy_l2cs_forward(sd, x_nhwc, blocks):
     feat = x.mean(axis=(2, 3))
     heads = [feat @ sd[f"{h}.weight"].T + sd[f"{h}.bias"] for h in ("fc_yaw_gaze", "fc_pitch_gaze")]
     return heads[0], heads[1]
+
+
+# ---------------- hand-built (possibly malicious) checkpoints, opcode by opcode ----------------
+
+def pickle_fragment(obj) -> bytes:
+    """Protocol-2 opcodes that push `obj` (plain data only: ints, str, tuples, dicts)."""
+    return pickletools.optimize(pickle.dumps(obj, protocol=2))[2:-1]
+
+
+def op_global(module: str, name: str) -> bytes:
+    return b"c" + f"{module}\n{name}\n".encode()
+
+
+def op_build(state) -> bytes:
+    """BUILD with `state` on the object on top of the stack."""
+    return pickle_fragment(state) + pickle.BUILD
+
+
+def raw_storage(key, numel, stype="FloatStorage", build=b"", type_build=b"") -> bytes:
+    """Persistent id ('storage', torch.<stype>, key, 'cpu', numel) -> the storage object.
+    `type_build` is applied to the storage type global, `build` to the loaded storage."""
+    return (pickle.MARK + pickle_fragment("storage") + op_global("torch", stype) + type_build
+            + pickle_fragment(str(key)) + pickle_fragment("cpu") + pickle_fragment(numel)
+            + pickle.TUPLE + pickle.BINPERSID + build)
+
+
+def raw_tensor(storage: bytes, offset, size, stride, build=b"") -> bytes:
+    """torch._utils._rebuild_tensor_v2(storage, offset, size, stride, False, OrderedDict())."""
+    return (op_global("torch._utils", "_rebuild_tensor_v2") + pickle.MARK + storage
+            + pickle_fragment(offset) + pickle_fragment(tuple(size))
+            + pickle_fragment(tuple(stride)) + pickle.NEWFALSE
+            + op_global("collections", "OrderedDict") + pickle.EMPTY_TUPLE + pickle.REDUCE
+            + pickle.TUPLE + pickle.REDUCE + build)
+
+
+def raw_state_dict_pickle(entries, build=b"") -> bytes:
+    """OrderedDict of {key: raw_tensor bytes} (`build` applied to the dict, as torch does for
+    `_metadata`)."""
+    out = (b"\x80\x02" + op_global("collections", "OrderedDict") + pickle.EMPTY_TUPLE
+           + pickle.REDUCE + build + pickle.MARK)
+    for k, t in entries.items():
+        out += pickle_fragment(k) + t
+    return out + pickle.SETITEMS + pickle.STOP
+
+
+def write_raw_torch_zip(path, pkl: bytes, storages: dict, prefix="archive",
+                        compress_storages=False) -> None:
+    """A torch-layout zip from a hand-built pickle and {key: raw bytes} storage records."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as zf:
+        zf.writestr(f"{prefix}/data.pkl", pkl)
+        zf.writestr(f"{prefix}/byteorder", "little")
+        for key, b in storages.items():
+            zf.writestr(f"{prefix}/data/{key}", b,
+                        zipfile.ZIP_DEFLATED if compress_storages else zipfile.ZIP_STORED)
+        zf.writestr(f"{prefix}/version", "3\n")
