@@ -14,13 +14,20 @@ Angles are radians in the L2CS-Net convention, relative to the line from the per
 image-left of a camera view centred on the face, pitch > 0 = up. `to_world` maps them to world
 azimuth / elevation. Rows with `valid == 0` carry no usable angle (written as `nan`); their
 `confidence` may still be > 0 (e.g. a face was detected but no gaze was estimated).
+
+`read_table` checks everything against the format and the sidecar (field types and ranges,
+`time_s` = frame / fps within 1 ms, `seat_azimuth_rad` = the sidecar's value within 1e-4 rad,
+confidence in [0, 1], valid angles in [-pi, pi]); a `GazeTableError` names the file, line,
+column and the value expected and found.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
+import math
 import os
 
 import numpy as np
@@ -153,19 +160,78 @@ def write_table(table: GazeTable, path: str) -> None:
     atomic_write(meta_path(path), lambda f: json.dump(table.meta(), f, indent=2, allow_nan=False))
 
 
+TIME_TOL_S = 1e-3     # |time_s - frame / fps| allowed (the writer rounds to 1e-6 s)
+SEAT_TOL_RAD = 1e-4   # |seat_azimuth_rad - sidecar| allowed, modulo 2 pi (written to 1e-6)
+
+
+def _decode(path: str, raw: bytes) -> str:
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = raw[: e.start].count(b"\n") + 1
+        raise GazeTableError(f"{path}: line {line}: not UTF-8 text (byte "
+                             f"{raw[e.start:e.start + 1]!r} at offset {e.start})") from None
+
+
+def _is_number(x) -> bool:
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
+        return False
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:  # an int too large for a float
+        return False
+
+
+def _is_int(x) -> bool:
+    return _is_number(x) and float(x) == int(x)
+
+
+def _check_meta(mpath: str, meta: dict) -> None:
+    """Types and ranges of the format's sidecar fields; errors name the file and the field."""
+    def bad(field, want):
+        raise GazeTableError(f"{mpath}: field {field!r} must be {want}, got {meta[field]!r}")
+
+    if not (_is_number(meta["fps"]) and meta["fps"] > 0):
+        bad("fps", "a positive number")
+    if not (_is_int(meta["num_people"]) and meta["num_people"] >= 2):
+        bad("num_people", "an integer >= 2")
+    p = int(meta["num_people"])
+    if not (_is_int(meta["facilitator_person"]) and 0 <= meta["facilitator_person"] < p):
+        bad("facilitator_person", f"a person index in [0, {p})")
+    if meta["facilitator_type"] not in FACILITATOR_TYPES:
+        bad("facilitator_type", f"one of {FACILITATOR_TYPES}")
+    az = meta["seat_azimuths_rad"]
+    if not isinstance(az, list) or len(az) != p:
+        n = len(az) if isinstance(az, list) else type(az).__name__
+        raise GazeTableError(f"{mpath}: field 'seat_azimuths_rad' must be a list of {p} numbers "
+                             f"(num_people), got {n}: {az!r}")
+    for i, a in enumerate(az):
+        if not _is_number(a):
+            raise GazeTableError(f"{mpath}: field 'seat_azimuths_rad' item {i} must be a finite "
+                                 f"number, got {a!r}")
+    if not isinstance(meta["source"], str):
+        bad("source", "a string")
+
+
 def read_meta(path: str) -> dict:
+    """The sidecar of table `path`, with the format's fields checked (types and ranges)."""
     mpath = meta_path(path)
     if not os.path.exists(mpath):
         raise GazeTableError(f"{mpath}: metadata sidecar of {path} is missing")
+    with open(mpath, "rb") as f:
+        text = _decode(mpath, f.read())
     try:
-        with open(mpath) as f:
-            meta = json.load(f)
+        meta = json.loads(text)
     except json.JSONDecodeError as e:
         raise GazeTableError(
             f"{mpath}: line {e.lineno}, column {e.colno}: invalid JSON ({e.msg})") from None
+    if not isinstance(meta, dict):
+        raise GazeTableError(f"{mpath}: expected a JSON object with fields {list(META_FIELDS)}, "
+                             f"got {type(meta).__name__}")
     missing = [k for k in META_FIELDS if k not in meta]
     if missing:
         raise GazeTableError(f"{mpath}: missing field(s) {missing}")
+    _check_meta(mpath, meta)
     return meta
 
 
@@ -173,13 +239,20 @@ def read_table(path: str) -> GazeTable:
     """Reads and validates a table; errors name the file, line and column."""
     meta = read_meta(path)
     num_people = int(meta["num_people"])
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None or tuple(h.strip() for h in header) != COLUMNS:
-            raise GazeTableError(
-                f"{path}: line 1: header must be {','.join(COLUMNS)}, got {header}")
-        rows = list(reader)
+    fps = float(meta["fps"])
+    try:
+        with open(path, "rb") as f:
+            text = _decode(path, f.read())
+    except OSError as e:
+        raise GazeTableError(f"{path}: cannot open ({e.strerror})") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    header = next(reader, None)
+    if header is None or tuple(h.strip() for h in header) != COLUMNS:
+        raise GazeTableError(
+            f"{path}: line 1: header must be {','.join(COLUMNS)}, got {header}")
+    rows = list(reader)
+    if not rows:
+        raise GazeTableError(f"{path}: no data rows after the header")
     if len(rows) % num_people:
         raise GazeTableError(f"{path}: {len(rows)} rows is not a multiple of num_people "
                              f"({num_people})")
@@ -189,9 +262,12 @@ def read_table(path: str) -> GazeTable:
         i = int(np.flatnonzero(lengths != len(COLUMNS))[0])
         raise GazeTableError(f"{path}: line {i + 2}: expected {len(COLUMNS)} columns, "
                              f"got {lengths[i]}")
-    cells = np.array(rows, dtype=object).reshape(len(rows), len(COLUMNS)) if rows else \
-        np.zeros((0, len(COLUMNS)), object)
+    cells = np.array(rows, dtype=object).reshape(len(rows), len(COLUMNS))
     cols = {}
+
+    def fail(i, col, what):
+        raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: {what}")
+
     for j, col in enumerate(COLUMNS):
         if col == "role":
             cols[col] = np.char.strip(cells[:, j].astype(str))
@@ -203,12 +279,10 @@ def read_table(path: str) -> GazeTable:
                 try:
                     float(text)
                 except ValueError:
-                    raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: cannot parse "
-                                         f"{text!r} as a number") from None
+                    fail(i, col, f"cannot parse {text!r} as a number")
         if col in ("frame", "person", "valid") and (values != np.round(values)).any():
             i = int(np.flatnonzero(values != np.round(values))[0])
-            raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: {cells[i, j]!r} is not "
-                                 f"an integer")
+            fail(i, col, f"{cells[i, j]!r} is not an integer")
         cols[col] = values
     expect_frame = np.repeat(np.arange(t), num_people)
     expect_person = np.tile(np.arange(num_people), t)
@@ -218,23 +292,48 @@ def read_table(path: str) -> GazeTable:
         raise GazeTableError(f"{path}: line {i + 2}: expected frame {expect_frame[i]}, person "
                              f"{expect_person[i]} (rows sorted by frame then person), got "
                              f"{cells[i, 0]}, {cells[i, 2]}")
+    expect_time = expect_frame / fps
+    bad = ~(np.abs(cols["time_s"] - expect_time) <= TIME_TOL_S)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        fail(i, "time_s", f"expected {expect_time[i]:.6f} (frame {expect_frame[i]} / fps {fps}), "
+                          f"found {cells[i, 1]!r}")
+    expect_az = np.asarray(meta["seat_azimuths_rad"], float)[expect_person]
+    diff = np.angle(np.exp(1j * (cols["seat_azimuth_rad"] - expect_az)))
+    bad = ~(np.abs(diff) <= SEAT_TOL_RAD)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        fail(i, "seat_azimuth_rad", f"expected {expect_az[i]:.6f} (the sidecar's "
+                                    f"seat_azimuths_rad[{expect_person[i]}]), found "
+                                    f"{cells[i, 4]!r}")
     facilitator = int(meta["facilitator_person"])
     expect_role = np.where(expect_person == facilitator, "facilitator", "participant")
     bad = cols["role"] != expect_role
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise GazeTableError(f"{path}: line {i + 2}, column 'role': {cols['role'][i]!r}, "
-                             f"expected {expect_role[i]!r}")
+        fail(i, "role", f"{cols['role'][i]!r}, expected {expect_role[i]!r}")
     bad = ~np.isin(cols["valid"], (0, 1))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise GazeTableError(f"{path}: line {i + 2}, column 'valid': must be 0 or 1, got "
-                             f"{cells[i, 7]!r}")
+        fail(i, "valid", f"must be 0 or 1, got {cells[i, 7]!r}")
+    valid = cols["valid"] == 1
+    for col in ("yaw", "pitch"):
+        v = cols[col]
+        bad = valid & ~(np.abs(v) <= np.pi + 1e-6)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            fail(i, col, f"{cells[i, COLUMNS.index(col)]} on a valid row is not finite or "
+                         f"outside [-pi, pi]")
+    c = cols["confidence"]
+    bad = ~((c >= 0) & (c <= 1))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        fail(i, "confidence", f"{cells[i, 8]!r} outside [0, 1]")
     out = {k: cols[k].reshape(t, num_people) for k in ("yaw", "pitch", "valid", "confidence")}
     name = os.path.basename(path)
     table = GazeTable(
         yaw=out["yaw"], pitch=out["pitch"], valid=out["valid"].astype(bool),
-        confidence=out["confidence"], fps=float(meta["fps"]), facilitator_person=facilitator,
+        confidence=out["confidence"], fps=fps, facilitator_person=facilitator,
         facilitator_type=meta["facilitator_type"],
         seat_azimuths_rad=np.asarray(meta["seat_azimuths_rad"], float), source=meta["source"],
         name=name[:-4] if name.endswith(".csv") else name,

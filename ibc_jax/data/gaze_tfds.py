@@ -29,9 +29,23 @@ from data_prep.gaze_table import read_meta, read_table
 from data_prep.splits import make_splits, split_name
 from ibc_jax.data import shards
 from ibc_jax.data.shards import ShardError
+from ibc_jax.errors import UserError
 
-__all__ = ["GazeConfig", "GazeFacilitation", "ShardError", "build", "load_split", "make_builder",
-           "shard_paths"]
+__all__ = ["CorpusError", "GazeConfig", "GazeFacilitation", "ShardError", "build", "load_split",
+           "make_builder", "shard_paths"]
+
+
+class CorpusError(UserError, FileNotFoundError):
+    """The corpus directory is missing or holds no gaze table."""
+
+
+def _corpus_tables(corpus: str) -> list[str]:
+    paths = sorted(glob.glob(os.path.join(corpus, "*.csv")))
+    if not paths:
+        state = "is empty" if os.path.isdir(corpus) else "does not exist"
+        raise CorpusError(f"{corpus}: corpus directory {state}: no gaze tables (*.csv) (build "
+                          f"one with experiments/gaze/build_corpus.py)")
+    return paths
 
 
 class GazeConfig(tfds.core.BuilderConfig):
@@ -87,11 +101,8 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
         )
 
     def _sessions(self, corpus: str):
-        paths = sorted(glob.glob(os.path.join(corpus, "*.csv")))
-        if not paths:
-            raise FileNotFoundError(f"{corpus}: no gaze tables (*.csv) in the corpus directory")
         out = []
-        for path in paths:
+        for path in _corpus_tables(corpus):
             meta = read_meta(path)
             out.append((os.path.basename(path)[:-4], int(meta["num_people"]),
                         meta["facilitator_type"]))
@@ -142,6 +153,8 @@ def build(data_dir: str, corpus_dir: str, config: GazeConfig | str = "paper_2fol
     """Writes the shards (no-op if this version/config is already complete); returns builder."""
     builder = make_builder(data_dir, config)
     fresh = not builder.is_prepared()
+    if fresh:
+        _corpus_tables(corpus_dir)  # TFDS would fail with an AssertionError
     builder.download_and_prepare(
         download_config=tfds.download.DownloadConfig(manual_dir=corpus_dir))
     if fresh:

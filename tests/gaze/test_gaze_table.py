@@ -93,3 +93,103 @@ def test_extra_meta_and_no_gaze_rows(tmp_path, table):
     bad.yaw[0, 0] = np.nan  # NaN gaze on a valid row is refused
     with pytest.raises(GazeTableError, match="yaw is not finite on a valid row"):
         bad.validate()
+
+
+def _written(tmp_path, table=None):
+    path = str(tmp_path / "s.csv")
+    write_table(table or small_table(), path)
+    return path
+
+
+def _edit_meta(path, **fields):
+    import json
+
+    meta = json.load(open(meta_path(path)))
+    meta.update(fields)
+    with open(meta_path(path), "w") as f:
+        json.dump(meta, f)
+
+
+def _edit_cell(path, data_row, column, text):
+    lines = open(path).read().splitlines()
+    cells = lines[data_row + 1].split(",")
+    cells[COLUMNS.index(column)] = text
+    lines[data_row + 1] = ",".join(cells)
+    open(path, "w").write("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("num_people", 0, r"'num_people'.*integer >= 2.*0"),
+    ("num_people", "four", r"'num_people'.*'four'"),
+    ("num_people", 4.5, r"'num_people'.*4\.5"),
+    ("fps", "thirty", r"'fps'.*positive number.*'thirty'"),
+    ("fps", None, r"'fps'.*None"),
+    ("fps", -30, r"'fps'.*-30"),
+    ("seat_azimuths_rad", ["0", "1.5", "3", "4.5"], r"'seat_azimuths_rad'.*'0'"),
+    ("seat_azimuths_rad", [0.0, 1.0], r"'seat_azimuths_rad'.*4 numbers.*2"),
+    ("facilitator_person", "0", r"'facilitator_person'.*'0'"),
+    ("facilitator_person", 4, r"'facilitator_person'.*\[0, 4\).*4"),
+    ("facilitator_type", "coach", r"'facilitator_type'.*'coach'"),
+    ("source", 3, r"'source'.*string.*3"),
+])
+def test_bad_sidecar_field_named(tmp_path, field, value, message):
+    path = _written(tmp_path)
+    _edit_meta(path, **{field: value})
+    with pytest.raises(GazeTableError, match=r"s\.meta\.json: field " + message):
+        read_table(path)
+
+
+def test_sidecar_not_an_object_or_not_utf8(tmp_path):
+    path = _written(tmp_path)
+    open(meta_path(path), "w").write("[1, 2]")
+    with pytest.raises(GazeTableError, match=r"s\.meta\.json: expected a JSON object"):
+        read_table(path)
+    open(meta_path(path), "wb").write(b'{"fps": "\xff"}')
+    with pytest.raises(GazeTableError, match=r"s\.meta\.json: line 1: not UTF-8"):
+        read_table(path)
+
+
+def test_table_not_utf8_or_header_only(tmp_path):
+    path = _written(tmp_path)
+    raw = open(path, "rb").read().splitlines(keepends=True)
+    raw[3] = raw[3].replace(b"participant", b"particip\xe9nt")
+    open(path, "wb").write(b"".join(raw))
+    with pytest.raises(GazeTableError, match=r"s\.csv: line 4: not UTF-8"):
+        read_table(path)
+    open(path, "w").write(",".join(COLUMNS) + "\n")
+    with pytest.raises(GazeTableError, match=r"s\.csv: no data rows"):
+        read_table(path)
+
+
+@pytest.mark.parametrize("value", ["1.5", "-0.5", "nan"])
+def test_confidence_outside_unit_interval_names_line(tmp_path, value):
+    path = _written(tmp_path)
+    _edit_cell(path, 6, "confidence", value)
+    with pytest.raises(GazeTableError, match=rf"s\.csv: line 8, column 'confidence': {value!r} "
+                                             rf"outside \[0, 1\]"):
+        read_table(path)
+
+
+def test_time_and_seat_azimuth_checked_against_sidecar(tmp_path):
+    t = small_table()  # 4 people, fps 30, seats at 0, pi/2, pi, 3 pi/2
+    path = _written(tmp_path, t)
+    _edit_cell(path, 9, "time_s", "999")  # frame 2
+    with pytest.raises(GazeTableError, match=r"s\.csv: line 11, column 'time_s': expected "
+                                             r"0\.0666.* \(frame 2 / fps 30\.0\), found '999'"):
+        read_table(path)
+    path = _written(tmp_path, t)
+    _edit_cell(path, 5, "seat_azimuth_rad", "0.5")  # person 1
+    with pytest.raises(GazeTableError, match=r"s\.csv: line 7, column 'seat_azimuth_rad': "
+                                             r"expected 1\.5707.*, found '0\.5'"):
+        read_table(path)
+    # The same direction written as another turn (-pi/2 for 3 pi/2) is the same seat.
+    path = _written(tmp_path, t)
+    _edit_cell(path, 3, "seat_azimuth_rad", f"{-np.pi / 2:.6f}")
+    assert read_table(path).num_people == 4
+
+
+def test_valid_angle_out_of_range_names_line(tmp_path):
+    path = _written(tmp_path)
+    _edit_cell(path, 2, "pitch", "4.0")
+    with pytest.raises(GazeTableError, match=r"s\.csv: line 4, column 'pitch': 4\.0 .*\[-pi, pi\]"):
+        read_table(path)

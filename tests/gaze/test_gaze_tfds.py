@@ -99,3 +99,24 @@ def test_cut_or_replaced_shard_named(built):
     finally:
         os.replace(path + ".bak", path)
     assert len(load_split(builder, "teacher_fold0_train").start) == n
+
+
+def test_bad_table_in_corpus_is_a_user_error(tmp_path):
+    """What write_shards meets: a table error reaches the caller as a GazeTableError (a
+    UserError: one line, exit 2 through cli.run) naming the file and line."""
+    from data_prep.gaze_table import GazeTableError
+    from ibc_jax.errors import UserError
+
+    corpus = tmp_path / "corpus"
+    for i in range(2):
+        table, _ = simulate_session(SimConfig(num_people=4, num_frames=120,
+                                              facilitator_type="teacher"), seed=i, name=f"s{i}")
+        write_table(table, str(corpus / f"s{i}.csv"))
+    lines = (corpus / "s1.csv").read_text().splitlines()
+    lines[5] = lines[5].rsplit(",", 1)[0] + ",1.5"  # confidence of the 5th row
+    (corpus / "s1.csv").write_text("\n".join(lines) + "\n")
+    cfg = GazeConfig(name="bad_k2", scheme="kfold", k=2, stride=40)
+    with pytest.raises(GazeTableError, match=r"s1\.csv: line 6, column 'confidence'"):
+        build(str(tmp_path / "tfds"), str(corpus), cfg)
+    with pytest.raises(UserError, match=r"empty: corpus directory does not exist"):
+        build(str(tmp_path / "tfds2"), str(tmp_path / "empty"), cfg)
