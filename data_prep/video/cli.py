@@ -46,8 +46,6 @@ def config_from_flags() -> pipeline.PipelineConfig:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    if not FLAGS.video or not FLAGS.out:
-        raise app.UsageError("--video and --out are required")
     summary = pipeline.run(config_from_flags())
     logging.info("done: %d rows, %d frames", summary["rows"], summary["frames_in_table"])
 

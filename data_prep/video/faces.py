@@ -14,19 +14,24 @@ import cv2
 import numpy as np
 
 from data_prep.video import equirect
+from ibc_jax.errors import UserError
+
+
+class DetectorError(UserError):
+    """A face detector that cannot be made: unknown kind, missing model file, OpenCV lacks it."""
 
 
 class HaarDetector:
     def __init__(self, cascade: str = "haarcascade_frontalface_default.xml",
                  scale_factor: float = 1.1, min_neighbors: int = 4, min_size: int = 20):
         if not hasattr(cv2, "CascadeClassifier") or not hasattr(cv2, "data"):
-            raise RuntimeError(
+            raise DetectorError(
                 f"OpenCV {cv2.__version__} has no Haar cascades (opencv 5.x dropped them); "
                 "install opencv-python-headless<5 or use --detector=yunet --yunet_model=...")
         path = cascade if os.path.isfile(cascade) else os.path.join(cv2.data.haarcascades, cascade)
         self._clf = cv2.CascadeClassifier(path)
         if self._clf.empty():
-            raise RuntimeError(f"could not load Haar cascade '{path}'")
+            raise DetectorError(f"could not load Haar cascade '{path}'")
         self.scale_factor, self.min_neighbors, self.min_size = scale_factor, min_neighbors, min_size
 
     def __call__(self, bgr: np.ndarray):
@@ -45,11 +50,11 @@ class HaarDetector:
 class YuNetDetector:
     def __init__(self, model_path: str, score_threshold: float = 0.6):
         if not model_path or not os.path.isfile(model_path):
-            raise FileNotFoundError(
+            raise DetectorError(
                 f"--yunet_model '{model_path}' not found: YuNet needs a user-supplied ONNX file "
                 "(e.g. face_detection_yunet_2023mar.onnx)")
         if not hasattr(cv2, "FaceDetectorYN"):
-            raise RuntimeError(f"OpenCV {cv2.__version__} lacks cv2.FaceDetectorYN")
+            raise DetectorError(f"OpenCV {cv2.__version__} lacks cv2.FaceDetectorYN")
         self._det = cv2.FaceDetectorYN.create(model_path, "", (320, 320), score_threshold)
         self._size = None
 
@@ -71,7 +76,7 @@ def make_detector(kind: str, yunet_model: str | None = None):
         return HaarDetector()
     if kind == "yunet":
         return YuNetDetector(yunet_model or "")
-    raise ValueError(f"--detector must be 'haar' or 'yunet', got {kind!r}")
+    raise DetectorError(f"--detector must be 'haar' or 'yunet', got {kind!r}")
 
 
 def pick_central(boxes: np.ndarray, scores: np.ndarray, crop_w: int, crop_h: int) -> int:

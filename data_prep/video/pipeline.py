@@ -13,6 +13,11 @@ Work is split into chunks of `chunk_frames` video frame indices. Each finished c
 atomically to `<out>.parts/part-NNNNNN.csv` (an internal format, `PART_HEADER`); a restart
 skips chunks whose part exists (the parts folder's `manifest.json` must match the run's
 settings and fixes the seats), then all parts are merged into `<out>` and its sidecar.
+
+Errors a user can fix (flags, video, seats, weights, parts folder) are `UserError`s (here
+`VideoError`), checked before any heavy work where possible. A video that decodes fewer frames
+than it declares is logged as a warning; the sidecar records `frames_declared` and
+`frames_decoded`.
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ from absl import logging
 from data_prep import gaze_table
 from data_prep.video import equirect, faces, l2cs
 from data_prep.video import seats as seats_lib
+from ibc_jax.errors import UserError
 
 WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which the user must "
                 "supply (--weights=...); writing NaN gaze with valid = 0 and the face detection "
@@ -37,6 +43,10 @@ WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which
 # Part files (internal, resumable): one row per (video frame, person), crop-frame gaze.
 PART_HEADER = "video_frame,person,yaw,pitch,detected,score\n"
 PART_FORMAT = 2  # in the manifest: parts of an older layout are refused, not misread
+
+
+class VideoError(UserError):
+    """A bad video, flag value or parts folder (the message names it)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,18 +72,43 @@ class PipelineConfig:
     progress: bool = True
 
     def validate(self):
-        if self.chunk_frames < 1:
-            raise ValueError(f"--chunk_frames must be >= 1, got {self.chunk_frames}")
-        if self.stride < 1:
-            raise ValueError(f"--stride must be >= 1, got {self.stride}")
-        if self.max_frames is not None and self.max_frames < 1:
-            raise ValueError(f"--max_frames must be >= 1, got {self.max_frames}")
+        """Cheap checks of every setting (values, that the named files exist); raises
+        VideoError. The facilitator type is checked in `run` once the seats are known."""
+        if not self.video:
+            raise VideoError("--video (equirectangular 360° video) is required")
         if not self.out:
-            raise ValueError("--out (gaze table CSV path) is required")
+            raise VideoError("--out (gaze table CSV path) is required")
+        for flag, minimum in (("chunk_frames", 1), ("stride", 1), ("batch_size", 1),
+                              ("discover_frames", 1), ("face_size", 1),
+                              ("facilitator_seat", 0)):
+            v = getattr(self, flag)
+            if v < minimum:
+                raise VideoError(f"--{flag} must be >= {minimum}, got {v}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise VideoError(f"--max_frames must be >= 1, got {self.max_frames}")
+        if not 0 < self.seat_fov_deg < 180:
+            raise VideoError(f"--seat_fov_deg must be in (0, 180), got {self.seat_fov_deg}")
+        if not self.face_margin > 0:
+            raise VideoError(f"--face_margin must be > 0, got {self.face_margin}")
         if self.l2cs_arch not in ("full", "tiny"):
-            raise ValueError(f"--l2cs_arch must be 'full' or 'tiny', got {self.l2cs_arch!r}")
+            raise VideoError(f"--l2cs_arch must be 'full' or 'tiny', got {self.l2cs_arch!r}")
         if self.bins not in ("gaze360", "mpiigaze"):
-            raise ValueError(f"--bins must be 'gaze360' or 'mpiigaze', got {self.bins!r}")
+            raise VideoError(f"--bins must be 'gaze360' or 'mpiigaze', got {self.bins!r}")
+        if self.detector not in ("haar", "yunet"):
+            raise VideoError(f"--detector must be 'haar' or 'yunet', got {self.detector!r}")
+        if self.facilitator_type not in ("unknown", *gaze_table.FACILITATOR_TYPES):
+            raise VideoError(f"--facilitator_type must be one of "
+                             f"{gaze_table.FACILITATOR_TYPES}, got {self.facilitator_type!r}")
+        files = [("video", self.video), ("weights", self.weights), ("seats", self.seats)]
+        if self.detector == "yunet":
+            if not self.yunet_model:
+                raise VideoError("--detector=yunet needs --yunet_model (a user-supplied ONNX "
+                                 "file, e.g. face_detection_yunet_2023mar.onnx)")
+            files.append(("yunet_model", self.yunet_model))
+        for flag, path in files:
+            if path and not os.path.isfile(path):
+                raise VideoError(f"--{flag} '{path}' not found" if not os.path.exists(path)
+                                 else f"--{flag} '{path}' is not a file")
 
 
 def bin_spec(name: str) -> l2cs.BinSpec:
@@ -99,19 +134,20 @@ def build_estimator(cfg: PipelineConfig):
 def open_video(path: str):
     """-> (cv2.VideoCapture, fps, frame_count or -1, width, height); clear errors."""
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"--video '{path}' not found")
+        raise VideoError(f"--video '{path}' not found")
     cap = cv2.VideoCapture(path)
     if not cap.isOpened():
-        raise ValueError(f"--video '{path}': OpenCV cannot open it (unsupported codec/container?)")
+        raise VideoError(f"--video '{path}': OpenCV cannot open it (unsupported codec/container?)")
     fps = cap.get(cv2.CAP_PROP_FPS)
     if not fps or not math.isfinite(fps) or fps <= 0:
-        raise ValueError(f"--video '{path}': no valid frame rate (CAP_PROP_FPS = {fps})")
+        cap.release()
+        raise VideoError(f"--video '{path}': no valid frame rate (CAP_PROP_FPS = {fps})")
     n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or -1)
     w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
     h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
     if w != 2 * h:
         cap.release()
-        raise ValueError(f"--video '{path}': {w}x{h} is not equirectangular (needs W = 2H)")
+        raise VideoError(f"--video '{path}': {w}x{h} is not equirectangular (needs W = 2H)")
     return cap, float(fps), n, w, h
 
 
@@ -127,7 +163,7 @@ def sample_frames(path: str, count: int, total: int, k: int):
             out.append(fr)
     cap.release()
     if not out:
-        raise ValueError(f"--video '{path}': could not decode any frame")
+        raise VideoError(f"--video '{path}': could not decode any frame")
     return out
 
 
@@ -136,8 +172,9 @@ class SeatProcessor:
     face-centred crops. Pure w.r.t. its inputs; holds only cached remap tables."""
 
     def __init__(self, seats: seats_lib.Seats, width: int, height: int, detector,
-                 seat_fov_deg: float, face_margin: float, face_size: int):
+                 seat_fov_deg: float, face_margin: float, face_size: int, source: str = "video"):
         self.seats, self.w, self.h, self.detector = seats, width, height, detector
+        self.source = source
         self.fov = math.radians(seat_fov_deg)
         self.size = int(np.clip(equirect.native_crop_width(width, self.fov), 160, 640))
         self.maps = [equirect.crop_maps(width, height, a, e, self.fov, self.size, self.size)
@@ -147,7 +184,8 @@ class SeatProcessor:
     def detect(self, frame: np.ndarray):
         """-> list over seats of (theta_f, phi_f, score, padded_frame-crop or None)."""
         if frame.shape[:2] != (self.h, self.w):
-            raise ValueError(f"frame size {frame.shape[1]}x{frame.shape[0]} changed mid-video")
+            raise VideoError(f"--video '{self.source}': frame size {frame.shape[1]}x"
+                             f"{frame.shape[0]} changed mid-video (was {self.w}x{self.h})")
         padded = equirect.pad_wrap(frame)
         out = []
         for s, maps in enumerate(self.maps):
@@ -198,7 +236,7 @@ def _write_part(path, lines) -> None:
 def _read_part(path) -> list[str]:
     with open(path, newline="") as f:
         if f.readline() != PART_HEADER:
-            raise ValueError(f"{path}: not a part file of this pipeline (header != "
+            raise VideoError(f"{path}: not a part file of this pipeline (header != "
                              f"{PART_HEADER.strip()!r}); delete {Path(path).parent}")
         return [ln if ln.endswith("\n") else ln + "\n" for ln in f if ln.strip()]
 
@@ -233,12 +271,19 @@ def part_path(out: str, chunk: int) -> Path:
     return parts_dir(out) / f"part-{chunk:06d}.csv"
 
 
-def _resolve_seats(cfg, parts, first_frames_fn):
+def _resolve_seats(cfg, parts):
+    """-> (seats from the seats file or the parts' manifest, or None: discover them; the
+    saved manifest or None). Reads files only: cheap, so run() calls it before heavy work."""
     saved = None
     mpath = parts / "manifest.json"
     if mpath.exists():
-        with open(mpath) as f:
-            saved = json.load(f)
+        try:
+            with open(mpath) as f:
+                saved = json.load(f)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise VideoError(f"{mpath}: unreadable manifest ({e}); delete {parts}") from None
+        if not isinstance(saved, dict):
+            raise VideoError(f"{mpath}: not a manifest of this pipeline; delete {parts}")
     if cfg.seats:
         s = seats_lib.load_seats_json(cfg.seats)
         if cfg.facilitator_type != "unknown":
@@ -251,9 +296,26 @@ def _resolve_seats(cfg, parts, first_frames_fn):
             s = seats_lib.Seats(tuple(d["azimuths_rad"]), tuple(d["elevations_rad"]),
                                 d["facilitator"], tuple(d["names"]), d["facilitator_type"])
         except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"{mpath}: bad saved seats ({e}); delete {parts}") from None
+            raise VideoError(f"{mpath}: bad saved seats ({e}); delete {parts}") from None
         return s, saved
-    return first_frames_fn(), saved
+    return None, saved
+
+
+MIN_PEOPLE = 2  # a gaze table has at least two people
+
+
+def _check_seat_count(seats: seats_lib.Seats, source: str) -> None:
+    if seats.num < MIN_PEOPLE:
+        raise VideoError(f"{source} gives {seats.num} seat(s); a gaze table needs at least "
+                         f"{MIN_PEOPLE} people")
+
+
+def _check_facilitator_type(ftype: str, cfg: PipelineConfig) -> None:
+    if ftype not in gaze_table.FACILITATOR_TYPES:
+        where = (f"the seats file '{cfg.seats}' or --facilitator_type" if cfg.seats
+                 else "--facilitator_type")
+        raise VideoError(f"facilitator type {ftype!r} ({where}) must be one of "
+                         f"{gaze_table.FACILITATOR_TYPES}")
 
 
 def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
@@ -261,11 +323,28 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
 
     gaze_estimator: optional callable(list of BGR face crops) -> (yaw, pitch) crop-frame rad,
     used when cfg.weights is None (tests / benchmarks inject random-weight models here).
+    Settings, video, seats file and weights are checked (UserErrors) before seat discovery
+    or any frame is processed.
     """
-    from tqdm import tqdm
-
     cfg.validate()
     t_start = time.time()
+    parts = parts_dir(cfg.out)
+    cap, fps, n_total, width, height = open_video(cfg.video)
+    try:
+        return _run(cfg, gaze_estimator, detector, cap, fps, n_total, width, height, parts,
+                    t_start)
+    finally:
+        cap.release()
+
+
+def _run(cfg, gaze_estimator, detector, cap, fps, n_total, width, height, parts, t_start):
+    from tqdm import tqdm
+
+    seats, saved = _resolve_seats(cfg, parts)
+    if seats is not None:
+        _check_seat_count(seats, f"the seats file '{cfg.seats}'" if cfg.seats
+                          else f"{parts / 'manifest.json'}")
+    _check_facilitator_type(seats.facilitator_type if seats else cfg.facilitator_type, cfg)
     detector = detector or faces.make_detector(cfg.detector, cfg.yunet_model)
     estimator = build_estimator(cfg) if cfg.weights else gaze_estimator
     if cfg.weights:
@@ -275,27 +354,19 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
     else:
         tag = "detection-only"
         logging.warning(WEIGHTS_HINT)
-    cap, fps, n_total, width, height = open_video(cfg.video)
     limit = cfg.max_frames if cfg.max_frames is not None else (1 << 62)
-    parts = parts_dir(cfg.out)
 
-    def discover():
+    if seats is None:
         logging.info("discovering seats from %d sampled frames", cfg.discover_frames)
         total = n_total if n_total > 0 else cfg.discover_frames
         frames = sample_frames(cfg.video, cfg.discover_frames, total, cfg.discover_frames)
-        return seats_lib.discover_seats(frames, detector, facilitator=cfg.facilitator_seat,
-                                        facilitator_type=cfg.facilitator_type)
-
-    seats, saved = _resolve_seats(cfg, parts, discover)
-    if seats.facilitator_type not in gaze_table.FACILITATOR_TYPES:
-        cap.release()
-        raise ValueError(f"facilitator type {seats.facilitator_type!r} (--facilitator_type or the "
-                         f"seats file) must be one of {gaze_table.FACILITATOR_TYPES}")
+        seats = seats_lib.discover_seats(frames, detector, facilitator=cfg.facilitator_seat,
+                                         facilitator_type=cfg.facilitator_type)
+        _check_seat_count(seats, f"seat discovery in --video '{cfg.video}' (pass --seats)")
     manifest = _manifest(cfg, seats, tag)
     if saved is not None and saved != manifest:
         diff = sorted(k for k in manifest if saved.get(k) != manifest[k])
-        cap.release()
-        raise ValueError(
+        raise VideoError(
             f"{parts}: existing partial results were made with different settings ({diff}); "
             f"delete {parts} or choose another --out")
     parts.mkdir(parents=True, exist_ok=True)
@@ -305,7 +376,7 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
                  [round(math.degrees(a), 1) for a in seats.azimuths_rad], seats.facilitator)
 
     proc = SeatProcessor(seats, width, height, detector, cfg.seat_fov_deg, cfg.face_margin,
-                         cfg.face_size)
+                         cfg.face_size, source=cfg.video)
     total_frames = min(n_total if n_total > 0 else limit, limit)
     total_frames = None if total_frames >= (1 << 62) else total_frames  # unknown length
     bar = tqdm(total=total_frames, unit="frame", disable=not cfg.progress, dynamic_ncols=True)
@@ -345,7 +416,12 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
             partial_lines = lines  # stopped by --max_frames mid-chunk: not a finished part
         chunk += 1
     bar.close()
-    cap.release()
+    frames = {"frames_declared": n_total if n_total > 0 else None, "frames_decoded": frame_idx}
+    if n_total > 0 and frame_idx < min(n_total, limit):
+        logging.warning(
+            "--video '%s' declares %d frames but only %d could be decoded (truncated or damaged "
+            "file?): the table covers video frames 0..%d only", cfg.video, n_total, frame_idx,
+            frame_idx - 1)
 
     # Merge every finished part below the frame limit, in chunk order, plus a partial tail.
     all_lines = []
@@ -354,7 +430,8 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
         if p.exists():
             all_lines += [ln for ln in _read_part(p) if int(ln.split(",", 1)[0]) < limit]
     all_lines += partial_lines
-    table = _merge(all_lines, seats, fps, cfg, tag, estimator is not None, (width, height))
+    table = _merge(all_lines, seats, fps, cfg, tag, estimator is not None, (width, height),
+                   frames)
     gaze_table.write_table(table, cfg.out)
     coverage = {s: table.extra["coverage"][str(s)] for s in range(seats.num)}
     frames_seen = table.num_frames
@@ -370,19 +447,21 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
     return {"out": cfg.out, "meta": str(meta_file), "rows": len(all_lines),
             "frames_in_table": frames_seen, "frames_processed": processed_frames,
             "chunks_written": written, "chunks_skipped": skipped, "coverage": coverage,
-            "seats": seats, "seconds": elapsed}
+            "seats": seats, "seconds": elapsed, **frames}
 
 
-def _merge(lines, seats, fps, cfg, tag, gaze_available, frame_size) -> gaze_table.GazeTable:
-    """Part lines (sorted by video frame, then person) -> the gaze table."""
+def _merge(lines, seats, fps, cfg, tag, gaze_available, frame_size, frames
+           ) -> gaze_table.GazeTable:
+    """Part lines (sorted by video frame, then person) -> the gaze table. `frames`: the
+    `frames_declared` / `frames_decoded` counts for the sidecar."""
     if not lines:
-        raise ValueError(f"--video '{cfg.video}': no frames decoded, nothing to write")
+        raise VideoError(f"--video '{cfg.video}': no frames decoded, nothing to write")
     cells = np.array([ln.rstrip("\n").split(",") for ln in lines], dtype=float)
     t, p = len(cells) // seats.num, seats.num
     cells = cells.reshape(t, p, 6)
     video_frames = cells[:, 0, 0].astype(np.int64)
     if (video_frames != np.arange(t) * cfg.stride).any() or (cells[..., 1] != np.arange(p)).any():
-        raise ValueError(f"{parts_dir(cfg.out)}: part files do not hold every {cfg.stride}-th "
+        raise VideoError(f"{parts_dir(cfg.out)}: part files do not hold every {cfg.stride}-th "
                          f"frame for each of the {p} seats; delete the folder and rerun")
     yaw, pitch = cells[..., 2], cells[..., 3]
     detected = cells[..., 4] > 0
@@ -397,7 +476,7 @@ def _merge(lines, seats, fps, cfg, tag, gaze_available, frame_size) -> gaze_tabl
         extra={
             "seat_elevations_rad": list(seats.elevations_rad), "seat_names": list(seats.names),
             "gaze_available": gaze_available, "video_fps": fps, "stride": cfg.stride,
-            "frames_in_table": t,
+            "frames_in_table": t, **frames,
             "coverage": {str(s): float(coverage[s]) for s in range(p)},
             "frame_size": list(frame_size),
             "conventions": "gaze-table (L2CS) angles relative to the line face -> camera, "

@@ -17,6 +17,11 @@ import tempfile
 import numpy as np
 
 from data_prep.video import equirect, faces
+from ibc_jax.errors import UserError
+
+
+class SeatsError(UserError):
+    """Seats that cannot be used: a bad seats file or no seat found by discovery."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,13 +35,13 @@ class Seats:
     def __post_init__(self):
         n = len(self.azimuths_rad)
         if n == 0:
-            raise ValueError("Seats: at least one seat is needed")
+            raise SeatsError("Seats: at least one seat is needed")
         if len(self.elevations_rad) != n:
-            raise ValueError(f"Seats: {n} azimuths but {len(self.elevations_rad)} elevations")
+            raise SeatsError(f"Seats: {n} azimuths but {len(self.elevations_rad)} elevations")
         if not 0 <= self.facilitator < n:
-            raise ValueError(f"Seats: facilitator index {self.facilitator} not in [0, {n})")
+            raise SeatsError(f"Seats: facilitator index {self.facilitator} not in [0, {n})")
         if self.names and len(self.names) != n:
-            raise ValueError(f"Seats: {n} seats but {len(self.names)} names")
+            raise SeatsError(f"Seats: {n} seats but {len(self.names)} names")
 
     @property
     def num(self) -> int:
@@ -59,46 +64,46 @@ class Seats:
 
 def _num(v, where: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{where}: expected a finite number, got {v!r}")
+        raise SeatsError(f"{where}: expected a finite number, got {v!r}")
     return float(v)
 
 
 def seats_from_dict(d: dict, source: str = "seats") -> Seats:
     """Validate a parsed seats JSON object -> Seats (errors name the source and field)."""
     if not isinstance(d, dict):
-        raise ValueError(f"{source}: top level must be an object, got {type(d).__name__}")
+        raise SeatsError(f"{source}: top level must be an object, got {type(d).__name__}")
     if "seats" in d:
         items = d["seats"]
         if not isinstance(items, list) or not items:
-            raise ValueError(f"{source}: 'seats' must be a non-empty list")
+            raise SeatsError(f"{source}: 'seats' must be a non-empty list")
         az, el, names = [], [], []
         for i, s in enumerate(items):
             if not isinstance(s, dict) or "azimuth_deg" not in s:
-                raise ValueError(f"{source}: seats[{i}] needs an 'azimuth_deg' field")
+                raise SeatsError(f"{source}: seats[{i}] needs an 'azimuth_deg' field")
             az.append(_num(s["azimuth_deg"], f"{source}: seats[{i}].azimuth_deg"))
             el.append(_num(s.get("elevation_deg", 0.0), f"{source}: seats[{i}].elevation_deg"))
             names.append(str(s.get("name", f"person{i}")))
     elif "azimuths_deg" in d:
         if not isinstance(d["azimuths_deg"], list) or not d["azimuths_deg"]:
-            raise ValueError(f"{source}: 'azimuths_deg' must be a non-empty list")
+            raise SeatsError(f"{source}: 'azimuths_deg' must be a non-empty list")
         az = [_num(a, f"{source}: azimuths_deg[{i}]") for i, a in enumerate(d["azimuths_deg"])]
         el_in = d.get("elevations_deg", [0.0] * len(az))
         if not isinstance(el_in, list) or len(el_in) != len(az):
-            raise ValueError(f"{source}: 'elevations_deg' must list {len(az)} numbers")
+            raise SeatsError(f"{source}: 'elevations_deg' must list {len(az)} numbers")
         el = [_num(e, f"{source}: elevations_deg[{i}]") for i, e in enumerate(el_in)]
         names = [str(n) for n in d.get("names", [f"person{i}" for i in range(len(az))])]
     else:
-        raise ValueError(f"{source}: needs a 'seats' list or an 'azimuths_deg' list")
+        raise SeatsError(f"{source}: needs a 'seats' list or an 'azimuths_deg' list")
     for i, e in enumerate(el):
         if abs(e) >= 90:
-            raise ValueError(f"{source}: seat {i} elevation {e}° must be in (-90, 90)")
+            raise SeatsError(f"{source}: seat {i} elevation {e}° must be in (-90, 90)")
     fac = d.get("facilitator", 0)
     if isinstance(fac, bool) or not isinstance(fac, int) or not 0 <= fac < len(az):
-        raise ValueError(
+        raise SeatsError(
             f"{source}: 'facilitator' must be a seat index in [0, {len(az)}), got {fac!r}")
     ftype = d.get("facilitator_type", "unknown")
     if not isinstance(ftype, str):
-        raise ValueError(f"{source}: 'facilitator_type' must be a string, got {ftype!r}")
+        raise SeatsError(f"{source}: 'facilitator_type' must be a string, got {ftype!r}")
     return Seats(tuple(float(equirect.wrap_angle(math.radians(a))) for a in az),
                  tuple(math.radians(e) for e in el), fac, tuple(names), ftype)
 
@@ -108,9 +113,11 @@ def load_seats_json(path) -> Seats:
         with open(path) as f:
             d = json.load(f)
     except FileNotFoundError:
-        raise ValueError(f"seats file '{path}' not found") from None
+        raise SeatsError(f"seats file '{path}' not found") from None
     except json.JSONDecodeError as e:
-        raise ValueError(f"seats file '{path}': invalid JSON ({e})") from None
+        raise SeatsError(f"seats file '{path}': invalid JSON ({e})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SeatsError(f"seats file '{path}': cannot read it ({e})") from None
     return seats_from_dict(d, source=str(path))
 
 
@@ -132,7 +139,7 @@ def detect_faces_360(frame: np.ndarray, detector, fov_rad: float = math.radians(
     """
     h, w = frame.shape[:2]
     if w != 2 * h:
-        raise ValueError(f"equirect frame must have W = 2H, got {w}x{h}")
+        raise SeatsError(f"equirect frame must have W = 2H, got {w}x{h}")
     size = max(min_crop, equirect.native_crop_width(w, fov_rad))
     padded = equirect.pad_wrap(frame)
     out = []
@@ -179,7 +186,7 @@ def discover_seats(frames, detector, min_fraction: float = 0.3,
 
     A seat is a cluster of detection azimuths seen in at least `min_fraction` of the frames.
     Seats are ordered by azimuth (ascending from -180°); centre = circular mean, elevation =
-    median. Raises ValueError when no seat is found.
+    median. Raises SeatsError when no seat is found.
     """
     dets, frame_ids = [], []
     n_frames = 0
@@ -189,7 +196,7 @@ def discover_seats(frames, detector, min_fraction: float = 0.3,
         frame_ids.append(np.full(len(d), i))
         n_frames += 1
     if n_frames == 0:
-        raise ValueError("discover_seats: no frames")
+        raise SeatsError("discover_seats: no frames")
     d = np.concatenate(dets) if dets else np.zeros((0, 3))
     fid = np.concatenate(frame_ids) if frame_ids else np.zeros(0, int)
     seats = []
@@ -199,12 +206,12 @@ def discover_seats(frames, detector, min_fraction: float = 0.3,
         th = math.atan2(np.sin(d[c, 0]).mean(), np.cos(d[c, 0]).mean())
         seats.append((th, float(np.median(d[c, 1]))))
     if not seats:
-        raise ValueError(
+        raise SeatsError(
             f"discover_seats: no face seen in >= {min_fraction:.0%} of {n_frames} sampled frames; "
             "pass a seats JSON file (--seats)")
     seats.sort()
     if not 0 <= facilitator < len(seats):
-        raise ValueError(
+        raise SeatsError(
             f"facilitator seat {facilitator} not in [0, {len(seats)}) discovered seats")
     return Seats(tuple(s[0] for s in seats), tuple(s[1] for s in seats), facilitator,
                  tuple(f"person{i}" for i in range(len(seats))), facilitator_type)

@@ -131,7 +131,7 @@ def test_seats_json_not_json(tmp_path):
 
 
 def test_detector_factory_errors(tmp_path):
-    with pytest.raises(FileNotFoundError, match=r"missing\.onnx.*user-supplied ONNX"):
+    with pytest.raises(faces.DetectorError, match=r"missing\.onnx.*user-supplied ONNX"):
         faces.make_detector("yunet", str(tmp_path / "missing.onnx"))
     with pytest.raises(ValueError, match="'haar' or 'yunet'.*'dlib'"):
         faces.make_detector("dlib")

@@ -176,7 +176,7 @@ def test_facilitator_type_must_be_a_gaze_table_type(assets, tmp_path):
 
 
 def test_bad_inputs(assets, tmp_path):
-    with pytest.raises(FileNotFoundError, match="nope.mp4"):
+    with pytest.raises(pipeline.VideoError, match="nope.mp4"):
         pipeline.run(pipeline.PipelineConfig(video=str(tmp_path / "nope.mp4"),
                                              out=str(tmp_path / "o.csv"), progress=False))
     with pytest.raises(ValueError, match="--chunk_frames"):
@@ -188,3 +188,101 @@ def test_bad_inputs(assets, tmp_path):
         pipeline.run(pipeline.PipelineConfig(video=str(bad), out=str(tmp_path / "o.csv"),
                                              progress=False))
     assert not (tmp_path / "o.csv").exists()
+
+
+# ---------------------------------------------------------------- user errors, short videos
+def _never_called(crop):
+    raise AssertionError("the face detector ran before the settings were checked")
+
+
+@pytest.mark.parametrize("case, match", [
+    ("no_video", r"--video '.*nope\.mp4' not found"),
+    ("video_is_dir", r"--video '.*' is not a file"),
+    ("garbage_video", r"--video '.*garbage\.avi': OpenCV cannot open it"),
+    ("no_seats_file", r"--seats '.*missing\.json' not found"),
+    ("bad_seats_json", r"seats file '.*bad\.json': invalid JSON"),
+    ("bad_seats_field", r"bad\.json: seats\[0\]\.azimuth_deg.*'east'"),
+    ("no_weights_file", r"--weights '.*missing\.pkl' not found"),
+    ("weights_not_zip", r"not_zip\.pkl: not a PyTorch zip checkpoint"),
+    ("yunet_without_model", r"--detector=yunet needs --yunet_model"),
+    ("bad_type", r"--facilitator_type must be one of .*'robot'"),
+    ("no_type", r"facilitator type 'unknown' \(--facilitator_type\) must be one of"),
+    ("seats_without_type", r"facilitator type 'unknown' \(the seats file '.*s\.json' or"),
+    ("one_seat", r"the seats file '.*one\.json' gives 1 seat\(s\); a gaze table needs at least 2"),
+    ("bad_chunk", r"--chunk_frames must be >= 1, got 0"),
+])
+def test_user_errors_come_first_and_name_the_input(assets, tmp_path, case, match):
+    """Each user mistake is a UserError naming the file or flag, raised before seat discovery
+    or any frame is processed (the detector never runs) and before anything is written."""
+    from ibc_jax.errors import UserError
+
+    (tmp_path / "garbage.avi").write_bytes(b"not a video" * 100)
+    (tmp_path / "bad.json").write_text("{nope" if case == "bad_seats_json"
+                                       else json.dumps({"seats": [{"azimuth_deg": "east"}]}))
+    (tmp_path / "s.json").write_text(json.dumps({"azimuths_deg": AZ}))
+    (tmp_path / "one.json").write_text(json.dumps({"azimuths_deg": [0]}))
+    (tmp_path / "not_zip.pkl").write_bytes(b"\x80\x02}q\x00.")
+    kw = {"no_video": dict(video=str(tmp_path / "nope.mp4")),
+          "video_is_dir": dict(video=str(tmp_path)),
+          "garbage_video": dict(video=str(tmp_path / "garbage.avi")),
+          "no_seats_file": dict(seats=str(tmp_path / "missing.json")),
+          "bad_seats_json": dict(seats=str(tmp_path / "bad.json")),
+          "bad_seats_field": dict(seats=str(tmp_path / "bad.json")),
+          "no_weights_file": dict(weights=str(tmp_path / "missing.pkl")),
+          "weights_not_zip": dict(weights=str(tmp_path / "not_zip.pkl")),
+          "yunet_without_model": dict(detector="yunet"),
+          "bad_type": dict(facilitator_type="robot"),
+          "no_type": dict(facilitator_type="unknown"),
+          "seats_without_type": dict(facilitator_type="unknown", seats=str(tmp_path / "s.json")),
+          "one_seat": dict(seats=str(tmp_path / "one.json")),
+          "bad_chunk": dict(chunk_frames=0)}[case]
+    out = tmp_path / "o.csv"
+    with pytest.raises(UserError, match=match):
+        pipeline.run(_cfg(assets, out, **kw), detector=_never_called)
+    assert not out.exists() and not pipeline.parts_dir(out).exists()
+
+
+@pytest.mark.parametrize("case", ["no_video", "no_type"])
+def test_cli_user_error_is_one_line(assets, tmp_path, case):
+    video = str(tmp_path / "nope.mp4") if case == "no_video" else assets["video"]
+    cmd = [sys.executable, "-m", "data_prep.video.cli", f"--video={video}",
+           f"--out={tmp_path / 'o.csv'}", "--noprogress"]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ")
+    assert ("nope.mp4' not found" if case == "no_video" else "--facilitator_type") in last
+
+
+def test_video_decoding_fewer_frames_than_declared_warns(tmp_path, caplog):
+    """A truncated file (its header declares 60 frames, fewer decode): the run warns with both
+    counts and records them in the sidecar and the summary; the table has the decoded ones."""
+    import cv2
+
+    frames = [synth.background(128, 64, seed=i) for i in range(60)]
+    full = tmp_path / "full.avi"
+    synth.write_video(full, frames, fps=10.0)
+    short = tmp_path / "short.avi"
+    short.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.6)])
+    cap = cv2.VideoCapture(str(short))
+    declared, decoded = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0
+    while cap.read()[0]:
+        decoded += 1
+    cap.release()
+    assert declared == 60 and 10 < decoded < 50  # what the fixture relies on
+    seats_json = tmp_path / "seats.json"
+    seats_json.write_text(json.dumps({"azimuths_deg": [0, 180], "facilitator_type": "teacher"}))
+    for video, n in ((short, decoded), (full, 60)):
+        out = tmp_path / f"{video.stem}.csv"
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            s = pipeline.run(pipeline.PipelineConfig(video=str(video), out=str(out), stride=5,
+                                                     seats=str(seats_json), chunk_frames=20,
+                                                     progress=False))
+        warned = f"declares 60 frames but only {decoded} could be decoded" in caplog.text
+        assert warned == (video == short)
+        t = gt.read_table(str(out))
+        assert t.num_frames == len(range(0, n, 5))
+        assert (t.extra["frames_declared"], t.extra["frames_decoded"]) == (60, n)
+        assert (s["frames_declared"], s["frames_decoded"]) == (60, n)
