@@ -109,7 +109,7 @@ def bench_train(agent, obs_dim: int, act_dim: int, action_norm: str, flops_per_s
     holder = {"state": state}
 
     def run():
-        holder["state"], metrics = chunk(holder["state"], data, jax.random.key(0))
+        holder["state"], metrics, _ = chunk(holder["state"], data, jax.random.key(0))
         return metrics
 
     seconds = timed(run, repeats) / steps

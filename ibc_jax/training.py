@@ -6,12 +6,18 @@ run killed and resumed from a checkpoint continues with exactly the results it w
 Steps run `log_every` at a time in one jitted `lax.scan`; between chunks the host logs, evaluates
 and checkpoints (orbax). With several devices the batch is sharded along a `data` mesh axis and
 the parameters are replicated; XLA inserts the gradient all-reduce.
+
+Non-finite values never reach a checkpoint or a log: each chunk also returns whether its mean
+loss and every state value are finite, and a run that diverges stops with `TrainingDiverged`.
+A checkpoint that cannot be read, or restores non-finite values, is named in a warning and the
+next older one is used (`CheckpointError` when none is good).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import glob
 import json
 import os
 from collections.abc import Callable
@@ -21,10 +27,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+from absl import logging
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ibc_jax.agents.common import AgentState
+from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write
+
+
+class CheckpointError(UserError):
+    """No checkpoint of a run directory can be restored (unreadable or non-finite)."""
+
+
+class TrainingDiverged(UserError):
+    """The loss or the training state became NaN / inf."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,11 +58,11 @@ class TrainConfig:
     def __post_init__(self):
         for name in ("num_steps", "batch_size", "log_every"):
             if getattr(self, name) < 1:
-                raise ValueError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+                raise UserError(f"train.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("checkpoint_every", "eval_every"):
             value = getattr(self, name)
             if value < 0 or (value and value % self.log_every):
-                raise ValueError(
+                raise UserError(
                     f"train.{name} ({value}) must be 0 or a multiple of train.log_every "
                     f"({self.log_every})"
                 )
@@ -59,12 +75,14 @@ def data_mesh(devices=None) -> Mesh:
 
 @functools.lru_cache(maxsize=64)
 def make_train_chunk(agent, batch_size: int, num_steps: int, mesh: Mesh | None = None):
-    """`chunk(state, data, key) -> (state, mean metrics)`: `num_steps` steps in one `lax.scan`.
+    """`chunk(state, data, key) -> (state, mean metrics, finite)`: `num_steps` steps in one
+    `lax.scan`; `finite` (bool scalar) is whether the mean loss and every float of the new state
+    are finite.
 
     Cached on its (hashable) arguments, so runs of the same agent share one compilation.
     """
     if mesh is not None and batch_size % mesh.size:
-        raise ValueError(f"train.batch_size ({batch_size}) must divide by the {mesh.size} devices")
+        raise UserError(f"train.batch_size ({batch_size}) must divide by the {mesh.size} devices")
     batch_sharding = NamedSharding(mesh, PartitionSpec("data")) if mesh is not None else None
 
     def chunk(state: AgentState, data: dict, key: jax.Array):
@@ -79,9 +97,33 @@ def make_train_chunk(agent, batch_size: int, num_steps: int, mesh: Mesh | None =
             return agent.train_step(state, batch, k_step)
 
         state, metrics = jax.lax.scan(body, state, None, length=num_steps)
-        return state, jax.tree_util.tree_map(jnp.mean, metrics)
+        metrics = jax.tree_util.tree_map(jnp.mean, metrics)
+        finite = all_finite(state)
+        if "loss" in metrics:
+            finite = finite & jnp.isfinite(metrics["loss"])
+        return state, metrics, finite
 
     return jax.jit(chunk, donate_argnums=0)
+
+
+def all_finite(tree) -> jax.Array:
+    """Bool scalar: every floating-point value of `tree` is finite (no NaN, no inf)."""
+    leaves = [x for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else (
+        jnp.bool_(True))
+
+
+def check_data(data: dict[str, Any], cfg: TrainConfig) -> int:
+    """The number of training examples; `UserError` if the fields' lengths differ, are zero, or
+    are smaller than `train.batch_size`."""
+    sizes = {k: int(np.shape(v)[0]) for k, v in data.items()}
+    if not sizes or len(set(sizes.values())) != 1 or min(sizes.values()) == 0:
+        raise UserError(f"training data fields must share a non-zero length, got {sizes}")
+    size = min(sizes.values())
+    if cfg.batch_size > size:
+        raise UserError(f"train.batch_size ({cfg.batch_size}) is larger than the training set "
+                        f"({size} examples): lower train.batch_size or collect more data")
+    return size
 
 
 class _MetricsLog:
@@ -126,15 +168,86 @@ def checkpoint_manager(workdir: str, max_to_keep: int = 2) -> ocp.CheckpointMana
     )
 
 
+def has_checkpoint(workdir: str) -> bool:
+    """Whether `workdir/checkpoints` holds a (finished) checkpoint step directory."""
+    path = os.path.join(workdir, "checkpoints")
+    return os.path.isdir(path) and any(name.isdigit() for name in os.listdir(path))
+
+
+def _reason(e: Exception) -> str:
+    """One short line: tensorstore messages run to kilobytes (specs), the cause is at the end."""
+    lines = [line for line in str(e).splitlines() if line.strip()]
+    text = lines[0].split(" [tensorstore_spec")[0] if lines else ""
+    if len(text) > 240:
+        text = f"{text[:80]} ... {text[-150:]}"
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def _read_all(step_dir: str) -> None:
+    """Reads every value of the step's OCDBT stores one at a time (raises on a bad byte range or
+    checksum). orbax reads them concurrently and, on the first failure, leaves the other reads
+    printing tracebacks into a closed event loop; this check fails first, and quietly."""
+    import tensorstore as ts
+
+    for manifest in sorted(glob.glob(os.path.join(step_dir, "*", "manifest.ocdbt"))):
+        store = ts.KvStore.open({"driver": "ocdbt",
+                                 "base": f"file://{os.path.dirname(manifest)}/"}).result()
+        for key in store.list().result():
+            store.read(key).result()
+
+
+def restore_good(mngr: ocp.CheckpointManager, target: AgentState
+                 ) -> tuple[AgentState | None, list[int]]:
+    """`(state, bad steps)`: the newest checkpoint that restores onto `target`'s structure with
+    finite values, and the newer steps that did not (each named in a warning).
+
+    `(None, [])` when there is no checkpoint; `CheckpointError` (naming the checkpoints and what
+    was wrong with the newest) when there are some but none is good.
+    """
+    bad, reasons = [], []
+    for step in sorted(mngr.all_steps(), reverse=True):
+        path = os.path.join(str(mngr.directory), str(step))
+        try:
+            _read_all(path)
+            state = mngr.restore(step, args=ocp.args.StandardRestore(target))
+        except Exception as e:  # orbax / tensorstore raise ValueError, KeyError, JSONDecodeError...
+            reason = f"cannot be restored ({_reason(e)})"
+        else:
+            if bool(all_finite(state)):
+                return state, bad
+            reason = "holds NaN or inf values"
+        logging.warning("checkpoint %s %s: trying an older one", path, reason)
+        bad.append(step)
+        reasons.append(f"{path} {reason}")
+    if bad:
+        raise CheckpointError(
+            f"no checkpoint under {mngr.directory} is usable: {'; '.join(reasons)}. Delete "
+            f"{mngr.directory} to train from scratch, or use a new --tag")
+    return None, []
+
+
 def restore_latest(workdir: str, target: AgentState) -> AgentState | None:
-    """The newest checkpoint under `workdir/checkpoints`, restored onto `target`'s structure."""
+    """The newest good checkpoint under `workdir/checkpoints` (see `restore_good`), restored
+    onto `target`'s structure; None if there is none."""
     if not os.path.isdir(os.path.join(workdir, "checkpoints")):
         return None
     with checkpoint_manager(workdir) as mngr:
-        step = mngr.latest_step()
-        if step is None:
-            return None
-        return mngr.restore(step, args=ocp.args.StandardRestore(target))
+        return restore_good(mngr, target)[0]
+
+
+def _set_aside(mngr: ocp.CheckpointManager, workdir: str, steps: list[int]) -> None:
+    """Moves the unusable checkpoints `steps` to `workdir/bad_checkpoints/`, out of the way of
+    the steps about to be saved again."""
+    for step in steps:
+        src = os.path.join(str(mngr.directory), str(step))
+        dst = os.path.join(workdir, "bad_checkpoints", str(step))
+        os.makedirs(os.path.dirname(dst), exist_ok=True)
+        if os.path.exists(dst):
+            dst = f"{dst}-{os.getpid()}"
+        os.replace(src, dst)
+        logging.warning("moved the unusable checkpoint %s to %s", src, dst)
+    if steps:
+        mngr.reload()
 
 
 def train(
@@ -154,13 +267,21 @@ def train(
     `eval_fn(state) -> metrics` runs every `cfg.eval_every` steps and at the end.
     `stop_after`: stop (after checkpointing) once this many steps have been taken, as a kill
     would; used to test resumption. Returns the final state and the logged rows.
+
+    Unusable checkpoints are moved to `workdir/bad_checkpoints/` and training resumes from the
+    newest good one (`CheckpointError` if none is). `TrainingDiverged` when a chunk's mean loss
+    or the state is not finite; that chunk is neither logged nor saved.
     """
-    sizes = {k: int(np.shape(v)[0]) for k, v in data.items()}
-    if len(set(sizes.values())) != 1 or min(sizes.values()) == 0:
-        raise ValueError(f"training data fields must share a non-zero length, got {sizes}")
+    check_data(data, cfg)
     mngr = checkpoint_manager(workdir, cfg.max_checkpoints) if workdir else None
-    if mngr is not None and mngr.latest_step() is not None:
-        state = mngr.restore(mngr.latest_step(), args=ocp.args.StandardRestore(state))
+    if mngr is not None:
+        try:
+            restored, bad = restore_good(mngr, state)
+        except BaseException:
+            mngr.close()
+            raise
+        _set_aside(mngr, workdir, bad)
+        state = state if restored is None else restored
     # The chunks donate the state's buffers: work on a copy so the caller's arrays survive.
     state = jax.tree_util.tree_map(jnp.array, state)
     if mesh is not None:
@@ -183,9 +304,17 @@ def train(
     try:
         while step < end:
             n = min(cfg.log_every - step % cfg.log_every, end - step)
-            state, metrics = make_train_chunk(agent, cfg.batch_size, n, mesh)(state, data, key)
+            state, metrics, finite = make_train_chunk(agent, cfg.batch_size, n, mesh)(
+                state, data, key)
             step += n
             row = {f"train/{k}": float(v) for k, v in metrics.items()}
+            if not bool(finite):
+                last = mngr.latest_step() if mngr is not None else None
+                raise TrainingDiverged(
+                    f"training diverged in steps {step - n + 1}-{step}: train/loss is "
+                    f"{row.get('train/loss')} and the state is NaN/inf (nothing saved for it; "
+                    + (f"last checkpoint: step {last} in {mngr.directory}" if last is not None
+                       else "no checkpoint") + "); lower optimizer.learning_rate (in a new run directory)")
             if eval_fn is not None and (
                 step == cfg.num_steps or (cfg.eval_every and step % cfg.eval_every == 0)
             ):

@@ -1,18 +1,31 @@
-"""The training loop: resume-after-kill equality, logs, multi-device equality, bad schedules."""
+"""The training loop: resume-after-kill equality, logs, multi-device equality, bad schedules,
+corrupt checkpoints, divergence."""
 
+import glob
 import json
+import logging
 import os
 import subprocess
 import sys
 import textwrap
 
 import jax
+import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
 import pytest
 
-from ibc_jax.agents import MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.agents import MSEAgent, MSEConfig, NetworkConfig, OptimizerConfig
+from ibc_jax.errors import UserError
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.training import TrainConfig, restore_latest, train
+from ibc_jax.training import (
+    CheckpointError,
+    TrainConfig,
+    TrainingDiverged,
+    checkpoint_manager,
+    restore_latest,
+    train,
+)
 
 RNG = np.random.default_rng(0)
 X = RNG.uniform(-1, 1, (512, 3)).astype(np.float32)
@@ -73,8 +86,118 @@ def test_bad_schedule_names_field(kwargs, field):
 
 
 def test_bad_data_is_rejected():
-    with pytest.raises(ValueError, match="share a non-zero length"):
+    with pytest.raises(UserError, match="share a non-zero length"):
         train(AGENT, fresh_state(), {"observation": X, "action": X[:10, :2]}, CFG, progress=False)
+
+
+def test_batch_larger_than_the_dataset_is_refused():
+    cfg = TrainConfig(num_steps=10, batch_size=513, log_every=10, checkpoint_every=0)
+    with pytest.raises(UserError, match=r"train.batch_size \(513\).*512 examples"):
+        train(AGENT, fresh_state(), DATA, cfg, progress=False)
+
+
+@pytest.fixture(scope="module")
+def whole_run():
+    """The uninterrupted 60-step run (params) and a run killed after step 40 (checkpoints at
+    steps 20 and 40: `CFG.max_checkpoints` = 2 keeps both)."""
+    import tempfile
+
+    root = tempfile.mkdtemp()
+    full, hist = train(AGENT, fresh_state(), DATA, CFG, workdir=os.path.join(root, "full"),
+                       progress=False)
+    killed = os.path.join(root, "killed")
+    train(AGENT, fresh_state(), DATA, CFG, workdir=killed, progress=False, stop_after=40)
+    assert sorted(os.listdir(os.path.join(killed, "checkpoints"))) == ["20", "40"]
+    return full, hist, killed
+
+
+def _data_file(workdir, step):
+    """The step's largest OCDBT data file (the arrays' b-tree and values)."""
+    return max(glob.glob(os.path.join(workdir, "checkpoints", str(step), "*", "d", "*")),
+               key=os.path.getsize)
+
+
+def _flip(path):
+    data = bytearray(open(path, "rb").read())
+    data[len(data) // 2] ^= 0xFF
+    open(path, "wb").write(bytes(data))
+
+
+CORRUPTIONS = {
+    "flipped_byte": lambda workdir, step: _flip(_data_file(workdir, step)),
+    "truncated": lambda workdir, step: os.truncate(_data_file(workdir, step),
+                                                   os.path.getsize(_data_file(workdir, step)) // 2),
+    "empty_metadata": lambda workdir, step: open(
+        os.path.join(workdir, "checkpoints", str(step), "default", "_METADATA"), "w").close(),
+}
+
+
+def _copy(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return str(dst)
+
+
+@pytest.mark.parametrize("corruption", sorted(CORRUPTIONS))
+def test_a_corrupt_checkpoint_is_named_and_the_previous_one_resumes(whole_run, tmp_path, caplog,
+                                                                     corruption):
+    full, full_hist, killed = whole_run
+    workdir = _copy(killed, tmp_path / "run")
+    CORRUPTIONS[corruption](workdir, 40)
+    bad = os.path.join(workdir, "checkpoints", "40")
+    with caplog.at_level(logging.WARNING):
+        assert int(restore_latest(workdir, fresh_state()).step) == 20
+    assert any(bad in r.getMessage() for r in caplog.records), caplog.text
+    resumed, hist = train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+    # Resumed from step 20, the run is the uninterrupted one (batches depend on (seed, step)).
+    assert [r["step"] for r in hist] == [30, 40, 50, 60] and hist == full_hist[2:]
+    jax.tree_util.tree_map(np.testing.assert_array_equal, full.params, resumed.params)
+    assert os.listdir(os.path.join(workdir, "bad_checkpoints")) == ["40"]
+
+
+def test_a_checkpoint_with_nan_values_is_skipped(whole_run, tmp_path, caplog):
+    _, full_hist, killed = whole_run
+    workdir = _copy(killed, tmp_path / "run")
+    nan_state = fresh_state().replace(step=jnp.int32(50), params=jax.tree_util.tree_map(
+        lambda x: jnp.full_like(x, jnp.nan), fresh_state().params))
+    with checkpoint_manager(workdir, max_to_keep=3) as mngr:
+        mngr.save(50, args=ocp.args.StandardSave(nan_state))
+        mngr.wait_until_finished()
+    with caplog.at_level(logging.WARNING):
+        assert int(restore_latest(workdir, fresh_state()).step) == 40
+    assert any(os.path.join(workdir, "checkpoints", "50") in r.getMessage() and "NaN" in
+               r.getMessage() for r in caplog.records), caplog.text
+    _, hist = train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+    assert hist == full_hist[4:]
+
+
+def test_no_usable_checkpoint_is_a_user_error_naming_the_directory(whole_run, tmp_path):
+    _, _, killed = whole_run
+    workdir = _copy(killed, tmp_path / "run")
+    for step in (20, 40):
+        _flip(_data_file(workdir, step))
+    ckpts = os.path.join(workdir, "checkpoints")
+    for call in (lambda: restore_latest(workdir, fresh_state()),
+                 lambda: train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)):
+        with pytest.raises(CheckpointError, match=f"{ckpts}.*Delete {ckpts}") as info:
+            call()
+        assert isinstance(info.value, UserError)
+        assert f"{ckpts}/40 " in str(info.value) and f"{ckpts}/20 " in str(info.value)
+    assert sorted(os.listdir(ckpts)) == ["20", "40"]  # nothing moved or deleted
+
+
+def test_divergence_stops_training_and_saves_nothing_non_finite(tmp_path):
+    agent = MSEAgent(MSEConfig(network=NetworkConfig(width=16, depth=2),
+                               optimizer=OptimizerConfig(learning_rate=1e30)), 3, 2)
+    cfg = TrainConfig(num_steps=40, batch_size=32, log_every=10, checkpoint_every=10)
+    workdir = str(tmp_path / "run")
+    with pytest.raises(TrainingDiverged, match=r"steps 1-10.*optimizer.learning_rate"):
+        train(agent, agent.init(jax.random.key(0), NORM), DATA, cfg, workdir=workdir,
+              progress=False)
+    assert not os.listdir(os.path.join(workdir, "checkpoints"))
+    metrics = os.path.join(workdir, "metrics.jsonl")
+    assert not os.path.exists(metrics) or open(metrics).read() == ""
 
 
 MULTI_DEVICE_SCRIPT = textwrap.dedent("""
