@@ -1,15 +1,31 @@
-"""Running absl scripts: a user error is one line on stderr and exit code 2, not a traceback."""
+"""Running absl scripts: a user error is one line on stderr and exit code 2, not a traceback.
+
+User errors are `UserError`s raised by `main`, and bad command lines: an unknown or malformed
+flag, a config file (`ml_collections.config_flags`) that is missing or whose `get_config` fails,
+an override of a config field that does not exist (`--config.foo.bar=1`). ml_collections parses
+the default config file and its overrides already when the flag is defined (at import), so
+scripts define config flags with `define_config_file`, which reports those errors the same way.
+"""
 
 from __future__ import annotations
 
+import os
+import re
 import sys
 from collections.abc import Callable
 
-from absl import app
+from absl import app, flags
+from ml_collections import config_flags
+from ml_collections.config_flags.config_flags import ConfigFileFlagParser
 
 from ibc_jax.errors import UserError
 
 EXIT_USER_ERROR = 2
+
+
+def _fail(message: str):
+    print(f"error: {message}", file=sys.stderr, flush=True)
+    sys.exit(EXIT_USER_ERROR)
 
 
 def guarded(main: Callable) -> Callable:
@@ -19,14 +35,81 @@ def guarded(main: Callable) -> Callable:
         try:
             return main(argv)
         except UserError as e:
-            print(f"error: {e}", file=sys.stderr, flush=True)
-            sys.exit(EXIT_USER_ERROR)
+            _fail(str(e))
 
     wrapped.__name__ = getattr(main, "__name__", "main")
     wrapped.__doc__ = main.__doc__
     return wrapped
 
 
+def _one_line(e: BaseException) -> str:
+    """The gist of a flag-parsing error: ml_collections embeds whole tracebacks in messages
+    ("Error whilst parsing config file: ... Traceback ... ValueError: ..."), keep the ends."""
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    if not lines:
+        return type(e).__name__
+    if any(line.startswith("Traceback") for line in lines):
+        return f"{lines[0]} {lines[-1]}"
+    return " ".join(lines)
+
+
+def _missing_field(e: BaseException, argv: list[str]) -> str:
+    """`--config.foo.bar=1: config has no field 'foo'` for the KeyError / AttributeError that
+    ml_collections raises on an override of a field that does not exist."""
+    while e.args and isinstance(e.args[0], BaseException):  # AttributeError(KeyError(...))
+        e = e.args[0]
+    text = str(e.args[0]) if e.args else str(e)
+    lines = [line for line in text.splitlines() if line.strip()]
+    key = lines[0].strip("'\"") if lines else "?"
+    hint = " " + " ".join(lines[1:]).strip() if len(lines) > 1 else ""
+    overrides = [a.split("=", 1)[0] for a in argv[1:] if re.match(r"^--?[\w.]+\.", a)
+                 and key in re.split(r"[.\[\]]", a.split("=", 1)[0])]
+    flag = overrides[-1] if overrides else "a config override"
+    return f"{flag}: the config has no field {key!r}{hint}"
+
+
+def _check_config_files() -> None:
+    """Every config-file flag names a file that exists and loaded (ml_collections otherwise
+    defers the error until the config is first used)."""
+    for name in list(flags.FLAGS):
+        flag = flags.FLAGS[name]
+        if name != flag.name or not isinstance(flag.parser, ConfigFileFlagParser):
+            continue
+        path = str(flag.config_filename or "")
+        file = path.split(":", 1)[0]
+        if not os.path.isfile(file):
+            _fail(f"--{name}={path}: config file {file!r} not found")
+        value = flag.value
+        if value is not None and type(value).__name__ == "_ErrorConfig":
+            error = object.__getattribute__(value, "_error")
+            _fail(f"--{name}={path}: cannot load the config file ({_one_line(error)})")
+
+
+def parse_flags(argv: list[str]) -> list[str]:
+    """absl's flag parsing, with every error (flag or config file) as one line and exit 2."""
+    try:
+        rest = flags.FLAGS(argv)
+    except (KeyError, AttributeError) as e:  # ml_collections: override of a missing field
+        _fail(_missing_field(e, argv))
+    except (flags.Error, ValueError, TypeError, OSError) as e:
+        _fail(_one_line(e))
+    _check_config_files()
+    return rest
+
+
+def define_config_file(name: str, default: str | None = None, help_string: str = "Config file.",
+                       **kwargs):
+    """`config_flags.DEFINE_config_file`, with its errors (raised at import when `--<name>` is
+    not on the command line but overrides of it are) as one line and exit 2."""
+    try:
+        return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
+    except (KeyError, AttributeError) as e:
+        _fail(_missing_field(e, sys.argv))
+    except (flags.Error, ValueError, TypeError, OSError) as e:
+        _fail(_one_line(e))
+
+
 def run(main: Callable) -> None:
-    """`absl.app.run(main)`, with user errors reported as one line (see `guarded`)."""
-    app.run(guarded(main))
+    """`absl.app.run(main)`, with user errors and bad command lines reported as one line (see
+    `guarded`, `parse_flags`)."""
+    app.run(guarded(main), flags_parser=parse_flags)

@@ -43,3 +43,50 @@ def test_a_script_prints_no_traceback_for_a_user_error(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == "error: bad.csv: missing column 'yaw'"
+
+
+CONFIG_SCRIPT = textwrap.dedent("""
+    from absl import flags
+    from ibc_jax import cli
+
+    cli.define_config_file("config", {default!r}, "Config file.")
+
+    def main(argv):
+        print("width", flags.FLAGS.config.network.width)
+
+    if __name__ == "__main__":
+        cli.run(main)
+""")
+
+CONFIG_FILE = textwrap.dedent("""
+    import ml_collections
+
+    def get_config(schedule=None):
+        if schedule not in (None, "small"):
+            raise ValueError(f"schedule must be None or 'small', got {schedule!r}")
+        return ml_collections.ConfigDict({"network": {"width": 16 if schedule else 256}})
+""")
+
+
+@pytest.mark.parametrize("args, message", [
+    ([], "width 256"),  # the default config file, no error
+    (["--config.network.width=8"], "width 8"),
+    (["--config.foo.bar=1"], "error: --config.foo.bar: the config has no field 'foo'"),
+    (["--config=cfg.py:small", "--config.network.widht=8"],
+     "error: --config.network.widht: the config has no field 'widht'"),
+    (["--config=nowhere.py"], "error: --config=nowhere.py: config file 'nowhere.py' not found"),
+    (["--config=cfg.py:large"], "schedule must be None or 'small', got 'large'"),
+    (["--config.network.width=abc"], "--config.network.width=abc"),
+])
+def test_config_flag_errors_are_one_line(tmp_path, args, message):
+    (tmp_path / "cfg.py").write_text(CONFIG_FILE)
+    (tmp_path / "script.py").write_text(CONFIG_SCRIPT.format(default="cfg.py"))
+    proc = subprocess.run([sys.executable, "script.py", *args], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=120)
+    if message.startswith("width"):
+        assert proc.returncode == 0 and proc.stdout.strip() == message, proc.stderr
+        return
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr

@@ -4,13 +4,12 @@
 """
 
 from absl import flags
-from ml_collections import config_flags
 
 from experiments.gaze import pipeline
 from ibc_jax import cli
 
 FLAGS = flags.FLAGS
-config_flags.DEFINE_config_file("config", "experiments/configs/gaze_ibc.py:run", "Config file.")
+cli.define_config_file("config", "experiments/configs/gaze_ibc.py:run", "Config file.")
 
 
 def main(_):

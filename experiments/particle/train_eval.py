@@ -20,7 +20,7 @@ from experiments.particle.pipeline import run_dir, train_eval  # noqa: F401  (re
 from ibc_jax import cli
 
 FLAGS = flags.FLAGS
-config_flags.DEFINE_config_file(
+cli.define_config_file(
     "config", "experiments/configs/particle_ibc_langevin.py", "Experiment config file.",
     lock_config=True,
 )
