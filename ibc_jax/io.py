@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable
 from typing import IO, Any
@@ -24,3 +25,25 @@ def atomic_write(path: str, write_fn: Callable[[IO], Any], binary: bool = False)
 def atomic_json(path: str, obj, **json_kwargs) -> None:
     """`obj` as indented JSON at `path`, atomically; `json_kwargs` go to `json.dump`."""
     atomic_write(path, lambda f: json.dump(obj, f, indent=2, **json_kwargs))
+
+
+def undefined_to_null(obj):
+    """`(copy, names)`: `obj` (dicts, lists, tuples, numbers, numpy scalars) with every NaN /
+    inf float as `None`, for strict JSON (`allow_nan=False`), and the dotted names replaced."""
+    names: list[str] = []
+
+    def walk(x, name):
+        if isinstance(x, dict):
+            return {k: walk(v, f"{name}.{k}" if name else str(k)) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [walk(v, f"{name}[{i}]") for i, v in enumerate(x)]
+        if isinstance(x, bool) or x is None or isinstance(x, str):
+            return x
+        if hasattr(x, "item") and getattr(x, "ndim", 0) == 0:  # numpy / jax scalars
+            x = x.item()
+        if isinstance(x, float) and not math.isfinite(x):
+            names.append(name)
+            return None
+        return x
+
+    return walk(obj, ""), names

@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from ibc_jax.errors import UserError
+
 GRAD_NORMS = ("inf", "1", "2")
 
 
@@ -34,9 +36,9 @@ class GradientPenaltyConfig:
 
     def __post_init__(self):
         if self.norm not in GRAD_NORMS:
-            raise ValueError(f"gradient_penalty.norm must be one of {GRAD_NORMS}, got {self.norm!r}")
+            raise UserError(f"gradient_penalty.norm must be one of {GRAD_NORMS}, got {self.norm!r}")
         if self.weight < 0:
-            raise ValueError(f"gradient_penalty.weight must be >= 0, got {self.weight}")
+            raise UserError(f"gradient_penalty.weight must be >= 0, got {self.weight}")
 
 
 def grad_norm(grads: jnp.ndarray, norm: str) -> jnp.ndarray:

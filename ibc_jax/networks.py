@@ -17,6 +17,8 @@ from typing import Literal
 import flax.linen as nn
 import jax.numpy as jnp
 
+from ibc_jax.errors import UserError
+
 Norm = Literal["none", "layer", "batch"]
 NORMS = ("none", "layer", "batch")
 KERNEL_INITS = ("normal", "lecun")
@@ -25,23 +27,23 @@ LAYERS = ("resnet", "mlp")
 
 def validate_trunk(width: int, depth: int, dropout_rate: float, norm: str, kernel_init: str,
                    layers: str = "resnet") -> None:
-    """Raises ValueError naming the first bad field of a trunk configuration."""
+    """Raises `UserError` naming the first bad field of a trunk configuration."""
     if layers not in LAYERS:
-        raise ValueError(f"network.layers must be one of {LAYERS}, got {layers!r}")
+        raise UserError(f"network.layers must be one of {LAYERS}, got {layers!r}")
     if width <= 0:
-        raise ValueError(f"network.width must be positive, got {width}")
+        raise UserError(f"network.width must be positive, got {width}")
     if layers == "resnet" and (depth < 2 or depth % 2):
-        raise ValueError(f"network.depth must be an even number >= 2 (blocks of two layers), got {depth}")
+        raise UserError(f"network.depth must be an even number >= 2 (blocks of two layers), got {depth}")
     if layers == "mlp" and depth < 1:
-        raise ValueError(f"network.depth must be >= 1, got {depth}")
+        raise UserError(f"network.depth must be >= 1, got {depth}")
     if layers == "mlp" and norm != "none":
-        raise ValueError(f"network.norm must be 'none' with layers='mlp' (as the original), got {norm!r}")
+        raise UserError(f"network.norm must be 'none' with layers='mlp' (as the original), got {norm!r}")
     if not 0.0 <= dropout_rate < 1.0:
-        raise ValueError(f"network.dropout_rate must be in [0, 1), got {dropout_rate}")
+        raise UserError(f"network.dropout_rate must be in [0, 1), got {dropout_rate}")
     if norm not in NORMS:
-        raise ValueError(f"network.norm must be one of {NORMS}, got {norm!r}")
+        raise UserError(f"network.norm must be one of {NORMS}, got {norm!r}")
     if kernel_init not in KERNEL_INITS:
-        raise ValueError(f"network.kernel_init must be one of {KERNEL_INITS}, got {kernel_init!r}")
+        raise UserError(f"network.kernel_init must be one of {KERNEL_INITS}, got {kernel_init!r}")
 
 
 def _initializers(kernel_init: str) -> tuple[Callable, Callable]:

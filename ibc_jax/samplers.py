@@ -15,6 +15,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from ibc_jax.errors import UserError
 from ibc_jax.normalizers import Bounds
 
 EnergyFn = Callable[[jnp.ndarray, jnp.ndarray], jnp.ndarray]
@@ -49,18 +50,18 @@ class LangevinConfig:
 
     def __post_init__(self):
         if self.num_iterations < 1:
-            raise ValueError(f"langevin.num_iterations must be >= 1, got {self.num_iterations}")
+            raise UserError(f"langevin.num_iterations must be >= 1, got {self.num_iterations}")
         if self.again_num_iterations is not None and self.again_num_iterations < 1:
-            raise ValueError(
+            raise UserError(
                 f"langevin.again_num_iterations must be >= 1, got {self.again_num_iterations}"
             )
         if self.noise_form not in NOISE_FORMS:
-            raise ValueError(f"langevin.noise_form must be one of {NOISE_FORMS}, got {self.noise_form!r}")
+            raise UserError(f"langevin.noise_form must be one of {NOISE_FORMS}, got {self.noise_form!r}")
         for name in ("stepsize_init", "stepsize_final", "delta_action_clip"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"langevin.{name} must be positive, got {getattr(self, name)}")
+                raise UserError(f"langevin.{name} must be positive, got {getattr(self, name)}")
         if self.noise_scale < 0 or self.again_noise_scale < 0:
-            raise ValueError("langevin.noise_scale and again_noise_scale must be >= 0")
+            raise UserError("langevin.noise_scale and again_noise_scale must be >= 0")
 
     def second_pass(self) -> LangevinConfig:
         """The configuration of the 'optimize again' chain."""
@@ -85,11 +86,11 @@ class DFOConfig:
 
     def __post_init__(self):
         if self.num_iterations < 1:
-            raise ValueError(f"dfo.num_iterations must be >= 1, got {self.num_iterations}")
+            raise UserError(f"dfo.num_iterations must be >= 1, got {self.num_iterations}")
         if self.temperature <= 0:
-            raise ValueError(f"dfo.temperature must be positive, got {self.temperature}")
+            raise UserError(f"dfo.temperature must be positive, got {self.temperature}")
         if not 0 < self.noise_shrink <= 1:
-            raise ValueError(f"dfo.noise_shrink must be in (0, 1], got {self.noise_shrink}")
+            raise UserError(f"dfo.noise_shrink must be in (0, 1], got {self.noise_shrink}")
 
 
 def polynomial_stepsize(i: jnp.ndarray, num_steps: int, init: float, final: float, power: float):

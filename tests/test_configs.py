@@ -43,3 +43,73 @@ def test_bad_values_name_the_field():
     c.network.unknown = 3
     with pytest.raises(ValueError, match="unknown"):
         make_agent(c, 4, 1)
+
+
+def test_validation_errors_are_user_errors_naming_the_field():
+    from ibc_jax.errors import UserError
+
+    for section, field, value in (("network", "depth", 3), ("optimizer", "learning_rate", 0.0),
+                                  ("ibc", "temperature", 0.0), ("dfo", "noise_shrink", 2.0),
+                                  ("train", "log_every", 0), ("gradient_penalty", "norm", "3")):
+        c = base_config()
+        c[section][field] = value
+        with pytest.raises(UserError, match=rf"{section}\.{field}"):
+            make_agent(c, 4, 1)
+            make_train_config(c)
+    c = base_config()
+    c.ibc.unknown = 1
+    with pytest.raises(UserError, match=r"config.ibc has unknown field\(s\) \['unknown'\]"):
+        make_agent(c, 4, 1)
+
+
+def _run_dir(tmp_path, config, checkpoint=True):
+    import os
+
+    from ibc_jax.configs import write_operative_config
+
+    write_operative_config(str(tmp_path), config)
+    if checkpoint:
+        os.makedirs(tmp_path / "checkpoints" / "10")
+    return str(tmp_path)
+
+
+def test_a_rerun_with_another_config_is_refused_naming_the_keys(tmp_path):
+    import json
+
+    from ibc_jax.configs import check_rerun, write_operative_config
+    from ibc_jax.errors import UserError
+
+    workdir = _run_dir(tmp_path, base_config())
+    c = base_config()
+    c.network.width, c.train.batch_size = 32, 64
+    with pytest.raises(UserError, match=r"network.width: 256 -> 32.*train.batch_size: 512 -> 64.*"
+                                        r"--tag or --add_time"):
+        write_operative_config(workdir, c)
+    assert json.load(open(tmp_path / "operative_config.json"))["network"]["width"] == 256
+    c = base_config()
+    c.train.num_steps = 5_000  # fewer steps than the run's: not a continuation
+    with pytest.raises(UserError, match="train.num_steps: 10000 -> 5000"):
+        check_rerun(workdir, c)
+    c.train.num_steps = 20_000  # more steps: resume and train on
+    write_operative_config(workdir, c)
+    assert json.load(open(tmp_path / "operative_config.json"))["train"]["num_steps"] == 20_000
+    check_rerun(workdir, c)
+
+
+def test_a_run_directory_without_checkpoints_takes_a_new_config(tmp_path):
+    from ibc_jax.configs import check_rerun
+
+    workdir = _run_dir(tmp_path, base_config(), checkpoint=False)
+    c = base_config()
+    c.optimizer.learning_rate = 1e-4
+    check_rerun(workdir, c)
+
+
+def test_an_unreadable_operative_config_is_named(tmp_path):
+    from ibc_jax.configs import check_rerun
+    from ibc_jax.errors import UserError
+
+    workdir = _run_dir(tmp_path, base_config())
+    (tmp_path / "operative_config.json").write_text("{")
+    with pytest.raises(UserError, match="operative_config.json: unreadable"):
+        check_rerun(workdir, base_config())

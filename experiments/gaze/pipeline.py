@@ -7,6 +7,7 @@ held-out sessions → ASM / R² / SPARC → tables and plots.
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
@@ -18,11 +19,38 @@ import numpy as np
 
 from data_prep.episodes import Episodes, training_pairs
 from ibc_jax import metrics
-from ibc_jax.configs import make_agent, make_train_config
+from ibc_jax.configs import (
+    check_config,
+    check_rerun,
+    make_agent,
+    make_train_config,
+    write_operative_config,
+)
 from ibc_jax.envs.gaze import EpisodeData, GazeParams, make_rollout
-from ibc_jax.io import atomic_json
+from ibc_jax.errors import UserError
+from ibc_jax.io import atomic_json, undefined_to_null
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.training import train
+from ibc_jax.training import check_data, train
+
+# Run directories are named by the config's hash, so another config never lands in one; if the
+# recorded config differs anyway (a hand-edited file), the directory is not reused.
+RERUN_HINT = "delete the run directory to retrain it"
+
+
+def check_gaze_config(config) -> None:
+    """`UserError` naming the first bad field of a gaze config (agent, schedule, evaluation)."""
+    check_config(config)
+    if config.gaze.eval_episodes < 1:
+        raise UserError(f"gaze.eval_episodes must be >= 1, got {config.gaze.eval_episodes}")
+
+
+def json_row(row: dict) -> dict:
+    """`row` for strict JSON: undefined metrics (NaN: e.g. SPARC of a motionless profile, R²
+    of a constant one, see `ibc_jax.metrics`) become null, listed under `null_metrics`."""
+    out, names = undefined_to_null(row)
+    if names:
+        out["null_metrics"] = {"names": names, "note": "undefined for these episodes (NaN)"}
+    return out
 
 
 def config_tag(config: ml_collections.ConfigDict) -> str:
@@ -34,8 +62,6 @@ def config_tag(config: ml_collections.ConfigDict) -> str:
 def corpus_fingerprint(corpus_dir: str) -> str:
     """Short hash of the corpus' table names, sizes and sidecars: shards of another corpus
     (e.g. one rebuilt with another seed) are never reused."""
-    import glob
-
     h = hashlib.sha1()
     for path in sorted(glob.glob(os.path.join(corpus_dir, "*.csv"))):
         h.update(os.path.basename(path).encode())
@@ -62,6 +88,11 @@ def write_shards(config):
     """Builds the corpus' shards for `config` (no-op if present); returns the TFDS builder."""
     from ibc_jax.data.gaze_tfds import build
 
+    corpus = config.gaze.corpus_dir
+    if not glob.glob(os.path.join(corpus, "*.csv")):
+        raise UserError(f"config.gaze.corpus_dir {corpus!r}: no gaze tables (*.csv) there "
+                        f"({'missing directory' if not os.path.isdir(corpus) else 'empty'}); "
+                        "build one with `python -m experiments.gaze.build_corpus` or `make run`")
     return build(config.gaze.data_dir, config.gaze.corpus_dir, shard_config(config))
 
 
@@ -120,13 +151,18 @@ def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool
     rollouts.npz); returns the evaluation row.
     """
     g = config.gaze
+    check_gaze_config(config)
     workdir = os.path.join(g.runs_dir, config_tag(config), config.agent,
                            f"{facilitator_type}_fold{fold}")
+    check_rerun(workdir, config, RERUN_HINT)
     train_eps, test_eps = load_fold(builder, facilitator_type, fold)
     data, params, agent, state = prepare_training(config, train_eps)
+    train_cfg = make_train_config(config)
+    check_data(data, train_cfg)
+    os.makedirs(workdir, exist_ok=True)
+    write_operative_config(workdir, config, RERUN_HINT)
     t0 = time.time()
-    state, history = train(agent, state, data, make_train_config(config), workdir=workdir,
-                           progress=progress)
+    state, history = train(agent, state, data, train_cfg, workdir=workdir, progress=progress)
     train_s = time.time() - t0
     sel = eval_subset(test_eps, g.eval_episodes, g.eval_seed)
     t0 = time.time()
@@ -140,8 +176,7 @@ def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool
         "final_loss": history[-1].get("train/loss") if history else None,
         "workdir": workdir,
     })
-    os.makedirs(workdir, exist_ok=True)
-    atomic_json(os.path.join(workdir, "eval.json"), row, default=float)
+    atomic_json(os.path.join(workdir, "eval.json"), json_row(row), default=float, allow_nan=False)
     tmp = os.path.join(workdir, "rollouts.tmp.npz")
     np.savez(tmp, pred=pred, true=sel.fac, goal=sel.goal, session=sel.session.astype(str),
              start=sel.start)

@@ -16,26 +16,26 @@ import os
 import time
 
 from absl import flags, logging
-from ml_collections import config_flags
 
 from experiments.gaze import pipeline, tables
 from experiments.gaze.build_corpus import build_corpus
 from ibc_jax import cli
+from ibc_jax.errors import UserError
 
 FLAGS = flags.FLAGS
-config_flags.DEFINE_config_file("ibc_config", "experiments/configs/gaze_ibc.py:run",
-                                "IBC config file.")
-config_flags.DEFINE_config_file("mse_config", "experiments/configs/gaze_mse.py:run",
-                                "MSE config file.")
+cli.define_config_file("ibc_config", "experiments/configs/gaze_ibc.py:run", "IBC config file.")
+cli.define_config_file("mse_config", "experiments/configs/gaze_mse.py:run", "MSE config file.")
 flags.DEFINE_bool("progress", True, "Show training progress bars.")
 
 
 def run(ibc_config, mse_config, progress: bool = True) -> dict:
     t_start = time.time()
     g = ibc_config.gaze
+    for config in (ibc_config, mse_config):
+        pipeline.check_gaze_config(config)
     for key in ("corpus_dir", "data_dir", "scheme", "stride", "max_gap", "folds", "types"):
         if g[key] != mse_config.gaze[key]:
-            raise ValueError(f"ibc_config.gaze.{key} ({g[key]}) and mse_config.gaze.{key} "
+            raise UserError(f"ibc_config.gaze.{key} ({g[key]}) and mse_config.gaze.{key} "
                              f"({mse_config.gaze[key]}) must agree")
     print(f"[1/4] corpus: {g.corpus_dir}", flush=True)
     if build_corpus(g.corpus_dir, g.num_frames):
@@ -67,7 +67,8 @@ def run(ibc_config, mse_config, progress: bool = True) -> dict:
     tables.write_text(os.path.join(out, "tables.md"), md)
     tables.write_text(os.path.join(out, "tables.csv"), csv_text)
     tables.write_text(os.path.join(out, "rows.jsonl"),
-                      "".join(json.dumps(r, default=float) + "\n" for r in rows))
+                      "".join(json.dumps(pipeline.json_row(r), default=float, allow_nan=False)
+                              + "\n" for r in rows))
     import numpy as np
 
     plots = []

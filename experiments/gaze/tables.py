@@ -35,7 +35,9 @@ def aggregate(rows: list[dict]) -> dict:
         for ft in TYPES:
             rs = [r for r in rows if r["agent"] == agent and r["facilitator_type"] == ft]
             if rs:
-                per_type[ft] = {k: float(np.mean([r.get(k, np.nan) for r in rs])) for k in keys}
+                # Undefined metrics: NaN in memory, null in rows.jsonl.
+                per_type[ft] = {k: float(np.mean([np.nan if r.get(k) is None else r[k]
+                                                  for r in rs])) for k in keys}
                 per_type[ft]["folds"] = len(rs)
                 per_type[ft]["num_episodes"] = int(sum(r["num_episodes"] for r in rs))
         out.update({(agent, ft): v for ft, v in per_type.items()})

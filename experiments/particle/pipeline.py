@@ -12,7 +12,10 @@ import time
 import jax
 from absl import logging
 
+from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json
+
+RERUN_HINT = "use a new --tag or --add_time"
 
 
 def run_dir(root_dir: str, config_path: str, tag: str, add_time: bool) -> str:
@@ -31,7 +34,7 @@ def ensure_dataset(cfg) -> None:
         found = particle_tfds.dataset_policy(cfg.dataset_path, cfg.dim)
         wanted = particle_tfds.POLICIES[cfg.policy]
         if found is not None and found != wanted:
-            raise ValueError(f"{os.path.dirname(info)} holds {found!r} demonstrations, "
+            raise UserError(f"{os.path.dirname(info)} holds {found!r} demonstrations, "
                              f"config.data.policy asks for {wanted!r}")
         return
     logging.info("no dataset at %s: collecting oracle demonstrations", info)
@@ -49,21 +52,41 @@ def agent_and_normalization(config, data: dict):
     return configs.make_agent(config, data["observation"].shape[1], config.data.dim), norm
 
 
+def check_config(config, skip_eval: bool = False) -> None:
+    """`UserError` naming the first bad field of a particle experiment config."""
+    from ibc_jax import configs
+
+    configs.check_config(config)
+    for name in ("dim", "sequence_length", "num_episodes", "replicas"):
+        if config.data[name] < 1:
+            raise UserError(f"data.{name} must be >= 1, got {config.data[name]}")
+    if not skip_eval and config.eval.num_episodes < 1:
+        raise UserError(f"eval.num_episodes must be >= 1 (or pass --skip_eval), got "
+                        f"{config.eval.num_episodes}")
+
+
 def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = False,
                data_parallel: bool = False, progress: bool = True, stop_after=None) -> dict:
-    """The whole experiment; returns the summary also written to `workdir/results.json`."""
+    """The whole experiment; returns the summary also written to `workdir/results.json`.
+
+    The config is checked (`check_config`, then against the run directory's earlier
+    `operative_config.json`, and the batch against the dataset) before anything is written.
+    """
     from ibc_jax import configs, training
-    from ibc_jax.data import particle_tfds
+
+    check_config(config, skip_eval)
+    configs.check_rerun(workdir, config, RERUN_HINT)
+    from ibc_jax.data import particle_tfds  # TensorFlow: imported once the config is known good
     from ibc_jax.envs import particle, rollout
 
-    os.makedirs(workdir, exist_ok=True)
-    atomic_json(os.path.join(workdir, "operative_config.json"), json.loads(config.to_json()),
-                sort_keys=True)
     dim, seq = config.data.dim, config.data.sequence_length
     ensure_dataset(config.data)
     data = particle_tfds.load_windows(config.data.dataset_path, dim, seq)
     agent, norm = agent_and_normalization(config, data)
     train_cfg = configs.make_train_config(config)
+    training.check_data(data, train_cfg)
+    os.makedirs(workdir, exist_ok=True)
+    configs.write_operative_config(workdir, config, RERUN_HINT)
     state = agent.init(jax.random.key(train_cfg.seed), norm)
     params = particle.EnvParams(dim=dim)
     eval_fn, eval_time = None, [0.0]
@@ -94,7 +117,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     }
     if video:
         summary["video"] = write_video(agent, state, params, config, workdir)
-    atomic_json(os.path.join(workdir, "results.json"), summary, sort_keys=True)
+    atomic_json(os.path.join(workdir, "results.json"), summary, sort_keys=True, allow_nan=False)
     return summary
 
 

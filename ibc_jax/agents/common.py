@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from ibc_jax.errors import UserError
 from ibc_jax.networks import validate_trunk
 from ibc_jax.normalizers import Normalization
 
@@ -41,9 +42,9 @@ class OptimizerConfig:
 
     def __post_init__(self):
         if self.learning_rate <= 0:
-            raise ValueError(f"optimizer.learning_rate must be positive, got {self.learning_rate}")
+            raise UserError(f"optimizer.learning_rate must be positive, got {self.learning_rate}")
         if self.decay_steps < 1 or not 0 < self.decay_rate <= 1:
-            raise ValueError(
+            raise UserError(
                 f"optimizer.decay_steps must be >= 1 and decay_rate in (0, 1], "
                 f"got {self.decay_steps}, {self.decay_rate}"
             )

@@ -23,6 +23,7 @@ from ibc_jax.agents.common import (
     gradient_step,
     init_state,
 )
+from ibc_jax.errors import UserError
 from ibc_jax.networks import EnergyMLP
 from ibc_jax.normalizers import Normalization
 
@@ -43,9 +44,9 @@ class InferenceConfig:
 
     def __post_init__(self):
         if self.num_action_samples < 1:
-            raise ValueError(f"inference.num_action_samples must be >= 1, got {self.num_action_samples}")
+            raise UserError(f"inference.num_action_samples must be >= 1, got {self.num_action_samples}")
         if self.sampler not in SAMPLERS:
-            raise ValueError(f"inference.sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+            raise UserError(f"inference.sampler must be one of {SAMPLERS}, got {self.sampler!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,17 +66,17 @@ class IBCConfig:
 
     def __post_init__(self):
         if self.num_counter_examples < 1:
-            raise ValueError(f"num_counter_examples must be >= 1, got {self.num_counter_examples}")
+            raise UserError(f"ibc.num_counter_examples must be >= 1, got {self.num_counter_examples}")
         for name in ("fraction_langevin", "fraction_dfo"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+                raise UserError(f"ibc.{name} must be in [0, 1], got {getattr(self, name)}")
         if self.fraction_langevin + self.fraction_dfo > 1.0 + 1e-9:
-            raise ValueError(
-                "fraction_langevin + fraction_dfo must be <= 1, got "
+            raise UserError(
+                "ibc.fraction_langevin + ibc.fraction_dfo must be <= 1, got "
                 f"{self.fraction_langevin} + {self.fraction_dfo}"
             )
         if self.temperature <= 0:
-            raise ValueError(f"temperature must be positive, got {self.temperature}")
+            raise UserError(f"ibc.temperature must be positive, got {self.temperature}")
 
     def counter_example_split(self) -> tuple[int, int, int]:
         """(number refined by Langevin, by DFO, left uniform)."""

@@ -2,6 +2,7 @@
 
 import os
 
+import numpy as np
 import pytest
 
 from experiments.configs.gaze_ibc import get_config as ibc_config
@@ -38,3 +39,44 @@ def test_run_end_to_end(tmp_path):
     assert "Table 1" in (res / "tables.md").read_text()
     assert os.path.exists(res / "trajectories_teacher_fold0.png")
     assert (res / "tables.csv").read_text().startswith("table,facilitator_type")
+
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def test_cli_missing_corpus_is_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    corpus = str(tmp_path / "no_corpus")
+    env = dict(os.environ, PYTHONPATH=ROOT, TF_CPP_MIN_LOG_LEVEL="2")
+    cmd = [sys.executable, "-m", "experiments.gaze.train_eval",
+           "--config=experiments/configs/gaze_ibc.py:run", f"--config.gaze.corpus_dir={corpus}",
+           f"--config.gaze.data_dir={tmp_path / 'tfds'}", f"--config.gaze.runs_dir={tmp_path}"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: config.gaze.corpus_dir") and corpus in last, last
+
+
+def test_undefined_metrics_are_null_in_json_rows():
+    import json
+
+    from experiments.gaze.pipeline import json_row
+
+    row = json_row({"asm": np.float32(0.5), "sparc_yaw": float("nan"), "r2": [1.0, np.inf],
+                    "agent": "ibc"})
+    text = json.dumps(row, allow_nan=False)
+    assert json.loads(text)["sparc_yaw"] is None and row["r2"] == [1.0, None]
+    assert row["asm"] == 0.5 and row["null_metrics"]["names"] == ["sparc_yaw", "r2[1]"]
+    assert json_row({"asm": 1.0}) == {"asm": 1.0}
+
+
+def test_tables_read_null_metrics_as_undefined():
+    from experiments.gaze.tables import aggregate
+
+    rows = [{"agent": "ibc", "facilitator_type": "teacher", "num_episodes": 2, "asm": 1.0,
+             "sparc_yaw": None}, {"agent": "ibc", "facilitator_type": "teacher",
+                                  "num_episodes": 2, "asm": 0.5, "sparc_yaw": -3.0}]
+    out = aggregate(rows)[("ibc", "teacher")]
+    assert out["asm"] == 0.75 and np.isnan(out["sparc_yaw"])

@@ -129,3 +129,48 @@ def test_closed_loop_on_a_tiny_run(data_dir, tmp_path):
     assert sum(summarize(rows).values()) == 3
     with pytest.raises(FileNotFoundError, match="operative_config.json"):
         closed_loop(str(tmp_path / "nowhere"), data_dir, 1)
+
+
+def test_a_rerun_with_another_config_is_refused_and_the_record_kept(data_dir, tmp_path):
+    from ibc_jax.errors import UserError
+
+    c = tiny(particle_mse, data_dir)
+    run = str(tmp_path / "run")
+    te.train_eval(c, run, skip_eval=True, progress=False)
+    wider = tiny(particle_mse, data_dir)
+    wider.network.width = 32
+    with pytest.raises(UserError, match=r"network.width: 16 -> 32.*--tag or --add_time"):
+        te.train_eval(wider, run, skip_eval=True, progress=False)
+    assert json.load(open(tmp_path / "run" / "operative_config.json"))["network"]["width"] == 16
+    longer = tiny(particle_mse, data_dir)
+    longer.train.num_steps = 6  # extending the run resumes it
+    assert te.train_eval(longer, run, skip_eval=True, progress=False)["steps"] == 6
+    results = json.load(open(tmp_path / "run" / "results.json"))
+    assert results["steps"] == 6 and np.isfinite(results["train/loss"])
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("eval.num_episodes", 0, "eval.num_episodes must be >= 1"),
+    ("train.batch_size", 100_000, r"train.batch_size \(100000\) is larger than the training set"),
+    ("network.depth", 3, "network.depth must be an even number"),
+])
+def test_invalid_configs_write_nothing(data_dir, tmp_path, field, value, message):
+    from ibc_jax.errors import UserError
+
+    c = tiny(particle_ibc_langevin, data_dir)
+    section, name = field.split(".")
+    c[section][name] = value
+    with pytest.raises(UserError, match=message):
+        te.train_eval(c, str(tmp_path / "run"), progress=False)
+    assert not os.path.exists(tmp_path / "run" / "operative_config.json")
+
+
+def test_cli_bad_config_value_is_one_line(data_dir, tmp_path):
+    env = dict(os.environ, PYTHONPATH=ROOT, TF_CPP_MIN_LOG_LEVEL="2")
+    cmd = [sys.executable, "-m", "experiments.particle.train_eval", "--task=PARTICLE",
+           "--config=experiments/configs/particle_ibc_langevin.py:tiny", "--config.network.depth=3",
+           f"--dataset_path={data_dir}", f"--root_dir={tmp_path}", "--progress=false"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert "error: network.depth must be an even number >= 2" in proc.stderr.splitlines()[-1]
+    assert not os.path.exists(tmp_path / "particle_ibc_langevin" / "default")
