@@ -5,8 +5,11 @@
 
 Gin bindings become config overrides (`--config.train.num_steps=2000`). The run lives in
 `--root_dir/<config name>/<tag>[/<time>]`, with `operative_config.json`, `metrics.jsonl`,
-`tensorboard/`, `checkpoints/` (a rerun of the same command without `--add_time` resumes) and
-`results.json` (final evaluation, wall times). The oracle dataset is collected first if missing.
+`tensorboard/`, `checkpoints/` (a rerun of the same command without `--add_time` resumes; a
+rerun with another config is refused, except a larger `train.num_steps`; an unusable checkpoint
+is moved to `bad_checkpoints/` and the previous one resumes) and `results.json` (final
+evaluation, wall times). The oracle dataset is collected first if missing. Bad flags, config
+values and files are reported as one `error:` line (exit code 2).
 """
 
 from __future__ import annotations
