@@ -12,7 +12,15 @@ import dataclasses
 
 import ml_collections
 
-from ibc_jax.agents import IBCAgent, IBCConfig, InferenceConfig, MSEAgent, MSEConfig
+from ibc_jax.agents import (
+    ChainConfig,
+    IBCAgent,
+    IBCConfig,
+    InferenceConfig,
+    MSEAgent,
+    MSEConfig,
+    WarmStartConfig,
+)
 from ibc_jax.agents.common import NetworkConfig, OptimizerConfig
 from ibc_jax.losses import GradientPenaltyConfig
 from ibc_jax.samplers import DFOConfig, LangevinConfig
@@ -41,8 +49,10 @@ def base_config() -> ml_collections.ConfigDict:
     # Inference: None means "same as training" for the Langevin iterations.
     c.inference = ml_collections.ConfigDict(
         dict(num_action_samples=512, sampler="langevin", langevin_num_iterations=0,
-             optimize_again=False)
+             optimize_again=False,
+             warm_start=dict(enabled=False, **_defaults(WarmStartConfig)))
     )
+    c.chains = _defaults(ChainConfig)
     return c
 
 
@@ -67,6 +77,9 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
     gp = dict(config.gradient_penalty)
     gp_cfg = _build(GradientPenaltyConfig, gp, "gradient_penalty") if gp.pop("enabled") else None
     inf = config.inference
+    warm = dict(inf.warm_start) if "warm_start" in inf else {"enabled": False}
+    warm_cfg = _build(WarmStartConfig, warm, "inference.warm_start") if warm.pop("enabled") else None
+    chains = _build(ChainConfig, config.chains, "chains") if "chains" in config else ChainConfig()
     inference_langevin = dataclasses.replace(
         langevin,
         num_iterations=inf.langevin_num_iterations or langevin.num_iterations,
@@ -80,8 +93,9 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
         gradient_penalty=gp_cfg,
         inference=InferenceConfig(
             num_action_samples=inf.num_action_samples, sampler=inf.sampler,
-            langevin=inference_langevin,
+            langevin=inference_langevin, warm_start=warm_cfg,
         ),
+        chains=chains,
         **dict(config.ibc),
     )
     return IBCAgent(ibc, obs_dim, act_dim)

@@ -74,6 +74,7 @@ def make_train_chunk(agent, batch_size: int, num_steps: int, mesh: Mesh | None =
             k_batch, k_step = jax.random.split(jax.random.fold_in(key, state.step))
             idx = jax.random.randint(k_batch, (batch_size,), 0, size)
             batch = jax.tree_util.tree_map(lambda x: x[idx], data)
+            batch["index"] = idx  # rows of the training set, for per-example sampler state
             if batch_sharding is not None:
                 batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
             return agent.train_step(state, batch, k_step)
@@ -158,6 +159,11 @@ def train(
     sizes = {k: int(np.shape(v)[0]) for k, v in data.items()}
     if len(set(sizes.values())) != 1 or min(sizes.values()) == 0:
         raise ValueError(f"training data fields must share a non-zero length, got {sizes}")
+    chains = state.sampler_state.get("chains") if isinstance(state.sampler_state, dict) else None
+    if chains is not None and chains.shape[0] != min(sizes.values()):
+        raise ValueError(f"the state's persistent chains cover {chains.shape[0]} examples, the "
+                         f"training data has {min(sizes.values())}: init the agent with "
+                         "num_examples equal to the training set size")
     mngr = checkpoint_manager(workdir, cfg.max_checkpoints) if workdir else None
     if mngr is not None and mngr.latest_step() is not None:
         state = mngr.restore(mngr.latest_step(), args=ocp.args.StandardRestore(state))

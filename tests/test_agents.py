@@ -137,7 +137,8 @@ def test_counter_example_split_and_samplers():
     state, history = fit(agent, data, 5)
     assert np.isfinite(history[-1]["train/loss"])
     norm = state.normalization
-    counter = agent.counter_examples(state.variables(), norm, jnp.zeros((3, 1)), jax.random.key(0))
+    counter, _ = agent.counter_examples(state.variables(), norm, jnp.zeros((3, 1)),
+                                        jax.random.key(0))
     assert counter.shape == (3, 8, 1)
     assert np.all(np.asarray(counter) >= norm.bounds.low) and np.all(counter <= norm.bounds.high)
 

@@ -93,7 +93,7 @@ def prepare_training(config, train_eps: Episodes):
         data["observation"], data["action"], np.asarray(params.action_low),
         np.asarray(params.action_high), action_norm="minmax" if config.agent == "ibc"
         else "standard")
-    state = agent.init(jax.random.key(config.train.seed), norm)
+    state = agent.init(jax.random.key(config.train.seed), norm, num_examples=len(data["action"]))
     return data, params, agent, state
 
 

@@ -64,7 +64,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     data = particle_tfds.load_windows(config.data.dataset_path, dim, seq)
     agent, norm = agent_and_normalization(config, data)
     train_cfg = configs.make_train_config(config)
-    state = agent.init(jax.random.key(train_cfg.seed), norm)
+    state = agent.init(jax.random.key(train_cfg.seed), norm, num_examples=len(data["action"]))
     params = particle.EnvParams(dim=dim)
     eval_fn, eval_time = None, [0.0]
     if not skip_eval:

@@ -1,11 +1,18 @@
 """Agents: implicit (energy-based) BC and explicit (MSE) BC, sharing one functional interface."""
 
 from ibc_jax.agents.common import AgentState, NetworkConfig, OptimizerConfig
-from ibc_jax.agents.ibc import IBCAgent, IBCConfig, InferenceConfig
+from ibc_jax.agents.ibc import (
+    ChainConfig,
+    IBCAgent,
+    IBCConfig,
+    InferenceConfig,
+    WarmStartConfig,
+)
 from ibc_jax.agents.mse import MSEAgent, MSEConfig
 
 __all__ = [
     "AgentState",
+    "ChainConfig",
     "IBCAgent",
     "IBCConfig",
     "InferenceConfig",
@@ -13,4 +20,5 @@ __all__ = [
     "MSEConfig",
     "NetworkConfig",
     "OptimizerConfig",
+    "WarmStartConfig",
 ]

@@ -60,7 +60,9 @@ class AgentState(struct.PyTreeNode):
 
     `step`: optimiser steps taken (int32 scalar); `params`, `batch_stats`: flax collections
     (`batch_stats` is `{}` without batch norm); `opt_state`: optax state; `normalization`:
-    the data normalisers and sampling bounds fitted on the training set.
+    the data normalisers and sampling bounds fitted on the training set; `sampler_state`: what a
+    sampler carries between steps (`{}`, or IBC's persistent chains `{"chains": [N, C, A]}`,
+    one row per training example, in normalised action units).
     """
 
     step: jnp.ndarray
@@ -68,6 +70,7 @@ class AgentState(struct.PyTreeNode):
     batch_stats: Any
     opt_state: Any
     normalization: Normalization
+    sampler_state: Any = struct.field(default_factory=dict)
 
     def variables(self) -> dict:
         if self.batch_stats:
@@ -75,7 +78,8 @@ class AgentState(struct.PyTreeNode):
         return {"params": self.params}
 
 
-def init_state(variables: dict, tx: optax.GradientTransformation, normalization) -> AgentState:
+def init_state(variables: dict, tx: optax.GradientTransformation, normalization,
+               sampler_state: dict | None = None) -> AgentState:
     """A step-0 `AgentState` from freshly initialised flax `variables`."""
     params = variables["params"]
     return AgentState(
@@ -84,20 +88,22 @@ def init_state(variables: dict, tx: optax.GradientTransformation, normalization)
         batch_stats=variables.get("batch_stats", {}),
         opt_state=tx.init(params),
         normalization=normalization,
+        sampler_state=sampler_state or {},
     )
 
 
 def gradient_step(loss_fn, optimizer: OptimizerConfig, state: AgentState, batch: dict, key):
-    """One optimiser step on `loss_fn(params, state, batch, key) -> (loss, (metrics, stats))`."""
-    grads, (metrics, batch_stats) = jax.grad(loss_fn, has_aux=True)(state.params, state, batch, key)
+    """One optimiser step on `loss_fn(params, state, batch, key) -> (loss, (metrics, updates))`,
+    `updates` the non-parameter state fields the loss changed (`batch_stats`, `sampler_state`)."""
+    grads, (metrics, updates) = jax.grad(loss_fn, has_aux=True)(state.params, state, batch, key)
     metrics["grad_norm"] = optax.global_norm(grads)
     metrics["learning_rate"] = optimizer.schedule()(state.step)
-    updates, opt_state = optimizer.make().update(grads, state.opt_state, state.params)
+    param_updates, opt_state = optimizer.make().update(grads, state.opt_state, state.params)
     return state.replace(
         step=state.step + 1,
-        params=optax.apply_updates(state.params, updates),
+        params=optax.apply_updates(state.params, param_updates),
         opt_state=opt_state,
-        batch_stats=batch_stats,
+        **updates,
     ), metrics
 
 

@@ -23,6 +23,7 @@ from ibc_jax.agents.common import (
     gradient_step,
     init_state,
 )
+from ibc_jax.errors import UserError
 from ibc_jax.networks import EnergyMLP
 from ibc_jax.normalizers import Normalization
 
@@ -30,22 +31,79 @@ SAMPLERS = ("langevin", "dfo", "uniform")
 
 
 @dataclasses.dataclass(frozen=True)
+class WarmStartConfig:
+    """Closed-loop inference started from the previous action (Langevin only).
+
+    With a previous action `a⁻` in the policy's carry, `num_warm_samples` chains start at
+    `a⁻ + N(0, std²)` (normalised units) and `num_uniform_samples` uniformly, and all run
+    `num_iterations` Langevin iterations (instead of the cold `num_action_samples` ×
+    `inference.langevin.num_iterations`); the step size follows `stepsize_init → final`.
+    """
+
+    num_warm_samples: int = 64
+    num_uniform_samples: int = 64
+    std: float = 0.05
+    num_iterations: int = 10
+    stepsize_init: float = 1e-2
+    stepsize_final: float = 1e-5
+
+    def __post_init__(self):
+        if self.num_warm_samples < 1 or self.num_uniform_samples < 0 or self.num_iterations < 1:
+            raise UserError("inference.warm_start needs num_warm_samples >= 1, "
+                            "num_uniform_samples >= 0 and num_iterations >= 1, got "
+                            f"{self.num_warm_samples}, {self.num_uniform_samples}, "
+                            f"{self.num_iterations}")
+        if self.std < 0:
+            raise UserError(f"inference.warm_start.std must be >= 0, got {self.std}")
+
+
+@dataclasses.dataclass(frozen=True)
 class InferenceConfig:
     """Policy sampling: `num_action_samples` uniform draws refined by `sampler`, best one taken.
 
     `langevin` / `dfo` default to the training sampler's configuration when left `None`.
+    `warm_start`: how closed-loop steps after the first reuse the previous action (None: cold).
     """
 
     num_action_samples: int = 512
     sampler: str = "langevin"
     langevin: samplers.LangevinConfig | None = None
     dfo: samplers.DFOConfig | None = None
+    warm_start: WarmStartConfig | None = None
 
     def __post_init__(self):
         if self.num_action_samples < 1:
-            raise ValueError(f"inference.num_action_samples must be >= 1, got {self.num_action_samples}")
+            raise UserError(f"inference.num_action_samples must be >= 1, got {self.num_action_samples}")
         if self.sampler not in SAMPLERS:
-            raise ValueError(f"inference.sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+            raise UserError(f"inference.sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if self.warm_start is not None and self.sampler != "langevin":
+            raise UserError("inference.warm_start needs inference.sampler='langevin', got "
+                            f"{self.sampler!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ChainConfig:
+    """Where the Langevin counter-example chains of a training step start.
+
+    By default every chain starts uniform in the sampling bounds (the original). `persistent`:
+    each training example keeps its chains in `AgentState.sampler_state["chains"]`; a step
+    continues them for `langevin.num_iterations` (short-run, persistent contrastive divergence,
+    Du & Mordatch 2019), restarting a `restart_fraction` of them from uniform so the buffer keeps
+    exploring. `fraction_near_expert`: that share of the chains starts at the expert action
+    plus `N(0, near_expert_std²)` (normalised units) instead.
+    """
+
+    persistent: bool = False
+    restart_fraction: float = 0.05
+    fraction_near_expert: float = 0.0
+    near_expert_std: float = 0.1
+
+    def __post_init__(self):
+        for name in ("restart_fraction", "fraction_near_expert"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise UserError(f"chains.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.near_expert_std < 0:
+            raise UserError(f"chains.near_expert_std must be >= 0, got {self.near_expert_std}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +120,7 @@ class IBCConfig:
     gradient_penalty: losses.GradientPenaltyConfig | None = losses.GradientPenaltyConfig()
     optimizer: OptimizerConfig = OptimizerConfig()
     inference: InferenceConfig = InferenceConfig()
+    chains: ChainConfig = ChainConfig()
 
     def __post_init__(self):
         if self.num_counter_examples < 1:
@@ -100,11 +159,23 @@ class IBCAgent:
         return self.config.optimizer.make()
 
     # -- model -------------------------------------------------------------------------------
-    def init(self, key: jax.Array, normalization: Normalization) -> AgentState:
+    def init(self, key: jax.Array, normalization: Normalization,
+             num_examples: int | None = None) -> AgentState:
+        """A step-0 state; persistent chains (`config.chains.persistent`) need the training set's
+        `num_examples` and start uniform in the sampling bounds."""
+        k_net, k_chains = jax.random.split(key)
         variables = self.network.init(
-            key, jnp.zeros((1, self.obs_dim)), jnp.zeros((1, self.act_dim)), train=False
+            k_net, jnp.zeros((1, self.obs_dim)), jnp.zeros((1, self.act_dim)), train=False
         )
-        return init_state(variables, self.tx, normalization)
+        sampler_state = {}
+        if self.config.chains.persistent:
+            if not num_examples:
+                raise UserError("chains.persistent keeps chains per training example: pass "
+                                "num_examples (the training set size) to IBCAgent.init")
+            n_langevin = self.config.counter_example_split()[0]
+            sampler_state = {"chains": samplers.uniform(
+                k_chains, normalization.bounds, (num_examples, n_langevin))}
+        return init_state(variables, self.tx, normalization, sampler_state)
 
     def energies(self, variables, obs, actions, train=False, rng=None):
         """`obs [B, D]`, `actions [B, M, A]` (normalised) → `(energies [B, M], batch_stats)`."""
@@ -124,24 +195,48 @@ class IBCAgent:
         return lambda obs, actions: self.energies(variables, obs[None], actions[None])[0][0]
 
     # -- counter-examples and loss ---------------------------------------------------------------
-    def counter_examples(self, variables, normalization, obs, key):
-        """`obs [B, D]` (normalised) → stop-gradient counter-examples `[B, N, A]`."""
+    def counter_examples(self, variables, normalization, obs, key, expert=None, chains=None):
+        """`obs [B, D]` (normalised) → `(counter-examples [B, N, A], final Langevin chains)`.
+
+        The Langevin chains start as `config.chains` says: uniform, from `chains [B, C, A]` (the
+        persistent buffer rows of the batch), and/or near `expert [B, A]` (normalised).
+        Everything returned is stop-gradient.
+        """
         cfg = self.config
         bounds = normalization.bounds
-        k_uniform, k_langevin, k_dfo = jax.random.split(key, 3)
+        k_uniform, k_langevin, k_dfo, k_restart, k_near = jax.random.split(key, 5)
         n_langevin, n_dfo, n_uniform = cfg.counter_example_split()
         init = samplers.uniform(k_uniform, bounds, (obs.shape[0], cfg.num_counter_examples))
         energy_fn = self.energy_fn(jax.lax.stop_gradient(variables))
-        parts = []
+        parts, final_chains = [], None
         if n_langevin:
-            parts.append(samplers.langevin_batch(
-                energy_fn, obs, init[:, :n_langevin], k_langevin, bounds, cfg.langevin)[0])
+            start = self.chain_starts(init[:, :n_langevin], bounds, k_restart, k_near,
+                                      expert, chains)
+            final_chains = samplers.langevin_batch(
+                energy_fn, obs, start, k_langevin, bounds, cfg.langevin)[0]
+            parts.append(final_chains)
         if n_dfo:
             parts.append(samplers.dfo_batch(
                 energy_fn, obs, init[:, n_langevin:n_langevin + n_dfo], k_dfo, bounds, cfg.dfo)[0])
         if n_uniform:
             parts.append(init[:, n_langevin + n_dfo:])
-        return jax.lax.stop_gradient(jnp.concatenate(parts, axis=1))
+        counter = jax.lax.stop_gradient(jnp.concatenate(parts, axis=1))
+        return counter, jax.lax.stop_gradient(final_chains)
+
+    def chain_starts(self, uniform_init, bounds, k_restart, k_near, expert=None, chains=None):
+        """Starting points `[B, C, A]` of the training chains (see `ChainConfig`)."""
+        cc = self.config.chains
+        start = uniform_init
+        if chains is not None:
+            restart = jax.random.bernoulli(k_restart, cc.restart_fraction, chains.shape[:2])
+            start = jnp.where(restart[..., None], uniform_init, chains)
+        n_near = int(round(cc.fraction_near_expert * start.shape[1]))
+        if n_near and expert is not None:
+            shape = (start.shape[0], n_near, start.shape[2])
+            near = bounds.clip(expert[:, None, :] + cc.near_expert_std *
+                               jax.random.normal(k_near, shape, start.dtype))
+            start = jnp.concatenate([near, start[:, n_near:]], axis=1)
+        return start
 
     def loss(self, params, state: AgentState, batch: dict, key: jax.Array):
         """Mean InfoNCE (+ gradient penalty) over the batch; returns `(loss, (metrics, stats))`."""
@@ -151,7 +246,12 @@ class IBCAgent:
         expert = norm.act.normalize(batch["action"])
         k_counter, k_dropout = jax.random.split(key)
         variables = {**state.variables(), "params": params}
-        counter = self.counter_examples(variables, norm, obs, k_counter)
+        persistent = "chains" in state.sampler_state
+        if persistent and "index" not in batch:
+            raise KeyError("persistent chains need batch['index'] (rows of the training set)")
+        chains = state.sampler_state["chains"][batch["index"]] if persistent else None
+        counter, final_chains = self.counter_examples(variables, norm, obs, k_counter, expert,
+                                                      chains)
         candidates = jnp.concatenate([counter, expert[:, None, :]], axis=1)  # true action last
         energies, batch_stats = self.energies(variables, obs, candidates, train=True, rng=k_dropout)
         nce = losses.info_nce(energies, self.config.temperature)
@@ -172,29 +272,60 @@ class IBCAgent:
             metrics["grad_penalty"] = jnp.mean(penalty)
         loss = jnp.mean(total)
         metrics["loss"] = loss
-        return loss, (metrics, batch_stats)
+        updates = {"batch_stats": batch_stats}
+        if persistent:
+            updates["sampler_state"] = {
+                "chains": state.sampler_state["chains"].at[batch["index"]].set(final_chains)}
+        return loss, (metrics, updates)
 
     def train_step(self, state: AgentState, batch: dict, key: jax.Array):
         """One Adam step on `batch`; returns `(new_state, metrics)`."""
         return gradient_step(self.loss, self.config.optimizer, state, batch, key)
 
     # -- policy --------------------------------------------------------------------------------
-    def act(self, state: AgentState, obs: jnp.ndarray, key: jax.Array) -> jnp.ndarray:
-        """Greedy implicit policy: `obs [B, obs_dim]` or `[obs_dim]` → actions in env units."""
+    def act(self, state: AgentState, obs: jnp.ndarray, key: jax.Array,
+            previous: jnp.ndarray | None = None) -> jnp.ndarray:
+        """Greedy implicit policy: `obs [B, obs_dim]` or `[obs_dim]` → actions in env units.
+
+        `previous` (`[B, act_dim]` or `[act_dim]`, env units): the last action of a closed loop;
+        with `inference.warm_start` set, the chains then start around it (see
+        `WarmStartConfig`). Without it (or without `warm_start`) this is cold inference:
+        `num_action_samples` uniform draws refined by the inference sampler.
+        """
         obs, single = as_batch(obs, self.obs_dim)
         cfg, inf = self.config, self.config.inference
         norm = state.normalization
         obs_n = norm.obs.normalize(obs)
-        k_init, k_refine = jax.random.split(key)
-        init = samplers.uniform(k_init, norm.bounds, (obs.shape[0], inf.num_action_samples))
         energy_fn = self.energy_fn(state.variables())
-        if inf.sampler == "langevin":
-            actions, energies = samplers.langevin_batch(
-                energy_fn, obs_n, init, k_refine, norm.bounds, inf.langevin or cfg.langevin)
-        elif inf.sampler == "dfo":
-            actions, energies = samplers.dfo_batch(
-                energy_fn, obs_n, init, k_refine, norm.bounds, inf.dfo or cfg.dfo)
+        k_init, k_refine = jax.random.split(key)
+        if previous is not None and inf.warm_start is not None:
+            previous = jnp.reshape(previous, (obs.shape[0], self.act_dim))
+            actions, energies = self._warm_chains(energy_fn, obs_n, norm,
+                                                  norm.act.normalize(previous), k_init, k_refine)
         else:
-            actions, energies = init, jax.vmap(energy_fn)(obs_n, init)
+            init = samplers.uniform(k_init, norm.bounds, (obs.shape[0], inf.num_action_samples))
+            if inf.sampler == "langevin":
+                actions, energies = samplers.langevin_batch(
+                    energy_fn, obs_n, init, k_refine, norm.bounds, inf.langevin or cfg.langevin)
+            elif inf.sampler == "dfo":
+                actions, energies = samplers.dfo_batch(
+                    energy_fn, obs_n, init, k_refine, norm.bounds, inf.dfo or cfg.dfo)
+            else:
+                actions, energies = init, jax.vmap(energy_fn)(obs_n, init)
         action = norm.env_bounds.clip(norm.act.denormalize(samplers.best_sample(actions, energies)))
         return action[0] if single else action
+
+    def _warm_chains(self, energy_fn, obs_n, norm, previous_n, k_init, k_refine):
+        """Short Langevin chains from around `previous_n [B, A]` plus a few uniform ones."""
+        ws = self.config.inference.warm_start
+        k_warm, k_uniform = jax.random.split(k_init)
+        b = obs_n.shape[0]
+        warm = norm.bounds.clip(previous_n[:, None, :] + ws.std * jax.random.normal(
+            k_warm, (b, ws.num_warm_samples, self.act_dim)))
+        init = jnp.concatenate(
+            [warm, samplers.uniform(k_uniform, norm.bounds, (b, ws.num_uniform_samples))], axis=1)
+        base = self.config.inference.langevin or self.config.langevin
+        chain_cfg = dataclasses.replace(
+            base, num_iterations=ws.num_iterations, stepsize_init=ws.stepsize_init,
+            stepsize_final=ws.stepsize_final, optimize_again=False)
+        return samplers.langevin_batch(energy_fn, obs_n, init, k_refine, norm.bounds, chain_cfg)

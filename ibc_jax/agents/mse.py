@@ -49,7 +49,10 @@ class MSEAgent:
     def tx(self) -> optax.GradientTransformation:
         return self.config.optimizer.make()
 
-    def init(self, key: jax.Array, normalization: Normalization) -> AgentState:
+    def init(self, key: jax.Array, normalization: Normalization,
+             num_examples: int | None = None) -> AgentState:
+        """A step-0 state (`num_examples` is accepted so both agents share one signature)."""
+        del num_examples
         variables = self.network.init(key, jnp.zeros((1, self.obs_dim)), train=False)
         return init_state(variables, self.tx, normalization)
 
@@ -70,7 +73,7 @@ class MSEAgent:
             variables, norm.obs.normalize(batch["observation"]), train=True, rng=key
         )
         loss = jnp.mean(losses.mse(pred, norm.act.normalize(batch["action"])))
-        return loss, ({"loss": loss, "mse": loss}, batch_stats)
+        return loss, ({"loss": loss, "mse": loss}, {"batch_stats": batch_stats})
 
     def train_step(self, state: AgentState, batch: dict, key: jax.Array):
         return gradient_step(self.loss, self.config.optimizer, state, batch, key)

@@ -1,11 +1,11 @@
 """Whole particle episodes as one jitted `lax.scan`, `vmap`-ed over episodes.
 
 A *policy* here is a pair of pure functions
-    `init(key, obs) -> carry` and `act(carry, obs, history, key) -> (action [N], carry)`
+    `init(key, obs, history) -> carry` and `act(carry, obs, history, key) -> (action [N], carry)`
 where `obs` is the current dict observation and `history [sequence_length * 4 N]` the flattened
 last `sequence_length` observations, oldest first, with the first observation tiled at the
-episode start (the layout the data reader produces). Learned agents ignore `carry`; the oracle
-keeps its phase in it.
+episode start (the layout the data reader produces). The oracle keeps its phase in `carry`; an
+IBC agent with warm-started inference its previous action (cold inference at `init`).
 
 Episode `i` of an evaluation with seed `s` uses `jax.random.key(s + i)`; `episode_keys` splits it
 the same way the gymnasium wrapper does, so a Python loop over `gymnasium.make(...)` with
@@ -52,8 +52,8 @@ def rollout(policy: Policy, key: jax.Array, params: particle.EnvParams, sequence
     """
     k_reset, k_init, k_act = episode_keys(key)
     obs, state = particle.reset(k_reset, params)
-    carry = policy.init(k_init, obs)
     hist = initial_history(obs, sequence_length)
+    carry = policy.init(k_init, obs, hist.reshape(-1))
 
     def body(c, t):
         obs, state, carry, hist = c
@@ -96,14 +96,26 @@ def make_evaluator(policy_fn: Callable[[object], Policy], params: particle.EnvPa
 
 def oracle_policy(multimodal: bool = False) -> Policy:
     return Policy(
-        init=lambda key, obs: particle.oracle_reset(key, multimodal),
+        init=lambda key, obs, hist: particle.oracle_reset(key, multimodal),
         act=lambda carry, obs, hist, key: particle.oracle_act(carry, obs),
     )
 
 
 def agent_policy(agent, agent_state) -> Policy:
-    """A trained `IBCAgent` / `MSEAgent` acting on the flattened history."""
-    return Policy(
-        init=lambda key, obs: jnp.zeros((), jnp.int32),
-        act=lambda carry, obs, hist, key: (agent.act(agent_state, hist, key), carry),
-    )
+    """A trained `IBCAgent` / `MSEAgent` acting on the flattened history.
+
+    An IBC agent with `inference.warm_start` carries its last action: `init` runs cold
+    inference on the first observation, each step then starts its chains around the carry.
+    """
+    inference = getattr(agent.config, "inference", None)
+    if inference is None or inference.warm_start is None:
+        return Policy(
+            init=lambda key, obs, hist: jnp.zeros((), jnp.int32),
+            act=lambda carry, obs, hist, key: (agent.act(agent_state, hist, key), carry),
+        )
+
+    def act(previous, obs, hist, key):
+        action = agent.act(agent_state, hist, key, previous=previous)
+        return action, action
+
+    return Policy(init=lambda key, obs, hist: agent.act(agent_state, hist, key), act=act)

@@ -40,8 +40,8 @@ def loop_metrics(env, act, seed, num_episodes, seq=2):
     for i in range(num_episodes):
         _, k_init, k_act = rollout.episode_keys(jax.random.key(seed + i))
         obs, _ = env.reset(seed=seed + i)
-        carry = act.init(k_init, obs)
         hist = [flatten_observation(obs)] * seq
+        carry = act.init(k_init, obs, np.concatenate(hist))
         for t in range(50):
             action, carry = act.act(carry, obs, np.concatenate(hist), jax.random.fold_in(k_act, t))
             obs, _, terminated, truncated, info = env.step(np.asarray(action))
@@ -72,7 +72,7 @@ def assert_same(policy_fn, state, loop_policy, seed, n, exact=True):
 
 def test_scan_evaluator_equals_python_loop_oracle():
     jit_act = jax.jit(lambda c, o: particle.oracle_act(c, o))
-    policy = rollout.Policy(init=lambda k, o: particle.oracle_reset(k),
+    policy = rollout.Policy(init=lambda k, o, h: particle.oracle_reset(k),
                             act=lambda c, o, h, k: jit_act(c, o))
     looped = assert_same(lambda _: rollout.oracle_policy(), 0, policy, 100, 6)
     assert looped["success"].mean() == 1.0
@@ -84,6 +84,6 @@ def test_scan_evaluator_equals_python_loop_mse_agent():
     agent = MSEAgent(MSEConfig(network=NetworkConfig(width=16)), 16, 2)
     state = agent.init(jax.random.key(0), normalizers.fit_normalization(obs, act, 0, 1, "standard"))
     jit_act = jax.jit(agent.act)
-    policy = rollout.Policy(init=lambda k, o: 0,
+    policy = rollout.Policy(init=lambda k, o, h: 0,
                             act=lambda c, o, h, k: (jit_act(state, h, k), c))
     assert_same(lambda s: rollout.agent_policy(agent, s), state, policy, 7, 4, exact=False)

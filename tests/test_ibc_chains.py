@@ -1,0 +1,153 @@
+"""IBC counter-example chains: persistent buffers, near-expert starts, warm-started inference."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ibc_jax import samplers
+from ibc_jax.agents import (
+    ChainConfig,
+    IBCAgent,
+    IBCConfig,
+    InferenceConfig,
+    NetworkConfig,
+    WarmStartConfig,
+)
+from ibc_jax.errors import UserError
+from ibc_jax.normalizers import Bounds, fit_normalization
+from ibc_jax.training import TrainConfig, restore_latest, train
+
+TARGET = jnp.array([0.3, 0.4])
+BOUNDS = Bounds.create([-1.0, -1.0], [1.0, 1.0])
+
+
+def quadratic(obs, actions):
+    """E(a) = 10 ‖a − [0.3, 0.4]‖², independent of the observation."""
+    del obs
+    return 10.0 * jnp.sum((actions - TARGET) ** 2, axis=-1)
+
+
+def mean_distance(actions):
+    return float(jnp.mean(jnp.linalg.norm(actions - TARGET, axis=-1)))
+
+
+RNG = np.random.default_rng(0)
+X = RNG.uniform(-1, 1, (256, 3)).astype(np.float32)
+DATA = {"observation": X, "action": np.tanh(X[:, :2]).astype(np.float32)}
+NORM = fit_normalization(DATA["observation"], DATA["action"], -1.0, 1.0, action_norm="minmax")
+PERSISTENT = IBCConfig(
+    network=NetworkConfig(width=16, depth=2), num_counter_examples=4,
+    langevin=samplers.LangevinConfig(num_iterations=3),
+    inference=InferenceConfig(num_action_samples=16),
+    chains=ChainConfig(persistent=True, restart_fraction=0.25),
+)
+
+
+def test_persistent_chains_reach_a_quadratic_minimum_that_short_cold_chains_miss():
+    """Five Langevin iterations from uniform (the original schedule cut to 5) stop far from the
+    minimum; the same five iterations continued from a persistent buffer reach it within six
+    visits, i.e. 30 gradient evaluations per chain."""
+    cfg = samplers.LangevinConfig(num_iterations=5, noise_scale=0.1)
+    agent = IBCAgent(dataclasses.replace(PERSISTENT, chains=ChainConfig(persistent=True,
+                                                                          restart_fraction=0.0)),
+                     3, 2)
+    obs = jnp.zeros((8, 3))
+    uniform = samplers.uniform(jax.random.key(0), BOUNDS, (8, 64))
+    run = jax.jit(lambda a, k: samplers.langevin_batch(quadratic, obs, a, k, BOUNDS, cfg)[0])
+    cold = run(uniform, jax.random.key(1))
+    assert mean_distance(cold) > 0.2
+    chains = uniform
+    for visit in range(6):
+        k_uniform, k_restart, k_near, k_chain = jax.random.split(jax.random.key(10 + visit), 4)
+        start = agent.chain_starts(samplers.uniform(k_uniform, BOUNDS, (8, 64)), BOUNDS,
+                                   k_restart, k_near, chains=chains)
+        np.testing.assert_array_equal(start, chains)  # restart_fraction 0: all from the buffer
+        chains = run(start, k_chain)
+    assert mean_distance(chains) < 0.05
+
+
+def test_restarts_and_near_expert_starts_follow_the_config():
+    agent = IBCAgent(dataclasses.replace(PERSISTENT, chains=ChainConfig(
+        persistent=True, restart_fraction=0.3, fraction_near_expert=0.5, near_expert_std=0.01)),
+        3, 2)
+    b, c = 512, 8
+    uniform = jnp.full((b, c, 2), -0.9)
+    buffer = jnp.full((b, c, 2), 0.9)
+    expert = jnp.tile(jnp.array([[0.1, -0.2]]), (b, 1))
+    start = np.asarray(agent.chain_starts(uniform, BOUNDS, jax.random.key(0), jax.random.key(1),
+                                          expert=expert, chains=buffer))
+    near, rest = start[:, :4], start[:, 4:]
+    assert np.abs(near - np.asarray(expert)[:, None]).max() < 0.06  # 6 σ
+    restarted = np.all(rest == -0.9, axis=-1)
+    assert np.all(restarted | np.all(rest == 0.9, axis=-1))
+    assert 0.25 < restarted.mean() < 0.35  # 2048 draws of p = 0.3: σ ≈ 0.01
+
+
+def test_persistent_chains_are_trained_checkpointed_and_resumed_bit_exactly(tmp_path):
+    agent = IBCAgent(PERSISTENT, 3, 2)
+    fresh = lambda: agent.init(jax.random.key(0), NORM, num_examples=len(X))
+    cfg = TrainConfig(num_steps=40, batch_size=32, log_every=10, checkpoint_every=20)
+    full, full_hist = train(agent, fresh(), DATA, cfg, workdir=str(tmp_path / "a"), progress=False)
+    killed = str(tmp_path / "b")
+    train(agent, fresh(), DATA, cfg, workdir=killed, progress=False, stop_after=20)
+    resumed, resumed_hist = train(agent, fresh(), DATA, cfg, workdir=killed, progress=False)
+    initial = np.asarray(fresh().sampler_state["chains"])
+    chains = np.asarray(full.sampler_state["chains"])
+    assert chains.shape == (len(X), 4, 2)
+    assert np.mean(np.any(chains != initial, axis=(1, 2))) > 0.9  # 40 × 32 draws of 256 rows
+    np.testing.assert_array_equal(resumed.sampler_state["chains"], chains)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, full.params, resumed.params)
+    assert resumed_hist == full_hist[2:]
+    restored = restore_latest(killed, fresh())
+    np.testing.assert_array_equal(restored.sampler_state["chains"], chains)
+
+
+def test_persistent_chains_need_the_training_set_size():
+    agent = IBCAgent(PERSISTENT, 3, 2)
+    with pytest.raises(UserError, match="num_examples"):
+        agent.init(jax.random.key(0), NORM)
+    state = agent.init(jax.random.key(0), NORM, num_examples=100)
+    with pytest.raises(ValueError, match="persistent chains cover 100"):
+        train(agent, state, DATA, TrainConfig(num_steps=2, batch_size=8, log_every=1,
+                                             checkpoint_every=0), progress=False)
+
+
+def test_warm_started_inference_equals_cold_inference_without_a_previous_action():
+    warm_cfg = dataclasses.replace(PERSISTENT, chains=ChainConfig(), inference=InferenceConfig(
+        num_action_samples=16, warm_start=WarmStartConfig(num_warm_samples=4,
+                                                          num_uniform_samples=2)))
+    cold_agent = IBCAgent(dataclasses.replace(warm_cfg, inference=InferenceConfig(16)), 3, 2)
+    warm_agent = IBCAgent(warm_cfg, 3, 2)
+    state = warm_agent.init(jax.random.key(0), NORM)
+    obs, key = jnp.asarray(X[:5]), jax.random.key(3)
+    cold = np.asarray(cold_agent.act(state, obs, key))
+    np.testing.assert_array_equal(warm_agent.act(state, obs, key), cold)
+    np.testing.assert_array_equal(warm_agent.act(state, obs, key, previous=None), cold)
+    warm = np.asarray(warm_agent.act(state, obs, key, previous=cold))
+    assert warm.shape == cold.shape and not np.array_equal(warm, cold)
+
+
+def test_warm_started_inference_stays_at_a_known_minimum():
+    """With E = the quadratic above, chains started at the minimum stay near it; a cold search
+    with the same budget (10 samples × 3 iterations) lands much farther away."""
+    ws = WarmStartConfig(num_warm_samples=8, num_uniform_samples=2, std=0.02, num_iterations=3)
+    agent = IBCAgent(dataclasses.replace(PERSISTENT, chains=ChainConfig(),
+                                         inference=InferenceConfig(num_action_samples=10,
+                                                                   warm_start=ws)), 3, 2)
+    norm = fit_normalization(X, np.tile(np.array([[-1.0, -1.0], [1.0, 1.0]], np.float32),
+                                        (128, 1)), -1.0, 1.0, action_norm="minmax")
+    obs_n = jnp.zeros((64, 3))
+    previous = jnp.tile(TARGET, (64, 1))
+    actions, energies = agent._warm_chains(quadratic, obs_n, norm, norm.act.normalize(previous),
+                                           jax.random.key(0), jax.random.key(1))
+    warm_error = jnp.abs(norm.act.denormalize(samplers.best_sample(actions, energies)) - TARGET)
+    cold = samplers.uniform(jax.random.key(2), norm.bounds, (64, 10))
+    cold, cold_energies = samplers.langevin_batch(
+        quadratic, obs_n, cold, jax.random.key(3), norm.bounds,
+        dataclasses.replace(agent.config.langevin, num_iterations=3))
+    cold_error = jnp.abs(norm.act.denormalize(samplers.best_sample(cold, cold_energies)) - TARGET)
+    assert float(jnp.max(warm_error)) < 0.05  # the chains' own noise: 3 steps of 0.01 σ
+    assert float(jnp.mean(warm_error)) < 0.25 * float(jnp.mean(cold_error))
