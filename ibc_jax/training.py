@@ -92,6 +92,7 @@ def make_train_chunk(agent, batch_size: int, num_steps: int, mesh: Mesh | None =
             k_batch, k_step = jax.random.split(jax.random.fold_in(key, state.step))
             idx = jax.random.randint(k_batch, (batch_size,), 0, size)
             batch = jax.tree_util.tree_map(lambda x: x[idx], data)
+            batch["index"] = idx  # rows of the training set, for per-example sampler state
             if batch_sharding is not None:
                 batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
             return agent.train_step(state, batch, k_step)
@@ -273,6 +274,11 @@ def train(
     or the state is not finite; that chunk is neither logged nor saved.
     """
     check_data(data, cfg)
+    chains = state.sampler_state.get("chains") if isinstance(state.sampler_state, dict) else None
+    if chains is not None and chains.shape[0] != len(jax.tree_util.tree_leaves(data)[0]):
+        raise UserError(f"the state's persistent chains cover {chains.shape[0]} examples, the "
+                        f"training data has {len(jax.tree_util.tree_leaves(data)[0])}: init the "
+                        "agent with num_examples equal to the training set size")
     mngr = checkpoint_manager(workdir, cfg.max_checkpoints) if workdir else None
     if mngr is not None:
         try:

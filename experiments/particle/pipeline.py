@@ -87,7 +87,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     training.check_data(data, train_cfg)
     os.makedirs(workdir, exist_ok=True)
     configs.write_operative_config(workdir, config, RERUN_HINT)
-    state = agent.init(jax.random.key(train_cfg.seed), norm)
+    state = agent.init(jax.random.key(train_cfg.seed), norm, num_examples=len(data["action"]))
     params = particle.EnvParams(dim=dim)
     eval_fn, eval_time = None, [0.0]
     if not skip_eval:
