@@ -18,12 +18,12 @@ install: $(STAMP)
 
 ## The main job (docs/gaze.md): default corpus → shards → IBC + MSE → the paper's three tables.
 run: install
-	$(BIN)/python -m experiments.gaze.run --noprogress \
+	$(BIN)/python -m experiments.gaze.run --noprogress --gaze_config=experiments/configs/gaze.py:run \
 	  --ibc_config=experiments/configs/gaze_ibc.py:run --mse_config=experiments/configs/gaze_mse.py:run
 
 ## Every facilitator type and fold of the paper's scheme, larger CPU schedule (docs/gaze.md).
 gaze-table: install
-	$(BIN)/python -m experiments.gaze.run --noprogress \
+	$(BIN)/python -m experiments.gaze.run --noprogress --gaze_config=experiments/configs/gaze.py:table \
 	  --ibc_config=experiments/configs/gaze_ibc.py:table --mse_config=experiments/configs/gaze_mse.py:table
 
 ## Simulator statistics against the literature (experiments/results/gaze_simulator_stats.md).

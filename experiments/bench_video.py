@@ -30,12 +30,15 @@ from ibc_jax import cli
 from ibc_jax.io import atomic_json
 
 FLAGS = flags.FLAGS
-flags.DEFINE_integer("width", 3840, "Equirect width (height = width / 2).")
-flags.DEFINE_integer("frames", 20, "Frames in each synthetic video (decode/detect timing).")
-flags.DEFINE_integer("full_frames", 10, "Frames run through the full pipeline.")
-flags.DEFINE_list("people", ["4", "6"], "Numbers of people to benchmark.")
-flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
-flags.DEFINE_string("out", "experiments/results/bench_video.json", "JSON output path.")
+
+
+def define_flags() -> None:
+    flags.DEFINE_integer("width", 3840, "Equirect width (height = width / 2).")
+    flags.DEFINE_integer("frames", 20, "Frames in each synthetic video (decode/detect timing).")
+    flags.DEFINE_integer("full_frames", 10, "Frames run through the full pipeline.")
+    flags.DEFINE_list("people", ["4", "6"], "Numbers of people to benchmark.")
+    flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
+    flags.DEFINE_string("out", "experiments/results/bench_video.json", "JSON output path.")
 
 
 def _face_patch():
@@ -144,4 +147,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    define_flags()
     cli.run(main)

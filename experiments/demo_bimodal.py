@@ -9,22 +9,24 @@ landscape.
 
 from __future__ import annotations
 
-import os
-
 import jax
 import numpy as np
 from absl import flags
 
 from ibc_jax import cli
 from ibc_jax.agents import IBCAgent, IBCConfig, InferenceConfig, MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.io import atomic_write
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.samplers import LangevinConfig
 from ibc_jax.training import TrainConfig, train
 
-flags.DEFINE_integer("steps", 1500, "Training steps for each model.")
-flags.DEFINE_integer("seed", 0, "PRNG seed.")
-flags.DEFINE_string("out", "experiments/results/bimodal.png", "Where to save the plot.")
 FLAGS = flags.FLAGS
+
+
+def define_flags() -> None:
+    flags.DEFINE_integer("steps", 1500, "Training steps for each model.")
+    flags.DEFINE_integer("seed", 0, "PRNG seed.")
+    flags.DEFINE_string("out", "experiments/results/bimodal.png", "Where to save the plot.")
 
 
 def main(argv):
@@ -40,8 +42,8 @@ def main(argv):
                              inference=InferenceConfig(num_action_samples=256)), 1, 1)
     mse = MSEAgent(MSEConfig(network=NetworkConfig(128, 2, dropout_rate=0.0)), 1, 1)
     states = {}
-    for name, agent, action_norm in (("IBC", ibc, "minmax"), ("MSE", mse, "standard")):
-        norm = fit_normalization(x, y, -1.0, 1.0, action_norm=action_norm)
+    for name, agent in (("IBC", ibc), ("MSE", mse)):
+        norm = fit_normalization(x, y, -1.0, 1.0, action_norm=agent.action_norm)
         print(f"training {name} for {FLAGS.steps} steps")
         states[name], _ = train(agent, agent.init(jax.random.key(FLAGS.seed), norm), data, cfg)
 
@@ -77,10 +79,11 @@ def main(argv):
         axes[1].plot(grid[:, 0], pred[:, 0], ".", ms=3, label=name)
     axes[1].set(title="policies", xlabel="x", ylabel="y")
     axes[1].legend()
-    os.makedirs(os.path.dirname(FLAGS.out) or ".", exist_ok=True)
-    fig.savefig(FLAGS.out, dpi=100, bbox_inches="tight")
+    atomic_write(FLAGS.out, lambda f: fig.savefig(f, format="png", dpi=100, bbox_inches="tight"),
+                 binary=True)
     print(f"plot written to {FLAGS.out}")
 
 
 if __name__ == "__main__":
+    define_flags()
     cli.run(main)

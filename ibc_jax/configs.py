@@ -1,7 +1,10 @@
 """Experiment configuration: one `ml_collections.ConfigDict` per run, turned into agents here.
 
+The agent config dataclasses (`IBCConfig`, `MSEConfig`, their nested configs, `TrainConfig`) are
+the one source of every default: `base_config(agent)` writes their values out as ConfigDict
+sections and `make_agent` builds the dataclasses back from them (validating each field).
 Experiment config files (`experiments/configs/*.py`, each with `get_config()`) start from
-`base_config()`, which holds the original IBC defaults, and override what differs. Scripts take
+`base_config()`, the original IBC defaults, and override what differs. Scripts take
 them with `config_flags.DEFINE_config_file("config", ...)`, so any field can be overridden on the
 command line (`--config.network.width=2048`), in place of the original's gin bindings.
 """
@@ -24,41 +27,65 @@ from ibc_jax.agents import (
     MSEConfig,
     WarmStartConfig,
 )
-from ibc_jax.agents.common import NetworkConfig, OptimizerConfig
+from ibc_jax.agents.common import OptimizerConfig
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json
 from ibc_jax.losses import GradientPenaltyConfig
+from ibc_jax.networks import NetworkConfig
 from ibc_jax.samplers import DFOConfig, LangevinConfig
 from ibc_jax.training import TrainConfig, has_checkpoint
 
 AGENTS = ("ibc", "mse")
-IBC_FIELDS = ("num_counter_examples", "fraction_langevin", "fraction_dfo", "temperature")
+# The sections each agent reads; a config's other agent sections are inert (`operative`).
+AGENT_SECTIONS = {
+    "mse": ("network", "optimizer", "train"),
+    "ibc": ("network", "optimizer", "train", "ibc", "gradient_penalty", "langevin", "dfo",
+            "inference", "chains"),
+}
+DEFAULT_AGENTS = {"ibc": IBCConfig(), "mse": MSEConfig()}
 
 
-def _defaults(cls) -> dict:
-    return {f.name: f.default for f in dataclasses.fields(cls)}
+def _fields(obj, exclude=()) -> dict:
+    """The fields of config dataclass `obj` that are not themselves configs (annotated
+    `...Config` or `...Config | None`), but `exclude`."""
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)
+            if f.name not in exclude and "Config" not in str(f.type)}
 
 
-def base_config() -> ml_collections.ConfigDict:
-    """The original particle configuration (IBC Langevin 256 × 2) with every knob exposed."""
+def base_config(agent: str = "ibc") -> ml_collections.ConfigDict:
+    """`agent`'s sections with every knob exposed, each default read from the agent's config
+    dataclasses (`IBCConfig()`: the original particle IBC Langevin 256 × 2; `MSEConfig()`:
+    the original MSE 256 × 2, dropout 0.1) and `TrainConfig()`; `make_agent` builds them back.
+
+    IBC sections: `ibc` (IBCConfig's scalars), `gradient_penalty` (+ `enabled`), `langevin`
+    (the training chains; `optimize_again` is an inference option, under `inference`), `dfo`,
+    `inference` (`langevin_num_iterations`: 0 = as `langevin.num_iterations`; `warm_start`
+    + `enabled`), `chains`.
+    """
+    if agent not in AGENTS:
+        raise UserError(f"config.agent must be one of {AGENTS}, got {agent!r}")
+    default = DEFAULT_AGENTS[agent]
     c = ml_collections.ConfigDict()
-    c.agent = "ibc"
-    c.network = _defaults(NetworkConfig)
-    c.optimizer = _defaults(OptimizerConfig)
-    c.train = _defaults(TrainConfig)
-    c.ibc = ml_collections.ConfigDict(
-        dict(num_counter_examples=8, fraction_langevin=1.0, fraction_dfo=0.0, temperature=1.0)
-    )
-    c.gradient_penalty = dict(enabled=True, **_defaults(GradientPenaltyConfig))
-    c.langevin = ml_collections.ConfigDict(_defaults(LangevinConfig))
-    c.dfo = _defaults(DFOConfig)
-    # Inference: None means "same as training" for the Langevin iterations.
-    c.inference = ml_collections.ConfigDict(
-        dict(num_action_samples=512, sampler="langevin", langevin_num_iterations=0,
-             optimize_again=False,
-             warm_start=dict(enabled=False, **_defaults(WarmStartConfig)))
-    )
-    c.chains = _defaults(ChainConfig)
+    c.agent = agent
+    c.network = dataclasses.asdict(default.network)
+    c.optimizer = dataclasses.asdict(default.optimizer)
+    c.train = dataclasses.asdict(TrainConfig())
+    if agent == "mse":
+        return c
+    c.ibc = _fields(default)
+    gp = default.gradient_penalty
+    c.gradient_penalty = dict(enabled=gp is not None,
+                              **dataclasses.asdict(gp or GradientPenaltyConfig()))
+    c.langevin = _fields(default.langevin, exclude=("optimize_again",))
+    c.dfo = dataclasses.asdict(default.dfo)
+    inf = default.inference
+    warm = inf.warm_start
+    c.inference = ml_collections.ConfigDict(dict(
+        **_fields(inf), langevin_num_iterations=0,
+        optimize_again=(inf.langevin or default.langevin).optimize_again,
+        warm_start=dict(enabled=warm is not None,
+                        **dataclasses.asdict(warm or WarmStartConfig()))))
+    c.chains = dataclasses.asdict(default.chains)
     return c
 
 
@@ -73,43 +100,64 @@ def _build(cls, section, name: str):
     return cls(**dict(section))
 
 
+def _section(config, name: str) -> dict:
+    if name not in config:
+        raise UserError(f"config has no section {name!r}, which a {config.agent} agent needs "
+                        f"(start the config from ibc_jax.configs.base_config({config.agent!r}))")
+    return dict(config[name])
+
+
 def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
-    """`IBCAgent` or `MSEAgent` for `config.agent`, with every section validated."""
+    """`IBCAgent` or `MSEAgent` for `config.agent`, with every section it reads validated."""
     if config.agent not in AGENTS:
         raise UserError(f"config.agent must be one of {AGENTS}, got {config.agent!r}")
-    network = _build(NetworkConfig, config.network, "network")
-    optimizer = _build(OptimizerConfig, config.optimizer, "optimizer")
+    network = _build(NetworkConfig, _section(config, "network"), "network")
+    optimizer = _build(OptimizerConfig, _section(config, "optimizer"), "optimizer")
     if config.agent == "mse":
         return MSEAgent(MSEConfig(network=network, optimizer=optimizer), obs_dim, act_dim)
-    langevin = _build(LangevinConfig, config.langevin, "langevin")
-    gp = dict(config.gradient_penalty)
+    langevin_fields = _section(config, "langevin")
+    _check_fields(langevin_fields, [f.name for f in dataclasses.fields(LangevinConfig)
+                                    if f.name != "optimize_again"], "langevin")
+    langevin = LangevinConfig(**langevin_fields)
+    gp = _section(config, "gradient_penalty")
     gp_cfg = _build(GradientPenaltyConfig, gp, "gradient_penalty") if gp.pop("enabled") else None
-    inf = config.inference
+    inf = _section(config, "inference")
     _check_fields(inf, ("num_action_samples", "sampler", "langevin_num_iterations",
                         "optimize_again", "warm_start"), "inference")
-    _check_fields(config.ibc, IBC_FIELDS, "ibc")
-    warm = dict(inf.warm_start) if "warm_start" in inf else {"enabled": False}
+    ibc_fields = _section(config, "ibc")
+    _check_fields(ibc_fields, _fields(IBCConfig()), "ibc")
+    warm = dict(inf["warm_start"])
     warm_cfg = _build(WarmStartConfig, warm, "inference.warm_start") if warm.pop("enabled") else None
-    chains = _build(ChainConfig, config.chains, "chains") if "chains" in config else ChainConfig()
     inference_langevin = dataclasses.replace(
         langevin,
-        num_iterations=inf.langevin_num_iterations or langevin.num_iterations,
-        optimize_again=inf.optimize_again,
+        num_iterations=inf["langevin_num_iterations"] or langevin.num_iterations,
+        optimize_again=inf["optimize_again"],
     )
     ibc = IBCConfig(
         network=network,
         optimizer=optimizer,
-        langevin=dataclasses.replace(langevin, optimize_again=False),
-        dfo=_build(DFOConfig, config.dfo, "dfo"),
+        langevin=langevin,
+        dfo=_build(DFOConfig, _section(config, "dfo"), "dfo"),
         gradient_penalty=gp_cfg,
         inference=InferenceConfig(
-            num_action_samples=inf.num_action_samples, sampler=inf.sampler,
+            num_action_samples=inf["num_action_samples"], sampler=inf["sampler"],
             langevin=inference_langevin, warm_start=warm_cfg,
         ),
-        chains=chains,
-        **dict(config.ibc),
+        chains=_build(ChainConfig, _section(config, "chains"), "chains"),
+        **ibc_fields,
     )
     return IBCAgent(ibc, obs_dim, act_dim)
+
+
+def operative(config: ml_collections.ConfigDict | dict) -> dict:
+    """`config` as JSON data without the agent sections its agent does not read (an MSE
+    config's IBC sections): what a run directory records and is keyed by."""
+    out = json.loads(config.to_json()) if isinstance(config, ml_collections.ConfigDict) else (
+        dict(config))
+    used = AGENT_SECTIONS.get(out.get("agent"), ())
+    for name in set(AGENT_SECTIONS["ibc"]) - set(used):
+        out.pop(name, None)
+    return out
 
 
 def make_train_config(config: ml_collections.ConfigDict) -> TrainConfig:
@@ -141,10 +189,11 @@ def config_changes(old: dict, new: dict) -> dict[str, tuple]:
     return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
 
 
-def check_rerun(workdir: str, config: ml_collections.ConfigDict,
+def check_rerun(workdir: str, config: ml_collections.ConfigDict | dict,
                 hint: str = "use a new --tag or --add_time") -> None:
     """Refuses (`UserError`) to run `config` in a `workdir` whose `operative_config.json`
-    records another configuration, once the directory holds a checkpoint.
+    records another configuration, once the directory holds a checkpoint. Both sides are
+    compared as `operative` records (sections the agent does not read do not count).
 
     A run directory belongs to one configuration: its checkpoints and metrics were made by it.
     The only change accepted is a larger `train.num_steps` (resume and train further). The
@@ -159,7 +208,7 @@ def check_rerun(workdir: str, config: ml_collections.ConfigDict,
             old = json.load(f)
     except (OSError, ValueError) as e:
         raise UserError(f"{path}: unreadable ({e}); delete {workdir} or {hint}") from e
-    changes = config_changes(old, json.loads(config.to_json()))
+    changes = config_changes(operative(old), operative(config))
     steps = changes.pop("train.num_steps", None)
     if steps is not None and not (isinstance(steps[0], int) and isinstance(steps[1], int)
                                   and steps[1] > steps[0]):
@@ -170,9 +219,10 @@ def check_rerun(workdir: str, config: ml_collections.ConfigDict,
                         f"its checkpoints do not belong to this one: {hint}")
 
 
-def write_operative_config(workdir: str, config: ml_collections.ConfigDict,
+def write_operative_config(workdir: str, config: ml_collections.ConfigDict | dict,
                            hint: str = "use a new --tag or --add_time") -> None:
-    """`workdir/operative_config.json` (sorted keys), written atomically after `check_rerun`."""
+    """`workdir/operative_config.json`: the `operative` record of `config` (sorted keys),
+    written atomically after `check_rerun`."""
     check_rerun(workdir, config, hint)
-    atomic_json(os.path.join(workdir, "operative_config.json"), json.loads(config.to_json()),
+    atomic_json(os.path.join(workdir, "operative_config.json"), operative(config),
                 sort_keys=True)

@@ -4,13 +4,15 @@ energy MLP and the MSE MLP.
 `layers` picks the trunk as the original's `MLPEBM.layers` does: "resnet" = 'ResNetPreActivation'
 (the Langevin configs), "mlp" = 'MLPDropout' (the particle DFO config).
 
-All modules are `flax.linen` modules, i.e. pure functions of (params, inputs) once `apply`-ed.
+Every module takes one `NetworkConfig` (the only place the trunk's settings are declared and
+validated). All modules are `flax.linen` modules, i.e. pure functions of (params, inputs) once `apply`-ed.
 Shapes: observations are flat vectors `[..., obs_dim]` (history already stacked), actions
 `[..., act_dim]`; both already normalised by `ibc_jax.normalizers`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Literal
 
@@ -25,25 +27,40 @@ KERNEL_INITS = ("normal", "lecun")
 LAYERS = ("resnet", "mlp")
 
 
-def validate_trunk(width: int, depth: int, dropout_rate: float, norm: str, kernel_init: str,
-                   layers: str = "resnet") -> None:
-    """Raises `UserError` naming the first bad field of a trunk configuration."""
-    if layers not in LAYERS:
-        raise UserError(f"network.layers must be one of {LAYERS}, got {layers!r}")
-    if width <= 0:
-        raise UserError(f"network.width must be positive, got {width}")
-    if layers == "resnet" and (depth < 2 or depth % 2):
-        raise UserError(f"network.depth must be an even number >= 2 (blocks of two layers), got {depth}")
-    if layers == "mlp" and depth < 1:
-        raise UserError(f"network.depth must be >= 1, got {depth}")
-    if layers == "mlp" and norm != "none":
-        raise UserError(f"network.norm must be 'none' with layers='mlp' (as the original), got {norm!r}")
-    if not 0.0 <= dropout_rate < 1.0:
-        raise UserError(f"network.dropout_rate must be in [0, 1), got {dropout_rate}")
-    if norm not in NORMS:
-        raise UserError(f"network.norm must be one of {NORMS}, got {norm!r}")
-    if kernel_init not in KERNEL_INITS:
-        raise UserError(f"network.kernel_init must be one of {KERNEL_INITS}, got {kernel_init!r}")
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """The dense trunk, declared and validated here only: `layers` "resnet" (pre-activation
+    ResNet, `depth` even, `norm` none/layer/batch) or "mlp" (`depth` × Dense + relu + dropout,
+    no norm), `width` units, `dropout_rate` in [0, 1), `kernel_init` "normal" (the original's
+    normal(0.05)) or "lecun". A bad field raises `UserError` naming it."""
+
+    width: int = 256
+    depth: int = 2
+    dropout_rate: float = 0.0
+    norm: Norm = "none"
+    kernel_init: str = "normal"
+    layers: str = "resnet"
+
+    def __post_init__(self):
+        if self.layers not in LAYERS:
+            raise UserError(f"network.layers must be one of {LAYERS}, got {self.layers!r}")
+        if self.width <= 0:
+            raise UserError(f"network.width must be positive, got {self.width}")
+        if self.layers == "resnet" and (self.depth < 2 or self.depth % 2):
+            raise UserError("network.depth must be an even number >= 2 (blocks of two layers), "
+                            f"got {self.depth}")
+        if self.layers == "mlp" and self.depth < 1:
+            raise UserError(f"network.depth must be >= 1, got {self.depth}")
+        if self.layers == "mlp" and self.norm != "none":
+            raise UserError("network.norm must be 'none' with layers='mlp' (as the original), "
+                            f"got {self.norm!r}")
+        if not 0.0 <= self.dropout_rate < 1.0:
+            raise UserError(f"network.dropout_rate must be in [0, 1), got {self.dropout_rate}")
+        if self.norm not in NORMS:
+            raise UserError(f"network.norm must be one of {NORMS}, got {self.norm!r}")
+        if self.kernel_init not in KERNEL_INITS:
+            raise UserError(f"network.kernel_init must be one of {KERNEL_INITS}, got "
+                            f"{self.kernel_init!r}")
 
 
 def _initializers(kernel_init: str) -> tuple[Callable, Callable]:
@@ -58,31 +75,27 @@ class ResNetDenseTrunk(nn.Module):
     Input `[B, D]` → output `[B, width]`.
     """
 
-    width: int = 256
-    depth: int = 2
-    dropout_rate: float = 0.0
-    norm: Norm = "none"
-    kernel_init: str = "normal"
+    config: NetworkConfig = NetworkConfig()
 
     def _norm(self, x: jnp.ndarray, train: bool) -> jnp.ndarray:
-        if self.norm == "layer":
+        if self.config.norm == "layer":
             return nn.LayerNorm(epsilon=1e-6)(x)
-        if self.norm == "batch":
+        if self.config.norm == "batch":
             return nn.BatchNorm(use_running_average=not train, momentum=0.99, epsilon=1e-3)(x)
         return x
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool = False) -> jnp.ndarray:
-        validate_trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init)
-        k_init, b_init = _initializers(self.kernel_init)
-        dense = lambda: nn.Dense(self.width, kernel_init=k_init, bias_init=b_init)
+        c = self.config
+        k_init, b_init = _initializers(c.kernel_init)
+        dense = lambda: nn.Dense(c.width, kernel_init=k_init, bias_init=b_init)
         x = dense()(x)
-        for _ in range(self.depth // 2):
+        for _ in range(c.depth // 2):
             y = x
             for _ in range(2):
                 y = self._norm(y, train)
                 y = nn.relu(y)
-                y = nn.Dropout(self.dropout_rate, deterministic=not train)(y)
+                y = nn.Dropout(c.dropout_rate, deterministic=not train)(y)
                 y = dense()(y)
             x = x + y
         return x
@@ -94,27 +107,21 @@ class MLPDropoutTrunk(nn.Module):
     Input `[B, D]` → output `[B, width]`.
     """
 
-    width: int = 256
-    depth: int = 2
-    dropout_rate: float = 0.0
-    kernel_init: str = "normal"
+    config: NetworkConfig = NetworkConfig(layers="mlp")
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool = False) -> jnp.ndarray:
-        k_init, b_init = _initializers(self.kernel_init)
-        for _ in range(self.depth):
-            x = nn.relu(nn.Dense(self.width, kernel_init=k_init, bias_init=b_init)(x))
-            x = nn.Dropout(self.dropout_rate, deterministic=not train)(x)
+        c = self.config
+        k_init, b_init = _initializers(c.kernel_init)
+        for _ in range(c.depth):
+            x = nn.relu(nn.Dense(c.width, kernel_init=k_init, bias_init=b_init)(x))
+            x = nn.Dropout(c.dropout_rate, deterministic=not train)(x)
         return x
 
 
-def trunk(width: int, depth: int, dropout_rate: float, norm: str, kernel_init: str,
-          layers: str) -> nn.Module:
-    """The dense trunk named by `layers` ("resnet" or "mlp"), validated."""
-    validate_trunk(width, depth, dropout_rate, norm, kernel_init, layers)
-    if layers == "mlp":
-        return MLPDropoutTrunk(width, depth, dropout_rate, kernel_init)
-    return ResNetDenseTrunk(width, depth, dropout_rate, norm, kernel_init)
+def trunk(config: NetworkConfig) -> nn.Module:
+    """The dense trunk named by `config.layers` ("resnet" or "mlp")."""
+    return MLPDropoutTrunk(config) if config.layers == "mlp" else ResNetDenseTrunk(config)
 
 
 class EnergyMLP(nn.Module):
@@ -123,19 +130,13 @@ class EnergyMLP(nn.Module):
     `obs [B, obs_dim]`, `act [B, act_dim]` → energies `[B]`.
     """
 
-    width: int = 256
-    depth: int = 2
-    dropout_rate: float = 0.0
-    norm: Norm = "none"
-    kernel_init: str = "normal"
-    layers: str = "resnet"
+    config: NetworkConfig = NetworkConfig()
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, act: jnp.ndarray, train: bool = False) -> jnp.ndarray:
         x = jnp.concatenate([obs, act], axis=-1)
-        x = trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init,
-                  self.layers)(x, train)
-        k_init, b_init = _initializers(self.kernel_init)
+        x = trunk(self.config)(x, train)
+        k_init, b_init = _initializers(self.config.kernel_init)
         return nn.Dense(1, kernel_init=k_init, bias_init=b_init)(x)[..., 0]
 
 
@@ -146,16 +147,10 @@ class MSEMLP(nn.Module):
     """
 
     act_dim: int
-    width: int = 256
-    depth: int = 2
-    dropout_rate: float = 0.1
-    norm: Norm = "none"
-    kernel_init: str = "normal"
-    layers: str = "resnet"
+    config: NetworkConfig = NetworkConfig()
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, train: bool = False) -> jnp.ndarray:
-        x = trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init,
-                  self.layers)(obs, train)
-        k_init, b_init = _initializers(self.kernel_init)
+        x = trunk(self.config)(obs, train)
+        k_init, b_init = _initializers(self.config.kernel_init)
         return nn.Dense(self.act_dim, kernel_init=k_init, bias_init=b_init)(x)

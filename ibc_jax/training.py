@@ -260,14 +260,14 @@ def train(
     eval_fn: Callable[[AgentState], dict[str, float]] | None = None,
     mesh: Mesh | None = None,
     progress: bool = True,
-    stop_after: int | None = None,
 ) -> tuple[AgentState, list[dict]]:
     """Trains `state` to `cfg.num_steps`, resuming from `workdir`'s last checkpoint if any.
 
     `data`: the in-memory training set (numpy or jax arrays, equal leading dimension).
-    `eval_fn(state) -> metrics` runs every `cfg.eval_every` steps and at the end.
-    `stop_after`: stop (after checkpointing) once this many steps have been taken, as a kill
-    would; used to test resumption. Returns the final state and the logged rows.
+    `eval_fn(state) -> metrics` runs every `cfg.eval_every` steps and at the end. The last
+    step is always checkpointed, so a run continued with a larger `cfg.num_steps` resumes
+    where this one ended, exactly as if it had not stopped. Returns the final state and the
+    logged rows.
 
     Unusable checkpoints are moved to `workdir/bad_checkpoints/` and training resumes from the
     newest good one (`CheckpointError` if none is). `TrainingDiverged` when a chunk's mean loss
@@ -306,7 +306,7 @@ def train(
 
         bar = tqdm(total=cfg.num_steps, initial=start, unit="step", dynamic_ncols=True)
     step = start
-    end = cfg.num_steps if stop_after is None else min(cfg.num_steps, stop_after)
+    end = cfg.num_steps
     try:
         while step < end:
             n = min(cfg.log_every - step % cfg.log_every, end - step)

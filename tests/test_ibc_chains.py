@@ -92,7 +92,8 @@ def test_persistent_chains_are_trained_checkpointed_and_resumed_bit_exactly(tmp_
     cfg = TrainConfig(num_steps=40, batch_size=32, log_every=10, checkpoint_every=20)
     full, full_hist = train(agent, fresh(), DATA, cfg, workdir=str(tmp_path / "a"), progress=False)
     killed = str(tmp_path / "b")
-    train(agent, fresh(), DATA, cfg, workdir=killed, progress=False, stop_after=20)
+    train(agent, fresh(), DATA, dataclasses.replace(cfg, num_steps=20), workdir=killed,
+          progress=False)  # killed after step 20
     resumed, resumed_hist = train(agent, fresh(), DATA, cfg, workdir=killed, progress=False)
     initial = np.asarray(fresh().sampler_state["chains"])
     chains = np.asarray(full.sampler_state["chains"])

@@ -5,11 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ibc_jax.networks import MSEMLP, EnergyMLP, MLPDropoutTrunk, ResNetDenseTrunk
+from ibc_jax.networks import MSEMLP, EnergyMLP, MLPDropoutTrunk, NetworkConfig, ResNetDenseTrunk
 
 
 def test_energy_mlp_shapes_and_concatenated_input():
-    net = EnergyMLP(width=16, depth=4)
+    net = EnergyMLP(NetworkConfig(width=16, depth=4))
     variables = net.init(jax.random.key(0), jnp.zeros((1, 5)), jnp.zeros((1, 2)))
     assert variables["params"]["ResNetDenseTrunk_0"]["Dense_0"]["kernel"].shape == (7, 16)
     out = net.apply(variables, jnp.ones((8, 5)), jnp.ones((8, 2)))
@@ -19,7 +19,7 @@ def test_energy_mlp_shapes_and_concatenated_input():
 
 
 def test_original_init_is_normal_005():
-    net = ResNetDenseTrunk(width=512, depth=2)
+    net = ResNetDenseTrunk(NetworkConfig(width=512, depth=2))
     params = net.init(jax.random.key(0), jnp.zeros((1, 256)))["params"]
     kernel = np.asarray(params["Dense_1"]["kernel"])
     bias = np.asarray(params["Dense_1"]["bias"])
@@ -28,7 +28,7 @@ def test_original_init_is_normal_005():
 
 
 def test_residual_block_matches_manual_forward():
-    net = ResNetDenseTrunk(width=4, depth=2)
+    net = ResNetDenseTrunk(NetworkConfig(width=4, depth=2))
     x = jax.random.normal(jax.random.key(1), (3, 6))
     params = net.init(jax.random.key(2), x)["params"]
     dense = lambda name, h: h @ params[name]["kernel"] + params[name]["bias"]
@@ -38,7 +38,7 @@ def test_residual_block_matches_manual_forward():
 
 
 def test_mlp_dropout_trunk_matches_manual_forward():
-    net = MLPDropoutTrunk(width=5, depth=3)
+    net = MLPDropoutTrunk(NetworkConfig(width=5, depth=3, layers="mlp"))
     x = jax.random.normal(jax.random.key(3), (4, 6))
     params = net.init(jax.random.key(4), x)["params"]
     h = x
@@ -48,7 +48,7 @@ def test_mlp_dropout_trunk_matches_manual_forward():
 
 
 def test_energy_mlp_with_mlp_layers_uses_plain_trunk():
-    net = EnergyMLP(width=8, depth=3, layers="mlp")
+    net = EnergyMLP(NetworkConfig(width=8, depth=3, layers="mlp"))
     variables = net.init(jax.random.key(0), jnp.zeros((1, 5)), jnp.zeros((1, 2)))
     assert set(variables["params"]) == {"MLPDropoutTrunk_0", "Dense_0"}
     assert len(variables["params"]["MLPDropoutTrunk_0"]) == 3  # odd depth is fine for "mlp"
@@ -59,13 +59,15 @@ def test_energy_mlp_with_mlp_layers_uses_plain_trunk():
                                            ({"layers": "mlp", "norm": "layer"}, "norm"),
                                            ({"layers": "mlp", "depth": 0}, "depth")])
 def test_bad_trunk_choice_names_field(kwargs, field):
-    with pytest.raises(ValueError, match=field):
-        EnergyMLP(**kwargs).init(jax.random.key(0), jnp.zeros((1, 2)), jnp.zeros((1, 1)))
+    from ibc_jax.errors import UserError
+
+    with pytest.raises(UserError, match=f"network.{field}"):
+        NetworkConfig(**kwargs)
 
 
 @pytest.mark.parametrize("norm", ["layer", "batch"])
 def test_normalisation_variants_run(norm):
-    net = MSEMLP(act_dim=3, width=8, depth=2, norm=norm, dropout_rate=0.1)
+    net = MSEMLP(3, NetworkConfig(width=8, depth=2, norm=norm, dropout_rate=0.1))
     variables = net.init(jax.random.key(0), jnp.zeros((4, 5)))
     assert ("batch_stats" in variables) == (norm == "batch")
     out = net.apply(variables, jnp.ones((4, 5)))
@@ -73,7 +75,7 @@ def test_normalisation_variants_run(norm):
 
 
 def test_dropout_only_in_training():
-    net = MSEMLP(act_dim=1, width=32, depth=2, dropout_rate=0.5)
+    net = MSEMLP(1, NetworkConfig(width=32, depth=2, dropout_rate=0.5))
     x = jnp.ones((2, 3))
     variables = net.init(jax.random.key(0), x)
     eval_a, eval_b = net.apply(variables, x), net.apply(variables, x)
@@ -88,5 +90,7 @@ def test_dropout_only_in_training():
      ({"dropout_rate": 1.0}, "dropout_rate"), ({"kernel_init": "he"}, "kernel_init")],
 )
 def test_bad_network_config_names_field(kwargs, field):
-    with pytest.raises(ValueError, match=field):
-        ResNetDenseTrunk(**kwargs).init(jax.random.key(0), jnp.zeros((1, 2)))
+    from ibc_jax.errors import UserError
+
+    with pytest.raises(UserError, match=f"network.{field}"):
+        NetworkConfig(**kwargs)

@@ -1,6 +1,7 @@
 """The training loop: resume-after-kill equality, logs, multi-device equality, bad schedules,
 corrupt checkpoints, divergence."""
 
+import dataclasses
 import glob
 import json
 import logging
@@ -43,8 +44,9 @@ def test_resume_after_kill_gives_the_same_run(tmp_path):
     full, full_hist = train(AGENT, fresh_state(), DATA, CFG, workdir=str(tmp_path / "a"),
                             progress=False)
     killed_dir = str(tmp_path / "b")
-    _, partial = train(AGENT, fresh_state(), DATA, CFG, workdir=killed_dir, progress=False,
-                       stop_after=30)  # killed after step 30: the last checkpoint is step 30
+    # Killed after step 30 (its last checkpoint): the same run with a 30-step schedule.
+    _, partial = train(AGENT, fresh_state(), DATA, dataclasses.replace(CFG, num_steps=30),
+                       workdir=killed_dir, progress=False)
     assert partial[-1]["step"] == 30
     resumed, resumed_hist = train(AGENT, fresh_state(), DATA, CFG, workdir=killed_dir,
                                   progress=False)
@@ -106,7 +108,8 @@ def whole_run():
     full, hist = train(AGENT, fresh_state(), DATA, CFG, workdir=os.path.join(root, "full"),
                        progress=False)
     killed = os.path.join(root, "killed")
-    train(AGENT, fresh_state(), DATA, CFG, workdir=killed, progress=False, stop_after=40)
+    train(AGENT, fresh_state(), DATA, dataclasses.replace(CFG, num_steps=40), workdir=killed,
+          progress=False)  # killed after step 40
     assert sorted(os.listdir(os.path.join(killed, "checkpoints"))) == ["20", "40"]
     return full, hist, killed
 

@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 from absl import logging
 
-from data_prep import gaze_table
+from data_prep.gaze import table as gaze_table
 from data_prep.video import equirect, faces, l2cs
 from data_prep.video import seats as seats_lib
 from ibc_jax.errors import UserError

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from data_prep import gaze_table
+from data_prep.gaze import table as gaze_table
 from data_prep.video import equirect
 
 

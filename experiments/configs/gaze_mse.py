@@ -1,8 +1,8 @@
 """Explicit MSE behaviour cloning on the gaze task; `get_config("run" | "table" | "original")`,
-see experiments/configs/gaze_common.py for the schedules."""
+see experiments/configs/gaze_common.py for the schedules (the task's settings: gaze.py)."""
 
-from experiments.configs.gaze_common import gaze_config
+from experiments.configs.gaze_common import agent_config
 
 
 def get_config(schedule: str = "run"):
-    return gaze_config("mse", schedule or "run")
+    return agent_config("mse", schedule or "run")

@@ -1,6 +1,6 @@
 """Shared pieces of the particle experiment configs (`particle_*.py` in this folder).
 
-Every particle config is `base_config()` (core defaults = the original IBC particle values) plus:
+Every particle config is `base_config(agent)` (core defaults = the original particle values) plus:
 
 * `data`: task dimension, TFDS data dir, sequence length, how much oracle data to collect;
 * `eval`: evaluation episodes / seed (the original evaluates every 10k steps);
@@ -18,11 +18,11 @@ from ibc_jax.configs import base_config
 SCHEDULES = ("original", "cpu", "tiny")
 
 
-def particle_base(schedule: str | None) -> ml_collections.ConfigDict:
+def particle_base(schedule: str | None, agent: str = "ibc") -> ml_collections.ConfigDict:
     schedule = schedule or "original"
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
-    c = base_config()
+    c = base_config(agent)
     c.schedule = schedule
     c.data = ml_collections.ConfigDict(dict(
         dim=2, dataset_path="data/tfds", sequence_length=2, num_episodes=200, replicas=10,
@@ -57,5 +57,6 @@ def apply_tiny_schedule(c: ml_collections.ConfigDict) -> None:
     c.eval.num_episodes = 2
     c.data.num_episodes = 4
     c.data.replicas = 2
-    c.langevin.num_iterations = 2
-    c.inference.num_action_samples = 8
+    if c.agent == "ibc":
+        c.langevin.num_iterations = 2
+        c.inference.num_action_samples = 8

@@ -14,8 +14,7 @@ from experiments.configs.particle_common import (
 
 
 def get_config(schedule=None):
-    c = particle_base(schedule)
-    c.agent = "ibc"
+    c = particle_base(schedule, "ibc")
     c.network.width, c.network.depth, c.network.dropout_rate = 256, 2, 0.0
     c.ibc.num_counter_examples = 8
     c.ibc.fraction_langevin = 1.0

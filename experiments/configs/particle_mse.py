@@ -11,8 +11,7 @@ from experiments.configs.particle_common import (
 
 
 def get_config(schedule=None):
-    c = particle_base(schedule)
-    c.agent = "mse"
+    c = particle_base(schedule, "mse")
     c.network.width, c.network.depth, c.network.dropout_rate = 256, 2, 0.1
     c.train.num_steps = 50_000
     c.eval.num_episodes = 20

@@ -2,7 +2,11 @@
 
 corpus (gaze tables) → TFDS shards (one split per facilitator type × fold × train/test) →
 in-memory training pairs → `ibc_jax.training.train` → closed-loop rollouts in the gaze env on
-held-out sessions → ASM / R² / SPARC → tables and plots.
+held-out sessions → ASM / R² / SPARC → tables and plots (`experiments.gaze.tables`).
+
+Two configs meet here: an agent config (`experiments/configs/gaze_{ibc,mse}.py`: the agent and
+its schedule) and the gaze config (`experiments/configs/gaze.py`: corpus, shards, splits,
+evaluation, directories), shared by every agent of a run.
 """
 
 from __future__ import annotations
@@ -14,49 +18,41 @@ import os
 import time
 
 import jax
-import ml_collections
 import numpy as np
 
-from data_prep.episodes import Episodes, training_pairs
-from ibc_jax import metrics
-from ibc_jax.configs import (
-    check_config,
-    check_rerun,
-    make_agent,
-    make_train_config,
-    write_operative_config,
-)
-from ibc_jax.envs.gaze import EpisodeData, GazeParams, make_rollout
+from data_prep.gaze.splits import SCHEMES, scheme_folds
+from data_prep.gaze.table import FACILITATOR_TYPES
+from experiments.gaze.tables import json_row
+from ibc_jax import configs, rollout
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_json, undefined_to_null
+from ibc_jax.io import atomic_json, atomic_write
 from ibc_jax.normalizers import fit_normalization
+from ibc_jax.tasks.gaze import metrics
+from ibc_jax.tasks.gaze.env import GazeParams, make_rollouts
+from ibc_jax.tasks.gaze.episodes import Episodes, training_pairs
 from ibc_jax.training import check_data, train
 
-# Run directories are named by the config's hash, so another config never lands in one; if the
-# recorded config differs anyway (a hand-edited file), the directory is not reused.
+# Run directories are named by the hash of their record (`run_record`), so another config never
+# lands in one; if the recorded config differs anyway (a hand-edited file), it is not reused.
 RERUN_HINT = "delete the run directory to retrain it"
+# The gaze settings that shape an agent's training data (and so belong to its run directory).
+DATA_KEYS = ("scheme", "k", "stride", "max_gap", "time_to_go")
 
 
-def check_gaze_config(config) -> None:
-    """`UserError` naming the first bad field of a gaze config (agent, schedule, evaluation)."""
-    check_config(config)
-    if config.gaze.eval_episodes < 1:
-        raise UserError(f"gaze.eval_episodes must be >= 1, got {config.gaze.eval_episodes}")
-
-
-def json_row(row: dict) -> dict:
-    """`row` for strict JSON: undefined metrics (NaN: e.g. SPARC of a motionless profile, R²
-    of a constant one, see `ibc_jax.metrics`) become null, listed under `null_metrics`."""
-    out, names = undefined_to_null(row)
-    if names:
-        out["null_metrics"] = {"names": names, "note": "undefined for these episodes (NaN)"}
-    return out
-
-
-def config_tag(config: ml_collections.ConfigDict) -> str:
-    """`<schedule>-<hash>`: runs of different configurations never share a workdir."""
-    text = json.dumps(config.to_dict(), sort_keys=True, default=str)
-    return f"{config.schedule}-{hashlib.sha1(text.encode()).hexdigest()[:8]}"
+def check_configs(agent_config, gaze_config) -> None:
+    """`UserError` naming the first bad field of an agent config (agent, schedule) or of the
+    gaze config (scheme, folds, types, evaluation)."""
+    configs.check_config(agent_config)
+    g = gaze_config
+    if g.scheme not in SCHEMES:
+        raise UserError(f"gaze_config.scheme must be one of {SCHEMES}, got {g.scheme!r}")
+    folds = scheme_folds(g.scheme, g.k)
+    if not g.folds or set(g.folds) - set(folds):
+        raise UserError(f"gaze_config.folds must be among {folds} ({g.scheme}), got {g.folds}")
+    if not g.types or set(g.types) - set(FACILITATOR_TYPES):
+        raise UserError(f"gaze_config.types must be among {FACILITATOR_TYPES}, got {g.types}")
+    if g.eval_episodes < 1:
+        raise UserError(f"gaze_config.eval_episodes must be >= 1, got {g.eval_episodes}")
 
 
 def corpus_fingerprint(corpus_dir: str) -> str:
@@ -73,32 +69,48 @@ def corpus_fingerprint(corpus_dir: str) -> str:
     return h.hexdigest()[:8]
 
 
-def shard_config(config):
-    from ibc_jax.data.gaze_tfds import GazeConfig
+def run_record(agent_config, gaze_config) -> dict:
+    """What a run directory is keyed by and records (`operative_config.json`): the sections the
+    agent reads (`configs.operative`: an MSE run ignores every IBC section) and the gaze
+    settings that shape its training data, with the corpus' fingerprint."""
+    record = configs.operative(agent_config)
+    record["data"] = {k: gaze_config[k] for k in DATA_KEYS}
+    record["data"]["corpus"] = corpus_fingerprint(gaze_config.corpus_dir)
+    return record
 
-    g = config.gaze
+
+def run_tag(record: dict) -> str:
+    """`<schedule>-<hash of the record>`: runs of different records never share a workdir."""
+    text = json.dumps(record, sort_keys=True, default=str)
+    return f"{record.get('schedule', 'run')}-{hashlib.sha1(text.encode()).hexdigest()[:8]}"
+
+
+def shard_config(gaze_config):
+    from data_prep.gaze.tfds import ShardConfig
+
+    g = gaze_config
     name = f"{g.scheme}_s{g.stride}_g{g.max_gap}" + (
         "" if tuple(g.folds) == (0, 1) else "_f" + "".join(map(str, g.folds))) + (
         f"_c{corpus_fingerprint(g.corpus_dir)}")
-    return GazeConfig(name=name, scheme=g.scheme, k=g.k, stride=g.stride, max_gap=g.max_gap,
-                      folds=tuple(g.folds))
+    return ShardConfig(name=name, scheme=g.scheme, k=g.k, stride=g.stride, max_gap=g.max_gap,
+                       folds=tuple(g.folds))
 
 
-def write_shards(config):
-    """Builds the corpus' shards for `config` (no-op if present); returns the TFDS builder."""
-    from ibc_jax.data.gaze_tfds import build
+def write_shards(gaze_config):
+    """Builds the corpus' shards (no-op if present); returns the TFDS builder."""
+    from data_prep.gaze.tfds import build
 
-    corpus = config.gaze.corpus_dir
+    corpus = gaze_config.corpus_dir
     if not glob.glob(os.path.join(corpus, "*.csv")):
-        raise UserError(f"config.gaze.corpus_dir {corpus!r}: no gaze tables (*.csv) there "
+        raise UserError(f"gaze_config.corpus_dir {corpus!r}: no gaze tables (*.csv) there "
                         f"({'missing directory' if not os.path.isdir(corpus) else 'empty'}); "
                         "build one with `python -m experiments.gaze.build_corpus` or `make run`")
-    return build(config.gaze.data_dir, config.gaze.corpus_dir, shard_config(config))
+    return build(gaze_config.data_dir, corpus, shard_config(gaze_config))
 
 
 def load_fold(builder, facilitator_type: str, fold: int) -> tuple[Episodes, Episodes]:
-    from data_prep.splits import split_name
-    from ibc_jax.data.gaze_tfds import load_split
+    from data_prep.gaze.splits import split_name
+    from data_prep.gaze.tfds import load_split
 
     return (load_split(builder, split_name(facilitator_type, fold, "train")),
             load_split(builder, split_name(facilitator_type, fold, "test")))
@@ -112,55 +124,61 @@ def eval_subset(eps: Episodes, n: int, seed: int) -> Episodes:
     return eps.take(idx)
 
 
-def prepare_training(config, train_eps: Episodes):
-    """Training pairs (shuffled, seeded), env params from the data's action range, agent, state."""
-    time_feature = bool(config.gaze.get("time_to_go", False))
-    data = training_pairs(train_eps, time_feature)
-    perm = np.random.default_rng(config.train.seed).permutation(len(data["action"]))
+def prepare_training(agent_config, gaze_config, train_eps: Episodes):
+    """Training pairs (shuffled, seeded), env params (action bounds from the data, the data's
+    frame rate), agent, state."""
+    time_to_go = bool(gaze_config.time_to_go)
+    data = training_pairs(train_eps, time_to_go)
+    perm = np.random.default_rng(agent_config.train.seed).permutation(len(data["action"]))
     data = {k: v[perm] for k, v in data.items()}
-    params = GazeParams.from_actions(data["action"], time_feature=time_feature)
-    agent = make_agent(config, data["observation"].shape[1], 2)
-    norm = fit_normalization(
-        data["observation"], data["action"], np.asarray(params.action_low),
-        np.asarray(params.action_high), action_norm="minmax" if config.agent == "ibc"
-        else "standard")
-    state = agent.init(jax.random.key(config.train.seed), norm, num_examples=len(data["action"]))
+    params = GazeParams.create(train_eps, data["action"], time_to_go=time_to_go)
+    agent = configs.make_agent(agent_config, data["observation"].shape[1], 2)
+    norm = fit_normalization(data["observation"], data["action"], np.asarray(params.action_low),
+                             np.asarray(params.action_high), agent.action_norm)
+    state = agent.init(jax.random.key(agent_config.train.seed), norm,
+                       num_examples=len(data["action"]))
     return data, params, agent, state
 
 
-def evaluate_policy(agent, state, params, eps: Episodes, seed: int, fps: float = 30.0):
-    """Closed-loop rollouts of `agent` on `eps`; returns `(metrics, predicted [E, 50, 2])`."""
-    rollout = make_rollout(agent.act)
-    pred, _ = rollout(state, params, EpisodeData.from_episodes(eps), jax.random.key(seed))
+def evaluate_policy(agent, state, params: GazeParams, eps: Episodes, seed: int):
+    """Closed-loop rollouts of `agent` on `eps` (at their frame rate, which must be the
+    training data's: `params.fps`); returns `(metrics, predicted [E, 50, 2])`."""
+    params = params.with_episodes(eps)
+    rollouts = make_rollouts(lambda s: rollout.agent_policy(agent, s))
+    pred, _ = rollouts(state, params, jax.random.key(seed))
     pred = np.asarray(pred)
-    out = metrics.evaluate(pred, eps.fac, eps.goal, fps)
+    out = metrics.evaluate(pred, eps.fac, eps.goal, eps.fps)
     # Context: a policy that never moves (its ASM = episodes whose goal is the start already).
     hold = metrics.evaluate(np.repeat(eps.fac[:, :1], eps.fac.shape[1], axis=1), eps.fac,
-                            eps.goal, fps)
+                            eps.goal, eps.fps)
     out.update({"hold_asm": hold["asm"], "hold_asm_reached": hold["asm_reached"],
                 "hold_r2_pitch": hold["r2_pitch"],
                 "hold_r2_yaw": hold["r2_yaw"],
-                "goal_distance": float(np.mean(np.linalg.norm(eps.goal - eps.fac[:, 0], axis=-1)))})
+                "goal_distance": float(np.mean(np.linalg.norm(eps.goal - eps.fac[:, 0], axis=-1))),
+                "fps": eps.fps})
     return out, pred
 
 
-def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool = True) -> dict:
+def train_eval(agent_config, gaze_config, builder, facilitator_type: str, fold: int,
+               progress: bool = True) -> dict:
     """Trains one agent on one (type, fold) and evaluates it on the held-out sessions.
 
     Writes `<runs_dir>/<tag>/<agent>/<type>_fold<f>/` (checkpoints, metrics.jsonl, eval.json,
-    rollouts.npz); returns the evaluation row.
+    rollouts.npz with the predicted and recorded trajectories, goals and fps); returns the
+    evaluation row.
     """
-    g = config.gaze
-    check_gaze_config(config)
-    workdir = os.path.join(g.runs_dir, config_tag(config), config.agent,
+    g = gaze_config
+    check_configs(agent_config, g)
+    record = run_record(agent_config, g)
+    workdir = os.path.join(g.runs_dir, run_tag(record), agent_config.agent,
                            f"{facilitator_type}_fold{fold}")
-    check_rerun(workdir, config, RERUN_HINT)
+    configs.check_rerun(workdir, record, RERUN_HINT)
     train_eps, test_eps = load_fold(builder, facilitator_type, fold)
-    data, params, agent, state = prepare_training(config, train_eps)
-    train_cfg = make_train_config(config)
+    data, params, agent, state = prepare_training(agent_config, g, train_eps)
+    train_cfg = configs.make_train_config(agent_config)
     check_data(data, train_cfg)
     os.makedirs(workdir, exist_ok=True)
-    write_operative_config(workdir, config, RERUN_HINT)
+    configs.write_operative_config(workdir, record, RERUN_HINT)
     t0 = time.time()
     state, history = train(agent, state, data, train_cfg, workdir=workdir, progress=progress)
     train_s = time.time() - t0
@@ -168,7 +186,7 @@ def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool
     t0 = time.time()
     row, pred = evaluate_policy(agent, state, params, sel, g.eval_seed)
     row.update({
-        "agent": config.agent, "facilitator_type": facilitator_type, "fold": fold,
+        "agent": agent_config.agent, "facilitator_type": facilitator_type, "fold": fold,
         "train_sessions": sorted(set(train_eps.session)),
         "test_sessions": sorted(set(test_eps.session)),
         "train_pairs": int(len(data["action"])), "train_steps": int(state.step),
@@ -177,10 +195,7 @@ def train_eval(config, builder, facilitator_type: str, fold: int, progress: bool
         "workdir": workdir,
     })
     atomic_json(os.path.join(workdir, "eval.json"), json_row(row), default=float, allow_nan=False)
-    tmp = os.path.join(workdir, "rollouts.tmp.npz")
-    np.savez(tmp, pred=pred, true=sel.fac, goal=sel.goal, session=sel.session.astype(str),
-             start=sel.start)
-    os.replace(tmp, os.path.join(workdir, "rollouts.npz"))
+    atomic_write(os.path.join(workdir, "rollouts.npz"), lambda f: np.savez(
+        f, pred=pred, true=sel.fac, goal=sel.goal, session=sel.session.astype(str),
+        start=sel.start, fps=sel.fps), binary=True)
     return row
-
-

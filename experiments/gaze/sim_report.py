@@ -4,7 +4,7 @@
         [--out experiments/results/gaze_simulator_stats.md]
 
 Simulates the 16 default sessions in memory (same seeds as the corpus), measures each with
-data_prep.gaze_stats (from the trajectories, not the simulator's events) and writes one row per
+data_prep.gaze.stats (from the trajectories, not the simulator's events) and writes one row per
 session plus per-style means, next to the literature's ranges.
 """
 
@@ -13,14 +13,11 @@ from __future__ import annotations
 import numpy as np
 from absl import flags
 
-from data_prep.gaze_stats import LITERATURE, session_statistics
-from data_prep.simulator import default_corpus
-from experiments.gaze.tables import write_text
+from data_prep.gaze.simulator import default_corpus
+from data_prep.gaze.stats import LITERATURE, session_statistics
+from data_prep.gaze.table import FACILITATOR_TYPES
 from ibc_jax import cli
-
-FLAGS = flags.FLAGS
-flags.DEFINE_integer("num_frames", 30_000, "Frames per session.")
-flags.DEFINE_string("out", "experiments/results/gaze_simulator_stats.md", "Markdown report.")
+from ibc_jax.io import atomic_write
 
 STYLE_KEYS = ("facilitator_speaking_share", "facilitator_looks_at_participants_speaking",
               "facilitator_looks_at_speaker_listening", "facilitator_dwell_median_s",
@@ -33,7 +30,7 @@ def report(num_frames: int) -> str:
         rows.append((name, table.facilitator_type, session_statistics(table, truth.speaker)))
     keys = list(LITERATURE)
     out = [f"# Simulator statistics ({len(rows)} sessions x {num_frames} frames at 30 fps)\n",
-           "Measured from the rendered gaze (data_prep/gaze_stats.py): a person looks at j when "
+           "Measured from the rendered gaze (data_prep/gaze/stats.py): a person looks at j when "
            "their gaze is within 0.15 rad of j's face direction; shifts are runs of angular "
            "speed > 0.6 rad/s. Regenerate with `make gaze-sim-report`.\n",
            "## Participants against the literature\n",
@@ -48,7 +45,7 @@ def report(num_frames: int) -> str:
     out += ["", "## Facilitator styles (means over sessions)\n",
             "| style | " + " | ".join(STYLE_KEYS) + " |",
             "|---|" + "---|" * len(STYLE_KEYS)]
-    for ft in ("teacher", "music_teacher", "musician"):
+    for ft in FACILITATOR_TYPES:
         v = [np.mean([r[2][k] for r in rows if r[1] == ft]) for k in STYLE_KEYS]
         out.append(f"| {ft} | " + " | ".join(f"{x:.3f}" for x in v) + " |")
     out += ["", "## Per session\n", "| session | " + " | ".join(keys) + " | valid |",
@@ -59,11 +56,17 @@ def report(num_frames: int) -> str:
     return "\n".join(out) + "\n"
 
 
+def define_flags() -> None:
+    flags.DEFINE_integer("num_frames", 30_000, "Frames per session.")
+    flags.DEFINE_string("out", "experiments/results/gaze_simulator_stats.md", "Markdown report.")
+
+
 def main(_):
-    text = report(FLAGS.num_frames)
-    write_text(FLAGS.out, text)
+    text = report(flags.FLAGS.num_frames)
+    atomic_write(flags.FLAGS.out, lambda f: f.write(text))
     print(text)
 
 
 if __name__ == "__main__":
+    define_flags()
     cli.run(main)

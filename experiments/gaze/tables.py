@@ -1,15 +1,19 @@
-"""The paper's three tables (ASM; R² pitch / yaw; SPARC pitch / yaw) from evaluation rows, with
-the paper's figures beside ours, as Markdown and CSV; and trajectory plots."""
+"""The gaze run's report: the paper's three tables (ASM; R² pitch / yaw; SPARC pitch / yaw)
+from evaluation rows, with the paper's figures beside ours, as Markdown and CSV; trajectory
+plots; and `write_report`, which writes them all (used by `run.py` and `make_tables.py`)."""
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 
 import numpy as np
 
-TYPES = ("teacher", "musician", "music_teacher")
+from data_prep.gaze.table import FACILITATOR_TYPES
+from ibc_jax.io import atomic_write, undefined_to_null
+
 LABELS = {"teacher": "Teacher", "musician": "Musician", "music_teacher": "Music teacher"}
 # Reported in the paper (shared/seed/paper.tex): {type: {agent: values}}.
 PAPER = {
@@ -32,7 +36,7 @@ def aggregate(rows: list[dict]) -> dict:
             "num_episodes", "hold_asm", "hold_asm_reached", "goal_distance", "final_distance")
     for agent in ("ibc", "mse"):
         per_type = {}
-        for ft in TYPES:
+        for ft in FACILITATOR_TYPES:
             rs = [r for r in rows if r["agent"] == agent and r["facilitator_type"] == ft]
             if rs:
                 # Undefined metrics: NaN in memory, null in rows.jsonl.
@@ -56,7 +60,7 @@ def _f(x, nd=2):
 def make_tables(rows: list[dict]) -> tuple[str, str]:
     """Returns `(markdown, csv_text)`."""
     agg = aggregate(rows)
-    order = [ft for ft in TYPES if ("ibc", ft) in agg or ("mse", ft) in agg] + ["average"]
+    order = [ft for ft in FACILITATOR_TYPES if ("ibc", ft) in agg or ("mse", ft) in agg] + ["average"]
     get = lambda a, ft, k: agg.get((a, ft), {}).get(k)
     md = io.StringIO()
     md.write("### Table 1: average success metric (ASM, final gaze within 0.02 rad; "
@@ -108,11 +112,38 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
 
 
 def write_text(path: str, text: str) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: f.write(text))
+
+
+def json_row(row: dict) -> dict:
+    """`row` for strict JSON: undefined metrics (NaN: e.g. SPARC of a motionless profile, R²
+    of a constant one, see `ibc_jax.tasks.gaze.metrics`) become null, listed under
+    `null_metrics`."""
+    out, names = undefined_to_null(row)
+    if names:
+        out["null_metrics"] = {"names": names, "note": "undefined for these episodes (NaN)"}
+    return out
+
+
+def write_report(rows: list[dict], out_dir: str) -> tuple[str, list[str]]:
+    """Writes `out_dir/{tables.md, tables.csv, rows.jsonl}` and one trajectory plot per
+    (type, fold) whose runs kept their `rollouts.npz`; returns `(markdown, plot paths)`."""
+    md, csv_text = make_tables(rows)
+    write_text(os.path.join(out_dir, "tables.md"), md)
+    write_text(os.path.join(out_dir, "tables.csv"), csv_text)
+    write_text(os.path.join(out_dir, "rows.jsonl"),
+               "".join(json.dumps(json_row(r), default=float, allow_nan=False) + "\n"
+                       for r in rows))
+    plots = []
+    for ft, fold in sorted({(r["facilitator_type"], r["fold"]) for r in rows}):
+        ro = {r["agent"]: dict(np.load(os.path.join(r["workdir"], "rollouts.npz")))
+              for r in rows if r["facilitator_type"] == ft and r["fold"] == fold
+              and os.path.exists(os.path.join(r["workdir"], "rollouts.npz"))}
+        if ro:
+            path = os.path.join(out_dir, f"trajectories_{ft}_fold{fold}.png")
+            plot_trajectories(ro, path)
+            plots.append(path)
+    return md, plots
 
 
 def plot_trajectories(rollouts: dict, path: str, num: int = 3) -> None:
@@ -140,8 +171,5 @@ def plot_trajectories(rollouts: dict, path: str, num: int = 3) -> None:
                 ax.set_title(f"{first['session'][e]} @ {int(first['start'][e])}", fontsize=9)
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp.png"
-    fig.savefig(tmp, dpi=90)
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True)
     plt.close(fig)
-    os.replace(tmp, path)

@@ -1,7 +1,7 @@
-"""Trains and evaluates one agent on one facilitator type and fold (shards must exist).
+"""Trains and evaluates one agent on one facilitator type and fold (the corpus must exist).
 
     python -m experiments.gaze.train_eval --config=experiments/configs/gaze_ibc.py:run \
-        --type=teacher --fold=0
+        --gaze_config=experiments/configs/gaze.py:run --type=teacher --fold=0
 """
 
 import json
@@ -11,17 +11,23 @@ from absl import flags
 from experiments.gaze import pipeline
 from ibc_jax import cli
 
-FLAGS = flags.FLAGS
-cli.define_config_file("config", "experiments/configs/gaze_ibc.py:run", "Config file.")
-flags.DEFINE_string("type", "teacher", "Facilitator type.")
-flags.DEFINE_integer("fold", 0, "Fold of the config's split scheme.")
+
+def define_flags() -> None:
+    cli.define_config_file("config", "experiments/configs/gaze_ibc.py:run", "Agent config file.")
+    cli.define_config_file("gaze_config", "experiments/configs/gaze.py:run",
+                           "Gaze task config (corpus, shards, evaluation).")
+    flags.DEFINE_string("type", "teacher", "Facilitator type.")
+    flags.DEFINE_integer("fold", 0, "Fold of the gaze config's split scheme.")
 
 
 def main(_):
-    builder = pipeline.write_shards(FLAGS.config)
-    row = pipeline.train_eval(FLAGS.config, builder, FLAGS.type, FLAGS.fold)
+    f = flags.FLAGS
+    pipeline.check_configs(f.config, f.gaze_config)
+    builder = pipeline.write_shards(f.gaze_config)
+    row = pipeline.train_eval(f.config, f.gaze_config, builder, f.type, f.fold)
     print(json.dumps(row, indent=2, default=float))
 
 
 if __name__ == "__main__":
+    define_flags()
     cli.run(main)

@@ -1,6 +1,6 @@
-"""Writes the TFDS shards of the gaze episodes for a config (corpus must exist).
+"""Writes the TFDS shards of the gaze episodes for a gaze config (the corpus must exist).
 
-    python -m experiments.gaze.write_shards --config=experiments/configs/gaze_ibc.py:run
+    python -m experiments.gaze.write_shards --gaze_config=experiments/configs/gaze.py:run
 """
 
 from absl import flags
@@ -8,16 +8,19 @@ from absl import flags
 from experiments.gaze import pipeline
 from ibc_jax import cli
 
-FLAGS = flags.FLAGS
-cli.define_config_file("config", "experiments/configs/gaze_ibc.py:run", "Config file.")
+
+def define_flags() -> None:
+    cli.define_config_file("gaze_config", "experiments/configs/gaze.py:run",
+                           "Gaze task config (corpus, shards).")
 
 
 def main(_):
-    builder = pipeline.write_shards(FLAGS.config)
+    builder = pipeline.write_shards(flags.FLAGS.gaze_config)
     for name, split in sorted(builder.info.splits.items()):
         print(f"{name}: {split.num_examples} episodes, {split.num_shards} shard(s)")
     print(f"shards in {builder.data_dir}")
 
 
 if __name__ == "__main__":
+    define_flags()
     cli.run(main)

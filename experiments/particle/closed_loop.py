@@ -18,13 +18,12 @@ the start distances and the switch timing.
 
 from __future__ import annotations
 
-import jax
 import numpy as np
 from absl import flags
 
 from experiments.particle.pipeline import load_run
-from ibc_jax import cli
-from ibc_jax.envs import particle, rollout
+from ibc_jax import cli, rollout
+from ibc_jax.tasks.particle import env as particle
 
 OUTCOMES = ("success", "second_goal_first", "never_switched", "late_switch")
 
@@ -65,13 +64,13 @@ def closed_loop(run_dir: str, dataset_path: str, num_episodes: int) -> list[dict
     """Per-episode outcomes of the run's last checkpoint on `num_episodes` evaluation episodes."""
     config, _, agent, state = load_run(run_dir, dataset_path)
     params = particle.EnvParams(dim=config.data.dim)
-    episodes, metrics = jax.jit(lambda s: rollout.rollouts(
-        rollout.agent_policy(agent, s), config.eval.seed, num_episodes, params,
-        config.data.sequence_length))(state)
+    run = rollout.make_rollout(particle.ENV, lambda s: rollout.agent_policy(agent, s),
+                               config.data.sequence_length)
+    episodes, final = run(state, params, rollout.seed_keys(config.eval.seed, num_episodes))
+    success = np.asarray(particle.episode_metrics(final, params)["success"])
     obs = {k: np.asarray(v) for k, v in episodes["observation"].items()}
     return classify(obs["pos_agent"], np.asarray(episodes["action"]), obs["pos_first_goal"][:, 0],
-                    obs["pos_second_goal"][:, 0], np.asarray(metrics["success"]),
-                    goal_distance=params.goal_distance)
+                    obs["pos_second_goal"][:, 0], success, goal_distance=params.goal_distance)
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -80,8 +79,7 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def define_flags() -> None:
-    """Defined only when run as a script, so that importing this module next to
-    `open_loop` (same flag names) does not clash."""
+    """Defined only when run as a script: importing this module defines no flag."""
     flags.DEFINE_string("run_dir", None, "A train_eval run directory (operative_config.json, "
                         "checkpoints).")
     flags.DEFINE_string("dataset_path", "data/tfds", "TFDS data dir of the run's oracle dataset.")

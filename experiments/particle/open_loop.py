@@ -16,16 +16,20 @@ import numpy as np
 from absl import flags
 
 from experiments.particle.pipeline import load_run
-from ibc_jax import cli
-from ibc_jax.envs import particle, rollout
+from ibc_jax import cli, rollout
+from ibc_jax.tasks.particle import env as particle
 
-flags.DEFINE_string("run_dir", None, "A train_eval run directory (operative_config.json, checkpoints).")
-flags.DEFINE_string("dataset_path", "data/tfds", "TFDS data dir of the oracle dataset.")
-flags.DEFINE_integer("num_windows", 1000, "Training windows to check.")
-flags.DEFINE_integer("num_episodes", 8, "Oracle rollouts in the evaluation env to check.")
-flags.DEFINE_float("tolerance", 0.02, "Action tolerance (∞-norm, env units).")
-flags.mark_flag_as_required("run_dir")
 FLAGS = flags.FLAGS
+
+
+def define_flags() -> None:
+    flags.DEFINE_string("run_dir", None,
+                        "A train_eval run directory (operative_config.json, checkpoints).")
+    flags.DEFINE_string("dataset_path", "data/tfds", "TFDS data dir of the oracle dataset.")
+    flags.DEFINE_integer("num_windows", 1000, "Training windows to check.")
+    flags.DEFINE_integer("num_episodes", 8, "Oracle rollouts in the evaluation env to check.")
+    flags.DEFINE_float("tolerance", 0.02, "Action tolerance (∞-norm, env units).")
+    flags.mark_flag_as_required("run_dir")
 
 
 def accuracy(pred: np.ndarray, target: np.ndarray, goals: tuple, tol: float) -> dict:
@@ -56,8 +60,9 @@ def open_loop(run_dir: str, dataset_path: str, num_windows: int, num_episodes: i
     n = min(num_windows, len(data["action"]))
     idx = np.random.default_rng(0).choice(len(data["action"]), n, replace=False)
     params = particle.EnvParams(dim=dim)
-    episodes, metrics = jax.jit(lambda: rollout.rollouts(
-        rollout.oracle_policy(), config.eval.seed, num_episodes, params, seq))()
+    run = rollout.make_rollout(particle.ENV, lambda _: particle.oracle_policy(), seq)
+    episodes, final = run(None, params, rollout.seed_keys(config.eval.seed, num_episodes))
+    metrics = particle.episode_metrics(final, params)
     return {
         "training_windows": check(data["observation"][idx], data["action"][idx], 1),
         "oracle_rollouts": check(np.asarray(episodes["history"]).reshape(-1, seq * obs_dim),
@@ -78,4 +83,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    define_flags()
     cli.run(main)

@@ -27,29 +27,31 @@ def run_dir(root_dir: str, config_path: str, tag: str, add_time: bool) -> str:
 
 
 def ensure_dataset(cfg) -> None:
-    from ibc_jax.data import particle_tfds
+    from data_prep.particle import collect
+    from data_prep.particle import tfds as particle_tfds
 
     info = os.path.join(particle_tfds.dataset_dir(cfg.dataset_path, cfg.dim), "dataset_info.json")
     if os.path.isfile(info):
         found = particle_tfds.dataset_policy(cfg.dataset_path, cfg.dim)
-        wanted = particle_tfds.POLICIES[cfg.policy]
+        wanted = collect.POLICIES[cfg.policy]
         if found is not None and found != wanted:
             raise UserError(f"{os.path.dirname(info)} holds {found!r} demonstrations, "
                              f"config.data.policy asks for {wanted!r}")
         return
     logging.info("no dataset at %s: collecting oracle demonstrations", info)
-    particle_tfds.collect_dataset(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path,
+    collect.collect_dataset(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path,
                                   cfg.seed, cfg.policy)
 
 
 def agent_and_normalization(config, data: dict):
-    """The config's agent and the normalisation fitted on `data` windows (min/max actions for
-    IBC, mean/std for MSE; actions live in the unit cube)."""
+    """The config's agent and the normalisation fitted on `data` windows (the agent's own
+    action normaliser, `agent.action_norm`; actions live in the unit cube)."""
     from ibc_jax import configs, normalizers
 
-    action_norm = "minmax" if config.agent == "ibc" else "standard"
-    norm = normalizers.fit_normalization(data["observation"], data["action"], 0.0, 1.0, action_norm)
-    return configs.make_agent(config, data["observation"].shape[1], config.data.dim), norm
+    agent = configs.make_agent(config, data["observation"].shape[1], config.data.dim)
+    norm = normalizers.fit_normalization(data["observation"], data["action"], 0.0, 1.0,
+                                         agent.action_norm)
+    return agent, norm
 
 
 def check_config(config, skip_eval: bool = False) -> None:
@@ -66,7 +68,7 @@ def check_config(config, skip_eval: bool = False) -> None:
 
 
 def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = False,
-               data_parallel: bool = False, progress: bool = True, stop_after=None) -> dict:
+               data_parallel: bool = False, progress: bool = True) -> dict:
     """The whole experiment; returns the summary also written to `workdir/results.json`.
 
     The config is checked (`check_config`, then against the run directory's earlier
@@ -76,8 +78,10 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
 
     check_config(config, skip_eval)
     configs.check_rerun(workdir, config, RERUN_HINT)
-    from ibc_jax.data import particle_tfds  # TensorFlow: imported once the config is known good
-    from ibc_jax.envs import particle, rollout
+    # TensorFlow: imported once the config is known good.
+    from data_prep.particle import tfds as particle_tfds
+    from ibc_jax import rollout
+    from ibc_jax.tasks.particle import env as particle
 
     dim, seq = config.data.dim, config.data.sequence_length
     ensure_dataset(config.data)
@@ -91,7 +95,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     params = particle.EnvParams(dim=dim)
     eval_fn, eval_time = None, [0.0]
     if not skip_eval:
-        evaluate = rollout.make_evaluator(
+        evaluate = particle.make_evaluator(
             lambda s: rollout.agent_policy(agent, s), params, config.eval.num_episodes,
             config.eval.seed, seq)
 
@@ -104,8 +108,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     mesh = training.data_mesh() if (data_parallel or jax.device_count() > 1) else None
     start = time.time()
     state, history = training.train(agent, state, data, train_cfg, workdir=workdir,
-                                    eval_fn=eval_fn, mesh=mesh, progress=progress,
-                                    stop_after=stop_after)
+                                    eval_fn=eval_fn, mesh=mesh, progress=progress)
     wall = time.time() - start
     final = history[-1] if history else {}
     summary = {
@@ -125,21 +128,22 @@ def write_video(agent, state, params, config, workdir: str, num: int = 4) -> str
     """`workdir/rollouts.png`: `num` evaluation episodes side by side."""
     import numpy as np
 
-    from ibc_jax.envs import render, rollout
+    from ibc_jax import rollout
+    from ibc_jax.tasks.particle import env as particle
+    from ibc_jax.tasks.particle import render
 
-    episode, metrics = jax.jit(lambda s: rollout.rollouts(
-        rollout.agent_policy(agent, s), config.eval.seed, num, params,
-        config.data.sequence_length))(state)
+    episode, final = rollout.make_rollout(
+        particle.ENV, lambda s: rollout.agent_policy(agent, s), config.data.sequence_length)(
+        state, params, rollout.seed_keys(config.eval.seed, num))
     episode = jax.device_get(episode)
     obs = episode["observation"]
     images = [render.draw(obs["pos_agent"][i], obs["pos_first_goal"][i, 0],
                           obs["pos_second_goal"][i, 0]) for i in range(num)]
     path = os.path.join(workdir, "rollouts.png")
     render.write_png(path, images)
-    logging.info("rollout picture %s (success %s)", path, np.asarray(metrics["success"]))
+    logging.info("rollout picture %s (success %s)", path,
+                 np.asarray(particle.episode_metrics(final, params)["success"]))
     return path
-
-
 
 
 def load_run(run_dir: str, dataset_path: str):
@@ -147,8 +151,8 @@ def load_run(run_dir: str, dataset_path: str):
     the normalisation refitted on the run's oracle dataset as in training."""
     import ml_collections
 
+    from data_prep.particle import tfds as particle_tfds
     from ibc_jax import training
-    from ibc_jax.data import particle_tfds
 
     path = os.path.join(run_dir, "operative_config.json")
     if not os.path.exists(path):

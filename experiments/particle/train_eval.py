@@ -19,24 +19,27 @@ import json
 from absl import flags
 from ml_collections import config_flags
 
-from experiments.particle.pipeline import run_dir, train_eval  # noqa: F401  (re-exported)
+from experiments.particle.pipeline import run_dir, train_eval
 from ibc_jax import cli
 
 FLAGS = flags.FLAGS
-cli.define_config_file(
-    "config", "experiments/configs/particle_ibc_langevin.py", "Experiment config file.",
-    lock_config=True,
-)
-flags.DEFINE_enum("task", "PARTICLE", ["PARTICLE"], "Task.")
-flags.DEFINE_string("tag", "default", "Run tag (a directory level).")
-flags.DEFINE_bool("add_time", False, "Append the start time to the run directory.")
-flags.DEFINE_string("root_dir", "ibc_logs", "Root of all runs.")
-flags.DEFINE_bool("video", False, "Write a picture of evaluation rollouts (rollouts.png).")
-flags.DEFINE_bool("skip_eval", False, "Train only.")
-flags.DEFINE_integer("dim", None, "Task dimension (overrides config.data.dim).")
-flags.DEFINE_string("dataset_path", None, "TFDS data dir (overrides config.data.dataset_path).")
-flags.DEFINE_bool("data_parallel", False, "Shard batches over all devices (automatic if >1).")
-flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
+
+
+def define_flags() -> None:
+    cli.define_config_file(
+        "config", "experiments/configs/particle_ibc_langevin.py", "Experiment config file.",
+        lock_config=True,
+    )
+    flags.DEFINE_enum("task", "PARTICLE", ["PARTICLE"], "Task.")
+    flags.DEFINE_string("tag", "default", "Run tag (a directory level).")
+    flags.DEFINE_bool("add_time", False, "Append the start time to the run directory.")
+    flags.DEFINE_string("root_dir", "ibc_logs", "Root of all runs.")
+    flags.DEFINE_bool("video", False, "Write a picture of evaluation rollouts (rollouts.png).")
+    flags.DEFINE_bool("skip_eval", False, "Train only.")
+    flags.DEFINE_integer("dim", None, "Task dimension (overrides config.data.dim).")
+    flags.DEFINE_string("dataset_path", None, "TFDS data dir (overrides config.data.dataset_path).")
+    flags.DEFINE_bool("data_parallel", False, "Shard batches over all devices (automatic if >1).")
+    flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
 
 
 def main(argv):
@@ -55,4 +58,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    define_flags()
     cli.run(main)

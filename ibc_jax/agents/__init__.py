@@ -1,6 +1,6 @@
 """Agents: implicit (energy-based) BC and explicit (MSE) BC, sharing one functional interface."""
 
-from ibc_jax.agents.common import AgentState, NetworkConfig, OptimizerConfig
+from ibc_jax.agents.common import AgentState, OptimizerConfig
 from ibc_jax.agents.ibc import (
     ChainConfig,
     IBCAgent,
@@ -9,6 +9,7 @@ from ibc_jax.agents.ibc import (
     WarmStartConfig,
 )
 from ibc_jax.agents.mse import MSEAgent, MSEConfig
+from ibc_jax.networks import NetworkConfig
 
 __all__ = [
     "AgentState",

@@ -11,25 +11,7 @@ import optax
 from flax import struct
 
 from ibc_jax.errors import UserError
-from ibc_jax.networks import validate_trunk
 from ibc_jax.normalizers import Normalization
-
-
-@dataclasses.dataclass(frozen=True)
-class NetworkConfig:
-    """The dense trunk: `layers` "resnet" (pre-activation ResNet, `depth` even, `norm`
-    none/layer/batch) or "mlp" (`depth` × Dense + relu + dropout), `width` units."""
-
-    width: int = 256
-    depth: int = 2
-    dropout_rate: float = 0.0
-    norm: str = "none"
-    kernel_init: str = "normal"
-    layers: str = "resnet"
-
-    def __post_init__(self):
-        validate_trunk(self.width, self.depth, self.dropout_rate, self.norm, self.kernel_init,
-                       self.layers)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,7 +16,6 @@ import optax
 from ibc_jax import losses, samplers
 from ibc_jax.agents.common import (
     AgentState,
-    NetworkConfig,
     OptimizerConfig,
     as_batch,
     check_batch,
@@ -24,7 +23,7 @@ from ibc_jax.agents.common import (
     init_state,
 )
 from ibc_jax.errors import UserError
-from ibc_jax.networks import EnergyMLP
+from ibc_jax.networks import EnergyMLP, NetworkConfig
 from ibc_jax.normalizers import Normalization
 
 SAMPLERS = ("langevin", "dfo", "uniform")
@@ -152,7 +151,13 @@ class IBCAgent:
 
     @property
     def network(self) -> EnergyMLP:
-        return EnergyMLP(**dataclasses.asdict(self.config.network))
+        return EnergyMLP(self.config.network)
+
+    @property
+    def action_norm(self) -> str:
+        """The action normaliser to fit (`normalizers.fit_normalization`): min/max to [-1, 1],
+        the box the counter-examples are sampled in."""
+        return "minmax"
 
     @property
     def tx(self) -> optax.GradientTransformation:

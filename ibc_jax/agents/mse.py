@@ -16,14 +16,13 @@ import optax
 from ibc_jax import losses
 from ibc_jax.agents.common import (
     AgentState,
-    NetworkConfig,
     OptimizerConfig,
     as_batch,
     check_batch,
     gradient_step,
     init_state,
 )
-from ibc_jax.networks import MSEMLP
+from ibc_jax.networks import MSEMLP, NetworkConfig
 from ibc_jax.normalizers import Normalization
 
 
@@ -43,7 +42,13 @@ class MSEAgent:
 
     @property
     def network(self) -> MSEMLP:
-        return MSEMLP(act_dim=self.act_dim, **dataclasses.asdict(self.config.network))
+        return MSEMLP(act_dim=self.act_dim, config=self.config.network)
+
+    @property
+    def action_norm(self) -> str:
+        """The action normaliser to fit (`normalizers.fit_normalization`): mean / std, the
+        regression's target scale."""
+        return "standard"
 
     @property
     def tx(self) -> optax.GradientTransformation:

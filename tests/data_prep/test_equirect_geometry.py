@@ -124,7 +124,7 @@ def test_crop_gaze_matches_matrix_formula():
 def test_crop_angles_are_gaze_table_angles():
     """The face-centred crop's L2CS angles are the gaze-table (face-relative) angles: world gaze
     from the crop, mapped back with gaze_table.from_world at the face direction, is the same."""
-    from data_prep import gaze_table as gt
+    from data_prep.gaze import table as gt
 
     rng = np.random.default_rng(2)
     y, p = rng.uniform(-1.5, 1.5, 50), rng.uniform(-1.2, 1.2, 50)

@@ -1,6 +1,6 @@
 """End-to-end: synthetic 360° video -> gaze table (CLI + in-process), resume, no-weights mode.
 
-The output is a `data_prep.gaze_table` table (face-relative L2CS angles), read back with
+The output is a `data_prep.gaze.table` table (face-relative L2CS angles), read back with
 `gaze_table.read_table` (which validates it)."""
 import json
 import logging
@@ -11,8 +11,8 @@ import sys
 import numpy as np
 import pytest
 
-from data_prep import gaze_table as gt
-from data_prep.episodes import make_episodes
+from data_prep.gaze import table as gt
+from data_prep.gaze.episodes import make_episodes
 from data_prep.video import equirect as eq
 from data_prep.video import l2cs, pipeline
 from tests.data_prep import synth

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from data_prep.gaze_table import GazeTable
+from data_prep.gaze.table import GazeTable
 
 
 def small_table(t=8, p=4, name="tiny"):

@@ -3,19 +3,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from data_prep.episodes import make_episodes, training_pairs
-from data_prep.simulator import SimConfig, simulate_session
-from ibc_jax import metrics
-from ibc_jax.envs.gaze import (
-    EpisodeData,
+from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.simulator import SimConfig, simulate_session
+from ibc_jax import rollout
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze import metrics
+from ibc_jax.tasks.gaze.env import (
+    ENV,
     GazeGymEnv,
     GazeParams,
-    make_replay,
-    make_rollout,
+    make_rollouts,
     pd_frame,
+    replay,
     reset,
     step,
 )
+from ibc_jax.tasks.gaze.episodes import training_pairs
 
 
 @pytest.fixture(scope="module")
@@ -26,50 +29,64 @@ def episodes():
 
 
 def test_pd_tracks_ground_truth(episodes):
-    params = GazeParams.from_actions(episodes.actions)
-    pos = np.asarray(make_replay()(params, EpisodeData.from_episodes(episodes),
-                                   jnp.asarray(episodes.actions, jnp.float32)))
-    out = metrics.evaluate(pos, episodes.fac, episodes.goal, 30.0)
+    params = GazeParams.create(episodes, episodes.actions)
+    pos = np.asarray(replay(params, episodes.actions))
+    out = metrics.evaluate(pos, episodes.fac, episodes.goal, episodes.fps)
     assert out["r2_yaw"] > 0.9999 and out["r2_pitch"] > 0.9999
     assert out["asm"] == 1.0
     assert np.abs(pos - episodes.fac).max() < 0.01
 
 
-def test_pd_settles_within_a_frame():
-    params = GazeParams(action_low=-jnp.ones(2), action_high=jnp.ones(2))
+def test_pd_settles_within_a_frame(episodes):
+    params = GazeParams.create(episodes, episodes.actions)
+    assert params.fps == 30.0
     pos, vel = pd_frame(params, jnp.zeros(2), jnp.zeros(2), jnp.array([0.1, -0.05]))
     # Critically damped, omega = 300 rad/s, 1/30 s: residual (1 + 10) e^-10 of the step.
     np.testing.assert_allclose(pos, [0.1, -0.05], rtol=2e-3)
+    # Half the frame (60 fps): residual (1 + 5) e^-5 = 4 % of the step (the continuous PD law;
+    # 50 Euler substeps land within 0.4 % of it), against 5e-4 in a 30-fps frame.
+    half, _ = pd_frame(params.replace(fps=60.0), jnp.zeros(2), jnp.zeros(2), jnp.array([1.0, 1.0]))
+    np.testing.assert_allclose(half, 1 - 6 * np.exp(-5), rtol=5e-3)
 
 
 def test_action_is_clipped(episodes):
-    params = GazeParams(action_low=jnp.array([-0.01, -0.01]), action_high=jnp.array([0.01, 0.01]))
-    data = jax.tree_util.tree_map(lambda x: x[0], EpisodeData.from_episodes(episodes))
-    _, s0 = reset(params, data)
-    _, s1, _, _ = step(params, s0, jnp.array([1.0, -1.0]), data)
+    params = GazeParams.create(episodes, np.array([[-0.01, -0.01], [0.01, 0.01]])).select(0)
+    _, s0 = reset(jax.random.key(0), params)
+    _, s1, _, _, info = step(jax.random.key(0), s0, jnp.array([1.0, -1.0]), params)
     np.testing.assert_allclose(s1.pos - s0.pos, [0.01, -0.01], rtol=2e-3)
+    np.testing.assert_array_equal(info["pos"], s1.pos)
+
+
+def test_params_refuse_episodes_of_another_frame_rate(episodes):
+    import dataclasses
+
+    params = GazeParams.create(episodes, episodes.actions)
+    slower = dataclasses.replace(episodes, fps=15.0)
+    with pytest.raises(UserError, match="15.0 fps, the environment runs at 30.0 fps"):
+        params.with_episodes(slower)
+    assert params.with_episodes(episodes.take(np.arange(2))).episode.goal.shape == (2, 2)
 
 
 def test_scan_rollout_matches_gym_loop(episodes):
-    params = GazeParams.from_actions(training_pairs(episodes)["action"])
+    params = GazeParams.create(episodes.take(np.arange(3)), training_pairs(episodes)["action"])
 
-    def policy(_, obs, key):  # toward the goal, reacting to a participant and the velocity
+    def act(hist, key):  # toward the goal, reacting to a participant and the velocity
         del key
-        cur, vel, goal = obs[..., 21:23], obs[..., 23:25], obs[..., 25:27]
-        return 0.2 * (goal - cur) + 1e-3 * jnp.sin(50 * obs[..., 27:29]) + 1e-3 * vel
+        cur, vel, goal = hist[..., 21:23], hist[..., 23:25], hist[..., 25:27]
+        return 0.2 * (goal - cur) + 1e-3 * jnp.sin(50 * hist[..., 27:29]) + 1e-3 * vel
 
-    data = EpisodeData.from_episodes(episodes.take(np.arange(3)))
+    policy = rollout.Policy(init=lambda key, obs, hist: 0,
+                            act=lambda c, obs, hist, key: (act(hist, key), c))
     key = jax.random.key(0)
-    pos, actions = make_rollout(policy)(None, params, data, key)
-    env = GazeGymEnv(episodes.take(np.arange(3)), params)
+    pos, actions = make_rollouts(lambda _: policy)(None, params, key)
+    env = GazeGymEnv(params)
     for e in range(3):
         obs, _ = env.reset(options={"episode": e})
         traj = [env._state.pos]
         for k in range(49):
             a = np.asarray(actions[e, k])
             # The same action the scan's policy computed from the same observation.
-            expect = policy(None, jnp.asarray(obs)[None],
-                            jax.random.fold_in(key, k))[0]
+            expect = act(jnp.asarray(obs)[None], jax.random.fold_in(key, k))[0]
             np.testing.assert_allclose(a, expect, atol=1e-6)
             obs, _, done, _, info = env.step(a)
             traj.append(info["pos"])
@@ -77,13 +94,33 @@ def test_scan_rollout_matches_gym_loop(episodes):
         np.testing.assert_allclose(np.stack(traj), pos[e], atol=1e-6)
 
 
-@pytest.mark.parametrize("time_feature", [False, True])
-def test_env_observations_match_training_data(episodes, time_feature):
+def test_batch_policy_keys_and_history(episodes):
+    """A batch policy acts with `fold_in(key, t)` and sees [obs[t-1], obs[t]], the first
+    observation tiled; the trajectory records both."""
+    params = GazeParams.create(episodes.take(np.arange(2)), episodes.actions)
+    key = jax.random.key(7)
+    policy = rollout.Policy(init=lambda k, obs, hist: 0,
+                            act=lambda c, obs, hist, k: (jnp.zeros((2, 2)) + jax.random.uniform(
+                                k, (1, 2), minval=-1e-3, maxval=1e-3), c))
+    traj, _ = rollout.make_rollout(ENV, lambda _: policy, 2, batch_policy=True)(None, params, key)
+    for t in (0, 5):
+        expect = jax.random.uniform(jax.random.fold_in(key, t), (1, 2), minval=-1e-3, maxval=1e-3)
+        np.testing.assert_array_equal(traj["action"][:, t], np.broadcast_to(expect, (2, 2)))
+    hist, obs = np.asarray(traj["history"]), np.asarray(traj["observation"])
+    assert hist.shape == (2, 49, 42) and obs.shape == (2, 49, 21)
+    np.testing.assert_array_equal(hist[:, 0], np.concatenate([obs[:, 0], obs[:, 0]], -1))
+    np.testing.assert_array_equal(hist[:, 7], np.concatenate([obs[:, 6], obs[:, 7]], -1))
+    assert np.asarray(traj["done"])[:, -1].all() and not np.asarray(traj["done"])[:, :-1].any()
+
+
+@pytest.mark.parametrize("time_to_go", [False, True])
+def test_env_observations_match_training_data(episodes, time_to_go):
     """Fed the recorded actions, the env shows the policy what the training pairs contain."""
     ep = episodes.take(np.arange(1))
-    pairs = training_pairs(ep, time_feature)
-    params = GazeParams.from_actions(ep.actions, time_feature=time_feature)
-    env = GazeGymEnv(ep, params)
+    pairs = training_pairs(ep, time_to_go)
+    params = GazeParams.create(ep, ep.actions, time_to_go=time_to_go)
+    env = GazeGymEnv(params)
+    assert env.observation_space.shape == (pairs["observation"].shape[1],)
     obs, _ = env.reset(options={"episode": 0})
     seen = [obs]
     for k in range(48):
@@ -91,10 +128,10 @@ def test_env_observations_match_training_data(episodes, time_feature):
         seen.append(obs)
     seen = np.stack(seen)
     assert seen.shape == pairs["observation"].shape
-    d = 22 if time_feature else 21
+    d = 22 if time_to_go else 21
     vel = np.r_[2:4, d + 2:d + 4]
     other = np.setdiff1d(np.arange(2 * d), vel)
-    if time_feature:
+    if time_to_go:
         np.testing.assert_allclose(seen[[0, 1, 48], 2 * d - 1], [1.0, 48 / 49, 1 / 49], atol=1e-6)
     np.testing.assert_allclose(seen[:, other], pairs["observation"][:, other], atol=2e-3)
     np.testing.assert_allclose(seen[:, vel], pairs["observation"][:, vel], atol=0.1)

@@ -1,12 +1,7 @@
 import numpy as np
 
-from data_prep.episodes import (
-    FRAME_OBS_DIM,
-    episode_observations,
-    fill_gaps,
-    make_episodes,
-    training_pairs,
-)
+from data_prep.gaze.episodes import fill_gaps, make_episodes
+from ibc_jax.tasks.gaze.episodes import FRAME_OBS_DIM, episode_observations, training_pairs
 from tests.gaze.conftest import small_table
 
 

@@ -3,10 +3,10 @@ import os
 import numpy as np
 import pytest
 
-from data_prep.episodes import make_episodes
-from data_prep.gaze_table import read_table, write_table
-from data_prep.simulator import SimConfig, simulate_session
-from ibc_jax.data.gaze_tfds import GazeConfig, ShardError, build, load_split, shard_paths
+from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.simulator import SimConfig, simulate_session
+from data_prep.gaze.table import read_table, write_table
+from data_prep.gaze.tfds import ShardConfig, ShardError, build, cells, load_split, shard_paths
 
 
 @pytest.fixture(scope="module")
@@ -17,16 +17,17 @@ def built(tmp_path_factory):
         table, _ = simulate_session(SimConfig(num_people=4 + 2 * (i % 2), num_frames=400,
                                               facilitator_type=ft), seed=i, name=f"s{i}")
         write_table(table, str(corpus / f"s{i}_{ft}.csv"))
-    cfg = GazeConfig(name="tiny_kfold2", scheme="kfold", k=2, stride=40)
+    cfg = ShardConfig(name="tiny_kfold2", scheme="kfold", k=2, stride=40)
     builder = build(str(root / "tfds"), str(corpus), cfg)
     return builder, corpus
 
 
 def test_round_trip(built):
     builder, corpus = built
-    assert builder.info.version == "1.0.0"
+    assert builder.info.version == "1.1.0"
     assert set(builder.info.splits) == {f"{ft}_fold{f}_{p}" for ft in ("teacher", "musician")
                                         for f in (0, 1) for p in ("train", "test")}
+    assert cells(builder) == [("musician", 0), ("musician", 1), ("teacher", 0), ("teacher", 1)]
     eps = load_split(builder, "musician_fold0_test")
     (name,) = set(eps.session)
     expected, _ = make_episodes(read_table(str(corpus / f"{name}.csv")), stride=40)
@@ -37,6 +38,7 @@ def test_round_trip(built):
     np.testing.assert_allclose(eps.participants[order], expected.participants, atol=1e-6)
     np.testing.assert_array_equal(eps.mask[order], expected.mask)
     assert set(eps.facilitator_type) == {"musician"}
+    assert eps.fps == expected.fps == 30.0
     # Train and test of a fold never share a session.
     train = load_split(builder, "musician_fold0_train")
     assert not set(train.session) & set(eps.session)
@@ -71,7 +73,7 @@ def test_cut_or_replaced_shard_named(built):
     without the sidecar the per-shard length from dataset_info.json still does."""
     import struct
 
-    from ibc_jax.data.shards import CHECKSUMS
+    from data_prep.shards import CHECKSUMS
 
     builder, _ = built
     (path,) = shard_paths(builder, "teacher_fold0_train")
@@ -104,7 +106,7 @@ def test_cut_or_replaced_shard_named(built):
 def test_bad_table_in_corpus_is_a_user_error(tmp_path):
     """What write_shards meets: a table error reaches the caller as a GazeTableError (a
     UserError: one line, exit 2 through cli.run) naming the file and line."""
-    from data_prep.gaze_table import GazeTableError
+    from data_prep.gaze.table import GazeTableError
     from ibc_jax.errors import UserError
 
     corpus = tmp_path / "corpus"
@@ -115,7 +117,7 @@ def test_bad_table_in_corpus_is_a_user_error(tmp_path):
     lines = (corpus / "s1.csv").read_text().splitlines()
     lines[5] = lines[5].rsplit(",", 1)[0] + ",1.5"  # confidence of the 5th row
     (corpus / "s1.csv").write_text("\n".join(lines) + "\n")
-    cfg = GazeConfig(name="bad_k2", scheme="kfold", k=2, stride=40)
+    cfg = ShardConfig(name="bad_k2", scheme="kfold", k=2, stride=40)
     with pytest.raises(GazeTableError, match=r"s1\.csv: line 6, column 'confidence'"):
         build(str(tmp_path / "tfds"), str(corpus), cfg)
     with pytest.raises(UserError, match=r"empty: corpus directory does not exist"):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from data_prep.importers import EstimatorFileError, import_l2cs, import_openface
+from data_prep.gaze.importers import EstimatorFileError, import_l2cs, import_openface
 
 AZ = [0.0, 1.57, 3.14, -1.57]
 

@@ -1,6 +1,6 @@
 import numpy as np
 
-from ibc_jax.metrics import asm, asm_reached, evaluate, r2, sparc, sparc_axes
+from ibc_jax.tasks.gaze.metrics import asm, asm_reached, evaluate, r2, sparc, sparc_axes
 
 
 def test_asm_threshold_inclusive():

@@ -1,44 +1,112 @@
-"""End to end on a tiny corpus: corpus → shards → IBC + MSE → tables and plots (slow: jit)."""
+"""End to end on a tiny corpus: corpus → shards → IBC + MSE → tables and plots (slow: jit), and
+what a run directory is keyed by."""
 
+import copy
+import json
 import os
 
 import numpy as np
 import pytest
 
+from experiments.configs import gaze
 from experiments.configs.gaze_ibc import get_config as ibc_config
 from experiments.configs.gaze_mse import get_config as mse_config
+from experiments.gaze import pipeline
 from experiments.gaze.run import run
+from ibc_jax.tasks.gaze import metrics
+from ibc_jax.tasks.gaze.env import GazeParams, replay
+
+
+def tiny_configs(tmp_path):
+    g = gaze.get_config("run")
+    g.corpus_dir = str(tmp_path / "corpus")
+    g.data_dir = str(tmp_path / "tfds")
+    g.runs_dir = str(tmp_path / "runs")
+    g.results_dir = str(tmp_path / "results")
+    g.num_frames = 450
+    g.eval_episodes = 4
+    g.types = ("teacher",)
+    agents = []
+    for get in (ibc_config, mse_config):
+        c = get("run")
+        c.train.num_steps = 20
+        c.train.log_every = 10
+        c.train.checkpoint_every = 10
+        if c.agent == "ibc":
+            c.langevin.num_iterations = 2
+            c.inference.num_action_samples = 8
+        agents.append(c)
+    return (*agents, g)
 
 
 @pytest.mark.slow
 def test_run_end_to_end(tmp_path):
-    configs = []
-    for get in (ibc_config, mse_config):
-        c = get("run")
-        c.gaze.corpus_dir = str(tmp_path / "corpus")
-        c.gaze.data_dir = str(tmp_path / "tfds")
-        c.gaze.runs_dir = str(tmp_path / "runs")
-        c.gaze.results_dir = str(tmp_path / "results")
-        c.gaze.num_frames = 450
-        c.gaze.eval_episodes = 4
-        c.gaze.types = ("teacher",)
-        c.train.num_steps = 20
-        c.train.log_every = 10
-        c.train.checkpoint_every = 10
-        c.langevin.num_iterations = 2
-        c.inference.num_action_samples = 8
-        configs.append(c)
-    out = run(*configs, progress=False)
+    ibc, mse, g = tiny_configs(tmp_path)
+    out = run(ibc, mse, g, progress=False)
     assert [(r["agent"], r["facilitator_type"], r["fold"]) for r in out["rows"]] == [
         ("ibc", "teacher", 0), ("mse", "teacher", 0)]
+    md = (tmp_path / "results" / "tables.md").read_text()
     for r in out["rows"]:
-        assert r["train_steps"] == 20 and r["num_episodes"] == 4
-        assert 0.0 <= r["asm"] <= 1.0
+        assert r["train_steps"] == 20 and r["num_episodes"] == 4 and r["fps"] == 30.0
         assert not set(r["train_sessions"]) & set(r["test_sessions"])
+        # The reported metrics are the ones of the saved rollouts, recomputed.
+        ro = np.load(os.path.join(r["workdir"], "rollouts.npz"))
+        assert ro["pred"].shape == ro["true"].shape == (4, 50, 2) and float(ro["fps"]) == 30.0
+        np.testing.assert_array_equal(ro["pred"][:, 0], ro["true"][:, 0])  # same start
+        again = metrics.evaluate(ro["pred"], ro["true"], ro["goal"], float(ro["fps"]))
+        for k in ("asm", "asm_reached", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw",
+                  "sparc_yaw_human", "final_distance"):
+            assert r[k] == pytest.approx(again[k], nan_ok=True), k
+        assert r["hold_asm"] == metrics.asm(ro["true"][:, 0], ro["goal"])
+        # eval.json and the tables carry the same numbers.
+        saved = json.load(open(os.path.join(r["workdir"], "eval.json")))
+        assert saved["asm"] == r["asm"] and saved["r2_yaw"] == pytest.approx(r["r2_yaw"])
+        assert r["workdir"].startswith(str(tmp_path / "runs"))
+    ibc_row, mse_row = out["rows"]
+    assert (f"| Teacher | {ibc_row['asm']:.2f} | {mse_row['asm']:.2f} | 0.96 | 0.92 | 4 |"
+            in md)
+    assert (f"| Teacher | {ibc_row['r2_pitch']:.2f} / {ibc_row['r2_yaw']:.2f} | "
+            f"{mse_row['r2_pitch']:.2f} / {mse_row['r2_yaw']:.2f} |" in md)
     res = tmp_path / "results"
-    assert "Table 1" in (res / "tables.md").read_text()
-    assert os.path.exists(res / "trajectories_teacher_fold0.png")
+    assert os.path.getsize(res / "trajectories_teacher_fold0.png") > 1000
     assert (res / "tables.csv").read_text().startswith("table,facilitator_type")
+    rows = [json.loads(line) for line in open(res / "rows.jsonl")]
+    assert [row["asm"] for row in rows] == [ibc_row["asm"], mse_row["asm"]]
+    # The replayed ground truth of the evaluation episodes scores ASM 1 and R² ≈ 1.
+    ro = np.load(os.path.join(mse_row["workdir"], "rollouts.npz"))
+    builder = pipeline.write_shards(g)
+    _, test_eps = pipeline.load_fold(builder, "teacher", 0)
+    sel = pipeline.eval_subset(test_eps, g.eval_episodes, g.eval_seed)
+    np.testing.assert_array_equal(sel.fac, ro["true"])
+    truth = np.asarray(replay(GazeParams.create(sel, sel.actions), sel.actions))
+    replayed = metrics.evaluate(truth, sel.fac, sel.goal, sel.fps)
+    assert replayed["asm"] == 1.0 and min(replayed["r2_pitch"], replayed["r2_yaw"]) > 0.999
+    # A second run reuses the checkpoints (no training) and reports the same numbers.
+    again = run(ibc, mse, g, progress=False)
+    for a, b in zip(again["rows"], out["rows"], strict=True):
+        assert a["workdir"] == b["workdir"] and a["asm"] == b["asm"]
+        assert a["sparc_yaw"] == pytest.approx(b["sparc_yaw"], nan_ok=True)
+
+
+def test_run_directories_are_keyed_by_what_the_agent_uses(tmp_path):
+    """An IBC-only edit, an evaluation setting or an output directory leave the MSE run
+    directory where it is; the agent's own sections and the data settings move it."""
+    _, mse, g = tiny_configs(tmp_path)
+    tag = pipeline.run_tag(pipeline.run_record(mse, g))
+    assert "langevin" not in mse and "ibc" not in pipeline.run_record(mse, g)
+    for key, value in (("eval_episodes", 7), ("results_dir", "elsewhere"), ("types", ())):
+        g2 = copy.deepcopy(g)
+        g2[key] = value
+        assert pipeline.run_tag(pipeline.run_record(mse, g2)) == tag, key
+    for key, value in (("stride", 10), ("time_to_go", True)):
+        g2 = copy.deepcopy(g)
+        g2[key] = value
+        assert pipeline.run_tag(pipeline.run_record(mse, g2)) != tag, key
+    wider = mse_config("run")
+    wider.train.num_steps, wider.train.log_every, wider.train.checkpoint_every = 20, 10, 10
+    assert pipeline.run_tag(pipeline.run_record(wider, g)) == tag
+    wider.network.width = 64
+    assert pipeline.run_tag(pipeline.run_record(wider, g)) != tag
 
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -51,18 +119,29 @@ def test_cli_missing_corpus_is_one_line(tmp_path):
     corpus = str(tmp_path / "no_corpus")
     env = dict(os.environ, PYTHONPATH=ROOT, TF_CPP_MIN_LOG_LEVEL="2")
     cmd = [sys.executable, "-m", "experiments.gaze.train_eval",
-           "--config=experiments/configs/gaze_ibc.py:run", f"--config.gaze.corpus_dir={corpus}",
-           f"--config.gaze.data_dir={tmp_path / 'tfds'}", f"--config.gaze.runs_dir={tmp_path}"]
+           "--config=experiments/configs/gaze_ibc.py:run", f"--gaze_config.corpus_dir={corpus}",
+           f"--gaze_config.data_dir={tmp_path / 'tfds'}", f"--gaze_config.runs_dir={tmp_path}"]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("error: config.gaze.corpus_dir") and corpus in last, last
+    assert last.startswith("error: gaze_config.corpus_dir") and corpus in last, last
+
+
+def test_bad_gaze_settings_are_named():
+    from ibc_jax.errors import UserError
+
+    for key, value, message in (("folds", (2,), r"gaze_config.folds must be among \(0, 1\)"),
+                                ("types", ("poet",), "gaze_config.types must be among"),
+                                ("eval_episodes", 0, "gaze_config.eval_episodes must be >= 1"),
+                                ("scheme", "loo", "gaze_config.scheme must be one of")):
+        g = gaze.get_config("run")
+        g[key] = value
+        with pytest.raises(UserError, match=message):
+            pipeline.check_configs(mse_config("run"), g)
 
 
 def test_undefined_metrics_are_null_in_json_rows():
-    import json
-
-    from experiments.gaze.pipeline import json_row
+    from experiments.gaze.tables import json_row
 
     row = json_row({"asm": np.float32(0.5), "sparc_yaw": float("nan"), "r2": [1.0, np.inf],
                     "agent": "ibc"})

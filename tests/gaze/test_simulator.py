@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
 
-from data_prep.gaze_stats import LITERATURE, session_statistics
-from data_prep.simulator import (
+from data_prep.gaze.simulator import (
     CORPUS,
     SimConfig,
     look_at_angles,
@@ -11,6 +10,7 @@ from data_prep.simulator import (
     seat_azimuths,
     simulate_session,
 )
+from data_prep.gaze.stats import LITERATURE, session_statistics
 
 
 @pytest.fixture(scope="module")

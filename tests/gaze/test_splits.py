@@ -1,7 +1,7 @@
 import pytest
 
-from data_prep.simulator import CORPUS
-from data_prep.splits import check_no_leak, make_splits
+from data_prep.gaze.simulator import CORPUS
+from data_prep.gaze.splits import check_no_leak, make_splits
 
 
 def test_paper_2fold():

@@ -5,14 +5,15 @@ import os
 import numpy as np
 import pytest
 
-from ibc_jax.data import particle_tfds as P
-from ibc_jax.envs import particle
+from data_prep.particle import collect
+from data_prep.particle import tfds as P
+from ibc_jax.tasks.particle import env as particle
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     data_dir = str(tmp_path_factory.mktemp("tfds"))
-    episodes = P.collect_episodes(dim=2, num_episodes=6, seed=0)
+    episodes = collect.collect_episodes(dim=2, num_episodes=6, seed=0)
     P.write_dataset(episodes, 2, data_dir, num_shards=3)
     return data_dir, episodes
 

@@ -5,7 +5,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ibc_jax.envs import particle, rollout
+from ibc_jax import rollout
+from ibc_jax.tasks.particle import env as particle
+
+KEY = jax.random.key(0)  # step keys: the particle env is deterministic and ignores them
+
+
+def oracle_rollouts(num_episodes, params, multimodal=False):
+    run = rollout.make_rollout(particle.ENV, lambda _: particle.oracle_policy(multimodal))
+    episode, final = run(None, params, rollout.seed_keys(0, num_episodes))
+    return episode, particle.episode_metrics(final, params)
 
 
 def hand_step(pos, vel, action, k_p=10.0, k_v=5.0, dt=0.005, repeats=10):
@@ -22,10 +31,10 @@ def test_step_matches_hand_pd_update(dim):
     obs, state = particle.reset(jax.random.key(3), params)
     rng = np.random.default_rng(0)
     pos, vel = np.asarray(state.pos, np.float64), np.zeros(dim)
-    step = jax.jit(particle.step, static_argnums=2)
+    step = jax.jit(particle.step, static_argnums=3)
     for t in range(params.n_steps):
         action = rng.uniform(0, 1, dim).astype(np.float32)
-        obs, state, reward, done, _ = step(state, action, params)
+        obs, state, reward, done, _ = step(KEY, state, action, params)
         pos, vel = hand_step(pos, vel, action)
         np.testing.assert_allclose(obs["pos_agent"], pos, atol=1e-5)
         np.testing.assert_allclose(obs["vel_agent"], vel, atol=1e-5)
@@ -49,7 +58,7 @@ def test_reset_ranges_and_metrics_by_hand():
     d1 = [np.linalg.norm(pos - g1)]
     d2 = [np.linalg.norm(pos - g2)]
     for _ in range(params.n_steps):
-        _, s, _, _, _ = particle.step(s, target, params)
+        _, s, _, _, _ = particle.step(KEY, s, target, params)
         pos, vel = hand_step(pos, vel, target)
         d1.append(np.linalg.norm(pos - g1))
         d2.append(np.linalg.norm(pos - g2))
@@ -64,8 +73,8 @@ def test_reset_ranges_and_metrics_by_hand():
 def test_actions_are_clipped_to_unit_box():
     params = particle.EnvParams(dim=2)
     _, s = particle.reset(jax.random.key(2), params)
-    a = particle.step(s, jnp.array([3.0, -2.0]), params)[1]
-    b = particle.step(s, jnp.array([1.0, 0.0]), params)[1]
+    a = particle.step(KEY, s, jnp.array([3.0, -2.0]), params)[1]
+    b = particle.step(KEY, s, jnp.array([1.0, 0.0]), params)[1]
     np.testing.assert_array_equal(a.pos, b.pos)
 
 
@@ -79,7 +88,7 @@ def test_flatten_order():
 @pytest.mark.parametrize("dim", [2, 8])
 def test_oracle_succeeds(dim):
     params = particle.EnvParams(dim=dim)
-    episode, m = jax.jit(lambda: rollout.rollouts(rollout.oracle_policy(), 0, 200, params))()
+    episode, m = oracle_rollouts(200, params)
     assert float(m["success"].mean()) >= 0.99
     # The oracle's action is a goal: the first goal, then (once within 0.01) the second.
     act, obs = episode["action"], episode["observation"]
@@ -92,7 +101,7 @@ def test_oracle_succeeds(dim):
 
 def test_multimodal_oracle_visits_both_orders():
     params = particle.EnvParams(dim=2)
-    episode, m = jax.jit(lambda: rollout.rollouts(rollout.oracle_policy(True), 0, 200, params))()
+    episode, m = oracle_rollouts(200, params, multimodal=True)
     act, obs = episode["action"], episode["observation"]
     starts_second = np.mean(np.all(act[:, 0] == obs["pos_second_goal"][:, 0], axis=-1))
     assert 0.3 < starts_second < 0.7

@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import ibc_jax.envs  # noqa: F401  (registers the id)
-from ibc_jax import normalizers
+from ibc_jax import normalizers, rollout
 from ibc_jax.agents import MSEAgent, MSEConfig, NetworkConfig
-from ibc_jax.envs import particle, rollout
-from ibc_jax.envs.particle_gym import ENV_ID, flatten_observation
+from ibc_jax.tasks.particle import env as particle
+from ibc_jax.tasks.particle.gym import ENV_ID, flatten_observation
 
 
 def test_check_env_and_render():
@@ -58,8 +57,10 @@ def assert_same(policy_fn, state, loop_policy, seed, n, exact=True):
     single observation, so learned policies are compared to 1e-6 (success exactly).
     """
     params = particle.EnvParams(dim=2)
-    per_episode = jax.jit(lambda s: rollout.rollouts(policy_fn(s), seed, n, params)[1])(state)
-    means = rollout.make_evaluator(policy_fn, params, n, seed)(state)
+    _, final = rollout.make_rollout(particle.ENV, policy_fn)(state, params,
+                                                             rollout.seed_keys(seed, n))
+    per_episode = particle.episode_metrics(final, params)
+    means = particle.make_evaluator(policy_fn, params, n, seed)(state)
     looped = loop_metrics(gym.make(ENV_ID, dim=2).unwrapped, loop_policy, seed, n)
     for k in particle.METRIC_KEYS:
         if exact or k == "success":
@@ -74,7 +75,7 @@ def test_scan_evaluator_equals_python_loop_oracle():
     jit_act = jax.jit(lambda c, o: particle.oracle_act(c, o))
     policy = rollout.Policy(init=lambda k, o, h: particle.oracle_reset(k),
                             act=lambda c, o, h, k: jit_act(c, o))
-    looped = assert_same(lambda _: rollout.oracle_policy(), 0, policy, 100, 6)
+    looped = assert_same(lambda _: particle.oracle_policy(), 0, policy, 100, 6)
     assert looped["success"].mean() == 1.0
 
 

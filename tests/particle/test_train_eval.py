@@ -33,7 +33,7 @@ def _params(workdir, agent_cfg):
     obs, act = np.zeros((2, 16)), np.tile([[0.0], [1.0]], (1, 2))
     agent = configs.make_agent(agent_cfg, 16, 2)
     target = agent.init(jax.random.key(0), normalizers.fit_normalization(
-        obs, act, 0, 1, "minmax" if agent_cfg.agent == "ibc" else "standard"))
+        obs, act, 0, 1, agent.action_norm))
     return training.restore_latest(workdir, target).params
 
 
@@ -52,7 +52,10 @@ def test_smoke_with_eval_and_video(data_dir, tmp_path):
 def test_resume_after_kill_equals_uninterrupted(data_dir, tmp_path):
     c = tiny(particle_mse, data_dir)
     whole = te.train_eval(c, str(tmp_path / "whole"), skip_eval=True, progress=False)
-    te.train_eval(c, str(tmp_path / "killed"), skip_eval=True, progress=False, stop_after=2)
+    killed = tiny(particle_mse, data_dir)
+    killed.train.num_steps = 2  # a run killed after its step-2 checkpoint
+    assert te.train_eval(killed, str(tmp_path / "killed"), skip_eval=True,
+                         progress=False)["steps"] == 2
     resumed = te.train_eval(c, str(tmp_path / "killed"), skip_eval=True, progress=False)
     assert resumed["steps"] == whole["steps"] == 4
     assert resumed["train/loss"] == whole["train/loss"]

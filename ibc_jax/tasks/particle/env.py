@@ -7,10 +7,11 @@ step. An episode is `n_steps` control steps.
 
     params = EnvParams(dim=2)
     obs, state = reset(key, params)                  # obs: dict of [N] float32 arrays
-    obs, state, reward, done, info = step(state, action, params)
+    obs, state, reward, done, info = step(key, state, action, params)
 
-`step` is deterministic (the task has no process noise), so it takes no key. Both functions jit
-and vmap (over keys / states) as they are. Metrics (`metrics(state, params)`) are the original
+`step` is deterministic (the task has no process noise): it takes a key only to follow the
+protocol of `ibc_jax.rollout` (`ENV`), and ignores it. Both functions jit and vmap (over keys /
+states) as they are. Metrics (`metrics(state, params)`) are the original
 four: minimum distance to the first goal over the episode, minimum distance to the second goal,
 final distance to the second goal, and success (all three below `goal_distance`). Distances are
 recorded after each control step.
@@ -24,6 +25,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+from ibc_jax import rollout
 
 OBS_KEYS = ("pos_agent", "pos_first_goal", "pos_second_goal", "vel_agent")
 METRIC_KEYS = ("avg_dist_first_goal", "avg_dist_second_goal", "avg_final_dist_second_goal",
@@ -114,12 +117,13 @@ def is_success(state: EnvState, params: EnvParams) -> jnp.ndarray:
     )
 
 
-def step(state: EnvState, action: jnp.ndarray, params: EnvParams):
-    """One control step with setpoint `action [N]` (clipped to `[0, 1]`).
+def step(key: jax.Array, state: EnvState, action: jnp.ndarray, params: EnvParams):
+    """One control step with setpoint `action [N]` (clipped to `[0, 1]`); `key` is unused.
 
     Returns `(obs, state, reward, done, info)`; reward is 1.0 on the last step of a successful
     episode and 0 otherwise; `done` once `n_steps` control steps have been taken.
     """
+    del key
     action = jnp.clip(jnp.asarray(action, jnp.float32), 0.0, 1.0)
 
     def body(carry, _):
@@ -149,6 +153,34 @@ def metrics(state: EnvState, params: EnvParams) -> dict[str, jnp.ndarray]:
         "avg_final_dist_second_goal": jnp.linalg.norm(state.pos - state.second_goal),
         "success": is_success(state, params).astype(jnp.float32),
     }
+
+
+ENV = rollout.Env(reset=reset, step=step, flatten=flatten_obs,
+                  num_steps=lambda params: params.n_steps)
+
+
+def make_evaluator(policy_fn, params: EnvParams, num_episodes: int, seed: int,
+                   sequence_length: int = 2):
+    """`evaluate(policy_state) -> {metric: mean over episodes}` jitted once.
+
+    `policy_fn(policy_state) -> Policy` builds the policy from a pytree (e.g. an `AgentState`),
+    so the same compiled function serves every evaluation during training. Episode `i` is the
+    one of `jax.random.key(seed + i)` (`rollout.seed_keys`).
+    """
+    run = rollout.make_rollout(ENV, policy_fn, sequence_length)
+    keys = rollout.seed_keys(seed, num_episodes)
+
+    @jax.jit
+    def evaluate(policy_state):
+        _, final = run(policy_state, params, keys)
+        return jax.tree_util.tree_map(jnp.mean, episode_metrics(final, params))
+
+    return lambda policy_state: {k: float(v) for k, v in evaluate(policy_state).items()}
+
+
+def episode_metrics(final: EnvState, params: EnvParams) -> dict[str, jnp.ndarray]:
+    """`metrics` of a batch of finished episodes (`final` with a leading `[E]`): `{k: [E]}`."""
+    return jax.vmap(metrics, in_axes=(0, None))(final, params)
 
 
 # -- oracles --------------------------------------------------------------------------------------
@@ -185,3 +217,11 @@ def oracle_act(ostate: OracleState, obs: dict, threshold: float = ORACLE_THRESHO
     phase = jnp.where((ostate.phase == 0) & reached, 1, ostate.phase)
     target = goals[jnp.where(phase == 0, ostate.order, 1 - ostate.order)]
     return target, ostate.replace(phase=phase)
+
+
+def oracle_policy(multimodal: bool = False) -> rollout.Policy:
+    """The oracle as a `rollout.Policy` (acts on the dict observation, ignores the history)."""
+    return rollout.Policy(
+        init=lambda key, obs, hist: oracle_reset(key, multimodal),
+        act=lambda carry, obs, hist, key: oracle_act(carry, obs),
+    )

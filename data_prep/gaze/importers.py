@@ -1,4 +1,4 @@
-"""Importers from gaze-estimator outputs to the gaze table (data_prep/gaze_table.py).
+"""Importers from gaze-estimator outputs to the gaze table (data_prep/gaze/table.py).
 
 * `import_l2cs(path, ...)`: L2CS-Net-style rows, one per detected face and frame:
   `frame, face_id, x_min, y_min, x_max, y_max, pitch, yaw[, confidence]` (face box in pixels,
@@ -31,7 +31,7 @@ import io
 
 import numpy as np
 
-from data_prep.gaze_table import GazeTable
+from data_prep.gaze.table import GazeTable
 from ibc_jax.errors import UserError
 
 GAZE_VECTORS = tuple(f"gaze_{eye}_{axis}" for eye in (0, 1) for axis in "xyz")

@@ -1,7 +1,6 @@
 """Particle oracle demonstrations as a TFDS dataset (TFRecord shards), and their reader.
 
-Writing: `collect_episodes` rolls the oracle out with the vectorised, jitted environment
-(`ibc_jax.envs.rollout`) and returns numpy episodes; `write_dataset` hands them to the
+Writing: `write_dataset` hands numpy episodes (`data_prep.particle.collect`) to the
 `ParticleOracle` builder (`tfds.core.GeneratorBasedBuilder`, one BuilderConfig per dimension),
 which writes `data_dir/particle_oracle/dim_<N>/<version>/particle_oracle-train.tfrecord-XXXXX-of-
 YYYYY` plus `dataset_info.json` / `features.json`.
@@ -11,7 +10,7 @@ One example = one episode: `observation/{pos_agent, pos_first_goal, pos_second_g
 `episode_id` int64.
 
 `write_dataset` also writes `shard_checksums.json` (byte size and SHA-256 of each shard, see
-`ibc_jax.data.shards`).
+`data_prep.shards`).
 
 Reading: `load_windows` verifies every shard (exists, non-empty, size and checksum as written,
 parses, holds the number of episodes `dataset_info.json` records for it, no episode id twice —
@@ -33,10 +32,10 @@ import tensorflow as tf
 import tensorflow_datasets as tfds
 from etils import epath
 
-from ibc_jax.data import shards
-from ibc_jax.data.shards import MissingShardError, ShardError
-from ibc_jax.envs import particle
+from data_prep import shards
+from data_prep.shards import MissingShardError, ShardError
 from ibc_jax.errors import UserError
+from ibc_jax.tasks.particle import env as particle
 
 DIMS = (1, 2, 4, 8, 16, 32)
 NAME = "particle_oracle"
@@ -102,29 +101,6 @@ class ParticleOracle(tfds.core.GeneratorBasedBuilder):
             }
 
 
-def collect_episodes(dim: int, num_episodes: int, seed: int, policy: str = "oracle") -> dict:
-    """Numpy episodes of `policy` ("oracle" or "oracle_multimodal"), seeds `seed + i`.
-
-    Returns {"observation": {k: [E, T, dim]}, "action": [E, T, dim], "metrics": {k: [E]}}.
-    """
-    import jax
-
-    from ibc_jax.envs import rollout
-
-    policies = {"oracle": False, "oracle_multimodal": True}
-    if policy not in policies:
-        raise ValueError(f"policy must be one of {sorted(policies)}, got {policy!r}")
-    params = particle.EnvParams(dim=dim)
-    fn = jax.jit(lambda: rollout.rollouts(rollout.oracle_policy(policies[policy]), seed,
-                                          num_episodes, params))
-    episode, metrics = jax.device_get(fn())
-    return {
-        "observation": {k: np.asarray(v) for k, v in episode["observation"].items()},
-        "action": np.asarray(episode["action"]),
-        "metrics": {k: np.asarray(v) for k, v in metrics.items()},
-    }
-
-
 def write_dataset(episodes: dict, dim: int, data_dir: str, num_shards: int,
                   policy: str = "oracle") -> ParticleOracle:
     """Writes `episodes` as `num_shards` TFRecord shards under `data_dir` (TFDS layout).
@@ -145,29 +121,6 @@ def write_dataset(episodes: dict, dim: int, data_dir: str, num_shards: int,
     root = dataset_dir(data_dir, dim)
     shards.write_checksums(root, [os.path.basename(p) for p in shard_paths(data_dir, dim)])
     return builder
-
-
-POLICIES = {"particle_green_then_blue": "oracle", "particle_multimodal": "oracle_multimodal"}
-
-
-def collect_dataset(dim: int, num_episodes: int, replicas: int, dataset_path: str, seed: int,
-                    policy: str = "particle_green_then_blue") -> dict:
-    """`num_episodes * replicas` episodes of `policy` (original names) in `replicas` shards."""
-    import time
-
-    if num_episodes < 1 or replicas < 1:
-        raise UserError(
-            f"need num_episodes >= 1 and replicas >= 1, got {num_episodes}, {replicas}")
-    if policy not in POLICIES:
-        raise UserError(f"policy must be one of {sorted(POLICIES)}, got {policy!r}")
-    start = time.time()
-    episodes = collect_episodes(dim, num_episodes * replicas, seed, POLICIES[policy])
-    rollout_s = time.time() - start
-    write_dataset(episodes, dim, dataset_path, replicas, POLICIES[policy])
-    return dict(dim=dim, episodes=num_episodes * replicas, shards=replicas,
-                oracle_success=float(episodes["metrics"]["success"].mean()),
-                rollout_s=round(rollout_s, 2), total_s=round(time.time() - start, 2),
-                path=dataset_dir(dataset_path, dim))
 
 
 # -- reading ---------------------------------------------------------------------------------------

@@ -1,13 +1,16 @@
 """TFDS builder of the gaze-facilitation episodes, and the reader the training pipeline uses.
 
 `GazeFacilitation` reads a corpus directory of gaze tables (`<session>.csv` + `.meta.json`, see
-data_prep/gaze_table.py) given as the TFDS manual dir, cuts episodes (data_prep/episodes.py) and
-writes them as TFRecord shards, one TFDS split per (facilitator type, fold, train|test) of the
-config's split scheme, e.g. `teacher_fold0_train`. One BuilderConfig per split scheme
-(`paper_2fold`, `kfold3`); a custom `GazeConfig` (other stride / gap / folds) may be passed.
+data_prep/gaze/table.py) given as the TFDS manual dir, cuts episodes (data_prep/gaze/episodes.py)
+and writes them as TFRecord shards, one TFDS split per (facilitator type, fold, train|test) of the
+config's split scheme (`splits.split_name`, e.g. `teacher_fold0_train`; `cells` lists the
+(type, fold) pairs a dataset holds). One BuilderConfig per split scheme (`paper_2fold`,
+`kfold3`); a custom `ShardConfig` (other stride / gap / folds) may be passed. Each episode
+carries the frame rate of its table (`fps`).
 
-`load_split` reads a split back into `data_prep.episodes.Episodes` (NumPy, in memory), checking
-each shard with `ibc_jax.data.shards` (also used by the particle reader): a missing, corrupt or
+`load_split` reads a split back into `ibc_jax.tasks.gaze.episodes.Episodes` (NumPy, in memory,
+with the split's one frame rate), checking
+each shard with `data_prep.shards` (also used by the particle reader): a missing, corrupt or
 truncated shard, one whose size / SHA-256 differs from `shard_checksums.json` (written by `build`)
 or whose episode count differs from `dataset_info.json`'s shard length raises `ShardError`
 naming the file.
@@ -24,15 +27,16 @@ import tensorflow as tf
 import tensorflow_datasets as tfds
 from etils import epath
 
-from data_prep.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, Episodes, make_episodes
-from data_prep.gaze_table import read_meta, read_table
-from data_prep.splits import make_splits, split_name
-from ibc_jax.data import shards
-from ibc_jax.data.shards import ShardError
+from data_prep import shards
+from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.splits import PARTS, make_splits, scheme_folds, split_name
+from data_prep.gaze.table import FACILITATOR_TYPES, read_meta, read_table
+from data_prep.shards import ShardError
 from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, Episodes
 
-__all__ = ["CorpusError", "GazeConfig", "GazeFacilitation", "ShardError", "build", "load_split",
-           "make_builder", "shard_paths"]
+__all__ = ["CorpusError", "GazeFacilitation", "ShardConfig", "ShardError", "build", "cells",
+           "load_split", "make_builder", "shard_paths"]
 
 
 class CorpusError(UserError, FileNotFoundError):
@@ -48,7 +52,7 @@ def _corpus_tables(corpus: str) -> list[str]:
     return paths
 
 
-class GazeConfig(tfds.core.BuilderConfig):
+class ShardConfig(tfds.core.BuilderConfig):
     """`scheme`: 'paper_2fold' or 'kfold' (with `k`); episodes every `stride` frames; gaps of at
     most `max_gap` frames interpolated; `folds`: which folds to write (None = all)."""
 
@@ -63,8 +67,12 @@ class GazeConfig(tfds.core.BuilderConfig):
 class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
     """Facilitator-gaze episodes (50 frames, goal = gaze at frame 49) from multiparty sessions."""
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "Episodes of 50 frames; participants padded to 5 with a mask."}
+    VERSION = tfds.core.Version("1.1.0")
+    RELEASE_NOTES = {
+        "1.0.0": "Episodes of 50 frames; participants padded to 5 with a mask.",
+        "1.1.0": "Each episode records the frame rate of its gaze table (`fps`, Hz), which "
+                 "its velocities were computed with.",
+    }
     MANUAL_DOWNLOAD_INSTRUCTIONS = (
         "Pass the corpus directory (gaze tables <session>.csv + <session>.meta.json) as "
         "download_config=tfds.download.DownloadConfig(manual_dir=...). `make run` builds the "
@@ -85,7 +93,8 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
             description=(
                 "Episodes of a facilitator's gaze in group sessions: facilitator (yaw, pitch) "
                 "[rad], its velocity [rad/s], every participant's gaze (padded to 5, mask), "
-                "the session and facilitator type. Config: " + self.builder_config.name
+                "the session and facilitator type, the frame rate [Hz]. Config: "
+                + self.builder_config.name
             ),
             features=tfds.features.FeaturesDict({
                 "fac": f32((k, 2)),
@@ -95,6 +104,7 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                 "session": tfds.features.Text(),
                 "facilitator_type": tfds.features.Text(),
                 "start": tfds.features.Scalar(dtype=np.int64),
+                "fps": tfds.features.Scalar(dtype=np.float64),
             }),
             supervised_keys=None,
             homepage="docs/gaze.md",
@@ -134,22 +144,23 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                     "session": name,
                     "facilitator_type": table.facilitator_type,
                     "start": int(eps.start[i]),
+                    "fps": float(eps.fps),
                 }
 
 
 GazeFacilitation.BUILDER_CONFIGS = [
-    GazeConfig(name="paper_2fold", scheme="paper_2fold",
-               description="The paper's 2-fold scheme on the six-person sessions (4:3, 5:2)."),
-    GazeConfig(name="kfold3", scheme="kfold", k=3,
-               description="3-fold by session within each facilitator type."),
+    ShardConfig(name="paper_2fold", scheme="paper_2fold",
+                description="The paper's 2-fold scheme on the six-person sessions (4:3, 5:2)."),
+    ShardConfig(name="kfold3", scheme="kfold", k=3,
+                description="3-fold by session within each facilitator type."),
 ]
 
 
-def make_builder(data_dir: str, config: GazeConfig | str = "paper_2fold"):
+def make_builder(data_dir: str, config: ShardConfig | str = "paper_2fold"):
     return GazeFacilitation(data_dir=data_dir, config=config)
 
 
-def build(data_dir: str, corpus_dir: str, config: GazeConfig | str = "paper_2fold"):
+def build(data_dir: str, corpus_dir: str, config: ShardConfig | str = "paper_2fold"):
     """Writes the shards (no-op if this version/config is already complete); returns builder."""
     builder = make_builder(data_dir, config)
     fresh = not builder.is_prepared()
@@ -163,6 +174,15 @@ def build(data_dir: str, corpus_dir: str, config: GazeConfig | str = "paper_2fol
     return builder
 
 
+def cells(builder) -> list[tuple[str, int]]:
+    """The `(facilitator type, fold)` pairs with a train and a test split in the dataset,
+    sorted (by type name, then fold)."""
+    cfg = builder.builder_config
+    folds = cfg.folds if cfg.folds is not None else scheme_folds(cfg.scheme, cfg.k)
+    return sorted((ft, fold) for ft in FACILITATOR_TYPES for fold in folds
+                  if all(split_name(ft, fold, part) in builder.info.splits for part in PARTS))
+
+
 def shard_paths(builder, split: str) -> list[str]:
     if split not in builder.info.splits:
         raise ShardError(f"split {split!r} not in {builder.data_dir}; splits: "
@@ -173,8 +193,7 @@ def shard_paths(builder, split: str) -> list[str]:
 def load_split(builder, split: str) -> Episodes:
     """All episodes of `split` as NumPy `Episodes`; a missing / corrupt shard names the file."""
     features = builder.info.features
-    parts = {k: [] for k in ("fac", "vel", "participants", "mask", "session",
-                             "facilitator_type", "start")}
+    parts = {k: [] for k in (*Episodes.ARRAYS, "fps")}
     paths = shard_paths(builder, split)
     lengths = list(builder.info.splits[split].shard_lengths)
     what = f"split {split!r}"
@@ -198,4 +217,8 @@ def load_split(builder, split: str) -> Episodes:
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     for k in ("session", "facilitator_type"):
         cat[k] = np.array([s.decode() if isinstance(s, bytes) else s for s in cat[k]], object)
-    return Episodes(**cat)
+    rates = np.unique(cat.pop("fps"))
+    if len(rates) != 1:
+        raise UserError(f"{builder.data_dir}: split {split!r} mixes frame rates "
+                        f"{rates.tolist()} (fps); build a corpus of one frame rate")
+    return Episodes(**cat, fps=float(rates[0]))

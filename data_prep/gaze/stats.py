@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from data_prep.gaze_table import GazeTable
-from data_prep.simulator import look_at_angles
+from data_prep.gaze.simulator import look_at_angles
+from data_prep.gaze.table import GazeTable
 
 LITERATURE = {
     # statistic: (low, high, source)

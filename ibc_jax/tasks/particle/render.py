@@ -42,13 +42,12 @@ def draw(pos_history: np.ndarray, first_goal: np.ndarray, second_goal: np.ndarra
 
 
 def write_png(path: str, images: list[np.ndarray]) -> None:
-    """Tiles `images` side by side into one PNG (written to a tmp file, then renamed)."""
-    import os
-
+    """Tiles `images` side by side into one PNG, written atomically (`ibc_jax.io`)."""
     import cv2
 
-    tiled = np.concatenate(images, axis=1)
-    tmp = f"{path}.tmp.png"
-    if not cv2.imwrite(tmp, cv2.cvtColor(tiled, cv2.COLOR_RGB2BGR)):
-        raise OSError(f"could not write {path}")
-    os.replace(tmp, path)
+    from ibc_jax.io import atomic_write
+
+    ok, png = cv2.imencode(".png", cv2.cvtColor(np.concatenate(images, axis=1), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(f"could not encode {path}")
+    atomic_write(path, lambda f: f.write(png.tobytes()), binary=True)

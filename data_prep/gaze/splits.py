@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from data_prep.gaze_table import FACILITATOR_TYPES
+from data_prep.gaze.table import FACILITATOR_TYPES
 
 SCHEMES = ("paper_2fold", "kfold")
+PARTS = ("train", "test")
 
 
 def _by_type(sessions):
@@ -89,5 +90,17 @@ def check_no_leak(splits: dict) -> None:
             raise ValueError(f"split {key}: empty train or test set")
 
 
+def scheme_folds(scheme: str, k: int = 3) -> tuple[int, ...]:
+    """The folds a split scheme has: (0, 1) for `paper_2fold`, 0 … k-1 for `kfold`."""
+    if scheme == "paper_2fold":
+        return (0, 1)
+    if scheme == "kfold":
+        return tuple(range(k))
+    raise ValueError(f"split scheme must be one of {SCHEMES}, got {scheme!r}")
+
+
 def split_name(facilitator_type: str, fold: int, part: str) -> str:
+    """The dataset split of `(facilitator_type, fold)`'s `part` ("train" or "test")."""
+    if part not in PARTS:
+        raise ValueError(f"part must be one of {PARTS}, got {part!r}")
     return f"{facilitator_type}_fold{fold}_{part}"

@@ -23,10 +23,11 @@ minimum-jerk interpolation); there is no Python loop over frames.
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 
-from data_prep.gaze_table import GazeTable, from_world
+from data_prep.gaze.table import GazeTable, from_world, meta_path, write_table
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,3 +294,21 @@ def default_corpus(num_frames: int = 30_000, seed: int = 0):
         cfg = SimConfig(num_people=p, num_frames=num_frames, facilitator_type=ft)
         table, truth = simulate_session(cfg, seed=1000 * seed + i, name=name)
         yield name, table, truth
+
+
+def corpus_complete(out: str) -> bool:
+    """Whether `out` holds every default table and its sidecar."""
+    return all(os.path.exists(os.path.join(out, f"{n}.csv")) and
+               os.path.exists(meta_path(os.path.join(out, f"{n}.csv"))) for n, _, _ in CORPUS)
+
+
+def build_corpus(out: str, num_frames: int = 30_000, seed: int = 0, force: bool = False) -> bool:
+    """Writes the default corpus' tables to `out` (one line printed per table); returns False
+    (and writes nothing) if the corpus is complete and not `force`."""
+    if corpus_complete(out) and not force:
+        return False
+    for name, table, _ in default_corpus(num_frames, seed):
+        write_table(table, os.path.join(out, f"{name}.csv"))
+        print(f"  {name}: {table.num_frames} frames, {table.num_people} people, "
+              f"{100 * (1 - table.valid.mean()):.1f}% invalid", flush=True)
+    return True

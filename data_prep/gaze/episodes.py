@@ -1,0 +1,89 @@
+"""A gaze table cut into the gaze task's episodes (`ibc_jax.tasks.gaze.episodes.Episodes`),
+exactly as the paper: 50 frames from t, goal = facilitator gaze at t + 49.
+
+Per frame the episodes hold the facilitator's gaze (yaw, pitch, rad), its velocity
+(G_f[t] - G_f[t-1]) * fps (rad/s, 0 on a session's first frame, `fps` the table's), every
+participant's gaze in seat order, zero-padded to 5 with a mask, and the table's frame rate.
+The observation layout built from them is in `ibc_jax.tasks.gaze.episodes`.
+
+Missing data: gaps of at most `max_gap` invalid frames between valid ones are linearly
+interpolated; episodes touching a longer gap (or a gap at the session's edge) are dropped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from data_prep.gaze.table import GazeTable
+from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, Episodes
+
+
+def fill_gaps(values: np.ndarray, valid: np.ndarray, max_gap: int):
+    """Linear interpolation over short invalid runs of a `[T]` series.
+
+    Returns `(filled [T], usable [T] bool)`: runs of <= `max_gap` invalid frames with valid
+    frames on both sides are interpolated and usable; longer or edge runs stay unusable.
+    """
+    valid = np.asarray(valid, bool)
+    t = np.arange(len(values))
+    filled = np.where(valid, values, 0.0).astype(float)
+    usable = valid.copy()
+    if valid.sum() == 0:
+        return filled, usable
+    d = np.diff(np.concatenate([[0], (~valid).astype(int), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    inner = (starts > 0) & (ends < len(values)) & (ends - starts <= max_gap)
+    interp = np.interp(t, t[valid], np.asarray(values, float)[valid])
+    for a, b in zip(starts[inner], ends[inner], strict=True):
+        filled[a:b] = interp[a:b]
+        usable[a:b] = True
+    return filled, usable
+
+
+def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
+                  length: int = EPISODE_LENGTH) -> tuple[Episodes, dict]:
+    """Episodes starting every `stride` frames; returns `(episodes, counts)`.
+
+    `counts`: candidate, kept and dropped episodes, interpolated frames, long-gap frames.
+    """
+    if stride < 1 or length < 2:
+        raise ValueError(f"stride must be >= 1 and length >= 2, got {stride}, {length}")
+    parts = table.participants
+    if len(parts) > MAX_PARTICIPANTS:
+        raise ValueError(f"{table.name}: {len(parts)} participants, at most {MAX_PARTICIPANTS}")
+    t_len, p = table.num_frames, table.num_people
+    yaw, pitch, usable = np.zeros((t_len, p)), np.zeros((t_len, p)), np.zeros((t_len, p), bool)
+    for i in range(p):
+        yaw[:, i], usable[:, i] = fill_gaps(table.yaw[:, i], table.valid[:, i], max_gap)
+        pitch[:, i], _ = fill_gaps(table.pitch[:, i], table.valid[:, i], max_gap)
+    gaze = np.stack([yaw, pitch], -1)  # [T, P, 2]
+    f = table.facilitator_person
+    vel = np.zeros((t_len, 2))
+    vel[1:] = (gaze[1:, f] - gaze[:-1, f]) * table.fps
+    all_ok = usable.all(axis=1)
+    # Frame t of an episode also needs frame t-1 (its velocity), except at the session start.
+    need = np.concatenate([[all_ok[0]], all_ok[1:] & all_ok[:-1]])
+    starts = np.arange(0, t_len - length + 1, stride)
+    bad_cum = np.concatenate([[0], np.cumsum(~need)])
+    keep = (bad_cum[starts + length] - bad_cum[starts]) == 0
+    kept = starts[keep]
+    idx = kept[:, None] + np.arange(length)[None]
+    padded = np.zeros((t_len, MAX_PARTICIPANTS, 2))
+    padded[:, :len(parts)] = gaze[:, parts]
+    mask = np.zeros(MAX_PARTICIPANTS)
+    mask[:len(parts)] = 1.0
+    e = len(kept)
+    eps = Episodes(
+        fac=gaze[idx, f], vel=vel[idx], participants=padded[idx],
+        mask=np.broadcast_to(mask, (e, MAX_PARTICIPANTS)).copy(),
+        session=np.full(e, table.name, dtype=object),
+        facilitator_type=np.full(e, table.facilitator_type, dtype=object),
+        start=kept.astype(np.int64), fps=table.fps,
+    )
+    counts = {
+        "candidates": int(len(starts)), "kept": int(e), "dropped": int(len(starts) - e),
+        "invalid_frames": int((~table.valid).sum()),
+        "interpolated_frames": int((usable & ~table.valid).sum()),
+        "long_gap_frames": int((~usable).sum()),
+    }
+    return eps, counts

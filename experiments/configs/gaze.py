@@ -1,0 +1,56 @@
+"""The gaze task's settings: corpus, shards, splits, evaluation and output directories, in one
+place for every agent of a run; `get_config("run" | "table" | "original")`.
+
+    python -m experiments.gaze.run --gaze_config=experiments/configs/gaze.py:run \
+        --ibc_config=experiments/configs/gaze_ibc.py:run --mse_config=...
+
+Schedules (the agents' schedules are in experiments/configs/gaze_common.py):
+
+* `original`: stride 10, both folds of the paper's scheme, 64 evaluation episodes per
+  (type, fold), results in `experiments/results/gaze_original`.
+* `table` (`make gaze-table`): the same, results in `experiments/results/gaze_table`.
+* `run` (`make run`): fold 0 only, stride 25, 32 evaluation episodes per type, results in
+  `experiments/results/gaze_run`.
+
+`time_to_go` (an ablation outside the paper's observation) appends (49 - k) / 49 to every
+frame's observation.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from data_prep.gaze.table import FACILITATOR_TYPES
+
+SCHEDULES = ("original", "table", "run")
+
+
+def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
+    schedule = schedule or "run"
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
+    c = ml_collections.ConfigDict(dict(
+        schedule=schedule,
+        corpus_dir="data/gaze/corpus",
+        num_frames=30_000,  # per simulated session, when the default corpus is built
+        data_dir="data/gaze/tfds",
+        scheme="paper_2fold",
+        k=3,
+        stride=10,
+        max_gap=5,
+        folds=(0, 1),
+        types=FACILITATOR_TYPES,
+        eval_episodes=64,
+        eval_seed=0,
+        runs_dir="runs/gaze",
+        time_to_go=False,
+        results_dir="experiments/results/gaze_table",
+    ))
+    if schedule == "original":
+        c.results_dir = "experiments/results/gaze_original"
+    elif schedule == "run":
+        c.stride = 25
+        c.folds = (0,)
+        c.eval_episodes = 32
+        c.results_dir = "experiments/results/gaze_run"
+    return c

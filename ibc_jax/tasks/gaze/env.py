@@ -1,0 +1,259 @@
+"""The gaze-facilitation environment: the facilitator's head as a PD-controlled particle in
+(yaw, pitch), one goal per episode, participants' gaze replayed from the recorded episode.
+
+gymnax style (the protocol of `ibc_jax.rollout`, `ENV`): `GazeParams` is data — the controller
+(gains, frame rate, action bounds) and the recorded episode(s) replayed (`EpisodeData`: the
+participants' gaze, the goal, the start) — and `reset(key, params)` / `step(key, state, action,
+params)` are pure functions (deterministic: the keys are unused). With a batch of episodes in
+`params.episode` (leading `[E]`), `GazeParams.batch_axes` tells `vmap` to map the episodes and
+share the controller. `rollouts` runs a policy over such a batch with `rollout.make_rollout`
+(one jitted `lax.scan`), `replay` feeds recorded actions; `GazeGymEnv` wraps the same
+functions for gymnasium, its spaces derived from the params.
+
+Action semantics (consistent with the training data, where the action is the change of the
+facilitator's gaze between consecutive frames): each frame the policy outputs a change `a`
+(rad), clipped to `[action_low, action_high]` (the data's [a_min, a_max] within [-π/2, π/2]);
+the PD setpoint for that frame is `current gaze + a` (clipped to the head's range ±π/2, the
+paper's [-π/2, π/2] action space read as a position range), held for one frame (1/fps s)
+while the PD law `u = kp (setpoint - x) - kv v` is integrated with `substeps` semi-implicit
+Euler steps. `fps` is the episodes' frame rate (`Episodes.fps`, from the gaze table).
+The default gains are critically damped with ω = 300 rad/s (kp = ω², kv = 2ω), so the head
+settles within a frame (residual (1 + ω/fps) e^(-ω/fps) ≈ 5e-4 of the commanded change at
+30 fps) and fed the ground-truth actions the particle reproduces the human trajectory (see tests
+and docs/gaze.md). The observed velocity is the frame difference × fps, as in the data.
+
+Observation: the frame observation of `ibc_jax.tasks.gaze.episodes.frame_observations` (21
+values; 22 with `time_to_go`); a rollout's policy sees the last `HISTORY` = 2 frames
+concatenated (42), the first frame tiled at the episode start.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from ibc_jax import rollout
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze.episodes import (
+    HISTORY,
+    Episodes,
+    frame_obs_dim,
+    frame_observations,
+    time_to_go_fraction,
+)
+
+
+@struct.dataclass
+class EpisodeData:
+    """One recorded episode (or a batch, with a leading `[E]`): `participants [50, 5, 2]`,
+    `mask [5]`, `goal [2]`, `start [2]` (gaze at frame 0), `start_vel [2]` (its velocity)."""
+
+    participants: jnp.ndarray
+    mask: jnp.ndarray
+    goal: jnp.ndarray
+    start: jnp.ndarray
+    start_vel: jnp.ndarray
+
+    @classmethod
+    def from_episodes(cls, eps: Episodes) -> EpisodeData:
+        f32 = lambda x: jnp.asarray(np.asarray(x, np.float32))
+        return cls(participants=f32(eps.participants), mask=f32(eps.mask), goal=f32(eps.goal),
+                   start=f32(eps.fac[:, 0]), start_vel=f32(eps.vel[:, 0]))
+
+
+@struct.dataclass
+class GazeParams:
+    """Controller, timing and the replayed episode(s). `fps` [Hz] (the data's), `kp` [1/s²],
+    `kv` [1/s]; bounds `[2]` in rad/frame; `episode` one `EpisodeData` or a batch `[E]`."""
+
+    episode: EpisodeData
+    action_low: jnp.ndarray
+    action_high: jnp.ndarray
+    fps: float
+    gaze_limit: float = float(np.pi / 2)  # head range: setpoints clipped to ±this (rad)
+    kp: float = 9.0e4
+    kv: float = 600.0
+    substeps: int = struct.field(pytree_node=False, default=50)
+    # Ablation outside the paper: append the fraction of the episode still to go.
+    time_to_go: bool = struct.field(pytree_node=False, default=False)
+
+    @classmethod
+    def create(cls, episodes: Episodes, actions: np.ndarray, **kwargs) -> GazeParams:
+        """Params replaying `episodes` at their frame rate, with action bounds = the per-axis
+        [a_min, a_max] of `actions [N, 2]` (the training data's), within [-π/2, π/2]."""
+        a = np.asarray(actions).reshape(-1, 2)
+        low = np.maximum(a.min(0), -np.pi / 2).astype(np.float32)
+        high = np.minimum(a.max(0), np.pi / 2).astype(np.float32)
+        return cls(episode=EpisodeData.from_episodes(episodes), action_low=jnp.asarray(low),
+                   action_high=jnp.asarray(high), fps=float(episodes.fps), **kwargs)
+
+    def with_episodes(self, episodes: Episodes) -> GazeParams:
+        """The same controller replaying `episodes`, which must be at its frame rate (a policy
+        trained on 30-fps data does not run at 15 fps)."""
+        if float(episodes.fps) != float(self.fps):
+            raise UserError(f"episodes at {episodes.fps} fps, the environment runs at "
+                            f"{self.fps} fps (the training data's)")
+        return self.replace(episode=EpisodeData.from_episodes(episodes))
+
+    def batch_axes(self) -> GazeParams:
+        """`vmap` axes: episodes mapped along their leading axis, the controller shared."""
+        return self.replace(episode=0, action_low=None, action_high=None, fps=None,
+                            gaze_limit=None, kp=None, kv=None)
+
+    def select(self, i) -> GazeParams:
+        """The params of episode `i` of a batch."""
+        return self.replace(episode=jax.tree_util.tree_map(lambda x: x[i], self.episode))
+
+    @property
+    def num_steps(self) -> int:
+        """Control steps per episode (49 for 50 frames)."""
+        return self.episode.participants.shape[-3] - 1
+
+
+@struct.dataclass
+class GazeState:
+    """`pos [2]` gaze (rad), `vel [2]` head angular velocity (rad/s), `obs_vel [2]` frame
+    difference × fps, `k` frame index."""
+
+    pos: jnp.ndarray
+    vel: jnp.ndarray
+    obs_vel: jnp.ndarray
+    k: jnp.ndarray
+
+
+def _frame_obs(params: GazeParams, state_pos, obs_vel, k):
+    data = params.episode
+    parts = jax.lax.dynamic_index_in_dim(data.participants, k, axis=0, keepdims=True)
+    last = data.participants.shape[0] - 1
+    ttg = jnp.reshape(time_to_go_fraction(k, last), (1, 1)) if params.time_to_go else None
+    return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, data.mask,
+                              xp=jnp, time_to_go=ttg)[0]
+
+
+def reset(key: jax.Array, params: GazeParams):
+    """`(frame observation [21], state)` at frame 0 of the episode in `params` (`key` unused)."""
+    del key
+    k = jnp.zeros((), jnp.int32)
+    data = params.episode
+    obs = _frame_obs(params, data.start, data.start_vel, k)
+    return obs, GazeState(pos=data.start, vel=jnp.zeros(2), obs_vel=data.start_vel, k=k)
+
+
+def pd_frame(params: GazeParams, pos, vel, setpoint):
+    """Integrates the PD law over one frame (1 / fps s); returns `(pos, vel)`."""
+    dt = 1.0 / (params.fps * params.substeps)
+
+    def sub(carry, _):
+        x, v = carry
+        v = v + (params.kp * (setpoint - x) - params.kv * v) * dt
+        return (x + v * dt, v), None
+
+    (pos, vel), _ = jax.lax.scan(sub, (pos, vel), None, length=params.substeps)
+    return pos, vel
+
+
+def step(key: jax.Array, state: GazeState, action, params: GazeParams):
+    """One control step (one frame; `key` unused). Returns `(frame observation [21], state,
+    reward, done, info)`; reward = −distance to the goal (rad); done once frame 49 is reached;
+    `info = {"pos": gaze after the step [2]}`."""
+    del key
+    a = jnp.clip(action, params.action_low, params.action_high)
+    setpoint = jnp.clip(state.pos + a, -params.gaze_limit, params.gaze_limit)
+    pos, vel = pd_frame(params, state.pos, state.vel, setpoint)
+    obs_vel = (pos - state.pos) * params.fps
+    k = state.k + 1
+    obs = _frame_obs(params, pos, obs_vel, k)
+    reward = -jnp.linalg.norm(pos - params.episode.goal)
+    done = k >= params.num_steps
+    return obs, GazeState(pos=pos, vel=vel, obs_vel=obs_vel, k=k), reward, done, {"pos": pos}
+
+
+ENV = rollout.Env(reset=reset, step=step, flatten=lambda obs: obs,
+                  num_steps=lambda params: params.num_steps,
+                  batch_axes=lambda params: params.batch_axes())
+
+
+def make_rollouts(policy_fn):
+    """`rollouts(policy_state, params, key) -> (positions [E, 50, 2], actions [E, 49, 2])`:
+    the policy of `policy_fn(policy_state)` (a batch policy: it acts on all `E` episodes of
+    `params` at once, e.g. `rollout.agent_policy`) in closed loop, one jitted scan."""
+    run = rollout.make_rollout(ENV, policy_fn, HISTORY, batch_policy=True)
+
+    def rollouts(policy_state, params: GazeParams, key: jax.Array):
+        trajectory, _ = run(policy_state, params, key)
+        return positions(params, trajectory), trajectory["action"]
+
+    return rollouts
+
+
+def positions(params: GazeParams, trajectory: dict) -> jnp.ndarray:
+    """`[E, 50, 2]`: each episode's start and the gaze after each of its steps."""
+    return jnp.concatenate([params.episode.start[:, None], trajectory["info"]["pos"]], axis=1)
+
+
+def replay_policy(actions) -> rollout.Policy:
+    """A batch policy playing `actions [E, T, 2]` (e.g. the recorded ones) step by step."""
+    return rollout.Policy(init=lambda key, obs, hist: jnp.zeros((), jnp.int32),
+                          act=lambda t, obs, hist, key: (actions[:, t], t + 1))
+
+
+def replay(params: GazeParams, actions) -> jnp.ndarray:
+    """`positions [E, 50, 2]` of the controller fed `actions [E, 49, 2]` (ground truth: the
+    recorded trajectory back, within the PD residual)."""
+    return make_rollouts(replay_policy)(jnp.asarray(actions, jnp.float32), params,
+                                        jax.random.key(0))[0]
+
+
+def observation_space(params: GazeParams) -> gym.spaces.Box:
+    """What the policy sees: `HISTORY` frames of `frame_obs_dim` values."""
+    dim = HISTORY * frame_obs_dim(params.time_to_go)
+    return gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+
+
+def action_space(params: GazeParams) -> gym.spaces.Box:
+    """The change of gaze per frame (rad), within the data's bounds."""
+    return gym.spaces.Box(np.asarray(params.action_low), np.asarray(params.action_high), (2,),
+                          np.float32)
+
+
+class GazeGymEnv(gym.Env):
+    """gymnasium.Env over the recorded episodes of `params` (a batch), stepping the same pure
+    `reset` / `step`.
+
+    `reset(seed=None, options={"episode": i})` picks episode `i` (default: random).
+    Observation: the policy's input `[42]` float32 (`HISTORY` frames, the first tiled, as in
+    `rollout.make_rollout`); action: `[2]` change of gaze (rad) in the data's bounds.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, params: GazeParams):
+        self.params = params
+        self.observation_space = observation_space(params)
+        self.action_space = action_space(params)
+        self._reset = jax.jit(reset)
+        self._step = jax.jit(step)
+        self._episode = None
+        self._state = None
+        self._history = None
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        n = self.params.episode.goal.shape[0]
+        i = (options or {}).get("episode")
+        i = int(self.np_random.integers(n)) if i is None else int(i)
+        self._episode = self.params.select(i)
+        obs, self._state = self._reset(jax.random.key(0), self._episode)
+        self._history = jnp.repeat(obs[None], HISTORY, axis=0)
+        return np.asarray(self._history.reshape(-1), np.float32), {"episode": i}
+
+    def step(self, action):
+        obs, self._state, reward, done, info = self._step(
+            jax.random.key(0), self._state, jnp.asarray(action, jnp.float32), self._episode)
+        self._history = rollout.push_history(self._history, obs)
+        info = {"pos": np.asarray(info["pos"]), "distance": float(-reward)}
+        return (np.asarray(self._history.reshape(-1), np.float32), float(reward), bool(done),
+                False, info)
