@@ -1,0 +1,1 @@
+"""Particle demonstrations: collection by rollout (`collect`), the TFDS builder and reader (`tfds`)."""

@@ -2,6 +2,7 @@
 finished runs are reused."""
 
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -19,8 +20,12 @@ def test_sweep_writes_table_and_plot_and_reuses_runs(tmp_path, monkeypatch):
                   schedule="tiny")
     rows = sweep.sweep(**kwargs)
     assert [(r["agent"], r["dim"]) for r in rows] == [("ibc", 1), ("mse", 1), ("ibc", 2), ("mse", 2)]
-    assert all(0.0 <= r["success"] <= 1.0 and r["steps"] == 3 and r["eval_episodes"] == 2
-               for r in rows)
+    for r in rows:
+        config = "particle_ibc_dfo" if r["agent"] == "ibc" else "particle_mse"
+        results = json.load(open(tmp_path / "runs" / config / f"dim_{r['dim']}_steps_3_tiny" /
+                                 "results.json"))
+        assert r["steps"] == results["steps"] == 3 and r["eval_episodes"] == 2
+        assert r["success"] == round(results["eval/success"], 3)
     with open(tmp_path / "out" / "particle_sweep.csv") as f:
         table = list(csv.DictReader(f))
     assert [(t["agent"], t["dim"]) for t in table] == [("ibc", "1"), ("mse", "1"), ("ibc", "2"),

@@ -40,11 +40,35 @@ def _params(workdir, agent_cfg):
 @pytest.mark.slow
 def test_smoke_with_eval_and_video(data_dir, tmp_path):
     c = tiny(particle_ibc_langevin, data_dir)
+    c.eval.num_episodes = 3
     out = te.train_eval(c, str(tmp_path / "run"), video=True, progress=False)
-    assert out["steps"] == 4 and out["eval_episodes"] == 2
-    assert 0.0 <= out["eval/success"] <= 1.0 and np.isfinite(out["train/loss"])
-    for name in ("operative_config.json", "metrics.jsonl", "results.json", "rollouts.png"):
-        assert os.path.getsize(tmp_path / "run" / name) > 0
+    assert out["steps"] == 4 and out["eval_episodes"] == 3 and np.isfinite(out["train/loss"])
+    # The reported evaluation is the restored checkpoint's, recomputed by a fresh evaluator and
+    # episode by episode from a rollout of the same seeds.
+    from ibc_jax import rollout
+    from ibc_jax.tasks.particle import env as particle
+
+    _, _, agent, state = te.load_run(str(tmp_path / "run"), data_dir)
+    params = particle.EnvParams(dim=2)
+    policy_fn = lambda s: rollout.agent_policy(agent, s)
+    again = particle.make_evaluator(policy_fn, params, 3, c.eval.seed)(state)
+    for k in particle.METRIC_KEYS:
+        assert out[f"eval/{k}"] == pytest.approx(again[k], rel=1e-6), k
+    _, final = rollout.make_rollout(particle.ENV, policy_fn)(
+        state, params, rollout.seed_keys(c.eval.seed, 3))
+    per_episode = particle.episode_metrics(final, params)
+    assert out["eval/success"] == pytest.approx(float(np.mean(per_episode["success"])))
+    assert out["eval/avg_final_dist_second_goal"] == pytest.approx(
+        float(np.mean(per_episode["avg_final_dist_second_goal"])), rel=1e-6)
+    results = json.load(open(tmp_path / "run" / "results.json"))
+    assert results["eval/success"] == out["eval/success"] and results["steps"] == 4
+    rows = [json.loads(line) for line in open(tmp_path / "run" / "metrics.jsonl")]
+    assert [r["step"] for r in rows] == [2, 4] and rows[-1]["train/loss"] == out["train/loss"]
+    assert rows[-1]["eval/success"] == out["eval/success"]
+    import cv2
+
+    picture = cv2.imread(str(tmp_path / "run" / "rollouts.png"))
+    assert picture.shape == (256, 4 * 256, 3) and (picture < 255).any()
     op = json.load(open(tmp_path / "run" / "operative_config.json"))
     assert op["network"]["width"] == 16 and op["data"]["dim"] == 2
 

@@ -6,7 +6,7 @@ gymnax style (the protocol of `ibc_jax.rollout`, `ENV`): `GazeParams` is data â€
 participants' gaze, the goal, the start) â€” and `reset(key, params)` / `step(key, state, action,
 params)` are pure functions (deterministic: the keys are unused). With a batch of episodes in
 `params.episode` (leading `[E]`), `GazeParams.batch_axes` tells `vmap` to map the episodes and
-share the controller. `rollouts` runs a policy over such a batch with `rollout.make_rollout`
+share the controller. `make_rollouts` runs a policy over such a batch with `rollout.make_rollout`
 (one jitted `lax.scan`), `replay` feeds recorded actions; `GazeGymEnv` wraps the same
 functions for gymnasium, its spaces derived from the params.
 
