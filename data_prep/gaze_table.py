@@ -32,6 +32,8 @@ import os
 
 import numpy as np
 
+from data_prep import geometry
+from data_prep.geometry import gaze_vector_camera  # noqa: F401  (re-exported)
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write  # noqa: F401  (used by data_prep.video too)
 
@@ -342,40 +344,17 @@ def read_table(path: str) -> GazeTable:
     return table.validate(path)
 
 
-def gaze_vector_camera(yaw, pitch):
-    """L2CS gaze angles → unit vector in the crop camera frame (x right, y down, z forward)."""
-    return np.stack([-np.cos(pitch) * np.sin(yaw), -np.sin(pitch),
-                     -np.cos(pitch) * np.cos(yaw)], -1)
-
-
-def _rot(azimuth, elevation):
-    """R_y(azimuth) · R_x(elevation), `[..., 3, 3]`."""
-    ca, sa, ce, se = np.cos(azimuth), np.sin(azimuth), np.cos(elevation), np.sin(elevation)
-    one, zero = np.ones_like(ca), np.zeros_like(ca)
-    ry = np.stack([np.stack([ca, zero, sa], -1), np.stack([zero, one, zero], -1),
-                   np.stack([-sa, zero, ca], -1)], -2)
-    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, ce, se], -1),
-                   np.stack([zero, -se, ce], -1)], -2)
-    return ry @ rx
-
-
 def to_world(yaw, pitch, face_azimuth, face_elevation=0.0):
     """Camera-relative gaze of a face seen at (azimuth, elevation) → world (azimuth, elevation).
 
-    World: x right, y up, z toward the image-centre column. All angles in radians, broadcastable.
+    World: x right, y up, z toward the image-centre column. All angles in radians, broadcastable
+    (`data_prep.geometry.camera_gaze_to_world`).
     """
-    g = gaze_vector_camera(np.asarray(yaw, float), np.asarray(pitch, float)) * np.array([1, -1, 1])
-    r = _rot(*np.broadcast_arrays(np.asarray(face_azimuth, float),
-                                  np.asarray(face_elevation, float)))
-    d = np.einsum("...ij,...j->...i", r, g)
-    return np.arctan2(d[..., 0], d[..., 2]), np.arcsin(np.clip(d[..., 1], -1, 1))
+    return geometry.dir_to_angles(
+        geometry.camera_gaze_to_world(yaw, pitch, face_azimuth, face_elevation))
 
 
 def from_world(azimuth, elevation, face_azimuth, face_elevation=0.0):
     """Inverse of `to_world`: world gaze direction → camera-relative (yaw, pitch)."""
-    az, el = np.asarray(azimuth, float), np.asarray(elevation, float)
-    d = np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], -1)
-    r = _rot(*np.broadcast_arrays(np.asarray(face_azimuth, float),
-                                  np.asarray(face_elevation, float)))
-    g = np.einsum("...ji,...j->...i", r, d) * np.array([1, -1, 1])
-    return np.arctan2(-g[..., 0], -g[..., 2]), np.arcsin(np.clip(-g[..., 1], -1, 1))
+    return geometry.world_to_camera_gaze(geometry.angles_to_dir(azimuth, elevation),
+                                         face_azimuth, face_elevation)

@@ -11,19 +11,23 @@ Conventions (see docs/video.md):
     d = R_y(theta0) R_x(phi0) ((x + 0.5 - w/2)/f, -(y + 0.5 - h/2)/f, 1).
 
 All angles are radians; all functions are pure and vectorised over leading dims (NumPy).
+Directions and rotations come from `data_prep.geometry` (re-exported here).
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-TWO_PI = 2.0 * np.pi
-
-
-def wrap_angle(a):
-    """Wrap angles (rad) to [-pi, pi)."""
-    return (np.asarray(a, dtype=np.float64) + np.pi) % TWO_PI - np.pi
-
+from data_prep.geometry import (  # noqa: F401  (the direction maths lives there)
+    TWO_PI,
+    angle_between,
+    angles_to_dir,
+    dir_to_angles,
+    rot_x,
+    rot_y,
+    view_rotation,
+    wrap_angle,
+)
 
 def pixel_to_angles(u, v, width: int, height: int):
     """Pixel coordinates (any shape, pixels) -> (theta, phi) in radians."""
@@ -41,42 +45,6 @@ def angles_to_pixel(theta, phi, width: int, height: int):
     u = (theta + np.pi) * width / TWO_PI - 0.5
     v = (np.pi / 2 - phi) * height / np.pi - 0.5
     return u, v
-
-
-def angles_to_dir(theta, phi):
-    """(theta, phi) radians, shape S -> unit directions, shape S + (3,)."""
-    theta = np.asarray(theta, dtype=np.float64)
-    phi = np.asarray(phi, dtype=np.float64)
-    c = np.cos(phi)
-    return np.stack([c * np.sin(theta), np.sin(phi), c * np.cos(theta)], axis=-1)
-
-
-def dir_to_angles(d):
-    """Directions (..., 3) (need not be unit) -> (theta, phi) radians."""
-    d = np.asarray(d, dtype=np.float64)
-    n = np.linalg.norm(d, axis=-1)
-    if np.any(n == 0):
-        raise ValueError("dir_to_angles: zero-length direction vector")
-    theta = np.arctan2(d[..., 0], d[..., 2])
-    phi = np.arcsin(np.clip(d[..., 1] / n, -1.0, 1.0))
-    return theta, phi
-
-
-def rot_y(theta) -> np.ndarray:
-    """Rotation about world y (up) by azimuth theta (rad): maps +z toward +x for theta > 0."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_x(phi) -> np.ndarray:
-    """Rotation about world x by elevation phi (rad): maps +z toward +y for phi > 0."""
-    c, s = np.cos(phi), np.sin(phi)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]])
-
-
-def view_rotation(theta0, phi0) -> np.ndarray:
-    """R(theta0, phi0) = R_y(theta0) @ R_x(phi0): crop frame (x right, y up, z fwd) -> world."""
-    return rot_y(theta0) @ rot_x(phi0)
 
 
 def focal_length(fov_rad: float, out_w: int) -> float:

@@ -1,9 +1,10 @@
-"""Equirect geometry and crop-frame -> world gaze."""
+"""Equirect geometry and crop-frame -> world gaze (`gaze_table.to_world`, `data_prep.geometry`)."""
 import numpy as np
 import pytest
 
+from data_prep import gaze_table as gt
+from data_prep import geometry
 from data_prep.video import equirect as eq
-from data_prep.video import world_gaze as wg
 
 W, H = 512, 256
 
@@ -91,21 +92,21 @@ def test_seam_sampling_without_wrap_would_fail():
 
 
 def test_face_at_100_20_looking_into_camera_maps_back():
-    yw, pw = wg.crop_gaze_to_world(0.0, 0.0, np.deg2rad(100), np.deg2rad(20))
+    yw, pw = gt.to_world(0.0, 0.0, np.deg2rad(100), np.deg2rad(20))
     assert np.rad2deg(yw) == pytest.approx(-80.0, abs=1e-9)
     assert np.rad2deg(pw) == pytest.approx(-20.0, abs=1e-9)
 
 
 def test_crop_gaze_axes():
     # Face straight ahead (az 0): gaze yaw +90° (toward image-left) -> world azimuth -90°.
-    yw, pw = wg.crop_gaze_to_world(np.deg2rad([90.0, 0.0]), np.deg2rad([0.0, 30.0]), 0.0, 0.0)
+    yw, pw = gt.to_world(np.deg2rad([90.0, 0.0]), np.deg2rad([0.0, 30.0]), 0.0, 0.0)
     np.testing.assert_allclose(np.rad2deg(yw[0]), -90.0, atol=1e-9)
     np.testing.assert_allclose(np.rad2deg(pw[0]), 0.0, atol=1e-9)
     # Pitch +30 (up) while facing the camera: world points back (az ±180) and up 30°.
     assert abs(np.rad2deg(yw[1])) == pytest.approx(180.0, abs=1e-9)
     assert np.rad2deg(pw[1]) == pytest.approx(30.0, abs=1e-9)
     # NaN propagates.
-    yn, pn = wg.crop_gaze_to_world(np.nan, 0.0, 0.0, 0.0)
+    yn, pn = gt.to_world(np.nan, 0.0, 0.0, 0.0)
     assert np.isnan(yn) and np.isnan(pn)
 
 
@@ -113,7 +114,7 @@ def test_crop_gaze_matches_matrix_formula():
     rng = np.random.default_rng(1)
     y, p = rng.uniform(-1.5, 1.5, 20), rng.uniform(-0.8, 0.8, 20)
     tf, pf = rng.uniform(-3, 3, 20), rng.uniform(-0.5, 0.5, 20)
-    yw, pw = wg.crop_gaze_to_world(y, p, tf, pf)
+    yw, pw = gt.to_world(y, p, tf, pf)
     for i in range(20):
         gc = np.array([-np.cos(p[i]) * np.sin(y[i]), -np.sin(p[i]), -np.cos(p[i]) * np.cos(y[i])])
         g = eq.rot_y(tf[i]) @ eq.rot_x(pf[i]) @ np.diag([1, -1, 1]) @ gc
@@ -121,31 +122,44 @@ def test_crop_gaze_matches_matrix_formula():
         assert pw[i] == pytest.approx(np.arcsin(g[1]), abs=1e-9)
 
 
-def test_crop_angles_are_gaze_table_angles():
-    """The face-centred crop's L2CS angles are the gaze-table (face-relative) angles: world gaze
-    from the crop, mapped back with gaze_table.from_world at the face direction, is the same."""
-    from data_prep import gaze_table as gt
-
+def test_from_world_inverts_to_world():
     rng = np.random.default_rng(2)
     y, p = rng.uniform(-1.5, 1.5, 50), rng.uniform(-1.2, 1.2, 50)
     tf, pf = rng.uniform(-3, 3, 50), rng.uniform(-0.6, 0.6, 50)
-    yw, pw = wg.crop_gaze_to_world(y, p, tf, pf)
+    yw, pw = gt.to_world(y, p, tf, pf)
     y2, p2 = gt.from_world(yw, pw, tf, pf)
     np.testing.assert_allclose(y2, y, atol=1e-9)
     np.testing.assert_allclose(p2, p, atol=1e-9)
-    tw, tp = gt.to_world(y, p, tf, pf)
-    np.testing.assert_allclose(tw, yw, atol=1e-12)
-    np.testing.assert_allclose(tp, pw, atol=1e-12)
+    # Broadcasting: one face direction for many gaze angles.
+    yw1, pw1 = gt.to_world(y, p, tf[0], pf[0])
+    assert yw1.shape == (50,)
+    np.testing.assert_allclose(gt.to_world(y[3], p[3], tf[0], pf[0]), (yw1[3], pw1[3]), atol=1e-12)
 
 
-def test_looked_at_four_seats():
+def test_batched_rotations_match_single():
+    th, ph = np.deg2rad([10.0, -120.0]), np.deg2rad([5.0, -30.0])
+    r = geometry.view_rotation(th, ph)
+    assert r.shape == (2, 3, 3)
+    for i in range(2):
+        np.testing.assert_allclose(r[i], geometry.rot_y(th[i]) @ geometry.rot_x(ph[i]), atol=1e-12)
+        np.testing.assert_allclose(r[i] @ [0, 0, 1], eq.angles_to_dir(th[i], ph[i]), atol=1e-12)
+    assert geometry.angle_between(eq.angles_to_dir(0.0, 0.0), eq.angles_to_dir(0.3, 0.0)) == \
+        pytest.approx(0.3)
+
+
+def test_looked_at_rule():
+    """One `looked_at` (data_prep.gaze_stats): person i looks at j when i's face-relative gaze is
+    within `on_target_rad` of the direction of j's face (faces on a circle around the camera);
+    nobody (-1) otherwise or on invalid rows."""
+    from data_prep.gaze_stats import looked_at
+    from data_prep.simulator import look_at_angles
+
     seats = np.deg2rad([0.0, 90.0, 180.0, -90.0])
-    # Person 0 at az 0 looks at person 1 (az 90): direction p1 - p0 = (1, 0, -1) -> az 135°.
-    # Person 2 (az 180) looks at person 0 via the centre: direction (0,0,2) -> az 0.
-    gy = np.deg2rad([135.0, 0.0, 0.0, np.nan])
-    gp = np.zeros(4)
-    t = wg.looked_at(gy, gp, seats)
-    assert t[0] == 1 and t[2] == 0 and t[3] == -1
-    # Person 1 at az 90 with gaze az 0 (toward +z): p - p1 for seat 0 is (-1,0,1) az -45,
-    # seat 2 (-1,0,-1) az -135, seat 3 (-2,0,0) az -90 -> nearest to az 0 is seat 0.
-    assert t[1] == 0
+    target = look_at_angles(seats)  # [P, P, 2] face-relative angles of i looking at j
+    yaw = np.array([[target[0, 1, 0], target[1, 3, 0], 0.0, target[3, 2, 0] + 0.5]])
+    pitch = np.array([[target[0, 1, 1], target[1, 3, 1], 0.0, target[3, 2, 1]]])
+    valid = np.array([[True, True, False, True]])
+    table = gt.GazeTable(yaw=yaw, pitch=pitch, valid=valid, confidence=np.ones((1, 4)), fps=30.0,
+                         facilitator_person=0, facilitator_type="teacher",
+                         seat_azimuths_rad=seats)
+    assert looked_at(table).tolist() == [[1, 3, -1, -1]]
