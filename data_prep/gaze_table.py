@@ -5,6 +5,11 @@ seat index). On disk it is a long-format CSV, one row per (frame, person), with 
 
     frame, time_s, person, role, seat_azimuth_rad, yaw, pitch, valid, confidence
 
+optionally followed by the face columns (`FACE_COLUMNS`: where the person's face was found
+and how sure the detector was; the video pipeline writes them)
+
+    face_azimuth_rad, face_elevation_rad, face_size_rad, face_score
+
 and a JSON sidecar `<table>.meta.json` with `fps`, `num_people`, `facilitator_type`,
 `facilitator_person`, `seat_azimuths_rad`, `source`; any other sidecar keys (e.g. the video
 pipeline's `seat_elevations_rad`, `gaze_available`, `coverage`) are kept in `GazeTable.extra`.
@@ -40,6 +45,8 @@ from ibc_jax.io import atomic_write  # noqa: F401  (used by data_prep.video too)
 COLUMNS = (
     "frame", "time_s", "person", "role", "seat_azimuth_rad", "yaw", "pitch", "valid", "confidence",
 )
+# Optional: face box centre direction and angular width (rad; nan = no face), detector score.
+FACE_COLUMNS = ("face_azimuth_rad", "face_elevation_rad", "face_size_rad", "face_score")
 META_FIELDS = (
     "fps", "num_people", "facilitator_type", "facilitator_person", "seat_azimuths_rad", "source",
 )
@@ -67,6 +74,10 @@ class GazeTable:
     source: str = "unknown"
     name: str = "session"
     extra: dict = dataclasses.field(default_factory=dict)  # further sidecar keys (JSON values)
+    # Optional face columns: `face_box [T, P, 3]` (azimuth, elevation, width; rad, nan where no
+    # face was found) and `face_score [T, P]` in [0, 1] (0 where none). Both or neither.
+    face_box: np.ndarray | None = None
+    face_score: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -129,7 +140,38 @@ class GazeTable:
             t, p = np.argwhere(~np.isfinite(c) | (c < 0) | (c > 1))[0]
             raise GazeTableError(f"{where}: confidence = {c[t, p]} outside [0, 1] "
                                  f"(frame {t}, person {p})")
+        if (self.face_box is None) != (self.face_score is None):
+            raise GazeTableError(f"{where}: face_box and face_score go together")
+        if self.face_box is not None:
+            _check_faces(where, self.face_box, self.face_score, shape)
         return self
+
+
+def _check_faces(where: str, box: np.ndarray, score: np.ndarray, shape, locate=None) -> None:
+    """Face columns: shapes [T, P, 3] / [T, P]; a face row has a finite azimuth in [-pi, pi],
+    elevation in [-pi/2, pi/2], width in (0, pi]; a no-face row is nan in all three; score in
+    [0, 1]. `locate(t, p)` names a row in the message (default: frame and person)."""
+    locate = locate or (lambda t, p: f"frame {t}, person {p}")
+    if np.shape(box) != (*shape, 3) or np.shape(score) != shape:
+        raise GazeTableError(f"{where}: face_box must be {(*shape, 3)} and face_score {shape}, "
+                             f"got {np.shape(box)} and {np.shape(score)}")
+    found = np.isfinite(box[..., 0])
+    limits = (("face_azimuth_rad", -np.pi, np.pi), ("face_elevation_rad", -np.pi / 2, np.pi / 2),
+              ("face_size_rad", 0.0, np.pi))
+    for k, (name, lo, hi) in enumerate(limits):
+        v = box[..., k]
+        bad = found & ~((v >= lo - 1e-6) & (v <= hi + 1e-6) & ((v > 0) if k == 2 else True))
+        bad |= ~found & ~np.isnan(v)
+        if bad.any():
+            t, p = np.argwhere(bad)[0]
+            raise GazeTableError(f"{where}: {name} = {v[t, p]} ({locate(t, p)}): must be "
+                                 f"in [{lo:.4f}, {hi:.4f}] where a face was found and nan, "
+                                 f"like face_azimuth_rad, where none was")
+    bad = ~((score >= 0) & (score <= 1))
+    if bad.any():
+        t, p = np.argwhere(bad)[0]
+        raise GazeTableError(f"{where}: face_score = {score[t, p]} outside [0, 1] "
+                             f"({locate(t, p)})")
 
 
 def meta_path(path: str) -> str:
@@ -147,14 +189,18 @@ def write_table(table: GazeTable, path: str) -> None:
     pitch = np.where(valid, table.pitch.reshape(-1), np.nan)
     roles = np.where(persons == table.facilitator_person, "facilitator", "participant")
     az = np.asarray(table.seat_azimuths_rad)[persons]
+    faces = table.face_box is not None
+    tails = ([f",{b[0]:.6f},{b[1]:.6f},{b[2]:.6f},{s:.4f}" for b, s in zip(
+        table.face_box.reshape(-1, 3), table.face_score.reshape(-1), strict=True)]
+             if faces else [""] * len(frames))
 
     def write_csv(f):
-        f.write(",".join(COLUMNS) + "\n")
+        f.write(",".join(COLUMNS + (FACE_COLUMNS if faces else ())) + "\n")
         lines = [
-            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}\n"
-            for fr, pe, ro, a, y, pi, v, c in zip(
+            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}{tl}\n"
+            for fr, pe, ro, a, y, pi, v, c, tl in zip(
                 frames, persons, roles, az, yaw, pitch, valid, table.confidence.reshape(-1),
-                strict=True)
+                tails, strict=True)
         ]
         f.writelines(lines)
 
@@ -249,9 +295,11 @@ def read_table(path: str) -> GazeTable:
         raise GazeTableError(f"{path}: cannot open ({e.strerror})") from None
     reader = csv.reader(io.StringIO(text, newline=""))
     header = next(reader, None)
-    if header is None or tuple(h.strip() for h in header) != COLUMNS:
+    names = None if header is None else tuple(h.strip() for h in header)
+    if names not in (COLUMNS, COLUMNS + FACE_COLUMNS):
         raise GazeTableError(
-            f"{path}: line 1: header must be {','.join(COLUMNS)}, got {header}")
+            f"{path}: line 1: header must be {','.join(COLUMNS)} (optionally followed by "
+            f"{','.join(FACE_COLUMNS)}), got {header}")
     rows = list(reader)
     if not rows:
         raise GazeTableError(f"{path}: no data rows after the header")
@@ -260,17 +308,17 @@ def read_table(path: str) -> GazeTable:
                              f"({num_people})")
     t = len(rows) // num_people
     lengths = np.array([len(r) for r in rows])
-    if (lengths != len(COLUMNS)).any():
-        i = int(np.flatnonzero(lengths != len(COLUMNS))[0])
-        raise GazeTableError(f"{path}: line {i + 2}: expected {len(COLUMNS)} columns, "
+    if (lengths != len(names)).any():
+        i = int(np.flatnonzero(lengths != len(names))[0])
+        raise GazeTableError(f"{path}: line {i + 2}: expected {len(names)} columns, "
                              f"got {lengths[i]}")
-    cells = np.array(rows, dtype=object).reshape(len(rows), len(COLUMNS))
+    cells = np.array(rows, dtype=object).reshape(len(rows), len(names))
     cols = {}
 
     def fail(i, col, what):
         raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: {what}")
 
-    for j, col in enumerate(COLUMNS):
+    for j, col in enumerate(names):
         if col == "role":
             cols[col] = np.char.strip(cells[:, j].astype(str))
             continue
@@ -332,6 +380,12 @@ def read_table(path: str) -> GazeTable:
         i = int(np.flatnonzero(bad)[0])
         fail(i, "confidence", f"{cells[i, 8]!r} outside [0, 1]")
     out = {k: cols[k].reshape(t, num_people) for k in ("yaw", "pitch", "valid", "confidence")}
+    face_box = face_score = None
+    if names == COLUMNS + FACE_COLUMNS:
+        face_box = np.stack([cols[k].reshape(t, num_people) for k in FACE_COLUMNS[:3]], -1)
+        face_score = cols["face_score"].reshape(t, num_people)
+        _check_faces(path, face_box, face_score, (t, num_people),
+                     lambda f, p: f"line {f * num_people + p + 2}")
     name = os.path.basename(path)
     table = GazeTable(
         yaw=out["yaw"], pitch=out["pitch"], valid=out["valid"].astype(bool),
@@ -340,6 +394,7 @@ def read_table(path: str) -> GazeTable:
         seat_azimuths_rad=np.asarray(meta["seat_azimuths_rad"], float), source=meta["source"],
         name=name[:-4] if name.endswith(".csv") else name,
         extra={k: v for k, v in meta.items() if k not in META_FIELDS},
+        face_box=face_box, face_score=face_score,
     )
     return table.validate(path)
 

@@ -14,7 +14,8 @@ FLAGS = flags.FLAGS
 flags.DEFINE_string("video", None, "Equirectangular 360° video (W = 2H).")
 flags.DEFINE_string("weights", None, "L2CS-Net weights (L2CSNet_gaze360.pkl), user-supplied. "
                     "Without it: detection only, NaN gaze.")
-flags.DEFINE_string("seats", None, "Seats JSON (see docs/video.md); default: discover seats.")
+flags.DEFINE_string("seats", None, "Seats JSON (see docs/video.md); default: discover seats "
+                    "and write them to <out>.seats.json (edit it and pass it here).")
 flags.DEFINE_string("out", None, "Output gaze table CSV; parts go to <out>.parts/.")
 flags.DEFINE_integer("chunk_frames", 300, "Frames per resumable part file.")
 flags.DEFINE_integer("max_frames", None, "Only frames with index < max_frames.")
@@ -26,9 +27,12 @@ flags.DEFINE_enum("bins", "gaze360", ["gaze360", "mpiigaze"], "Weights' bin layo
 flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
 flags.DEFINE_float("seat_fov_deg", 75.0, "Horizontal FOV of the per-seat crop (degrees).")
 flags.DEFINE_integer("discover_frames", 8, "Frames sampled for seat discovery (no --seats).")
-flags.DEFINE_integer("facilitator_seat", 0, "Facilitator seat index for discovered seats.")
+flags.DEFINE_integer("facilitator_seat", 0, "Facilitator seat index for discovered seats "
+                     "(seats are numbered by azimuth from -180°; printed when discovered).")
 flags.DEFINE_string("facilitator_type", "unknown", "Facilitator type of the gaze table: teacher, "
                     "music_teacher or musician (needed unless the seats file gives one).")
+flags.DEFINE_bool("contact_sheets", False, "Also write <out>.contact/seat-N.png: per seat a "
+                  "strip of sampled crops with the picked face box.")
 flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
 
 
@@ -40,7 +44,8 @@ def config_from_flags() -> pipeline.PipelineConfig:
         l2cs_arch=FLAGS.l2cs_arch, bins=FLAGS.bins, batch_size=FLAGS.batch_size,
         seat_fov_deg=FLAGS.seat_fov_deg, discover_frames=FLAGS.discover_frames,
         facilitator_seat=FLAGS.facilitator_seat,
-        facilitator_type=FLAGS.facilitator_type, progress=FLAGS.progress)
+        facilitator_type=FLAGS.facilitator_type, contact_sheets=FLAGS.contact_sheets,
+        progress=FLAGS.progress)
 
 
 def main(argv):

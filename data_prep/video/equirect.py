@@ -29,6 +29,7 @@ from data_prep.geometry import (  # noqa: F401  (the direction maths lives there
     wrap_angle,
 )
 
+
 def pixel_to_angles(u, v, width: int, height: int):
     """Pixel coordinates (any shape, pixels) -> (theta, phi) in radians."""
     u = np.asarray(u, dtype=np.float64)

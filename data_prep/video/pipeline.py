@@ -33,16 +33,19 @@ import numpy as np
 from absl import logging
 
 from data_prep import gaze_table
-from data_prep.video import equirect, faces, l2cs
+from data_prep.video import equirect, faces, l2cs, seat_faces
 from data_prep.video import seats as seats_lib
 from ibc_jax.errors import UserError
+from ibc_jax.io import atomic_write
 
 WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which the user must "
                 "supply (--weights=...); writing NaN gaze with valid = 0 and the face detection "
                 "score as confidence")
 # Part files (internal, resumable): one row per (video frame, person), crop-frame gaze.
-PART_HEADER = "video_frame,person,yaw,pitch,detected,score\n"
-PART_FORMAT = 2  # in the manifest: parts of an older layout are refused, not misread
+PART_HEADER = ("video_frame,person,yaw,pitch,detected,score,face_azimuth,face_elevation,"
+               "face_size,track\n")
+PART_FIELDS = PART_HEADER.count(",") + 1
+PART_FORMAT = 3  # in the manifest: parts of an older layout are refused, not misread
 
 
 class VideoError(UserError):
@@ -69,6 +72,7 @@ class PipelineConfig:
     discover_frames: int = 8
     facilitator_seat: int = 0
     facilitator_type: str = "unknown"
+    contact_sheets: bool = False
     progress: bool = True
 
     def validate(self):
@@ -151,8 +155,9 @@ def open_video(path: str):
     return cap, float(fps), n, w, h
 
 
-def sample_frames(path: str, count: int, total: int, k: int):
-    """`k` frames spread evenly over the first `total` frames (for seat discovery)."""
+def sample_frames(path: str, total: int, k: int) -> list[np.ndarray]:
+    """`k` frames (H, W, 3) spread evenly over the first `total` frames (for seat discovery and
+    face-width calibration)."""
     cap = cv2.VideoCapture(path)
     idx = np.unique(np.linspace(0, max(total - 1, 0), max(1, k)).round().astype(int))
     out = []
@@ -168,39 +173,46 @@ def sample_frames(path: str, count: int, total: int, k: int):
 
 
 class SeatProcessor:
-    """Per-frame work for fixed seats: seat crops (precomputed maps), face detection,
-    face-centred crops. Pure w.r.t. its inputs; holds only cached remap tables."""
+    """Per-frame work for fixed seats: seat crops matched to each seat's face size (remap
+    tables precomputed), gated detection, a track per seat (`seat_faces`), face-centred crops.
+    `reset()` starts fresh tracks (called at each chunk, so chunks are independent)."""
 
     def __init__(self, seats: seats_lib.Seats, width: int, height: int, detector,
                  seat_fov_deg: float, face_margin: float, face_size: int, source: str = "video"):
         self.seats, self.w, self.h, self.detector = seats, width, height, detector
         self.source = source
-        self.fov = math.radians(seat_fov_deg)
-        self.size = int(np.clip(equirect.native_crop_width(width, self.fov), 160, 640))
-        self.maps = [equirect.crop_maps(width, height, a, e, self.fov, self.size, self.size)
-                     for a, e in zip(seats.azimuths_rad, seats.elevations_rad, strict=False)]
+        self.views = seat_faces.seat_views(
+            seats.azimuths_rad, seats.elevations_rad,
+            [seats.face_width(i) for i in range(seats.num)], width, math.radians(seat_fov_deg))
+        self.maps = [v.crop_maps(width, height) for v in self.views]
         self.face_margin, self.face_size = face_margin, face_size
+        self.reset()
+
+    def reset(self) -> None:
+        self.trackers = [seat_faces.SeatTracker(v) for v in self.views]
+
+    def seat_crops(self, frame: np.ndarray) -> list[np.ndarray]:
+        padded = equirect.pad_wrap(frame)
+        return [equirect.remap_padded(padded, m) for m in self.maps]
 
     def detect(self, frame: np.ndarray):
-        """-> list over seats of (theta_f, phi_f, score, padded_frame-crop or None)."""
+        """-> list over seats of None or (FacePick, face crop (face_size, face_size, 3) BGR)."""
         if frame.shape[:2] != (self.h, self.w):
             raise VideoError(f"--video '{self.source}': frame size {frame.shape[1]}x"
                              f"{frame.shape[0]} changed mid-video (was {self.w}x{self.h})")
         padded = equirect.pad_wrap(frame)
         out = []
-        for s, maps in enumerate(self.maps):
+        for view, maps, tracker in zip(self.views, self.maps, self.trackers, strict=True):
             crop = equirect.remap_padded(padded, maps)
-            boxes, scores = self.detector(crop)
-            j = faces.pick_central(boxes, scores, self.size, self.size)
-            if j < 0:
+            pick = tracker.pick(seat_faces.candidates(view, crop, self.detector))
+            if pick is None:
                 out.append(None)
                 continue
-            th, ph, width = faces.box_to_angles(boxes[j], self.seats.azimuths_rad[s],
-                                                self.seats.elevations_rad[s], self.fov,
-                                                self.size, self.size)
-            fov = float(np.clip(width * self.face_margin, math.radians(3), math.radians(120)))
-            fmaps = equirect.crop_maps(self.w, self.h, th, ph, fov, self.face_size, self.face_size)
-            out.append((th, ph, float(scores[j]), equirect.remap_padded(padded, fmaps)))
+            fov = float(np.clip(pick.width * self.face_margin, math.radians(3),
+                                math.radians(120)))
+            fmaps = equirect.crop_maps(self.w, self.h, pick.theta, pick.phi, fov,
+                                       self.face_size, self.face_size)
+            out.append((pick, equirect.remap_padded(padded, fmaps)))
         return out
 
 
@@ -209,28 +221,33 @@ def _f(x) -> str:
     return "nan" if math.isnan(x) else repr(x)
 
 
-def _chunk_rows(frame_ids, dets, seats, estimator):
-    """Part-file lines for one chunk. dets[k][s] is None or (theta, phi, score, face_crop).
+def _chunk_rows(frame_ids, dets, num_seats: int, estimator) -> list[str]:
+    """Part-file lines for one chunk. dets[k][s] is None or (FacePick, face crop); all faces of
+    the chunk (several frames) go to the estimator in one call.
 
     yaw / pitch are the estimator's crop-frame (= gaze-table, face-relative) angles."""
-    found = [(k, s) for k, d in enumerate(dets) for s in range(seats.num) if d[s] is not None]
-    yaw = np.full((len(dets), seats.num), np.nan)
+    found = [(k, s) for k, d in enumerate(dets) for s in range(num_seats) if d[s] is not None]
+    yaw = np.full((len(dets), num_seats), np.nan)
     pitch = np.full_like(yaw, np.nan)
     if estimator is not None and found:
-        cy, cp = estimator([dets[k][s][3] for k, s in found])
+        cy, cp = estimator([dets[k][s][1] for k, s in found])
         for n, (k, s) in enumerate(found):
             yaw[k, s], pitch[k, s] = float(cy[n]), float(cp[n])
     lines = []
     for k, fi in enumerate(frame_ids):
-        for s in range(seats.num):
+        for s in range(num_seats):
             d = dets[k][s]
-            lines.append(f"{int(fi)},{s},{_f(yaw[k, s])},{_f(pitch[k, s])},{int(d is not None)},"
-                         f"{_f(d[2] if d is not None else 0.0)}\n")
+            if d is None:
+                face = "0,0.0,nan,nan,nan,-1"
+            else:
+                p = d[0]
+                face = f"1,{_f(p.score)},{_f(p.theta)},{_f(p.phi)},{_f(p.width)},{p.track}"
+            lines.append(f"{int(fi)},{s},{_f(yaw[k, s])},{_f(pitch[k, s])},{face}\n")
     return lines
 
 
 def _write_part(path, lines) -> None:
-    gaze_table.atomic_write(str(path), lambda f: f.write(PART_HEADER + "".join(lines)))
+    atomic_write(str(path), lambda f: f.write(PART_HEADER + "".join(lines)))
 
 
 def _read_part(path) -> list[str]:
@@ -260,7 +277,8 @@ def _seats_exact(seats: seats_lib.Seats) -> dict:
     """Seats as exact radians (JSON floats round-trip), so a resumed run is bit-identical."""
     return {"azimuths_rad": list(seats.azimuths_rad), "elevations_rad": list(seats.elevations_rad),
             "facilitator": seats.facilitator, "names": list(seats.names),
-            "facilitator_type": seats.facilitator_type}
+            "facilitator_type": seats.facilitator_type,
+            "face_widths_rad": list(seats.face_widths_rad)}
 
 
 def parts_dir(out: str) -> Path:
@@ -269,6 +287,15 @@ def parts_dir(out: str) -> Path:
 
 def part_path(out: str, chunk: int) -> Path:
     return parts_dir(out) / f"part-{chunk:06d}.csv"
+
+
+def seats_out_path(out: str) -> str:
+    """Where discovered seats are written (`gaze.csv` -> `gaze.seats.json`), for --seats."""
+    return (out[:-4] if out.endswith(".csv") else out) + ".seats.json"
+
+
+def contact_dir(out: str) -> Path:
+    return Path((out[:-4] if out.endswith(".csv") else out) + ".contact")
 
 
 def _resolve_seats(cfg, parts):
@@ -294,7 +321,8 @@ def _resolve_seats(cfg, parts):
         d = saved["seats"]
         try:
             s = seats_lib.Seats(tuple(d["azimuths_rad"]), tuple(d["elevations_rad"]),
-                                d["facilitator"], tuple(d["names"]), d["facilitator_type"])
+                                d["facilitator"], tuple(d["names"]), d["facilitator_type"],
+                                tuple(d.get("face_widths_rad", ())))
         except (KeyError, TypeError, ValueError) as e:
             raise VideoError(f"{mpath}: bad saved seats ({e}); delete {parts}") from None
         return s, saved
@@ -318,51 +346,118 @@ def _check_facilitator_type(ftype: str, cfg: PipelineConfig) -> None:
                          f"{gaze_table.FACILITATOR_TYPES}")
 
 
+@dataclasses.dataclass
+class Video:
+    """An open video: capture, frame rate (Hz), declared frame count (-1 = unknown), size (px)."""
+
+    path: str
+    cap: cv2.VideoCapture
+    fps: float
+    declared: int
+    width: int
+    height: int
+
+
 def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
     """Run the pipeline; returns a summary dict (rows, coverage, timings, paths).
 
     gaze_estimator: optional callable(list of BGR face crops) -> (yaw, pitch) crop-frame rad,
     used when cfg.weights is None (tests / benchmarks inject random-weight models here).
+    detector: optional face detector (see `faces`), default `cfg.detector`.
     Settings, video, seats file and weights are checked (UserErrors) before seat discovery
     or any frame is processed.
     """
     cfg.validate()
     t_start = time.time()
-    parts = parts_dir(cfg.out)
-    cap, fps, n_total, width, height = open_video(cfg.video)
+    video = Video(cfg.video, *open_video(cfg.video))
     try:
-        return _run(cfg, gaze_estimator, detector, cap, fps, n_total, width, height, parts,
-                    t_start)
+        return _run(cfg, video, gaze_estimator, detector, t_start)
     finally:
-        cap.release()
+        video.cap.release()
 
 
-def _run(cfg, gaze_estimator, detector, cap, fps, n_total, width, height, parts, t_start):
-    from tqdm import tqdm
-
+def _run(cfg: PipelineConfig, video: Video, gaze_estimator, detector, t_start: float) -> dict:
+    parts = parts_dir(cfg.out)
     seats, saved = _resolve_seats(cfg, parts)
+    _check_inputs(cfg, seats, parts)
+    detector = detector or faces.make_detector(cfg.detector, cfg.yunet_model)
+    estimator, tag = _setup_estimator(cfg, gaze_estimator)
+    seats = _final_seats(cfg, video, seats, detector)
+    _write_manifest(cfg, parts, seats, tag, saved)
+    proc = SeatProcessor(seats, video.width, video.height, detector, cfg.seat_fov_deg,
+                         cfg.face_margin, cfg.face_size, source=cfg.video)
+    loop = _process_chunks(cfg, video, proc, estimator)
+    frames = _decoded_counts(cfg, video, loop.frames_decoded)
+    lines = _collect_lines(cfg, loop)
+    table = _merge(MergeInputs(lines=lines, seats=seats, fps=video.fps, stride=cfg.stride,
+                               video=cfg.video, tag=tag, gaze_available=estimator is not None,
+                               frame_size=(video.width, video.height), frames=frames,
+                               parts=parts))
+    gaze_table.write_table(table, cfg.out)
+    sheets = _contact_sheets(cfg, table, proc) if cfg.contact_sheets else []
+    return _report(cfg, seats, table, loop, frames, len(lines), estimator, t_start, sheets)
+
+
+def _check_inputs(cfg: PipelineConfig, seats, parts: Path) -> None:
+    """Seat count (when known) and facilitator type, before any heavy work."""
     if seats is not None:
         _check_seat_count(seats, f"the seats file '{cfg.seats}'" if cfg.seats
                           else f"{parts / 'manifest.json'}")
     _check_facilitator_type(seats.facilitator_type if seats else cfg.facilitator_type, cfg)
-    detector = detector or faces.make_detector(cfg.detector, cfg.yunet_model)
-    estimator = build_estimator(cfg) if cfg.weights else gaze_estimator
-    if cfg.weights:
-        tag = f"l2cs-{cfg.bins}"
-    elif estimator is not None:
-        tag = f"l2cs-{cfg.bins}-injected"
-    else:
-        tag = "detection-only"
-        logging.warning(WEIGHTS_HINT)
-    limit = cfg.max_frames if cfg.max_frames is not None else (1 << 62)
 
-    if seats is None:
-        logging.info("discovering seats from %d sampled frames", cfg.discover_frames)
-        total = n_total if n_total > 0 else cfg.discover_frames
-        frames = sample_frames(cfg.video, cfg.discover_frames, total, cfg.discover_frames)
-        seats = seats_lib.discover_seats(frames, detector, facilitator=cfg.facilitator_seat,
-                                         facilitator_type=cfg.facilitator_type)
-        _check_seat_count(seats, f"seat discovery in --video '{cfg.video}' (pass --seats)")
+
+def _setup_estimator(cfg: PipelineConfig, injected):
+    """-> (estimator or None, tag for the manifest and the table's `source`)."""
+    if cfg.weights:
+        return build_estimator(cfg), f"l2cs-{cfg.bins}"
+    if injected is not None:
+        return injected, f"l2cs-{cfg.bins}-injected"
+    logging.warning(WEIGHTS_HINT)
+    return None, "detection-only"
+
+
+def _final_seats(cfg: PipelineConfig, video: Video, seats, detector) -> seats_lib.Seats:
+    """Discover seats (no seats file, nothing to resume) and write them to the seats file
+    `seats_out_path(out)`; or fill unknown face widths of given seats from sampled frames.
+    Fewer than 2 discovered seats stop the run here (SeatsError naming the file written)."""
+    complete = seats is not None and seats.face_widths_rad and all(
+        w is not None for w in seats.face_widths_rad)
+    if complete:
+        return seats
+    total = video.declared if video.declared > 0 else cfg.discover_frames
+    frames = sample_frames(cfg.video, total, cfg.discover_frames)
+    if seats is not None:
+        seats = seats_lib.calibrate_face_widths(seats, frames, detector,
+                                                math.radians(cfg.seat_fov_deg))
+        logging.info("face widths (deg) from %d sampled frames: %s", len(frames),
+                     [None if w is None else round(math.degrees(w), 1)
+                      for w in seats.face_widths_rad])
+        return seats
+    logging.info("discovering seats from %d sampled frames", len(frames))
+    seats, found = seats_lib.discover_seats(frames, detector, facilitator=0,
+                                            facilitator_type=cfg.facilitator_type)
+    path = seats_out_path(cfg.out)
+    seats_lib.save_seats_json(seats, path, coverage=[f.coverage for f in found])
+    logging.info("found %d seat(s) in %d sampled frames, written to %s (edit it and pass "
+                 "--seats=%s to override):\n%s", seats.num, len(frames), path, path,
+                 seats_lib.describe(found))
+    if seats.num < MIN_PEOPLE:
+        where = ", ".join(f"azimuth {math.degrees(f.theta):.1f}°" for f in found)
+        raise seats_lib.SeatsError(
+            f"seat discovery found {seats.num} seat(s) ({where}) in {len(frames)} sampled "
+            f"frames of --video '{cfg.video}'; a gaze table needs at least {MIN_PEOPLE}: add the "
+            f"missing seats to {path} and pass --seats={path}")
+    if not 0 <= cfg.facilitator_seat < seats.num:
+        raise seats_lib.SeatsError(
+            f"--facilitator_seat {cfg.facilitator_seat} is not one of the {seats.num} "
+            f"discovered seats (0..{seats.num - 1}, listed in {path})")
+    seats = dataclasses.replace(seats, facilitator=cfg.facilitator_seat)
+    seats_lib.save_seats_json(seats, path, coverage=[f.coverage for f in found])
+    return seats
+
+
+def _write_manifest(cfg: PipelineConfig, parts: Path, seats, tag: str, saved) -> None:
+    """Refuse existing parts made with other settings; else (re)write the manifest."""
     manifest = _manifest(cfg, seats, tag)
     if saved is not None and saved != manifest:
         diff = sorted(k for k in manifest if saved.get(k) != manifest[k])
@@ -370,117 +465,184 @@ def _run(cfg, gaze_estimator, detector, cap, fps, n_total, width, height, parts,
             f"{parts}: existing partial results were made with different settings ({diff}); "
             f"delete {parts} or choose another --out")
     parts.mkdir(parents=True, exist_ok=True)
-    gaze_table.atomic_write(str(parts / "manifest.json"),
-                            lambda f: f.write(json.dumps(manifest, indent=2)))
+    atomic_write(str(parts / "manifest.json"), lambda f: f.write(json.dumps(manifest, indent=2)))
     logging.info("seats (deg): %s; facilitator = %d",
                  [round(math.degrees(a), 1) for a in seats.azimuths_rad], seats.facilitator)
 
-    proc = SeatProcessor(seats, width, height, detector, cfg.seat_fov_deg, cfg.face_margin,
-                         cfg.face_size, source=cfg.video)
-    total_frames = min(n_total if n_total > 0 else limit, limit)
-    total_frames = None if total_frames >= (1 << 62) else total_frames  # unknown length
-    bar = tqdm(total=total_frames, unit="frame", disable=not cfg.progress, dynamic_ncols=True)
-    chunk, frame_idx, eof = 0, 0, False
-    skipped, written, partial_lines = [], [], []
-    processed_frames = 0
+
+@dataclasses.dataclass
+class LoopResult:
+    """What the resumable frame loop did: chunks seen, skipped (part existed) and written,
+    lines of a chunk cut short by --max_frames, frames processed / decoded."""
+
+    chunks: int = 0
+    skipped: list = dataclasses.field(default_factory=list)
+    written: list = dataclasses.field(default_factory=list)
+    partial_lines: list = dataclasses.field(default_factory=list)
+    frames_processed: int = 0
+    frames_decoded: int = 0
+
+
+def _frame_limit(cfg: PipelineConfig) -> int:
+    return cfg.max_frames if cfg.max_frames is not None else (1 << 62)
+
+
+def _process_chunks(cfg: PipelineConfig, video: Video, proc: SeatProcessor,
+                    estimator) -> LoopResult:
+    """The resumable loop: per chunk of `chunk_frames` frame indices, skip it when its part
+    exists, else detect faces on every stride-th frame, estimate gaze for all faces of the
+    chunk in one estimator call, and write the part atomically."""
+    from tqdm import tqdm
+
+    limit = _frame_limit(cfg)
+    total = min(video.declared if video.declared > 0 else limit, limit)
+    bar = tqdm(total=None if total >= (1 << 62) else total, unit="frame",
+               disable=not cfg.progress, dynamic_ncols=True)
+    res, frame_idx, eof = LoopResult(), 0, False
     while not eof and frame_idx < limit:
+        chunk = res.chunks
         start, end = chunk * cfg.chunk_frames, (chunk + 1) * cfg.chunk_frames
+        res.chunks += 1
         if part_path(cfg.out, chunk).exists():
             while frame_idx < end:
-                if not cap.grab():
+                if not video.cap.grab():
                     eof = True
                     break
                 frame_idx += 1
                 bar.update(1)
-            skipped.append(chunk)
-            chunk += 1
+            res.skipped.append(chunk)
             continue
+        proc.reset()
         ids, dets = [], []
         while frame_idx < min(end, limit):
-            ok, frame = cap.read()
+            ok, frame = video.cap.read()
             if not ok:
                 eof = True
                 break
             if frame_idx % cfg.stride == 0:
                 ids.append(frame_idx)
                 dets.append(proc.detect(frame))
-                processed_frames += 1
+                res.frames_processed += 1
             frame_idx += 1
             bar.update(1)
-        lines = _chunk_rows(ids, dets, seats, estimator)
+        lines = _chunk_rows(ids, dets, proc.seats.num, estimator)
         if frame_idx >= end or eof:
             if ids or start < frame_idx:
                 _write_part(part_path(cfg.out, chunk), lines)
-                written.append(chunk)
+                res.written.append(chunk)
         else:
-            partial_lines = lines  # stopped by --max_frames mid-chunk: not a finished part
-        chunk += 1
+            res.partial_lines = lines  # stopped by --max_frames mid-chunk: not a finished part
     bar.close()
-    frames = {"frames_declared": n_total if n_total > 0 else None, "frames_decoded": frame_idx}
-    if n_total > 0 and frame_idx < min(n_total, limit):
+    res.frames_decoded = frame_idx
+    return res
+
+
+def _decoded_counts(cfg: PipelineConfig, video: Video, decoded: int) -> dict:
+    """Declared vs decoded frame counts for the sidecar; warns when the video is short."""
+    n, limit = video.declared, _frame_limit(cfg)
+    if n > 0 and decoded < min(n, limit):
         logging.warning(
             "--video '%s' declares %d frames but only %d could be decoded (truncated or damaged "
-            "file?): the table covers video frames 0..%d only", cfg.video, n_total, frame_idx,
-            frame_idx - 1)
+            "file?): the table covers video frames 0..%d only", cfg.video, n, decoded,
+            decoded - 1)
+    return {"frames_declared": n if n > 0 else None, "frames_decoded": decoded}
 
-    # Merge every finished part below the frame limit, in chunk order, plus a partial tail.
-    all_lines = []
-    for c in range(chunk):
+
+def _collect_lines(cfg: PipelineConfig, loop: LoopResult) -> list[str]:
+    """Every finished part below the frame limit, in chunk order, plus a partial tail."""
+    limit, lines = _frame_limit(cfg), []
+    for c in range(loop.chunks):
         p = part_path(cfg.out, c)
         if p.exists():
-            all_lines += [ln for ln in _read_part(p) if int(ln.split(",", 1)[0]) < limit]
-    all_lines += partial_lines
-    table = _merge(all_lines, seats, fps, cfg, tag, estimator is not None, (width, height),
-                   frames)
-    gaze_table.write_table(table, cfg.out)
+            lines += [ln for ln in _read_part(p) if int(ln.split(",", 1)[0]) < limit]
+    return lines + loop.partial_lines
+
+
+def _contact_sheets(cfg: PipelineConfig, table, proc: SeatProcessor) -> list[str]:
+    from data_prep.video import contact
+
+    paths = contact.write_contact_sheets(cfg.video, table, proc.views, cfg.stride,
+                                         contact_dir(cfg.out))
+    logging.info("contact sheets: %s", ", ".join(paths))
+    return paths
+
+
+def _report(cfg, seats, table, loop: LoopResult, frames: dict, rows: int, estimator,
+            t_start: float, sheets: list) -> dict:
+    """Log the coverage per person and return the run's summary."""
     coverage = {s: table.extra["coverage"][str(s)] for s in range(seats.num)}
-    frames_seen = table.num_frames
-    meta_file = gaze_table.meta_path(cfg.out)
     elapsed = time.time() - t_start
-    logging.info("wrote %s (%d rows) and %s in %.1f s", cfg.out, len(all_lines), meta_file,
-                 elapsed)
+    meta_file = gaze_table.meta_path(cfg.out)
+    logging.info("wrote %s (%d rows) and %s in %.1f s", cfg.out, rows, meta_file, elapsed)
     for s in range(seats.num):
         logging.info("coverage person %d (%s, az %.1f°): %.1f%% of %d frames", s, seats.role(s),
-                     math.degrees(seats.azimuths_rad[s]), 100 * coverage[s], frames_seen)
+                     math.degrees(seats.azimuths_rad[s]), 100 * coverage[s], table.num_frames)
     if estimator is None:
         logging.warning(WEIGHTS_HINT)
-    return {"out": cfg.out, "meta": str(meta_file), "rows": len(all_lines),
-            "frames_in_table": frames_seen, "frames_processed": processed_frames,
-            "chunks_written": written, "chunks_skipped": skipped, "coverage": coverage,
-            "seats": seats, "seconds": elapsed, **frames}
+    return {"out": cfg.out, "meta": str(meta_file), "rows": rows,
+            "frames_in_table": table.num_frames, "frames_processed": loop.frames_processed,
+            "chunks_written": loop.written, "chunks_skipped": loop.skipped,
+            "coverage": coverage, "seats": seats, "seconds": elapsed,
+            "contact_sheets": sheets, **frames}
 
 
-def _merge(lines, seats, fps, cfg, tag, gaze_available, frame_size, frames
-           ) -> gaze_table.GazeTable:
-    """Part lines (sorted by video frame, then person) -> the gaze table. `frames`: the
-    `frames_declared` / `frames_decoded` counts for the sidecar."""
-    if not lines:
-        raise VideoError(f"--video '{cfg.video}': no frames decoded, nothing to write")
-    cells = np.array([ln.rstrip("\n").split(",") for ln in lines], dtype=float)
-    t, p = len(cells) // seats.num, seats.num
-    cells = cells.reshape(t, p, 6)
+@dataclasses.dataclass(frozen=True)
+class MergeInputs:
+    """What `_merge` turns into a gaze table: part lines (sorted by video frame, then person),
+    seats, video fps (Hz), stride, video path, estimator tag, whether gaze was estimated,
+    frame size (W, H) px, declared/decoded frame counts, the parts folder (for messages)."""
+
+    lines: list
+    seats: seats_lib.Seats
+    fps: float
+    stride: int
+    video: str
+    tag: str
+    gaze_available: bool
+    frame_size: tuple
+    frames: dict
+    parts: Path
+
+
+def _merge(m: MergeInputs) -> gaze_table.GazeTable:
+    """Part lines -> the gaze table, with the face columns and per-person coverage."""
+    if not m.lines:
+        raise VideoError(f"--video '{m.video}': no frames decoded, nothing to write")
+    cells = np.array([ln.rstrip("\n").split(",") for ln in m.lines], dtype=float)
+    t, p = len(cells) // m.seats.num, m.seats.num
+    if cells.shape[1] != PART_FIELDS or len(cells) != t * p:
+        raise VideoError(f"{m.parts}: part files are not of this pipeline's layout; delete the "
+                         "folder and rerun")
+    cells = cells.reshape(t, p, PART_FIELDS)
     video_frames = cells[:, 0, 0].astype(np.int64)
-    if (video_frames != np.arange(t) * cfg.stride).any() or (cells[..., 1] != np.arange(p)).any():
-        raise VideoError(f"{parts_dir(cfg.out)}: part files do not hold every {cfg.stride}-th "
+    if (video_frames != np.arange(t) * m.stride).any() or (cells[..., 1] != np.arange(p)).any():
+        raise VideoError(f"{m.parts}: part files do not hold every {m.stride}-th "
                          f"frame for each of the {p} seats; delete the folder and rerun")
     yaw, pitch = cells[..., 2], cells[..., 3]
     detected = cells[..., 4] > 0
-    ok = detected & (np.isfinite(yaw) & np.isfinite(pitch) if gaze_available else True)
+    score = np.where(detected, np.clip(cells[..., 5], 0, 1), 0.0)
+    box = np.where(detected[..., None], cells[..., 6:9], np.nan)
+    ok = detected & (np.isfinite(yaw) & np.isfinite(pitch) if m.gaze_available else True)
     coverage = ok.mean(axis=0)
+    tracks = [int(len(np.unique(cells[detected[:, s], s, 9]))) for s in range(p)]
+    s = m.seats
     return gaze_table.GazeTable(
-        yaw=yaw, pitch=pitch, valid=ok if gaze_available else np.zeros((t, p), bool),
-        confidence=np.where(detected, np.clip(cells[..., 5], 0, 1), 0.0),
-        fps=fps / cfg.stride, facilitator_person=seats.facilitator,
-        facilitator_type=seats.facilitator_type, seat_azimuths_rad=np.asarray(seats.azimuths_rad),
-        source=f"{cfg.video}:{tag}",
+        yaw=yaw, pitch=pitch, valid=ok if m.gaze_available else np.zeros((t, p), bool),
+        confidence=score, fps=m.fps / m.stride, facilitator_person=s.facilitator,
+        facilitator_type=s.facilitator_type, seat_azimuths_rad=np.asarray(s.azimuths_rad),
+        source=f"{m.video}:{m.tag}", face_box=box, face_score=score,
         extra={
-            "seat_elevations_rad": list(seats.elevations_rad), "seat_names": list(seats.names),
-            "gaze_available": gaze_available, "video_fps": fps, "stride": cfg.stride,
-            "frames_in_table": t, **frames,
-            "coverage": {str(s): float(coverage[s]) for s in range(p)},
-            "frame_size": list(frame_size),
+            "seat_elevations_rad": list(s.elevations_rad), "seat_names": list(s.names),
+            "seat_face_widths_rad": [s.face_width(i) for i in range(p)],
+            "gaze_available": m.gaze_available, "video_fps": m.fps, "stride": m.stride,
+            "frames_in_table": t, **m.frames,
+            "coverage": {str(i): float(coverage[i]) for i in range(p)},
+            "face_tracks": {str(i): tracks[i] for i in range(p)},
+            "frame_size": list(m.frame_size),
             "conventions": "gaze-table (L2CS) angles relative to the line face -> camera, "
                            "(0, 0) = looking at the camera; gaze_table.to_world for world "
                            "azimuth/elevation. No gaze (gaze_available false): valid = 0, "
-                           "confidence = face detection score (> 0 iff a face was found).",
+                           "confidence = face detection score (> 0 iff a face was found). "
+                           "face_* columns: the picked face box's centre direction and width "
+                           "(rad) and its detector score.",
         })

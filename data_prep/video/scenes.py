@@ -46,7 +46,7 @@ def _feather(h: int, w: int, edge: float) -> np.ndarray:
     return np.clip((1.0 - r) / edge, 0.0, 1.0).astype(np.float32)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def astronaut() -> FaceSource:
     """skimage's astronaut: square crop centred on the Haar face box (x 177, y 66, 95 px)."""
     from skimage import data
@@ -58,7 +58,7 @@ def astronaut() -> FaceSource:
     return FaceSource("astronaut", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), 95 / side, alpha)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def lfw(index: int) -> FaceSource:
     """LFW face `index` (0..99), upscaled 4x (bicubic) from its 25 x 25 grey crop."""
     from skimage import data
@@ -243,3 +243,66 @@ def table_scene(face_width_deg: float, background: str = "plain", width: int = 1
                absent=frozenset(absent.get(i, ())))
         for i in range(4))
     return Scene(width, people, frames, background, seed=seed)
+
+
+def sample_indices(total: int, k: int) -> np.ndarray:
+    """The frame indices `pipeline.sample_frames` reads: k spread evenly over `total`."""
+    return np.unique(np.linspace(0, max(total - 1, 0), max(1, k)).round().astype(int))
+
+
+def mean_direction(scene: Scene, person: int, frames) -> tuple[float, float]:
+    """Mean face direction (azimuth, elevation) rad of a person over the given frames (present
+    ones only)."""
+    d = [equirect.angles_to_dir(*np.radians(scene.people[person].direction_deg(int(t))))
+         for t in frames if int(t) not in scene.people[person].absent]
+    th, ph = equirect.dir_to_angles(np.sum(d, axis=0))
+    return float(th), float(ph)
+
+
+@dataclasses.dataclass(frozen=True)
+class Score:
+    """How a gaze table's face columns match a scene. `seat_error_deg[p]`: angle between person
+    p's mean face direction over the sampled frames and the nearest seat (nan when the seats
+    do not pair one-to-one with the people); `recall[p]`: fraction of frames with p's face
+    present where the table's pick for p's seat lies within half a face width of the true face
+    centre; `wrong[p]`: fraction of p's picks that are not on p's face."""
+
+    num_seats: int
+    seat_error_deg: np.ndarray
+    recall: np.ndarray
+    wrong: np.ndarray
+
+    @property
+    def exact(self) -> bool:
+        return self.num_seats == len(self.recall) and bool(np.all(np.isfinite(self.seat_error_deg)))
+
+
+def score_table(scene: Scene, table, sampled_frames, stride: int = 1) -> Score:
+    """Compare a video-pipeline table (with face columns) with the scene's ground truth."""
+    n = len(scene.people)
+    seats = equirect.angles_to_dir(np.asarray(table.seat_azimuths_rad),
+                                   np.asarray(table.extra["seat_elevations_rad"]))
+    truth = np.array([equirect.angles_to_dir(*mean_direction(scene, p, sampled_frames))
+                      for p in range(n)])
+    ang = np.degrees(equirect.angle_between(truth[:, None], seats[None]))  # [people, seats]
+    owner = ang.argmin(axis=1)
+    one_to_one = len(set(owner.tolist())) == n == len(seats)
+    err = np.where(one_to_one, ang[np.arange(n), owner], np.nan)
+    recall, wrong = np.zeros(n), np.zeros(n)
+    for p in range(n):
+        hit, present, picks = 0, 0, 0
+        for k in range(table.num_frames):
+            t = k * stride
+            az, el, w, here = scene.truth(t)
+            box = table.face_box[k, owner[p]]
+            found = bool(np.isfinite(box[0]))
+            ok = found and here[p] and equirect.angle_between(
+                equirect.angles_to_dir(box[0], box[1]),
+                equirect.angles_to_dir(az[p], el[p])) <= 0.5 * w[p]
+            present += int(here[p])
+            picks += int(found)
+            hit += int(ok)
+            wrong[p] += int(found and not ok)
+        recall[p] = hit / max(1, present)
+        wrong[p] /= max(1, picks)
+    return Score(len(seats), err, recall, wrong)

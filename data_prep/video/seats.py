@@ -1,23 +1,31 @@
 """Seats around the 360° camera: JSON config or discovery from face detections.
 
 Seats JSON (angles in degrees, azimuth + to the right of the image centre column):
-    {"seats": [{"azimuth_deg": -90, "elevation_deg": 0, "name": "robot"},
+    {"seats": [{"azimuth_deg": -90, "elevation_deg": 0, "name": "robot", "face_width_deg": 9},
                {"azimuth_deg": 0}, {"azimuth_deg": 90}],
      "facilitator": 0, "facilitator_type": "robot"}
 Shorthand: {"azimuths_deg": [-90, 0, 90], "facilitator": 0}. Person id = seat index.
+`face_width_deg` (optional) is the expected face width; discovery writes it (and, for the
+reader's information, `coverage`: the fraction of sampled frames the face was seen in).
+
+Discovery (`discover_seats`): faces are detected all around sampled frames
+(`detect_faces_360`), detections are clustered by direction (azimuth and elevation), a
+cluster must be seen in `min_fraction` of the frames; two nearby clusters (within
+`SAME_TRACK_WIDTHS` face widths) that are (almost) never seen on the same frame are one person
+moving (the same track) and are joined; of two clusters seen together but closer than
+`MIN_FACE_GAP` face widths (closer than two faces can be), the weaker is dropped.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
 import math
-import os
-import tempfile
 
 import numpy as np
 
 from data_prep.video import equirect, faces
 from ibc_jax.errors import UserError
+from ibc_jax.io import atomic_write
 
 
 class SeatsError(UserError):
@@ -31,6 +39,7 @@ class Seats:
     facilitator: int = 0
     names: tuple[str, ...] = ()
     facilitator_type: str = "unknown"
+    face_widths_rad: tuple[float | None, ...] = ()  # expected face widths (rad); () = unknown
 
     def __post_init__(self):
         n = len(self.azimuths_rad)
@@ -42,6 +51,12 @@ class Seats:
             raise SeatsError(f"Seats: facilitator index {self.facilitator} not in [0, {n})")
         if self.names and len(self.names) != n:
             raise SeatsError(f"Seats: {n} seats but {len(self.names)} names")
+        if self.face_widths_rad and len(self.face_widths_rad) != n:
+            raise SeatsError(f"Seats: {n} seats but {len(self.face_widths_rad)} face widths")
+
+    def face_width(self, i: int) -> float | None:
+        """Expected face width (rad) of seat i, None when unknown."""
+        return self.face_widths_rad[i] if self.face_widths_rad else None
 
     @property
     def num(self) -> int:
@@ -50,13 +65,19 @@ class Seats:
     def role(self, i: int) -> str:
         return "facilitator" if i == self.facilitator else "participant"
 
-    def to_json_dict(self) -> dict:
+    def to_json_dict(self, coverage=None) -> dict:
+        """The seats JSON object (degrees, rounded to 0.01°); `coverage` (optional, per seat)
+        is written for the reader and ignored when read back."""
         seats = []
         for i in range(self.num):
-            s = {"azimuth_deg": math.degrees(self.azimuths_rad[i]),
-                 "elevation_deg": math.degrees(self.elevations_rad[i])}
+            s = {"azimuth_deg": round(math.degrees(self.azimuths_rad[i]), 2),
+                 "elevation_deg": round(math.degrees(self.elevations_rad[i]), 2)}
+            if self.face_width(i) is not None:
+                s["face_width_deg"] = round(math.degrees(self.face_width(i)), 2)
             if self.names:
                 s["name"] = self.names[i]
+            if coverage is not None:
+                s["coverage"] = round(float(coverage[i]), 3)
             seats.append(s)
         return {"seats": seats, "facilitator": self.facilitator,
                 "facilitator_type": self.facilitator_type}
@@ -76,13 +97,21 @@ def seats_from_dict(d: dict, source: str = "seats") -> Seats:
         items = d["seats"]
         if not isinstance(items, list) or not items:
             raise SeatsError(f"{source}: 'seats' must be a non-empty list")
-        az, el, names = [], [], []
+        az, el, names, fw = [], [], [], []
         for i, s in enumerate(items):
             if not isinstance(s, dict) or "azimuth_deg" not in s:
                 raise SeatsError(f"{source}: seats[{i}] needs an 'azimuth_deg' field")
             az.append(_num(s["azimuth_deg"], f"{source}: seats[{i}].azimuth_deg"))
             el.append(_num(s.get("elevation_deg", 0.0), f"{source}: seats[{i}].elevation_deg"))
             names.append(str(s.get("name", f"person{i}")))
+            if "face_width_deg" in s:
+                w = _num(s["face_width_deg"], f"{source}: seats[{i}].face_width_deg")
+                if not 1.0 <= w <= 90.0:
+                    raise SeatsError(f"{source}: seats[{i}].face_width_deg must be in [1, 90] "
+                                     f"degrees, got {w}")
+                fw.append(math.radians(w))
+            else:
+                fw.append(None)
     elif "azimuths_deg" in d:
         if not isinstance(d["azimuths_deg"], list) or not d["azimuths_deg"]:
             raise SeatsError(f"{source}: 'azimuths_deg' must be a non-empty list")
@@ -92,6 +121,7 @@ def seats_from_dict(d: dict, source: str = "seats") -> Seats:
             raise SeatsError(f"{source}: 'elevations_deg' must list {len(az)} numbers")
         el = [_num(e, f"{source}: elevations_deg[{i}]") for i, e in enumerate(el_in)]
         names = [str(n) for n in d.get("names", [f"person{i}" for i in range(len(az))])]
+        fw = [None] * len(az)
     else:
         raise SeatsError(f"{source}: needs a 'seats' list or an 'azimuths_deg' list")
     for i, e in enumerate(el):
@@ -104,8 +134,9 @@ def seats_from_dict(d: dict, source: str = "seats") -> Seats:
     ftype = d.get("facilitator_type", "unknown")
     if not isinstance(ftype, str):
         raise SeatsError(f"{source}: 'facilitator_type' must be a string, got {ftype!r}")
+    widths = tuple(fw) if any(w is not None for w in fw) else ()
     return Seats(tuple(float(equirect.wrap_angle(math.radians(a))) for a in az),
-                 tuple(math.radians(e) for e in el), fac, tuple(names), ftype)
+                 tuple(math.radians(e) for e in el), fac, tuple(names), ftype, widths)
 
 
 def load_seats_json(path) -> Seats:
@@ -121,97 +152,217 @@ def load_seats_json(path) -> Seats:
     return seats_from_dict(d, source=str(path))
 
 
-def save_seats_json(seats: Seats, path) -> None:
-    """Atomic write of a seats JSON file."""
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(seats.to_json_dict(), f, indent=2)
-    os.replace(tmp, path)
+def save_seats_json(seats: Seats, path, coverage=None) -> None:
+    """Atomic write of a seats JSON file (the format `load_seats_json` reads)."""
+    atomic_write(str(path), lambda f: f.write(json.dumps(seats.to_json_dict(coverage),
+                                                         indent=2) + "\n"))
 
 
-def detect_faces_360(frame: np.ndarray, detector, fov_rad: float = math.radians(90),
-                     num_views: int = 8, elevation_rad: float = 0.0, min_crop: int = 192):
-    """Detect faces all around an equirect frame with `num_views` overlapping crops.
+# ------------------------------------------------------------------------------ discovery
+SCAN_VIEWS = 8                   # views around the horizon, 45° apart
+SCAN_FOV = math.radians(90.0)    # each view's horizontal (and vertical) FOV
+MAX_SCAN_PX = 768                # scan views are at most this wide (px); finer is downsampled
+MIN_SCAN_FACE_PX = 24            # smallest face box the scan looks for (px)
+MIN_FACE_GAP = 1.5               # face widths: two people's face centres are never closer
+SAME_TRACK_WIDTHS = 4.0          # clusters this close (face widths) that never co-occur ...
+SAME_TRACK_COOCCURRENCE = 0.2    # ... (on <= this fraction of frames) are one moving person
+LINK_WIDTHS = 1.0                # a detection joins a cluster within this many face widths
 
-    Returns an (N, 3) array of [theta, phi, score] (rad, rad, [0,1]); the same face may be
-    listed twice when it lies in two overlapping views.
-    """
+
+@dataclasses.dataclass(frozen=True)
+class Detections:
+    """Faces found around sampled frames: per detection azimuth, elevation, width (rad), score
+    in [0, 1] and the sampled frame's index; all (N,)."""
+
+    theta: np.ndarray
+    phi: np.ndarray
+    width: np.ndarray
+    score: np.ndarray
+    frame: np.ndarray
+
+    @property
+    def dirs(self) -> np.ndarray:
+        return equirect.angles_to_dir(self.theta, self.phi)
+
+
+def scan_size(frame_width: int) -> int:
+    """Side (px) of the scan views: native resolution, capped at MAX_SCAN_PX."""
+    return int(min(MAX_SCAN_PX, max(256, equirect.native_crop_width(frame_width, SCAN_FOV))))
+
+
+def detect_faces_360(frame: np.ndarray, detector, min_score: float = 0.5):
+    """Faces all around an equirect frame (H, W, 3): `SCAN_VIEWS` overlapping 90° views at the
+    horizon. A face seen in two views is kept once (the higher score). Returns
+    (theta, phi, width, score) arrays (N,), radians / [0, 1], scores >= min_score."""
     h, w = frame.shape[:2]
     if w != 2 * h:
         raise SeatsError(f"equirect frame must have W = 2H, got {w}x{h}")
-    size = max(min_crop, equirect.native_crop_width(w, fov_rad))
+    size = scan_size(w)
     padded = equirect.pad_wrap(frame)
     out = []
-    for k in range(num_views):
-        th0 = float(equirect.wrap_angle(2 * math.pi * k / num_views))
-        maps = equirect.crop_maps(w, h, th0, elevation_rad, fov_rad, size, size)
-        crop = equirect.remap_padded(padded, maps)
-        boxes, scores = detector(crop)
-        for b, s in zip(boxes, scores, strict=False):
-            th, ph, _ = faces.box_to_angles(b, th0, elevation_rad, fov_rad, size, size)
-            out.append((th, ph, s))
-    return np.array(out, float).reshape(-1, 3)
+    for k in range(SCAN_VIEWS):
+        th0 = float(equirect.wrap_angle(2 * math.pi * k / SCAN_VIEWS))
+        crop = equirect.remap_padded(padded, equirect.crop_maps(w, h, th0, 0.0, SCAN_FOV,
+                                                                size, size))
+        boxes, scores = detector(crop, (MIN_SCAN_FACE_PX, size // 3))
+        if len(boxes):
+            th, ph, wd = faces.boxes_to_angles(boxes, th0, 0.0, SCAN_FOV, size, size)
+            out.append(np.stack([th, ph, wd, np.asarray(scores, float)], -1))
+    d = np.concatenate(out) if out else np.zeros((0, 4))
+    d = d[d[:, 3] >= min_score]
+    d = d[np.argsort(-d[:, 3], kind="stable")]
+    dirs = equirect.angles_to_dir(d[:, 0], d[:, 1])
+    keep = []
+    for i in range(len(d)):  # greedy non-maximum suppression across the views
+        if all(equirect.angle_between(dirs[i], dirs[j]) > 0.5 * max(d[i, 2], d[j, 2])
+               for j in keep):
+            keep.append(i)
+    d = d[keep]
+    return d[:, 0], d[:, 1], d[:, 2], d[:, 3]
 
 
-def cluster_azimuths(theta, merge_rad: float):
-    """Circular 1-D clustering: split sorted azimuths at gaps > merge_rad -> index arrays."""
-    theta = np.asarray(theta, float)
-    if theta.size == 0:
-        return []
-    order = np.argsort(theta)
-    t = theta[order]
-    gaps = np.diff(np.concatenate([t, [t[0] + 2 * math.pi]]))
-    big = np.nonzero(gaps > merge_rad)[0]
-    if big.size == 0:
-        return [order]
-    start = (big[-1] + 1) % t.size  # begin after the last big gap (handles the seam)
-    rolled = np.roll(order, -start)
-    rgaps = np.roll(gaps, -start)
-    clusters, cur = [], []
-    for idx, g in zip(rolled, rgaps, strict=False):
-        cur.append(idx)
-        if g > merge_rad:
-            clusters.append(np.array(cur))
-            cur = []
-    if cur:
-        clusters.append(np.array(cur))
-    return clusters
-
-
-def discover_seats(frames, detector, min_fraction: float = 0.3,
-                   merge_rad: float = math.radians(20), facilitator: int = 0,
-                   facilitator_type: str = "unknown") -> Seats:
-    """Seats from face detections over sampled equirect frames.
-
-    A seat is a cluster of detection azimuths seen in at least `min_fraction` of the frames.
-    Seats are ordered by azimuth (ascending from -180°); centre = circular mean, elevation =
-    median. Raises SeatsError when no seat is found.
-    """
-    dets, frame_ids = [], []
-    n_frames = 0
+def scan_frames(frames, detector, min_score: float = 0.5) -> tuple[Detections, int]:
+    """`detect_faces_360` over sampled frames -> (Detections, number of frames)."""
+    rows = []
     for i, fr in enumerate(frames):
-        d = detect_faces_360(fr, detector)
-        dets.append(d)
-        frame_ids.append(np.full(len(d), i))
-        n_frames += 1
-    if n_frames == 0:
-        raise SeatsError("discover_seats: no frames")
-    d = np.concatenate(dets) if dets else np.zeros((0, 3))
-    fid = np.concatenate(frame_ids) if frame_ids else np.zeros(0, int)
-    seats = []
-    for c in cluster_azimuths(d[:, 0], merge_rad):
-        if len(np.unique(fid[c])) < max(1, math.ceil(min_fraction * n_frames)):
-            continue
-        th = math.atan2(np.sin(d[c, 0]).mean(), np.cos(d[c, 0]).mean())
-        seats.append((th, float(np.median(d[c, 1]))))
-    if not seats:
+        th, ph, wd, sc = detect_faces_360(fr, detector, min_score)
+        rows.append(np.stack([th, ph, wd, sc, np.full(len(th), i)], -1))
+    if not rows:
+        raise SeatsError("seat discovery: no frames")
+    d = np.concatenate(rows)
+    return Detections(d[:, 0], d[:, 1], d[:, 2], d[:, 3], d[:, 4].astype(int)), len(rows)
+
+
+@dataclasses.dataclass(frozen=True)
+class FoundSeat:
+    """A discovered seat: centre azimuth/elevation and median face width (rad); coverage =
+    fraction of sampled frames with its face; `frames` the set of those frames."""
+
+    theta: float
+    phi: float
+    width: float
+    coverage: float
+    frames: frozenset
+
+
+def _cluster(det: Detections) -> list[np.ndarray]:
+    """Greedy clustering by direction: detections (strongest first) join the nearest cluster
+    centre within LINK_WIDTHS face widths, else start one; then each detection is reassigned
+    to its nearest final centre. Returns index arrays."""
+    order = np.argsort(-det.score, kind="stable")
+    dirs = det.dirs
+    sums, widths = [], []
+    for i in order:
+        if sums:
+            c = np.array(sums) / np.linalg.norm(sums, axis=-1, keepdims=True)
+            ang = equirect.angle_between(c, dirs[i])
+            j = int(np.argmin(ang))
+            if ang[j] <= LINK_WIDTHS * max(det.width[i], np.median(widths[j])):
+                sums[j] = sums[j] + dirs[i]
+                widths[j].append(det.width[i])
+                continue
+        sums.append(dirs[i].copy())
+        widths.append([det.width[i]])
+    if not sums:
+        return []
+    c = np.array(sums) / np.linalg.norm(sums, axis=-1, keepdims=True)
+    nearest = np.argmin(equirect.angle_between(dirs[:, None], c[None]), axis=1)
+    return [np.flatnonzero(nearest == j) for j in range(len(c)) if (nearest == j).any()]
+
+
+def _summary(det: Detections, idx: np.ndarray, n_frames: int) -> FoundSeat:
+    m = det.dirs[idx].sum(0)
+    th, ph = equirect.dir_to_angles(m)
+    frames = frozenset(int(f) for f in det.frame[idx])
+    return FoundSeat(float(th), float(ph), float(np.median(det.width[idx])),
+                     len(frames) / n_frames, frames)
+
+
+def find_seats(det: Detections, n_frames: int, min_fraction: float = 0.3) -> list[FoundSeat]:
+    """Seats from detections over `n_frames` sampled frames (the rules in the module doc),
+    ordered by azimuth from -180°."""
+    groups = _cluster(det)
+    while True:
+        seats = [_summary(det, g, n_frames) for g in groups]
+        merge = None
+        for i in range(len(seats)):
+            for j in range(i + 1, len(seats)):
+                a, b = seats[i], seats[j]
+                ang = float(equirect.angle_between(equirect.angles_to_dir(a.theta, a.phi),
+                                                   equirect.angles_to_dir(b.theta, b.phi)))
+                w = max(a.width, b.width)
+                both = len(a.frames & b.frames) / max(1, min(len(a.frames), len(b.frames)))
+                if ang < SAME_TRACK_WIDTHS * w and both <= SAME_TRACK_COOCCURRENCE:
+                    merge = ("join", i, j)  # (almost) never seen together: one person moving
+                elif ang < MIN_FACE_GAP * w:
+                    # Seen together but closer than two faces can be: the weaker is not a face.
+                    weak = j if (len(a.frames), a.width) >= (len(b.frames), b.width) else i
+                    merge = ("drop", weak)
+                if merge:
+                    break
+            if merge:
+                break
+        if merge is None:
+            break
+        if merge[0] == "drop":
+            groups.pop(merge[1])
+        else:
+            groups[merge[1]] = np.concatenate([groups[merge[1]], groups.pop(merge[2])])
+    need = max(1, math.ceil(min_fraction * n_frames - 1e-9))
+    found = [s for s in seats if len(s.frames) >= need]
+    return sorted(found, key=lambda s: s.theta)
+
+
+def discover_seats(frames, detector, min_fraction: float = 0.3, facilitator: int = 0,
+                   facilitator_type: str = "unknown") -> tuple[Seats, list[FoundSeat]]:
+    """Seats (with face widths) from face detections over sampled equirect frames ->
+    (Seats, the FoundSeat list, with coverage). Raises SeatsError when no seat is found."""
+    det, n = scan_frames(frames, detector)
+    found = find_seats(det, n, min_fraction)
+    if not found:
         raise SeatsError(
-            f"discover_seats: no face seen in >= {min_fraction:.0%} of {n_frames} sampled frames; "
+            f"seat discovery: no face seen in >= {min_fraction:.0%} of {n} sampled frames; "
             "pass a seats JSON file (--seats)")
-    seats.sort()
-    if not 0 <= facilitator < len(seats):
+    if not 0 <= facilitator < len(found):
         raise SeatsError(
-            f"facilitator seat {facilitator} not in [0, {len(seats)}) discovered seats")
-    return Seats(tuple(s[0] for s in seats), tuple(s[1] for s in seats), facilitator,
-                 tuple(f"person{i}" for i in range(len(seats))), facilitator_type)
+            f"facilitator seat {facilitator} not in [0, {len(found)}) discovered seats")
+    seats = Seats(tuple(s.theta for s in found), tuple(s.phi for s in found), facilitator,
+                  tuple(f"person{i}" for i in range(len(found))), facilitator_type,
+                  tuple(s.width for s in found))
+    return seats, found
+
+
+def describe(found: list[FoundSeat]) -> str:
+    """One line per discovered seat: index, azimuth, elevation, face width (°), coverage."""
+    return "\n".join(
+        f"  seat {i}: azimuth {math.degrees(s.theta):7.1f}°, elevation "
+        f"{math.degrees(s.phi):5.1f}°, face {math.degrees(s.width):4.1f}° wide, seen in "
+        f"{s.coverage:.0%} of sampled frames" for i, s in enumerate(found))
+
+
+def calibrate_face_widths(seats: Seats, frames, detector, seat_fov: float) -> Seats:
+    """Fill unknown face widths (seats file without `face_width_deg`): the median width of the
+    faces picked in each seat's wide crop over sampled frames; still None where none is."""
+    from data_prep.video import seat_faces
+
+    if seats.face_widths_rad and all(w is not None for w in seats.face_widths_rad):
+        return seats
+    frames = list(frames)
+    h, w = frames[0].shape[:2]
+    views = seat_faces.seat_views(seats.azimuths_rad, seats.elevations_rad,
+                                  [None] * seats.num, w, seat_fov)
+    padded = [equirect.pad_wrap(f) for f in frames]
+    widths = []
+    for i, v in enumerate(views):
+        if seats.face_width(i) is not None:
+            widths.append(seats.face_width(i))
+            continue
+        maps = v.crop_maps(w, h)
+        found = []
+        for p in padded:
+            c = seat_faces.candidates(v, equirect.remap_padded(p, maps), detector)
+            pick = seat_faces.SeatTracker(v).pick(c)
+            if pick is not None:
+                found.append(pick.width)
+        widths.append(float(np.median(found)) if found else None)
+    return dataclasses.replace(seats, face_widths_rad=tuple(widths))

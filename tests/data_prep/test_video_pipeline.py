@@ -54,7 +54,7 @@ def _cfg(assets, out, **kw):
 
 def _check_table(path, n_frames, n_people, fps=10.0):
     with open(path) as f:
-        assert f.readline().strip().split(",") == list(gt.COLUMNS)
+        assert f.readline().strip().split(",") == list(gt.COLUMNS + gt.FACE_COLUMNS)
     t = gt.read_table(str(path))  # the gaze task's reader; validates the table
     assert (t.num_frames, t.num_people) == (n_frames, n_people)
     assert t.fps == pytest.approx(fps)
