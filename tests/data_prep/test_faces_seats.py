@@ -40,12 +40,12 @@ def test_haar_finds_astronaut_face(detector):
 
 
 def test_no_faces_in_background(detector):
-    assert len(seats.detect_faces_360(synth.background(W, H, 3), detector)) == 0
+    assert len(seats.detect_faces_360(synth.background(W, H, 3), detector)[0]) == 0
 
 
 def test_discover_seats_finds_known_azimuths(detector, frames):
-    s = seats.discover_seats(frames, detector)
-    assert s.num == 4
+    s, found = seats.discover_seats(frames, detector)
+    assert s.num == 4 and [f.coverage for f in found] == [1.0] * 4
     assert np.all(_angdiff_deg(s.azimuths_rad, np.deg2rad(AZ)) < 3.0)
     assert np.all(np.abs(np.rad2deg(s.elevations_rad) - EL) < 3.0)
     assert s.facilitator == 0 and s.role(0) == "facilitator" and s.role(2) == "participant"
@@ -53,7 +53,7 @@ def test_discover_seats_finds_known_azimuths(detector, frames):
 
 def test_seat_across_seam(detector):
     fr = synth.frame_with_faces(W, H, [-178.0, 60.0], seed=4)
-    s = seats.discover_seats([fr], detector)
+    s, _ = seats.discover_seats([fr], detector)
     assert s.num == 2
     d = _angdiff_deg(s.azimuths_rad, np.deg2rad([60.0, -178.0]))
     d2 = _angdiff_deg(s.azimuths_rad, np.deg2rad([-178.0, 60.0]))
@@ -68,8 +68,8 @@ def test_seat_crop_is_centred_on_face(detector, frames, k):
     th0, ph0 = math.radians(AZ[k] + 8), math.radians(EL[k] - 4)
     crop = eq.perspective_crop(frames[0], th0, ph0, fov, size, size)
     boxes, scores = detector(crop)
-    i = faces.pick_central(boxes, scores, size, size)
-    assert i >= 0
+    assert len(boxes) == 1
+    i = 0
     th, ph, width = faces.box_to_angles(boxes[i], th0, ph0, fov, size, size)
     assert _angdiff_deg(th, math.radians(AZ[k])) < 3.0
     assert abs(math.degrees(ph) - EL[k]) < 3.0
@@ -78,17 +78,9 @@ def test_seat_crop_is_centred_on_face(detector, frames, k):
     # Re-crop centred on the face: the face is now at the crop centre (within a few px).
     crop2 = eq.perspective_crop(frames[0], th, ph, fov, size, size)
     b2, s2 = detector(crop2)
-    j = faces.pick_central(b2, s2, size, size)
-    cx, cy = b2[j, 0] + b2[j, 2] / 2, b2[j, 1] + b2[j, 3] / 2
+    assert len(b2) == 1
+    cx, cy = b2[0, 0] + b2[0, 2] / 2, b2[0, 1] + b2[0, 3] / 2
     assert abs(cx - size / 2) < 6 and abs(cy - size / 2) < 6
-
-
-def test_cluster_azimuths_wraps():
-    th = np.deg2rad([179.0, -179.0, 178.0, 0.0, 2.0, 90.0])
-    cl = sorted(sorted(c.tolist()) for c in seats.cluster_azimuths(th, math.radians(20)))
-    assert cl == [[0, 1, 2], [3, 4], [5]]
-    assert seats.cluster_azimuths([], 0.3) == []
-    assert [c.tolist() for c in seats.cluster_azimuths(np.deg2rad([1.0, 5.0]), 0.3)] == [[0, 1]]
 
 
 def test_seats_json_round_trip(tmp_path):
@@ -136,10 +128,3 @@ def test_detector_factory_errors(tmp_path):
     with pytest.raises(ValueError, match="'haar' or 'yunet'.*'dlib'"):
         faces.make_detector("dlib")
     assert isinstance(faces.make_detector("haar"), faces.HaarDetector)
-
-
-def test_pick_central_prefers_score_then_centre():
-    boxes = np.array([[0, 0, 20, 20], [40, 40, 20, 20], [45, 45, 20, 20]], float)
-    assert faces.pick_central(boxes, np.array([1.0, 1.0, 1.0]), 100, 100) == 1  # centre (50,50)
-    assert faces.pick_central(boxes, np.array([1.0, 0.2, 0.2]), 100, 100) == 0
-    assert faces.pick_central(np.zeros((0, 4)), np.zeros(0), 100, 100) == -1
