@@ -8,7 +8,8 @@ Per frame k of an episode the observation is (`FRAME_OBS_DIM` = 21 values):
                                                first frame
      goal_yaw, goal_pitch,                     G_f at the episode's last frame
      p1_yaw, p1_pitch, ..., p5_yaw, p5_pitch,  participants in seat order, zero-padded to 5
-     m1, ..., m5]                              1 = participant present (4 people: 1,1,1,0,0)
+     m1, ..., m5]                              1 = participant present and its gaze usable
+                                               on this frame (4 people: 1,1,1,0,0)
 
 Padding to 5 participants lets 4- and 6-person sessions share one model (and one obs_dim).
 The action at frame k (k = 0..48) is G_f[k + 1] - G_f[k]: 49 actions per 50-frame episode; the
@@ -16,7 +17,12 @@ rollout starts at frame 0 and its 49 steps end on frame 49, where the goal is ch
 Training pairs stack a history of 2 frames, [obs[k-1], obs[k]] (obs[0] tiled at k = 0).
 
 Missing data: gaps of at most `max_gap` invalid frames between valid ones are linearly
-interpolated; episodes touching a longer gap (or a gap at the session's edge) are dropped.
+interpolated. What else happens is the `require_participants` rule of `make_episodes`:
+  * True (default; the paper protocol, what `make run` uses): episodes touching a longer gap
+    (or a gap at the session's edge) of anyone are dropped, so m1..m5 are constant in an episode;
+  * False (for real recordings, where faces drop out): only a long gap in the facilitator's gaze
+    drops an episode; a participant missing beyond `max_gap` is zeroed on those frames and
+    flagged 0 in that frame's mask (`Episodes.valid`, the per-frame mask).
 """
 
 from __future__ import annotations
@@ -60,7 +66,10 @@ class Episodes:
     """A batch of E episodes. Angles rad, rates rad/s.
 
     `fac [E, 50, 2]` facilitator (yaw, pitch); `vel [E, 50, 2]`; `participants [E, 50, 5, 2]`;
-    `mask [E, 5]`; `session [E]` names; `facilitator_type [E]`; `start [E]` first frame index.
+    `mask [E, 5]` participant slot present; `session [E]` names; `facilitator_type [E]`;
+    `start [E]` first frame index; `valid [E, 50, 5]` (optional, None = `mask` on every frame)
+    per-frame participant validity: 1 = present and gaze usable on that frame, 0 = padding or
+    missing (its gaze is zeroed).
     """
 
     fac: np.ndarray
@@ -70,6 +79,7 @@ class Episodes:
     session: np.ndarray
     facilitator_type: np.ndarray
     start: np.ndarray
+    valid: np.ndarray | None = None
 
     def __len__(self):
         return len(self.fac)
@@ -79,24 +89,40 @@ class Episodes:
         return self.fac[:, -1]
 
     @property
+    def frame_mask(self) -> np.ndarray:
+        """`[E, 50, 5]`: the per-frame participant mask the observation carries."""
+        if self.valid is not None:
+            return self.valid
+        return np.broadcast_to(self.mask[:, None, :], self.participants.shape[:-1])
+
+    @property
     def actions(self) -> np.ndarray:
         """`[E, 49, 2]`: change of the facilitator's gaze between consecutive frames."""
         return np.diff(self.fac, axis=1)
 
     def take(self, idx) -> Episodes:
-        return Episodes(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
+        return Episodes(**{f.name: None if getattr(self, f.name) is None
+                           else getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
 
     @staticmethod
     def concatenate(parts: list[Episodes]) -> Episodes:
-        return Episodes(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
-                           for f in dataclasses.fields(Episodes)})
+        out = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
+               for f in dataclasses.fields(Episodes) if f.name != "valid"}
+        if any(p.valid is not None for p in parts):
+            out["valid"] = np.concatenate([p.frame_mask for p in parts])
+        return Episodes(**out)
 
 
 def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
-                  length: int = EPISODE_LENGTH) -> tuple[Episodes, dict]:
+                  length: int = EPISODE_LENGTH, require_participants: bool = True
+                  ) -> tuple[Episodes, dict]:
     """Episodes starting every `stride` frames; returns `(episodes, counts)`.
 
-    `counts`: candidate, kept and dropped episodes, interpolated frames, long-gap frames.
+    `require_participants`: True = the paper protocol (every person's gaze usable on every
+    frame of an episode); False = only the facilitator's, missing participants zeroed and
+    flagged per frame (module doc). `counts`: candidate, kept and dropped episodes,
+    interpolated frames, long-gap frames, and `masked_participant_frames` (participant frames
+    flagged missing inside the kept episodes; always 0 under the paper rule).
     """
     if stride < 1 or length < 2:
         raise ValueError(f"stride must be >= 1 and length >= 2, got {stride}, {length}")
@@ -112,7 +138,7 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
     f = table.facilitator_person
     vel = np.zeros((t_len, 2))
     vel[1:] = (gaze[1:, f] - gaze[:-1, f]) * table.fps
-    all_ok = usable.all(axis=1)
+    all_ok = usable.all(axis=1) if require_participants else usable[:, f]
     # Frame t of an episode also needs frame t-1 (its velocity), except at the session start.
     need = np.concatenate([[all_ok[0]], all_ok[1:] & all_ok[:-1]])
     starts = np.arange(0, t_len - length + 1, stride)
@@ -121,7 +147,9 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
     kept = starts[keep]
     idx = kept[:, None] + np.arange(length)[None]
     padded = np.zeros((t_len, MAX_PARTICIPANTS, 2))
-    padded[:, :len(parts)] = gaze[:, parts]
+    frame_ok = np.zeros((t_len, MAX_PARTICIPANTS))
+    frame_ok[:, :len(parts)] = usable[:, parts]
+    padded[:, :len(parts)] = gaze[:, parts] * frame_ok[:, :len(parts), None]
     mask = np.zeros(MAX_PARTICIPANTS)
     mask[:len(parts)] = 1.0
     e = len(kept)
@@ -130,27 +158,31 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
         mask=np.broadcast_to(mask, (e, MAX_PARTICIPANTS)).copy(),
         session=np.full(e, table.name, dtype=object),
         facilitator_type=np.full(e, table.facilitator_type, dtype=object),
-        start=kept.astype(np.int64),
+        start=kept.astype(np.int64), valid=frame_ok[idx],
     )
     counts = {
         "candidates": int(len(starts)), "kept": int(e), "dropped": int(len(starts) - e),
         "invalid_frames": int((~table.valid).sum()),
         "interpolated_frames": int((usable & ~table.valid).sum()),
         "long_gap_frames": int((~usable).sum()),
+        "masked_participant_frames": int((eps.mask[:, None, :] - eps.valid).sum()),
     }
     return eps, counts
 
 
 def frame_observations(fac, vel, goal, participants, mask, xp=np, time_left=None):
     """Per-frame observation `[..., K, 21]` from `fac [..., K, 2]`, `vel [..., K, 2]`,
-    `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]`; `xp`: numpy or jax.numpy.
+    `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]` (one per episode) or
+    `[..., K, 5]` (per frame); `xp`: numpy or jax.numpy.
 
     `time_left [..., K, 1]` (optional, an ablation outside the paper's observation): the
     fraction of the episode still to go, (49 - k) / 49, appended as a 22nd value."""
     k = fac.shape[-2]
     goal_k = xp.broadcast_to(goal[..., None, :], fac.shape[:-1] + (2,))
     flat_p = participants.reshape(participants.shape[:-2] + (2 * MAX_PARTICIPANTS,))
-    mask_k = xp.broadcast_to(mask[..., None, :], fac.shape[:-2] + (k, MAX_PARTICIPANTS))
+    per_frame = mask.ndim == fac.ndim
+    mask_k = xp.broadcast_to(mask if per_frame else mask[..., None, :],
+                             fac.shape[:-2] + (k, MAX_PARTICIPANTS))
     parts = [fac, vel, goal_k, flat_p, mask_k]
     if time_left is not None:
         parts.append(xp.broadcast_to(time_left, fac.shape[:-1] + (1,)))
@@ -165,7 +197,7 @@ def time_left(length: int = EPISODE_LENGTH) -> np.ndarray:
 def episode_observations(eps: Episodes, time_feature: bool = False) -> np.ndarray:
     """`[E, 50, 21]` (22 with `time_feature`) frame observations of the recorded episodes."""
     tl = time_left(eps.fac.shape[1]) if time_feature else None
-    return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.mask,
+    return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.frame_mask,
                               time_left=tl)
 
 

@@ -167,6 +167,7 @@ MIN_FACE_GAP = 1.5               # face widths: two people's face centres are ne
 SAME_TRACK_WIDTHS = 4.0          # clusters this close (face widths) that never co-occur ...
 SAME_TRACK_COOCCURRENCE = 0.2    # ... (on <= this fraction of frames) are one moving person
 LINK_WIDTHS = 1.0                # a detection joins a cluster within this many face widths
+SIZE_RATIO = (0.6, 1.7)          # ... and of a width within this ratio of the cluster's
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,32 +246,52 @@ class FoundSeat:
     frames: frozenset
 
 
+def _compatible(det: Detections, i: int, centre, width: float) -> float:
+    """Angle (rad) from detection i to a cluster (centre direction, median width rad), or inf
+    when i cannot be that face: farther than LINK_WIDTHS widths or of another size."""
+    ratio = det.width[i] / width
+    if not SIZE_RATIO[0] <= ratio <= SIZE_RATIO[1]:
+        return np.inf
+    ang = float(equirect.angle_between(centre, det.dirs[i]))
+    return ang if ang <= LINK_WIDTHS * max(det.width[i], width) else np.inf
+
+
 def _cluster(det: Detections) -> list[np.ndarray]:
-    """Greedy clustering by direction: detections (strongest first) join the nearest cluster
-    centre within LINK_WIDTHS face widths, else start one; then each detection is reassigned
-    to its nearest final centre. Returns index arrays."""
+    """Greedy clustering by direction and size: detections (strongest first) join the nearest
+    compatible cluster (`_compatible`), else start one; then each detection is reassigned to
+    its nearest compatible final cluster. Returns index arrays."""
     order = np.argsort(-det.score, kind="stable")
     dirs = det.dirs
     sums, widths = [], []
+
+    def best(i):
+        c = [s / np.linalg.norm(s) for s in sums]
+        ang = [_compatible(det, i, c[j], float(np.median(widths[j]))) for j in range(len(c))]
+        j = int(np.argmin(ang)) if ang else -1
+        return j if j >= 0 and np.isfinite(ang[j]) else -1
+
     for i in order:
-        if sums:
-            c = np.array(sums) / np.linalg.norm(sums, axis=-1, keepdims=True)
-            ang = equirect.angle_between(c, dirs[i])
-            j = int(np.argmin(ang))
-            if ang[j] <= LINK_WIDTHS * max(det.width[i], np.median(widths[j])):
-                sums[j] = sums[j] + dirs[i]
-                widths[j].append(det.width[i])
-                continue
-        sums.append(dirs[i].copy())
-        widths.append([det.width[i]])
-    if not sums:
-        return []
-    c = np.array(sums) / np.linalg.norm(sums, axis=-1, keepdims=True)
-    nearest = np.argmin(equirect.angle_between(dirs[:, None], c[None]), axis=1)
-    return [np.flatnonzero(nearest == j) for j in range(len(c)) if (nearest == j).any()]
+        j = best(i)
+        if j >= 0:
+            sums[j] = sums[j] + dirs[i]
+            widths[j].append(det.width[i])
+        else:
+            sums.append(dirs[i].copy())
+            widths.append([det.width[i]])
+    owner = np.array([best(i) for i in range(len(dirs))], int)
+    return [np.flatnonzero(owner == j) for j in range(len(sums)) if (owner == j).any()]
+
+
+def _one_per_frame(det: Detections, idx: np.ndarray) -> np.ndarray:
+    """A face appears once per frame: keep each frame's strongest detection of the cluster."""
+    keep = {}
+    for i in idx[np.argsort(-det.score[idx], kind="stable")]:
+        keep.setdefault(int(det.frame[i]), i)
+    return np.array(sorted(keep.values()), int)
 
 
 def _summary(det: Detections, idx: np.ndarray, n_frames: int) -> FoundSeat:
+    idx = _one_per_frame(det, idx)
     m = det.dirs[idx].sum(0)
     th, ph = equirect.dir_to_angles(m)
     frames = frozenset(int(f) for f in det.frame[idx])

@@ -124,3 +124,15 @@ def test_seats_file_face_width_round_trip_and_errors(tmp_path):
     # Without face widths: unknown (the pipeline calibrates them).
     p.write_text(json.dumps({"azimuths_deg": [0, 90]}))
     assert seats.load_seats_json(p).face_width(1) is None
+
+
+def test_a_small_false_positive_inside_a_big_face_cluster_does_not_move_it():
+    """A 6° box 15° from a 20° face (within one face width, another size), on some frames: not
+    part of the face's cluster, so the seat centre stays on the face; and a second box of the
+    face's size on one frame counts once (a face appears once per frame)."""
+    rows = [(80, 12, 20, 1, f) for f in range(4)] + [(65, -2, 6, 0.6, f) for f in (1, 2)]
+    rows += [(84, 12, 19, 0.7, 2)]
+    found = seats.find_seats(_det(rows), 4, min_fraction=0.75)
+    assert len(found) == 1
+    assert math.degrees(found[0].theta) == pytest.approx(80.0, abs=0.01)
+    assert math.degrees(found[0].phi) == pytest.approx(12.0, abs=0.01)

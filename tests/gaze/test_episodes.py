@@ -69,3 +69,62 @@ def test_gap_handling_drops_and_counts():
     assert eps.start.tolist() == list(range(0, 9))
     assert counts["dropped"] == counts["candidates"] - 9
     np.testing.assert_allclose(eps.participants[5, 0, 1], [0.01 * 5 + 0.2, -0.1 + 0.1], atol=1e-12)
+
+
+def _with_long_gap(person, frames, t=30):
+    table = small_table(t=t, p=4)
+    table.valid[frames, person] = False
+    table.yaw[~table.valid] = np.nan
+    table.pitch[~table.valid] = np.nan
+    return table
+
+
+def test_lenient_rule_keeps_episodes_and_flags_missing_participants():
+    """A participant missing for 10 frames (> max_gap): the paper rule drops every episode that
+    touches the gap; the lenient rule keeps them, zeroes that participant on those frames and
+    flags it 0 in those frames' mask (the observation's m values), others untouched."""
+    table = _with_long_gap(2, slice(10, 20))
+    paper, pc = make_episodes(table, stride=1, length=4)
+    lenient, lc = make_episodes(table, stride=1, length=4, require_participants=False)
+    assert pc["candidates"] == lc["candidates"] == 27
+    assert paper.start.tolist() == list(range(0, 7)) + list(range(21, 27))
+    assert lc["kept"] == 27 and lc["dropped"] == 0 and pc["masked_participant_frames"] == 0
+    assert set(lc) == set(pc)
+    e = lenient.take(np.flatnonzero(lenient.start == 9))  # frames 9..12; gap from frame 10
+    obs = episode_observations(e)[0]
+    # person 2 is participant slot 1 (facilitator 0 is not a participant): obs 8:10, mask 17.
+    np.testing.assert_allclose(obs[:, 17], [1, 0, 0, 0])
+    np.testing.assert_allclose(obs[1:, 8:10], 0.0)
+    np.testing.assert_allclose(obs[0, 8:10], [0.01 * 9 + 0.2, -0.02 * 9 + 0.1], atol=1e-12)
+    np.testing.assert_allclose(obs[:, [16, 18]], 1.0)       # the other participants: present
+    np.testing.assert_allclose(obs[:, 19:21], 0.0)          # padding
+    # masked frames: (frames 10..19 of person 2) counted once per kept episode they fall in.
+    assert lc["masked_participant_frames"] == sum(
+        len(set(range(s, s + 4)) & set(range(10, 20))) for s in range(27))
+    # Where nobody is missing both rules give the same observations.
+    both = np.intersect1d(paper.start, lenient.start)
+    np.testing.assert_array_equal(
+        episode_observations(paper.take(np.isin(paper.start, both))),
+        episode_observations(lenient.take(np.isin(lenient.start, both))))
+
+
+def test_lenient_rule_still_drops_on_the_facilitators_long_gap():
+    table = _with_long_gap(0, slice(10, 20))   # person 0 is the facilitator
+    eps, counts = make_episodes(table, stride=1, length=4, require_participants=False)
+    paper, _ = make_episodes(table, stride=1, length=4)
+    assert eps.start.tolist() == paper.start.tolist() == list(range(0, 7)) + list(range(21, 27))
+    assert counts["masked_participant_frames"] == 0
+
+
+def test_per_frame_mask_survives_take_and_concatenate():
+    table = _with_long_gap(3, slice(2, 9), t=12)
+    eps, _ = make_episodes(table, stride=2, length=4, require_participants=False)
+    both = type(eps).concatenate([eps.take([0, 1]), eps.take([2])])
+    np.testing.assert_array_equal(both.frame_mask, eps.frame_mask[:3])
+    assert both.frame_mask[1, :, 2].tolist() == [0, 0, 0, 0]   # frames 2..5, person 3 missing
+    # Episodes without a per-frame mask (e.g. read back from shards) use `mask` on every frame.
+    old = type(eps)(**{k: getattr(eps, k) for k in ("fac", "vel", "participants", "mask",
+                                                      "session", "facilitator_type", "start")})
+    assert old.valid is None and (old.frame_mask == eps.mask[:, None, :]).all()
+    mixed = type(eps).concatenate([old.take([0]), eps.take([1])])
+    assert mixed.frame_mask.shape == (2, 4, 5)
