@@ -128,3 +128,21 @@ def test_per_frame_mask_survives_take_and_concatenate():
     assert old.valid is None and (old.frame_mask == eps.mask[:, None, :]).all()
     mixed = type(eps).concatenate([old.take([0]), eps.take([1])])
     assert mixed.frame_mask.shape == (2, 4, 5)
+
+
+def test_eighty_percent_coverage_keeps_most_episodes_with_the_lenient_rule():
+    """80 % coverage as real detection gives it (the facilitator's face flickers out for 1-2
+    frames, participants turn away for 7-14): >= 70 % of the candidate episodes survive the
+    lenient rule; the paper rule keeps few (the video version: tests/data_prep)."""
+    t = small_table(t=300, p=4)
+    rng = np.random.default_rng(0)
+    for person, runs in ((0, [1, 2] * 6), (1, [10, 14, 12, 9, 11, 12]), (2, [12, 12, 14, 13, 9]),
+                         (3, [9, 8, 7, 12, 14, 10, 11])):
+        for n in runs:
+            s = int(rng.integers(0, 300 - n))
+            t.valid[s:s + n, person] = False
+    assert 0.75 <= t.valid.mean() <= 0.85
+    lenient, lc = make_episodes(t, require_participants=False)
+    paper, pc = make_episodes(t)
+    assert lc["candidates"] == pc["candidates"] == 26
+    assert lc["kept"] >= 0.7 * lc["candidates"] and pc["kept"] <= 0.3 * pc["candidates"]
