@@ -577,13 +577,30 @@ def _report(cfg, seats, table, loop: LoopResult, frames: dict, rows: int, estima
     for s in range(seats.num):
         logging.info("coverage person %d (%s, az %.1f°): %.1f%% of %d frames", s, seats.role(s),
                      math.degrees(seats.azimuths_rad[s]), 100 * coverage[s], table.num_frames)
+    episodes = _episode_counts(table) if estimator is not None else None
     if estimator is None:
         logging.warning(WEIGHTS_HINT)
-    return {"out": cfg.out, "meta": str(meta_file), "rows": rows,
+    return {"out": cfg.out, "meta": str(meta_file), "rows": rows, "episodes": episodes,
             "frames_in_table": table.num_frames, "frames_processed": loop.frames_processed,
             "chunks_written": loop.written, "chunks_skipped": loop.skipped,
             "coverage": coverage, "seats": seats, "seconds": elapsed,
             "contact_sheets": sheets, **frames}
+
+
+def _episode_counts(table) -> dict:
+    """Episodes (the gaze task's defaults) the table yields under both rules, logged so a
+    recording's usable data is known at once; see data_prep.episodes."""
+    from data_prep.episodes import make_episodes
+
+    out = {}
+    for name, strict in (("paper", True), ("lenient", False)):
+        _, c = make_episodes(table, require_participants=strict)
+        out[name] = c
+    logging.info("episodes: %d of %d candidates with the paper rule (everyone valid), %d with "
+                 "the lenient one (make_episodes(..., require_participants=False): only the "
+                 "facilitator's gaze must be valid)", out["paper"]["kept"],
+                 out["paper"]["candidates"], out["lenient"]["kept"])
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -286,3 +286,77 @@ def test_video_decoding_fewer_frames_than_declared_warns(tmp_path, caplog):
         assert t.num_frames == len(range(0, n, 5))
         assert (t.extra["frames_declared"], t.extra["frames_decoded"]) == (60, n)
         assert (s["frames_declared"], s["frames_decoded"]) == (60, n)
+
+
+# ---------------------------------------------------- discovery output, audit columns, sheets
+def test_discovered_seats_are_written_and_can_be_passed_back(assets, tmp_path):
+    out = tmp_path / "d.csv"
+    s = pipeline.run(_cfg(assets, out, weights=None, facilitator_seat=1),
+                     gaze_estimator=lambda f: (np.zeros(len(f)), np.zeros(len(f))))
+    path = pipeline.seats_out_path(str(out))
+    d = json.loads(open(path).read())
+    np.testing.assert_allclose([x["azimuth_deg"] for x in d["seats"]], AZ, atol=3.0)
+    assert d["facilitator"] == 1 and all(x["coverage"] == 1.0 for x in d["seats"])
+    assert all(20 < x["face_width_deg"] < 40 for x in d["seats"])
+    # The table's face columns: the face direction of each seat on every frame, and its score.
+    t = gt.read_table(str(out))
+    np.testing.assert_allclose(np.degrees(np.nanmedian(t.face_box[..., 0], 0)), AZ, atol=3.0)
+    np.testing.assert_allclose(np.degrees(np.nanmedian(t.face_box[..., 1], 0)), EL, atol=3.0)
+    assert (t.face_score > 0.5).all() and t.extra["face_tracks"] == {"0": 1, "1": 1, "2": 1}
+    assert s["episodes"]["lenient"]["candidates"] == 0  # 10 frames: shorter than an episode
+    # Passing the written file back gives the same table.
+    out2 = tmp_path / "again.csv"
+    pipeline.run(_cfg(assets, out2, weights=None, seats=path),
+                 gaze_estimator=lambda f: (np.zeros(len(f)), np.zeros(len(f))))
+    t2 = gt.read_table(str(out2))
+    np.testing.assert_allclose(t2.face_box[..., :2], t.face_box[..., :2], atol=0.025)
+    np.testing.assert_allclose(t2.face_box[..., 2], t.face_box[..., 2], rtol=0.1)  # Haar scales
+    assert t2.facilitator_person == 1
+
+
+def test_contact_sheets(assets, tmp_path):
+    import cv2
+
+    out = tmp_path / "c.csv"
+    s = pipeline.run(_cfg(assets, out, weights=None, seats=None, contact_sheets=True,
+                          video=assets["video2"]),
+                     gaze_estimator=lambda f: (np.zeros(len(f)), np.zeros(len(f))))
+    assert len(s["contact_sheets"]) == 3
+    from data_prep.video import contact
+
+    for k, path in enumerate(s["contact_sheets"]):
+        img = cv2.imread(path)
+        assert img.shape == (contact.TILE_PX, contact.TILE_PX * N_FRAMES, 3)
+        tiles = img.reshape(contact.TILE_PX, N_FRAMES, contact.TILE_PX, 3).transpose(1, 0, 2, 3)
+        green = [((t[..., 1] == 255) & (t[..., 0] == 0) & (t[..., 2] == 0)).sum() for t in tiles]
+        # A green box on every tile with a face; seat 2's face leaves at frame 5: no box there.
+        expected = [True] * N_FRAMES if k < 2 else [True] * 5 + [False] * 5
+        assert [g > 20 for g in green] == expected, (k, green)
+
+
+def test_too_few_discovered_seats_stop_with_one_line(assets, tmp_path):
+    """A video with one face: discovery stops at once (no frame processed) with one line naming
+    the seats file it wrote, which the user can complete and pass back."""
+    one = tmp_path / "one.avi"
+    synth.write_video(one, [synth.frame_with_faces(W, H, [30.0], seed=i) for i in range(4)])
+    out = tmp_path / "o.csv"
+    cmd = [sys.executable, "-m", "data_prep.video.cli", f"--video={one}", f"--out={out}",
+           "--noprogress", "--discover_frames=2", "--facilitator_type=teacher"]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    import re
+
+    m = re.match(r"error: seat discovery found 1 seat\(s\) \(azimuth (-?[\d.]+)°\)", last)
+    assert m and abs(float(m.group(1)) - 30.0) < 3.0, last
+    seats_file = pipeline.seats_out_path(str(out))
+    assert f"--seats={seats_file}" in last and os.path.exists(seats_file)
+    assert not out.exists() and not pipeline.parts_dir(out).exists()
+    # No face at all: one line too.
+    empty = tmp_path / "empty.avi"
+    synth.write_video(empty, [synth.background(W, H, seed=i) for i in range(3)])
+    cmd[3] = f"--video={empty}"
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("error: seat discovery: no face seen")
