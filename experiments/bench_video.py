@@ -1,80 +1,122 @@
 """Benchmark of the 360° video -> gaze table pipeline on this machine (CPU unless JAX sees an
-accelerator).
+accelerator), with a roofline figure for the L2CS forward.
 
-Synthesises short equirect videos (default 3840x1920, 20 frames, mp4v) with 4 and 6 real faces
-(skimage astronaut rendered by inverse gnomonic projection), then measures frames/s for
-  decode      cv2.VideoCapture.read only
-  detect      decode + per-seat crops + Haar detection + face crops
-  full        pipeline.run with a random-weight full-size L2CS (ResNet-50, 448x448), JIT
-              compiled beforehand (compile time reported separately)
-Writes a table to stdout and JSON to --out.
+  python -m experiments.bench_video [--width=1920 --frames=8 --people=4,6 --batch_size=8]
 
-  python -m experiments.bench_video [--frames=20 --full_frames=10 --people=4,6]
+Measures (best of `--repeats` timings, so other jobs on a shared machine disturb less):
+  matmul      a dense f32 (2048 x 2048) @ (2048 x 2048) jnp.dot, jitted: this machine's
+              achievable f32 rate (GFLOP/s), measured next to every L2CS timing
+  l2cs        the jitted L2CS forward (ResNet-50, 448 x 448, random weights of the real size)
+              on a batch of `--batch_size` faces: seconds per face and GFLOP/s, where the FLOPs
+              are XLA's count for the compiled forward (`cost_analysis`), and that rate as a
+              fraction of the matmul rate
+  decode      cv2.VideoCapture.read only (frames/s)
+  detect      decode + seat crops + detection + tracking + face crops (frames/s)
+  full        pipeline.run with that L2CS (faces of a chunk batched into one call), compared
+              with the L2CS time alone for the same faces (faces x s/face): the ratio is the
+              pipeline's overhead factor
+on synthetic 1920 x 960 videos built from real photos (data_prep.video.scenes: four or six
+people, 9° faces, swaying, one on the ±180° seam). Prints a table; JSON to --out.
 """
 from __future__ import annotations
 
 import math
 import os
 import platform
+import subprocess
 import tempfile
 import time
 
-import cv2
 import jax
+import jax.numpy as jnp
 import numpy as np
-from absl import flags
+from absl import flags, logging
 
-from data_prep.video import equirect, faces, l2cs, pipeline
+from data_prep.video import faces, l2cs, pipeline, scenes
 from data_prep.video import seats as seats_lib
 from ibc_jax import cli
 from ibc_jax.io import atomic_json
 
 FLAGS = flags.FLAGS
-flags.DEFINE_integer("width", 3840, "Equirect width (height = width / 2).")
-flags.DEFINE_integer("frames", 20, "Frames in each synthetic video (decode/detect timing).")
-flags.DEFINE_integer("full_frames", 10, "Frames run through the full pipeline.")
-flags.DEFINE_list("people", ["4", "6"], "Numbers of people to benchmark.")
-flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
-flags.DEFINE_string("out", "experiments/results/bench_video.json", "JSON output path.")
 
 
-def _face_patch():
-    from skimage import data
-
-    rgb = np.ascontiguousarray(data.astronaut()[14:214, 125:325])
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-
-
-def synth_video(path, width, n_frames, azimuths_deg, seed=0):
-    h = width // 2
-    rng = np.random.default_rng(seed)
-    vs, us = np.mgrid[0:h, 0:width]
-    th, ph = equirect.pixel_to_angles(us, vs, width, h)
-    base = 110 + 30 * np.sin(3 * th) + 40 * ph
-    frame = np.clip(np.stack([base, base * 0.9 + 10, base * 0.8 + 20], -1), 0, 255).astype(np.uint8)
-    patch = _face_patch()
-    for a in azimuths_deg:
-        frame = equirect.paste_perspective(frame, patch, math.radians(a), 0.0, math.radians(40))
-    noise = [rng.integers(-6, 7, frame.shape, dtype=np.int16) for _ in range(3)]
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (width, h))
-    if not vw.isOpened():
-        raise RuntimeError(f"cannot write {path}")
-    for i in range(n_frames):
-        vw.write(np.clip(frame.astype(np.int16) + noise[i % 3], 0, 255).astype(np.uint8))
-    vw.release()
+def define_flags():
+    flags.DEFINE_integer("width", 1920, "Equirect width (height = width / 2).")
+    flags.DEFINE_integer("frames", 8, "Frames in each synthetic video (all go through the "
+                         "full pipeline).")
+    flags.DEFINE_list("people", ["4", "6"], "Numbers of people to benchmark.")
+    flags.DEFINE_float("face_deg", 9.0, "Face width in the synthetic videos (degrees).")
+    flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
+    flags.DEFINE_integer("repeats", 3, "Timings per measurement (the best is kept).")
+    flags.DEFINE_string("out", "experiments/results/bench_video.json", "JSON output path.")
 
 
-def bench_decode(path):
+def cpu_model() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name"):
+                return line.split(":", 1)[1].strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return platform.processor() or platform.machine()
+
+
+def best_time(fn, repeats: int) -> float:
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t)
+    return min(ts)
+
+
+def matmul_rate(repeats: int, n: int = 2048) -> float:
+    """Dense f32 n x n @ n x n, jitted: GFLOP/s (2 n^3 FLOPs)."""
+    a = jnp.asarray(np.random.default_rng(0).standard_normal((n, n)), jnp.float32)
+    mm = jax.jit(lambda x, y: x @ y).lower(a, a).compile()
+    jax.block_until_ready(mm(a, a))
+    return 2 * n ** 3 / best_time(lambda: mm(a, a), repeats) / 1e9
+
+
+def flops_of(compiled) -> float:
+    ca = compiled.cost_analysis()
+    ca = ca[0] if isinstance(ca, list) else ca
+    return float(ca["flops"])
+
+
+def l2cs_roofline(est: l2cs.GazeEstimator, repeats: int) -> dict:
+    """The L2CS forward on one batch: FLOPs, s/face, GFLOP/s vs the matmul rate."""
+    bs = est.batch_size
+    x = jnp.asarray(np.random.default_rng(1).standard_normal(
+        (bs, est.arch.image_size, est.arch.image_size, 3)), jnp.float32)
+    compiled = est._predict.lower(est.variables, x).compile()
+    jax.block_until_ready(compiled(est.variables, x))
+    flops = flops_of(compiled)
+    mm_before = matmul_rate(repeats)
+    t = best_time(lambda: compiled(est.variables, x), repeats)
+    mm_after = matmul_rate(repeats)
+    mm = max(mm_before, mm_after)
+    rate = flops / t / 1e9
+    return {"batch": bs, "gflop_per_face": flops / bs / 1e9, "s_per_face": t / bs,
+            "gflops": rate, "matmul_gflops": mm, "fraction_of_matmul": rate / mm}
+
+
+def bench_decode(path) -> float:
+    import cv2
+
     cap = cv2.VideoCapture(str(path))
     n, t = 0, time.perf_counter()
     while cap.read()[0]:
         n += 1
     dt = time.perf_counter() - t
     cap.release()
-    return n / dt, n
+    return n / dt
 
 
-def bench_detect(path, seats, width):
+def bench_detect(path, seats, width) -> tuple[float, float]:
+    import cv2
+
     cap = cv2.VideoCapture(str(path))
     proc = pipeline.SeatProcessor(seats, width, width // 2, faces.HaarDetector(), 75.0, 1.3, 224)
     n, found, t = 0, 0, time.perf_counter()
@@ -89,59 +131,79 @@ def bench_detect(path, seats, width):
     return n / dt, found / max(1, n * seats.num)
 
 
+def scene(people: int, width: int, frames: int, face_deg: float) -> scenes.Scene:
+    names = ["astronaut"] + [f"lfw{i}" for i in scenes.LFW_FACES]
+    az = [-180 + 360 * k / people + 1 for k in range(people)]  # seat 0 at -179°: the seam
+    ps = tuple(scenes.Person(names[k], az[k], 5.0 * math.sin(k), face_deg, 0.7 * face_deg, 2.0,
+                             14 + 2 * k, 1.3 * k) for k in range(people))
+    return scenes.Scene(width, ps, frames, "brick")
+
+
 def main(argv):
     del argv
-    width = FLAGS.width
+    logging.set_verbosity(logging.WARNING)
+    width, reps = FLAGS.width, FLAGS.repeats
     arch = l2cs.L2CSArch.full()
     t = time.perf_counter()
     variables = l2cs.init_variables(arch, jax.random.PRNGKey(0))
     est = l2cs.GazeEstimator(arch, variables, l2cs.GAZE360, FLAGS.batch_size)
-    dummy = [np.zeros((224, 224, 3), np.uint8)] * FLAGS.batch_size
-    est(dummy)
+    est([np.zeros((224, 224, 3), np.uint8)] * FLAGS.batch_size)
     compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    est(dummy)
-    per_face_s = (time.perf_counter() - t) / FLAGS.batch_size
-    results = {"device": str(jax.devices()[0]), "cpu_count": os.cpu_count(),
-               "machine": platform.processor() or platform.machine(),
-               "width": width, "height": width // 2, "l2cs": "ResNet-50 448x448, random weights",
-               "l2cs_batch": FLAGS.batch_size, "l2cs_init_compile_s": compile_s,
-               "l2cs_s_per_face": per_face_s, "cases": []}
+    roof = l2cs_roofline(est, reps)
+    # The estimator as the pipeline calls it (preprocessing included), per face.
+    crops = [np.random.default_rng(i).integers(0, 255, (224, 224, 3), dtype=np.uint8)
+             for i in range(FLAGS.batch_size)]
+    est_s_per_face = best_time(lambda: est(crops)[0], reps) / FLAGS.batch_size
+    results = {"device": str(jax.devices()[0]), "cpu_model": cpu_model(),
+               "cpu_count": os.cpu_count(), "load_average": os.getloadavg(),
+               "width": width, "height": width // 2, "face_deg": FLAGS.face_deg,
+               "l2cs": "ResNet-50 448x448, random weights", "l2cs_init_compile_s": compile_s,
+               "roofline": roof, "estimator_s_per_face": est_s_per_face, "cases": []}
     with tempfile.TemporaryDirectory() as d:
         for p in (int(x) for x in FLAGS.people):
-            az = [-180 + 360 * k / p + 15 for k in range(p)]
-            video = os.path.join(d, f"bench_{p}.mp4")
-            synth_video(video, width, FLAGS.frames, az)
-            s = seats_lib.Seats(tuple(math.radians(a) for a in az), (0.0,) * p)
+            sc = scene(p, width, FLAGS.frames, FLAGS.face_deg)
+            video = sc.write(os.path.join(d, f"bench_{p}.avi"))
+            s = seats_lib.Seats(tuple(math.radians(x.azimuth_deg) for x in sc.people),
+                                tuple(math.radians(x.elevation_deg) for x in sc.people),
+                                face_widths_rad=(math.radians(FLAGS.face_deg),) * p)
             seats_json = os.path.join(d, f"seats_{p}.json")
             seats_lib.save_seats_json(s, seats_json)
-            dec_fps, _ = bench_decode(video)
+            dec_fps = bench_decode(video)
             det_fps, det_rate = bench_detect(video, s, width)
             cfg = pipeline.PipelineConfig(video=video, out=os.path.join(d, f"g{p}.csv"),
-                                          seats=seats_json, max_frames=FLAGS.full_frames,
-                                          chunk_frames=FLAGS.full_frames, progress=False,
-                                          facilitator_type="teacher",
+                                          seats=seats_json, chunk_frames=FLAGS.frames,
+                                          progress=False, facilitator_type="teacher",
                                           batch_size=FLAGS.batch_size)
             t = time.perf_counter()
             summ = pipeline.run(cfg, gaze_estimator=est)
             full_s = time.perf_counter() - t
-            case = {"people": p, "frames": FLAGS.frames, "decode_fps": dec_fps,
-                    "decode_detect_fps": det_fps, "detection_rate": det_rate,
-                    "full_frames": summ["frames_in_table"],
-                    "full_fps": summ["frames_in_table"] / full_s,
-                    "full_coverage_mean": float(np.mean(list(summ["coverage"].values())))}
+            n_faces = round(sum(summ["coverage"].values()) * summ["frames_in_table"])
+            l2cs_s = n_faces * est_s_per_face
+            case = {"people": p, "frames": summ["frames_in_table"], "faces": n_faces,
+                    "decode_fps": dec_fps, "detect_fps": det_fps, "detection_rate": det_rate,
+                    "full_s": full_s, "full_fps": summ["frames_in_table"] / full_s,
+                    "l2cs_alone_s": l2cs_s, "full_over_l2cs": full_s / max(l2cs_s, 1e-9)}
             results["cases"].append(case)
-            print(f"people={p}: decode {dec_fps:.2f} fps, +detect {det_fps:.2f} fps "
-                  f"(faces found {det_rate:.0%}), full {case['full_fps']:.3f} fps", flush=True)
-    print(f"\n{width}x{width // 2}, {results['device']}, {os.cpu_count()} CPUs; L2CS compile "
-          f"{compile_s:.1f} s, {per_face_s:.3f} s/face (batch {FLAGS.batch_size})")
-    print(f"{'people':>6} | {'decode fps':>10} | {'+detect fps':>11} | {'full fps':>8} | found")
+            print(f"people={p}: decode {dec_fps:.1f} fps, detect {det_fps:.2f} fps "
+                  f"(faces found {det_rate:.0%}), full {case['full_fps']:.3f} fps, "
+                  f"{full_s / max(l2cs_s, 1e-9):.2f}x the L2CS time alone", flush=True)
+    r = roof
+    print(f"\n{results['cpu_model']}, {os.cpu_count()} CPUs, {results['device']}, load average "
+          f"{results['load_average'][0]:.1f}")
+    print(f"dense f32 matmul (2048^3): {r['matmul_gflops']:.1f} GFLOP/s")
+    print(f"L2CS forward (batch {r['batch']}, {r['gflop_per_face']:.1f} GFLOP/face): "
+          f"{r['s_per_face']:.3f} s/face, {r['gflops']:.1f} GFLOP/s = "
+          f"{r['fraction_of_matmul']:.0%} of the matmul rate; with preprocessing "
+          f"{est_s_per_face:.3f} s/face; init + compile {compile_s:.1f} s")
+    print(f"{'people':>6} | {'decode fps':>10} | {'detect fps':>10} | {'full fps':>8} | "
+          f"{'full / L2CS alone':>17} | found")
     for c in results["cases"]:
-        print(f"{c['people']:>6} | {c['decode_fps']:>10.2f} | {c['decode_detect_fps']:>11.2f} | "
-              f"{c['full_fps']:>8.3f} | {c['detection_rate']:.0%}")
+        print(f"{c['people']:>6} | {c['decode_fps']:>10.1f} | {c['detect_fps']:>10.2f} | "
+              f"{c['full_fps']:>8.3f} | {c['full_over_l2cs']:>17.2f} | {c['detection_rate']:.0%}")
     atomic_json(FLAGS.out, results)
     print(f"wrote {FLAGS.out}")
 
 
 if __name__ == "__main__":
+    define_flags()
     cli.run(main)

@@ -65,6 +65,24 @@ def _bn(name: str) -> nn.BatchNorm:
     return nn.BatchNorm(use_running_average=True, epsilon=1e-5, momentum=0.9, name=name)
 
 
+class Conv1x1(nn.Module):
+    """A 1x1 convolution (no bias, 'SAME' padding) computed as one matrix product over the
+    channels: XLA:CPU runs a dot near its matmul rate but a 1x1 `conv_general_dilated` at about
+    half of it. Same parameter as `nn.Conv(features, (1, 1))`: `kernel` (1, 1, in, out), same
+    init, so checkpoints convert unchanged."""
+
+    features: int
+    stride: int = 1
+
+    @nn.compact
+    def __call__(self, x):
+        kernel = self.param("kernel", nn.initializers.lecun_normal(),
+                            (1, 1, x.shape[-1], self.features), jnp.float32)
+        if self.stride > 1:
+            x = x[:, ::self.stride, ::self.stride, :]
+        return jnp.dot(x, kernel[0, 0])
+
+
 class Bottleneck(nn.Module):
     """torchvision Bottleneck: 1x1 -> 3x3 (stride) -> 1x1 (x expansion), residual add."""
 
@@ -75,16 +93,15 @@ class Bottleneck(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        out = nn.Conv(self.width, (1, 1), use_bias=False, name="conv1")(x)
+        out = Conv1x1(self.width, name="conv1")(x)
         out = nn.relu(_bn("bn1")(out))
         out = nn.Conv(self.width, (3, 3), strides=(self.stride, self.stride),
                       padding=((1, 1), (1, 1)), use_bias=False, name="conv2")(out)
         out = nn.relu(_bn("bn2")(out))
-        out = nn.Conv(self.width * self.expansion, (1, 1), use_bias=False, name="conv3")(out)
+        out = Conv1x1(self.width * self.expansion, name="conv3")(out)
         out = _bn("bn3")(out)
         if self.downsample:
-            x = nn.Conv(self.width * self.expansion, (1, 1), strides=(self.stride, self.stride),
-                        use_bias=False, name="downsample_conv")(x)
+            x = Conv1x1(self.width * self.expansion, self.stride, name="downsample_conv")(x)
             x = _bn("downsample_bn")(x)
         return nn.relu(out + x)
 
