@@ -40,7 +40,7 @@ import numpy as np
 from data_prep import geometry
 from data_prep.geometry import gaze_vector_camera  # noqa: F401  (re-exported)
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_write  # noqa: F401  (used by data_prep.video too)
+from ibc_jax.io import atomic_write
 
 COLUMNS = (
     "frame", "time_s", "person", "role", "seat_azimuth_rad", "yaw", "pitch", "valid", "confidence",

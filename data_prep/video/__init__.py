@@ -1,13 +1,17 @@
 """From 360° (equirectangular) video to per-frame gaze tables.
 
 Modules (one concept each):
-  equirect        pixel <-> angles <-> direction, gnomonic crops with seam wrap, rotations.
-  faces           face detectors (Haar cascade, optional YuNet ONNX).
-  seats           seats config (JSON) and seat discovery by face detection.
+  equirect        pixel <-> angles, gnomonic crops with seam wrap (directions and rotations
+                  come from data_prep.geometry).
+  faces           face detectors (Haar cascades on CLAHE crops with a verifier score, optional
+                  YuNet ONNX) and box -> direction.
+  seats           seats config (JSON), seat discovery by face detection, face-width calibration.
+  seat_faces      per-seat crop matched to the face size, neighbourhood gates, frame-to-frame track.
   l2cs            L2CS-Net gaze estimator in Flax (ResNet trunk + two binned heads).
   torch_checkpoint  restricted reader of PyTorch zip state_dicts (never imports torch).
   convert         state_dict -> Flax variables.
-  world_gaze      crop-frame gaze -> world frame (via data_prep.gaze_table); who looks at whom.
+  contact         contact sheets: per seat a strip of crops with the picked face box.
+  scenes          synthetic 360° scenes from real photos with ground truth (tests, benchmarks).
   pipeline, cli   the end-to-end video -> gaze table job; the table is written with
                   data_prep.gaze_table (its format and face-relative angle convention).
 """
