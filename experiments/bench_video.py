@@ -13,8 +13,8 @@ Measures (best of `--repeats` timings, so other jobs on a shared machine disturb
   decode      cv2.VideoCapture.read only (frames/s)
   detect      decode + seat crops + detection + tracking + face crops (frames/s)
   full        pipeline.run with that L2CS (faces of a chunk batched into one call), compared
-              with the L2CS time alone for the same faces (faces x s/face): the ratio is the
-              pipeline's overhead factor
+              with the L2CS time alone for as many faces (the estimator on that many crops,
+              timed right after the run): the ratio is the pipeline's overhead factor
 on synthetic 1920 x 960 videos built from real photos (data_prep.video.scenes: four or six
 people, 9° faces, swaying, one on the ±180° seam). Prints a table; JSON to --out.
 """
@@ -178,7 +178,10 @@ def main(argv):
             summ = pipeline.run(cfg, gaze_estimator=est)
             full_s = time.perf_counter() - t
             n_faces = round(sum(summ["coverage"].values()) * summ["frames_in_table"])
-            l2cs_s = n_faces * est_s_per_face
+            # The L2CS time alone for as many faces, timed right after (same machine state).
+            t = time.perf_counter()
+            est((crops * (n_faces // len(crops) + 1))[:n_faces])
+            l2cs_s = time.perf_counter() - t
             case = {"people": p, "frames": summ["frames_in_table"], "faces": n_faces,
                     "decode_fps": dec_fps, "detect_fps": det_fps, "detection_rate": det_rate,
                     "full_s": full_s, "full_fps": summ["frames_in_table"] / full_s,
