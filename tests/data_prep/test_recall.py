@@ -32,7 +32,7 @@ def _check(score):
     assert score.wrong.max() <= 0.1, score.wrong
 
 
-@pytest.mark.parametrize("face_deg, background", [(6, "brick"), (9, "plain"), (20, "plain")])
+@pytest.mark.parametrize("face_deg, background", [(6, "brick"), (9, "plain")])
 def test_people_found_and_faces_picked(tmp_path, face_deg, background):
     _, table, score = _run_scene(tmp_path, face_deg, background)
     _check(score)
@@ -52,10 +52,10 @@ def test_recall_grid(tmp_path, face_deg, background):
 
 
 def test_static_faces_and_a_person_who_leaves(tmp_path, caplog):
-    """Faces that do not move; person 2 absent on frames 3..7 (the others stay): discovery still
+    """20° faces that do not move; person 2 absent on frames 3..7 (the others stay): discovery still
     finds all four (seen in >= 30 % of the sampled frames), the absent frames have no pick."""
     with caplog.at_level(logging.INFO):
-        sc, table, score = _run_scene(tmp_path, 9, "brick", moving=False,
+        sc, table, score = _run_scene(tmp_path, 20, "plain", moving=False,
                                       absent={2: range(3, 8)})
     assert score.exact and score.seat_error_deg.max() <= 2.0
     assert score.recall.min() >= 0.8 and score.wrong.max() <= 0.1
