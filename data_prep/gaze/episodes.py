@@ -7,7 +7,12 @@ participant's gaze in seat order, zero-padded to 5 with a mask, and the table's 
 The observation layout built from them is in `ibc_jax.tasks.gaze.episodes`.
 
 Missing data: gaps of at most `max_gap` invalid frames between valid ones are linearly
-interpolated; episodes touching a longer gap (or a gap at the session's edge) are dropped.
+interpolated. What else happens is the `require_participants` rule of `make_episodes`:
+  * True (default; the paper protocol, what `make run` uses): episodes touching a longer gap
+    (or a gap at the session's edge) of anyone are dropped, so m1..m5 are constant in an episode;
+  * False (for real recordings, where faces drop out): only a long gap in the facilitator's gaze
+    drops an episode; a participant missing beyond `max_gap` is zeroed on those frames and
+    flagged 0 in that frame's mask (`Episodes.valid`, the per-frame mask).
 """
 
 from __future__ import annotations
@@ -41,10 +46,15 @@ def fill_gaps(values: np.ndarray, valid: np.ndarray, max_gap: int):
 
 
 def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
-                  length: int = EPISODE_LENGTH) -> tuple[Episodes, dict]:
+                  length: int = EPISODE_LENGTH, require_participants: bool = True
+                  ) -> tuple[Episodes, dict]:
     """Episodes starting every `stride` frames; returns `(episodes, counts)`.
 
-    `counts`: candidate, kept and dropped episodes, interpolated frames, long-gap frames.
+    `require_participants`: True = the paper protocol (every person's gaze usable on every
+    frame of an episode); False = only the facilitator's, missing participants zeroed and
+    flagged per frame (module doc). `counts`: candidate, kept and dropped episodes,
+    interpolated frames, long-gap frames, and `masked_participant_frames` (participant frames
+    flagged missing inside the kept episodes; always 0 under the paper rule).
     """
     if stride < 1 or length < 2:
         raise ValueError(f"stride must be >= 1 and length >= 2, got {stride}, {length}")
@@ -60,7 +70,7 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
     f = table.facilitator_person
     vel = np.zeros((t_len, 2))
     vel[1:] = (gaze[1:, f] - gaze[:-1, f]) * table.fps
-    all_ok = usable.all(axis=1)
+    all_ok = usable.all(axis=1) if require_participants else usable[:, f]
     # Frame t of an episode also needs frame t-1 (its velocity), except at the session start.
     need = np.concatenate([[all_ok[0]], all_ok[1:] & all_ok[:-1]])
     starts = np.arange(0, t_len - length + 1, stride)
@@ -69,7 +79,9 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
     kept = starts[keep]
     idx = kept[:, None] + np.arange(length)[None]
     padded = np.zeros((t_len, MAX_PARTICIPANTS, 2))
-    padded[:, :len(parts)] = gaze[:, parts]
+    frame_ok = np.zeros((t_len, MAX_PARTICIPANTS))
+    frame_ok[:, :len(parts)] = usable[:, parts]
+    padded[:, :len(parts)] = gaze[:, parts] * frame_ok[:, :len(parts), None]
     mask = np.zeros(MAX_PARTICIPANTS)
     mask[:len(parts)] = 1.0
     e = len(kept)
@@ -78,12 +90,13 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
         mask=np.broadcast_to(mask, (e, MAX_PARTICIPANTS)).copy(),
         session=np.full(e, table.name, dtype=object),
         facilitator_type=np.full(e, table.facilitator_type, dtype=object),
-        start=kept.astype(np.int64), fps=table.fps,
+        start=kept.astype(np.int64), fps=table.fps, valid=frame_ok[idx],
     )
     counts = {
         "candidates": int(len(starts)), "kept": int(e), "dropped": int(len(starts) - e),
         "invalid_frames": int((~table.valid).sum()),
         "interpolated_frames": int((usable & ~table.valid).sum()),
         "long_gap_frames": int((~usable).sum()),
+        "masked_participant_frames": int((eps.mask[:, None, :] - eps.valid).sum()),
     }
     return eps, counts

@@ -5,6 +5,11 @@ seat index). On disk it is a long-format CSV, one row per (frame, person), with 
 
     frame, time_s, person, role, seat_azimuth_rad, yaw, pitch, valid, confidence
 
+optionally followed by the face columns (`FACE_COLUMNS`: where the person's face was found
+and how sure the detector was; the video pipeline writes them)
+
+    face_azimuth_rad, face_elevation_rad, face_size_rad, face_score
+
 and a JSON sidecar `<table>.meta.json` with `fps`, `num_people`, `facilitator_type`,
 `facilitator_person`, `seat_azimuths_rad`, `source`; any other sidecar keys (e.g. the video
 pipeline's `seat_elevations_rad`, `gaze_available`, `coverage`) are kept in `GazeTable.extra`.
@@ -32,12 +37,16 @@ import os
 
 import numpy as np
 
+from data_prep import geometry
+from data_prep.geometry import gaze_vector_camera  # noqa: F401  (re-exported)
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_write  # noqa: F401  (used by data_prep.video too)
+from ibc_jax.io import atomic_write
 
 COLUMNS = (
     "frame", "time_s", "person", "role", "seat_azimuth_rad", "yaw", "pitch", "valid", "confidence",
 )
+# Optional: face box centre direction and angular width (rad; nan = no face), detector score.
+FACE_COLUMNS = ("face_azimuth_rad", "face_elevation_rad", "face_size_rad", "face_score")
 META_FIELDS = (
     "fps", "num_people", "facilitator_type", "facilitator_person", "seat_azimuths_rad", "source",
 )
@@ -65,6 +74,10 @@ class GazeTable:
     source: str = "unknown"
     name: str = "session"
     extra: dict = dataclasses.field(default_factory=dict)  # further sidecar keys (JSON values)
+    # Optional face columns: `face_box [T, P, 3]` (azimuth, elevation, width; rad, nan where no
+    # face was found) and `face_score [T, P]` in [0, 1] (0 where none). Both or neither.
+    face_box: np.ndarray | None = None
+    face_score: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -127,7 +140,38 @@ class GazeTable:
             t, p = np.argwhere(~np.isfinite(c) | (c < 0) | (c > 1))[0]
             raise GazeTableError(f"{where}: confidence = {c[t, p]} outside [0, 1] "
                                  f"(frame {t}, person {p})")
+        if (self.face_box is None) != (self.face_score is None):
+            raise GazeTableError(f"{where}: face_box and face_score go together")
+        if self.face_box is not None:
+            _check_faces(where, self.face_box, self.face_score, shape)
         return self
+
+
+def _check_faces(where: str, box: np.ndarray, score: np.ndarray, shape, locate=None) -> None:
+    """Face columns: shapes [T, P, 3] / [T, P]; a face row has a finite azimuth in [-pi, pi],
+    elevation in [-pi/2, pi/2], width in (0, pi]; a no-face row is nan in all three; score in
+    [0, 1]. `locate(t, p)` names a row in the message (default: frame and person)."""
+    locate = locate or (lambda t, p: f"frame {t}, person {p}")
+    if np.shape(box) != (*shape, 3) or np.shape(score) != shape:
+        raise GazeTableError(f"{where}: face_box must be {(*shape, 3)} and face_score {shape}, "
+                             f"got {np.shape(box)} and {np.shape(score)}")
+    found = np.isfinite(box[..., 0])
+    limits = (("face_azimuth_rad", -np.pi, np.pi), ("face_elevation_rad", -np.pi / 2, np.pi / 2),
+              ("face_size_rad", 0.0, np.pi))
+    for k, (name, lo, hi) in enumerate(limits):
+        v = box[..., k]
+        bad = found & ~((v >= lo - 1e-6) & (v <= hi + 1e-6) & ((v > 0) if k == 2 else True))
+        bad |= ~found & ~np.isnan(v)
+        if bad.any():
+            t, p = np.argwhere(bad)[0]
+            raise GazeTableError(f"{where}: {name} = {v[t, p]} ({locate(t, p)}): must be "
+                                 f"in [{lo:.4f}, {hi:.4f}] where a face was found and nan, "
+                                 f"like face_azimuth_rad, where none was")
+    bad = ~((score >= 0) & (score <= 1))
+    if bad.any():
+        t, p = np.argwhere(bad)[0]
+        raise GazeTableError(f"{where}: face_score = {score[t, p]} outside [0, 1] "
+                             f"({locate(t, p)})")
 
 
 def meta_path(path: str) -> str:
@@ -145,14 +189,18 @@ def write_table(table: GazeTable, path: str) -> None:
     pitch = np.where(valid, table.pitch.reshape(-1), np.nan)
     roles = np.where(persons == table.facilitator_person, "facilitator", "participant")
     az = np.asarray(table.seat_azimuths_rad)[persons]
+    faces = table.face_box is not None
+    tails = ([f",{b[0]:.6f},{b[1]:.6f},{b[2]:.6f},{s:.4f}" for b, s in zip(
+        table.face_box.reshape(-1, 3), table.face_score.reshape(-1), strict=True)]
+             if faces else [""] * len(frames))
 
     def write_csv(f):
-        f.write(",".join(COLUMNS) + "\n")
+        f.write(",".join(COLUMNS + (FACE_COLUMNS if faces else ())) + "\n")
         lines = [
-            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}\n"
-            for fr, pe, ro, a, y, pi, v, c in zip(
+            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}{tl}\n"
+            for fr, pe, ro, a, y, pi, v, c, tl in zip(
                 frames, persons, roles, az, yaw, pitch, valid, table.confidence.reshape(-1),
-                strict=True)
+                tails, strict=True)
         ]
         f.writelines(lines)
 
@@ -247,9 +295,11 @@ def read_table(path: str) -> GazeTable:
         raise GazeTableError(f"{path}: cannot open ({e.strerror})") from None
     reader = csv.reader(io.StringIO(text, newline=""))
     header = next(reader, None)
-    if header is None or tuple(h.strip() for h in header) != COLUMNS:
+    names = None if header is None else tuple(h.strip() for h in header)
+    if names not in (COLUMNS, COLUMNS + FACE_COLUMNS):
         raise GazeTableError(
-            f"{path}: line 1: header must be {','.join(COLUMNS)}, got {header}")
+            f"{path}: line 1: header must be {','.join(COLUMNS)} (optionally followed by "
+            f"{','.join(FACE_COLUMNS)}), got {header}")
     rows = list(reader)
     if not rows:
         raise GazeTableError(f"{path}: no data rows after the header")
@@ -258,17 +308,17 @@ def read_table(path: str) -> GazeTable:
                              f"({num_people})")
     t = len(rows) // num_people
     lengths = np.array([len(r) for r in rows])
-    if (lengths != len(COLUMNS)).any():
-        i = int(np.flatnonzero(lengths != len(COLUMNS))[0])
-        raise GazeTableError(f"{path}: line {i + 2}: expected {len(COLUMNS)} columns, "
+    if (lengths != len(names)).any():
+        i = int(np.flatnonzero(lengths != len(names))[0])
+        raise GazeTableError(f"{path}: line {i + 2}: expected {len(names)} columns, "
                              f"got {lengths[i]}")
-    cells = np.array(rows, dtype=object).reshape(len(rows), len(COLUMNS))
+    cells = np.array(rows, dtype=object).reshape(len(rows), len(names))
     cols = {}
 
     def fail(i, col, what):
         raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: {what}")
 
-    for j, col in enumerate(COLUMNS):
+    for j, col in enumerate(names):
         if col == "role":
             cols[col] = np.char.strip(cells[:, j].astype(str))
             continue
@@ -330,6 +380,12 @@ def read_table(path: str) -> GazeTable:
         i = int(np.flatnonzero(bad)[0])
         fail(i, "confidence", f"{cells[i, 8]!r} outside [0, 1]")
     out = {k: cols[k].reshape(t, num_people) for k in ("yaw", "pitch", "valid", "confidence")}
+    face_box = face_score = None
+    if names == COLUMNS + FACE_COLUMNS:
+        face_box = np.stack([cols[k].reshape(t, num_people) for k in FACE_COLUMNS[:3]], -1)
+        face_score = cols["face_score"].reshape(t, num_people)
+        _check_faces(path, face_box, face_score, (t, num_people),
+                     lambda f, p: f"line {f * num_people + p + 2}")
     name = os.path.basename(path)
     table = GazeTable(
         yaw=out["yaw"], pitch=out["pitch"], valid=out["valid"].astype(bool),
@@ -338,44 +394,22 @@ def read_table(path: str) -> GazeTable:
         seat_azimuths_rad=np.asarray(meta["seat_azimuths_rad"], float), source=meta["source"],
         name=name[:-4] if name.endswith(".csv") else name,
         extra={k: v for k, v in meta.items() if k not in META_FIELDS},
+        face_box=face_box, face_score=face_score,
     )
     return table.validate(path)
-
-
-def gaze_vector_camera(yaw, pitch):
-    """L2CS gaze angles → unit vector in the crop camera frame (x right, y down, z forward)."""
-    return np.stack([-np.cos(pitch) * np.sin(yaw), -np.sin(pitch),
-                     -np.cos(pitch) * np.cos(yaw)], -1)
-
-
-def _rot(azimuth, elevation):
-    """R_y(azimuth) · R_x(elevation), `[..., 3, 3]`."""
-    ca, sa, ce, se = np.cos(azimuth), np.sin(azimuth), np.cos(elevation), np.sin(elevation)
-    one, zero = np.ones_like(ca), np.zeros_like(ca)
-    ry = np.stack([np.stack([ca, zero, sa], -1), np.stack([zero, one, zero], -1),
-                   np.stack([-sa, zero, ca], -1)], -2)
-    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, ce, se], -1),
-                   np.stack([zero, -se, ce], -1)], -2)
-    return ry @ rx
 
 
 def to_world(yaw, pitch, face_azimuth, face_elevation=0.0):
     """Camera-relative gaze of a face seen at (azimuth, elevation) → world (azimuth, elevation).
 
-    World: x right, y up, z toward the image-centre column. All angles in radians, broadcastable.
+    World: x right, y up, z toward the image-centre column. All angles in radians, broadcastable
+    (`data_prep.geometry.camera_gaze_to_world`).
     """
-    g = gaze_vector_camera(np.asarray(yaw, float), np.asarray(pitch, float)) * np.array([1, -1, 1])
-    r = _rot(*np.broadcast_arrays(np.asarray(face_azimuth, float),
-                                  np.asarray(face_elevation, float)))
-    d = np.einsum("...ij,...j->...i", r, g)
-    return np.arctan2(d[..., 0], d[..., 2]), np.arcsin(np.clip(d[..., 1], -1, 1))
+    return geometry.dir_to_angles(
+        geometry.camera_gaze_to_world(yaw, pitch, face_azimuth, face_elevation))
 
 
 def from_world(azimuth, elevation, face_azimuth, face_elevation=0.0):
     """Inverse of `to_world`: world gaze direction → camera-relative (yaw, pitch)."""
-    az, el = np.asarray(azimuth, float), np.asarray(elevation, float)
-    d = np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], -1)
-    r = _rot(*np.broadcast_arrays(np.asarray(face_azimuth, float),
-                                  np.asarray(face_elevation, float)))
-    g = np.einsum("...ji,...j->...i", r, d) * np.array([1, -1, 1])
-    return np.arctan2(-g[..., 0], -g[..., 2]), np.arcsin(np.clip(-g[..., 1], -1, 1))
+    return geometry.world_to_camera_gaze(geometry.angles_to_dir(azimuth, elevation),
+                                         face_azimuth, face_elevation)

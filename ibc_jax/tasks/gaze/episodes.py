@@ -40,8 +40,10 @@ class Episodes:
     """A batch of E episodes of one frame rate. Angles rad, rates rad/s, `fps` Hz.
 
     `fac [E, 50, 2]` facilitator (yaw, pitch); `vel [E, 50, 2]`; `participants [E, 50, 5, 2]`;
-    `mask [E, 5]`; `session [E]` names; `facilitator_type [E]`; `start [E]` first frame index;
-    `fps` the frames per second of every episode.
+    `mask [E, 5]` participant slot present; `session [E]` names; `facilitator_type [E]`;
+    `start [E]` first frame index; `fps` the frames per second of every episode; `valid
+    [E, 50, 5]` (optional, None = `mask` on every frame) per-frame participant validity: 1 =
+    present and gaze usable on that frame, 0 = padding or missing (its gaze is zeroed).
     """
 
     fac: np.ndarray
@@ -52,6 +54,7 @@ class Episodes:
     facilitator_type: np.ndarray
     start: np.ndarray
     fps: float
+    valid: np.ndarray | None = None
 
     ARRAYS = ("fac", "vel", "participants", "mask", "session", "facilitator_type", "start")
 
@@ -68,12 +71,20 @@ class Episodes:
         return self.fac[:, -1]
 
     @property
+    def frame_mask(self) -> np.ndarray:
+        """`[E, 50, 5]`: the per-frame participant mask the observation carries."""
+        if self.valid is not None:
+            return self.valid
+        return np.broadcast_to(self.mask[:, None, :], self.participants.shape[:-1])
+
+    @property
     def actions(self) -> np.ndarray:
         """`[E, 49, 2]`: change of the facilitator's gaze between consecutive frames (rad)."""
         return np.diff(self.fac, axis=1)
 
     def take(self, idx) -> Episodes:
-        return Episodes(**{k: getattr(self, k)[idx] for k in self.ARRAYS}, fps=self.fps)
+        return Episodes(**{k: getattr(self, k)[idx] for k in self.ARRAYS}, fps=self.fps,
+                        valid=None if self.valid is None else self.valid[idx])
 
     @staticmethod
     def concatenate(parts: list[Episodes]) -> Episodes:
@@ -81,20 +92,25 @@ class Episodes:
         rates = sorted({p.fps for p in parts})
         if len(rates) != 1:
             raise ValueError(f"cannot concatenate episodes of different frame rates {rates}")
+        valid = (np.concatenate([p.frame_mask for p in parts])
+                 if any(p.valid is not None for p in parts) else None)
         return Episodes(**{k: np.concatenate([getattr(p, k) for p in parts])
-                           for k in Episodes.ARRAYS}, fps=rates[0])
+                           for k in Episodes.ARRAYS}, fps=rates[0], valid=valid)
 
 
 def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=None):
     """Per-frame observation `[..., K, 21]` from `fac [..., K, 2]`, `vel [..., K, 2]`,
-    `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]`; `xp`: numpy or jax.numpy.
+    `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]` (one per episode) or
+    `[..., K, 5]` (per frame); `xp`: numpy or jax.numpy.
 
     `time_to_go [..., K, 1]` (optional, the ablation): the fraction of the episode still to go,
     appended as a 22nd value (see `time_to_go_fraction`)."""
     k = fac.shape[-2]
     goal_k = xp.broadcast_to(goal[..., None, :], fac.shape[:-1] + (2,))
     flat_p = participants.reshape(participants.shape[:-2] + (2 * MAX_PARTICIPANTS,))
-    mask_k = xp.broadcast_to(mask[..., None, :], fac.shape[:-2] + (k, MAX_PARTICIPANTS))
+    per_frame = mask.ndim == fac.ndim
+    mask_k = xp.broadcast_to(mask if per_frame else mask[..., None, :],
+                             fac.shape[:-2] + (k, MAX_PARTICIPANTS))
     parts = [fac, vel, goal_k, flat_p, mask_k]
     if time_to_go is not None:
         parts.append(xp.broadcast_to(time_to_go, fac.shape[:-1] + (1,)))
@@ -116,7 +132,7 @@ def episode_observations(eps: Episodes, time_to_go: bool = False) -> np.ndarray:
     """`[E, 50, 21]` (22 with `time_to_go`) frame observations of the recorded episodes."""
     length = eps.fac.shape[1]
     ttg = time_to_go_fraction(np.arange(length), length - 1)[:, None] if time_to_go else None
-    return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.mask,
+    return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.frame_mask,
                               time_to_go=ttg)
 
 
