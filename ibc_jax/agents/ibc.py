@@ -124,17 +124,17 @@ class IBCConfig:
 
     def __post_init__(self):
         if self.num_counter_examples < 1:
-            raise ValueError(f"num_counter_examples must be >= 1, got {self.num_counter_examples}")
+            raise UserError(f"ibc.num_counter_examples must be >= 1, got {self.num_counter_examples}")
         for name in ("fraction_langevin", "fraction_dfo"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+                raise UserError(f"ibc.{name} must be in [0, 1], got {getattr(self, name)}")
         if self.fraction_langevin + self.fraction_dfo > 1.0 + 1e-9:
-            raise ValueError(
-                "fraction_langevin + fraction_dfo must be <= 1, got "
+            raise UserError(
+                "ibc.fraction_langevin + ibc.fraction_dfo must be <= 1, got "
                 f"{self.fraction_langevin} + {self.fraction_dfo}"
             )
         if self.temperature <= 0:
-            raise ValueError(f"temperature must be positive, got {self.temperature}")
+            raise UserError(f"ibc.temperature must be positive, got {self.temperature}")
 
     def counter_example_split(self) -> tuple[int, int, int]:
         """(number refined by Langevin, by DFO, left uniform)."""
