@@ -158,7 +158,8 @@ def load_run(run_dir: str, dataset_path: str):
     dim, seq = config.data.dim, config.data.sequence_length
     data = particle_tfds.load_windows(dataset_path, dim, seq)
     agent, norm = agent_and_normalization(config, data)
-    state = training.restore_latest(run_dir, agent.init(jax.random.key(0), norm))
+    state = training.restore_latest(
+        run_dir, agent.init(jax.random.key(0), norm, num_examples=len(data["action"])))
     if state is None:
         raise FileNotFoundError(f"no checkpoint under {run_dir}/checkpoints")
     return config, data, agent, state
