@@ -21,13 +21,24 @@ import numpy as np
 from absl import flags
 
 from ibc_jax import cli
-from ibc_jax.agents import IBCAgent, IBCConfig, InferenceConfig, MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.agents import (
+    ChainConfig,
+    IBCAgent,
+    IBCConfig,
+    InferenceConfig,
+    MSEAgent,
+    MSEConfig,
+    NetworkConfig,
+    WarmStartConfig,
+)
 from ibc_jax.io import atomic_json
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.samplers import DFOConfig, LangevinConfig
 from ibc_jax.training import make_train_chunk
 
 WIDTH, DEPTH = 256, 2
+WARM_START = WarmStartConfig(num_warm_samples=64, num_uniform_samples=64, num_iterations=10,
+                             stepsize_init=1.0)
 
 
 def timed(fn, repeats: int) -> float:
@@ -65,19 +76,26 @@ def normalization(obs_dim: int, act_dim: int, action_norm: str):
                              -1.0, 1.0, action_norm=action_norm)
 
 
-def bench_langevin_inference(batch: int, repeats: int) -> dict:
+def bench_langevin_inference(batch: int, repeats: int, warm: WarmStartConfig | None = None) -> dict:
+    """Cold: 512 uniform samples × 100 Langevin iterations. `warm`: a closed-loop step after the
+    first, its chains started around the previous action (`WarmStartConfig`)."""
     obs_dim, act_dim, samples, iters = 32, 2, 512, 100
     agent = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH), langevin=LangevinConfig(iters),
-                               inference=InferenceConfig(num_action_samples=samples)),
+                               inference=InferenceConfig(num_action_samples=samples,
+                                                         warm_start=warm)),
                      obs_dim, act_dim)
     state = agent.init(jax.random.key(0), normalization(obs_dim, act_dim, "minmax"))
     act = jax.jit(agent.act)
     obs = jax.random.normal(jax.random.key(1), (batch, obs_dim))
-    seconds = timed(lambda: act(state, obs, jax.random.key(2)), repeats)
+    previous = None if warm is None else jnp.zeros((batch, act_dim))
+    seconds = timed(lambda: act(state, obs, jax.random.key(2), previous), repeats)
+    if warm is not None:
+        samples, iters = warm.num_warm_samples + warm.num_uniform_samples, warm.num_iterations
     # Each iteration: a forward pass and a backward pass to the inputs only (≈ 1× forward: no
     # weight gradients), then one final forward for the energies.
     flops = batch * samples * (2 * iters + 1) * trunk_forward_flops(obs_dim + act_dim, 1)
-    return {"name": f"langevin_inference_b{batch}", "batch": batch, "samples": samples,
+    name = f"langevin_inference_{'warm_' if warm else ''}b{batch}"
+    return {"name": name, "batch": batch, "samples": samples,
             "iterations": iters, "seconds_per_call": seconds,
             "ms_per_action": 1e3 * seconds / batch, "gflops": flops / seconds / 1e9}
 
@@ -101,7 +119,8 @@ def bench_dfo_inference(batch: int, repeats: int) -> dict:
 
 def bench_train(agent, obs_dim: int, act_dim: int, action_norm: str, flops_per_step: float,
                 name: str, repeats: int, steps: int) -> dict:
-    state = agent.init(jax.random.key(0), normalization(obs_dim, act_dim, action_norm))
+    state = agent.init(jax.random.key(0), normalization(obs_dim, act_dim, action_norm),
+                       num_examples=4096)
     rng = np.random.default_rng(1)
     data = {"observation": jnp.asarray(rng.normal(size=(4096, obs_dim)), jnp.float32),
             "action": jnp.asarray(rng.uniform(-1, 1, (4096, act_dim)), jnp.float32)}
@@ -130,6 +149,7 @@ def main(argv):
     repeats = f.repeats
     peak = matmul_peak(repeats)
     results = [bench_langevin_inference(1, repeats), bench_langevin_inference(64, repeats),
+               bench_langevin_inference(64, repeats, WARM_START),
                bench_dfo_inference(1, repeats), bench_dfo_inference(64, repeats)]
 
     # The original 2-D particle setup: observation = 2 frames × (pos, vel, goal 1, goal 2) × 2-D.
@@ -143,6 +163,17 @@ def main(argv):
     ibc_flops = batch * fwd * (negatives * 2 * iters + (negatives + 1) * (3 + 6))
     results.append(bench_train(ibc, obs_dim, act_dim, "minmax", ibc_flops,
                                "ibc_train_step_particle", repeats, f.train_steps))
+    # The CPU Langevin config: short-run chains (10 iterations, schedule tuned to 10), and the
+    # same with persistent chains (one buffer row per training example).
+    short = LangevinConfig(10, stepsize_init=1.0, noise_scale=0.3, delta_action_clip=0.5)
+    short_flops = batch * fwd * (negatives * 2 * 10 + (negatives + 1) * (3 + 6))
+    for name, chains in (("ibc_shortrun_train_step", ChainConfig()),
+                         ("ibc_persistent_train_step", ChainConfig(persistent=True))):
+        agent = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH),
+                                   num_counter_examples=negatives, langevin=short, chains=chains),
+                         obs_dim, act_dim)
+        results.append(bench_train(agent, obs_dim, act_dim, "minmax", short_flops,
+                                   f"{name}_particle", repeats, 10 * f.train_steps))
     # The original DFO particle config: 8 uniform negatives, no gradient penalty, MLP trunk;
     # InfoNCE forward + full backward (3×) on the 9 candidates.
     dfo = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH, layers="mlp"),

@@ -17,3 +17,12 @@ def test_dfo_inference_kernel_reports_consistent_figures():
     assert r["seconds_per_call"] > 0 and np.isclose(r["ms_per_action"], 1e3 * r["seconds_per_call"] / 2)
     flops = 2 * 512 * 4 * bench_core.trunk_forward_flops(18, 1, "mlp")
     assert np.isclose(r["gflops"], flops / r["seconds_per_call"] / 1e9)
+
+
+def test_warm_started_inference_kernel_counts_its_own_samples_and_iterations():
+    warm = bench_core.WarmStartConfig(num_warm_samples=4, num_uniform_samples=2, num_iterations=3)
+    r = bench_core.bench_langevin_inference(batch=2, repeats=1, warm=warm)
+    assert r["name"] == "langevin_inference_warm_b2"
+    assert (r["samples"], r["iterations"]) == (6, 3)
+    flops = 2 * 6 * (2 * 3 + 1) * bench_core.trunk_forward_flops(34, 1)
+    assert np.isclose(r["gflops"], flops / r["seconds_per_call"] / 1e9)
