@@ -151,3 +151,42 @@ def test_warm_started_inference_stays_at_a_known_minimum():
     cold_error = jnp.abs(norm.act.denormalize(samplers.best_sample(cold, cold_energies)) - TARGET)
     assert float(jnp.max(warm_error)) < 0.05  # the chains' own noise: 3 steps of 0.01 σ
     assert float(jnp.mean(warm_error)) < 0.25 * float(jnp.mean(cold_error))
+
+
+SHORT_RUN = samplers.LangevinConfig(num_iterations=10, stepsize_init=1.0, noise_scale=0.3,
+                                    delta_action_clip=0.5)  # the particle Langevin `cpu` chains
+
+
+def schedule_moments(cfg):
+    """(Σ stepsize_i, Σ (stepsize_i · noise_scale)²) over a chain: its total drift per unit
+    gradient and its total injected noise variance (original noise form)."""
+    i = np.arange(cfg.num_iterations)
+    steps = np.asarray(samplers.polynomial_stepsize(i, cfg.num_iterations, cfg.stepsize_init,
+                                                    cfg.stepsize_final, cfg.stepsize_power))
+    return steps.sum(), ((steps * cfg.noise_scale) ** 2).sum()
+
+
+def test_short_run_schedule_matches_the_original_chain_in_ten_steps():
+    """The CPU chains: 10 iterations whose summed drift and noise variance match the original
+    100-iteration schedule within 10 % (cut to 10 iterations the original drifts 10× less)."""
+    drift, noise = schedule_moments(SHORT_RUN)
+    ref_drift, ref_noise = schedule_moments(samplers.LangevinConfig())
+    cut_drift, _ = schedule_moments(samplers.LangevinConfig(num_iterations=10))
+    assert abs(drift / ref_drift - 1) < 0.1 and abs(noise / ref_noise - 1) < 0.1
+    assert cut_drift < 0.12 * ref_drift
+
+
+def test_short_run_chains_reach_a_quadratic_minimum_in_ten_gradient_evaluations():
+    """From uniform starts: the original schedule reaches the minimum of the quadratic in 100
+    gradient evaluations and misses it in 10; the short-run schedule reaches it in 10.
+    (Measured: mean distance 0.022 / 0.267 / 0.028, Intel Xeon.)"""
+    obs = jnp.zeros((8, 3))
+    init = samplers.uniform(jax.random.key(0), BOUNDS, (8, 256))
+    distance = {}
+    for name, cfg in (("original", samplers.LangevinConfig()),
+                      ("cut", samplers.LangevinConfig(num_iterations=10)),
+                      ("short", SHORT_RUN)):
+        final, _ = samplers.langevin_batch(quadratic, obs, init, jax.random.key(1), BOUNDS, cfg)
+        distance[name] = mean_distance(final)
+    assert distance["original"] < 0.05 and distance["short"] < 0.05
+    assert distance["cut"] > 0.15
