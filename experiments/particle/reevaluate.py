@@ -46,14 +46,15 @@ def apply_overrides(config, overrides: list[str]):
 def reevaluate(run_dir: str, dataset_path: str, episodes: int, seed: int | None,
                overrides: list[str]) -> dict:
     from experiments.particle.pipeline import agent_and_normalization, load_run
-    from ibc_jax.envs import particle, rollout
+    from ibc_jax import rollout
+    from ibc_jax.tasks.particle import env as particle
 
     config, data, _, state = load_run(run_dir, dataset_path)
     with config.unlocked():
         apply_overrides(config, overrides)
     agent, _ = agent_and_normalization(config, data)
     params = particle.EnvParams(dim=config.data.dim)
-    evaluate = rollout.make_evaluator(lambda s: rollout.agent_policy(agent, s), params, episodes,
+    evaluate = particle.make_evaluator(lambda s: rollout.agent_policy(agent, s), params, episodes,
                                       config.eval.seed if seed is None else seed,
                                       config.data.sequence_length)
     t0 = time.time()
