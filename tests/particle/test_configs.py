@@ -57,3 +57,20 @@ def test_every_schedule_builds_an_agent(module, schedule):
 def test_unknown_schedule_is_refused():
     with pytest.raises(ValueError, match="schedule"):
         particle_ibc_dfo.get_config("gpu")
+
+
+def test_langevin_cpu_schedule_uses_matched_short_run_chains_and_warm_start():
+    """The `cpu` Langevin chains drift and diffuse as much in 10 iterations as the original's
+    100 (within 10 %); a quarter start near the expert; closed-loop inference is warm-started."""
+    from experiments.configs import particle_ibc_langevin
+    from tests.test_ibc_chains import schedule_moments
+
+    cpu = configs.make_agent(particle_ibc_langevin.get_config("cpu"), 16, 2).config
+    original = configs.make_agent(particle_ibc_langevin.get_config("original"), 16, 2).config
+    assert cpu.langevin.num_iterations == 10 and original.langevin.num_iterations == 100
+    (drift, noise), (ref_drift, ref_noise) = map(schedule_moments,
+                                                  (cpu.langevin, original.langevin))
+    assert abs(drift / ref_drift - 1) < 0.1 and abs(noise / ref_noise - 1) < 0.1
+    assert cpu.chains.fraction_near_expert == 0.25 and not cpu.chains.persistent
+    assert cpu.inference.warm_start is not None and original.inference.warm_start is None
+    assert original.chains.fraction_near_expert == 0.0
