@@ -10,6 +10,30 @@ from absl import flags
 
 from experiments.gaze import tables
 from ibc_jax import cli
+from ibc_jax.errors import UserError
+
+
+def read_rows(path: str) -> list[dict]:
+    """The eval rows of a `rows.jsonl`; `UserError` naming the file and line when unreadable."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            lines = fh.readlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{path}: cannot read the eval rows ({e})") from None
+    rows = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise UserError(f"{path}: line {number}: not JSON ({e.msg})") from None
+        if not isinstance(row, dict):
+            raise UserError(f"{path}: line {number}: expected a JSON object per line")
+        rows.append(row)
+    if not rows:
+        raise UserError(f"{path}: no eval rows")
+    return rows
 
 
 def define_flags() -> None:
@@ -19,8 +43,7 @@ def define_flags() -> None:
 
 def main(_):
     f = flags.FLAGS
-    with open(f.rows) as fh:
-        rows = [json.loads(line) for line in fh if line.strip()]
+    rows = read_rows(f.rows)
     md, _ = tables.write_report(rows, f.out or os.path.dirname(f.rows))
     print(md)
 

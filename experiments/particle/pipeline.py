@@ -18,6 +18,10 @@ from ibc_jax.io import atomic_json
 RERUN_HINT = "use a new --tag or --add_time"
 
 
+class RunDirError(UserError, FileNotFoundError):
+    """`--run_dir` is not a finished train_eval run directory."""
+
+
 def run_dir(root_dir: str, config_path: str, tag: str, add_time: bool) -> str:
     name = os.path.splitext(os.path.basename(config_path.split(":")[0]))[0]
     parts = [root_dir, name, tag]
@@ -156,7 +160,7 @@ def load_run(run_dir: str, dataset_path: str):
 
     path = os.path.join(run_dir, "operative_config.json")
     if not os.path.exists(path):
-        raise FileNotFoundError(f"{path} not found: --run_dir must be a train_eval run directory")
+        raise RunDirError(f"{path} not found: --run_dir must be a train_eval run directory")
     with open(path) as f:
         config = ml_collections.ConfigDict(json.load(f))
     dim, seq = config.data.dim, config.data.sequence_length
@@ -165,5 +169,5 @@ def load_run(run_dir: str, dataset_path: str):
     state = training.restore_latest(
         run_dir, agent.init(jax.random.key(0), norm, num_examples=len(data["action"])))
     if state is None:
-        raise FileNotFoundError(f"no checkpoint under {run_dir}/checkpoints")
+        raise RunDirError(f"no checkpoint under {run_dir}/checkpoints")
     return config, data, agent, state

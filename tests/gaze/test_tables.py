@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from experiments.gaze.tables import aggregate, make_tables
 
@@ -21,3 +22,17 @@ def test_aggregate_folds_then_types():
     assert "| Teacher | 0.30 | 0.50 | 0.96 | 0.92 | 20 |" in md
     assert "| Musician | 0.90 | – |" in md
     assert "asm,teacher,ibc,0.3" in csv_text.replace("0.30000000000000004", "0.3")
+
+
+@pytest.mark.parametrize("content, message", [(None, "cannot read"), ("", "no eval rows"),
+                                              ('{"a": 1}\nnot json\n', "line 2: not JSON"),
+                                              ("[1, 2]\n", "line 1: expected a JSON object")])
+def test_make_tables_names_a_bad_rows_file(tmp_path, content, message):
+    from experiments.gaze.make_tables import read_rows
+    from ibc_jax.errors import UserError
+
+    path = tmp_path / "rows.jsonl"
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises(UserError, match=message):
+        read_rows(str(path))

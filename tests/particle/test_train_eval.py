@@ -121,7 +121,7 @@ def test_open_loop_accuracy_splits_actions_by_oracle_target(data_dir, tmp_path):
     assert res["oracle_success"] == 1.0
     counts = res["training_windows"]["first"]["actions"] + res["training_windows"]["second"]["actions"]
     assert counts == 50  # every oracle action is one of the two goals
-    with pytest.raises(FileNotFoundError, match="operative_config.json"):
+    with pytest.raises(te.RunDirError, match="operative_config.json"):
         open_loop(str(tmp_path / "nowhere"), data_dir, 10, 1)
 
 
@@ -154,7 +154,7 @@ def test_closed_loop_on_a_tiny_run(data_dir, tmp_path):
     rows = closed_loop(str(tmp_path / "run"), data_dir, num_episodes=3)
     assert len(rows) == 3 and all(r["outcome"] in OUTCOMES for r in rows)
     assert sum(summarize(rows).values()) == 3
-    with pytest.raises(FileNotFoundError, match="operative_config.json"):
+    with pytest.raises(te.RunDirError, match="operative_config.json"):
         closed_loop(str(tmp_path / "nowhere"), data_dir, 1)
 
 
