@@ -8,8 +8,8 @@ time and success):
   chain (0.1 → 1e-5, noise 1.0); the per-step clip is widened to match (0.5);
 * a quarter of the chains start near the expert action (N(0, 0.1²) in normalised units), the
   rest uniform;
-* learning-rate decay 0.99 every 25 steps (the original's curve compressed 4×, as the DFO `cpu`
-  schedule);
+* learning-rate decay 0.99 every 400 steps (the original's decay per *sample* at a quarter of its
+  batch; the DFO `cpu` schedule's faster decay, every 25 steps, measured worse here);
 * inference: 256 uniform samples × 50 iterations on an episode's first step, then warm-started
   chains (64 around the previous action + 64 uniform, 10 iterations) — 10× fewer gradient
   evaluations per step at the same success.
@@ -34,7 +34,7 @@ def get_config(schedule=None):
     if c.schedule == "cpu":
         apply_cpu_schedule(c, num_steps=10_000)
         c.train.batch_size = 128
-        c.optimizer.decay_steps = 25
+        c.optimizer.decay_steps = 400  # decay every 25 (the DFO `cpu` schedule's) measured worse
         c.langevin.update(num_iterations=10, stepsize_init=1.0, noise_scale=0.3,
                           delta_action_clip=0.5)
         c.chains.fraction_near_expert = 0.25
