@@ -190,12 +190,12 @@ def main(argv):
 
     print(f"\nDevice: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
           f"{os.cpu_count()} CPU cores; dense f32 matmul peak {peak:.1f} GFLOP/s\n")
-    print(f"{'kernel':28s} {'figure':>24s} {'GFLOP/s':>9s} {'of peak':>8s}")
+    print(f"{'kernel':36s} {'figure':>20s} {'GFLOP/s':>9s} {'of peak':>8s}")
     for r in results:
         r["fraction_of_peak"] = r["gflops"] / peak
         figure = (f"{r['ms_per_action']:.2f} ms/action" if "ms_per_action" in r
                   else f"{r['steps_per_second']:.2f} steps/s")
-        print(f"{r['name']:28s} {figure:>24s} {r['gflops']:9.1f} {r['fraction_of_peak']:8.1%}")
+        print(f"{r['name']:36s} {figure:>20s} {r['gflops']:9.1f} {r['fraction_of_peak']:8.1%}")
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
               "cpu_count": os.cpu_count(), "machine": platform.machine(),
               "jax_version": jax.__version__, "matmul_peak_gflops": peak, "kernels": results}
