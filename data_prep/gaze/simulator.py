@@ -274,6 +274,7 @@ def simulate_session(cfg: SimConfig, seed: int, name: str = "session"):
         valid=valid, confidence=confidence, fps=cfg.fps, facilitator_person=0,
         facilitator_type=cfg.facilitator_type, seat_azimuths_rad=az,
         source=f"simulator(seed={seed})", name=name,
+        speaking=speaker[:, None] == np.arange(p)[None],  # [T, P]: the turn's holder talks
     )
     return table.validate(name), SessionTruth(speaker=speaker, target=looked, clean=clean)
 

@@ -3,7 +3,7 @@
 In memory a `GazeTable` holds NumPy arrays of shape `[T, P]` (T frames, P people; person index =
 seat index). On disk it is a long-format CSV, one row per (frame, person), with the columns
 
-    frame, time_s, person, role, seat_azimuth_rad, yaw, pitch, valid, confidence
+    frame, time_s, person, role, seat_azimuth_rad, yaw, pitch, valid, confidence[, speaking]
 
 and a JSON sidecar `<table>.meta.json` with `fps`, `num_people`, `facilitator_type`,
 `facilitator_person`, `seat_azimuths_rad`, `source`; any other sidecar keys (e.g. the video
@@ -17,8 +17,13 @@ azimuth / elevation. Rows with `valid == 0` carry no usable angle (written as `n
 
 `read_table` checks everything against the format and the sidecar (field types and ranges,
 `time_s` = frame / fps within 1 ms, `seat_azimuth_rad` = the sidecar's value within 1e-4 rad,
-confidence in [0, 1], valid angles in [-pi, pi]); a `GazeTableError` names the file, line,
-column and the value expected and found.
+confidence in [0, 1], valid angles in [-pi, pi], `speaking` 0 or 1); a `GazeTableError` names
+the file, line, column and the value expected and found.
+
+The optional last column `speaking` (0/1) says who is talking on each frame (from the
+simulator's turns, or a speaker-diarization RTTM file through
+`data_prep.gaze.importers.import_rttm`). A table without it has unknown speech activity
+(`GazeTable.speaking is None`); it is all-or-nothing per table.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ COLUMNS = (
 META_FIELDS = (
     "fps", "num_people", "facilitator_type", "facilitator_person", "seat_azimuths_rad", "source",
 )
+SPEAKING_COLUMN = "speaking"  # optional 10th column: 0/1 per (frame, person)
 ROLES = ("facilitator", "participant")
 FACILITATOR_TYPES = ("teacher", "music_teacher", "musician")
 
@@ -52,7 +58,8 @@ class GazeTableError(UserError):
 @dataclasses.dataclass
 class GazeTable:
     """One session. Arrays are `[T, P]`; `yaw`, `pitch` in radians, `valid` bool,
-    `confidence` in [0, 1]; `seat_azimuths_rad [P]` world azimuth of each seat (+ = right)."""
+    `confidence` in [0, 1]; `seat_azimuths_rad [P]` world azimuth of each seat (+ = right);
+    `speaking [T, P]` bool (who talks on each frame) or None (unknown)."""
 
     yaw: np.ndarray
     pitch: np.ndarray
@@ -65,6 +72,7 @@ class GazeTable:
     source: str = "unknown"
     name: str = "session"
     extra: dict = dataclasses.field(default_factory=dict)  # further sidecar keys (JSON values)
+    speaking: np.ndarray | None = None  # [T, P] bool; None = speech activity unknown
 
     @property
     def num_frames(self) -> int:
@@ -95,10 +103,11 @@ class GazeTable:
         shape = self.yaw.shape
         if len(shape) != 2 or shape[0] < 1 or shape[1] < 2:
             raise GazeTableError(f"{where}: yaw must be [T >= 1, P >= 2], got shape {shape}")
-        for field in ("pitch", "valid", "confidence"):
-            if getattr(self, field).shape != shape:
+        for field in ("pitch", "valid", "confidence") + (
+                ("speaking",) if self.speaking is not None else ()):
+            if np.shape(getattr(self, field)) != shape:
                 raise GazeTableError(
-                    f"{where}: {field} has shape {getattr(self, field).shape}, yaw has {shape}")
+                    f"{where}: {field} has shape {np.shape(getattr(self, field))}, yaw has {shape}")
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise GazeTableError(f"{where}: fps must be positive, got {self.fps}")
         if self.facilitator_type not in FACILITATOR_TYPES:
@@ -127,7 +136,20 @@ class GazeTable:
             t, p = np.argwhere(~np.isfinite(c) | (c < 0) | (c > 1))[0]
             raise GazeTableError(f"{where}: confidence = {c[t, p]} outside [0, 1] "
                                  f"(frame {t}, person {p})")
+        if self.speaking is not None:
+            s = np.asarray(self.speaking)
+            bad = ~np.isin(s, (0, 1))
+            if bad.any():
+                t, p = np.argwhere(bad)[0]
+                raise GazeTableError(f"{where}: speaking = {s[t, p].item()!r} is not 0 or 1 "
+                                     f"(frame {t}, person {p})")
+            self.speaking = s.astype(bool)
         return self
+
+    def with_speaking(self, speaking: np.ndarray | None) -> GazeTable:
+        """A copy with speech activity `speaking [T, P]` (0/1 or bool; None = unknown)."""
+        return dataclasses.replace(self, speaking=None if speaking is None
+                                   else np.asarray(speaking)).validate(self.name)
 
 
 def meta_path(path: str) -> str:
@@ -145,14 +167,20 @@ def write_table(table: GazeTable, path: str) -> None:
     pitch = np.where(valid, table.pitch.reshape(-1), np.nan)
     roles = np.where(persons == table.facilitator_person, "facilitator", "participant")
     az = np.asarray(table.seat_azimuths_rad)[persons]
+    with_speaking = table.speaking is not None
+    header = COLUMNS + ((SPEAKING_COLUMN,) if with_speaking else ())
+    speaking = (table.speaking.reshape(-1).astype(int) if with_speaking
+                else np.zeros(len(frames), int))
+    tail = ",{}\n" if with_speaking else "\n"
 
     def write_csv(f):
-        f.write(",".join(COLUMNS) + "\n")
+        f.write(",".join(header) + "\n")
         lines = [
-            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}\n"
-            for fr, pe, ro, a, y, pi, v, c in zip(
+            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}"
+            + tail.format(sp)
+            for fr, pe, ro, a, y, pi, v, c, sp in zip(
                 frames, persons, roles, az, yaw, pitch, valid, table.confidence.reshape(-1),
-                strict=True)
+                speaking, strict=True)
         ]
         f.writelines(lines)
 
@@ -247,9 +275,12 @@ def read_table(path: str) -> GazeTable:
         raise GazeTableError(f"{path}: cannot open ({e.strerror})") from None
     reader = csv.reader(io.StringIO(text, newline=""))
     header = next(reader, None)
-    if header is None or tuple(h.strip() for h in header) != COLUMNS:
+    names = None if header is None else tuple(h.strip() for h in header)
+    if names not in (COLUMNS, COLUMNS + (SPEAKING_COLUMN,)):
         raise GazeTableError(
-            f"{path}: line 1: header must be {','.join(COLUMNS)}, got {header}")
+            f"{path}: line 1: header must be {','.join(COLUMNS)}[,{SPEAKING_COLUMN}], "
+            f"got {header}")
+    columns = names
     rows = list(reader)
     if not rows:
         raise GazeTableError(f"{path}: no data rows after the header")
@@ -258,17 +289,17 @@ def read_table(path: str) -> GazeTable:
                              f"({num_people})")
     t = len(rows) // num_people
     lengths = np.array([len(r) for r in rows])
-    if (lengths != len(COLUMNS)).any():
-        i = int(np.flatnonzero(lengths != len(COLUMNS))[0])
-        raise GazeTableError(f"{path}: line {i + 2}: expected {len(COLUMNS)} columns, "
+    if (lengths != len(columns)).any():
+        i = int(np.flatnonzero(lengths != len(columns))[0])
+        raise GazeTableError(f"{path}: line {i + 2}: expected {len(columns)} columns, "
                              f"got {lengths[i]}")
-    cells = np.array(rows, dtype=object).reshape(len(rows), len(COLUMNS))
+    cells = np.array(rows, dtype=object).reshape(len(rows), len(columns))
     cols = {}
 
     def fail(i, col, what):
         raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: {what}")
 
-    for j, col in enumerate(COLUMNS):
+    for j, col in enumerate(columns):
         if col == "role":
             cols[col] = np.char.strip(cells[:, j].astype(str))
             continue
@@ -280,7 +311,8 @@ def read_table(path: str) -> GazeTable:
                     float(text)
                 except ValueError:
                     fail(i, col, f"cannot parse {text!r} as a number")
-        if col in ("frame", "person", "valid") and (values != np.round(values)).any():
+        if col in ("frame", "person", "valid", SPEAKING_COLUMN) and (
+                values != np.round(values)).any():
             i = int(np.flatnonzero(values != np.round(values))[0])
             fail(i, col, f"{cells[i, j]!r} is not an integer")
         cols[col] = values
@@ -329,6 +361,13 @@ def read_table(path: str) -> GazeTable:
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         fail(i, "confidence", f"{cells[i, 8]!r} outside [0, 1]")
+    speaking = None
+    if SPEAKING_COLUMN in cols:
+        bad = ~np.isin(cols[SPEAKING_COLUMN], (0, 1))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            fail(i, SPEAKING_COLUMN, f"must be 0 or 1, got {cells[i, 9]!r}")
+        speaking = cols[SPEAKING_COLUMN].reshape(t, num_people) == 1
     out = {k: cols[k].reshape(t, num_people) for k in ("yaw", "pitch", "valid", "confidence")}
     name = os.path.basename(path)
     table = GazeTable(
@@ -337,7 +376,7 @@ def read_table(path: str) -> GazeTable:
         facilitator_type=meta["facilitator_type"],
         seat_azimuths_rad=np.asarray(meta["seat_azimuths_rad"], float), source=meta["source"],
         name=name[:-4] if name.endswith(".csv") else name,
-        extra={k: v for k, v in meta.items() if k not in META_FIELDS},
+        extra={k: v for k, v in meta.items() if k not in META_FIELDS}, speaking=speaking,
     )
     return table.validate(path)
 
