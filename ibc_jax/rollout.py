@@ -19,7 +19,8 @@ A *policy* is a pair of pure functions
 
 where `history [H * D]` is the flattened last `H` observations, oldest first, the first
 observation tiled at the episode start. The oracle keeps its phase in `carry`; an IBC agent with
-warm-started inference its previous action (cold inference at `init`).
+warm-started inference its previous action (cold inference at `init`); a chunking policy
+(`chunk_policy`) its current plan(s) of the next steps and how many of them it has executed.
 
 `make_rollout` turns an environment and `policy_fn(policy_state) -> Policy` into one jitted
 `lax.scan` over the steps, the environment vmapped over episodes. The policy runs either
@@ -42,6 +43,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 
 class Env(NamedTuple):
@@ -153,3 +155,61 @@ def agent_policy(agent, agent_state) -> Policy:
         return action, action
 
     return Policy(init=lambda key, obs, hist: agent.act(agent_state, hist, key), act=act)
+
+
+class ChunkCarry(struct.PyTreeNode):
+    """What a chunking policy carries: `plans [..., N, H, A]` (newest first; env-unit actions
+    for the H steps from the step each was made at), `filled` plans made so far (≤ N), `since`
+    steps executed since the newest plan (int32 scalars)."""
+
+    plans: jnp.ndarray
+    filled: jnp.ndarray
+    since: jnp.ndarray
+
+
+def chunk_policy(plan: Callable, horizon: int, execute: int, num_plans: int = 1,
+                 ensemble: float | None = None) -> Policy:
+    """Action chunks in receding horizon: `plan(obs, history, key) -> [..., horizon, A]` is
+    called on the first step and then every `execute` steps (exactly `execute` steps of each
+    plan are executed, the rest is dropped at the re-plan); between plans the carry holds it.
+
+    `ensemble` (ACT's temporal ensembling): the action of a step is the mean of the predictions
+    for it of the last `num_plans` plans still covering it (a plan made `age` steps ago covers
+    the step when age < horizon), weighted exp(−ensemble·i), i = 0 for the oldest; `None`: the
+    newest plan's. Re-planning is a `lax.cond` on a scalar, so a batch policy plans once per
+    `execute` steps for all its episodes (vmapped per-episode policies compute both branches,
+    with the same result).
+    """
+    if not 1 <= execute <= horizon:
+        raise ValueError(f"execute must be in [1, horizon = {horizon}], got {execute}")
+    if num_plans < 1 or (ensemble is None and num_plans != 1):
+        raise ValueError(f"num_plans must be 1 without ensembling, >= 1 with, got {num_plans}")
+
+    def init(key, obs, hist):
+        shape = jax.eval_shape(plan, obs, hist, key)  # [..., H, A]
+        plans = jnp.zeros(shape.shape[:-2] + (num_plans,) + shape.shape[-2:], shape.dtype)
+        return ChunkCarry(plans=plans, filled=jnp.zeros((), jnp.int32),
+                          since=jnp.full((), execute, jnp.int32))  # the first step plans
+
+    def act(carry: ChunkCarry, obs, hist, key):
+        def replan(c):
+            new = plan(obs, hist, key)[..., None, :, :]
+            plans = jnp.concatenate([new, c.plans[..., :-1, :, :]], axis=-3)
+            return ChunkCarry(plans=plans, filled=jnp.minimum(c.filled + 1, num_plans),
+                              since=jnp.zeros((), jnp.int32))
+
+        c = jax.lax.cond(carry.since >= execute, replan, lambda c: c, carry)
+        n = jnp.arange(num_plans)
+        age = c.since + n * execute                               # [N] steps since plan n
+        idx = jnp.clip(age, 0, horizon - 1)
+        pred = c.plans[..., n, idx, :]                            # [..., N, A]
+        if ensemble is None:
+            action = pred[..., 0, :]
+        else:
+            valid = (n < c.filled) & (age < horizon)
+            rank = jnp.sum(valid) - 1 - n                          # 0 = the oldest valid plan
+            w = jnp.where(valid, jnp.exp(-ensemble * rank.astype(pred.dtype)), 0.0)
+            action = jnp.tensordot(pred, w, axes=([-2], [0])) / jnp.sum(w)
+        return action, c.replace(since=c.since + 1)
+
+    return Policy(init=init, act=act)

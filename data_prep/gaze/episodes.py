@@ -3,7 +3,8 @@ exactly as the paper: 50 frames from t, goal = facilitator gaze at t + 49.
 
 Per frame the episodes hold the facilitator's gaze (yaw, pitch, rad), its velocity
 (G_f[t] - G_f[t-1]) * fps (rad/s, 0 on a session's first frame, `fps` the table's), every
-participant's gaze in seat order, zero-padded to 5 with a mask, and the table's frame rate.
+participant's gaze in seat order, zero-padded to 5 with a mask, the table's frame rate, and,
+when the table has a `speaking` column, every seat's speech activity (the facilitator first).
 The observation layout built from them is in `ibc_jax.tasks.gaze.episodes`.
 
 Missing data: gaps of at most `max_gap` invalid frames between valid ones are linearly
@@ -15,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from data_prep.gaze.table import GazeTable
-from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, Episodes
+from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
 
 
 def fill_gaps(values: np.ndarray, valid: np.ndarray, max_gap: int):
@@ -73,12 +74,18 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
     mask = np.zeros(MAX_PARTICIPANTS)
     mask[:len(parts)] = 1.0
     e = len(kept)
+    speaking = None
+    if table.speaking is not None:  # [T, 6]: the facilitator, then the participants (padded)
+        track = np.zeros((t_len, SPEAKING_DIM), np.float32)
+        track[:, 0] = table.speaking[:, f]
+        track[:, 1:1 + len(parts)] = table.speaking[:, parts]
+        speaking = track[idx]
     eps = Episodes(
         fac=gaze[idx, f], vel=vel[idx], participants=padded[idx],
         mask=np.broadcast_to(mask, (e, MAX_PARTICIPANTS)).copy(),
         session=np.full(e, table.name, dtype=object),
         facilitator_type=np.full(e, table.facilitator_type, dtype=object),
-        start=kept.astype(np.int64), fps=table.fps,
+        start=kept.astype(np.int64), fps=table.fps, speaking=speaking,
     )
     counts = {
         "candidates": int(len(starts)), "kept": int(e), "dropped": int(len(starts) - e),

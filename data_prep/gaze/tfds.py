@@ -33,7 +33,7 @@ from data_prep.gaze.splits import PARTS, make_splits, scheme_folds, split_name
 from data_prep.gaze.table import FACILITATOR_TYPES, read_meta, read_table
 from data_prep.shards import ShardError
 from ibc_jax.errors import UserError
-from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, Episodes
+from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
 
 __all__ = ["CorpusError", "GazeFacilitation", "ShardConfig", "ShardError", "build", "cells",
            "load_split", "make_builder", "shard_paths"]
@@ -67,11 +67,13 @@ class ShardConfig(tfds.core.BuilderConfig):
 class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
     """Facilitator-gaze episodes (50 frames, goal = gaze at frame 49) from multiparty sessions."""
 
-    VERSION = tfds.core.Version("1.1.0")
+    VERSION = tfds.core.Version("1.2.0")
     RELEASE_NOTES = {
         "1.0.0": "Episodes of 50 frames; participants padded to 5 with a mask.",
         "1.1.0": "Each episode records the frame rate of its gaze table (`fps`, Hz), which "
                  "its velocities were computed with.",
+        "1.2.0": "Speech activity per seat (`speaking [50, 6]`, the facilitator first) and "
+                 "whether the table had it (`speaking_known`).",
     }
     MANUAL_DOWNLOAD_INSTRUCTIONS = (
         "Pass the corpus directory (gaze tables <session>.csv + <session>.meta.json) as "
@@ -93,7 +95,8 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
             description=(
                 "Episodes of a facilitator's gaze in group sessions: facilitator (yaw, pitch) "
                 "[rad], its velocity [rad/s], every participant's gaze (padded to 5, mask), "
-                "the session and facilitator type, the frame rate [Hz]. Config: "
+                "the session and facilitator type, the frame rate [Hz], speech activity per "
+                "seat (when known). Config: "
                 + self.builder_config.name
             ),
             features=tfds.features.FeaturesDict({
@@ -105,6 +108,8 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                 "facilitator_type": tfds.features.Text(),
                 "start": tfds.features.Scalar(dtype=np.int64),
                 "fps": tfds.features.Scalar(dtype=np.float64),
+                "speaking": f32((k, SPEAKING_DIM)),
+                "speaking_known": tfds.features.Scalar(dtype=np.bool_),
             }),
             supervised_keys=None,
             homepage="docs/gaze.md",
@@ -135,6 +140,7 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
         for name in sessions:
             table = read_table(os.path.join(corpus, f"{name}.csv"))
             eps, _ = make_episodes(table, stride=cfg.stride, max_gap=cfg.max_gap)
+            known = eps.speaking is not None
             for i in range(len(eps)):
                 yield f"{name}_{int(eps.start[i]):06d}", {
                     "fac": eps.fac[i].astype(np.float32),
@@ -145,6 +151,9 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                     "facilitator_type": table.facilitator_type,
                     "start": int(eps.start[i]),
                     "fps": float(eps.fps),
+                    "speaking": (eps.speaking[i] if known else
+                                 np.zeros((EPISODE_LENGTH, SPEAKING_DIM))).astype(np.float32),
+                    "speaking_known": known,
                 }
 
 
@@ -193,7 +202,7 @@ def shard_paths(builder, split: str) -> list[str]:
 def load_split(builder, split: str) -> Episodes:
     """All episodes of `split` as NumPy `Episodes`; a missing / corrupt shard names the file."""
     features = builder.info.features
-    parts = {k: [] for k in (*Episodes.ARRAYS, "fps")}
+    parts = {k: [] for k in (*Episodes.ARRAYS, "fps", "speaking", "speaking_known")}
     paths = shard_paths(builder, split)
     lengths = list(builder.info.splits[split].shard_lengths)
     what = f"split {split!r}"
@@ -221,4 +230,11 @@ def load_split(builder, split: str) -> Episodes:
     if len(rates) != 1:
         raise UserError(f"{builder.data_dir}: split {split!r} mixes frame rates "
                         f"{rates.tolist()} (fps); build a corpus of one frame rate")
-    return Episodes(**cat, fps=float(rates[0]))
+    known = cat.pop("speaking_known").astype(bool)
+    speaking = cat.pop("speaking")
+    if known.any() and not known.all():
+        raise UserError(f"{builder.data_dir}: split {split!r} mixes sessions with and without "
+                        f"speech activity (no 'speaking' column: "
+                        f"{sorted(set(cat['session'][~known]))}); give every table of the "
+                        "corpus one (e.g. from RTTM files) or none")
+    return Episodes(**cat, fps=float(rates[0]), speaking=speaking if known.all() else None)

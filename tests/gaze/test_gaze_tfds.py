@@ -24,7 +24,7 @@ def built(tmp_path_factory):
 
 def test_round_trip(built):
     builder, corpus = built
-    assert builder.info.version == "1.1.0"
+    assert builder.info.version == "1.2.0"
     assert set(builder.info.splits) == {f"{ft}_fold{f}_{p}" for ft in ("teacher", "musician")
                                         for f in (0, 1) for p in ("train", "test")}
     assert cells(builder) == [("musician", 0), ("musician", 1), ("teacher", 0), ("teacher", 1)]
@@ -39,6 +39,10 @@ def test_round_trip(built):
     np.testing.assert_array_equal(eps.mask[order], expected.mask)
     assert set(eps.facilitator_type) == {"musician"}
     assert eps.fps == expected.fps == 30.0
+    # Speech activity per seat (facilitator first) comes back from the shards.
+    assert eps.speaking.shape == (len(eps), 50, 6)
+    np.testing.assert_array_equal(eps.speaking[order], expected.speaking)
+    assert (eps.speaking.sum(-1) == 1).all()  # the simulator: one turn holder per frame
     # Train and test of a fold never share a session.
     train = load_split(builder, "musician_fold0_train")
     assert not set(train.session) & set(eps.session)
@@ -115,7 +119,9 @@ def test_bad_table_in_corpus_is_a_user_error(tmp_path):
                                               facilitator_type="teacher"), seed=i, name=f"s{i}")
         write_table(table, str(corpus / f"s{i}.csv"))
     lines = (corpus / "s1.csv").read_text().splitlines()
-    lines[5] = lines[5].rsplit(",", 1)[0] + ",1.5"  # confidence of the 5th row
+    cells = lines[5].split(",")
+    cells[8] = "1.5"  # confidence of the 5th row
+    lines[5] = ",".join(cells)
     (corpus / "s1.csv").write_text("\n".join(lines) + "\n")
     cfg = ShardConfig(name="bad_k2", scheme="kfold", k=2, stride=40)
     with pytest.raises(GazeTableError, match=r"s1\.csv: line 6, column 'confidence'"):

@@ -10,11 +10,14 @@ share the controller. `rollouts` runs a policy over such a batch with `rollout.m
 (one jitted `lax.scan`), `replay` feeds recorded actions; `GazeGymEnv` wraps the same
 functions for gymnasium, its spaces derived from the params.
 
-Action semantics (consistent with the training data, where the action is the change of the
-facilitator's gaze between consecutive frames): each frame the policy outputs a change `a`
-(rad), clipped to `[action_low, action_high]` (the data's [a_min, a_max] within [-π/2, π/2]);
-the PD setpoint for that frame is `current gaze + a` (clipped to the head's range ±π/2, the
-paper's [-π/2, π/2] action space read as a position range), held for one frame (1/fps s)
+Action semantics (`GazeParams.action_kind`). `"change"` (the paper's; the training data's
+action is the change of the facilitator's gaze between consecutive frames): each frame the
+policy outputs a change `a` (rad), clipped to `[action_low, action_high]` (the data's
+[a_min, a_max] within [-π/2, π/2]); the PD setpoint for that frame is `current gaze + a`.
+`"setpoint"`: the action is the absolute gaze setpoint (rad), clipped to the data's setpoint
+range [a_min, a_max]; the setpoint is `a` itself (as in the original particle env, where the
+action is a position). Either setpoint is clipped to the head's range ±π/2 (the paper's
+[-π/2, π/2] action space read as a position range) and held for one frame (1/fps s)
 while the PD law `u = kp (setpoint - x) - kv v` is integrated with `substeps` semi-implicit
 Euler steps. `fps` is the episodes' frame rate (`Episodes.fps`, from the gaze table).
 The default gains are critically damped with ω = 300 rad/s (kp = ω², kv = 2ω), so the head
@@ -23,8 +26,10 @@ settles within a frame (residual (1 + ω/fps) e^(-ω/fps) ≈ 5e-4 of the comman
 and docs/gaze.md). The observed velocity is the frame difference × fps, as in the data.
 
 Observation: the frame observation of `ibc_jax.tasks.gaze.episodes.frame_observations` (21
-values; 22 with `time_to_go`); a rollout's policy sees the last `HISTORY` = 2 frames
-concatenated (42), the first frame tiled at the episode start.
+values; + 1 with the `time_to_go` cue, + 6 with the `speaking` cue, replayed from the
+episode); a rollout's policy sees the last `HISTORY` = 2 frames concatenated (42), the first
+frame tiled at the episode start. Action chunks are the policy's business
+(`rollout.chunk_policy`): the env always executes one step.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from ibc_jax import rollout
 from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze.episodes import (
     HISTORY,
+    SPEAKING_DIM,
     Episodes,
     frame_obs_dim,
     frame_observations,
@@ -46,28 +52,38 @@ from ibc_jax.tasks.gaze.episodes import (
 )
 
 
+ACTION_KINDS = ("change", "setpoint")
+
+
 @struct.dataclass
 class EpisodeData:
     """One recorded episode (or a batch, with a leading `[E]`): `participants [50, 5, 2]`,
-    `mask [5]`, `goal [2]`, `start [2]` (gaze at frame 0), `start_vel [2]` (its velocity)."""
+    `mask [5]`, `goal [2]`, `start [2]` (gaze at frame 0), `start_vel [2]` (its velocity),
+    `speaking [50, 6]` (0/1 per seat, the facilitator first; zeros when unknown)."""
 
     participants: jnp.ndarray
     mask: jnp.ndarray
     goal: jnp.ndarray
     start: jnp.ndarray
     start_vel: jnp.ndarray
+    speaking: jnp.ndarray
 
     @classmethod
     def from_episodes(cls, eps: Episodes) -> EpisodeData:
         f32 = lambda x: jnp.asarray(np.asarray(x, np.float32))
+        speaking = (eps.speaking if eps.speaking is not None
+                    else np.zeros(eps.fac.shape[:2] + (SPEAKING_DIM,)))
         return cls(participants=f32(eps.participants), mask=f32(eps.mask), goal=f32(eps.goal),
-                   start=f32(eps.fac[:, 0]), start_vel=f32(eps.vel[:, 0]))
+                   start=f32(eps.fac[:, 0]), start_vel=f32(eps.vel[:, 0]),
+                   speaking=f32(speaking))
 
 
 @struct.dataclass
 class GazeParams:
     """Controller, timing and the replayed episode(s). `fps` [Hz] (the data's), `kp` [1/s²],
-    `kv` [1/s]; bounds `[2]` in rad/frame; `episode` one `EpisodeData` or a batch `[E]`."""
+    `kv` [1/s]; bounds `[2]` in rad/frame (changes) or rad (setpoints); `episode` one
+    `EpisodeData` or a batch `[E]`; `action_kind` "change" | "setpoint"; `time_to_go`,
+    `speaking`: the observation cues."""
 
     episode: EpisodeData
     action_low: jnp.ndarray
@@ -77,13 +93,21 @@ class GazeParams:
     kp: float = 9.0e4
     kv: float = 600.0
     substeps: int = struct.field(pytree_node=False, default=50)
-    # Ablation outside the paper: append the fraction of the episode still to go.
+    # Cues outside the paper: the fraction of the episode still to go; speech per seat.
     time_to_go: bool = struct.field(pytree_node=False, default=False)
+    speaking: bool = struct.field(pytree_node=False, default=False)
+    action_kind: str = struct.field(pytree_node=False, default="change")
 
     @classmethod
     def create(cls, episodes: Episodes, actions: np.ndarray, **kwargs) -> GazeParams:
         """Params replaying `episodes` at their frame rate, with action bounds = the per-axis
-        [a_min, a_max] of `actions [N, 2]` (the training data's), within [-π/2, π/2]."""
+        [a_min, a_max] of `actions [N, 2]` (the training data's, in the units of
+        `action_kind`), within [-π/2, π/2]."""
+        if kwargs.get("action_kind", "change") not in ACTION_KINDS:
+            raise UserError(f"action_kind must be one of {ACTION_KINDS}, got "
+                            f"{kwargs['action_kind']!r}")
+        if kwargs.get("speaking") and episodes.speaking is None:
+            raise UserError("the speaking cue needs episodes with speech activity")
         a = np.asarray(actions).reshape(-1, 2)
         low = np.maximum(a.min(0), -np.pi / 2).astype(np.float32)
         high = np.minimum(a.max(0), np.pi / 2).astype(np.float32)
@@ -96,6 +120,8 @@ class GazeParams:
         if float(episodes.fps) != float(self.fps):
             raise UserError(f"episodes at {episodes.fps} fps, the environment runs at "
                             f"{self.fps} fps (the training data's)")
+        if self.speaking and episodes.speaking is None:
+            raise UserError("the speaking cue needs episodes with speech activity")
         return self.replace(episode=EpisodeData.from_episodes(episodes))
 
     def batch_axes(self) -> GazeParams:
@@ -129,8 +155,10 @@ def _frame_obs(params: GazeParams, state_pos, obs_vel, k):
     parts = jax.lax.dynamic_index_in_dim(data.participants, k, axis=0, keepdims=True)
     last = data.participants.shape[0] - 1
     ttg = jnp.reshape(time_to_go_fraction(k, last), (1, 1)) if params.time_to_go else None
+    spk = (jax.lax.dynamic_index_in_dim(data.speaking, k, axis=0, keepdims=True)
+           if params.speaking else None)
     return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, data.mask,
-                              xp=jnp, time_to_go=ttg)[0]
+                              xp=jnp, time_to_go=ttg, speaking=spk)[0]
 
 
 def reset(key: jax.Array, params: GazeParams):
@@ -158,10 +186,12 @@ def pd_frame(params: GazeParams, pos, vel, setpoint):
 def step(key: jax.Array, state: GazeState, action, params: GazeParams):
     """One control step (one frame; `key` unused). Returns `(frame observation [21], state,
     reward, done, info)`; reward = −distance to the goal (rad); done once frame 49 is reached;
-    `info = {"pos": gaze after the step [2]}`."""
+    `info = {"pos": gaze after the step [2]}`. `action [2]` (rad): a change of gaze or the
+    setpoint itself (`params.action_kind`), clipped to the params' bounds."""
     del key
     a = jnp.clip(action, params.action_low, params.action_high)
-    setpoint = jnp.clip(state.pos + a, -params.gaze_limit, params.gaze_limit)
+    target = state.pos + a if params.action_kind == "change" else a
+    setpoint = jnp.clip(target, -params.gaze_limit, params.gaze_limit)
     pos, vel = pd_frame(params, state.pos, state.vel, setpoint)
     obs_vel = (pos - state.pos) * params.fps
     k = state.k + 1
@@ -209,12 +239,12 @@ def replay(params: GazeParams, actions) -> jnp.ndarray:
 
 def observation_space(params: GazeParams) -> gym.spaces.Box:
     """What the policy sees: `HISTORY` frames of `frame_obs_dim` values."""
-    dim = HISTORY * frame_obs_dim(params.time_to_go)
+    dim = HISTORY * frame_obs_dim(params.time_to_go, params.speaking)
     return gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
 
 
 def action_space(params: GazeParams) -> gym.spaces.Box:
-    """The change of gaze per frame (rad), within the data's bounds."""
+    """The change of gaze per frame, or the setpoint (rad), within the data's bounds."""
     return gym.spaces.Box(np.asarray(params.action_low), np.asarray(params.action_high), (2,),
                           np.float32)
 

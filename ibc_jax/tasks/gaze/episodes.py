@@ -11,8 +11,10 @@ facilitator's gaze at the last frame (frame 49). Per frame k the observation is
      p1_yaw, p1_pitch, ..., p5_yaw, p5_pitch,  participants in seat order, zero-padded to 5
      m1, ..., m5]                              1 = participant present (4 people: 1,1,1,0,0)
 
-With the `time_to_go` ablation (outside the paper's observation) a 22nd value is appended: the
-fraction of the episode still to go, (49 - k) / 49.
+Two optional cues (outside the paper's observation, each switchable) are appended in this
+order: `time_to_go`, the fraction of the episode still to go, (49 - k) / 49 (1 value), and
+`speaking`, the speech activity of every seat at frame k, the facilitator first, then the
+participants in seat order, zero-padded to 5 (`SPEAKING_DIM` = 6 values, 0/1).
 
 Padding to 5 participants lets 4- and 6-person sessions share one model (and one obs_dim).
 The action at frame k (k = 0..48) is G_f[k + 1] - G_f[k]: 49 actions per 50-frame episode; a
@@ -29,9 +31,12 @@ import dataclasses
 
 import numpy as np
 
+from ibc_jax.errors import UserError
+
 EPISODE_LENGTH = 50
 MAX_PARTICIPANTS = 5
 FRAME_OBS_DIM = 6 + 3 * MAX_PARTICIPANTS
+SPEAKING_DIM = 1 + MAX_PARTICIPANTS  # the facilitator, then the participants (padded)
 HISTORY = 2
 
 
@@ -41,7 +46,8 @@ class Episodes:
 
     `fac [E, 50, 2]` facilitator (yaw, pitch); `vel [E, 50, 2]`; `participants [E, 50, 5, 2]`;
     `mask [E, 5]`; `session [E]` names; `facilitator_type [E]`; `start [E]` first frame index;
-    `fps` the frames per second of every episode.
+    `fps` the frames per second of every episode; `speaking [E, 50, 6]` (0/1: the facilitator,
+    then the participants, padded) or None when the tables carry no speech activity.
     """
 
     fac: np.ndarray
@@ -52,6 +58,7 @@ class Episodes:
     facilitator_type: np.ndarray
     start: np.ndarray
     fps: float
+    speaking: np.ndarray | None = None
 
     ARRAYS = ("fac", "vel", "participants", "mask", "session", "facilitator_type", "start")
 
@@ -73,24 +80,29 @@ class Episodes:
         return np.diff(self.fac, axis=1)
 
     def take(self, idx) -> Episodes:
-        return Episodes(**{k: getattr(self, k)[idx] for k in self.ARRAYS}, fps=self.fps)
+        return Episodes(**{k: getattr(self, k)[idx] for k in self.ARRAYS}, fps=self.fps,
+                        speaking=None if self.speaking is None else self.speaking[idx])
 
     @staticmethod
     def concatenate(parts: list[Episodes]) -> Episodes:
-        """One batch of `parts`, which must share one frame rate."""
+        """One batch of `parts`, which must share one frame rate (speech activity is kept
+        when every part has it)."""
         rates = sorted({p.fps for p in parts})
         if len(rates) != 1:
             raise ValueError(f"cannot concatenate episodes of different frame rates {rates}")
+        known = all(p.speaking is not None for p in parts)
         return Episodes(**{k: np.concatenate([getattr(p, k) for p in parts])
-                           for k in Episodes.ARRAYS}, fps=rates[0])
+                           for k in Episodes.ARRAYS}, fps=rates[0],
+                        speaking=np.concatenate([p.speaking for p in parts]) if known else None)
 
 
-def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=None):
-    """Per-frame observation `[..., K, 21]` from `fac [..., K, 2]`, `vel [..., K, 2]`,
+def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=None,
+                       speaking=None):
+    """Per-frame observation `[..., K, 21 (+1) (+6)]` from `fac [..., K, 2]`, `vel [..., K, 2]`,
     `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]`; `xp`: numpy or jax.numpy.
 
-    `time_to_go [..., K, 1]` (optional, the ablation): the fraction of the episode still to go,
-    appended as a 22nd value (see `time_to_go_fraction`)."""
+    Optional cues, appended in this order: `time_to_go [..., K, 1]`, the fraction of the
+    episode still to go (see `time_to_go_fraction`); `speaking [..., K, 6]` (0/1)."""
     k = fac.shape[-2]
     goal_k = xp.broadcast_to(goal[..., None, :], fac.shape[:-1] + (2,))
     flat_p = participants.reshape(participants.shape[:-2] + (2 * MAX_PARTICIPANTS,))
@@ -98,12 +110,14 @@ def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=Non
     parts = [fac, vel, goal_k, flat_p, mask_k]
     if time_to_go is not None:
         parts.append(xp.broadcast_to(time_to_go, fac.shape[:-1] + (1,)))
+    if speaking is not None:
+        parts.append(xp.asarray(speaking, fac.dtype))
     return xp.concatenate(parts, axis=-1)
 
 
-def frame_obs_dim(time_to_go: bool = False) -> int:
-    """Values per frame: 21, or 22 with the time-to-go feature."""
-    return FRAME_OBS_DIM + int(time_to_go)
+def frame_obs_dim(time_to_go: bool = False, speaking: bool = False) -> int:
+    """Values per frame: 21, + 1 with the time-to-go cue, + 6 with the speaking cue."""
+    return FRAME_OBS_DIM + int(time_to_go) + SPEAKING_DIM * int(speaking)
 
 
 def time_to_go_fraction(k, last: int):
@@ -112,12 +126,18 @@ def time_to_go_fraction(k, last: int):
     return (last - k) / last
 
 
-def episode_observations(eps: Episodes, time_to_go: bool = False) -> np.ndarray:
-    """`[E, 50, 21]` (22 with `time_to_go`) frame observations of the recorded episodes."""
+def episode_observations(eps: Episodes, time_to_go: bool = False,
+                         speaking: bool = False) -> np.ndarray:
+    """`[E, 50, frame_obs_dim(time_to_go, speaking)]` frame observations of the recorded
+    episodes; `speaking` needs episodes with speech activity (`Episodes.speaking`)."""
     length = eps.fac.shape[1]
     ttg = time_to_go_fraction(np.arange(length), length - 1)[:, None] if time_to_go else None
+    if speaking and eps.speaking is None:
+        raise UserError("the speaking cue needs episodes with speech activity: the gaze tables "
+                        "have no 'speaking' column (add one from an RTTM file with "
+                        "data_prep.gaze.importers.add_rttm)")
     return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.mask,
-                              time_to_go=ttg)
+                              time_to_go=ttg, speaking=eps.speaking if speaking else None)
 
 
 def stack_history(frame_obs: np.ndarray) -> np.ndarray:

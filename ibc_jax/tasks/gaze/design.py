@@ -1,0 +1,202 @@
+"""How a gaze policy's action and observation are represented: the design the experiments vary.
+
+`GazeDesign` (frozen, hashable) is one point of the design space, for IBC and MSE alike:
+
+* `action` — what one step's action means for the PD servo of `ibc_jax.tasks.gaze.env`:
+  - `"change"` (the paper's): the change of gaze over the next frame, a = G[k+1] − G[k] (rad);
+    the env's setpoint is the *current* gaze + a, so errors add up over the 49 steps.
+  - `"setpoint"`: the absolute gaze setpoint for the next frame, a = G[k+1] (rad): what an
+    action means in the original particle env; errors do not compound.
+  - `"goal_offset"`: the same absolute setpoint, expressed relative to the episode's goal
+    (which is in the observation): a = G[k+1] − goal (rad), decoded to goal + a. "At the
+    goal" is then a = 0, whatever the goal.
+* `horizon` H, `execute` k — action chunks: the policy predicts the H next steps' actions
+  (`act_dim` = 2H, step-major: [a_yaw(k+1), a_pitch(k+1), a_yaw(k+2), ...]) and the rollout
+  executes k of them before re-planning (receding horizon; H = k = 1 is the paper's per-step
+  policy). Chunk steps past the episode's end are padded with "stay": change 0, setpoint
+  G[49], goal offset 0.
+* `ensemble` — temporal ensembling of overlapping chunks (ACT, Zhao et al. 2023): the action
+  executed at a step is the weighted mean of every still-valid chunk's prediction for that
+  step, weights exp(−m·i) with i = 0 for the oldest chunk; `None`: only the newest chunk.
+* `scale` — how actions are scaled before the agent sees them: `"linear"` (as they are) or
+  `"asinh"`: u = s·asinh(a / s), s = `asinh_scale` (rad), decoded a = s·sinh(u / s); near-linear
+  for |a| ≪ s and logarithmic beyond, so small values (holding still, being at the goal) keep
+  their precision under the agent's min-max / standard normalisation of a heavy-tailed range.
+* `time_to_go`, `speaking` — observation cues (`ibc_jax.tasks.gaze.episodes`): the fraction
+  of the episode still to go, and every seat's speech activity.
+
+`chunk_targets` builds the training targets from recorded `Episodes`; `encode` / `decode` map
+between env units (rad) and what the agent learns; `training_data` gives the agent's training
+pairs and the env's action bounds; `env_kind` tells the env how to read one step's action.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze.episodes import (
+    Episodes,
+    episode_observations,
+    frame_obs_dim,
+    stack_history,
+)
+
+ACTIONS = ("change", "setpoint", "goal_offset")
+SCALES = ("linear", "asinh")
+
+
+@dataclasses.dataclass(frozen=True)
+class GazeDesign:
+    """One action representation + observation cues (see the module docstring). Defaults: the
+    paper's protocol (per-frame change, one step, no cues)."""
+
+    action: str = "change"
+    horizon: int = 1
+    execute: int = 1
+    ensemble: float | None = None
+    scale: str = "linear"
+    asinh_scale: float = 0.05
+    time_to_go: bool = False
+    speaking: bool = False
+
+    def __post_init__(self):
+        if self.action not in ACTIONS:
+            raise UserError(f"design.action must be one of {ACTIONS}, got {self.action!r}")
+        if self.scale not in SCALES:
+            raise UserError(f"design.scale must be one of {SCALES}, got {self.scale!r}")
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise UserError(f"design.horizon must be an integer >= 1, got {self.horizon!r}")
+        if not (isinstance(self.execute, int) and 1 <= self.execute <= self.horizon):
+            raise UserError(f"design.execute must be an integer in [1, horizon = {self.horizon}]"
+                            f", got {self.execute!r}")
+        if self.ensemble is not None and not (np.isfinite(self.ensemble)
+                                              and self.ensemble >= 0):
+            raise UserError(f"design.ensemble must be None or a rate m >= 0, got "
+                            f"{self.ensemble!r}")
+        if not self.asinh_scale > 0:
+            raise UserError(f"design.asinh_scale must be > 0 rad, got {self.asinh_scale!r}")
+
+    @classmethod
+    def from_config(cls, config) -> GazeDesign:
+        """From a config section (a dict or `ml_collections.ConfigDict`); `ensemble` < 0 or
+        None = off (ConfigDicts cannot hold a None that later becomes a float)."""
+        d = dict(config)
+        if d.get("ensemble") is not None and d["ensemble"] < 0:
+            d["ensemble"] = None
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise UserError(f"design: unknown field(s) {sorted(unknown)}")
+        return cls(**d)
+
+    @property
+    def env_kind(self) -> str:
+        """What the env receives per step: `"change"` or a world `"setpoint"`."""
+        return "change" if self.action == "change" else "setpoint"
+
+    @property
+    def act_dim(self) -> int:
+        return 2 * self.horizon
+
+    @property
+    def frame_obs_dim(self) -> int:
+        return frame_obs_dim(self.time_to_go, self.speaking)
+
+    @property
+    def num_plans(self) -> int:
+        """Chunks kept in the policy's carry: ceil(H / k) with ensembling, else 1."""
+        return -(-self.horizon // self.execute) if self.ensemble is not None else 1
+
+    def name(self) -> str:
+        """Short label, e.g. `goal_offset-H8k4-asinh+ttg+spk` (`change` alone: the paper)."""
+        s = self.action
+        if self.horizon > 1:
+            s += f"-H{self.horizon}k{self.execute}"
+            if self.ensemble is not None:
+                s += f"e{self.ensemble:g}"
+        if self.scale == "asinh":
+            s += f"-asinh{self.asinh_scale:g}"
+        return s + ("+ttg" if self.time_to_go else "") + ("+spk" if self.speaking else "")
+
+
+PAPER = GazeDesign()
+
+
+def chunk_targets(design: GazeDesign, eps: Episodes) -> np.ndarray:
+    """`[E, 49, H, 2]` env-unit targets (rad): at frame k the actions of steps k … k+H−1 (the
+    gaze of frames k+1 … k+H, as changes, setpoints or goal offsets), padded past frame 49
+    with "stay" (change 0, setpoint G[49], goal offset 0)."""
+    fac = np.asarray(eps.fac, np.float64)
+    steps = fac.shape[1] - 1
+    j = np.arange(steps)[:, None] + np.arange(design.horizon)[None]  # [49, H] step indices
+    nxt = fac[:, np.minimum(j + 1, steps)]                              # gaze after step j
+    if design.action == "change":
+        cur = fac[:, np.minimum(j, steps)]
+        return np.where((j < steps)[None, ..., None], nxt - cur, 0.0)
+    if design.action == "setpoint":
+        return nxt
+    return nxt - fac[:, -1][:, None, None]
+
+
+def encode(design: GazeDesign, a, xp=np):
+    """Env units (rad) → the agent's units (`scale`); any shape, numpy or jax."""
+    if design.scale == "linear":
+        return a
+    s = design.asinh_scale
+    return s * xp.arcsinh(a / s)
+
+
+def decode(design: GazeDesign, u, goal=None, xp=np):
+    """The agent's output `u [..., 2H]` → env-unit actions `[..., H, 2]`: changes or world
+    setpoints (rad). `goal [..., 2]` (the episode's) is needed for `goal_offset`."""
+    if design.scale == "asinh":
+        s = design.asinh_scale
+        u = s * xp.sinh(u / s)
+    a = u.reshape(u.shape[:-1] + (design.horizon, 2))
+    if design.action == "goal_offset":
+        if goal is None:
+            raise ValueError("decoding a goal offset needs the episode's goal")
+        a = a + goal[..., None, :]
+    return a
+
+
+def training_data(design: GazeDesign, eps: Episodes):
+    """`(pairs, env_actions)`: the agent's training pairs `{"observation": [N, 2 D],
+    "action": [N, 2H]}` (float32, N = E · 49, D = `design.frame_obs_dim`, actions encoded) and
+    the per-step env-unit actions `[N·H, 2]` (changes or world setpoints) the env's action
+    bounds are fitted on."""
+    obs = stack_history(episode_observations(eps, design.time_to_go, design.speaking))[:, :-1]
+    targets = chunk_targets(design, eps)                       # [E, 49, H, 2]
+    act = encode(design, targets).reshape(len(eps), -1, design.act_dim)
+    env = targets + (eps.fac[:, -1][:, None, None] if design.action == "goal_offset" else 0.0)
+    pairs = {"observation": obs.reshape(-1, obs.shape[-1]).astype(np.float32),
+             "action": act.reshape(-1, design.act_dim).astype(np.float32)}
+    return pairs, env.reshape(-1, 2).astype(np.float32)
+
+
+def goal_of(obs):
+    """The episode's goal `[..., 2]` from a frame observation `[..., D]` (its values 4:6)."""
+    return obs[..., 4:6]
+
+
+def design_policy(design: GazeDesign, agent, agent_state):
+    """The batch policy of a trained agent under `design` (for `rollout.make_rollout`):
+    it plans `agent.act(history) → decode` chunks of H steps, executes `execute` of them per
+    plan (temporal ensembling if `design.ensemble`), and hands the env one step's change or
+    world setpoint. The paper's design (H = k = 1, change, linear) is `rollout.agent_policy`,
+    which also supports IBC's warm-started inference."""
+    import jax.numpy as jnp
+
+    from ibc_jax import rollout
+
+    if design.horizon == 1 and design.action == "change" and design.scale == "linear":
+        return rollout.agent_policy(agent, agent_state)
+
+    def plan(obs, hist, key):
+        u = agent.act(agent_state, hist, key)
+        return decode(design, u, goal_of(obs), xp=jnp)
+
+    return rollout.chunk_policy(plan, design.horizon, design.execute, design.num_plans,
+                                design.ensemble)

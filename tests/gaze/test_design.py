@@ -1,0 +1,185 @@
+"""Action representations, chunks in receding horizon, temporal ensembling and the setpoint env
+(`ibc_jax.tasks.gaze.design`, `ibc_jax.rollout.chunk_policy`, `ibc_jax.tasks.gaze.env`)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.simulator import SimConfig, simulate_session
+from ibc_jax import rollout
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze import design as gd
+from ibc_jax.tasks.gaze.env import ENV, GazeParams, make_rollouts, replay, reset, step
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    table, _ = simulate_session(SimConfig(num_people=6, num_frames=1200), seed=11)
+    eps, _ = make_episodes(table, stride=30)
+    return eps.take(np.arange(4))
+
+
+def test_chunk_targets_by_hand(episodes):
+    fac = episodes.fac
+    d = gd.GazeDesign(action="change", horizon=3, execute=2)
+    t = gd.chunk_targets(d, episodes)
+    assert t.shape == (4, 49, 3, 2)
+    np.testing.assert_allclose(t[1, 10, 2], fac[1, 13] - fac[1, 12])
+    np.testing.assert_allclose(t[1, 48], [fac[1, 49] - fac[1, 48], [0, 0], [0, 0]])
+    s = gd.chunk_targets(gd.GazeDesign(action="setpoint", horizon=3, execute=3), episodes)
+    np.testing.assert_allclose(s[2, 47], [fac[2, 48], fac[2, 49], fac[2, 49]])
+    g = gd.chunk_targets(gd.GazeDesign(action="goal_offset", horizon=2), episodes)
+    np.testing.assert_allclose(g[0, 5], fac[0, 6:8] - fac[0, 49])
+    np.testing.assert_allclose(g[:, -1], 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("action", ["change", "setpoint", "goal_offset"])
+def test_encode_decode_and_replay_reproduce_the_human(episodes, action):
+    """The first step of every training chunk, decoded and fed to the env, replays the human."""
+    d = gd.GazeDesign(action=action, horizon=4, execute=2, scale="asinh", asinh_scale=0.05)
+    pairs, env_actions = gd.training_data(d, episodes)
+    assert pairs["action"].shape == (4 * 49, 8) and env_actions.shape == (4 * 49 * 4, 2)
+    goal = np.repeat(episodes.goal, 49, axis=0)
+    dec = gd.decode(d, pairs["action"].astype(np.float64), goal)       # [N, H, 2]
+    np.testing.assert_allclose(dec.reshape(-1, 2), env_actions, atol=1e-6)
+    # asinh keeps small values: 1 mrad stays ~1 mrad, 1 rad shrinks to ~0.18.
+    np.testing.assert_allclose(gd.encode(d, np.array([1e-3, 1.0])), [1e-3, 0.05 * np.arcsinh(20)],
+                               rtol=1e-3)
+    params = GazeParams.create(episodes, env_actions, action_kind=d.env_kind)
+    first = dec[:, 0].reshape(4, 49, 2)
+    pos = np.asarray(replay(params, first))
+    assert np.abs(pos - episodes.fac).max() < 0.01
+
+
+def test_setpoint_step_against_hand_computation(episodes):
+    ep = episodes.take(np.arange(1))
+    params = GazeParams.create(ep, np.array([[-1.0, -0.5], [1.0, 0.5]]),
+                               action_kind="setpoint").select(0)
+    _, s0 = reset(jax.random.key(0), params)
+    s0 = s0.replace(vel=jnp.array([0.3, -0.2]))
+    target = np.array([0.4, 0.9])                   # pitch beyond the data's 0.5: clipped
+    _, s1, reward, _, info = step(jax.random.key(0), s0, jnp.asarray(target), params)
+    # By hand: semi-implicit Euler, 50 substeps of 1 / (30 * 50) s, kp 9e4, kv 600.
+    x, v = np.asarray(s0.pos, np.float64), np.array([0.3, -0.2])
+    sp = np.array([0.4, 0.5])
+    dt = 1 / 1500
+    for _ in range(50):
+        v = v + (9e4 * (sp - x) - 600 * v) * dt
+        x = x + v * dt
+    np.testing.assert_allclose(s1.pos, x, atol=1e-5)
+    np.testing.assert_allclose(s1.vel, v, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(s1.obs_vel, (x - np.asarray(s0.pos)) * 30, atol=1e-3)
+    np.testing.assert_allclose(-reward, np.linalg.norm(x - np.asarray(ep.goal[0])), atol=1e-5)
+    assert np.abs(x - sp).max() < 2e-3          # a stiff servo: there within the frame
+    # The same setpoint as a change from the current gaze lands at the same place.
+    pc = GazeParams.create(ep, np.array([[-2.0, -2.0], [2.0, 2.0]])).select(0)
+    _, s2, *_ = step(jax.random.key(0), s0, jnp.asarray(sp) - s0.pos, pc)
+    np.testing.assert_allclose(s2.pos, s1.pos, atol=1e-6)
+
+
+def _tagging_plan(horizon):
+    """A plan whose j-th step reads `100 t_plan + j` (t_plan from the time-to-go cue)."""
+    def plan(obs, hist, key):
+        t_plan = jnp.round(49 * (1 - obs[..., 21]))                    # [E]
+        j = jnp.arange(horizon)
+        tag = 100 * t_plan[:, None] + j[None]                             # [E, H]
+        noise = 1e-3 * jax.random.uniform(key, (obs.shape[0], 1, 1))
+        return jnp.stack([tag, -tag], -1) * 1e-6 + noise
+    return plan
+
+
+@pytest.mark.parametrize("horizon, execute", [(8, 4), (5, 2), (3, 3), (1, 1)])
+def test_chunked_rollout_equals_hand_loop_and_executes_k_per_plan(episodes, horizon, execute):
+    params = GazeParams.create(episodes, np.array([[-1.0, -1.0], [1.0, 1.0]]), time_to_go=True)
+    plan = _tagging_plan(horizon)
+    policy = rollout.chunk_policy(plan, horizon, execute)
+    key = jax.random.key(3)
+    traj, _ = rollout.make_rollout(ENV, lambda _: policy, 2, batch_policy=True)(None, params, key)
+    actions = np.asarray(traj["action"])                                  # [E, 49, 2]
+    tag = np.round((actions[..., 0] - (actions[..., 0] + actions[..., 1]) / 2) * 1e6)
+    t = np.arange(49)
+    np.testing.assert_array_equal(tag // 100, np.broadcast_to(t - t % execute, tag.shape))
+    np.testing.assert_array_equal(tag % 100, np.broadcast_to(t % execute, tag.shape))
+    # The hand-written loop: plan at t % k == 0 with the step's key, execute plan[t - t_plan].
+    e = len(episodes)
+    v_reset = jax.jit(jax.vmap(reset, in_axes=(0, params.batch_axes())))
+    v_step = jax.jit(jax.vmap(step, in_axes=(0, 0, 0, params.batch_axes())))
+    obs, state = v_reset(jax.random.split(key, e), params)
+    hist = jnp.concatenate([obs, obs], -1)
+    pos, calls = [np.asarray(state.pos)], 0
+    for k in range(49):
+        if k % execute == 0:
+            current, t_plan = plan(obs, hist, jax.random.fold_in(key, k)), k
+            calls += 1
+        a = current[:, k - t_plan]
+        np.testing.assert_allclose(a, actions[:, k], atol=1e-7)
+        nxt, state, *_ = v_step(jax.random.split(key, e), state, a, params)
+        hist, obs = jnp.concatenate([obs, nxt], -1), nxt
+        pos.append(np.asarray(state.pos))
+    assert calls == -(-49 // execute)
+    np.testing.assert_allclose(np.stack(pos, 1), rollout_positions(params, traj), atol=1e-6)
+
+
+def rollout_positions(params, traj):
+    return np.concatenate([np.asarray(params.episode.start)[:, None],
+                           np.asarray(traj["info"]["pos"])], 1)
+
+
+def test_temporal_ensembling_weights_by_hand(episodes):
+    params = GazeParams.create(episodes, np.array([[-1.0, -1.0], [1.0, 1.0]]), time_to_go=True)
+    horizon, execute, m = 6, 2, 0.5
+    d = gd.GazeDesign(horizon=horizon, execute=execute, ensemble=m)
+    assert d.num_plans == 3
+    plan = _tagging_plan(horizon)
+    policy = rollout.chunk_policy(plan, horizon, execute, d.num_plans, m)
+    key = jax.random.key(4)
+    traj, _ = rollout.make_rollout(ENV, lambda _: policy, 2, batch_policy=True)(None, params, key)
+    got = np.asarray(traj["action"])[0, :, 0]
+    noise = [1e-3 * float(jax.random.uniform(jax.random.fold_in(key, t), (4, 1, 1))[0, 0, 0])
+             for t in range(49)]
+    for t in range(49):
+        made = [p for p in range(0, t + 1, execute) if t - p < horizon]  # oldest first
+        w = np.exp(-m * np.arange(len(made)))
+        vals = np.array([(100 * p + (t - p)) * 1e-6 + noise[p] for p in made])
+        np.testing.assert_allclose(got[t], np.sum(w * vals) / w.sum(), atol=1e-7)
+
+
+def test_design_validation_and_names():
+    with pytest.raises(UserError, match="design.execute must be an integer in"):
+        gd.GazeDesign(horizon=4, execute=5)
+    with pytest.raises(UserError, match="design.action must be one of"):
+        gd.GazeDesign(action="velocity")
+    with pytest.raises(UserError, match="unknown field"):
+        gd.GazeDesign.from_config({"horizon": 2, "shape": 1})
+    assert gd.GazeDesign.from_config({"ensemble": -1.0}).ensemble is None
+    assert gd.PAPER.name() == "change"
+    assert gd.GazeDesign("goal_offset", 8, 4, 0.1, "asinh", 0.05, True, True).name() == (
+        "goal_offset-H8k4e0.1-asinh0.05+ttg+spk")
+
+
+def test_speaking_cue_in_env_matches_training_pairs(episodes):
+    d = gd.GazeDesign(action="setpoint", time_to_go=True, speaking=True)
+    ep = episodes.take(np.arange(2))
+    pairs, env_actions = gd.training_data(d, ep)
+    assert pairs["observation"].shape == (98, 2 * 28)
+    params = GazeParams.create(ep, env_actions, action_kind="setpoint", time_to_go=True,
+                               speaking=True)
+    actions = jnp.asarray(gd.chunk_targets(d, ep)[:, :, 0], jnp.float32)   # the human's setpoints
+    replay_policy = rollout.Policy(init=lambda k, o, h: jnp.zeros((), jnp.int32),
+                                   act=lambda t, o, h, k: (actions[:, t], t + 1))
+    pos, _ = make_rollouts(lambda _: replay_policy)(None, params, jax.random.key(0))
+    traj, _ = rollout.make_rollout(ENV, lambda _: replay_policy, 2, batch_policy=True)(
+        None, params, jax.random.key(0))
+    seen = np.asarray(traj["history"]).reshape(-1, 56)
+    spk = np.r_[22:28, 50:56]
+    np.testing.assert_array_equal(seen[:, spk], pairs["observation"][:, spk])
+    np.testing.assert_allclose(np.asarray(pos), ep.fac, atol=0.01)
+    unknown = dataclasses.replace(ep, speaking=None)
+    with pytest.raises(UserError, match="speaking cue needs"):
+        GazeParams.create(unknown, env_actions, speaking=True)
+    with pytest.raises(UserError, match="speaking cue needs"):
+        gd.training_data(d, unknown)
