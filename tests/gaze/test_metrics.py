@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from ibc_jax.tasks.gaze.metrics import asm, asm_reached, evaluate, r2, sparc, sparc_axes
 
@@ -59,3 +60,74 @@ def test_evaluate_perfect_prediction():
     out = evaluate(true, true, true[:, -1], 30.0)
     assert out["asm"] == 1.0 and out["r2_yaw"] == 1.0 and out["r2_pitch"] == 1.0
     assert out["sparc_yaw"] == out["sparc_yaw_human"]
+
+
+def _hand_trajectories():
+    """Two tiny trajectories at 10 fps (yaw, pitch in rad), built step by step."""
+    steps_a = [(0, 0)] * 3 + [(0.2, 0.0), (0.1, 0.0)] + [(0.01, 0)] * 4 + [(0, -0.3)] + [(0, 0)] * 2
+    steps_b = [(0, 0)] * 6 + [(-0.5, 0.1)] + [(0, 0)] * 5
+    start = np.array([0.1, -0.1])
+    return np.stack([start + np.concatenate([[[0.0, 0.0]], np.cumsum(np.array(s, float), 0)])
+                     for s in (steps_a, steps_b)])
+
+
+def test_segmentation_and_wasserstein_against_hand_computation():
+    import scipy.stats
+
+    from ibc_jax.tasks.gaze.metrics import human_likeness, segment, segments, wasserstein1
+
+    traj = _hand_trajectories()                     # [2, 13, 2]
+    # Episode 0: 3 still steps, a shift of 2 steps (0.2 + 0.1 rad: 2 and 1 rad/s), 4 steps of
+    # 0.01 rad (0.1 rad/s, below 0.5 rad/s: fixation), a 1-step shift of 0.3 rad, 2 still.
+    dwell, amp = segment(traj[0], 10.0)
+    np.testing.assert_allclose(dwell, [0.3, 0.4, 0.2])
+    np.testing.assert_allclose(amp, [0.3, 0.3])
+    dwell_b, amp_b = segment(traj[1], 10.0)
+    np.testing.assert_allclose(dwell_b, [0.6, 0.5])
+    np.testing.assert_allclose(amp_b, [np.hypot(0.5, 0.1)])
+    d, a, rate = segments(traj, 10.0)
+    assert rate == 1.5 and len(d) == 5
+    # Wasserstein-1 against scipy's, on the hand lists and on random samples.
+    assert wasserstein1(dwell, dwell_b) == pytest.approx(
+        scipy.stats.wasserstein_distance(dwell, dwell_b))
+    rng = np.random.default_rng(1)
+    x, y = rng.lognormal(size=37), rng.lognormal(0.3, size=11)
+    assert wasserstein1(x, y) == pytest.approx(scipy.stats.wasserstein_distance(x, y))
+    assert np.isnan(wasserstein1([], y))
+    # A still policy against episode 0: one 1.2 s fixation, no shift.
+    still = np.repeat(traj[:1, :1], 13, axis=1)
+    h = human_likeness(still, traj[:1], 10.0)
+    assert h["dwell_w1_s"] == pytest.approx(scipy.stats.wasserstein_distance([1.2], dwell))
+    assert np.isnan(h["shift_amp_w1_rad"]) and h["shifts_per_episode"] == 0
+    assert h["shifts_per_episode_human"] == 2
+
+
+def test_speaker_gaze_fraction_by_hand():
+    from ibc_jax.tasks.gaze.metrics import looked_at, speaker_gaze_fraction
+
+    faces = np.array([[[0.5, 0.0], [-0.5, 0.0], [0.0, 0.0]]])        # 3 participants
+    mask = np.array([[1, 1, 0]])                                       # the third is absent
+    traj = np.array([[[0.5, 0.0], [0.45, 0.1], [-0.2, 0.0], [0.0, 0.0], [-0.5, 0.05]]])
+    np.testing.assert_array_equal(looked_at(traj, faces, mask), [[0, 0, -1, -1, 1]])
+    speaking = np.zeros((1, 5, 3))
+    speaking[0, 0:3, 0] = 1        # frames 0-2: participant 0 talks
+    speaking[0, 4, 0] = 1          # frame 4: participant 0 talks, the facilitator looks at 1
+    # frame 3: nobody among the participants (the facilitator talks): not counted.
+    assert speaker_gaze_fraction(traj, faces, mask, speaking) == pytest.approx(2 / 4)
+    speaking[0, 4, 1] = 1          # overlap: 0 and 1 both talk at frame 4 → a hit
+    assert speaker_gaze_fraction(traj, faces, mask, speaking) == pytest.approx(3 / 4)
+    assert np.isnan(speaker_gaze_fraction(traj, faces, mask, np.zeros((1, 5, 3))))
+
+
+def test_sparc_joined_is_the_whole_profile():
+    from ibc_jax.tasks.gaze.metrics import sparc_joined
+
+    rng = np.random.default_rng(2)
+    traj = np.cumsum(rng.normal(scale=0.01, size=(3, 50, 2)), axis=1)
+    yaw, pitch = sparc_joined(traj, 30.0)
+    speed = np.abs(np.diff(traj, axis=1)) * 30.0
+    assert yaw == sparc(np.concatenate(list(speed[..., 0])), 30.0)
+    assert pitch == sparc(np.concatenate(list(speed[..., 1])), 30.0)
+    # Longer joined profiles reach far more negative values than per-episode SPARC.
+    per = np.mean(sparc_axes(traj, 30.0)[0])
+    assert yaw < per - 2

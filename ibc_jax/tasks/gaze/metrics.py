@@ -14,6 +14,20 @@
   A profile whose spectrum is zero (no movement) has no defined SPARC: we return NaN, and
   `sparc_axes` averages over the episodes where it is defined and reports how many were not.
   Values are on the standard scale (a single smooth reach ≈ −1.4); the paper's −30 … −435 are not.
+  `sparc_joined`: the same SPARC over all of a cell's speed profiles joined end to end (one long
+  profile, as a whole-session computation would see them): the scale of the paper's figures.
+
+Human-likeness (beyond the paper's metrics), from a velocity-threshold segmentation
+(`segment`, I-VT): a frame-to-frame step is part of a *shift* when the gaze speed
+‖ΔG‖·fps exceeds `SHIFT_SPEED` (rad/s), else of a *fixation*; maximal runs of each are the
+segments (truncated by the episode's window, the same for policy and human).
+
+* `dwell_times`: fixation durations (s, steps / fps); `shift_amplitudes`: ‖G_end − G_start‖
+  of each shift (rad); compared between rollout and human by the 1-D Wasserstein distance
+  `wasserstein1` (the area between the two empirical CDFs; NaN when either side has none).
+* `speaker_gaze_fraction`: of the frames on which a participant speaks, the fraction on which
+  the facilitator looks at a speaking participant — looking at seat j meaning the gaze is
+  within `LOOK_TOLERANCE` rad of the direction of j's face (the nearest such seat).
 """
 
 from __future__ import annotations
@@ -21,6 +35,8 @@ from __future__ import annotations
 import numpy as np
 
 SUCCESS_RAD = 0.02
+SHIFT_SPEED = 0.5      # rad/s: a step faster than this is part of a gaze shift (I-VT)
+LOOK_TOLERANCE = 0.25  # rad: within this of a face's direction = looking at that person
 
 
 def asm(final: np.ndarray, goal: np.ndarray, threshold: float = SUCCESS_RAD) -> float:
@@ -74,10 +90,105 @@ def sparc_axes(traj: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray, int
     return yaw, pitch, int(np.isnan(yaw).sum() + np.isnan(pitch).sum())
 
 
+def sparc_joined(traj: np.ndarray, fs: float) -> tuple[float, float]:
+    """`traj [E, K, 2]` → SPARC (yaw, pitch) of the per-axis speed profiles of all episodes
+    joined end to end (`[E · (K − 1)]` samples): the whole-recording reading of SPARC."""
+    speed = np.abs(np.diff(np.asarray(traj, float), axis=1)) * fs
+    return sparc(speed[..., 0].reshape(-1), fs), sparc(speed[..., 1].reshape(-1), fs)
+
+
+def segment(traj: np.ndarray, fs: float, threshold: float = SHIFT_SPEED):
+    """Velocity-threshold segmentation of one trajectory `[K, 2]` (rad).
+
+    Returns `(dwell [F] s, amplitudes [S] rad)`: the durations of the fixations (maximal runs of
+    steps with speed ‖G[t+1] − G[t]‖·fs <= threshold, in steps / fs) and the amplitudes
+    ‖G[end] − G[start]‖ of the shifts (maximal runs of faster steps)."""
+    x = np.asarray(traj, float)
+    moving = np.linalg.norm(np.diff(x, axis=0), axis=-1) * fs > threshold       # [K - 1]
+    edges = np.flatnonzero(np.diff(moving.astype(int))) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [len(moving)]])
+    kind = moving[starts]
+    dwell = (ends - starts)[~kind] / fs
+    amp = np.linalg.norm(x[ends[kind]] - x[starts[kind]], axis=-1)
+    return dwell, amp
+
+
+def segments(traj: np.ndarray, fs: float, threshold: float = SHIFT_SPEED):
+    """`traj [E, K, 2]` → `(dwell times [F] s, shift amplitudes [S] rad, shifts per episode)`
+    pooled over the episodes."""
+    parts = [segment(t, fs, threshold) for t in np.asarray(traj)]
+    dwell = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
+    amp = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0)
+    return dwell, amp, len(amp) / max(len(parts), 1)
+
+
+def wasserstein1(a: np.ndarray, b: np.ndarray) -> float:
+    """1-D Wasserstein-1 distance between the empirical distributions of samples `a`, `b`:
+    ∫ |F_a(x) − F_b(x)| dx (units of the samples); NaN if either is empty."""
+    a, b = np.sort(np.asarray(a, float)), np.sort(np.asarray(b, float))
+    if len(a) == 0 or len(b) == 0:
+        return float("nan")
+    grid = np.concatenate([a, b])
+    grid.sort()
+    fa = np.searchsorted(a, grid[:-1], side="right") / len(a)
+    fb = np.searchsorted(b, grid[:-1], side="right") / len(b)
+    return float(np.sum(np.abs(fa - fb) * np.diff(grid)))
+
+
+def looked_at(traj: np.ndarray, faces: np.ndarray, mask: np.ndarray,
+              tolerance: float = LOOK_TOLERANCE) -> np.ndarray:
+    """`[E, K]` index of the participant looked at (−1: none): the nearest of `faces [E, P, 2]`
+    (the facilitator's (yaw, pitch) toward each participant's face, rad; `mask [E, P]` 1 =
+    present) within `tolerance` rad (Euclidean in (yaw, pitch)) of the gaze `traj [E, K, 2]`."""
+    d = np.linalg.norm(np.asarray(traj)[:, :, None, :] - np.asarray(faces)[:, None], axis=-1)
+    d = np.where(np.asarray(mask)[:, None, :] > 0, d, np.inf)
+    nearest = np.argmin(d, axis=-1)
+    return np.where(np.min(d, axis=-1) <= tolerance, nearest, -1)
+
+
+def speaker_gaze_fraction(traj: np.ndarray, faces: np.ndarray, mask: np.ndarray,
+                          speaking: np.ndarray, tolerance: float = LOOK_TOLERANCE) -> float:
+    """Of the frames on which a participant speaks (`speaking [E, K, P]` 0/1, participants in
+    the order of `faces`), the fraction on which the facilitator looks at a speaking one; NaN
+    without such frames."""
+    who = looked_at(traj, faces, mask, tolerance)
+    spk = np.asarray(speaking) > 0
+    listening = spk.any(-1)
+    if not listening.any():
+        return float("nan")
+    hit = np.take_along_axis(spk, np.clip(who, 0, None)[..., None], axis=-1)[..., 0] & (who >= 0)
+    return float(hit[listening].mean())
+
+
+def human_likeness(pred: np.ndarray, true: np.ndarray, fs: float, faces=None, mask=None,
+                   speaking=None) -> dict:
+    """Dwell-time and shift-amplitude distributions of the rollout `pred [E, K, 2]` against the
+    human's `true [E, K, 2]` (Wasserstein-1, medians, shifts per episode) and, given the faces'
+    directions and participants' speech (`speaker_gaze_fraction`), how often each looks at the
+    current speaker."""
+    dp, ap, rate_p = segments(pred, fs)
+    dt, at, rate_t = segments(true, fs)
+    med = lambda x: float(np.median(x)) if len(x) else float("nan")
+    out = {
+        "dwell_w1_s": wasserstein1(dp, dt),
+        "shift_amp_w1_rad": wasserstein1(ap, at),
+        "dwell_median_s": med(dp), "dwell_median_s_human": med(dt),
+        "shift_amp_median_rad": med(ap), "shift_amp_median_rad_human": med(at),
+        "shifts_per_episode": rate_p, "shifts_per_episode_human": rate_t,
+    }
+    if faces is not None and speaking is not None:
+        out["speaker_gaze"] = speaker_gaze_fraction(pred, faces, mask, speaking)
+        out["speaker_gaze_human"] = speaker_gaze_fraction(true, faces, mask, speaking)
+    return out
+
+
 def evaluate(pred: np.ndarray, true: np.ndarray, goal: np.ndarray, fs: float) -> dict:
     """All metrics for rolled-out `pred [E, K, 2]` vs recorded `true [E, K, 2]`, `goal [E, 2]`."""
     s_yaw, s_pitch, undefined = sparc_axes(pred, fs)
     t_yaw, t_pitch, _ = sparc_axes(true, fs)
+    j_yaw, j_pitch = sparc_joined(pred, fs)
+    h_yaw, h_pitch = sparc_joined(true, fs)
     nanmean = lambda x: float(np.nanmean(x)) if np.isfinite(x).any() else float("nan")
     return {
         "asm": asm(pred[:, -1], goal),
@@ -90,5 +201,7 @@ def evaluate(pred: np.ndarray, true: np.ndarray, goal: np.ndarray, fs: float) ->
         "sparc_undefined": undefined,
         "sparc_pitch_human": nanmean(t_pitch),
         "sparc_yaw_human": nanmean(t_yaw),
+        "sparc_joined_pitch": j_pitch, "sparc_joined_yaw": j_yaw,
+        "sparc_joined_pitch_human": h_pitch, "sparc_joined_yaw_human": h_yaw,
         "num_episodes": int(len(pred)),
     }
