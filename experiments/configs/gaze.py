@@ -12,8 +12,9 @@ Schedules (the agents' schedules are in experiments/configs/gaze_common.py):
 * `run` (`make run`): fold 0 only, stride 25, 32 evaluation episodes per type, results in
   `experiments/results/gaze_run`.
 
-`time_to_go` (an ablation outside the paper's observation) appends (49 - k) / 49 to every
-frame's observation.
+`designs`: the policy designs each run trains and evaluates, for IBC and MSE alike, as names
+of `experiments/configs/gaze_designs.py` (action representation, chunks, cues, agent
+overrides), comma-separated; the first is the paper's protocol, the second the default design.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import ml_collections
 from data_prep.gaze.table import FACILITATOR_TYPES
 
 SCHEDULES = ("original", "table", "run")
+DEFAULT_DESIGNS = "paper,goal_offset_chunk"  # the paper's protocol, then the default design
 
 
 def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
@@ -43,7 +45,7 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
         eval_episodes=64,
         eval_seed=0,
         runs_dir="runs/gaze",
-        time_to_go=False,
+        designs=DEFAULT_DESIGNS,
         results_dir="experiments/results/gaze_table",
     ))
     if schedule == "original":

@@ -6,11 +6,14 @@ held-out sessions → ASM / R² / SPARC → tables and plots (`experiments.gaze.
 
 Two configs meet here: an agent config (`experiments/configs/gaze_{ibc,mse}.py`: the agent and
 its schedule) and the gaze config (`experiments/configs/gaze.py`: corpus, shards, splits,
-evaluation, directories), shared by every agent of a run.
+evaluation, directories), shared by every agent of a run; a design
+(`experiments/configs/gaze_designs.py`: action representation, cues, agent overrides) says how
+the policy's action and observation are represented.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import hashlib
 import json
@@ -20,23 +23,26 @@ import time
 import jax
 import numpy as np
 
+from data_prep.gaze.simulator import look_at_angles
 from data_prep.gaze.splits import SCHEMES, scheme_folds
-from data_prep.gaze.table import FACILITATOR_TYPES
+from data_prep.gaze.table import FACILITATOR_TYPES, read_meta
+from experiments.configs import gaze_designs
 from experiments.gaze.tables import json_row
-from ibc_jax import configs, rollout
+from ibc_jax import configs
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json, atomic_write
 from ibc_jax.normalizers import fit_normalization
+from ibc_jax.tasks.gaze import design as gaze_design
 from ibc_jax.tasks.gaze import metrics
 from ibc_jax.tasks.gaze.env import GazeParams, make_rollouts
-from ibc_jax.tasks.gaze.episodes import Episodes, training_pairs
+from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS, Episodes
 from ibc_jax.training import check_data, train
 
 # Run directories are named by the hash of their record (`run_record`), so another config never
 # lands in one; if the recorded config differs anyway (a hand-edited file), it is not reused.
 RERUN_HINT = "delete the run directory to retrain it"
 # The gaze settings that shape an agent's training data (and so belong to its run directory).
-DATA_KEYS = ("scheme", "k", "stride", "max_gap", "time_to_go")
+DATA_KEYS = ("scheme", "k", "stride", "max_gap")
 
 
 def check_configs(agent_config, gaze_config) -> None:
@@ -53,6 +59,7 @@ def check_configs(agent_config, gaze_config) -> None:
         raise UserError(f"gaze_config.types must be among {FACILITATOR_TYPES}, got {g.types}")
     if g.eval_episodes < 1:
         raise UserError(f"gaze_config.eval_episodes must be >= 1, got {g.eval_episodes}")
+    gaze_designs.names(g.designs)
 
 
 def corpus_fingerprint(corpus_dir: str) -> str:
@@ -69,13 +76,16 @@ def corpus_fingerprint(corpus_dir: str) -> str:
     return h.hexdigest()[:8]
 
 
-def run_record(agent_config, gaze_config) -> dict:
+def run_record(agent_config, gaze_config, design: gaze_design.GazeDesign = gaze_design.PAPER
+               ) -> dict:
     """What a run directory is keyed by and records (`operative_config.json`): the sections the
-    agent reads (`configs.operative`: an MSE run ignores every IBC section) and the gaze
-    settings that shape its training data, with the corpus' fingerprint."""
+    agent reads (`configs.operative`: an MSE run ignores every IBC section; with the design's
+    overrides applied) and the gaze settings that shape its training data — shards, the
+    corpus' fingerprint and the design (action representation, chunks, cues)."""
     record = configs.operative(agent_config)
     record["data"] = {k: gaze_config[k] for k in DATA_KEYS}
     record["data"]["corpus"] = corpus_fingerprint(gaze_config.corpus_dir)
+    record["data"]["design"] = dataclasses.asdict(design)
     return record
 
 
@@ -124,30 +134,53 @@ def eval_subset(eps: Episodes, n: int, seed: int) -> Episodes:
     return eps.take(idx)
 
 
-def prepare_training(agent_config, gaze_config, train_eps: Episodes):
-    """Training pairs (shuffled, seeded), env params (action bounds from the data, the data's
-    frame rate), agent, state."""
-    time_to_go = bool(gaze_config.time_to_go)
-    data = training_pairs(train_eps, time_to_go)
+def prepare_training(agent_config, gaze_config, train_eps: Episodes,
+                     design: gaze_design.GazeDesign = gaze_design.PAPER):
+    """Training pairs of `design` (shuffled, seeded), env params (action bounds from the
+    data's env-unit actions, the data's frame rate, the design's action kind and cues), agent,
+    state. The agent's action bounds are the per-dimension range of its (encoded) actions."""
+    del gaze_config
+    data, env_actions = gaze_design.training_data(design, train_eps)
     perm = np.random.default_rng(agent_config.train.seed).permutation(len(data["action"]))
     data = {k: v[perm] for k, v in data.items()}
-    params = GazeParams.create(train_eps, data["action"], time_to_go=time_to_go)
-    agent = configs.make_agent(agent_config, data["observation"].shape[1], 2)
-    norm = fit_normalization(data["observation"], data["action"], np.asarray(params.action_low),
-                             np.asarray(params.action_high), agent.action_norm)
+    params = GazeParams.create(train_eps, env_actions, action_kind=design.env_kind,
+                               time_to_go=design.time_to_go, speaking=design.speaking)
+    agent = configs.make_agent(agent_config, data["observation"].shape[1], design.act_dim)
+    norm = fit_normalization(data["observation"], data["action"], data["action"].min(0),
+                             data["action"].max(0), agent.action_norm)
     state = agent.init(jax.random.key(agent_config.train.seed), norm,
                        num_examples=len(data["action"]))
     return data, params, agent, state
 
 
-def evaluate_policy(agent, state, params: GazeParams, eps: Episodes, seed: int):
-    """Closed-loop rollouts of `agent` on `eps` (at their frame rate, which must be the
-    training data's: `params.fps`); returns `(metrics, predicted [E, 50, 2])`."""
+def participant_faces(corpus_dir: str, eps: Episodes) -> np.ndarray:
+    """`[E, 5, 2]`: the (yaw, pitch) at which each episode's facilitator looks at each
+    participant's face (seat order, zero-padded), from its session's seat azimuths (sidecar),
+    faces at one height on a circle around the camera (the radius cancels)."""
+    out = np.zeros((len(eps), MAX_PARTICIPANTS, 2))
+    for name in sorted(set(eps.session)):
+        meta = read_meta(os.path.join(corpus_dir, f"{name}.csv"))
+        angles = look_at_angles(np.asarray(meta["seat_azimuths_rad"], float))
+        f = int(meta["facilitator_person"])
+        parts = [p for p in range(int(meta["num_people"])) if p != f]
+        out[eps.session == name, :len(parts)] = angles[f, parts]
+    return out
+
+
+def evaluate_policy(agent, state, params: GazeParams, eps: Episodes, seed: int,
+                    design: gaze_design.GazeDesign = gaze_design.PAPER, faces=None):
+    """Closed-loop rollouts of `agent` under `design` on `eps` (at their frame rate, which must
+    be the training data's: `params.fps`); returns `(metrics, predicted [E, 50, 2])`. The
+    metrics: the paper's (ASM, R², SPARC), SPARC over the joined profiles, and the
+    human-likeness figures (`metrics.human_likeness`; the speaker-gaze fraction needs `faces`
+    [E, 5, 2] and episodes with speech activity)."""
     params = params.with_episodes(eps)
-    rollouts = make_rollouts(lambda s: rollout.agent_policy(agent, s))
+    rollouts = make_rollouts(lambda s: gaze_design.design_policy(design, agent, s))
     pred, _ = rollouts(state, params, jax.random.key(seed))
     pred = np.asarray(pred)
     out = metrics.evaluate(pred, eps.fac, eps.goal, eps.fps)
+    speaking = None if eps.speaking is None else eps.speaking[:, :, 1:]
+    out.update(metrics.human_likeness(pred, eps.fac, eps.fps, faces, eps.mask, speaking))
     # Context: a policy that never moves (its ASM = episodes whose goal is the start already).
     hold = metrics.evaluate(np.repeat(eps.fac[:, :1], eps.fac.shape[1], axis=1), eps.fac,
                             eps.goal, eps.fps)
@@ -160,21 +193,25 @@ def evaluate_policy(agent, state, params: GazeParams, eps: Episodes, seed: int):
 
 
 def train_eval(agent_config, gaze_config, builder, facilitator_type: str, fold: int,
-               progress: bool = True) -> dict:
-    """Trains one agent on one (type, fold) and evaluates it on the held-out sessions.
+               progress: bool = True, design: str = "paper") -> dict:
+    """Trains one agent under one design (a name of `experiments/configs/gaze_designs.py`,
+    whose agent overrides are applied to `agent_config`) on one (type, fold) and evaluates it
+    on the held-out sessions.
 
-    Writes `<runs_dir>/<tag>/<agent>/<type>_fold<f>/` (checkpoints, metrics.jsonl, eval.json,
-    rollouts.npz with the predicted and recorded trajectories, goals and fps); returns the
-    evaluation row.
+    Writes `<runs_dir>/<tag>/<design>/<agent>/<type>_fold<f>/` (checkpoints, metrics.jsonl,
+    eval.json, rollouts.npz with the predicted and recorded trajectories, goals and fps);
+    returns the evaluation row.
     """
     g = gaze_config
+    entry = gaze_designs.get(design)
+    agent_config = gaze_designs.apply(agent_config, entry[agent_config.agent])
     check_configs(agent_config, g)
-    record = run_record(agent_config, g)
-    workdir = os.path.join(g.runs_dir, run_tag(record), agent_config.agent,
+    record = run_record(agent_config, g, entry["design"])
+    workdir = os.path.join(g.runs_dir, run_tag(record), design, agent_config.agent,
                            f"{facilitator_type}_fold{fold}")
     configs.check_rerun(workdir, record, RERUN_HINT)
     train_eps, test_eps = load_fold(builder, facilitator_type, fold)
-    data, params, agent, state = prepare_training(agent_config, g, train_eps)
+    data, params, agent, state = prepare_training(agent_config, g, train_eps, entry["design"])
     train_cfg = configs.make_train_config(agent_config)
     check_data(data, train_cfg)
     os.makedirs(workdir, exist_ok=True)
@@ -184,8 +221,10 @@ def train_eval(agent_config, gaze_config, builder, facilitator_type: str, fold: 
     train_s = time.time() - t0
     sel = eval_subset(test_eps, g.eval_episodes, g.eval_seed)
     t0 = time.time()
-    row, pred = evaluate_policy(agent, state, params, sel, g.eval_seed)
+    row, pred = evaluate_policy(agent, state, params, sel, g.eval_seed, entry["design"],
+                                participant_faces(g.corpus_dir, sel))
     row.update({
+        "design": design, "design_label": entry["design"].name(),
         "agent": agent_config.agent, "facilitator_type": facilitator_type, "fold": fold,
         "train_sessions": sorted(set(train_eps.session)),
         "test_sessions": sorted(set(test_eps.session)),

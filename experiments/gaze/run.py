@@ -1,8 +1,10 @@
 """The main job (`make run`, and `make gaze-table` with the `table` schedules).
 
 Builds the default corpus if missing, writes the TFDS shards, trains IBC (Langevin) and MSE for
-every facilitator type and fold of the gaze config's split scheme, evaluates them in closed loop
-on the held-out sessions, and writes / prints the paper's three tables and trajectory plots.
+every design of the gaze config (`designs`: the paper's protocol, then the default design), every
+facilitator type and fold of its split scheme, evaluates them in closed loop on the held-out
+sessions, and writes / prints the paper's three tables (each design beside the paper's figures),
+the human-likeness table and trajectory plots.
 
     python -m experiments.gaze.run --gaze_config=experiments/configs/gaze.py:run \
         --ibc_config=experiments/configs/gaze_ibc.py:run \
@@ -21,6 +23,7 @@ import time
 from absl import flags, logging
 
 from data_prep.gaze.simulator import build_corpus
+from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, tables
 from ibc_jax import cli
 
@@ -45,16 +48,21 @@ def run(ibc_config, mse_config, gaze_config, progress: bool = True) -> dict:
     print(f"      {builder.data_dir}: {len(builder.info.splits)} splits; cells {cells}",
           flush=True)
     rows = []
-    print("[3/4] train + evaluate", flush=True)
-    for ft, fold in cells:
-        for config in (ibc_config, mse_config):
-            row = pipeline.train_eval(config, g, builder, ft, fold, progress=progress)
-            rows.append(row)
-            print(f"      {config.agent.upper():3s} {ft:13s} fold {fold}: ASM {row['asm']:.2f} "
-                  f"R2 pitch/yaw {row['r2_pitch']:.2f}/{row['r2_yaw']:.2f} SPARC pitch/yaw "
-                  f"{row['sparc_pitch']:.2f}/{row['sparc_yaw']:.2f} "
-                  f"({row['num_episodes']} eps; train {row['train_s']:.0f}s, "
-                  f"eval {row['eval_s']:.0f}s)", flush=True)
+    designs = gaze_designs.names(g.designs)
+    print(f"[3/4] train + evaluate: designs {designs}", flush=True)
+    for design in designs:
+        for ft, fold in cells:
+            for config in (ibc_config, mse_config):
+                row = pipeline.train_eval(config, g, builder, ft, fold, progress=progress,
+                                          design=design)
+                rows.append(row)
+                print(f"      {design} {config.agent.upper():3s} {ft:13s} fold {fold}: ASM "
+                      f"{row['asm']:.2f} (reached {row['asm_reached']:.2f}) R2 pitch/yaw "
+                      f"{row['r2_pitch']:.2f}/{row['r2_yaw']:.2f} SPARC pitch/yaw "
+                      f"{row['sparc_pitch']:.2f}/{row['sparc_yaw']:.2f} (human "
+                      f"{row['sparc_pitch_human']:.2f}/{row['sparc_yaw_human']:.2f}) "
+                      f"({row['num_episodes']} eps; train {row['train_s']:.0f}s, "
+                      f"eval {row['eval_s']:.0f}s)", flush=True)
     print("[4/4] tables and plots", flush=True)
     out = g.results_dir
     md, plots = tables.write_report(rows, out)
@@ -63,8 +71,8 @@ def run(ibc_config, mse_config, gaze_config, progress: bool = True) -> dict:
     total = time.time() - t_start
     print(f"tables: {out}/tables.md, {out}/tables.csv")
     print(f"plots:  {', '.join(plots)}")
-    print(f"checkpoints and rollouts: {os.path.dirname(os.path.dirname(rows[0]['workdir']))}/"
-          f"{{ibc,mse}}/<type>_fold<f>/")
+    print(f"checkpoints and rollouts: {g.runs_dir}/<schedule>-<hash>/<design>/{{ibc,mse}}/"
+          f"<type>_fold<f>/ (e.g. {os.path.dirname(rows[0]['workdir'])})")
     print(f"total {total:.0f} s")
     return {"rows": rows, "total_s": total}
 

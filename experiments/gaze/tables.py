@@ -1,6 +1,8 @@
 """The gaze run's report: the paper's three tables (ASM; R² pitch / yaw; SPARC pitch / yaw)
-from evaluation rows, with the paper's figures beside ours, as Markdown and CSV; trajectory
-plots; and `write_report`, which writes them all (used by `run.py` and `make_tables.py`)."""
+from evaluation rows, one IBC / MSE column pair per design (the paper's protocol, then the
+default design), with the paper's figures beside ours; SPARC over joined profiles; the
+human-likeness table; as Markdown and CSV; trajectory plots; and `write_report`, which writes
+them all (used by `run.py` and `make_tables.py`)."""
 
 from __future__ import annotations
 
@@ -29,24 +31,40 @@ PAPER = {
 }
 
 
-def aggregate(rows: list[dict]) -> dict:
-    """`{(agent, type): {metric: mean over folds}}` plus `(agent, "average")` over types."""
+KEYS = ("asm", "asm_reached", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw",
+        "sparc_pitch_human", "sparc_yaw_human", "sparc_joined_pitch", "sparc_joined_yaw",
+        "sparc_joined_pitch_human", "sparc_joined_yaw_human", "num_episodes", "hold_asm",
+        "hold_asm_reached", "goal_distance", "final_distance", "dwell_w1_s", "shift_amp_w1_rad",
+        "dwell_median_s", "dwell_median_s_human", "shift_amp_median_rad",
+        "shift_amp_median_rad_human", "shifts_per_episode", "shifts_per_episode_human",
+        "speaker_gaze", "speaker_gaze_human", "train_s", "eval_s")
+
+
+def designs_of(rows: list[dict]) -> list[str]:
+    """The designs of `rows` in order of appearance (rows without one: the paper's)."""
+    return list(dict.fromkeys(r.get("design", "paper") for r in rows))
+
+
+def aggregate(rows: list[dict], design: str | None = None) -> dict:
+    """`{(agent, type): {metric: mean over folds}}` plus `(agent, "average")` over types, for
+    the rows of `design` (None: the first design of `rows`)."""
+    if rows and design is None:
+        design = designs_of(rows)[0]
+    rows = [r for r in rows if r.get("design", "paper") == design]
     out = {}
-    keys = ("asm", "asm_reached", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw",
-            "num_episodes", "hold_asm", "hold_asm_reached", "goal_distance", "final_distance")
+    value = lambda r, k: np.nan if r.get(k) is None else float(r[k])
     for agent in ("ibc", "mse"):
         per_type = {}
         for ft in FACILITATOR_TYPES:
             rs = [r for r in rows if r["agent"] == agent and r["facilitator_type"] == ft]
             if rs:
                 # Undefined metrics: NaN in memory, null in rows.jsonl.
-                per_type[ft] = {k: float(np.mean([np.nan if r.get(k) is None else r[k]
-                                                  for r in rs])) for k in keys}
+                per_type[ft] = {k: float(np.mean([value(r, k) for r in rs])) for k in KEYS}
                 per_type[ft]["folds"] = len(rs)
                 per_type[ft]["num_episodes"] = int(sum(r["num_episodes"] for r in rs))
         out.update({(agent, ft): v for ft, v in per_type.items()})
         if per_type:
-            avg = {k: float(np.mean([v[k] for v in per_type.values()])) for k in keys}
+            avg = {k: float(np.mean([v[k] for v in per_type.values()])) for k in KEYS}
             avg["num_episodes"] = int(sum(v["num_episodes"] for v in per_type.values()))
             avg["folds"] = sum(v["folds"] for v in per_type.values())
             out[(agent, "average")] = avg
@@ -58,56 +76,116 @@ def _f(x, nd=2):
 
 
 def make_tables(rows: list[dict]) -> tuple[str, str]:
-    """Returns `(markdown, csv_text)`."""
-    agg = aggregate(rows)
-    order = [ft for ft in FACILITATOR_TYPES if ("ibc", ft) in agg or ("mse", ft) in agg] + ["average"]
-    get = lambda a, ft, k: agg.get((a, ft), {}).get(k)
+    """Returns `(markdown, csv_text)`: the paper's three tables with one IBC / MSE column pair
+    per design (the paper's protocol first), the paper's figures beside them, then SPARC over
+    the joined profiles and the human-likeness figures."""
+    designs = designs_of(rows)
+    aggs = {d: aggregate(rows, d) for d in designs}
+    present = {ft for agg in aggs.values() for (_, ft) in agg}
+    order = [ft for ft in FACILITATOR_TYPES if ft in present] + ["average"]
+    get = lambda d, a, ft, k: aggs[d].get((a, ft), {}).get(k)
+    label = lambda ft: LABELS.get(ft, "Average")
+    pair = lambda d, ft, k, nd=2: f"{_f(get(d, 'ibc', ft, k), nd)} | {_f(get(d, 'mse', ft, k), nd)}"
+    head = "".join(f" IBC ({d}) | MSE ({d}) |" for d in designs)
+    sep = "---|---|" * len(designs)
+    first = designs[0]
     md = io.StringIO()
-    md.write("### Table 1: average success metric (ASM, final gaze within 0.02 rad; "
-             "*reached*: within 0.02 rad at any frame, the original particle env's form)\n\n")
-    md.write("| | IBC (ours) | MSE (ours) | IBC (paper) | MSE (paper) | episodes | no-move "
-             "ASM | reached IBC / MSE / no-move | mean ‖goal − start‖ (rad) | "
-             "final error IBC / MSE (rad) |\n")
-    md.write("|---|---|---|---|---|---|---|---|---|---|\n")
+    md.write("Designs (experiments/configs/gaze_designs.py): " + "; ".join(
+        f"`{d}` = {next(r.get('design_label', d) for r in rows if r.get('design', 'paper') == d)}"
+        for d in designs) + ".\n\n")
+    md.write("### Table 1: average success metric (ASM, final gaze within 0.02 rad)\n\n")
+    md.write(f"| |{head} IBC (paper) | MSE (paper) | episodes | no-move ASM |\n|---|{sep}"
+             "---|---|---|---|\n")
     for ft in order:
         p = PAPER["asm"][ft]
-        md.write(f"| {LABELS.get(ft, 'Average')} | {_f(get('ibc', ft, 'asm'))} | "
-                 f"{_f(get('mse', ft, 'asm'))} | {p[0]:.2f} | {p[1]:.2f} | "
-                 f"{get('ibc', ft, 'num_episodes') or '–'} | {_f(get('ibc', ft, 'hold_asm'))} | "
-                 f"{_f(get('ibc', ft, 'asm_reached'))} / {_f(get('mse', ft, 'asm_reached'))} / "
-                 f"{_f(get('ibc', ft, 'hold_asm_reached'))} | "
-                 f"{_f(get('ibc', ft, 'goal_distance'), 3)} | "
-                 f"{_f(get('ibc', ft, 'final_distance'), 3)} / "
-                 f"{_f(get('mse', ft, 'final_distance'), 3)} |\n")
+        md.write(f"| {label(ft)} | " + " | ".join(pair(d, ft, "asm") for d in designs) +
+                 f" | {p[0]:.2f} | {p[1]:.2f} | {get(first, 'ibc', ft, 'num_episodes') or '–'} | "
+                 f"{_f(get(first, 'ibc', ft, 'hold_asm'))} |\n")
+    md.write("\n### Table 1b: ASM *reached* (within 0.02 rad at any frame, the original particle "
+             "env's form) and mean final error (rad)\n\n")
+    md.write(f"| |{head.replace(') |', ') reached / final error |')} no-move reached | "
+             "mean ‖goal − start‖ (rad) |\n")
+    md.write(f"|---|{sep}---|---|\n")
+    for ft in order:
+        cells = []
+        for d in designs:
+            for a in ("ibc", "mse"):
+                cells.append(f"{_f(get(d, a, ft, 'asm_reached'))} / "
+                             f"{_f(get(d, a, ft, 'final_distance'), 3)}")
+        md.write(f"| {label(ft)} | " + " | ".join(cells) +
+                 f" | {_f(get(first, 'ibc', ft, 'hold_asm_reached'))} | "
+                 f"{_f(get(first, 'ibc', ft, 'goal_distance'), 3)} |\n")
     md.write("\n### Table 2: R² of the trajectory (pitch / yaw)\n\n")
-    md.write("| | IBC (ours) | MSE (ours) | IBC (paper) | MSE (paper) |\n|---|---|---|---|---|\n")
+    md.write(f"| |{head} IBC (paper) | MSE (paper) |\n|---|{sep}---|---|\n")
     for ft in order:
         (ip, iy), (mp, my) = PAPER["r2"][ft]
-        md.write(f"| {LABELS.get(ft, 'Average')} | {_f(get('ibc', ft, 'r2_pitch'))} / "
-                 f"{_f(get('ibc', ft, 'r2_yaw'))} | {_f(get('mse', ft, 'r2_pitch'))} / "
-                 f"{_f(get('mse', ft, 'r2_yaw'))} | {ip:.2f} / {iy:.2f} | {mp:.2f} / {my:.2f} |\n")
-    md.write("\n### Table 3: SPARC (pitch / yaw; standard scale, closer to 0 = smoother; the "
-             "paper's values are on another, unstated scale)\n\n")
-    md.write("| | IBC (ours) | MSE (ours) | IBC (paper) | MSE (paper) |\n|---|---|---|---|---|\n")
+        cells = [f"{_f(get(d, a, ft, 'r2_pitch'))} / {_f(get(d, a, ft, 'r2_yaw'))}"
+                 for d in designs for a in ("ibc", "mse")]
+        md.write(f"| {label(ft)} | " + " | ".join(cells) +
+                 f" | {ip:.2f} / {iy:.2f} | {mp:.2f} / {my:.2f} |\n")
+    md.write("\n### Table 3: SPARC per episode (pitch / yaw; standard scale, closer to 0 = "
+             "smoother; the human's beside it; the paper's values are on another scale, see "
+             "Table 3b)\n\n")
+    md.write(f"| |{head} human | IBC (paper) | MSE (paper) |\n|---|{sep}---|---|---|\n")
     for ft in order:
         (ip, iy), (mp, my) = PAPER["sparc"][ft]
-        md.write(f"| {LABELS.get(ft, 'Average')} | {_f(get('ibc', ft, 'sparc_pitch'))} / "
-                 f"{_f(get('ibc', ft, 'sparc_yaw'))} | {_f(get('mse', ft, 'sparc_pitch'))} / "
-                 f"{_f(get('mse', ft, 'sparc_yaw'))} | {ip:.2f} / {iy:.2f} | "
+        cells = [f"{_f(get(d, a, ft, 'sparc_pitch'))} / {_f(get(d, a, ft, 'sparc_yaw'))}"
+                 for d in designs for a in ("ibc", "mse")]
+        md.write(f"| {label(ft)} | " + " | ".join(cells) +
+                 f" | {_f(get(first, 'ibc', ft, 'sparc_pitch_human'))} / "
+                 f"{_f(get(first, 'ibc', ft, 'sparc_yaw_human'))} | {ip:.2f} / {iy:.2f} | "
                  f"{mp:.2f} / {my:.2f} |\n")
+    md.write("\n### Table 3b: SPARC over each cell's speed profiles joined end to end (pitch / "
+             "yaw; the scale of the paper's figures)\n\n")
+    md.write(f"| |{head} human | IBC (paper) | MSE (paper) |\n|---|{sep}---|---|---|\n")
+    for ft in order:
+        (ip, iy), (mp, my) = PAPER["sparc"][ft]
+        cells = [f"{_f(get(d, a, ft, 'sparc_joined_pitch'), 1)} / "
+                 f"{_f(get(d, a, ft, 'sparc_joined_yaw'), 1)}"
+                 for d in designs for a in ("ibc", "mse")]
+        md.write(f"| {label(ft)} | " + " | ".join(cells) +
+                 f" | {_f(get(first, 'ibc', ft, 'sparc_joined_pitch_human'), 1)} / "
+                 f"{_f(get(first, 'ibc', ft, 'sparc_joined_yaw_human'), 1)} | "
+                 f"{ip:.2f} / {iy:.2f} | {mp:.2f} / {my:.2f} |\n")
+    md.write("\n### Table 4: human-likeness, averaged over types (dwell-time and shift-amplitude "
+             "distributions against the human's: Wasserstein-1; medians; shifts per episode; "
+             "fraction of participant-speech frames spent looking at a speaker)\n\n")
+    md.write("| design | agent | dwell W1 (s) | dwell median (s) | shift amp. W1 (rad) | shift "
+             "amp. median (rad) | shifts / episode | looks at speaker | train s | eval s |\n"
+             "|---|---|---|---|---|---|---|---|---|---|\n")
+    for d in designs:
+        for a in ("ibc", "mse"):
+            g = lambda k, nd=2, a=a, d=d: _f(get(d, a, "average", k), nd)
+            md.write(f"| {d} | {a.upper()} | {g('dwell_w1_s')} | {g('dwell_median_s')} | "
+                     f"{g('shift_amp_w1_rad')} | {g('shift_amp_median_rad')} | "
+                     f"{g('shifts_per_episode')} | {g('speaker_gaze')} | {g('train_s', 0)} | "
+                     f"{g('eval_s', 0)} |\n")
+    g = lambda k: _f(get(first, "ibc", "average", k))
+    md.write(f"| | human | 0 | {g('dwell_median_s_human')} | 0 | "
+             f"{g('shift_amp_median_rad_human')} | {g('shifts_per_episode_human')} | "
+             f"{g('speaker_gaze_human')} | | |\n")
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["table", "facilitator_type", "agent", "ours_pitch_or_value", "ours_yaw",
-                "paper_pitch_or_value", "paper_yaw", "folds", "episodes"])
-    for ft in order:
-        for ai, a in enumerate(("ibc", "mse")):
-            folds, n = get(a, ft, "folds"), get(a, ft, "num_episodes")
-            w.writerow(["asm", ft, a, get(a, ft, "asm"), "", PAPER["asm"][ft][ai], "", folds, n])
-            w.writerow(["asm_reached", ft, a, get(a, ft, "asm_reached"), "", "", "", folds, n])
-            w.writerow(["r2", ft, a, get(a, ft, "r2_pitch"), get(a, ft, "r2_yaw"),
-                        *PAPER["r2"][ft][ai], folds, n])
-            w.writerow(["sparc", ft, a, get(a, ft, "sparc_pitch"), get(a, ft, "sparc_yaw"),
-                        *PAPER["sparc"][ft][ai], folds, n])
+    w.writerow(["table", "design", "facilitator_type", "agent", "ours_pitch_or_value",
+                "ours_yaw", "paper_pitch_or_value", "paper_yaw", "folds", "episodes"])
+    for d in designs:
+        for ft in order:
+            for ai, a in enumerate(("ibc", "mse")):
+                folds, n = get(d, a, ft, "folds"), get(d, a, ft, "num_episodes")
+                def row(t, v, y="", pv="", py="", d=d, ft=ft, a=a, folds=folds, n=n):
+                    w.writerow([t, d, ft, a, v, y, pv, py, folds, n])
+
+                row("asm", get(d, a, ft, "asm"), "", PAPER["asm"][ft][ai])
+                row("asm_reached", get(d, a, ft, "asm_reached"))
+                row("r2", get(d, a, ft, "r2_pitch"), get(d, a, ft, "r2_yaw"),
+                    *PAPER["r2"][ft][ai])
+                row("sparc", get(d, a, ft, "sparc_pitch"), get(d, a, ft, "sparc_yaw"),
+                    *PAPER["sparc"][ft][ai])
+                row("sparc_joined", get(d, a, ft, "sparc_joined_pitch"),
+                    get(d, a, ft, "sparc_joined_yaw"), *PAPER["sparc"][ft][ai])
+                for k in ("dwell_w1_s", "shift_amp_w1_rad", "shifts_per_episode",
+                          "speaker_gaze"):
+                    row(k, get(d, a, ft, k))
     return md.getvalue(), buf.getvalue()
 
 
@@ -136,7 +214,8 @@ def write_report(rows: list[dict], out_dir: str) -> tuple[str, list[str]]:
                        for r in rows))
     plots = []
     for ft, fold in sorted({(r["facilitator_type"], r["fold"]) for r in rows}):
-        ro = {r["agent"]: dict(np.load(os.path.join(r["workdir"], "rollouts.npz")))
+        ro = {f"{r['agent'].upper()} ({r.get('design', 'paper')})":
+              dict(np.load(os.path.join(r["workdir"], "rollouts.npz")))
               for r in rows if r["facilitator_type"] == ft and r["fold"] == fold
               and os.path.exists(os.path.join(r["workdir"], "rollouts.npz"))}
         if ro:
@@ -163,7 +242,7 @@ def plot_trajectories(rollouts: dict, path: str, num: int = 3) -> None:
             ax = axes[r, c]
             ax.plot(first["true"][e, :, axis], "k-", lw=2, label="human")
             for agent, ro in rollouts.items():
-                ax.plot(ro["pred"][e, :, axis], "--", label=agent.upper())
+                ax.plot(ro["pred"][e, :, axis], "--", label=agent)
             ax.axhline(first["goal"][e, axis], color="grey", lw=0.5)
             ax.set_xlabel("frame")
             ax.set_ylabel(f"{name} (rad)")

@@ -43,8 +43,10 @@ def tiny_configs(tmp_path):
 def test_run_end_to_end(tmp_path):
     ibc, mse, g = tiny_configs(tmp_path)
     out = run(ibc, mse, g, progress=False)
-    assert [(r["agent"], r["facilitator_type"], r["fold"]) for r in out["rows"]] == [
-        ("ibc", "teacher", 0), ("mse", "teacher", 0)]
+    design = g.designs.split(",")[1]
+    assert [(r["design"], r["agent"], r["facilitator_type"], r["fold"]) for r in out["rows"]] == [
+        ("paper", "ibc", "teacher", 0), ("paper", "mse", "teacher", 0),
+        (design, "ibc", "teacher", 0), (design, "mse", "teacher", 0)]
     md = (tmp_path / "results" / "tables.md").read_text()
     for r in out["rows"]:
         assert r["train_steps"] == 20 and r["num_episodes"] == 4 and r["fps"] == 30.0
@@ -55,23 +57,25 @@ def test_run_end_to_end(tmp_path):
         np.testing.assert_array_equal(ro["pred"][:, 0], ro["true"][:, 0])  # same start
         again = metrics.evaluate(ro["pred"], ro["true"], ro["goal"], float(ro["fps"]))
         for k in ("asm", "asm_reached", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw",
-                  "sparc_yaw_human", "final_distance"):
+                  "sparc_yaw_human", "final_distance", "sparc_joined_yaw"):
             assert r[k] == pytest.approx(again[k], nan_ok=True), k
         assert r["hold_asm"] == metrics.asm(ro["true"][:, 0], ro["goal"])
         # eval.json and the tables carry the same numbers.
         saved = json.load(open(os.path.join(r["workdir"], "eval.json")))
         assert saved["asm"] == r["asm"] and saved["r2_yaw"] == pytest.approx(r["r2_yaw"])
         assert r["workdir"].startswith(str(tmp_path / "runs"))
-    ibc_row, mse_row = out["rows"]
-    assert (f"| Teacher | {ibc_row['asm']:.2f} | {mse_row['asm']:.2f} | 0.96 | 0.92 | 4 |"
-            in md)
+        assert 0 <= r["speaker_gaze_human"] <= 1 and r["shifts_per_episode_human"] > 0
+    ibc_row, mse_row, ibc_d, mse_d = out["rows"]
+    assert (f"| Teacher | {ibc_row['asm']:.2f} | {mse_row['asm']:.2f} | {ibc_d['asm']:.2f} | "
+            f"{mse_d['asm']:.2f} | 0.96 | 0.92 | 4 |" in md)
     assert (f"| Teacher | {ibc_row['r2_pitch']:.2f} / {ibc_row['r2_yaw']:.2f} | "
-            f"{mse_row['r2_pitch']:.2f} / {mse_row['r2_yaw']:.2f} |" in md)
+            f"{mse_row['r2_pitch']:.2f} / {mse_row['r2_yaw']:.2f} | "
+            f"{ibc_d['r2_pitch']:.2f} / {ibc_d['r2_yaw']:.2f} |" in md)
     res = tmp_path / "results"
     assert os.path.getsize(res / "trajectories_teacher_fold0.png") > 1000
-    assert (res / "tables.csv").read_text().startswith("table,facilitator_type")
+    assert (res / "tables.csv").read_text().startswith("table,design,facilitator_type")
     rows = [json.loads(line) for line in open(res / "rows.jsonl")]
-    assert [row["asm"] for row in rows] == [ibc_row["asm"], mse_row["asm"]]
+    assert [row["asm"] for row in rows] == [r["asm"] for r in out["rows"]]
     # The replayed ground truth of the evaluation episodes scores ASM 1 and R² ≈ 1.
     ro = np.load(os.path.join(mse_row["workdir"], "rollouts.npz"))
     builder = pipeline.write_shards(g)
@@ -98,10 +102,14 @@ def test_run_directories_are_keyed_by_what_the_agent_uses(tmp_path):
         g2 = copy.deepcopy(g)
         g2[key] = value
         assert pipeline.run_tag(pipeline.run_record(mse, g2)) == tag, key
-    for key, value in (("stride", 10), ("time_to_go", True)):
+    for key, value in (("stride", 10), ("max_gap", 3)):
         g2 = copy.deepcopy(g)
         g2[key] = value
         assert pipeline.run_tag(pipeline.run_record(mse, g2)) != tag, key
+    from ibc_jax.tasks.gaze.design import GazeDesign
+    for design in (GazeDesign(time_to_go=True), GazeDesign(action="setpoint"),
+                   GazeDesign(horizon=4, execute=2)):
+        assert pipeline.run_tag(pipeline.run_record(mse, g, design)) != tag, design
     wider = mse_config("run")
     wider.train.num_steps, wider.train.log_every, wider.train.checkpoint_every = 20, 10, 10
     assert pipeline.run_tag(pipeline.run_record(wider, g)) == tag

@@ -51,7 +51,6 @@ from ibc_jax.tasks.gaze.episodes import (
     time_to_go_fraction,
 )
 
-
 ACTION_KINDS = ("change", "setpoint")
 
 

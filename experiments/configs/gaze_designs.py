@@ -1,0 +1,77 @@
+"""The gaze policy designs the experiments compare (docs/gaze.md §11): action representation ×
+observation cues × sampler, each a name the gaze config's `designs` lists
+(`--gaze_config.designs=paper,setpoint_cues`).
+
+An entry: `design` (the fields of `ibc_jax.tasks.gaze.design.GazeDesign`: action, horizon,
+execute, ensemble, scale, asinh_scale, time_to_go, speaking; unset = the paper's), `ibc` and
+`mse` (dotted overrides of the agent configs, e.g. the Langevin schedule), `note`. The run
+directory of a (design, agent) is keyed by everything it changes, so designs never share
+checkpoints unless they train the same thing.
+
+`SHORT_RUN`: the short-run Langevin schedule of issue #12 (10 iterations matching the original
+100-iteration chain: step size 1.0, noise 0.3, per-step clip 0.5).
+"""
+
+from __future__ import annotations
+
+import copy
+
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze.design import GazeDesign
+
+SHORT_RUN = {"langevin.num_iterations": 10, "langevin.stepsize_init": 1.0,
+             "langevin.noise_scale": 0.3, "langevin.delta_action_clip": 0.5}
+CUES = {"time_to_go": True, "speaking": True}
+
+DESIGNS = {
+    "paper": dict(design={}, note="the paper's protocol: per-frame change, no cues"),
+    "paper_ttg": dict(design={"time_to_go": True}, note="the earlier time-to-go ablation"),
+    "change_cues_asinh": dict(
+        design={"scale": "asinh", **CUES}, ibc=SHORT_RUN,
+        note="per-frame change, asinh-scaled (heavy tails), both cues"),
+    "setpoint_cues": dict(design={"action": "setpoint", **CUES}, ibc=SHORT_RUN,
+                          note="absolute setpoint, one step, both cues"),
+    "goal_offset_cues": dict(
+        design={"action": "goal_offset", "scale": "asinh", **CUES}, ibc=SHORT_RUN,
+        note="setpoint relative to the goal, asinh-scaled, one step, both cues"),
+    "goal_offset_chunk": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc=SHORT_RUN, note="goal-offset chunks of 8, 4 executed per plan, both cues"),
+}
+
+
+def get(name: str) -> dict:
+    """The entry `name` with every field present: `design` (a `GazeDesign`), `ibc`, `mse`."""
+    if name not in DESIGNS:
+        raise UserError(f"gaze_config.designs: unknown design {name!r}; known: "
+                        f"{sorted(DESIGNS)} (experiments/configs/gaze_designs.py)")
+    entry = DESIGNS[name]
+    return {"name": name, "design": GazeDesign.from_config(entry.get("design", {})),
+            "ibc": dict(entry.get("ibc", {})), "mse": dict(entry.get("mse", {})),
+            "note": entry.get("note", "")}
+
+
+def names(spec) -> list[str]:
+    """`"paper,setpoint_cues"` (or a sequence) → the list of names, each checked."""
+    out = [n.strip() for n in (spec.split(",") if isinstance(spec, str) else spec) if n.strip()]
+    if not out:
+        raise UserError("gaze_config.designs lists no design")
+    for n in out:
+        get(n)
+    return out
+
+
+def apply(agent_config, overrides: dict):
+    """A copy of `agent_config` with the dotted `overrides` set (each key must exist)."""
+    c = copy.deepcopy(agent_config)
+    for key, value in overrides.items():
+        node = c
+        *path, leaf = key.split(".")
+        for p in path:
+            if p not in node:
+                raise UserError(f"design override {key!r}: the agent config has no {p!r}")
+            node = node[p]
+        if leaf not in node:
+            raise UserError(f"design override {key!r}: the agent config has no {leaf!r}")
+        node[leaf] = value
+    return c
