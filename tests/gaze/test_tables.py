@@ -20,4 +20,10 @@ def test_aggregate_folds_then_types():
     md, csv_text = make_tables(rows)
     assert "| Teacher | 0.30 | 0.50 | 0.96 | 0.92 | 20 |" in md
     assert "| Musician | 0.90 | – |" in md
-    assert "asm,teacher,ibc,0.3" in csv_text.replace("0.30000000000000004", "0.3")
+    assert "asm,paper,teacher,ibc,0.3" in csv_text.replace("0.30000000000000004", "0.3")
+    # A second design gets its own column pair, beside the first.
+    other = [dict(r, design="chunks", asm=1.0) for r in rows]
+    md, csv_text = make_tables(rows + other)
+    assert "| Teacher | 0.30 | 0.50 | 1.00 | 1.00 | 0.96 | 0.92 | 20 |" in md
+    assert np.isclose(aggregate(rows + other, "chunks")[("ibc", "average")]["asm"], 1.0)
+    assert "asm,chunks,teacher,ibc,1.0" in csv_text
