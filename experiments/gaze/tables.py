@@ -94,7 +94,7 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
         f"`{d}` = {next(r.get('design_label', d) for r in rows if r.get('design', 'paper') == d)}"
         for d in designs) + ".\n\n")
     md.write("### Table 1: average success metric (ASM, final gaze within 0.02 rad)\n\n")
-    md.write(f"| |{head} IBC (paper) | MSE (paper) | episodes | no-move ASM |\n|---|{sep}"
+    md.write(f"| |{head} IBC (published) | MSE (published) | episodes | no-move ASM |\n|---|{sep}"
              "---|---|---|---|\n")
     for ft in order:
         p = PAPER["asm"][ft]
@@ -116,7 +116,7 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
                  f" | {_f(get(first, 'ibc', ft, 'hold_asm_reached'))} | "
                  f"{_f(get(first, 'ibc', ft, 'goal_distance'), 3)} |\n")
     md.write("\n### Table 2: R² of the trajectory (pitch / yaw)\n\n")
-    md.write(f"| |{head} IBC (paper) | MSE (paper) |\n|---|{sep}---|---|\n")
+    md.write(f"| |{head} IBC (published) | MSE (published) |\n|---|{sep}---|---|\n")
     for ft in order:
         (ip, iy), (mp, my) = PAPER["r2"][ft]
         cells = [f"{_f(get(d, a, ft, 'r2_pitch'))} / {_f(get(d, a, ft, 'r2_yaw'))}"
@@ -126,7 +126,7 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
     md.write("\n### Table 3: SPARC per episode (pitch / yaw; standard scale, closer to 0 = "
              "smoother; the human's beside it; the paper's values are on another scale, see "
              "Table 3b)\n\n")
-    md.write(f"| |{head} human | IBC (paper) | MSE (paper) |\n|---|{sep}---|---|---|\n")
+    md.write(f"| |{head} human | IBC (published) | MSE (published) |\n|---|{sep}---|---|---|\n")
     for ft in order:
         (ip, iy), (mp, my) = PAPER["sparc"][ft]
         cells = [f"{_f(get(d, a, ft, 'sparc_pitch'))} / {_f(get(d, a, ft, 'sparc_yaw'))}"
@@ -137,7 +137,7 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
                  f"{mp:.2f} / {my:.2f} |\n")
     md.write("\n### Table 3b: SPARC over each cell's speed profiles joined end to end (pitch / "
              "yaw; the scale of the paper's figures)\n\n")
-    md.write(f"| |{head} human | IBC (paper) | MSE (paper) |\n|---|{sep}---|---|---|\n")
+    md.write(f"| |{head} human | IBC (published) | MSE (published) |\n|---|{sep}---|---|---|\n")
     for ft in order:
         (ip, iy), (mp, my) = PAPER["sparc"][ft]
         cells = [f"{_f(get(d, a, ft, 'sparc_joined_pitch'), 1)} / "

@@ -1,7 +1,10 @@
 """Trains and evaluates one agent on one facilitator type and fold (the corpus must exist).
 
     python -m experiments.gaze.train_eval --config=experiments/configs/gaze_ibc.py:run \
-        --gaze_config=experiments/configs/gaze.py:run --type=teacher --fold=0
+        --gaze_config=experiments/configs/gaze.py:run --type=teacher --fold=0 --design=paper
+
+`--design`: a name of experiments/configs/gaze_designs.py (action representation, cues, agent
+overrides).
 """
 
 import json
@@ -18,13 +21,15 @@ def define_flags() -> None:
                            "Gaze task config (corpus, shards, evaluation).")
     flags.DEFINE_string("type", "teacher", "Facilitator type.")
     flags.DEFINE_integer("fold", 0, "Fold of the gaze config's split scheme.")
+    flags.DEFINE_string("design", "paper", "Design (experiments/configs/gaze_designs.py).")
 
 
 def main(_):
     f = flags.FLAGS
     pipeline.check_configs(f.config, f.gaze_config)
     builder = pipeline.write_shards(f.gaze_config)
-    row = pipeline.train_eval(f.config, f.gaze_config, builder, f.type, f.fold)
+    row = pipeline.train_eval(f.config, f.gaze_config, builder, f.type, f.fold,
+                              design=f.design)
     print(json.dumps(row, indent=2, default=float))
 
 
