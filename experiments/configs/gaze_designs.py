@@ -37,6 +37,24 @@ DESIGNS = {
     "goal_offset_chunk": dict(
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
         ibc=SHORT_RUN, note="goal-offset chunks of 8, 4 executed per plan, both cues"),
+    "goal_offset_chunk_near": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc={**SHORT_RUN, "chains.fraction_near_expert": 0.25, "chains.near_expert_std": 0.05},
+        note="as goal_offset_chunk; a quarter of the counter-example chains start near the "
+             "expert (sharper energy minima)"),
+    "goal_offset_chunk_ens": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 2,
+                "ensemble": 0.1, **CUES},
+        ibc=SHORT_RUN, note="goal-offset chunks of 8 re-planned every 2 steps, the 4 "
+                            "overlapping plans temporally ensembled (m = 0.1)"),
+    "goal_offset_chunk_openloop": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
+                "feedback": False, **CUES},
+        ibc=SHORT_RUN, note="as goal_offset_chunk, but the observation shows the episode's "
+                            "start gaze instead of the current one (open-loop setpoint plan)"),
+    "goal_offset_chunk_lin": dict(
+        design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
+        ibc=SHORT_RUN, note="as goal_offset_chunk, linear action scale"),
 }
 
 

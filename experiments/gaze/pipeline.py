@@ -144,7 +144,8 @@ def prepare_training(agent_config, gaze_config, train_eps: Episodes,
     perm = np.random.default_rng(agent_config.train.seed).permutation(len(data["action"]))
     data = {k: v[perm] for k, v in data.items()}
     params = GazeParams.create(train_eps, env_actions, action_kind=design.env_kind,
-                               time_to_go=design.time_to_go, speaking=design.speaking)
+                               time_to_go=design.time_to_go, speaking=design.speaking,
+                               feedback=design.feedback)
     agent = configs.make_agent(agent_config, data["observation"].shape[1], design.act_dim)
     norm = fit_normalization(data["observation"], data["action"], data["action"].min(0),
                              data["action"].max(0), agent.action_norm)

@@ -151,6 +151,8 @@ def test_temporal_ensembling_weights_by_hand(episodes):
 def test_design_validation_and_names():
     with pytest.raises(UserError, match="design.execute must be an integer in"):
         gd.GazeDesign(horizon=4, execute=5)
+    with pytest.raises(UserError, match="feedback=False needs setpoint actions"):
+        gd.GazeDesign(feedback=False)
     with pytest.raises(UserError, match="design.action must be one of"):
         gd.GazeDesign(action="velocity")
     with pytest.raises(UserError, match="unknown field"):
@@ -161,13 +163,14 @@ def test_design_validation_and_names():
         "goal_offset-H8k4e0.1-asinh0.05+ttg+spk")
 
 
-def test_speaking_cue_in_env_matches_training_pairs(episodes):
-    d = gd.GazeDesign(action="setpoint", time_to_go=True, speaking=True)
+@pytest.mark.parametrize("feedback", [True, False])
+def test_cues_in_env_match_training_pairs(episodes, feedback):
+    d = gd.GazeDesign(action="setpoint", time_to_go=True, speaking=True, feedback=feedback)
     ep = episodes.take(np.arange(2))
     pairs, env_actions = gd.training_data(d, ep)
     assert pairs["observation"].shape == (98, 2 * 28)
     params = GazeParams.create(ep, env_actions, action_kind="setpoint", time_to_go=True,
-                               speaking=True)
+                               speaking=True, feedback=feedback)
     actions = jnp.asarray(gd.chunk_targets(d, ep)[:, :, 0], jnp.float32)   # the human's setpoints
     replay_policy = rollout.Policy(init=lambda k, o, h: jnp.zeros((), jnp.int32),
                                    act=lambda t, o, h, k: (actions[:, t], t + 1))
@@ -177,6 +180,14 @@ def test_speaking_cue_in_env_matches_training_pairs(episodes):
     seen = np.asarray(traj["history"]).reshape(-1, 56)
     spk = np.r_[22:28, 50:56]
     np.testing.assert_array_equal(seen[:, spk], pairs["observation"][:, spk])
+    own = np.r_[0:4, 28:32]   # own gaze and velocity, both history frames
+    np.testing.assert_allclose(seen[:, own], pairs["observation"][:, own], atol=0.1)
+    if not feedback:          # the start gaze and zero velocity, whatever the head does
+        start = np.repeat(ep.fac[:, 0], 49, axis=0)
+        np.testing.assert_allclose(seen[:, 0:2], start, atol=1e-6)
+        np.testing.assert_array_equal(seen[:, 2:4], 0.0)
+    else:
+        np.testing.assert_allclose(seen[:, 0:2], pairs["observation"][:, 0:2], atol=2e-3)
     np.testing.assert_allclose(np.asarray(pos), ep.fac, atol=0.01)
     unknown = dataclasses.replace(ep, speaking=None)
     with pytest.raises(UserError, match="speaking cue needs"):

@@ -24,6 +24,10 @@
   their precision under the agent's min-max / standard normalisation of a heavy-tailed range.
 * `time_to_go`, `speaking` — observation cues (`ibc_jax.tasks.gaze.episodes`): the fraction
   of the episode still to go, and every seat's speech activity.
+* `feedback` — True (the paper's): the observation holds the facilitator's current gaze and
+  velocity; False: the episode's start gaze and zero velocity instead, so the policy is an
+  open-loop plan of setpoints from (start, goal, time to go, the others' gaze and speech) and
+  never sees its own deviations (meant for setpoint actions, whose errors do not compound).
 
 `chunk_targets` builds the training targets from recorded `Episodes`; `encode` / `decode` map
 between env units (rad) and what the agent learns; `training_data` gives the agent's training
@@ -61,6 +65,7 @@ class GazeDesign:
     asinh_scale: float = 0.05
     time_to_go: bool = False
     speaking: bool = False
+    feedback: bool = True
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -76,6 +81,9 @@ class GazeDesign:
                                               and self.ensemble >= 0):
             raise UserError(f"design.ensemble must be None or a rate m >= 0, got "
                             f"{self.ensemble!r}")
+        if not self.feedback and self.action == "change":
+            raise UserError("design.feedback=False needs setpoint actions: changes applied "
+                            "without seeing the current gaze drift without bound")
         if not self.asinh_scale > 0:
             raise UserError(f"design.asinh_scale must be > 0 rad, got {self.asinh_scale!r}")
 
@@ -118,7 +126,8 @@ class GazeDesign:
                 s += f"e{self.ensemble:g}"
         if self.scale == "asinh":
             s += f"-asinh{self.asinh_scale:g}"
-        return s + ("+ttg" if self.time_to_go else "") + ("+spk" if self.speaking else "")
+        return s + ("+ttg" if self.time_to_go else "") + ("+spk" if self.speaking else "") + (
+            "" if self.feedback else "+openloop")
 
 
 PAPER = GazeDesign()
@@ -167,7 +176,12 @@ def training_data(design: GazeDesign, eps: Episodes):
     "action": [N, 2H]}` (float32, N = E · 49, D = `design.frame_obs_dim`, actions encoded) and
     the per-step env-unit actions `[N·H, 2]` (changes or world setpoints) the env's action
     bounds are fitted on."""
-    obs = stack_history(episode_observations(eps, design.time_to_go, design.speaking))[:, :-1]
+    frame = episode_observations(eps, design.time_to_go, design.speaking)
+    if not design.feedback:  # the start gaze, zero velocity on every frame (as the env shows)
+        frame = frame.copy()
+        frame[..., 0:2] = eps.fac[:, :1]
+        frame[..., 2:4] = 0.0
+    obs = stack_history(frame)[:, :-1]
     targets = chunk_targets(design, eps)                       # [E, 49, H, 2]
     act = encode(design, targets).reshape(len(eps), -1, design.act_dim)
     env = targets + (eps.fac[:, -1][:, None, None] if design.action == "goal_offset" else 0.0)

@@ -82,7 +82,8 @@ class GazeParams:
     """Controller, timing and the replayed episode(s). `fps` [Hz] (the data's), `kp` [1/s²],
     `kv` [1/s]; bounds `[2]` in rad/frame (changes) or rad (setpoints); `episode` one
     `EpisodeData` or a batch `[E]`; `action_kind` "change" | "setpoint"; `time_to_go`,
-    `speaking`: the observation cues."""
+    `speaking`: the observation cues; `feedback`: whether the observation shows the current
+    gaze (the paper's) or the episode's start."""
 
     episode: EpisodeData
     action_low: jnp.ndarray
@@ -94,6 +95,9 @@ class GazeParams:
     substeps: int = struct.field(pytree_node=False, default=50)
     # Cues outside the paper: the fraction of the episode still to go; speech per seat.
     time_to_go: bool = struct.field(pytree_node=False, default=False)
+    # False: the observation holds the episode's start gaze and zero velocity in place of the
+    # facilitator's current gaze and velocity (an open-loop plan; `design.GazeDesign.feedback`).
+    feedback: bool = struct.field(pytree_node=False, default=True)
     speaking: bool = struct.field(pytree_node=False, default=False)
     action_kind: str = struct.field(pytree_node=False, default="change")
 
@@ -156,6 +160,8 @@ def _frame_obs(params: GazeParams, state_pos, obs_vel, k):
     ttg = jnp.reshape(time_to_go_fraction(k, last), (1, 1)) if params.time_to_go else None
     spk = (jax.lax.dynamic_index_in_dim(data.speaking, k, axis=0, keepdims=True)
            if params.speaking else None)
+    if not params.feedback:
+        state_pos, obs_vel = data.start, jnp.zeros_like(obs_vel)
     return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, data.mask,
                               xp=jnp, time_to_go=ttg, speaking=spk)[0]
 
