@@ -1,0 +1,89 @@
+"""The design-study table of docs/gaze.md §11 from the `rows.jsonl` of several runs.
+
+    python -m experiments.gaze.study_table runs_study/results/*/rows.jsonl > study.md
+
+One line per (design, agent, fold), averaged over facilitator types: ASM, ASM reached, R² pitch /
+yaw, per-episode SPARC pitch / yaw with the human's, SPARC of the joined profiles (yaw), dwell-
+time and shift-amplitude Wasserstein-1, shifts per episode, the fraction of participant-speech
+frames spent looking at a speaker (the human's in the last line), train and evaluation seconds
+(summed over types); then the mean over folds.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+from experiments.configs import gaze_designs
+
+COLUMNS = (("asm", 2), ("asm_reached", 2), ("r2_pitch", 2), ("r2_yaw", 2), ("sparc_pitch", 2),
+           ("sparc_yaw", 2), ("sparc_joined_yaw", 1), ("dwell_w1_s", 2),
+           ("shift_amp_w1_rad", 2), ("shifts_per_episode", 1), ("speaker_gaze", 2))
+SUMMED = ("train_s", "eval_s")
+
+
+def load(paths) -> list[dict]:
+    rows = []
+    for path in paths:
+        with open(path) as f:
+            rows += [json.loads(line) for line in f if line.strip()]
+    return rows
+
+
+def _mean(rows, key):
+    vals = [np.nan if r.get(key) is None else float(r[key]) for r in rows]
+    return float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+
+
+def summarise(rows: list[dict]) -> dict:
+    """`{(design, agent, fold): {metric: mean over types}}` (train / eval s: summed)."""
+    out = {}
+    keys = sorted({(r.get("design", "paper"), r["agent"], r["fold"]) for r in rows},
+                  key=lambda k: (list(gaze_designs.DESIGNS).index(k[0])
+                                 if k[0] in gaze_designs.DESIGNS else 99, k[1], k[2]))
+    for d, a, fold in keys:
+        rs = [r for r in rows if r.get("design", "paper") == d and r["agent"] == a
+              and r["fold"] == fold]
+        v = {k: _mean(rs, k) for k, _ in COLUMNS}
+        v.update({k: float(sum(r.get(k, 0) for r in rs)) for k in SUMMED})
+        for k in ("sparc_pitch_human", "sparc_yaw_human", "speaker_gaze_human",
+                  "shifts_per_episode_human", "sparc_joined_yaw_human"):
+            v[k] = _mean(rs, k)
+        v["types"] = len(rs)
+        out[(d, a, fold)] = v
+    return out
+
+
+def _f(x, nd):
+    return "–" if not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def markdown(rows: list[dict]) -> str:
+    s = summarise(rows)
+    lines = ["| design | agent | fold | ASM | reached | R² pitch | R² yaw | SPARC pitch (human) | "
+             "SPARC yaw (human) | SPARC joined yaw | dwell W1 s | shift W1 rad | shifts/ep | "
+             "looks at speaker | train s | eval s |",
+             "|" + "---|" * 16]
+    for (d, a, fold), v in s.items():
+        lines.append(
+            f"| {d} | {a.upper()} | {fold} | {_f(v['asm'], 2)} | {_f(v['asm_reached'], 2)} | "
+            f"{_f(v['r2_pitch'], 2)} | {_f(v['r2_yaw'], 2)} | {_f(v['sparc_pitch'], 2)} "
+            f"({_f(v['sparc_pitch_human'], 2)}) | {_f(v['sparc_yaw'], 2)} "
+            f"({_f(v['sparc_yaw_human'], 2)}) | {_f(v['sparc_joined_yaw'], 1)} | "
+            f"{_f(v['dwell_w1_s'], 2)} | {_f(v['shift_amp_w1_rad'], 2)} | "
+            f"{_f(v['shifts_per_episode'], 1)} | {_f(v['speaker_gaze'], 2)} | "
+            f"{v['train_s']:.0f} | {v['eval_s']:.0f} |")
+    for fold in sorted({k[2] for k in s}):
+        h = [v for k, v in s.items() if k[2] == fold]
+        m = lambda key, h=h: float(np.nanmean([v[key] for v in h]))
+        lines.append(f"| human | | {fold} | 1 | 1 | 1 | 1 | {_f(m('sparc_pitch_human'), 2)} | "
+                     f"{_f(m('sparc_yaw_human'), 2)} | {_f(m('sparc_joined_yaw_human'), 1)} | "
+                     f"0 | 0 | {_f(m('shifts_per_episode_human'), 1)} | "
+                     f"{_f(m('speaker_gaze_human'), 2)} | | |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.stdout.write(markdown(load(sys.argv[1:])))
