@@ -21,32 +21,34 @@ from ibc_jax.tasks.gaze.design import GazeDesign
 
 SHORT_RUN = {"langevin.num_iterations": 10, "langevin.stepsize_init": 1.0,
              "langevin.noise_scale": 0.3, "langevin.delta_action_clip": 0.5}
+# SHORT_RUN with a quarter of the training chains started near the expert (sharper minima).
+NEAR = {**SHORT_RUN, "chains.fraction_near_expert": 0.25, "chains.near_expert_std": 0.05}
 CUES = {"time_to_go": True, "speaking": True}
 
 DESIGNS = {
     "paper": dict(design={}, note="the paper's protocol: per-frame change, no cues"),
     "paper_ttg": dict(design={"time_to_go": True}, note="the earlier time-to-go ablation"),
     "change_cues_asinh": dict(
-        design={"scale": "asinh", **CUES}, ibc=SHORT_RUN,
+        design={"scale": "asinh", **CUES}, ibc=NEAR,
         note="per-frame change, asinh-scaled (heavy tails), both cues"),
-    "setpoint_cues": dict(design={"action": "setpoint", **CUES}, ibc=SHORT_RUN,
+    "setpoint_cues": dict(design={"action": "setpoint", **CUES}, ibc=NEAR,
                           note="absolute setpoint, one step, both cues"),
     "goal_offset_cues": dict(
-        design={"action": "goal_offset", "scale": "asinh", **CUES}, ibc=SHORT_RUN,
+        design={"action": "goal_offset", "scale": "asinh", **CUES}, ibc=NEAR,
         note="setpoint relative to the goal, asinh-scaled, one step, both cues"),
     "goal_offset_chunk": dict(
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
         ibc=SHORT_RUN, note="goal-offset chunks of 8, 4 executed per plan, both cues"),
     "goal_offset_chunk_near": dict(
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
-        ibc={**SHORT_RUN, "chains.fraction_near_expert": 0.25, "chains.near_expert_std": 0.05},
+        ibc=NEAR,
         note="as goal_offset_chunk; a quarter of the counter-example chains start near the "
              "expert (sharper energy minima)"),
     "goal_offset_chunk_ens": dict(
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 2,
                 "ensemble": 0.1, **CUES},
-        ibc=SHORT_RUN, note="goal-offset chunks of 8 re-planned every 2 steps, the 4 "
-                            "overlapping plans temporally ensembled (m = 0.1)"),
+        ibc=NEAR, note="goal-offset chunks of 8 re-planned every 2 steps, the 4 "
+                       "overlapping plans temporally ensembled (m = 0.1)"),
     "goal_offset_chunk_openloop": dict(
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
                 "feedback": False, **CUES},
@@ -54,7 +56,14 @@ DESIGNS = {
                             "start gaze instead of the current one (open-loop setpoint plan)"),
     "goal_offset_chunk_lin": dict(
         design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
-        ibc=SHORT_RUN, note="as goal_offset_chunk, linear action scale"),
+        ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
+    "goal_offset_chunk_ttg": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
+                "time_to_go": True},
+        ibc=NEAR, note="as goal_offset_chunk_near without the speaking cue"),
+    "goal_offset_chunk_nocues": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4},
+        ibc=NEAR, note="as goal_offset_chunk_near without either cue"),
 }
 
 
