@@ -167,8 +167,16 @@ class ChunkCarry(struct.PyTreeNode):
     since: jnp.ndarray
 
 
+def shift_plan(plan: jnp.ndarray, steps: int) -> jnp.ndarray:
+    """`plan [..., H, A]` advanced by `steps`: its remaining steps first, then the last step
+    repeated (where a re-plan `steps` later would start from)."""
+    rest = plan[..., steps:, :]
+    pad = jnp.repeat(plan[..., -1:, :], steps, axis=-2)
+    return jnp.concatenate([rest, pad], axis=-2)
+
+
 def chunk_policy(plan: Callable, horizon: int, execute: int, num_plans: int = 1,
-                 ensemble: float | None = None) -> Policy:
+                 ensemble: float | None = None, warm_plan: Callable | None = None) -> Policy:
     """Action chunks in receding horizon: `plan(obs, history, key) -> [..., horizon, A]` is
     called on the first step and then every `execute` steps (exactly `execute` steps of each
     plan are executed, the rest is dropped at the re-plan); between plans the carry holds it.
@@ -179,6 +187,10 @@ def chunk_policy(plan: Callable, horizon: int, execute: int, num_plans: int = 1,
     newest plan's. Re-planning is a `lax.cond` on a scalar, so a batch policy plans once per
     `execute` steps for all its episodes (vmapped per-episode policies compute both branches,
     with the same result).
+
+    `warm_plan(obs, history, key, previous) -> [..., horizon, A]`: re-plans after the first
+    start from `previous`, the newest plan advanced by `execute` steps (`shift_plan`), e.g. an
+    IBC agent's warm-started chains; the first plan is `plan`'s (cold).
     """
     if not 1 <= execute <= horizon:
         raise ValueError(f"execute must be in [1, horizon = {horizon}], got {execute}")
@@ -193,7 +205,14 @@ def chunk_policy(plan: Callable, horizon: int, execute: int, num_plans: int = 1,
 
     def act(carry: ChunkCarry, obs, hist, key):
         def replan(c):
-            new = plan(obs, hist, key)[..., None, :, :]
+            if warm_plan is None:
+                new = plan(obs, hist, key)
+            else:
+                new = jax.lax.cond(
+                    c.filled == 0, lambda: plan(obs, hist, key),
+                    lambda: warm_plan(obs, hist, key, shift_plan(c.plans[..., 0, :, :],
+                                                                  execute)))
+            new = new[..., None, :, :]
             plans = jnp.concatenate([new, c.plans[..., :-1, :, :]], axis=-3)
             return ChunkCarry(plans=plans, filled=jnp.minimum(c.filled + 1, num_plans),
                               since=jnp.zeros((), jnp.int32))

@@ -57,6 +57,12 @@ DESIGNS = {
     "goal_offset_chunk_lin": dict(
         design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
+    "goal_offset_chunk_warm": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc={**NEAR, "inference.warm_start.enabled": True,
+             "inference.warm_start.stepsize_init": 1.0},
+        note="as goal_offset_chunk_near; each re-plan's chains start around the previous plan "
+             "advanced by 4 steps (64 warm + 64 uniform chains, 10 iterations)"),
     "goal_offset_chunk_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
                 "time_to_go": True},

@@ -194,3 +194,28 @@ def test_cues_in_env_match_training_pairs(episodes, feedback):
         GazeParams.create(unknown, env_actions, speaking=True)
     with pytest.raises(UserError, match="speaking cue needs"):
         gd.training_data(d, unknown)
+
+
+def test_warm_plans_start_from_the_shifted_previous_plan(episodes):
+    params = GazeParams.create(episodes, np.array([[-1.0, -1.0], [1.0, 1.0]]), time_to_go=True)
+    horizon, execute = 4, 3
+    cold = _tagging_plan(horizon)
+
+    def warm(obs, hist, key, previous):   # continue from the previous plan, advanced
+        return previous + 1e-3
+
+    policy = rollout.chunk_policy(cold, horizon, execute, warm_plan=warm)
+    traj, _ = rollout.make_rollout(ENV, lambda _: policy, 2, batch_policy=True)(
+        None, params, jax.random.key(5))
+    a = np.asarray(traj["action"])[0, :, 0]
+    # Plan 0 (cold) executes steps 0-2: p0[j] = p0[0] + j · 1e-6 (the tagging plan at t = 0).
+    np.testing.assert_allclose(a[:3], a[0] + 1e-6 * np.arange(3), atol=1e-9)
+    # Plan 1 (step 3) = plan 0 advanced by 3 steps, [p0[3]] padded with p0[3], + 1e-3; plan 2
+    # = plan 1 advanced (all p0[3] + 1e-3) + 1e-3.
+    p03 = a[0] + 3e-6
+    np.testing.assert_allclose(a[3:6], p03 + 1e-3, atol=1e-8)
+    np.testing.assert_allclose(a[6:9], p03 + 2e-3, atol=1e-8)
+    np.testing.assert_array_equal(
+        rollout.shift_plan(jnp.arange(8.0).reshape(4, 2), 3), [[6, 7], [6, 7], [6, 7], [6, 7]])
+    np.testing.assert_array_equal(
+        rollout.shift_plan(jnp.arange(8.0).reshape(4, 2), 1), [[2, 3], [4, 5], [6, 7], [6, 7]])

@@ -199,8 +199,9 @@ def design_policy(design: GazeDesign, agent, agent_state):
     """The batch policy of a trained agent under `design` (for `rollout.make_rollout`):
     it plans `agent.act(history) → decode` chunks of H steps, executes `execute` of them per
     plan (temporal ensembling if `design.ensemble`), and hands the env one step's change or
-    world setpoint. The paper's design (H = k = 1, change, linear) is `rollout.agent_policy`,
-    which also supports IBC's warm-started inference."""
+    world setpoint. The paper's design (H = k = 1, change, linear) is `rollout.agent_policy`.
+    An IBC agent with `inference.warm_start` starts each re-plan's chains around the previous
+    plan advanced by `execute` steps (`rollout.shift_plan`), the first plan cold."""
     import jax.numpy as jnp
 
     from ibc_jax import rollout
@@ -212,5 +213,14 @@ def design_policy(design: GazeDesign, agent, agent_state):
         u = agent.act(agent_state, hist, key)
         return decode(design, u, goal_of(obs), xp=jnp)
 
+    def warm_plan(obs, hist, key, previous):  # previous [E, H, 2] env units → agent units
+        goal = goal_of(obs)
+        prev = previous - goal[..., None, :] if design.action == "goal_offset" else previous
+        u_prev = encode(design, prev, xp=jnp).reshape(prev.shape[:-2] + (design.act_dim,))
+        u = agent.act(agent_state, hist, key, previous=u_prev)
+        return decode(design, u, goal, xp=jnp)
+
+    inference = getattr(agent.config, "inference", None)
+    warm = inference is not None and inference.warm_start is not None
     return rollout.chunk_policy(plan, design.horizon, design.execute, design.num_plans,
-                                design.ensemble)
+                                design.ensemble, warm_plan if warm else None)
