@@ -54,6 +54,10 @@ DESIGNS = {
                 "feedback": False, **CUES},
         ibc=SHORT_RUN, note="as goal_offset_chunk, but the observation shows the episode's "
                             "start gaze instead of the current one (open-loop setpoint plan)"),
+    "goal_offset_chunk_openloop_near": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
+                "feedback": False, **CUES},
+        ibc=NEAR, note="as goal_offset_chunk_openloop with the NEAR sampler"),
     "goal_offset_chunk_lin": dict(
         design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
