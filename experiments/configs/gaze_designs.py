@@ -58,6 +58,10 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
                 "feedback": False, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_openloop with the NEAR sampler"),
+    "goal_offset_chunk_big": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc={**NEAR, "inference.num_action_samples": 256, "inference.langevin_num_iterations": 20},
+        note="as goal_offset_chunk_near, inference 256 chains x 20 iterations (not 64 x 10)"),
     "goal_offset_chunk_s02": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 4, **CUES},
