@@ -3,7 +3,7 @@
 In memory a `GazeTable` holds NumPy arrays of shape `[T, P]` (T frames, P people; person index =
 seat index). On disk it is a long-format CSV, one row per (frame, person), with the columns
 
-    frame, time_s, person, role, seat_azimuth_rad, yaw, pitch, valid, confidence
+    frame, time_s, person, role, seat_azimuth_rad, yaw, pitch, valid, confidence[, speaking]
 
 optionally followed by the face columns (`FACE_COLUMNS`: where the person's face was found
 and how sure the detector was; the video pipeline writes them)
@@ -22,8 +22,13 @@ azimuth / elevation. Rows with `valid == 0` carry no usable angle (written as `n
 
 `read_table` checks everything against the format and the sidecar (field types and ranges,
 `time_s` = frame / fps within 1 ms, `seat_azimuth_rad` = the sidecar's value within 1e-4 rad,
-confidence in [0, 1], valid angles in [-pi, pi]); a `GazeTableError` names the file, line,
-column and the value expected and found.
+confidence in [0, 1], valid angles in [-pi, pi], `speaking` 0 or 1); a `GazeTableError` names
+the file, line, column and the value expected and found.
+
+The optional last column `speaking` (0/1) says who is talking on each frame (from the
+simulator's turns, or a speaker-diarization RTTM file through
+`data_prep.gaze.importers.import_rttm`). A table without it has unknown speech activity
+(`GazeTable.speaking is None`); it is all-or-nothing per table.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ FACE_COLUMNS = ("face_azimuth_rad", "face_elevation_rad", "face_size_rad", "face
 META_FIELDS = (
     "fps", "num_people", "facilitator_type", "facilitator_person", "seat_azimuths_rad", "source",
 )
+SPEAKING_COLUMN = "speaking"  # optional 10th column: 0/1 per (frame, person)
 ROLES = ("facilitator", "participant")
 FACILITATOR_TYPES = ("teacher", "music_teacher", "musician")
 
@@ -61,7 +67,8 @@ class GazeTableError(UserError):
 @dataclasses.dataclass
 class GazeTable:
     """One session. Arrays are `[T, P]`; `yaw`, `pitch` in radians, `valid` bool,
-    `confidence` in [0, 1]; `seat_azimuths_rad [P]` world azimuth of each seat (+ = right)."""
+    `confidence` in [0, 1]; `seat_azimuths_rad [P]` world azimuth of each seat (+ = right);
+    `speaking [T, P]` bool (who talks on each frame) or None (unknown)."""
 
     yaw: np.ndarray
     pitch: np.ndarray
@@ -78,6 +85,7 @@ class GazeTable:
     # face was found) and `face_score [T, P]` in [0, 1] (0 where none). Both or neither.
     face_box: np.ndarray | None = None
     face_score: np.ndarray | None = None
+    speaking: np.ndarray | None = None  # [T, P] bool; None = speech activity unknown
 
     @property
     def num_frames(self) -> int:
@@ -108,10 +116,11 @@ class GazeTable:
         shape = self.yaw.shape
         if len(shape) != 2 or shape[0] < 1 or shape[1] < 2:
             raise GazeTableError(f"{where}: yaw must be [T >= 1, P >= 2], got shape {shape}")
-        for field in ("pitch", "valid", "confidence"):
-            if getattr(self, field).shape != shape:
+        for field in ("pitch", "valid", "confidence") + (
+                ("speaking",) if self.speaking is not None else ()):
+            if np.shape(getattr(self, field)) != shape:
                 raise GazeTableError(
-                    f"{where}: {field} has shape {getattr(self, field).shape}, yaw has {shape}")
+                    f"{where}: {field} has shape {np.shape(getattr(self, field))}, yaw has {shape}")
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise GazeTableError(f"{where}: fps must be positive, got {self.fps}")
         if self.facilitator_type not in FACILITATOR_TYPES:
@@ -144,7 +153,20 @@ class GazeTable:
             raise GazeTableError(f"{where}: face_box and face_score go together")
         if self.face_box is not None:
             _check_faces(where, self.face_box, self.face_score, shape)
+        if self.speaking is not None:
+            s = np.asarray(self.speaking)
+            bad = ~np.isin(s, (0, 1))
+            if bad.any():
+                t, p = np.argwhere(bad)[0]
+                raise GazeTableError(f"{where}: speaking = {s[t, p].item()!r} is not 0 or 1 "
+                                     f"(frame {t}, person {p})")
+            self.speaking = s.astype(bool)
         return self
+
+    def with_speaking(self, speaking: np.ndarray | None) -> GazeTable:
+        """A copy with speech activity `speaking [T, P]` (0/1 or bool; None = unknown)."""
+        return dataclasses.replace(self, speaking=None if speaking is None
+                                   else np.asarray(speaking)).validate(self.name)
 
 
 def _check_faces(where: str, box: np.ndarray, score: np.ndarray, shape, locate=None) -> None:
@@ -190,17 +212,21 @@ def write_table(table: GazeTable, path: str) -> None:
     roles = np.where(persons == table.facilitator_person, "facilitator", "participant")
     az = np.asarray(table.seat_azimuths_rad)[persons]
     faces = table.face_box is not None
-    tails = ([f",{b[0]:.6f},{b[1]:.6f},{b[2]:.6f},{s:.4f}" for b, s in zip(
+    with_speaking = table.speaking is not None
+    header = COLUMNS + (FACE_COLUMNS if faces else ()) + ((SPEAKING_COLUMN,) if with_speaking else ())
+    face_tails = ([f",{b[0]:.6f},{b[1]:.6f},{b[2]:.6f},{s:.4f}" for b, s in zip(
         table.face_box.reshape(-1, 3), table.face_score.reshape(-1), strict=True)]
-             if faces else [""] * len(frames))
+                  if faces else [""] * len(frames))
+    speaking_tails = ([f",{int(v)}" for v in table.speaking.reshape(-1)] if with_speaking
+                      else [""] * len(frames))
 
     def write_csv(f):
-        f.write(",".join(COLUMNS + (FACE_COLUMNS if faces else ())) + "\n")
+        f.write(",".join(header) + "\n")
         lines = [
-            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}{tl}\n"
-            for fr, pe, ro, a, y, pi, v, c, tl in zip(
+            f"{fr},{fr / table.fps:.6f},{pe},{ro},{a:.6f},{y:.6f},{pi:.6f},{int(v)},{c:.4f}{ft}{st}\n"
+            for fr, pe, ro, a, y, pi, v, c, ft, st in zip(
                 frames, persons, roles, az, yaw, pitch, valid, table.confidence.reshape(-1),
-                tails, strict=True)
+                face_tails, speaking_tails, strict=True)
         ]
         f.writelines(lines)
 
@@ -296,10 +322,12 @@ def read_table(path: str) -> GazeTable:
     reader = csv.reader(io.StringIO(text, newline=""))
     header = next(reader, None)
     names = None if header is None else tuple(h.strip() for h in header)
-    if names not in (COLUMNS, COLUMNS + FACE_COLUMNS):
+    allowed = [COLUMNS + faces + speaking for faces in ((), FACE_COLUMNS)
+               for speaking in ((), (SPEAKING_COLUMN,))]
+    if names not in allowed:
         raise GazeTableError(
             f"{path}: line 1: header must be {','.join(COLUMNS)} (optionally followed by "
-            f"{','.join(FACE_COLUMNS)}), got {header}")
+            f"{','.join(FACE_COLUMNS)}, then optionally {SPEAKING_COLUMN}), got {header}")
     rows = list(reader)
     if not rows:
         raise GazeTableError(f"{path}: no data rows after the header")
@@ -330,7 +358,8 @@ def read_table(path: str) -> GazeTable:
                     float(text)
                 except ValueError:
                     fail(i, col, f"cannot parse {text!r} as a number")
-        if col in ("frame", "person", "valid") and (values != np.round(values)).any():
+        if col in ("frame", "person", "valid", SPEAKING_COLUMN) and (
+                values != np.round(values)).any():
             i = int(np.flatnonzero(values != np.round(values))[0])
             fail(i, col, f"{cells[i, j]!r} is not an integer")
         cols[col] = values
@@ -379,9 +408,17 @@ def read_table(path: str) -> GazeTable:
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         fail(i, "confidence", f"{cells[i, 8]!r} outside [0, 1]")
+    speaking = None
+    if SPEAKING_COLUMN in cols:
+        bad = ~np.isin(cols[SPEAKING_COLUMN], (0, 1))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            fail(i, SPEAKING_COLUMN,
+                 f"must be 0 or 1, got {cells[i, names.index(SPEAKING_COLUMN)]!r}")
+        speaking = cols[SPEAKING_COLUMN].reshape(t, num_people) == 1
     out = {k: cols[k].reshape(t, num_people) for k in ("yaw", "pitch", "valid", "confidence")}
     face_box = face_score = None
-    if names == COLUMNS + FACE_COLUMNS:
+    if FACE_COLUMNS[0] in names:
         face_box = np.stack([cols[k].reshape(t, num_people) for k in FACE_COLUMNS[:3]], -1)
         face_score = cols["face_score"].reshape(t, num_people)
         _check_faces(path, face_box, face_score, (t, num_people),
@@ -394,7 +431,7 @@ def read_table(path: str) -> GazeTable:
         seat_azimuths_rad=np.asarray(meta["seat_azimuths_rad"], float), source=meta["source"],
         name=name[:-4] if name.endswith(".csv") else name,
         extra={k: v for k, v in meta.items() if k not in META_FIELDS},
-        face_box=face_box, face_score=face_score,
+        face_box=face_box, face_score=face_score, speaking=speaking,
     )
     return table.validate(path)
 

@@ -1,0 +1,122 @@
+"""The gaze policy designs the experiments compare (docs/gaze.md §11): action representation ×
+observation cues × sampler, each a name the gaze config's `designs` lists
+(`--gaze_config.designs=paper,setpoint_cues`).
+
+An entry: `design` (the fields of `ibc_jax.tasks.gaze.design.GazeDesign`: action, horizon,
+execute, ensemble, scale, asinh_scale, time_to_go, speaking; unset = the paper's), `ibc` and
+`mse` (dotted overrides of the agent configs, e.g. the Langevin schedule), `note`. The run
+directory of a (design, agent) is keyed by everything it changes, so designs never share
+checkpoints unless they train the same thing.
+
+`SHORT_RUN`: the short-run Langevin schedule of issue #12 (10 iterations matching the original
+100-iteration chain: step size 1.0, noise 0.3, per-step clip 0.5).
+"""
+
+from __future__ import annotations
+
+import copy
+
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze.design import GazeDesign
+
+SHORT_RUN = {"langevin.num_iterations": 10, "langevin.stepsize_init": 1.0,
+             "langevin.noise_scale": 0.3, "langevin.delta_action_clip": 0.5}
+# SHORT_RUN with a quarter of the training chains started near the expert (sharper minima).
+NEAR = {**SHORT_RUN, "chains.fraction_near_expert": 0.25, "chains.near_expert_std": 0.05}
+CUES = {"time_to_go": True, "speaking": True}
+
+DESIGNS = {
+    "paper": dict(design={}, note="the paper's protocol: per-frame change, no cues"),
+    "paper_ttg": dict(design={"time_to_go": True}, note="the earlier time-to-go ablation"),
+    "change_cues_asinh": dict(
+        design={"scale": "asinh", **CUES}, ibc=NEAR,
+        note="per-frame change, asinh-scaled (heavy tails), both cues"),
+    "setpoint_cues": dict(design={"action": "setpoint", **CUES}, ibc=NEAR,
+                          note="absolute setpoint, one step, both cues"),
+    "goal_offset_cues": dict(
+        design={"action": "goal_offset", "scale": "asinh", **CUES}, ibc=NEAR,
+        note="setpoint relative to the goal, asinh-scaled, one step, both cues"),
+    "goal_offset_chunk": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc=SHORT_RUN, note="goal-offset chunks of 8, 4 executed per plan, both cues"),
+    "goal_offset_chunk_near": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc=NEAR,
+        note="as goal_offset_chunk; a quarter of the counter-example chains start near the "
+             "expert (sharper energy minima)"),
+    "goal_offset_chunk_ens": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 2,
+                "ensemble": 0.1, **CUES},
+        ibc=NEAR, note="goal-offset chunks of 8 re-planned every 2 steps, the 4 "
+                       "overlapping plans temporally ensembled (m = 0.1)"),
+    "goal_offset_chunk_openloop": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
+                "feedback": False, **CUES},
+        ibc=SHORT_RUN, note="as goal_offset_chunk, but the observation shows the episode's "
+                            "start gaze instead of the current one (open-loop setpoint plan)"),
+    "goal_offset_chunk_openloop_near": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
+                "feedback": False, **CUES},
+        ibc=NEAR, note="as goal_offset_chunk_openloop with the NEAR sampler"),
+    "goal_offset_chunk_big": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc={**NEAR, "inference.num_action_samples": 256, "inference.langevin_num_iterations": 20},
+        note="as goal_offset_chunk_near, inference 256 chains x 20 iterations (not 64 x 10)"),
+    "goal_offset_chunk_s02": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, **CUES},
+        ibc=NEAR, note="as goal_offset_chunk_near, asinh scale 0.02 rad (finer near the goal)"),
+    "goal_offset_chunk_lin": dict(
+        design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
+        ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
+    "goal_offset_chunk_warm": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc={**NEAR, "inference.warm_start.enabled": True,
+             "inference.warm_start.stepsize_init": 1.0},
+        note="as goal_offset_chunk_near; each re-plan's chains start around the previous plan "
+             "advanced by 4 steps (64 warm + 64 uniform chains, 10 iterations)"),
+    "goal_offset_chunk_ttg": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4,
+                "time_to_go": True},
+        ibc=NEAR, note="as goal_offset_chunk_near without the speaking cue"),
+    "goal_offset_chunk_nocues": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4},
+        ibc=NEAR, note="as goal_offset_chunk_near without either cue"),
+}
+
+
+def get(name: str) -> dict:
+    """The entry `name` with every field present: `design` (a `GazeDesign`), `ibc`, `mse`."""
+    if name not in DESIGNS:
+        raise UserError(f"gaze_config.designs: unknown design {name!r}; known: "
+                        f"{sorted(DESIGNS)} (experiments/configs/gaze_designs.py)")
+    entry = DESIGNS[name]
+    return {"name": name, "design": GazeDesign.from_config(entry.get("design", {})),
+            "ibc": dict(entry.get("ibc", {})), "mse": dict(entry.get("mse", {})),
+            "note": entry.get("note", "")}
+
+
+def names(spec) -> list[str]:
+    """`"paper,setpoint_cues"` (or a sequence) → the list of names, each checked."""
+    out = [n.strip() for n in (spec.split(",") if isinstance(spec, str) else spec) if n.strip()]
+    if not out:
+        raise UserError("gaze_config.designs lists no design")
+    for n in out:
+        get(n)
+    return out
+
+
+def apply(agent_config, overrides: dict):
+    """A copy of `agent_config` with the dotted `overrides` set (each key must exist)."""
+    c = copy.deepcopy(agent_config)
+    for key, value in overrides.items():
+        node = c
+        *path, leaf = key.split(".")
+        for p in path:
+            if p not in node:
+                raise UserError(f"design override {key!r}: the agent config has no {p!r}")
+            node = node[p]
+        if leaf not in node:
+            raise UserError(f"design override {key!r}: the agent config has no {leaf!r}")
+        node[leaf] = value
+    return c
