@@ -62,6 +62,12 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
         ibc={**NEAR, "inference.num_action_samples": 256, "inference.langevin_num_iterations": 20},
         note="as goal_offset_chunk_near, inference 256 chains x 20 iterations (not 64 x 10)"),
+    "goal_offset_chunk_sharp": dict(
+        design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
+        ibc={**NEAR, "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
+             "ibc.num_counter_examples": 16},
+        note="as goal_offset_chunk_near, 16 counter-examples, half of them started at the "
+             "expert + N(0, 0.02²)"),
     "goal_offset_chunk_s02": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 4, **CUES},
