@@ -89,6 +89,20 @@ def base_config(agent: str = "ibc") -> ml_collections.ConfigDict:
     return c
 
 
+def set_dotted(config: ml_collections.ConfigDict, key: str, value, source: str) -> None:
+    """`config[a][b][c] = value` for `key = "a.b.c"`, in place; every part must exist already
+    (`UserError` naming `source`, the key and the missing part)."""
+    *path, leaf = key.split(".")
+    node = config
+    for part in path:
+        if part not in node:
+            raise UserError(f"{source} {key!r}: the config has no section {part!r}")
+        node = node[part]
+    if leaf not in node:
+        raise UserError(f"{source} {key!r}: the config has no field {leaf!r}")
+    node[leaf] = value
+
+
 def _check_fields(section, known, name: str) -> None:
     unknown = sorted(set(dict(section)) - set(known))
     if unknown:

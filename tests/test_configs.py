@@ -113,3 +113,18 @@ def test_an_unreadable_operative_config_is_named(tmp_path):
     (tmp_path / "operative_config.json").write_text("{")
     with pytest.raises(UserError, match="operative_config.json: unreadable"):
         check_rerun(workdir, base_config())
+
+
+def test_set_dotted_names_the_missing_part():
+    import ml_collections
+
+    from ibc_jax.configs import set_dotted
+    from ibc_jax.errors import UserError
+
+    c = ml_collections.ConfigDict({"a": {"b": 1}})
+    set_dotted(c, "a.b", 2, "--set")
+    assert c.a.b == 2
+    with pytest.raises(UserError, match="--set 'x.b': the config has no section 'x'"):
+        set_dotted(c, "x.b", 2, "--set")
+    with pytest.raises(UserError, match="design override 'a.c': the config has no field 'c'"):
+        set_dotted(c, "a.c", 2, "design override")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 
+from ibc_jax.configs import set_dotted
 from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze.design import GazeDesign
 
@@ -120,13 +121,5 @@ def apply(agent_config, overrides: dict):
     """A copy of `agent_config` with the dotted `overrides` set (each key must exist)."""
     c = copy.deepcopy(agent_config)
     for key, value in overrides.items():
-        node = c
-        *path, leaf = key.split(".")
-        for p in path:
-            if p not in node:
-                raise UserError(f"design override {key!r}: the agent config has no {p!r}")
-            node = node[p]
-        if leaf not in node:
-            raise UserError(f"design override {key!r}: the agent config has no {leaf!r}")
-        node[leaf] = value
+        set_dotted(c, key, value, "design override")
     return c

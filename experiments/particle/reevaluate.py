@@ -22,6 +22,8 @@ from ibc_jax.errors import UserError
 
 def apply_overrides(config, overrides: list[str]):
     """`["a.b.c=1", ...]` applied to a ConfigDict in place (JSON values)."""
+    from ibc_jax.configs import set_dotted
+
     for item in overrides:
         path, sep, raw = item.partition("=")
         if not sep:
@@ -30,16 +32,7 @@ def apply_overrides(config, overrides: list[str]):
             value = json.loads(raw)
         except json.JSONDecodeError:
             value = raw
-        *parents, leaf = path.split(".")
-        node = config
-        for p in parents:
-            if p not in node:
-                raise UserError(f"--set {item!r}: the config has no section {p!r}")
-            node = node[p]
-        if leaf not in node:
-            raise UserError(f"--set {item!r}: config section {'.'.join(parents)!r} has no "
-                            f"field {leaf!r}")
-        node[leaf] = value
+        set_dotted(config, path, value, "--set")
     return config
 
 
