@@ -23,6 +23,9 @@ SHORT_RUN = {"langevin.num_iterations": 10, "langevin.stepsize_init": 1.0,
              "langevin.noise_scale": 0.3, "langevin.delta_action_clip": 0.5}
 # SHORT_RUN with a quarter of the training chains started near the expert (sharper minima).
 NEAR = {**SHORT_RUN, "chains.fraction_near_expert": 0.25, "chains.near_expert_std": 0.05}
+# NEAR, sharper: 16 counter-examples, half of them started at the expert + N(0, 0.02²).
+SHARP = {**NEAR, "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
+         "ibc.num_counter_examples": 16}
 CUES = {"time_to_go": True, "speaking": True}
 
 DESIGNS = {
@@ -64,8 +67,7 @@ DESIGNS = {
         note="as goal_offset_chunk_near, inference 256 chains x 20 iterations (not 64 x 10)"),
     "goal_offset_chunk_sharp": dict(
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
-        ibc={**NEAR, "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
-             "ibc.num_counter_examples": 16},
+        ibc=SHARP,
         note="as goal_offset_chunk_near, 16 counter-examples, half of them started at the "
              "expert + N(0, 0.02²)"),
     "goal_offset_chunk_s02": dict(
@@ -76,6 +78,10 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 4, "feedback": False, **CUES},
         ibc=NEAR, note="open-loop goal-offset chunks, asinh scale 0.02 rad, NEAR sampler"),
+    "goal_offset_chunk_sharp_s02": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, **CUES},
+        ibc=SHARP, note="goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
     "goal_offset_chunk_lin": dict(
         design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
