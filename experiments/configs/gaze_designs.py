@@ -82,6 +82,10 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 4, **CUES},
         ibc=SHARP, note="goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
+    "goal_offset_chunk_openloop_sharp_s02": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, **CUES},
+        ibc=SHARP, note="open-loop goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
     "goal_offset_chunk_lin": dict(
         design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
