@@ -86,6 +86,15 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 4, "feedback": False, **CUES},
         ibc=SHARP, note="open-loop goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
+    "goal_offset_chunk_openloop_s02_ens": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 2, "ensemble": 0.0, "feedback": False, **CUES},
+        ibc=NEAR, note="as goal_offset_chunk_openloop_s02, re-planned every 2 steps, the 4 "
+                       "overlapping plans averaged (m = 0)"),
+    "goal_offset_chunk_openloop_s02_k8": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 8, "feedback": False, **CUES},
+        ibc=NEAR, note="as goal_offset_chunk_openloop_s02, all 8 steps of a plan executed"),
     "goal_offset_chunk_lin": dict(
         design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
