@@ -95,6 +95,26 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 8, "feedback": False, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_openloop_s02, all 8 steps of a plan executed"),
+    # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
+    "openloop_sharp_s02_ttg": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, "time_to_go": True},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 without the speaking cue"),
+    "openloop_sharp_s02_nocues": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 without either cue"),
+    "openloop_sharp_s02_h1": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02,
+                "feedback": False, **CUES},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 without chunks (H = k = 1)"),
+    "openloop_sharp_setpoint": dict(
+        design={"action": "setpoint", "horizon": 8, "execute": 4, "feedback": False, **CUES},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 with absolute setpoints "
+                        "(linear scale) instead of goal offsets"),
+    "openloop_sharp_lin": dict(
+        design={"action": "goal_offset", "horizon": 8, "execute": 4, "feedback": False, **CUES},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 with a linear action scale"),
     "goal_offset_chunk_lin": dict(
         design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
