@@ -95,6 +95,10 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 8, "feedback": False, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_openloop_s02, all 8 steps of a plan executed"),
+    "goal_offset_chunk_openloop_sharp_s02_ens": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 2, "ensemble": 0.0, "feedback": False, **CUES},
+        ibc=SHARP, note="as goal_offset_chunk_openloop_s02_ens with the SHARP sampler"),
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
     "openloop_sharp_s02_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
