@@ -99,6 +99,16 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 2, "ensemble": 0.0, "feedback": False, **CUES},
         ibc=SHARP, note="as goal_offset_chunk_openloop_s02_ens with the SHARP sampler"),
+    "goal_offset_chunk_openloop_sharp_s02_dct4": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "basis": 4, "feedback": False, **CUES},
+        ibc=SHARP, note="as goal_offset_chunk_openloop_sharp_s02, each chunk as its first 4 DCT "
+                        "coefficients per axis (8-D instead of 16-D, smooth by construction)"),
+    "goal_offset_h16_openloop_sharp_s02_dct6": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 16,
+                "execute": 8, "basis": 6, "feedback": False, **CUES},
+        ibc=SHARP, note="chunks of 16 executed 8 at a time (Diffusion Policy's), as 6 DCT "
+                        "coefficients per axis (12-D), open loop, SHARP sampler"),
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
     "openloop_sharp_s02_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,

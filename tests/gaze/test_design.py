@@ -47,7 +47,7 @@ def test_encode_decode_and_replay_reproduce_the_human(episodes, action):
     dec = gd.decode(d, pairs["action"].astype(np.float64), goal)       # [N, H, 2]
     np.testing.assert_allclose(dec.reshape(-1, 2), env_actions, atol=1e-6)
     # asinh keeps small values: 1 mrad stays ~1 mrad, 1 rad shrinks to ~0.18.
-    np.testing.assert_allclose(gd.encode(d, np.array([1e-3, 1.0])), [1e-3, 0.05 * np.arcsinh(20)],
+    np.testing.assert_allclose(gd.scale(d, np.array([1e-3, 1.0])), [1e-3, 0.05 * np.arcsinh(20)],
                                rtol=1e-3)
     params = GazeParams.create(episodes, env_actions, action_kind=d.env_kind)
     first = dec[:, 0].reshape(4, 49, 2)
@@ -219,3 +219,31 @@ def test_warm_plans_start_from_the_shifted_previous_plan(episodes):
         rollout.shift_plan(jnp.arange(8.0).reshape(4, 2), 3), [[6, 7], [6, 7], [6, 7], [6, 7]])
     np.testing.assert_array_equal(
         rollout.shift_plan(jnp.arange(8.0).reshape(4, 2), 1), [[2, 3], [4, 5], [6, 7], [6, 7]])
+
+
+def test_dct_basis_chunks(episodes):
+    c = gd.dct_basis(8, 8)
+    np.testing.assert_allclose(c @ c.T, np.eye(8), atol=1e-12)          # orthonormal
+    full = gd.GazeDesign(action="goal_offset", horizon=8, execute=4, basis=8)
+    low = gd.GazeDesign(action="goal_offset", horizon=8, execute=4, basis=3)
+    assert full.act_dim == 16 and low.act_dim == 6 and low.name() == "goal_offset-H8k4-dct3"
+    t = gd.chunk_targets(full, episodes)[:, :5]                          # [E, 5, 8, 2]
+    goal = np.broadcast_to(episodes.goal[:, None], (4, 5, 2))
+    np.testing.assert_allclose(gd.decode(full, gd.encode(full, t), goal) - goal[..., None, :],
+                               t, atol=1e-12)                             # M = H: exact
+    # M = 3: the least-squares projection on the 3 slowest cosines, by hand.
+    u = gd.encode(low, t)
+    assert u.shape == (4, 5, 6)
+    basis = c[:3]                                                         # [3, 8]
+    coef = np.linalg.lstsq(basis.T, t[1, 2, :, 0], rcond=None)[0]
+    np.testing.assert_allclose(u[1, 2, 0::2], coef, atol=1e-10)
+    smooth = gd.decode(low, u, goal) - goal[..., None, :]
+    np.testing.assert_allclose(smooth[1, 2, :, 0], basis.T @ coef, atol=1e-10)
+    # A constant chunk (holding still) is represented exactly.
+    const = np.full((1, 8, 2), 0.3)
+    np.testing.assert_allclose(gd.decode(low, gd.encode(low, const), np.zeros((1, 2))), const,
+                               atol=1e-12)
+    pairs, env = gd.training_data(low, episodes)
+    assert pairs["action"].shape == (4 * 49, 6) and env.shape == (4 * 49 * 8, 2)
+    with pytest.raises(UserError, match="design.basis must be an integer in"):
+        gd.GazeDesign(horizon=4, execute=2, basis=5)

@@ -18,6 +18,10 @@
 * `ensemble` — temporal ensembling of overlapping chunks (ACT, Zhao et al. 2023): the action
   executed at a step is the weighted mean of every still-valid chunk's prediction for that
   step, weights exp(−m·i) with i = 0 for the oldest chunk; `None`: only the newest chunk.
+* `basis` M — 0: the agent sees the H steps of a chunk as they are; M ≥ 1 (≤ H): the first M
+  coefficients of the chunk's orthonormal DCT-II along time, per axis (`act_dim` = 2M): the
+  chunk is then the smooth curve those coefficients span (the H − M highest frequencies are
+  dropped from the targets), in fewer dimensions for the sampler.
 * `scale` — how actions are scaled before the agent sees them: `"linear"` (as they are) or
   `"asinh"`: u = s·asinh(a / s), s = `asinh_scale` (rad), decoded a = s·sinh(u / s); near-linear
   for |a| ≪ s and logarithmic beyond, so small values (holding still, being at the goal) keep
@@ -66,6 +70,7 @@ class GazeDesign:
     time_to_go: bool = False
     speaking: bool = False
     feedback: bool = True
+    basis: int = 0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -77,6 +82,9 @@ class GazeDesign:
         if not (isinstance(self.execute, int) and 1 <= self.execute <= self.horizon):
             raise UserError(f"design.execute must be an integer in [1, horizon = {self.horizon}]"
                             f", got {self.execute!r}")
+        if not (isinstance(self.basis, int) and 0 <= self.basis <= self.horizon):
+            raise UserError(f"design.basis must be an integer in [0, horizon = {self.horizon}]"
+                            f", got {self.basis!r}")
         if self.ensemble is not None and not (np.isfinite(self.ensemble)
                                               and self.ensemble >= 0):
             raise UserError(f"design.ensemble must be None or a rate m >= 0, got "
@@ -106,7 +114,7 @@ class GazeDesign:
 
     @property
     def act_dim(self) -> int:
-        return 2 * self.horizon
+        return 2 * (self.basis or self.horizon)
 
     @property
     def frame_obs_dim(self) -> int:
@@ -124,6 +132,8 @@ class GazeDesign:
             s += f"-H{self.horizon}k{self.execute}"
             if self.ensemble is not None:
                 s += f"e{self.ensemble:g}"
+            if self.basis:
+                s += f"-dct{self.basis}"
         if self.scale == "asinh":
             s += f"-asinh{self.asinh_scale:g}"
         return s + ("+ttg" if self.time_to_go else "") + ("+spk" if self.speaking else "") + (
@@ -149,21 +159,50 @@ def chunk_targets(design: GazeDesign, eps: Episodes) -> np.ndarray:
     return nxt - fac[:, -1][:, None, None]
 
 
-def encode(design: GazeDesign, a, xp=np):
-    """Env units (rad) → the agent's units (`scale`); any shape, numpy or jax."""
+def dct_basis(horizon: int, size: int) -> np.ndarray:
+    """`[size, horizon]`: the first `size` rows of the orthonormal DCT-II matrix
+    (row m: sqrt((1 + [m > 0]) / H) cos(π m (2t + 1) / 2H))."""
+    t = np.arange(horizon)
+    m = np.arange(size)[:, None]
+    c = np.sqrt((1.0 + (m > 0)) / horizon) * np.cos(np.pi * m * (2 * t + 1) / (2 * horizon))
+    return c.astype(np.float64)
+
+
+def scale(design: GazeDesign, a, xp=np):
+    """Env units (rad) → the scaled units (`design.scale`); any shape, numpy or jax."""
     if design.scale == "linear":
         return a
     s = design.asinh_scale
     return s * xp.arcsinh(a / s)
 
 
+def unscale(design: GazeDesign, u, xp=np):
+    """Inverse of `scale`."""
+    if design.scale == "linear":
+        return u
+    s = design.asinh_scale
+    return s * xp.sinh(u / s)
+
+
+def encode(design: GazeDesign, a, xp=np):
+    """Env-unit chunks `[..., H, 2]` (rad) → the agent's actions `[..., act_dim]`: scaled,
+    then (with `basis`) projected on the first M DCT coefficients per axis."""
+    u = scale(design, a, xp)
+    if design.basis:
+        c = xp.asarray(dct_basis(design.horizon, design.basis), u.dtype)
+        u = xp.einsum("mh,...ha->...ma", c, u)
+    return u.reshape(u.shape[:-2] + (-1,))
+
+
 def decode(design: GazeDesign, u, goal=None, xp=np):
-    """The agent's output `u [..., 2H]` → env-unit actions `[..., H, 2]`: changes or world
+    """The agent's output `u [..., act_dim]` → env-unit actions `[..., H, 2]`: changes or world
     setpoints (rad). `goal [..., 2]` (the episode's) is needed for `goal_offset`."""
-    if design.scale == "asinh":
-        s = design.asinh_scale
-        u = s * xp.sinh(u / s)
-    a = u.reshape(u.shape[:-1] + (design.horizon, 2))
+    if design.basis:
+        c = xp.asarray(dct_basis(design.horizon, design.basis), u.dtype)
+        u = xp.einsum("mh,...ma->...ha", c, u.reshape(u.shape[:-1] + (design.basis, 2)))
+    else:
+        u = u.reshape(u.shape[:-1] + (design.horizon, 2))
+    a = unscale(design, u, xp)
     if design.action == "goal_offset":
         if goal is None:
             raise ValueError("decoding a goal offset needs the episode's goal")
@@ -183,7 +222,11 @@ def training_data(design: GazeDesign, eps: Episodes):
         frame[..., 2:4] = 0.0
     obs = stack_history(frame)[:, :-1]
     targets = chunk_targets(design, eps)                       # [E, 49, H, 2]
-    act = encode(design, targets).reshape(len(eps), -1, design.act_dim)
+    act = encode(design, targets)                              # [E, 49, act_dim]
+    if design.basis:  # what the agent can represent: the smooth part of each chunk
+        goal = np.asarray(eps.fac[:, -1], np.float64)[:, None]          # [E, 1, 2]
+        targets = decode(design, act, goal) - (goal[..., None, :]
+                                               if design.action == "goal_offset" else 0.0)
     env = targets + (eps.fac[:, -1][:, None, None] if design.action == "goal_offset" else 0.0)
     pairs = {"observation": obs.reshape(-1, obs.shape[-1]).astype(np.float32),
              "action": act.reshape(-1, design.act_dim).astype(np.float32)}
@@ -216,7 +259,7 @@ def design_policy(design: GazeDesign, agent, agent_state):
     def warm_plan(obs, hist, key, previous):  # previous [E, H, 2] env units → agent units
         goal = goal_of(obs)
         prev = previous - goal[..., None, :] if design.action == "goal_offset" else previous
-        u_prev = encode(design, prev, xp=jnp).reshape(prev.shape[:-2] + (design.act_dim,))
+        u_prev = encode(design, prev, xp=jnp)
         u = agent.act(agent_state, hist, key, previous=u_prev)
         return decode(design, u, goal, xp=jnp)
 
