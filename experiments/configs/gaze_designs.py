@@ -24,6 +24,9 @@ SHORT_RUN = {"langevin.num_iterations": 10, "langevin.stepsize_init": 1.0,
              "langevin.noise_scale": 0.3, "langevin.delta_action_clip": 0.5}
 # SHORT_RUN with a quarter of the training chains started near the expert (sharper minima).
 NEAR = {**SHORT_RUN, "chains.fraction_near_expert": 0.25, "chains.near_expert_std": 0.05}
+# NEAR, sharper: 16 counter-examples, half of them started at the expert + N(0, 0.02²).
+SHARP = {**NEAR, "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
+         "ibc.num_counter_examples": 16}
 CUES = {"time_to_go": True, "speaking": True}
 
 DESIGNS = {
@@ -65,8 +68,7 @@ DESIGNS = {
         note="as goal_offset_chunk_near, inference 256 chains x 20 iterations (not 64 x 10)"),
     "goal_offset_chunk_sharp": dict(
         design={"action": "goal_offset", "scale": "asinh", "horizon": 8, "execute": 4, **CUES},
-        ibc={**NEAR, "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
-             "ibc.num_counter_examples": 16},
+        ibc=SHARP,
         note="as goal_offset_chunk_near, 16 counter-examples, half of them started at the "
              "expert + N(0, 0.02²)"),
     "goal_offset_chunk_s02": dict(
@@ -77,6 +79,57 @@ DESIGNS = {
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 4, "feedback": False, **CUES},
         ibc=NEAR, note="open-loop goal-offset chunks, asinh scale 0.02 rad, NEAR sampler"),
+    "goal_offset_chunk_sharp_s02": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, **CUES},
+        ibc=SHARP, note="goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
+    "goal_offset_chunk_openloop_sharp_s02": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, **CUES},
+        ibc=SHARP, note="open-loop goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
+    "goal_offset_chunk_openloop_s02_ens": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 2, "ensemble": 0.0, "feedback": False, **CUES},
+        ibc=NEAR, note="as goal_offset_chunk_openloop_s02, re-planned every 2 steps, the 4 "
+                       "overlapping plans averaged (m = 0)"),
+    "goal_offset_chunk_openloop_s02_k8": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 8, "feedback": False, **CUES},
+        ibc=NEAR, note="as goal_offset_chunk_openloop_s02, all 8 steps of a plan executed"),
+    "goal_offset_chunk_openloop_sharp_s02_ens": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 2, "ensemble": 0.0, "feedback": False, **CUES},
+        ibc=SHARP, note="as goal_offset_chunk_openloop_s02_ens with the SHARP sampler"),
+    "goal_offset_chunk_openloop_sharp_s02_dct4": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "basis": 4, "feedback": False, **CUES},
+        ibc=SHARP, note="as goal_offset_chunk_openloop_sharp_s02, each chunk as its first 4 DCT "
+                        "coefficients per axis (8-D instead of 16-D, smooth by construction)"),
+    "goal_offset_h16_openloop_sharp_s02_dct6": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 16,
+                "execute": 8, "basis": 6, "feedback": False, **CUES},
+        ibc=SHARP, note="chunks of 16 executed 8 at a time (Diffusion Policy's), as 6 DCT "
+                        "coefficients per axis (12-D), open loop, SHARP sampler"),
+    # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
+    "openloop_sharp_s02_ttg": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, "time_to_go": True},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 without the speaking cue"),
+    "openloop_sharp_s02_nocues": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 without either cue"),
+    "openloop_sharp_s02_h1": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02,
+                "feedback": False, **CUES},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 without chunks (H = k = 1)"),
+    "openloop_sharp_setpoint": dict(
+        design={"action": "setpoint", "horizon": 8, "execute": 4, "feedback": False, **CUES},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 with absolute setpoints "
+                        "(linear scale) instead of goal offsets"),
+    "openloop_sharp_lin": dict(
+        design={"action": "goal_offset", "horizon": 8, "execute": 4, "feedback": False, **CUES},
+        ibc=SHARP, note="goal_offset_chunk_openloop_sharp_s02 with a linear action scale"),
     "goal_offset_chunk_lin": dict(
         design={"action": "goal_offset", "horizon": 8, "execute": 4, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_near, linear action scale"),
