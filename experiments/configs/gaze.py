@@ -24,7 +24,8 @@ import ml_collections
 from data_prep.gaze.table import FACILITATOR_TYPES
 
 SCHEDULES = ("original", "table", "run")
-DEFAULT_DESIGNS = "paper,goal_offset_chunk"  # the paper's protocol, then the default design
+# The paper's protocol, then the default design (the design study, docs/gaze.md §11).
+DEFAULT_DESIGNS = "paper,goal_offset_chunk_openloop_sharp_s02"
 
 
 def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
