@@ -8,6 +8,11 @@ CPU) and `particle_mse`, both with their `cpu` schedule, per dimension with the 
 overridden by `--num_steps` (the paper's schedule is 100 k / 50 k steps; see docs/particle.md),
 then writes `experiments/results/particle_sweep.{md,csv,png}` (each via tmp file + rename).
 Runs already finished (a `results.json` in their run directory) are reused.
+
+Rows are labelled by config (`ibc_dfo`, `ibc_langevin`, `mse`). The table accumulates: rows of
+`particle_sweep.csv` for another label, or a dimension this sweep does not run, are kept (the
+Langevin sweep is printed beside the DFO one without retraining DFO); a row this sweep runs
+replaces the old one.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from ibc_jax import cli
 from ibc_jax.io import atomic_write
 
 MSE_CONFIG = "particle_mse"
-COLUMNS = ("agent", "dim", "success", "avg_final_dist_second_goal", "steps", "train_s", "eval_s",
+COLUMNS = ("agent", "config", "dim", "success", "avg_final_dist_second_goal", "steps", "train_s", "eval_s",
            "eval_episodes")
 
 
@@ -59,13 +64,13 @@ def _atomic(path: str, data: bytes) -> None:
 def write_outputs(rows: list[dict], out_dir: str, note: str) -> None:
     os.makedirs(out_dir, exist_ok=True)
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, COLUMNS)
+    writer = csv.DictWriter(buf, COLUMNS, restval="")
     writer.writeheader()
     writer.writerows(rows)
     _atomic(os.path.join(out_dir, "particle_sweep.csv"), buf.getvalue().encode())
     lines = [f"# Particle sweep: success vs dimension\n\n{note}\n",
              "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-    lines += ["| " + " | ".join(str(r[c]) for c in COLUMNS) + " |" for r in rows]
+    lines += ["| " + " | ".join(str(r.get(c, "")) for c in COLUMNS) + " |" for r in rows]
     _atomic(os.path.join(out_dir, "particle_sweep.md"), ("\n".join(lines) + "\n").encode())
 
     import matplotlib
@@ -76,7 +81,8 @@ def write_outputs(rows: list[dict], out_dir: str, note: str) -> None:
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for agent in sorted({r["agent"] for r in rows}):
         rs = sorted((r for r in rows if r["agent"] == agent), key=lambda r: r["dim"])
-        ax.plot([r["dim"] for r in rs], [r["success"] for r in rs], "o-", label=agent.upper())
+        ax.plot([r["dim"] for r in rs], [r["success"] for r in rs], "o-",
+                label=agent.upper().replace("_", " "))
     ax.set_xscale("log", base=2)
     ax.set_xlabel("dimension")
     ax.set_ylabel("success rate")
@@ -89,9 +95,44 @@ def write_outputs(rows: list[dict], out_dir: str, note: str) -> None:
     _atomic(os.path.join(out_dir, "particle_sweep.png"), buf.getvalue())
 
 
+def label(config_name: str) -> str:
+    """`particle_ibc_langevin` -> `ibc_langevin`, `particle_mse` -> `mse`."""
+    return config_name.removeprefix("particle_")
+
+
+def read_table(out_dir: str) -> list[dict]:
+    """The rows of an existing `particle_sweep.csv` (numbers parsed), [] if there is none."""
+    path = os.path.join(out_dir, "particle_sweep.csv")
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        reader = csv.DictReader(f)
+        missing = {"agent", "dim", "success"} - set(reader.fieldnames or ())
+        if missing:
+            raise ValueError(f"{path}: not a sweep table, columns {sorted(missing)} missing")
+        rows = []
+        for line, r in enumerate(reader, start=2):
+            try:
+                rows.append({c: (r.get(c) if c in ("agent", "config") else
+                                 float(r[c]) if c in ("success", "avg_final_dist_second_goal",
+                                                      "train_s", "eval_s") else int(r[c]))
+                             for c in COLUMNS if r.get(c) not in (None, "")})
+            except ValueError as e:
+                raise ValueError(f"{path}:{line}: {e}") from e
+    return rows
+
+
+def merged(old: list[dict], new: list[dict]) -> list[dict]:
+    """`old` rows not replaced by a (agent, dim) of `new`, then `new`; sorted by dim, agent."""
+    done = {(r["agent"], r["dim"]) for r in new}
+    rows = [r for r in old if (r["agent"], r["dim"]) not in done] + new
+    return sorted(rows, key=lambda r: (r["dim"], r["agent"]))
+
+
 def sweep(dims, agents, ibc_config: str, num_steps: int, eval_episodes: int, root_dir: str,
           dataset_path: str, out_dir: str, schedule: str = "cpu") -> list[dict]:
-    """Runs every (dimension, agent), rewriting the table and plot after each; returns the rows."""
+    """Runs every (dimension, agent), rewriting the table and plot after each (merged with the
+    rows already there, see the module docstring); returns this sweep's rows."""
     rows = []
     start = time.time()
     config_names = {"ibc": ibc_config, "mse": MSE_CONFIG}
@@ -104,22 +145,25 @@ def sweep(dims, agents, ibc_config: str, num_steps: int, eval_episodes: int, roo
         raise ValueError(f"--dims must be integers, got {list(dims)}") from e
     if any(d < 1 for d in dims):
         raise ValueError(f"--dims must be >= 1, got {dims}")
+    old = read_table(out_dir)
     for dim in dims:
         for agent in agents:
             r = run_one(config_names[agent], dim, num_steps, eval_episodes, root_dir,
                         dataset_path, schedule)
             rows.append({
-                "agent": agent, "dim": dim, "success": round(r["eval/success"], 3),
+                "agent": label(config_names[agent]),
+                "config": f"{config_names[agent]}:{schedule}", "dim": dim,
+                "success": round(r["eval/success"], 3),
                 "avg_final_dist_second_goal": round(r["eval/avg_final_dist_second_goal"], 4),
                 "steps": r["steps"], "train_s": r["train_s"], "eval_s": r["eval_s"],
                 "eval_episodes": r["eval_episodes"],
             })
             print(rows[-1], flush=True)
-            note = (f"Schedule: `{ibc_config}:{schedule}` and `{MSE_CONFIG}:{schedule}` with "
-                    f"{num_steps} training steps per run ({eval_episodes} evaluation episodes); "
-                    f"the paper trains 100 k (IBC) / 50 k (MSE) steps. Sweep wall time so far "
-                    f"{time.time() - start:.0f} s.")
-            write_outputs(rows, out_dir, note)
+            note = (f"Each row names its config and schedule; `steps` is its training steps, "
+                    f"`eval_episodes` its evaluation episodes (the paper trains 100 k IBC / 50 k "
+                    f"MSE steps). Last sweep: `{ibc_config}:{schedule}` and "
+                    f"`{MSE_CONFIG}:{schedule}`, wall time so far {time.time() - start:.0f} s.")
+            write_outputs(merged(old, rows), out_dir, note)
     return rows
 
 
