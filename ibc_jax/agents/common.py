@@ -16,15 +16,24 @@ from ibc_jax.normalizers import Normalization
 
 @dataclasses.dataclass(frozen=True)
 class OptimizerConfig:
-    """Adam with `lr * decay_rate ** (step / decay_steps)` (not staircase), as the original."""
+    """Adam with `lr * decay_rate ** (step / decay_steps)` (not staircase), as the original.
+
+    `ema_decay`: when > 0, the state also keeps an exponential moving average of the parameters
+    (Polyak averaging), and acting uses the average; its decay warms up as
+    `min(ema_decay, (1 + step) / (10 + step))` (TF's `ExponentialMovingAverage` with
+    `num_updates`). 0 (the original): no average.
+    """
 
     learning_rate: float = 1e-3
     decay_rate: float = 0.99
     decay_steps: int = 100
+    ema_decay: float = 0.0
 
     def __post_init__(self):
         if self.learning_rate <= 0:
             raise UserError(f"optimizer.learning_rate must be positive, got {self.learning_rate}")
+        if not 0 <= self.ema_decay < 1:
+            raise UserError(f"optimizer.ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.decay_steps < 1 or not 0 < self.decay_rate <= 1:
             raise UserError(
                 f"optimizer.decay_steps must be >= 1 and decay_rate in (0, 1], "
@@ -45,7 +54,8 @@ class AgentState(struct.PyTreeNode):
     (`batch_stats` is `{}` without batch norm); `opt_state`: optax state; `normalization`:
     the data normalisers and sampling bounds fitted on the training set; `sampler_state`: what a
     sampler carries between steps (`{}`, or IBC's persistent chains `{"chains": [N, C, A]}`,
-    one row per training example, in normalised action units).
+    one row per training example, in normalised action units); `ema_params`: the moving average
+    of `params` (`{}` unless `optimizer.ema_decay` > 0).
     """
 
     step: jnp.ndarray
@@ -54,18 +64,24 @@ class AgentState(struct.PyTreeNode):
     opt_state: Any
     normalization: Normalization
     sampler_state: Any = struct.field(default_factory=dict)
+    ema_params: Any = struct.field(default_factory=dict)
 
     def variables(self) -> dict:
+        """The variables acting uses: the parameters' moving average when the state keeps one
+        (training losses replace `params` with the ones being differentiated)."""
+        params = self.ema_params if self.ema_params else self.params
         if self.batch_stats:
-            return {"params": self.params, "batch_stats": self.batch_stats}
-        return {"params": self.params}
+            return {"params": params, "batch_stats": self.batch_stats}
+        return {"params": params}
 
 
 def init_state(variables: dict, tx: optax.GradientTransformation, normalization,
-               sampler_state: dict | None = None) -> AgentState:
-    """A step-0 `AgentState` from freshly initialised flax `variables`."""
+               sampler_state: dict | None = None, ema: bool = False) -> AgentState:
+    """A step-0 `AgentState` from freshly initialised flax `variables` (`ema`: keep a moving
+    average of the parameters, starting at them)."""
     params = variables["params"]
     return AgentState(
+        ema_params=jax.tree_util.tree_map(jnp.copy, params) if ema else {},
         step=jnp.zeros((), jnp.int32),
         params=params,
         batch_stats=variables.get("batch_stats", {}),
@@ -82,10 +98,18 @@ def gradient_step(loss_fn, optimizer: OptimizerConfig, state: AgentState, batch:
     metrics["grad_norm"] = optax.global_norm(grads)
     metrics["learning_rate"] = optimizer.schedule()(state.step)
     param_updates, opt_state = optimizer.make().update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, param_updates)
+    ema_params = state.ema_params
+    if ema_params:
+        step = state.step.astype(jnp.float32)
+        decay = jnp.minimum(optimizer.ema_decay, (1.0 + step) / (10.0 + step))
+        ema_params = jax.tree_util.tree_map(lambda e, p: decay * e + (1.0 - decay) * p,
+                                            ema_params, params)
     return state.replace(
         step=state.step + 1,
-        params=optax.apply_updates(state.params, param_updates),
+        params=params,
         opt_state=opt_state,
+        ema_params=ema_params,
         **updates,
     ), metrics
 

@@ -180,7 +180,8 @@ class IBCAgent:
             n_langevin = self.config.counter_example_split()[0]
             sampler_state = {"chains": samplers.uniform(
                 k_chains, normalization.bounds, (num_examples, n_langevin))}
-        return init_state(variables, self.tx, normalization, sampler_state)
+        return init_state(variables, self.tx, normalization, sampler_state,
+                          ema=self.config.optimizer.ema_decay > 0)
 
     def energies(self, variables, obs, actions, train=False, rng=None):
         """`obs [B, D]`, `actions [B, M, A]` (normalised) → `(energies [B, M], batch_stats)`."""

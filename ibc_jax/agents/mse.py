@@ -59,7 +59,8 @@ class MSEAgent:
         """A step-0 state (`num_examples` is accepted so both agents share one signature)."""
         del num_examples
         variables = self.network.init(key, jnp.zeros((1, self.obs_dim)), train=False)
-        return init_state(variables, self.tx, normalization)
+        return init_state(variables, self.tx, normalization,
+                          ema=self.config.optimizer.ema_decay > 0)
 
     def predict(self, variables, obs_n, train=False, rng=None):
         """Normalised `obs [B, D]` → `(normalised actions [B, A], batch_stats)`."""
