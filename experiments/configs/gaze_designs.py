@@ -110,6 +110,13 @@ DESIGNS = {
                 "execute": 8, "basis": 6, "feedback": False, **CUES},
         ibc=SHARP, note="chunks of 16 executed 8 at a time (Diffusion Policy's), as 6 DCT "
                         "coefficients per axis (12-D), open loop, SHARP sampler"),
+    "goal_offset_chunk_openloop_sharp_s02_ema": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, **CUES},
+        ibc={**SHARP, "optimizer.ema_decay": 0.995},
+        mse={"optimizer.ema_decay": 0.995},
+        note="as goal_offset_chunk_openloop_sharp_s02, acting with a moving average of the "
+             "parameters (decay 0.995)"),
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
     "openloop_sharp_s02_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,

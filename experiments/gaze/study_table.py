@@ -1,6 +1,10 @@
 """The design-study table of docs/gaze.md §11 from the `rows.jsonl` of several runs.
 
     python -m experiments.gaze.study_table runs_study/results/*/rows.jsonl > study.md
+    python -m experiments.gaze.study_table --compact runs_study/results/*/rows.jsonl
+
+`--compact`: one line per design, IBC · MSE side by side, each figure the mean over folds
+(ASM also per fold), the human's SPARC in the header.
 
 One line per (design, agent, fold), averaged over facilitator types: ASM, ASM reached, R² pitch /
 yaw, per-episode SPARC pitch / yaw with the human's, SPARC of the joined profiles (yaw), dwell-
@@ -85,5 +89,42 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def compact(rows: list[dict]) -> str:
+    """One line per design: IBC · MSE, means over folds (ASM per fold too)."""
+    s = summarise(rows)
+    folds = sorted({k[2] for k in s})
+    human = {key: float(np.nanmean([v[key] for v in s.values()]))
+             for key in ("sparc_pitch_human", "sparc_yaw_human", "speaker_gaze_human")}
+    lines = [f"| design | ASM IBC · MSE (folds {' / '.join(map(str, folds))}) | reached IBC · MSE | "
+             "R² IBC · MSE (pitch / yaw) | SPARC IBC · MSE (pitch / yaw; human "
+             f"{human['sparc_pitch_human']:.2f} / {human['sparc_yaw_human']:.2f}) | dwell W1 s "
+             "IBC · MSE | looks at speaker IBC · MSE (human "
+             f"{human['speaker_gaze_human']:.2f}) | train + eval s |", "|" + "---|" * 8]
+    designs = list(dict.fromkeys(k[0] for k in s))
+    for d in designs:
+        per = {a: [s[(d, a, f)] for f in folds if (d, a, f) in s] for a in ("ibc", "mse")}
+        if not per["ibc"] or not per["mse"]:
+            continue
+        def m(a, key, per=per):
+            return float(np.nanmean([v[key] for v in per[a]]))
+
+        def pair(key, nd=2, m=m):
+            return f"{_f(m('ibc', key), nd)} · {_f(m('mse', key), nd)}"
+
+        asm = " · ".join(" / ".join(_f(v["asm"], 2) for v in per[a]) for a in ("ibc", "mse"))
+        r2 = " · ".join(f"{_f(m(a, 'r2_pitch'), 2)} / {_f(m(a, 'r2_yaw'), 2)}"
+                        for a in ("ibc", "mse"))
+        sparc = " · ".join(f"{_f(m(a, 'sparc_pitch'), 2)} / {_f(m(a, 'sparc_yaw'), 2)}"
+                           for a in ("ibc", "mse"))
+        secs = sum(v["train_s"] + v["eval_s"] for a in per for v in per[a])
+        lines.append(f"| `{d}` | {asm} | {pair('asm_reached')} | {r2} | {sparc} | "
+                     f"{pair('dwell_w1_s')} | {pair('speaker_gaze')} | {secs:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
 if __name__ == "__main__":
-    sys.stdout.write(markdown(load(sys.argv[1:])))
+    args = sys.argv[1:]
+    if args and args[0] == "--compact":
+        sys.stdout.write(compact(load(args[1:])))
+    else:
+        sys.stdout.write(markdown(load(args)))
