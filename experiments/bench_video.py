@@ -2,13 +2,16 @@
 accelerator), with a roofline figure for the L2CS forward.
 
   python -m experiments.bench_video [--width=1920 --frames=8 --people=4,6 --batch_size=8]
+  python -m experiments.bench_video --roofline_only   # the L2CS roofline alone (~1 min)
 
 Measures (best of `--repeats` timings, so other jobs on a shared machine disturb less):
   matmul      a dense f32 (2048 x 2048) @ (2048 x 2048) jnp.dot, jitted: this machine's
-              achievable f32 rate (GFLOP/s), measured next to every L2CS timing
-  l2cs        the jitted L2CS forward (ResNet-50, 448 x 448, random weights of the real size)
-              on a batch of `--batch_size` faces: seconds per face and GFLOP/s, where the FLOPs
-              are XLA's count for the compiled forward (`cost_analysis`), and that rate as a
+              achievable f32 rate (GFLOP/s), timed alternately with the L2CS forward in
+              `--roofline_rounds` rounds (best of each kept)
+  l2cs        the jitted L2CS forward as the estimator runs it (ResNet-50, 448 x 448, random
+              weights of the real size, BatchNorm folded) on a batch of `--batch_size` faces:
+              seconds per face and GFLOP/s, where the FLOPs are XLA's count for the plain
+              reference forward (`l2cs.L2CS`, lowered `cost_analysis`), and that rate as a
               fraction of the matmul rate
   decode      cv2.VideoCapture.read only (frames/s)
   detect      decode + seat crops + detection + tracking + face crops (frames/s)
@@ -48,6 +51,10 @@ def define_flags():
     flags.DEFINE_float("face_deg", 9.0, "Face width in the synthetic videos (degrees).")
     flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
     flags.DEFINE_integer("repeats", 3, "Timings per measurement (the best is kept).")
+    flags.DEFINE_integer("roofline_rounds", 6, "Alternating matmul / L2CS-forward timing rounds "
+                         "for the roofline (the best of each is kept).")
+    flags.DEFINE_bool("roofline_only", False, "Only the L2CS roofline (matmul rate and forward, "
+                      "measured alternately in this process); no videos.")
     flags.DEFINE_string("out", "experiments/results/bench_video.json", "JSON output path.")
 
 
@@ -71,35 +78,44 @@ def best_time(fn, repeats: int) -> float:
     return min(ts)
 
 
-def matmul_rate(repeats: int, n: int = 2048) -> float:
-    """Dense f32 n x n @ n x n, jitted: GFLOP/s (2 n^3 FLOPs)."""
-    a = jnp.asarray(np.random.default_rng(0).standard_normal((n, n)), jnp.float32)
-    mm = jax.jit(lambda x, y: x @ y).lower(a, a).compile()
-    jax.block_until_ready(mm(a, a))
-    return 2 * n ** 3 / best_time(lambda: mm(a, a), repeats) / 1e9
-
-
-def flops_of(compiled) -> float:
-    ca = compiled.cost_analysis()
+def flops_of(stage) -> float:
+    """XLA's FLOP count of a lowered or compiled computation."""
+    ca = stage.cost_analysis()
     ca = ca[0] if isinstance(ca, list) else ca
     return float(ca["flops"])
 
 
+def reference_flops(arch: l2cs.L2CSArch, batch: int) -> float:
+    """FLOPs of the plain reference forward (`l2cs.L2CS`, BatchNorm unfolded) on `batch` faces,
+    as XLA counts the lowered computation: the work the rate below is credited with, whatever
+    the fast path computes."""
+    v = jax.eval_shape(lambda: l2cs.init_variables(arch, jax.random.PRNGKey(0)))
+    x = jax.ShapeDtypeStruct((batch, arch.image_size, arch.image_size, 3), jnp.float32)
+    return flops_of(jax.jit(l2cs.L2CS(arch).apply).lower(v, x))
+
+
 def l2cs_roofline(est: l2cs.GazeEstimator, repeats: int) -> dict:
-    """The L2CS forward on one batch: FLOPs, s/face, GFLOP/s vs the matmul rate."""
+    """The L2CS forward (the estimator's BatchNorm-folded fast path) on one batch: FLOPs,
+    s/face, GFLOP/s vs the matmul rate. The matmul and the forward are timed alternately,
+    `repeats` rounds, and the best of each is kept (a shared machine disturbs both less)."""
     bs = est.batch_size
     x = jnp.asarray(np.random.default_rng(1).standard_normal(
         (bs, est.arch.image_size, est.arch.image_size, 3)), jnp.float32)
-    compiled = est._predict.lower(est.variables, x).compile()
-    jax.block_until_ready(compiled(est.variables, x))
-    flops = flops_of(compiled)
-    mm_before = matmul_rate(repeats)
-    t = best_time(lambda: compiled(est.variables, x), repeats)
-    mm_after = matmul_rate(repeats)
-    mm = max(mm_before, mm_after)
-    rate = flops / t / 1e9
-    return {"batch": bs, "gflop_per_face": flops / bs / 1e9, "s_per_face": t / bs,
-            "gflops": rate, "matmul_gflops": mm, "fraction_of_matmul": rate / mm}
+    compiled = est._predict.lower(est.folded, x).compile()
+    jax.block_until_ready(compiled(est.folded, x))
+    flops = reference_flops(est.arch, bs)
+    a = jnp.asarray(np.random.default_rng(0).standard_normal((2048, 2048)), jnp.float32)
+    mm = jax.jit(lambda p, q: p @ q).lower(a, a).compile()
+    jax.block_until_ready(mm(a, a))
+    t_mm = t_fwd = math.inf
+    for _ in range(repeats):
+        t_mm = min(t_mm, best_time(lambda: mm(a, a), 3))
+        t_fwd = min(t_fwd, best_time(lambda: compiled(est.folded, x), 1))
+    mm_rate = 2 * 2048 ** 3 / t_mm / 1e9
+    rate = flops / t_fwd / 1e9
+    return {"batch": bs, "gflop_per_face": flops / bs / 1e9, "s_per_face": t_fwd / bs,
+            "gflops": rate, "matmul_gflops": mm_rate, "fraction_of_matmul": rate / mm_rate,
+            "rounds": repeats}
 
 
 def bench_decode(path) -> float:
@@ -139,6 +155,17 @@ def scene(people: int, width: int, frames: int, face_deg: float) -> scenes.Scene
     return scenes.Scene(width, ps, frames, "brick")
 
 
+def print_roofline(results: dict) -> None:
+    r = results["roofline"]
+    print(f"\n{results['cpu_model']}, {results['cpu_count']} CPUs, {results['device']}, load "
+          f"average {results['load_average'][0]:.1f} (at the start)")
+    print(f"dense f32 matmul (2048^3): {r['matmul_gflops']:.1f} GFLOP/s")
+    print(f"L2CS forward (batch {r['batch']}, {r['gflop_per_face']:.1f} GFLOP/face): "
+          f"{r['s_per_face']:.3f} s/face, {r['gflops']:.1f} GFLOP/s = "
+          f"{r['fraction_of_matmul']:.0%} of the matmul rate (best of {r['rounds']} alternating "
+          f"rounds); init + compile {results['l2cs_init_compile_s']:.1f} s")
+
+
 def main(argv):
     del argv
     logging.set_verbosity(logging.WARNING)
@@ -149,16 +176,21 @@ def main(argv):
     est = l2cs.GazeEstimator(arch, variables, l2cs.GAZE360, FLAGS.batch_size)
     est([np.zeros((224, 224, 3), np.uint8)] * FLAGS.batch_size)
     compile_s = time.perf_counter() - t
-    roof = l2cs_roofline(est, reps)
-    # The estimator as the pipeline calls it (preprocessing included), per face.
-    crops = [np.random.default_rng(i).integers(0, 255, (224, 224, 3), dtype=np.uint8)
-             for i in range(FLAGS.batch_size)]
-    est_s_per_face = best_time(lambda: est(crops)[0], reps) / FLAGS.batch_size
+    roof = l2cs_roofline(est, FLAGS.roofline_rounds)
     results = {"device": str(jax.devices()[0]), "cpu_model": cpu_model(),
                "cpu_count": os.cpu_count(), "load_average": os.getloadavg(),
                "width": width, "height": width // 2, "face_deg": FLAGS.face_deg,
                "l2cs": "ResNet-50 448x448, random weights", "l2cs_init_compile_s": compile_s,
-               "roofline": roof, "estimator_s_per_face": est_s_per_face, "cases": []}
+               "roofline": roof, "cases": []}
+    if FLAGS.roofline_only:
+        print_roofline(results)
+        atomic_json(FLAGS.out, results)
+        print(f"wrote {FLAGS.out}")
+        return
+    # The estimator as the pipeline calls it (preprocessing included), per face.
+    crops = [np.random.default_rng(i).integers(0, 255, (224, 224, 3), dtype=np.uint8)
+             for i in range(FLAGS.batch_size)]
+    results["estimator_s_per_face"] = best_time(lambda: est(crops)[0], reps) / FLAGS.batch_size
     with tempfile.TemporaryDirectory() as d:
         for p in (int(x) for x in FLAGS.people):
             sc = scene(p, width, FLAGS.frames, FLAGS.face_deg)
@@ -190,14 +222,8 @@ def main(argv):
             print(f"people={p}: decode {dec_fps:.1f} fps, detect {det_fps:.2f} fps "
                   f"(faces found {det_rate:.0%}), full {case['full_fps']:.3f} fps, "
                   f"{full_s / max(l2cs_s, 1e-9):.2f}x the L2CS time alone", flush=True)
-    r = roof
-    print(f"\n{results['cpu_model']}, {os.cpu_count()} CPUs, {results['device']}, load average "
-          f"{results['load_average'][0]:.1f}")
-    print(f"dense f32 matmul (2048^3): {r['matmul_gflops']:.1f} GFLOP/s")
-    print(f"L2CS forward (batch {r['batch']}, {r['gflop_per_face']:.1f} GFLOP/face): "
-          f"{r['s_per_face']:.3f} s/face, {r['gflops']:.1f} GFLOP/s = "
-          f"{r['fraction_of_matmul']:.0%} of the matmul rate; with preprocessing "
-          f"{est_s_per_face:.3f} s/face; init + compile {compile_s:.1f} s")
+    print_roofline(results)
+    print(f"with preprocessing {results['estimator_s_per_face']:.3f} s/face")
     print(f"{'people':>6} | {'decode fps':>10} | {'detect fps':>10} | {'full fps':>8} | "
           f"{'full / L2CS alone':>17} | found")
     for c in results["cases"]:

@@ -132,6 +132,93 @@ class L2CS(nn.Module):
         return yaw, pitch
 
 
+# ---------------------------------------------------------------- inference fast path
+# `L2CS` above is the plain reference (it mirrors torchvision, and the tests compare it with a
+# NumPy forward). For inference the estimator folds each BatchNorm into the convolution in
+# front of it once, at load time, and runs `folded_forward`: conv -> + bias -> ReLU, with no
+# per-call normalisation arithmetic, the 1x1 convolutions as dots over channels, the two
+# branch biases of a residual block summed into one, and the global average pool as a dot.
+
+
+def _fold(kernel, bn_params, bn_stats, eps: float = 1e-5):
+    """Conv kernel (..., in, out) and its BatchNorm -> (kernel * s, beta - mean * s) with
+    s = gamma / sqrt(var + eps) per output channel: conv(x, k') + b' == BN(conv(x, k))."""
+    s = bn_params["scale"] / jnp.sqrt(bn_stats["var"] + eps)
+    return kernel * s, bn_params["bias"] - bn_stats["mean"] * s
+
+
+def fold_batchnorm(variables, arch: L2CSArch) -> dict:
+    """Flax variables {'params', 'batch_stats'} of `L2CS(arch)` -> the folded parameter tree
+    `folded_forward` reads (f32; computed once, e.g. when the estimator is built):
+
+      stem: {w (7, 7, 3, stem), b (stem,)};  layer{l}_{b}: {w1 (in, width), b1, w2 (3, 3,
+      width, width), b2, w3 (width, out), b3 (out,) [+ wd (in, out)]} where b3 already holds
+      the downsample BatchNorm's shift; heads: {w (feat, 2 * bins), b (2 * bins,)}.
+    """
+    p, st = variables["params"], variables["batch_stats"]
+    out = {}
+    out["stem"] = dict(zip(("w", "b"), _fold(p["conv1"]["kernel"], p["bn1"], st["bn1"]),
+                           strict=True))
+    for li, nb in enumerate(arch.blocks):
+        for b in range(nb):
+            name = f"layer{li + 1}_{b}"
+            bp, bs = p[name], st[name]
+            w1, b1 = _fold(bp["conv1"]["kernel"][0, 0], bp["bn1"], bs["bn1"])
+            w2, b2 = _fold(bp["conv2"]["kernel"], bp["bn2"], bs["bn2"])
+            w3, b3 = _fold(bp["conv3"]["kernel"][0, 0], bp["bn3"], bs["bn3"])
+            blk = {"w1": w1, "b1": b1, "w2": w2, "b2": b2, "w3": w3, "b3": b3}
+            if "downsample_conv" in bp:
+                wd, bd = _fold(bp["downsample_conv"]["kernel"][0, 0], bp["downsample_bn"],
+                               bs["downsample_bn"])
+                blk["wd"], blk["b3"] = wd, b3 + bd
+            out[name] = blk
+    out["heads"] = {
+        "w": jnp.concatenate([p["fc_yaw_gaze"]["kernel"], p["fc_pitch_gaze"]["kernel"]], 1),
+        "b": jnp.concatenate([p["fc_yaw_gaze"]["bias"], p["fc_pitch_gaze"]["bias"]])}
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), out)
+
+
+def _conv(x, w, stride: int, pad: int):
+    return jax.lax.conv_general_dilated(x, w, (stride, stride), ((pad, pad), (pad, pad)),
+                                        dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+def _max_pool_3x3_s2(x):
+    """3x3 / stride 2 max-pool with 1 pixel of padding, (N, H, W, C) -> (N, H/2, W/2, C).
+    The input is post-ReLU (>= 0), so zero padding equals torch's -inf padding."""
+    x = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
+    return jax.lax.reduce_window(x, 0.0, jax.lax.max, (1, 3, 3, 1), (1, 2, 2, 1), "VALID")
+
+
+def _bottleneck(blk: dict, x, stride: int):
+    """One folded Bottleneck, (N, H, W, in) -> (N, H/stride, W/stride, out)."""
+    h = jax.nn.relu(jnp.dot(x, blk["w1"]) + blk["b1"])
+    h = jax.nn.relu(_conv(h, blk["w2"], stride, 1) + blk["b2"])
+    y = jnp.dot(h, blk["w3"])
+    if "wd" in blk:
+        xs = x[:, ::stride, ::stride, :] if stride > 1 else x
+        y = y + jnp.dot(xs, blk["wd"])
+    else:
+        y = y + x
+    return jax.nn.relu(y + blk["b3"])
+
+
+def folded_forward(folded: dict, x, arch: L2CSArch):
+    """The L2CS forward on BatchNorm-folded parameters (see `fold_batchnorm`):
+    (N, S, S, 3) normalised images -> (yaw_logits, pitch_logits), each (N, bins).
+    Equal to `L2CS(arch).apply(variables, x)` up to f32 rounding."""
+    x = jax.nn.relu(_conv(x, folded["stem"]["w"], 2, 3) + folded["stem"]["b"])
+    x = _max_pool_3x3_s2(x)
+    for li, nb in enumerate(arch.blocks):
+        for b in range(nb):
+            stride = 2 if (b == 0 and li > 0) else 1
+            x = _bottleneck(folded[f"layer{li + 1}_{b}"], x, stride)
+    n, hh, ww, c = x.shape
+    feat = jnp.dot(jnp.full((hh * ww,), 1.0 / (hh * ww), x.dtype), x.reshape(n, hh * ww, c))
+    logits = jnp.dot(feat, folded["heads"]["w"]) + folded["heads"]["b"]
+    return logits[:, :arch.num_bins], logits[:, arch.num_bins:]
+
+
 def init_variables(arch: L2CSArch, key: jax.Array):
     """Random variables {'params', 'batch_stats'} for `arch` (for tests/benchmarks)."""
     x = jnp.zeros((1, arch.image_size, arch.image_size, 3), jnp.float32)
@@ -168,28 +255,30 @@ def preprocess(faces_bgr: Sequence[np.ndarray], image_size: int = 448) -> np.nda
 
 @functools.lru_cache(maxsize=8)
 def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360):
-    """Jitted predict(variables, images (N,S,S,3)) -> (yaw_rad, pitch_rad), each (N,).
+    """Jitted predict(folded, images (N,S,S,3)) -> (yaw_rad, pitch_rad), each (N,), where
+    `folded = fold_batchnorm(variables, arch)`.
 
     Memoised on the (frozen, hashable) arch/bins so repeated pipeline runs in one process
     reuse the compiled function instead of recompiling.
     """
-    model = L2CS(arch)
 
     @jax.jit
-    def predict(variables, images):
-        yaw_l, pitch_l = model.apply(variables, images)
+    def predict(folded, images):
+        yaw_l, pitch_l = folded_forward(folded, images, arch)
         return decode_bins(yaw_l, bins), decode_bins(pitch_l, bins)
 
     return predict
 
 
 class GazeEstimator:
-    """Batched L2CS inference with a fixed batch size (pads, so one compilation)."""
+    """Batched L2CS inference with a fixed batch size (pads, so one compilation).
+    BatchNorm is folded into the convolutions once, here (`fold_batchnorm`)."""
 
     def __init__(self, arch: L2CSArch, variables, bins: BinSpec = GAZE360, batch_size: int = 8):
         if arch.num_bins != bins.num_bins:
             raise ValueError(f"arch has {arch.num_bins} bins but BinSpec has {bins.num_bins}")
         self.arch, self.variables, self.bins, self.batch_size = arch, variables, bins, batch_size
+        self.folded = fold_batchnorm(variables, arch)
         self._predict = make_predict(arch, bins)
 
     def __call__(self, faces_bgr: Sequence[np.ndarray]):
@@ -203,7 +292,7 @@ class GazeEstimator:
             k = x.shape[0]
             if k < bs:
                 x = np.concatenate([x, np.zeros((bs - k,) + x.shape[1:], x.dtype)])
-            y, p = self._predict(self.variables, x)
+            y, p = self._predict(self.folded, x)
             yaw[s:s + k] = np.asarray(y)[:k]
             pitch[s:s + k] = np.asarray(p)[:k]
         return yaw, pitch

@@ -103,6 +103,26 @@ def test_flax_matches_numpy_reference_via_torch_zip(tmp_path):
     np.testing.assert_allclose(ep, dec(rp2), atol=1e-4)
 
 
+def test_folded_forward_matches_plain_model_and_numpy():
+    """The estimator's fast path (BatchNorm folded into the convs at load time, ReLU after a
+    bias, pool as a dot) equals the plain Flax model and the NumPy reference (random BN
+    statistics, so the fold is not the identity)."""
+    sd = _tiny_sd(seed=4)
+    variables = convert.state_dict_to_variables(sd, TINY)
+    folded = l2cs.fold_batchnorm(variables, TINY)
+    # The fold moved the BN statistics into the weights: kernels differ from the raw ones.
+    assert not np.allclose(folded["layer1_0"]["w2"], variables["params"]["layer1_0"]["conv2"]
+                           ["kernel"])
+    x = np.random.default_rng(5).standard_normal((3, 64, 64, 3)).astype(np.float32)
+    fy, fp = jax.jit(lambda f, x: l2cs.folded_forward(f, x, TINY))(folded, x)
+    py, pp = jax.jit(l2cs.L2CS(TINY).apply)(variables, x)
+    np.testing.assert_allclose(np.asarray(fy), np.asarray(py), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(fp), np.asarray(pp), rtol=1e-4, atol=1e-5)
+    ry, rp = numpy_l2cs_forward(sd, x, TINY.blocks)
+    np.testing.assert_allclose(np.asarray(fy), ry, rtol=2e-4, atol=2e-4)
+    np.testing.assert_allclose(np.asarray(fp), rp, rtol=2e-4, atol=2e-4)
+
+
 def test_module_prefix_and_round_trip(tmp_path):
     sd = _tiny_sd(seed=2)
     write_torch_zip(tmp_path / "m.pkl", sd, module_prefix=True)
