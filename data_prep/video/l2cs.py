@@ -264,8 +264,12 @@ def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360):
 
     @jax.jit
     def predict(folded, images):
-        yaw_l, pitch_l = folded_forward(folded, images, arch)
-        return decode_bins(yaw_l, bins), decode_bins(pitch_l, bins)
+        # One face at a time (lax.map) inside the one call: a single face's activations
+        # (~70 MB at 448 x 448) stay in cache far better than a batch's, and the call's
+        # scratch memory is touched once for the whole batch: ~10 % faster on XLA:CPU than
+        # the forward on the whole batch at once.
+        yaw_l, pitch_l = jax.lax.map(lambda im: folded_forward(folded, im[None], arch), images)
+        return (decode_bins(yaw_l[:, 0], bins), decode_bins(pitch_l[:, 0], bins))
 
     return predict
 
