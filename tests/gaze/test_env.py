@@ -135,3 +135,50 @@ def test_env_observations_match_training_data(episodes, time_to_go):
         np.testing.assert_allclose(seen[[0, 1, 48], 2 * d - 1], [1.0, 48 / 49, 1 / 49], atol=1e-6)
     np.testing.assert_allclose(seen[:, other], pairs["observation"][:, other], atol=2e-3)
     np.testing.assert_allclose(seen[:, vel], pairs["observation"][:, vel], atol=0.1)
+
+
+def test_env_observation_carries_the_per_frame_participant_mask():
+    """A participant missing on some frames (lenient rule): at each frame t the env's
+    observation zeroes and flags exactly the participants missing at t, equal to the
+    training-pair observation of the same episode."""
+    import dataclasses
+
+    from ibc_jax.tasks.gaze.episodes import episode_observations, stack_history
+
+    table, _ = simulate_session(SimConfig(num_people=6, num_frames=400), seed=7)
+    valid = table.valid.copy()
+    f = table.facilitator_person
+    parts = [i for i in range(table.num_people) if i != f]
+    valid[:, parts[1]] = True
+    valid[110:130, parts[1]] = False   # slot 1 missing on frames 110..129 (beyond max_gap)
+    valid[:, parts[3]] = True
+    valid[95:118, parts[3]] = False    # slot 3 on 95..117
+    table = dataclasses.replace(table, valid=valid)
+    eps, _ = make_episodes(table, stride=10, require_participants=False)
+    ep = eps.take(np.flatnonzero(eps.start == 80))  # frames 80..129
+    fm = ep.frame_mask[0]
+    np.testing.assert_array_equal(fm[:, 1], (np.arange(80, 130) < 110).astype(float))
+    np.testing.assert_array_equal(fm[:, 3], ~np.isin(np.arange(80, 130), np.arange(95, 118)))
+    params = GazeParams.create(ep, ep.actions)
+    assert params.episode.mask.shape == (1, 50, 5)
+    # Step through the recorded actions with the pure reset / step (frame obs, 21 values).
+    one = params.select(0)
+    obs, state = jax.jit(reset)(jax.random.key(0), one)
+    seen = [obs]
+    step_j = jax.jit(step)
+    for k in range(49):
+        obs, state, *_ = step_j(jax.random.key(0), state, jnp.asarray(ep.actions[0, k]), one)
+        seen.append(obs)
+    seen = np.asarray(jnp.stack(seen))  # [50, 21]
+    want = episode_observations(ep)[0]
+    # The mask (values 16..20) and the participants' gaze (6..15) are those of frame t.
+    np.testing.assert_array_equal(seen[:, 16:21], fm)
+    np.testing.assert_array_equal(seen[:, 16:21], want[:, 16:21])
+    np.testing.assert_allclose(seen[:, 6:16], want[:, 6:16], atol=1e-6)
+    gone = seen[:, 6:16].reshape(50, 5, 2)[fm == 0]
+    assert gone.size and (gone == 0).all()
+    # And the policy's history input equals the training pairs' observation.
+    pairs = training_pairs(ep)["observation"]
+    hist = stack_history(seen[None])[0, :-1]
+    np.testing.assert_allclose(hist[:, 6:21], pairs[:, 6:21], atol=1e-6)
+    np.testing.assert_allclose(hist[:, 27:42], pairs[:, 27:42], atol=1e-6)

@@ -27,8 +27,10 @@ and docs/gaze.md). The observed velocity is the frame difference × fps, as in t
 
 Observation: the frame observation of `ibc_jax.tasks.gaze.episodes.frame_observations` (21
 values; + 1 with the `time_to_go` cue, + 6 with the `speaking` cue, replayed from the
-episode); a rollout's policy sees the last `HISTORY` = 2 frames concatenated (42), the first
-frame tiled at the episode start. Action chunks are the policy's business
+episode), the participants' gaze and mask those of the current frame (the per-frame mask, so
+a participant missing on frame k is zeroed and flagged 0 at k, as in the training pairs); a
+rollout's policy sees the last `HISTORY` = 2 frames concatenated (42), the first frame tiled
+at the episode start. Action chunks are the policy's business
 (`rollout.chunk_policy`): the env always executes one step.
 """
 
@@ -57,8 +59,10 @@ ACTION_KINDS = ("change", "setpoint")
 @struct.dataclass
 class EpisodeData:
     """One recorded episode (or a batch, with a leading `[E]`): `participants [50, 5, 2]`,
-    `mask [5]`, `goal [2]`, `start [2]` (gaze at frame 0), `start_vel [2]` (its velocity),
-    `speaking [50, 6]` (0/1 per seat, the facilitator first; zeros when unknown)."""
+    `mask [50, 5]` the per-frame participant mask (`Episodes.frame_mask`: 1 = present and gaze
+    usable on that frame, 0 = padding or missing there, its gaze zeroed), `goal [2]`, `start
+    [2]` (gaze at frame 0), `start_vel [2]` (its velocity), `speaking [50, 6]` (0/1 per seat,
+    the facilitator first; zeros when unknown)."""
 
     participants: jnp.ndarray
     mask: jnp.ndarray
@@ -72,7 +76,8 @@ class EpisodeData:
         f32 = lambda x: jnp.asarray(np.asarray(x, np.float32))
         speaking = (eps.speaking if eps.speaking is not None
                     else np.zeros(eps.fac.shape[:2] + (SPEAKING_DIM,)))
-        return cls(participants=f32(eps.participants), mask=f32(eps.mask), goal=f32(eps.goal),
+        return cls(participants=f32(eps.participants), mask=f32(eps.frame_mask),
+                   goal=f32(eps.goal),
                    start=f32(eps.fac[:, 0]), start_vel=f32(eps.vel[:, 0]),
                    speaking=f32(speaking))
 
@@ -156,13 +161,14 @@ class GazeState:
 def _frame_obs(params: GazeParams, state_pos, obs_vel, k):
     data = params.episode
     parts = jax.lax.dynamic_index_in_dim(data.participants, k, axis=0, keepdims=True)
+    mask = jax.lax.dynamic_index_in_dim(data.mask, k, axis=0, keepdims=True)  # [1, 5]
     last = data.participants.shape[0] - 1
     ttg = jnp.reshape(time_to_go_fraction(k, last), (1, 1)) if params.time_to_go else None
     spk = (jax.lax.dynamic_index_in_dim(data.speaking, k, axis=0, keepdims=True)
            if params.speaking else None)
     if not params.feedback:
         state_pos, obs_vel = data.start, jnp.zeros_like(obs_vel)
-    return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, data.mask,
+    return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, mask,
                               xp=jnp, time_to_go=ttg, speaking=spk)[0]
 
 
