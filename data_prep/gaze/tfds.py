@@ -5,8 +5,9 @@ data_prep/gaze/table.py) given as the TFDS manual dir, cuts episodes (data_prep/
 and writes them as TFRecord shards, one TFDS split per (facilitator type, fold, train|test) of the
 config's split scheme (`splits.split_name`, e.g. `teacher_fold0_train`; `cells` lists the
 (type, fold) pairs a dataset holds). One BuilderConfig per split scheme (`paper_2fold`,
-`kfold3`); a custom `ShardConfig` (other stride / gap / folds) may be passed. Each episode
-carries the frame rate of its table (`fps`).
+`kfold3`); a custom `ShardConfig` (other stride / gap / folds / episode rule) may be passed.
+Each episode carries the frame rate of its table (`fps`) and, since 1.3.0, the per-frame
+participant mask (`valid [50, 5]`).
 
 `load_split` reads a split back into `ibc_jax.tasks.gaze.episodes.Episodes` (NumPy, in memory,
 with the split's one frame rate), checking
@@ -54,26 +55,34 @@ def _corpus_tables(corpus: str) -> list[str]:
 
 class ShardConfig(tfds.core.BuilderConfig):
     """`scheme`: 'paper_2fold' or 'kfold' (with `k`); episodes every `stride` frames; gaps of at
-    most `max_gap` frames interpolated; `folds`: which folds to write (None = all)."""
+    most `max_gap` frames interpolated; `folds`: which folds to write (None = all);
+    `require_participants`: `make_episodes`' rule (True = the paper's: every person's gaze on
+    every frame; False = the lenient rule for recordings: a participant missing beyond
+    `max_gap` is zeroed and flagged 0 in that frame's mask, feature `valid`)."""
 
     def __init__(self, *, scheme: str, k: int = 3, stride: int = 10, max_gap: int = 5,
-                 folds: tuple | None = None, **kwargs):
+                 folds: tuple | None = None, require_participants: bool = True, **kwargs):
         kwargs.setdefault("version", GazeFacilitation.VERSION)
         super().__init__(**kwargs)
         self.scheme, self.k, self.stride, self.max_gap = scheme, k, stride, max_gap
         self.folds = None if folds is None else tuple(folds)
+        self.require_participants = bool(require_participants)
 
 
 class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
     """Facilitator-gaze episodes (50 frames, goal = gaze at frame 49) from multiparty sessions."""
 
-    VERSION = tfds.core.Version("1.2.0")
+    VERSION = tfds.core.Version("1.3.0")
     RELEASE_NOTES = {
         "1.0.0": "Episodes of 50 frames; participants padded to 5 with a mask.",
         "1.1.0": "Each episode records the frame rate of its gaze table (`fps`, Hz), which "
                  "its velocities were computed with.",
         "1.2.0": "Speech activity per seat (`speaking [50, 6]`, the facilitator first) and "
                  "whether the table had it (`speaking_known`).",
+        "1.3.0": "The per-frame participant mask (`valid [50, 5]`: 1 = present and gaze usable "
+                 "on that frame, 0 = padding or missing there, its gaze zeroed), next to the "
+                 "per-episode `mask [5]`; with the paper rule it is `mask` on every frame. "
+                 "1.2.0 shards still read (their per-episode mask broadcast over frames).",
     }
     MANUAL_DOWNLOAD_INSTRUCTIONS = (
         "Pass the corpus directory (gaze tables <session>.csv + <session>.meta.json) as "
@@ -94,7 +103,8 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
         return self.dataset_info_from_configs(
             description=(
                 "Episodes of a facilitator's gaze in group sessions: facilitator (yaw, pitch) "
-                "[rad], its velocity [rad/s], every participant's gaze (padded to 5, mask), "
+                "[rad], its velocity [rad/s], every participant's gaze (padded to 5, a mask per "
+                "episode and per frame), "
                 "the session and facilitator type, the frame rate [Hz], speech activity per "
                 "seat (when known). Config: "
                 + self.builder_config.name
@@ -104,6 +114,7 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                 "vel": f32((k, 2)),
                 "participants": f32((k, MAX_PARTICIPANTS, 2)),
                 "mask": f32((MAX_PARTICIPANTS,)),
+                "valid": f32((k, MAX_PARTICIPANTS)),
                 "session": tfds.features.Text(),
                 "facilitator_type": tfds.features.Text(),
                 "start": tfds.features.Scalar(dtype=np.int64),
@@ -139,7 +150,9 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
         cfg = self.builder_config
         for name in sessions:
             table = read_table(os.path.join(corpus, f"{name}.csv"))
-            eps, _ = make_episodes(table, stride=cfg.stride, max_gap=cfg.max_gap)
+            eps, _ = make_episodes(table, stride=cfg.stride, max_gap=cfg.max_gap,
+                                   require_participants=cfg.require_participants)
+            frame_mask = eps.frame_mask
             known = eps.speaking is not None
             for i in range(len(eps)):
                 yield f"{name}_{int(eps.start[i]):06d}", {
@@ -147,6 +160,7 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                     "vel": eps.vel[i].astype(np.float32),
                     "participants": eps.participants[i].astype(np.float32),
                     "mask": eps.mask[i].astype(np.float32),
+                    "valid": frame_mask[i].astype(np.float32),
                     "session": name,
                     "facilitator_type": table.facilitator_type,
                     "start": int(eps.start[i]),
@@ -199,10 +213,26 @@ def shard_paths(builder, split: str) -> list[str]:
     return [os.path.join(builder.data_dir, f) for f in builder.info.splits[split].filenames]
 
 
+# Features `load_split` needs, and the version that added each (older shards lack them).
+_REQUIRED = {**dict.fromkeys(Episodes.ARRAYS, "1.0.0"), "fps": "1.1.0",
+             "speaking": "1.2.0", "speaking_known": "1.2.0"}
+
+
 def load_split(builder, split: str) -> Episodes:
-    """All episodes of `split` as NumPy `Episodes`; a missing / corrupt shard names the file."""
+    """All episodes of `split` as NumPy `Episodes`; a missing / corrupt shard names the file.
+
+    The per-frame mask (`valid`, version 1.3.0) comes back as `Episodes.valid`; shards of
+    version 1.2.0 (no `valid`, e.g. read with `tfds.builder_from_directory`) give `valid=None`,
+    i.e. the per-episode mask on every frame. Older shards raise a `UserError` naming the
+    version and the missing feature."""
     features = builder.info.features
-    parts = {k: [] for k in (*Episodes.ARRAYS, "fps", "speaking", "speaking_known")}
+    missing = [k for k in _REQUIRED if k not in features]
+    if missing:
+        raise UserError(f"{builder.data_dir}: shards of version {builder.info.version} lack "
+                        f"{missing[0]!r} (added in {_REQUIRED[missing[0]]}); rebuild them with "
+                        f"this version ({GazeFacilitation.VERSION}, data_prep.gaze.tfds.build)")
+    has_valid = "valid" in features
+    parts = {k: [] for k in (*_REQUIRED, *(("valid",) if has_valid else ()))}
     paths = shard_paths(builder, split)
     lengths = list(builder.info.splits[split].shard_lengths)
     what = f"split {split!r}"
@@ -237,4 +267,6 @@ def load_split(builder, split: str) -> Episodes:
                         f"speech activity (no 'speaking' column: "
                         f"{sorted(set(cat['session'][~known]))}); give every table of the "
                         "corpus one (e.g. from RTTM files) or none")
-    return Episodes(**cat, fps=float(rates[0]), speaking=speaking if known.all() else None)
+    valid = cat.pop("valid", None)
+    return Episodes(**cat, fps=float(rates[0]), valid=valid,
+                    speaking=speaking if known.all() else None)

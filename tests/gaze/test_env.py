@@ -146,14 +146,15 @@ def test_env_observation_carries_the_per_frame_participant_mask():
     from ibc_jax.tasks.gaze.episodes import episode_observations, stack_history
 
     table, _ = simulate_session(SimConfig(num_people=6, num_frames=400), seed=7)
-    valid = table.valid.copy()
+    valid, yaw, pitch = table.valid.copy(), table.yaw.copy(), table.pitch.copy()
     f = table.facilitator_person
     parts = [i for i in range(table.num_people) if i != f]
-    valid[:, parts[1]] = True
+    cols = [parts[1], parts[3]]
+    valid[:, cols] = True  # the simulator's own dropouts filled in on these two
+    yaw[:, cols], pitch[:, cols] = np.nan_to_num(yaw[:, cols]), np.nan_to_num(pitch[:, cols])
     valid[110:130, parts[1]] = False   # slot 1 missing on frames 110..129 (beyond max_gap)
-    valid[:, parts[3]] = True
     valid[95:118, parts[3]] = False    # slot 3 on 95..117
-    table = dataclasses.replace(table, valid=valid)
+    table = dataclasses.replace(table, valid=valid, yaw=yaw, pitch=pitch)
     eps, _ = make_episodes(table, stride=10, require_participants=False)
     ep = eps.take(np.flatnonzero(eps.start == 80))  # frames 80..129
     fm = ep.frame_mask[0]
@@ -170,6 +171,7 @@ def test_env_observation_carries_the_per_frame_participant_mask():
         obs, state, *_ = step_j(jax.random.key(0), state, jnp.asarray(ep.actions[0, k]), one)
         seen.append(obs)
     seen = np.asarray(jnp.stack(seen))  # [50, 21]
+    assert np.isfinite(seen).all()
     want = episode_observations(ep)[0]
     # The mask (values 16..20) and the participants' gaze (6..15) are those of frame t.
     np.testing.assert_array_equal(seen[:, 16:21], fm)

@@ -24,7 +24,7 @@ def built(tmp_path_factory):
 
 def test_round_trip(built):
     builder, corpus = built
-    assert builder.info.version == "1.2.0"
+    assert builder.info.version == "1.3.0"
     assert set(builder.info.splits) == {f"{ft}_fold{f}_{p}" for ft in ("teacher", "musician")
                                         for f in (0, 1) for p in ("train", "test")}
     assert cells(builder) == [("musician", 0), ("musician", 1), ("teacher", 0), ("teacher", 1)]
@@ -37,6 +37,9 @@ def test_round_trip(built):
     np.testing.assert_allclose(eps.vel[order], expected.vel, atol=1e-4)
     np.testing.assert_allclose(eps.participants[order], expected.participants, atol=1e-6)
     np.testing.assert_array_equal(eps.mask[order], expected.mask)
+    # The per-frame mask (paper rule: the per-episode mask on every frame).
+    assert eps.valid.shape == (len(eps), 50, 5)
+    np.testing.assert_array_equal(eps.valid[order], expected.frame_mask)
     assert set(eps.facilitator_type) == {"musician"}
     assert eps.fps == expected.fps == 30.0
     # Speech activity per seat (facilitator first) comes back from the shards.
@@ -128,3 +131,107 @@ def test_bad_table_in_corpus_is_a_user_error(tmp_path):
         build(str(tmp_path / "tfds"), str(corpus), cfg)
     with pytest.raises(UserError, match=r"empty: corpus directory does not exist"):
         build(str(tmp_path / "tfds2"), str(tmp_path / "empty"), cfg)
+
+
+def _gappy_corpus(corpus):
+    """Two 6-person and two 4-person sessions; in the first, participant slots 1 and 3 are
+    missing on frames beyond the gap limit (110..129 and 95..117)."""
+    import dataclasses
+
+    for i, ft in enumerate(["teacher", "teacher", "musician", "musician"]):
+        table, _ = simulate_session(SimConfig(num_people=6 - 2 * (i % 2), num_frames=300,
+                                              facilitator_type=ft), seed=i, name=f"g{i}")
+        if i == 0:
+            valid, yaw, pitch = table.valid.copy(), table.yaw.copy(), table.pitch.copy()
+            parts = [p for p in range(table.num_people) if p != table.facilitator_person]
+            cols = [parts[1], parts[3]]
+            valid[:, cols] = True  # the simulator's own dropouts filled in on these two
+            yaw[:, cols] = np.nan_to_num(yaw[:, cols])
+            pitch[:, cols] = np.nan_to_num(pitch[:, cols])
+            valid[110:130, parts[1]] = False
+            valid[95:118, parts[3]] = False
+            table = dataclasses.replace(table, valid=valid, yaw=yaw, pitch=pitch)
+        write_table(table, str(corpus / f"g{i}_{ft}.csv"))
+
+
+def test_per_frame_mask_round_trips_through_shards(tmp_path):
+    """Lenient episodes (participants missing on some frames) come back from the shards with
+    their per-frame mask intact, and give the same observations as before writing."""
+    from ibc_jax.tasks.gaze.episodes import episode_observations
+
+    corpus = tmp_path / "corpus"
+    _gappy_corpus(corpus)
+    cfg = ShardConfig(name="lenient_k2", scheme="kfold", k=2, stride=10,
+                      require_participants=False)
+    builder = build(str(tmp_path / "tfds"), str(corpus), cfg)
+    got = {}
+    for split in builder.info.splits:
+        eps = load_split(builder, split)
+        for i in np.flatnonzero(eps.session == "g0_teacher"):
+            got[int(eps.start[i])] = eps.take(np.array([i]))
+    expected, counts = make_episodes(read_table(str(corpus / "g0_teacher.csv")), stride=10,
+                                     require_participants=False)
+    assert counts["masked_participant_frames"] > 0
+    assert sorted(got) == expected.start.tolist()
+    for i, start in enumerate(expected.start):
+        e = got[int(start)]
+        np.testing.assert_array_equal(e.valid[0], expected.valid[i])
+        np.testing.assert_allclose(episode_observations(e)[0],
+                                   episode_observations(expected.take(np.array([i])))[0],
+                                   atol=1e-4)
+    e = got[80]  # frames 80..129: slot 1 gone from 110, slot 3 on 95..117
+    np.testing.assert_array_equal(e.valid[0, :, 1], np.arange(80, 130) < 110)
+    np.testing.assert_array_equal(e.valid[0, :, 3],
+                                  ~np.isin(np.arange(80, 130), np.arange(95, 118)))
+    np.testing.assert_array_equal(e.mask[0], [1, 1, 1, 1, 1])
+    assert (e.participants[0][e.valid[0] == 0] == 0).all()
+
+
+def test_version_1_2_shards_read_with_the_episode_mask(tmp_path):
+    """Shards written by version 1.2.0 (no `valid` feature), opened from their directory, read
+    back with `valid=None`: the per-episode mask on every frame."""
+    import tensorflow_datasets as tfds
+
+    from data_prep.gaze.tfds import GazeFacilitation
+
+    class OldGaze(GazeFacilitation, skip_registration=True):
+        VERSION = tfds.core.Version("1.2.0")
+
+        def _info(self):
+            feats = {k: v for k, v in super()._info().features.items() if k != "valid"}
+            return self.dataset_info_from_configs(
+                description="1.2.0 layout", features=tfds.features.FeaturesDict(feats))
+
+        def _generate_examples(self, corpus, sessions):
+            for key, ex in super()._generate_examples(corpus, sessions):
+                ex.pop("valid")
+                yield key, ex
+
+    corpus = tmp_path / "corpus"
+    _gappy_corpus(corpus)
+    cfg = ShardConfig(name="old_k2", scheme="kfold", k=2, stride=40, version="1.2.0")
+    old = OldGaze(data_dir=str(tmp_path / "tfds"), config=cfg)
+    old.download_and_prepare(download_config=tfds.download.DownloadConfig(
+        manual_dir=str(corpus)))
+    reader = tfds.builder_from_directory(old.data_dir)
+    assert str(reader.info.version) == "1.2.0" and "valid" not in reader.info.features
+    eps = load_split(reader, "teacher_fold0_test")
+    assert eps.valid is None and len(eps) > 0
+    np.testing.assert_array_equal(eps.frame_mask,
+                                  np.broadcast_to(eps.mask[:, None], (len(eps), 50, 5)))
+
+
+def test_older_shards_fail_naming_the_version():
+    """Shards older than 1.2.0 (no speech features) fail with one line naming the version."""
+    from types import SimpleNamespace
+
+    from ibc_jax.errors import UserError
+
+    feats = {k: None for k in ("fac", "vel", "participants", "mask", "session",
+                               "facilitator_type", "start", "fps")}
+    old = SimpleNamespace(info=SimpleNamespace(features=feats, version="1.1.0"),
+                          data_dir="/data/gaze_facilitation/x/1.1.0")
+    with pytest.raises(UserError, match=r"/data/gaze_facilitation/x/1\.1\.0: shards of version "
+                                        r"1\.1\.0 lack 'speaking' \(added in 1\.2\.0\); "
+                                        r"rebuild them with this version \(1\.3\.0"):
+        load_split(old, "teacher_fold0_train")
