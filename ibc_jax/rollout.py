@@ -140,11 +140,12 @@ def agent_policy(agent, agent_state) -> Policy:
     """A trained `IBCAgent` / `MSEAgent` acting on the flattened history (one episode's
     `[H * D]` or a batch's `[E, H * D]`).
 
-    An IBC agent with `inference.warm_start` carries its last action: `init` runs cold
-    inference on the first observation, each step then starts its chains around the carry.
+    An IBC agent with `inference.warm_start` (or `coherence`) carries its last action: `init`
+    runs cold inference on the first observation, each step then starts its chains around the
+    carry (or prefers samples near it).
     """
     inference = getattr(agent.config, "inference", None)
-    if inference is None or inference.warm_start is None:
+    if inference is None or (inference.warm_start is None and not inference.coherence):
         return Policy(
             init=lambda key, obs, hist: jnp.zeros((), jnp.int32),
             act=lambda carry, obs, hist, key: (agent.act(agent_state, hist, key), carry),

@@ -191,3 +191,57 @@ def test_short_run_chains_reach_a_quadratic_minimum_in_ten_gradient_evaluations(
         distance[name] = mean_distance(final)
     assert distance["original"] < 0.05 and distance["short"] < 0.05
     assert distance["cut"] > 0.15
+
+
+M1, M2 = jnp.array([-0.5, -0.5]), jnp.array([0.5, 0.5])
+
+
+def two_minima(obs, actions):
+    """Minima at M1 (energy 0) and M2 (energy 0.2): M1 is the lowest, M2 nearly as low."""
+    del obs
+    e1 = 10.0 * jnp.sum((actions - M1) ** 2, axis=-1)
+    e2 = 10.0 * jnp.sum((actions - M2) ** 2, axis=-1) + 0.2
+    return jnp.minimum(e1, e2)
+
+
+# Noise-free descent (step 0.02 × gradient 10 d: ×0.8 per step) so both minima are found.
+NOISELESS = samplers.LangevinConfig(num_iterations=30, noise_scale=0.0, grad_scale=0.5,
+                                    stepsize_init=0.02, stepsize_final=0.02,
+                                    delta_action_clip=0.5)
+
+
+class TwoMinimaAgent(IBCAgent):
+    def energy_fn(self, variables):
+        return two_minima
+
+
+@pytest.mark.parametrize("coherence, previous, expected", [
+    (0.0, M2, M1),    # without coherence: the lowest energy, wherever the last plan was
+    (1.0, M2, M2),    # with it: the near-equal mode the last plan committed to
+    (1.0, M1, M1),
+    (1.0, None, M1),  # no previous action: cold inference
+])
+def test_coherent_selection_keeps_the_mode_of_the_previous_action(coherence, previous, expected):
+    agent = TwoMinimaAgent(dataclasses.replace(
+        PERSISTENT, chains=ChainConfig(),
+        inference=InferenceConfig(num_action_samples=64, coherence=coherence,
+                                  langevin=NOISELESS)), 3, 2)
+    norm = fit_normalization(X, np.tile(np.array([[-1.0, -1.0], [1.0, 1.0]], np.float32),
+                                        (128, 1)), -1.0, 1.0, action_norm="minmax")
+    state = agent.init(jax.random.key(0), norm)
+    obs = jnp.asarray(X[:16])
+    prev = None if previous is None else jnp.tile(previous, (16, 1))
+    action = np.asarray(agent.act(state, obs, jax.random.key(1), previous=prev))
+    np.testing.assert_allclose(action, np.tile(np.asarray(expected), (16, 1)), atol=0.1)
+
+
+def test_coherence_without_a_previous_action_is_cold_inference():
+    cfg = dataclasses.replace(PERSISTENT, chains=ChainConfig())
+    cold = IBCAgent(dataclasses.replace(cfg, inference=InferenceConfig(16)), 3, 2)
+    coherent = IBCAgent(dataclasses.replace(cfg, inference=InferenceConfig(16, coherence=2.0)),
+                        3, 2)
+    state = cold.init(jax.random.key(0), NORM)
+    obs, key = jnp.asarray(X[:5]), jax.random.key(3)
+    np.testing.assert_array_equal(coherent.act(state, obs, key), cold.act(state, obs, key))
+    with pytest.raises(UserError, match="coherence"):
+        InferenceConfig(coherence=-1.0)

@@ -117,6 +117,13 @@ DESIGNS = {
         mse={"optimizer.ema_decay": 0.995},
         note="as goal_offset_chunk_openloop_sharp_s02, acting with a moving average of the "
              "parameters (decay 0.995)"),
+    "goal_offset_chunk_openloop_sharp_s02_coherent": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, **CUES},
+        ibc={**SHARP, "inference.coherence": 2.0},
+        note="as goal_offset_chunk_openloop_sharp_s02, each re-plan choosing, among its final "
+             "samples, by energy + 2 x mean squared distance to the previous plan (backward "
+             "coherence, Bidirectional Decoding)"),
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
     "openloop_sharp_s02_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,

@@ -62,6 +62,10 @@ class InferenceConfig:
 
     `langevin` / `dfo` default to the training sampler's configuration when left `None`.
     `warm_start`: how closed-loop steps after the first reuse the previous action (None: cold).
+    `coherence`: with a previous action, the chosen sample minimises
+    `energy + coherence * mean((a - previous)²)` (normalised units) instead of the energy alone
+    — the backward coherence of Bidirectional Decoding (Liu et al. 2024, arXiv 2408.17355): among
+    near-equal modes, keep the one the last plan committed to. 0: the lowest energy (original).
     """
 
     num_action_samples: int = 512
@@ -69,12 +73,15 @@ class InferenceConfig:
     langevin: samplers.LangevinConfig | None = None
     dfo: samplers.DFOConfig | None = None
     warm_start: WarmStartConfig | None = None
+    coherence: float = 0.0
 
     def __post_init__(self):
         if self.num_action_samples < 1:
             raise UserError(f"inference.num_action_samples must be >= 1, got {self.num_action_samples}")
         if self.sampler not in SAMPLERS:
             raise UserError(f"inference.sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if self.coherence < 0:
+            raise UserError(f"inference.coherence must be >= 0, got {self.coherence}")
         if self.warm_start is not None and self.sampler != "langevin":
             raise UserError("inference.warm_start needs inference.sampler='langevin', got "
                             f"{self.sampler!r}")
@@ -295,8 +302,9 @@ class IBCAgent:
 
         `previous` (`[B, act_dim]` or `[act_dim]`, env units): the last action of a closed loop;
         with `inference.warm_start` set, the chains then start around it (see
-        `WarmStartConfig`). Without it (or without `warm_start`) this is cold inference:
-        `num_action_samples` uniform draws refined by the inference sampler.
+        `WarmStartConfig`); with `inference.coherence` > 0 the choice among the final samples
+        prefers those near it. Without it (or without either) this is cold inference:
+        `num_action_samples` uniform draws refined by the inference sampler, lowest energy taken.
         """
         obs, single = as_batch(obs, self.obs_dim)
         cfg, inf = self.config, self.config.inference
@@ -304,10 +312,12 @@ class IBCAgent:
         obs_n = norm.obs.normalize(obs)
         energy_fn = self.energy_fn(state.variables())
         k_init, k_refine = jax.random.split(key)
-        if previous is not None and inf.warm_start is not None:
-            previous = jnp.reshape(previous, (obs.shape[0], self.act_dim))
-            actions, energies = self._warm_chains(energy_fn, obs_n, norm,
-                                                  norm.act.normalize(previous), k_init, k_refine)
+        previous_n = None
+        if previous is not None:
+            previous_n = norm.act.normalize(jnp.reshape(previous, (obs.shape[0], self.act_dim)))
+        if previous_n is not None and inf.warm_start is not None:
+            actions, energies = self._warm_chains(energy_fn, obs_n, norm, previous_n, k_init,
+                                                  k_refine)
         else:
             init = samplers.uniform(k_init, norm.bounds, (obs.shape[0], inf.num_action_samples))
             if inf.sampler == "langevin":
@@ -318,6 +328,9 @@ class IBCAgent:
                     energy_fn, obs_n, init, k_refine, norm.bounds, inf.dfo or cfg.dfo)
             else:
                 actions, energies = init, jax.vmap(energy_fn)(obs_n, init)
+        if previous_n is not None and inf.coherence > 0:
+            gap = jnp.mean((actions - previous_n[:, None, :]) ** 2, axis=-1)
+            energies = energies + inf.coherence * gap
         action = norm.env_bounds.clip(norm.act.denormalize(samplers.best_sample(actions, energies)))
         return action[0] if single else action
 

@@ -244,7 +244,8 @@ def design_policy(design: GazeDesign, agent, agent_state):
     plan (temporal ensembling if `design.ensemble`), and hands the env one step's change or
     world setpoint. The paper's design (H = k = 1, change, linear) is `rollout.agent_policy`.
     An IBC agent with `inference.warm_start` starts each re-plan's chains around the previous
-    plan advanced by `execute` steps (`rollout.shift_plan`), the first plan cold."""
+    plan advanced by `execute` steps (`rollout.shift_plan`), the first plan cold; with
+    `inference.coherence` it prefers, among its samples, the plan nearest that one."""
     import jax.numpy as jnp
 
     from ibc_jax import rollout
@@ -264,6 +265,7 @@ def design_policy(design: GazeDesign, agent, agent_state):
         return decode(design, u, goal, xp=jnp)
 
     inference = getattr(agent.config, "inference", None)
-    warm = inference is not None and inference.warm_start is not None
+    warm = inference is not None and (inference.warm_start is not None
+                                      or getattr(inference, "coherence", 0) > 0)
     return rollout.chunk_policy(plan, design.horizon, design.execute, design.num_plans,
                                 design.ensemble, warm_plan if warm else None)
