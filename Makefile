@@ -90,11 +90,14 @@ particle-mse: particle-data
 	  --dataset_path=$(PARTICLE_DATA) --video
 
 # SWEEP_STEPS=0: the schedule's own step count (SCHEDULE=original: 100k IBC / 50k MSE).
+# The table accumulates: rows of other configs already in it are kept (docs/particle.md).
 SWEEP_STEPS ?= 5000
+SWEEP_DIMS ?= 1,2,4,8,16,32
+SWEEP_AGENTS ?= ibc,mse
 particle-sweep: install
-	$(LOCK) $(BIN)/python -m experiments.particle.sweep --dims=1,2,4,8,16,32 \
-	  --num_steps=$(SWEEP_STEPS) --eval_episodes=50 --dataset_path=$(PARTICLE_DATA) \
-	  --ibc_config=particle_ibc_$(IBC) --schedule=$(SCHEDULE)
+	$(LOCK) $(BIN)/python -m experiments.particle.sweep --dims=$(SWEEP_DIMS) \
+	  --agents=$(SWEEP_AGENTS) --num_steps=$(SWEEP_STEPS) --eval_episodes=50 \
+	  --dataset_path=$(PARTICLE_DATA) --ibc_config=particle_ibc_$(IBC) --schedule=$(SCHEDULE)
 
 test-particle: install
 	$(BIN)/python -m pytest -q tests/particle -m "slow or not slow"

@@ -60,7 +60,7 @@ def base_config(agent: str = "ibc") -> ml_collections.ConfigDict:
     IBC sections: `ibc` (IBCConfig's scalars), `gradient_penalty` (+ `enabled`), `langevin`
     (the training chains; `optimize_again` is an inference option, under `inference`), `dfo`,
     `inference` (`langevin_num_iterations`: 0 = as `langevin.num_iterations`; `warm_start`
-    + `enabled`), `chains`.
+    + `enabled`; `coherence`), `chains`.
     """
     if agent not in AGENTS:
         raise UserError(f"config.agent must be one of {AGENTS}, got {agent!r}")
@@ -137,7 +137,7 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
     gp_cfg = _build(GradientPenaltyConfig, gp, "gradient_penalty") if gp.pop("enabled") else None
     inf = _section(config, "inference")
     _check_fields(inf, ("num_action_samples", "sampler", "langevin_num_iterations",
-                        "optimize_again", "warm_start"), "inference")
+                        "optimize_again", "warm_start", "coherence"), "inference")
     ibc_fields = _section(config, "ibc")
     _check_fields(ibc_fields, _fields(IBCConfig()), "ibc")
     warm = dict(inf["warm_start"])
@@ -156,6 +156,7 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
         inference=InferenceConfig(
             num_action_samples=inf["num_action_samples"], sampler=inf["sampler"],
             langevin=inference_langevin, warm_start=warm_cfg,
+            coherence=inf.get("coherence", 0.0),  # absent in configs written before it
         ),
         chains=_build(ChainConfig, _section(config, "chains"), "chains"),
         **ibc_fields,

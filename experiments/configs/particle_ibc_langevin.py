@@ -1,6 +1,6 @@
 """IBC with Langevin counter-examples on the N-D particle task (original: 256 × 2, 100 k steps).
 
-`cpu` schedule (10 k steps of batch 128 on 2 CPU cores; docs/particle.md has the measured wall
+`cpu` schedule (10 k steps of batch 256 on 2 CPU cores; docs/particle.md has the measured wall
 time and success):
 
 * short-run training chains: 10 Langevin iterations whose step size (1.0 → 1e-5, power 2) and
@@ -8,8 +8,10 @@ time and success):
   chain (0.1 → 1e-5, noise 1.0); the per-step clip is widened to match (0.5);
 * a quarter of the chains start near the expert action (N(0, 0.1²) in normalised units), the
   rest uniform;
-* learning-rate decay 0.99 every 400 steps (the original's decay per *sample* at a quarter of its
-  batch; the DFO `cpu` schedule's faster decay, every 25 steps, measured worse here);
+* learning-rate decay 0.99 every 400 steps (the DFO `cpu` schedule's faster decay, every 25
+  steps, measured worse here);
+* acting with an exponential moving average of the parameters (decay 0.999): batch 256 and the
+  average each lifted the weaker training seed from 58 % to 88 % / 82 %;
 * inference: 256 uniform samples × 50 iterations on an episode's first step, then warm-started
   chains (64 around the previous action + 64 uniform, 10 iterations) — 10× fewer gradient
   evaluations per step at the same success.
@@ -33,7 +35,8 @@ def get_config(schedule=None):
     c.eval.num_episodes = 20
     if c.schedule == "cpu":
         apply_cpu_schedule(c, num_steps=10_000)
-        c.train.batch_size = 128
+        c.train.batch_size = 256
+        c.optimizer.ema_decay = 0.999  # act with the parameters' moving average
         c.optimizer.decay_steps = 400  # decay every 25 (the DFO `cpu` schedule's) measured worse
         c.langevin.update(num_iterations=10, stepsize_init=1.0, noise_scale=0.3,
                           delta_action_clip=0.5)
