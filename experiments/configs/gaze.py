@@ -15,6 +15,13 @@ Schedules (the agents' schedules are in experiments/configs/gaze_common.py):
 `designs`: the policy designs each run trains and evaluates, for IBC and MSE alike, as names
 of `experiments/configs/gaze_designs.py` (action representation, chunks, cues, agent
 overrides), comma-separated; the first is the paper's protocol, the second the default design.
+
+`require_participants`: the episode rule of the shards (`data_prep.gaze.episodes.make_episodes`).
+True (default) is the paper's: every participant's gaze on every frame (gaps of at most
+`max_gap` frames interpolated). False is the lenient rule for real recordings: only a long gap
+in the facilitator's gaze drops an episode; a participant missing beyond `max_gap` is zeroed and
+flagged 0 on those frames. The two kinds of shards never share a directory (`_lenient` in the
+shard config's name) nor a run directory.
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
         k=3,
         stride=10,
         max_gap=5,
+        require_participants=True,
         folds=(0, 1),
         types=FACILITATOR_TYPES,
         eval_episodes=64,

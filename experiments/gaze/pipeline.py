@@ -45,9 +45,15 @@ RERUN_HINT = "delete the run directory to retrain it"
 DATA_KEYS = ("scheme", "k", "stride", "max_gap")
 
 
+def require_participants(gaze_config) -> bool:
+    """The gaze config's episode rule (`require_participants`; True, the paper's, when a config
+    predates the field)."""
+    return bool(gaze_config.get("require_participants", True))
+
+
 def check_configs(agent_config, gaze_config) -> None:
     """`UserError` naming the first bad field of an agent config (agent, schedule) or of the
-    gaze config (scheme, folds, types, evaluation)."""
+    gaze config (scheme, folds, types, episode rule, evaluation)."""
     configs.check_config(agent_config)
     g = gaze_config
     if g.scheme not in SCHEMES:
@@ -57,6 +63,9 @@ def check_configs(agent_config, gaze_config) -> None:
         raise UserError(f"gaze_config.folds must be among {folds} ({g.scheme}), got {g.folds}")
     if not g.types or set(g.types) - set(FACILITATOR_TYPES):
         raise UserError(f"gaze_config.types must be among {FACILITATOR_TYPES}, got {g.types}")
+    if not isinstance(g.get("require_participants", True), bool):
+        raise UserError("gaze_config.require_participants must be True or False, got "
+                        f"{g.require_participants!r}")
     if g.eval_episodes < 1:
         raise UserError(f"gaze_config.eval_episodes must be >= 1, got {g.eval_episodes}")
     gaze_designs.names(g.designs)
@@ -81,9 +90,12 @@ def run_record(agent_config, gaze_config, design: gaze_design.GazeDesign = gaze_
     """What a run directory is keyed by and records (`operative_config.json`): the sections the
     agent reads (`configs.operative`: an MSE run ignores every IBC section; with the design's
     overrides applied) and the gaze settings that shape its training data — shards, the
-    corpus' fingerprint and the design (action representation, chunks, cues)."""
+    corpus' fingerprint, the episode rule when lenient (absent under the paper's rule, so
+    those runs keep their directories) and the design (action representation, chunks, cues)."""
     record = configs.operative(agent_config)
     record["data"] = {k: gaze_config[k] for k in DATA_KEYS}
+    if not require_participants(gaze_config):
+        record["data"]["require_participants"] = False
     record["data"]["corpus"] = corpus_fingerprint(gaze_config.corpus_dir)
     record["data"]["design"] = dataclasses.asdict(design)
     return record
@@ -96,14 +108,20 @@ def run_tag(record: dict) -> str:
 
 
 def shard_config(gaze_config):
+    """The `ShardConfig` of the gaze config, named after its scheme (with k for kfold), stride,
+    gap, folds, episode rule (`_lenient` when `require_participants` is False; nothing under
+    the paper's rule, so existing shards keep their directory) and the corpus' fingerprint:
+    shards of other settings never share a directory."""
     from data_prep.gaze.tfds import ShardConfig
 
     g = gaze_config
-    name = f"{g.scheme}_s{g.stride}_g{g.max_gap}" + (
+    strict = require_participants(g)
+    scheme = g.scheme + (str(g.k) if g.scheme == "kfold" else "")
+    name = f"{scheme}_s{g.stride}_g{g.max_gap}" + (
         "" if tuple(g.folds) == (0, 1) else "_f" + "".join(map(str, g.folds))) + (
-        f"_c{corpus_fingerprint(g.corpus_dir)}")
+        "" if strict else "_lenient") + f"_c{corpus_fingerprint(g.corpus_dir)}"
     return ShardConfig(name=name, scheme=g.scheme, k=g.k, stride=g.stride, max_gap=g.max_gap,
-                       folds=tuple(g.folds))
+                       folds=tuple(g.folds), require_participants=strict)
 
 
 def write_shards(gaze_config):

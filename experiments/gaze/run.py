@@ -1,6 +1,7 @@
 """The main job (`make run`, and `make gaze-table` with the `table` schedules).
 
-Builds the default corpus if missing, writes the TFDS shards, trains IBC (Langevin) and MSE for
+Builds the default corpus if missing (not in a corpus directory holding other tables, e.g. ones
+from your own videos: `run.own_tables`), writes the TFDS shards, trains IBC (Langevin) and MSE for
 every design of the gaze config (`designs`: the paper's protocol, then the default design), every
 facilitator type and fold of its split scheme, evaluates them in closed loop on the held-out
 sessions, and writes / prints the paper's three tables (each design beside the paper's figures),
@@ -17,15 +18,25 @@ and its schedule (`--ibc_config.train.num_steps=300`).
 
 from __future__ import annotations
 
+import glob
 import os
 import time
 
 from absl import flags, logging
 
-from data_prep.gaze.simulator import build_corpus
+from data_prep.gaze.simulator import CORPUS, build_corpus
 from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, tables
 from ibc_jax import cli
+
+
+def own_tables(corpus_dir: str) -> list[str]:
+    """The gaze tables in `corpus_dir` that are not default-corpus sessions (e.g. tables from
+    your own videos): when there is one, the default corpus is neither built nor completed
+    there, so simulated sessions never mix into a corpus of recordings."""
+    default = {name for name, _, _ in CORPUS}
+    names = (os.path.basename(p)[:-4] for p in glob.glob(os.path.join(corpus_dir, "*.csv")))
+    return sorted(n for n in names if n not in default)
 
 
 def run(ibc_config, mse_config, gaze_config, progress: bool = True) -> dict:
@@ -36,7 +47,11 @@ def run(ibc_config, mse_config, gaze_config, progress: bool = True) -> dict:
     for config in (ibc_config, mse_config):
         pipeline.check_configs(config, g)
     print(f"[1/4] corpus: {g.corpus_dir}", flush=True)
-    if build_corpus(g.corpus_dir, g.num_frames):
+    own = own_tables(g.corpus_dir)
+    if own:
+        print(f"      your tables ({len(own)}; the default corpus is not written there)",
+              flush=True)
+    elif build_corpus(g.corpus_dir, g.num_frames):
         print("      built the default simulated corpus (16 sessions)", flush=True)
     else:
         print("      present", flush=True)

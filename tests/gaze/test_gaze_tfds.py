@@ -235,3 +235,47 @@ def test_older_shards_fail_naming_the_version():
                                         r"1\.1\.0 lack 'speaking' \(added in 1\.2\.0\); "
                                         r"rebuild them with this version \(1\.3\.0"):
         load_split(old, "teacher_fold0_train")
+
+
+def test_pipeline_shards_follow_the_gaze_config_episode_rule(tmp_path):
+    """`gaze_config.require_participants=False` reaches the pipeline's shard step: with a
+    participant missing beyond the gap limit on some frames, the lenient shards hold every
+    episode `make_episodes` cuts with the lenient rule, more than the paper rule's, and the two
+    kinds of shards (and runs) never share a directory."""
+    import copy
+
+    from experiments.configs import gaze
+    from experiments.configs.gaze_mse import get_config as mse_config
+    from experiments.gaze import pipeline
+
+    corpus = tmp_path / "corpus"
+    _gappy_corpus(corpus)
+    g = gaze.get_config("run")
+    g.corpus_dir, g.data_dir = str(corpus), str(tmp_path / "tfds")
+    g.scheme, g.k, g.folds, g.stride = "kfold", 2, (0, 1), 10
+    lenient = copy.deepcopy(g)
+    lenient.require_participants = False
+    assert g.require_participants is True  # the paper's rule by default
+    got = {}
+    for rule, cfg in (("paper", g), ("lenient", lenient)):
+        builder = pipeline.write_shards(cfg)
+        assert builder.builder_config.require_participants is (rule == "paper")
+        # Every session is in exactly one test split (kfold): their union is all episodes.
+        got[rule] = {(str(s), int(t)) for split in builder.info.splits if split.endswith("test")
+                     for eps in [load_split(builder, split)]
+                     for s, t in zip(eps.session, eps.start, strict=True)}
+        got[rule + "_dir"] = builder.data_dir
+    for rule, strict in (("paper", True), ("lenient", False)):
+        expected = set()
+        for path in sorted(corpus.glob("*.csv")):
+            eps, _ = make_episodes(read_table(str(path)), stride=10, max_gap=5,
+                                   require_participants=strict)
+            expected |= {(path.stem, int(t)) for t in eps.start}
+        assert got[rule] == expected, rule
+    assert len(got["lenient"]) > len(got["paper"]) and got["paper"] < got["lenient"]
+    assert got["paper_dir"] != got["lenient_dir"] and "_lenient_" in got["lenient_dir"]
+    assert "_lenient" not in got["paper_dir"] and "kfold2_s10_g5_" in got["paper_dir"]
+    mse = mse_config("run")
+    paper_record = pipeline.run_record(mse, g)
+    assert "require_participants" not in paper_record["data"]  # paper runs keep their tags
+    assert pipeline.run_tag(pipeline.run_record(mse, lenient)) != pipeline.run_tag(paper_record)

@@ -146,6 +146,29 @@ def test_bad_gaze_settings_are_named():
         g[key] = value
         with pytest.raises(UserError, match=message):
             pipeline.check_configs(mse_config("run"), g)
+    g = gaze.get_config("run")
+    del g["require_participants"]
+    pipeline.check_configs(mse_config("run"), g)  # a config without the field: the paper's rule
+    assert pipeline.shard_config(g).require_participants is True
+    g.require_participants = "no"
+    with pytest.raises(UserError, match="gaze_config.require_participants must be True or "
+                                        "False, got 'no'"):
+        pipeline.check_configs(mse_config("run"), g)
+
+
+def test_own_tables_keep_the_default_corpus_out(tmp_path):
+    """A corpus directory holding tables that are not default sessions (your own videos') is
+    not filled with the simulated corpus; an empty one or a partial default corpus is."""
+    from experiments.gaze.run import own_tables
+
+    corpus = tmp_path / "corpus"
+    assert own_tables(str(corpus)) == []
+    corpus.mkdir()
+    (corpus / "s01_teacher_6p.csv").write_text("")
+    assert own_tables(str(corpus)) == []
+    (corpus / "lab_2024_teacher.csv").write_text("")
+    (corpus / "notes.txt").write_text("")
+    assert own_tables(str(corpus)) == ["lab_2024_teacher"]
 
 
 def test_undefined_metrics_are_null_in_json_rows():
