@@ -1,7 +1,7 @@
 """Benchmark of the 360° video -> gaze table pipeline on this machine (CPU unless JAX sees an
 accelerator), with a roofline figure for the L2CS forward.
 
-  python -m experiments.bench_video [--width=1920 --frames=8 --people=4,6 --batch_size=8]
+  python -m experiments.bench_video [--width=1920 --frames=16 --people=4,6 --batch_size=8]
   python -m experiments.bench_video --roofline_only   # the L2CS roofline alone (~1 min)
 
 Measures (best of `--repeats` timings, so other jobs on a shared machine disturb less):
@@ -17,7 +17,9 @@ Measures (best of `--repeats` timings, so other jobs on a shared machine disturb
   detect      decode + seat crops + detection + tracking + face crops (frames/s)
   full        pipeline.run with that L2CS (faces of a chunk batched into one call), compared
               with the L2CS time alone for as many faces (the estimator on that many crops,
-              timed right after the run): the ratio is the pipeline's overhead factor
+              timed right after each run), alternately for `--pipeline_rounds` rounds (a fresh
+              output each, nothing resumed), best of each kept: the ratio of the two bests is
+              the pipeline's overhead factor (each round's own ratio is in the JSON)
 on synthetic 1920 x 960 videos built from real photos (data_prep.video.scenes: four or six
 people, 9° faces, swaying, one on the ±180° seam). Prints a table; JSON to --out.
 """
@@ -38,6 +40,7 @@ from absl import flags, logging
 from data_prep.video import faces, l2cs, pipeline, scenes
 from data_prep.video import seats as seats_lib
 from ibc_jax import cli
+from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json
 
 FLAGS = flags.FLAGS
@@ -45,12 +48,14 @@ FLAGS = flags.FLAGS
 
 def define_flags():
     flags.DEFINE_integer("width", 1920, "Equirect width (height = width / 2).")
-    flags.DEFINE_integer("frames", 8, "Frames in each synthetic video (all go through the "
+    flags.DEFINE_integer("frames", 16, "Frames in each synthetic video (all go through the "
                          "full pipeline).")
     flags.DEFINE_list("people", ["4", "6"], "Numbers of people to benchmark.")
     flags.DEFINE_float("face_deg", 9.0, "Face width in the synthetic videos (degrees).")
     flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
     flags.DEFINE_integer("repeats", 3, "Timings per measurement (the best is kept).")
+    flags.DEFINE_integer("pipeline_rounds", 3, "Alternating full-pipeline / L2CS-alone timing "
+                         "rounds per case (the best of each is kept).")
     flags.DEFINE_integer("roofline_rounds", 6, "Alternating matmul / L2CS-forward timing rounds "
                          "for the roofline (the best of each is kept).")
     flags.DEFINE_bool("roofline_only", False, "Only the L2CS roofline (matmul rate and forward, "
@@ -170,6 +175,9 @@ def main(argv):
     del argv
     logging.set_verbosity(logging.WARNING)
     width, reps = FLAGS.width, FLAGS.repeats
+    for name in ("repeats", "roofline_rounds", "pipeline_rounds", "frames"):
+        if FLAGS[name].value < 1:
+            raise UserError(f"--{name} must be >= 1, got {FLAGS[name].value}")
     arch = l2cs.L2CSArch.full()
     t = time.perf_counter()
     variables = l2cs.init_variables(arch, jax.random.PRNGKey(0))
@@ -202,26 +210,36 @@ def main(argv):
             seats_lib.save_seats_json(s, seats_json)
             dec_fps = bench_decode(video)
             det_fps, det_rate = bench_detect(video, s, width)
-            cfg = pipeline.PipelineConfig(video=video, out=os.path.join(d, f"g{p}.csv"),
-                                          seats=seats_json, chunk_frames=FLAGS.frames,
-                                          progress=False, facilitator_type="teacher",
-                                          batch_size=FLAGS.batch_size)
-            t = time.perf_counter()
-            summ = pipeline.run(cfg, gaze_estimator=est)
-            full_s = time.perf_counter() - t
-            n_faces = round(sum(summ["coverage"].values()) * summ["frames_in_table"])
-            # The L2CS time alone for as many faces, timed right after (same machine state).
-            t = time.perf_counter()
-            est((crops * (n_faces // len(crops) + 1))[:n_faces])
-            l2cs_s = time.perf_counter() - t
+            full_ts, alone_ts = [], []
+            for r in range(FLAGS.pipeline_rounds):
+                # A fresh output each round: a finished run's parts would be resumed.
+                cfg = pipeline.PipelineConfig(video=video, out=os.path.join(d, f"g{p}_{r}.csv"),
+                                              seats=seats_json, chunk_frames=FLAGS.frames,
+                                              progress=False, facilitator_type="teacher",
+                                              batch_size=FLAGS.batch_size)
+                t = time.perf_counter()
+                summ = pipeline.run(cfg, gaze_estimator=est)
+                full_ts.append(time.perf_counter() - t)
+                n_faces = round(sum(summ["coverage"].values()) * summ["frames_in_table"])
+                # The L2CS time alone for as many faces, right after (same machine state).
+                t = time.perf_counter()
+                est((crops * (n_faces // len(crops) + 1))[:n_faces])
+                alone_ts.append(time.perf_counter() - t)
+            full_s, l2cs_s = min(full_ts), min(alone_ts)
             case = {"people": p, "frames": summ["frames_in_table"], "faces": n_faces,
                     "decode_fps": dec_fps, "detect_fps": det_fps, "detection_rate": det_rate,
                     "full_s": full_s, "full_fps": summ["frames_in_table"] / full_s,
-                    "l2cs_alone_s": l2cs_s, "full_over_l2cs": full_s / max(l2cs_s, 1e-9)}
+                    "l2cs_alone_s": l2cs_s, "full_over_l2cs": full_s / max(l2cs_s, 1e-9),
+                    "full_s_rounds": full_ts, "l2cs_alone_s_rounds": alone_ts,
+                    "full_over_l2cs_rounds": [a / max(b, 1e-9)
+                                              for a, b in zip(full_ts, alone_ts, strict=True)]}
             results["cases"].append(case)
             print(f"people={p}: decode {dec_fps:.1f} fps, detect {det_fps:.2f} fps "
                   f"(faces found {det_rate:.0%}), full {case['full_fps']:.3f} fps, "
-                  f"{full_s / max(l2cs_s, 1e-9):.2f}x the L2CS time alone", flush=True)
+                  f"{full_s / max(l2cs_s, 1e-9):.2f}x the L2CS time alone (best of "
+                  f"{len(full_ts)} alternating rounds; per round "
+                  f"{', '.join(f'{x:.2f}' for x in case['full_over_l2cs_rounds'])})",
+                  flush=True)
     print_roofline(results)
     print(f"with preprocessing {results['estimator_s_per_face']:.3f} s/face")
     print(f"{'people':>6} | {'decode fps':>10} | {'detect fps':>10} | {'full fps':>8} | "
