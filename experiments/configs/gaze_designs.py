@@ -124,6 +124,16 @@ DESIGNS = {
         note="as goal_offset_chunk_openloop_sharp_s02, each re-plan choosing, among its final "
              "samples, by energy + 2 x mean squared distance to the previous plan (backward "
              "coherence, Bidirectional Decoding)"),
+    "goal_offset_chunk_openloop_sharp_s02_coherent10": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, **CUES},
+        ibc={**SHARP, "inference.coherence": 10.0},
+        note="as goal_offset_chunk_openloop_sharp_s02_coherent with weight 10"),
+    "goal_offset_chunk_openloop_sharp_s02_coherent30": dict(
+        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, **CUES},
+        ibc={**SHARP, "inference.coherence": 30.0},
+        note="as goal_offset_chunk_openloop_sharp_s02_coherent with weight 30"),
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
     "openloop_sharp_s02_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
