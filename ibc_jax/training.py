@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
+from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ibc_jax.agents.common import AgentState
@@ -197,6 +198,36 @@ def _read_all(step_dir: str) -> None:
             store.read(key).result()
 
 
+class _StateWithoutEMA(struct.PyTreeNode):
+    """`AgentState` as checkpoints wrote it before `ema_params` existed (session 4)."""
+
+    step: Any
+    params: Any
+    batch_stats: Any
+    opt_state: Any
+    normalization: Any
+    sampler_state: Any
+
+
+def _restore(mngr: ocp.CheckpointManager, step: int, target: AgentState) -> AgentState:
+    """Restores `step` onto `target`; a checkpoint written before `ema_params` existed restores
+    onto a target without a moving average (it cannot hold one)."""
+    try:
+        return mngr.restore(step, args=ocp.args.StandardRestore(target))
+    except Exception as first:
+        if target.ema_params:
+            raise
+        legacy = _StateWithoutEMA(**{f: getattr(target, f) for f in _LEGACY_FIELDS})
+        try:
+            old = mngr.restore(step, args=ocp.args.StandardRestore(legacy))
+        except Exception:
+            raise first from None
+        return target.replace(**{f: getattr(old, f) for f in _LEGACY_FIELDS})
+
+
+_LEGACY_FIELDS = ("step", "params", "batch_stats", "opt_state", "normalization", "sampler_state")
+
+
 def restore_good(mngr: ocp.CheckpointManager, target: AgentState
                  ) -> tuple[AgentState | None, list[int]]:
     """`(state, bad steps)`: the newest checkpoint that restores onto `target`'s structure with
@@ -210,7 +241,7 @@ def restore_good(mngr: ocp.CheckpointManager, target: AgentState
         path = os.path.join(str(mngr.directory), str(step))
         try:
             _read_all(path)
-            state = mngr.restore(step, args=ocp.args.StandardRestore(target))
+            state = _restore(mngr, step, target)
         except Exception as e:  # orbax / tensorstore raise ValueError, KeyError, JSONDecodeError...
             reason = f"cannot be restored ({_reason(e)})"
         else:
