@@ -63,7 +63,12 @@ def main(_):
             "–" if not np.isfinite(x) else f"{x:.2f}" for x in mean) + " |")
 
 
-if __name__ == "__main__":
+def define_flags() -> None:
+    """Defined only when run as a script (importing the module defines no flags)."""
     cli.define_config_file("gaze_config", "experiments/configs/gaze.py:run",
                            "Gaze task config (corpus, shards, evaluation).")
+
+
+if __name__ == "__main__":
+    define_flags()
     cli.run(main)
