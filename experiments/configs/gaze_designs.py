@@ -28,6 +28,9 @@ NEAR = {**SHORT_RUN, "chains.fraction_near_expert": 0.25, "chains.near_expert_st
 SHARP = {**NEAR, "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
          "ibc.num_counter_examples": 16}
 CUES = {"time_to_go": True, "speaking": True}
+# Open-loop goal-offset chunks of 8 (4 executed), asinh scale 0.02 rad, both cues: the default's.
+OPENLOOP_S02 = {"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
+                "execute": 4, "feedback": False, **CUES}
 
 DESIGNS = {
     "paper": dict(design={}, note="the paper's protocol: per-frame change, no cues"),
@@ -76,16 +79,14 @@ DESIGNS = {
                 "execute": 4, **CUES},
         ibc=NEAR, note="as goal_offset_chunk_near, asinh scale 0.02 rad (finer near the goal)"),
     "goal_offset_chunk_openloop_s02": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, "feedback": False, **CUES},
+        design=OPENLOOP_S02,
         ibc=NEAR, note="open-loop goal-offset chunks, asinh scale 0.02 rad, NEAR sampler"),
     "goal_offset_chunk_sharp_s02": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
                 "execute": 4, **CUES},
         ibc=SHARP, note="goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
     "goal_offset_chunk_openloop_sharp_s02": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, "feedback": False, **CUES},
+        design=OPENLOOP_S02,
         ibc=SHARP, note="open-loop goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
     "goal_offset_chunk_openloop_s02_ens": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
@@ -111,27 +112,23 @@ DESIGNS = {
         ibc=SHARP, note="chunks of 16 executed 8 at a time (Diffusion Policy's), as 6 DCT "
                         "coefficients per axis (12-D), open loop, SHARP sampler"),
     "goal_offset_chunk_openloop_sharp_s02_ema": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, "feedback": False, **CUES},
+        design=OPENLOOP_S02,
         ibc={**SHARP, "optimizer.ema_decay": 0.995},
         mse={"optimizer.ema_decay": 0.995},
         note="as goal_offset_chunk_openloop_sharp_s02, acting with a moving average of the "
              "parameters (decay 0.995)"),
     "goal_offset_chunk_openloop_sharp_s02_coherent": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, "feedback": False, **CUES},
+        design=OPENLOOP_S02,
         ibc={**SHARP, "inference.coherence": 2.0},
         note="as goal_offset_chunk_openloop_sharp_s02, each re-plan choosing, among its final "
              "samples, by energy + 2 x mean squared distance to the previous plan (backward "
              "coherence, Bidirectional Decoding)"),
     "goal_offset_chunk_openloop_sharp_s02_coherent10": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, "feedback": False, **CUES},
+        design=OPENLOOP_S02,
         ibc={**SHARP, "inference.coherence": 10.0},
         note="as goal_offset_chunk_openloop_sharp_s02_coherent with weight 10"),
     "goal_offset_chunk_openloop_sharp_s02_coherent30": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, "feedback": False, **CUES},
+        design=OPENLOOP_S02,
         ibc={**SHARP, "inference.coherence": 30.0},
         note="as goal_offset_chunk_openloop_sharp_s02_coherent with weight 30"),
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
