@@ -28,9 +28,10 @@ NEAR = {**SHORT_RUN, "chains.fraction_near_expert": 0.25, "chains.near_expert_st
 SHARP = {**NEAR, "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
          "ibc.num_counter_examples": 16}
 CUES = {"time_to_go": True, "speaking": True}
-# Open-loop goal-offset chunks of 8 (4 executed), asinh scale 0.02 rad, both cues: the default's.
-OPENLOOP_S02 = {"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, "feedback": False, **CUES}
+# Goal-offset chunks of 8 (4 executed), asinh scale 0.02 rad, both cues; open loop: the default's.
+S02 = {"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8, "execute": 4,
+       **CUES}
+OPENLOOP_S02 = {**S02, "feedback": False}
 
 DESIGNS = {
     "paper": dict(design={}, note="the paper's protocol: per-frame change, no cues"),
@@ -75,35 +76,29 @@ DESIGNS = {
         note="as goal_offset_chunk_near, 16 counter-examples, half of them started at the "
              "expert + N(0, 0.02²)"),
     "goal_offset_chunk_s02": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, **CUES},
+        design=S02,
         ibc=NEAR, note="as goal_offset_chunk_near, asinh scale 0.02 rad (finer near the goal)"),
     "goal_offset_chunk_openloop_s02": dict(
         design=OPENLOOP_S02,
         ibc=NEAR, note="open-loop goal-offset chunks, asinh scale 0.02 rad, NEAR sampler"),
     "goal_offset_chunk_sharp_s02": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, **CUES},
+        design=S02,
         ibc=SHARP, note="goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
     "goal_offset_chunk_openloop_sharp_s02": dict(
         design=OPENLOOP_S02,
         ibc=SHARP, note="open-loop goal-offset chunks, asinh scale 0.02 rad, SHARP sampler"),
     "goal_offset_chunk_openloop_s02_ens": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 2, "ensemble": 0.0, "feedback": False, **CUES},
+        design={**OPENLOOP_S02, "execute": 2, "ensemble": 0.0},
         ibc=NEAR, note="as goal_offset_chunk_openloop_s02, re-planned every 2 steps, the 4 "
                        "overlapping plans averaged (m = 0)"),
     "goal_offset_chunk_openloop_s02_k8": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 8, "feedback": False, **CUES},
+        design={**OPENLOOP_S02, "execute": 8},
         ibc=NEAR, note="as goal_offset_chunk_openloop_s02, all 8 steps of a plan executed"),
     "goal_offset_chunk_openloop_sharp_s02_ens": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 2, "ensemble": 0.0, "feedback": False, **CUES},
+        design={**OPENLOOP_S02, "execute": 2, "ensemble": 0.0},
         ibc=SHARP, note="as goal_offset_chunk_openloop_s02_ens with the SHARP sampler"),
     "goal_offset_chunk_openloop_sharp_s02_dct4": dict(
-        design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
-                "execute": 4, "basis": 4, "feedback": False, **CUES},
+        design={**OPENLOOP_S02, "basis": 4},
         ibc=SHARP, note="as goal_offset_chunk_openloop_sharp_s02, each chunk as its first 4 DCT "
                         "coefficients per axis (8-D instead of 16-D, smooth by construction)"),
     "goal_offset_h16_openloop_sharp_s02_dct6": dict(

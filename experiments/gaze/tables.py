@@ -123,30 +123,26 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
                  for d in designs for a in ("ibc", "mse")]
         md.write(f"| {label(ft)} | " + " | ".join(cells) +
                  f" | {ip:.2f} / {iy:.2f} | {mp:.2f} / {my:.2f} |\n")
+    def sparc_rows(key: str, nd: int) -> None:
+        """Table 3 / 3b body: `<key>_pitch / <key>_yaw` per design and agent, the human's, the
+        paper's."""
+        md.write(f"| |{head} human | IBC (published) | MSE (published) |\n|---|{sep}---|---|---|\n")
+        for ft in order:
+            (ip, iy), (mp, my) = PAPER["sparc"][ft]
+            cells = [f"{_f(get(d, a, ft, key + '_pitch'), nd)} / {_f(get(d, a, ft, key + '_yaw'), nd)}"
+                     for d in designs for a in ("ibc", "mse")]
+            md.write(f"| {label(ft)} | " + " | ".join(cells) +
+                     f" | {_f(get(first, 'ibc', ft, key + '_pitch_human'), nd)} / "
+                     f"{_f(get(first, 'ibc', ft, key + '_yaw_human'), nd)} | {ip:.2f} / {iy:.2f} | "
+                     f"{mp:.2f} / {my:.2f} |\n")
+
     md.write("\n### Table 3: SPARC per episode (pitch / yaw; standard scale, closer to 0 = "
              "smoother; the human's beside it; the paper's values are on another scale, see "
              "Table 3b)\n\n")
-    md.write(f"| |{head} human | IBC (published) | MSE (published) |\n|---|{sep}---|---|---|\n")
-    for ft in order:
-        (ip, iy), (mp, my) = PAPER["sparc"][ft]
-        cells = [f"{_f(get(d, a, ft, 'sparc_pitch'))} / {_f(get(d, a, ft, 'sparc_yaw'))}"
-                 for d in designs for a in ("ibc", "mse")]
-        md.write(f"| {label(ft)} | " + " | ".join(cells) +
-                 f" | {_f(get(first, 'ibc', ft, 'sparc_pitch_human'))} / "
-                 f"{_f(get(first, 'ibc', ft, 'sparc_yaw_human'))} | {ip:.2f} / {iy:.2f} | "
-                 f"{mp:.2f} / {my:.2f} |\n")
+    sparc_rows("sparc", 2)
     md.write("\n### Table 3b: SPARC over each cell's speed profiles joined end to end (pitch / "
              "yaw; the scale of the paper's figures)\n\n")
-    md.write(f"| |{head} human | IBC (published) | MSE (published) |\n|---|{sep}---|---|---|\n")
-    for ft in order:
-        (ip, iy), (mp, my) = PAPER["sparc"][ft]
-        cells = [f"{_f(get(d, a, ft, 'sparc_joined_pitch'), 1)} / "
-                 f"{_f(get(d, a, ft, 'sparc_joined_yaw'), 1)}"
-                 for d in designs for a in ("ibc", "mse")]
-        md.write(f"| {label(ft)} | " + " | ".join(cells) +
-                 f" | {_f(get(first, 'ibc', ft, 'sparc_joined_pitch_human'), 1)} / "
-                 f"{_f(get(first, 'ibc', ft, 'sparc_joined_yaw_human'), 1)} | "
-                 f"{ip:.2f} / {iy:.2f} | {mp:.2f} / {my:.2f} |\n")
+    sparc_rows("sparc_joined", 1)
     md.write("\n### Table 4: human-likeness, averaged over types (dwell-time and shift-amplitude "
              "distributions against the human's: Wasserstein-1; medians; shifts per episode; "
              "fraction of participant-speech frames spent looking at a speaker)\n\n")
