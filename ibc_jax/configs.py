@@ -60,7 +60,7 @@ def base_config(agent: str = "ibc") -> ml_collections.ConfigDict:
     IBC sections: `ibc` (IBCConfig's scalars), `gradient_penalty` (+ `enabled`), `langevin`
     (the training chains; `optimize_again` is an inference option, under `inference`), `dfo`,
     `inference` (`langevin_num_iterations`: 0 = as `langevin.num_iterations`; `warm_start`
-    + `enabled`; `coherence`), `chains`.
+    + `enabled`; `coherence`; `average`), `chains`.
     """
     if agent not in AGENTS:
         raise UserError(f"config.agent must be one of {AGENTS}, got {agent!r}")
@@ -137,7 +137,8 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
     gp_cfg = _build(GradientPenaltyConfig, gp, "gradient_penalty") if gp.pop("enabled") else None
     inf = _section(config, "inference")
     _check_fields(inf, ("num_action_samples", "sampler", "langevin_num_iterations",
-                        "optimize_again", "warm_start", "coherence"), "inference")
+                        "optimize_again", "warm_start", "coherence", "average"),
+                 "inference")
     ibc_fields = _section(config, "ibc")
     _check_fields(ibc_fields, _fields(IBCConfig()), "ibc")
     warm = dict(inf["warm_start"])
@@ -157,6 +158,7 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
             num_action_samples=inf["num_action_samples"], sampler=inf["sampler"],
             langevin=inference_langevin, warm_start=warm_cfg,
             coherence=inf.get("coherence", 0.0),  # absent in configs written before it
+            average=inf.get("average", 1),
         ),
         chains=_build(ChainConfig, _section(config, "chains"), "chains"),
         **ibc_fields,
@@ -172,6 +174,11 @@ def operative(config: ml_collections.ConfigDict | dict) -> dict:
     used = AGENT_SECTIONS.get(out.get("agent"), ())
     for name in set(AGENT_SECTIONS["ibc"]) - set(used):
         out.pop(name, None)
+    # Knobs added after runs were recorded, absent at their default: those runs keep their
+    # directories (and their hashes).
+    for (section, key), default in LATER_DEFAULTS.items():
+        if out.get(section, {}).get(key, default) == default:
+            out.get(section, {}).pop(key, None)
     return out
 
 
@@ -184,6 +191,9 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     make_agent(config, 1, 1)
     make_train_config(config)
 
+
+# (section, key) → default of knobs newer than recorded runs (`operative` leaves them out).
+LATER_DEFAULTS = {("inference", "average"): 1}
 
 # Keys a rerun of a run directory may change: a larger `train.num_steps` continues the run.
 EXTENDABLE = ("train.num_steps",)

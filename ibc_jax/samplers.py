@@ -228,3 +228,10 @@ def best_sample(actions: jnp.ndarray, energies: jnp.ndarray) -> jnp.ndarray:
     """The lowest-energy action: `actions [..., N, A]`, `energies [..., N]` → `[..., A]`."""
     idx = jnp.argmin(energies, axis=-1)
     return jnp.take_along_axis(actions, idx[..., None, None], axis=-2)[..., 0, :]
+
+
+def mean_of_best(actions: jnp.ndarray, energies: jnp.ndarray, m: int) -> jnp.ndarray:
+    """The mean of the `m` lowest-energy actions: `actions [..., N, A]`, `energies [..., N]`
+    → `[..., A]` (`m` = 1: `best_sample`)."""
+    _, idx = jax.lax.top_k(-energies, m)
+    return jnp.take_along_axis(actions, idx[..., None], axis=-2).mean(axis=-2)

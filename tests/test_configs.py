@@ -128,3 +128,15 @@ def test_set_dotted_names_the_missing_part():
         set_dotted(c, "x.b", 2, "--set")
     with pytest.raises(UserError, match="design override 'a.c': the config has no field 'c'"):
         set_dotted(c, "a.c", 2, "design override")
+
+
+def test_knobs_newer_than_recorded_runs_stay_out_of_the_record_at_their_default():
+    """`inference.average` = 1 is absent from the operative record (run directories recorded
+    before it keep their hash); another value is recorded and reaches the agent."""
+    from ibc_jax.configs import operative
+
+    c = base_config()
+    assert "average" not in operative(c)["inference"]
+    c.inference.average = 4
+    assert operative(c)["inference"]["average"] == 4
+    assert make_agent(c, 3, 2).config.inference.average == 4

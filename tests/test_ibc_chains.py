@@ -245,3 +245,25 @@ def test_coherence_without_a_previous_action_is_cold_inference():
     np.testing.assert_array_equal(coherent.act(state, obs, key), cold.act(state, obs, key))
     with pytest.raises(UserError, match="coherence"):
         InferenceConfig(coherence=-1.0)
+
+
+def test_averaged_inference_takes_the_mean_of_the_best_samples():
+    """Average 1 is the lowest energy (M1); averaging all 64 samples of the two-minimum energy
+    lands between the minima (the chains end at both), at the mean of the final samples."""
+    base = dataclasses.replace(PERSISTENT, chains=ChainConfig())
+    norm = fit_normalization(X, np.tile(np.array([[-1.0, -1.0], [1.0, 1.0]], np.float32),
+                                        (128, 1)), -1.0, 1.0, action_norm="minmax")
+    obs, key = jnp.asarray(X[:16]), jax.random.key(1)
+
+    def act(average):
+        agent = TwoMinimaAgent(dataclasses.replace(base, inference=InferenceConfig(
+            num_action_samples=64, langevin=NOISELESS, average=average)), 3, 2)
+        return np.asarray(agent.act(agent.init(jax.random.key(0), norm), obs, key))
+
+    np.testing.assert_allclose(act(1), np.tile(np.asarray(M1), (16, 1)), atol=0.1)
+    mean = act(64)
+    d1, d2 = (np.linalg.norm(mean - np.asarray(m), axis=-1) for m in (M1, M2))
+    gap = float(np.linalg.norm(np.asarray(M1) - np.asarray(M2)))
+    assert (d1 > 0.1 * gap).all() and (d2 > 0.1 * gap).all() and (d1 + d2 < 1.2 * gap).all()
+    with pytest.raises(UserError, match="inference.average"):
+        InferenceConfig(num_action_samples=8, average=9)

@@ -124,3 +124,15 @@ def test_bad_langevin_config_names_the_field(kwargs, field):
 def test_bad_dfo_config_names_the_field():
     with pytest.raises(ValueError, match="num_iterations"):
         samplers.DFOConfig(num_iterations=0)
+
+
+def test_mean_of_best_against_numpy():
+    rng = np.random.default_rng(4)
+    actions = rng.normal(size=(3, 10, 2)).astype(np.float32)
+    energies = rng.normal(size=(3, 10)).astype(np.float32)
+    for m in (1, 3, 10):
+        expected = np.stack([a[np.argsort(e)[:m]].mean(0) for a, e in zip(actions, energies)])
+        np.testing.assert_allclose(samplers.mean_of_best(actions, energies, m), expected,
+                                   rtol=1e-6)
+    np.testing.assert_array_equal(samplers.mean_of_best(actions, energies, 1),
+                                  samplers.best_sample(actions, energies))

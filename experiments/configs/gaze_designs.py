@@ -6,7 +6,8 @@ An entry: `design` (the fields of `ibc_jax.tasks.gaze.design.GazeDesign`: action
 execute, ensemble, scale, asinh_scale, time_to_go, speaking; unset = the paper's), `ibc` and
 `mse` (dotted overrides of the agent configs, e.g. the Langevin schedule), `note`. The run
 directory of a (design, agent) is keyed by everything it changes, so designs never share
-checkpoints unless they train the same thing.
+checkpoints unless they train the same thing. An *inference variant* (`checkpoints_of`: another
+design; overrides of `inference.*` only) evaluates that design's checkpoints another way.
 
 `SHORT_RUN`: the short-run Langevin schedule of issue #12 (10 iterations matching the original
 100-iteration chain: step size 1.0, noise 0.3, per-step clip 0.5).
@@ -126,6 +127,18 @@ DESIGNS = {
         design=OPENLOOP_S02,
         ibc={**SHARP, "inference.coherence": 30.0},
         note="as goal_offset_chunk_openloop_sharp_s02_coherent with weight 30"),
+    # Inference variants of goal_offset_chunk_openloop_sharp_s02 (its checkpoints, sampled
+    # another way): each plan the mean of its m lowest-energy final samples.
+    **{f"goal_offset_chunk_openloop_sharp_s02_mean{m}": dict(
+        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
+        ibc={"inference.average": m},
+        note=f"as goal_offset_chunk_openloop_sharp_s02, each plan the mean of its {m} "
+             "lowest-energy final samples (inference only)") for m in (4, 8, 16, 32)},
+    **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean{m}": dict(
+        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
+        ibc={"inference.coherence": 2.0, "inference.average": m},
+        note=f"as goal_offset_chunk_openloop_sharp_s02_coherent, each plan the mean of its {m} "
+             "best final samples by energy + coherence (inference only)") for m in (8, 16, 32)},
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
     "openloop_sharp_s02_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
@@ -166,14 +179,38 @@ DESIGNS = {
 
 
 def get(name: str) -> dict:
-    """The entry `name` with every field present: `design` (a `GazeDesign`), `ibc`, `mse`."""
+    """The entry `name` with every field present: `design` (a `GazeDesign`), `ibc`, `mse`,
+    `note`, `checkpoints_of` (the design whose trained checkpoints it evaluates, or None).
+
+    An entry with `checkpoints_of` is an *inference variant*: it inherits that design's fields
+    and overrides, and may change only `inference.*` keys (how the trained energy is sampled),
+    so it is evaluated on the source's checkpoints instead of training again."""
     if name not in DESIGNS:
         raise UserError(f"gaze_config.designs: unknown design {name!r}; known: "
                         f"{sorted(DESIGNS)} (experiments/configs/gaze_designs.py)")
     entry = DESIGNS[name]
-    return {"name": name, "design": GazeDesign.from_config(entry.get("design", {})),
-            "ibc": dict(entry.get("ibc", {})), "mse": dict(entry.get("mse", {})),
-            "note": entry.get("note", "")}
+    source_name = entry.get("checkpoints_of")
+    if source_name is None:
+        return {"name": name, "design": GazeDesign.from_config(entry.get("design", {})),
+                "ibc": dict(entry.get("ibc", {})), "mse": dict(entry.get("mse", {})),
+                "note": entry.get("note", ""), "checkpoints_of": None}
+    where = f"design {name!r} (experiments/configs/gaze_designs.py)"
+    if source_name not in DESIGNS or DESIGNS[source_name].get("checkpoints_of"):
+        raise UserError(f"{where}: checkpoints_of must name a design that trains, got "
+                        f"{source_name!r}")
+    if "design" in entry:
+        raise UserError(f"{where}: an inference variant takes the design of {source_name!r}; "
+                        "drop its 'design' field")
+    source = get(source_name)
+    for agent in ("ibc", "mse"):
+        bad = [k for k in entry.get(agent, {}) if not k.startswith("inference.")]
+        if bad:
+            raise UserError(f"{where}: an inference variant may override only inference.* "
+                            f"keys (it reuses the checkpoints of {source_name!r}), got {bad}")
+    return {"name": name, "design": source["design"],
+            "ibc": {**source["ibc"], **entry.get("ibc", {})},
+            "mse": {**source["mse"], **entry.get("mse", {})},
+            "note": entry.get("note", ""), "checkpoints_of": source_name}
 
 
 def names(spec) -> list[str]:

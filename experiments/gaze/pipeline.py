@@ -219,41 +219,55 @@ def train_eval(agent_config, gaze_config, builder, facilitator_type: str, fold: 
 
     Writes `<runs_dir>/<tag>/<design>/<agent>/<type>_fold<f>/` (checkpoints, metrics.jsonl,
     eval.json, rollouts.npz with the predicted and recorded trajectories, goals and fps);
-    returns the evaluation row.
+    returns the evaluation row. An inference variant (`checkpoints_of`) trains (or resumes) in
+    its source design's directory and writes only its evaluation (eval.json, rollouts.npz, its
+    operative config naming the checkpoints) in its own.
     """
     g = gaze_config
     entry = gaze_designs.get(design)
-    agent_config = gaze_designs.apply(agent_config, entry[agent_config.agent])
-    check_configs(agent_config, g)
-    record = run_record(agent_config, g, entry["design"])
-    workdir = os.path.join(g.runs_dir, run_tag(record), design, agent_config.agent,
-                           f"{facilitator_type}_fold{fold}")
+    source = gaze_designs.get(entry["checkpoints_of"] or design)
+    agent_name = agent_config.agent
+    cell = f"{facilitator_type}_fold{fold}"
+    train_config = gaze_designs.apply(agent_config, source[agent_name])
+    eval_config = gaze_designs.apply(agent_config, entry[agent_name])
+    check_configs(train_config, g)
+    check_configs(eval_config, g)
+    record = run_record(train_config, g, source["design"])
+    workdir = os.path.join(g.runs_dir, run_tag(record), source["name"], agent_name, cell)
     configs.check_rerun(workdir, record, RERUN_HINT)
+    eval_dir = workdir
+    if entry["checkpoints_of"]:
+        eval_record = {**run_record(eval_config, g, entry["design"]), "checkpoints": workdir}
+        eval_dir = os.path.join(g.runs_dir, run_tag(eval_record), design, agent_name, cell)
     train_eps, test_eps = load_fold(builder, facilitator_type, fold)
-    data, params, agent, state = prepare_training(agent_config, g, train_eps, entry["design"])
-    train_cfg = configs.make_train_config(agent_config)
+    data, params, agent, state = prepare_training(train_config, g, train_eps, entry["design"])
+    train_cfg = configs.make_train_config(train_config)
     check_data(data, train_cfg)
     os.makedirs(workdir, exist_ok=True)
     configs.write_operative_config(workdir, record, RERUN_HINT)
     t0 = time.time()
     state, history = train(agent, state, data, train_cfg, workdir=workdir, progress=progress)
     train_s = time.time() - t0
+    if eval_dir != workdir:
+        agent = configs.make_agent(eval_config, agent.obs_dim, agent.act_dim)
+        os.makedirs(eval_dir, exist_ok=True)
+        configs.write_operative_config(eval_dir, eval_record, RERUN_HINT)
     sel = eval_subset(test_eps, g.eval_episodes, g.eval_seed)
     t0 = time.time()
     row, pred = evaluate_policy(agent, state, params, sel, g.eval_seed, entry["design"],
                                 participant_faces(g.corpus_dir, sel))
     row.update({
         "design": design, "design_label": entry["design"].name(),
-        "agent": agent_config.agent, "facilitator_type": facilitator_type, "fold": fold,
+        "agent": agent_name, "facilitator_type": facilitator_type, "fold": fold,
         "train_sessions": sorted(set(train_eps.session)),
         "test_sessions": sorted(set(test_eps.session)),
         "train_pairs": int(len(data["action"])), "train_steps": int(state.step),
         "train_s": round(train_s, 1), "eval_s": round(time.time() - t0, 1),
         "final_loss": history[-1].get("train/loss") if history else None,
-        "workdir": workdir,
+        "workdir": eval_dir, "checkpoints": workdir,
     })
-    atomic_json(os.path.join(workdir, "eval.json"), json_row(row), default=float, allow_nan=False)
-    atomic_write(os.path.join(workdir, "rollouts.npz"), lambda f: np.savez(
+    atomic_json(os.path.join(eval_dir, "eval.json"), json_row(row), default=float, allow_nan=False)
+    atomic_write(os.path.join(eval_dir, "rollouts.npz"), lambda f: np.savez(
         f, pred=pred, true=sel.fac, goal=sel.goal, session=sel.session.astype(str),
         start=sel.start, fps=sel.fps), binary=True)
     return row

@@ -66,6 +66,10 @@ class InferenceConfig:
     `energy + coherence * mean((a - previous)²)` (normalised units) instead of the energy alone
     — the backward coherence of Bidirectional Decoding (Liu et al. 2024, arXiv 2408.17355): among
     near-equal modes, keep the one the last plan committed to. 0: the lowest energy (original).
+    `average`: the action is the mean of the `average` lowest-(penalised-)energy final samples
+    instead of the single lowest (1, the original): with the samples drawn near the energy's
+    modes, their mean estimates the policy's conditional mean where the modes differ only in
+    timing (a squared-error optimum), and is steadier from one re-plan to the next.
     """
 
     num_action_samples: int = 512
@@ -74,6 +78,7 @@ class InferenceConfig:
     dfo: samplers.DFOConfig | None = None
     warm_start: WarmStartConfig | None = None
     coherence: float = 0.0
+    average: int = 1
 
     def __post_init__(self):
         if self.num_action_samples < 1:
@@ -82,6 +87,9 @@ class InferenceConfig:
             raise UserError(f"inference.sampler must be one of {SAMPLERS}, got {self.sampler!r}")
         if self.coherence < 0:
             raise UserError(f"inference.coherence must be >= 0, got {self.coherence}")
+        if not 1 <= self.average <= self.num_action_samples:
+            raise UserError(f"inference.average must be in [1, num_action_samples = "
+                            f"{self.num_action_samples}], got {self.average}")
         if self.warm_start is not None and self.sampler != "langevin":
             raise UserError("inference.warm_start needs inference.sampler='langevin', got "
                             f"{self.sampler!r}")
@@ -331,7 +339,11 @@ class IBCAgent:
         if previous_n is not None and inf.coherence > 0:
             gap = jnp.mean((actions - previous_n[:, None, :]) ** 2, axis=-1)
             energies = energies + inf.coherence * gap
-        action = norm.env_bounds.clip(norm.act.denormalize(samplers.best_sample(actions, energies)))
+        if inf.average > 1:
+            chosen = samplers.mean_of_best(actions, energies, inf.average)
+        else:
+            chosen = samplers.best_sample(actions, energies)
+        action = norm.env_bounds.clip(norm.act.denormalize(chosen))
         return action[0] if single else action
 
     def _warm_chains(self, energy_fn, obs_n, norm, previous_n, k_init, k_refine):
