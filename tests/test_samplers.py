@@ -131,7 +131,7 @@ def test_mean_of_best_against_numpy():
     actions = rng.normal(size=(3, 10, 2)).astype(np.float32)
     energies = rng.normal(size=(3, 10)).astype(np.float32)
     for m in (1, 3, 10):
-        expected = np.stack([a[np.argsort(e)[:m]].mean(0) for a, e in zip(actions, energies)])
+        expected = np.stack([a[np.argsort(e)[:m]].mean(0) for a, e in zip(actions, energies, strict=True)])
         np.testing.assert_allclose(samplers.mean_of_best(actions, energies, m), expected,
                                    rtol=1e-6)
     np.testing.assert_array_equal(samplers.mean_of_best(actions, energies, 1),

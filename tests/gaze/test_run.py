@@ -190,3 +190,45 @@ def test_tables_read_null_metrics_as_undefined():
                                   "num_episodes": 2, "asm": 0.5, "sparc_yaw": -3.0}]
     out = aggregate(rows)[("ibc", "teacher")]
     assert out["asm"] == 0.75 and np.isnan(out["sparc_yaw"])
+
+
+def test_an_inference_variant_evaluates_its_source_checkpoints(tmp_path, monkeypatch):
+    """A `checkpoints_of` design trains nothing: it evaluates the source design's run
+    directory with its own inference settings and writes its evaluation elsewhere."""
+    from experiments.configs import gaze_designs
+
+    monkeypatch.setitem(gaze_designs.DESIGNS, "paper_mean2", dict(
+        checkpoints_of="paper", ibc={"inference.average": 2}))
+    from data_prep.gaze.simulator import build_corpus
+
+    ibc, _, g = tiny_configs(tmp_path)
+    build_corpus(g.corpus_dir, g.num_frames)
+    builder = pipeline.write_shards(g)
+    src = pipeline.train_eval(ibc, g, builder, "teacher", 0, progress=False, design="paper")
+    var = pipeline.train_eval(ibc, g, builder, "teacher", 0, progress=False,
+                              design="paper_mean2")
+    assert var["checkpoints"] == src["workdir"] == src["checkpoints"]
+    assert var["workdir"] != src["workdir"] and var["train_steps"] == src["train_steps"] == 20
+    assert not os.path.exists(os.path.join(var["workdir"], "checkpoints"))
+    record = json.load(open(os.path.join(var["workdir"], "operative_config.json")))
+    assert record["inference"]["average"] == 2 and record["checkpoints"] == src["workdir"]
+    src_pred = np.load(os.path.join(src["workdir"], "rollouts.npz"))["pred"]
+    var_pred = np.load(os.path.join(var["workdir"], "rollouts.npz"))["pred"]
+    assert not np.array_equal(src_pred, var_pred)  # the averaged plans differ
+    assert json.load(open(os.path.join(src["workdir"], "eval.json")))["asm"] == src["asm"]
+
+
+@pytest.mark.parametrize("entry, match", [
+    (dict(checkpoints_of="nowhere"), "must name a design that trains"),
+    (dict(checkpoints_of="paper", design={"time_to_go": True}), "drop its 'design' field"),
+    (dict(checkpoints_of="paper", ibc={"langevin.num_iterations": 3}), "only inference"),
+    (dict(checkpoints_of="paper", mse={"network.width": 8}), "only inference"),
+])
+def test_bad_inference_variants_are_named(monkeypatch, entry, match):
+    from experiments.configs import gaze_designs
+    from ibc_jax.errors import UserError
+
+    monkeypatch.setitem(gaze_designs.DESIGNS, "bad_variant", entry)
+    with pytest.raises(UserError, match=match) as err:
+        gaze_designs.get("bad_variant")
+    assert "bad_variant" in str(err.value)
