@@ -139,6 +139,14 @@ DESIGNS = {
         ibc={"inference.coherence": 2.0, "inference.average": m},
         note=f"as goal_offset_chunk_openloop_sharp_s02_coherent, each plan the mean of its {m} "
              "best final samples by energy + coherence (inference only)") for m in (8, 16, 32)},
+    "goal_offset_chunk_openloop_sharp_s02_dct4_coherent": dict(
+        checkpoints_of="goal_offset_chunk_openloop_sharp_s02_dct4",
+        ibc={"inference.coherence": 2.0},
+        note="goal_offset_chunk_openloop_sharp_s02_dct4 with coherent re-plans (weight 2)"),
+    "goal_offset_h16_openloop_sharp_s02_dct6_coherent": dict(
+        checkpoints_of="goal_offset_h16_openloop_sharp_s02_dct6",
+        ibc={"inference.coherence": 2.0},
+        note="goal_offset_h16_openloop_sharp_s02_dct6 with coherent re-plans (weight 2)"),
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
     "openloop_sharp_s02_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
