@@ -147,6 +147,15 @@ DESIGNS = {
         checkpoints_of="goal_offset_h16_openloop_sharp_s02_dct6",
         ibc={"inference.coherence": 2.0},
         note="goal_offset_h16_openloop_sharp_s02_dct6 with coherent re-plans (weight 2)"),
+    # ... and each plan's samples polished by a noiseless second Langevin pass (10 steps).
+    **{f"goal_offset_chunk_openloop_sharp_s02{c}_polish{tag}": dict(
+        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
+        ibc={**({"inference.coherence": 2.0} if c else {}), "inference.optimize_again": True,
+             "langevin.again_num_iterations": 10, "langevin.again_noise_scale": 0.0,
+             "langevin.again_stepsize_init": step, "langevin.again_stepsize_final": step / 10},
+        note=f"as goal_offset_chunk_openloop_sharp_s02{c}, the final samples polished by 10 "
+             f"noiseless Langevin steps (step {step} → {step / 10:g}; inference only)")
+      for c in ("", "_coherent") for tag, step in (("", 0.1), ("3", 0.3))},
     # Ablations of goal_offset_chunk_openloop_sharp_s02 (one change each).
     "openloop_sharp_s02_ttg": dict(
         design={"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8,
@@ -186,12 +195,17 @@ DESIGNS = {
 }
 
 
+# Override keys that leave training alone (an inference variant may set only these): the
+# inference section, and the 'optimize again' pass of the Langevin section (run at inference).
+INFERENCE_ONLY = ("inference.", "langevin.again_")
+
+
 def get(name: str) -> dict:
     """The entry `name` with every field present: `design` (a `GazeDesign`), `ibc`, `mse`,
     `note`, `checkpoints_of` (the design whose trained checkpoints it evaluates, or None).
 
     An entry with `checkpoints_of` is an *inference variant*: it inherits that design's fields
-    and overrides, and may change only `inference.*` keys (how the trained energy is sampled),
+    and overrides, and may change only `INFERENCE_ONLY` keys (how the trained energy is sampled),
     so it is evaluated on the source's checkpoints instead of training again."""
     if name not in DESIGNS:
         raise UserError(f"gaze_config.designs: unknown design {name!r}; known: "
@@ -211,10 +225,11 @@ def get(name: str) -> dict:
                         "drop its 'design' field")
     source = get(source_name)
     for agent in ("ibc", "mse"):
-        bad = [k for k in entry.get(agent, {}) if not k.startswith("inference.")]
+        bad = [k for k in entry.get(agent, {}) if not k.startswith(INFERENCE_ONLY)]
         if bad:
-            raise UserError(f"{where}: an inference variant may override only inference.* "
-                            f"keys (it reuses the checkpoints of {source_name!r}), got {bad}")
+            raise UserError(f"{where}: an inference variant may override only keys starting "
+                            f"with {INFERENCE_ONLY} (it reuses the checkpoints of "
+                            f"{source_name!r}), got {bad}")
     return {"name": name, "design": source["design"],
             "ibc": {**source["ibc"], **entry.get("ibc", {})},
             "mse": {**source["mse"], **entry.get("mse", {})},
