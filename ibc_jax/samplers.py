@@ -230,8 +230,8 @@ def best_sample(actions: jnp.ndarray, energies: jnp.ndarray) -> jnp.ndarray:
     return jnp.take_along_axis(actions, idx[..., None, None], axis=-2)[..., 0, :]
 
 
-def mean_of_best(actions: jnp.ndarray, energies: jnp.ndarray, m: int) -> jnp.ndarray:
-    """The mean of the `m` lowest-energy actions: `actions [..., N, A]`, `energies [..., N]`
-    → `[..., A]` (`m` = 1: `best_sample`)."""
+def best_samples(actions: jnp.ndarray, energies: jnp.ndarray, m: int) -> jnp.ndarray:
+    """The `m` lowest-energy actions, lowest first: `actions [..., N, A]`, `energies [..., N]`
+    → `[..., m, A]` (their mean: the `inference.average` action)."""
     _, idx = jax.lax.top_k(-energies, m)
-    return jnp.take_along_axis(actions, idx[..., None], axis=-2).mean(axis=-2)
+    return jnp.take_along_axis(actions, idx[..., None], axis=-2)

@@ -126,13 +126,13 @@ def test_bad_dfo_config_names_the_field():
         samplers.DFOConfig(num_iterations=0)
 
 
-def test_mean_of_best_against_numpy():
+def test_best_samples_against_numpy():
     rng = np.random.default_rng(4)
     actions = rng.normal(size=(3, 10, 2)).astype(np.float32)
     energies = rng.normal(size=(3, 10)).astype(np.float32)
     for m in (1, 3, 10):
-        expected = np.stack([a[np.argsort(e)[:m]].mean(0) for a, e in zip(actions, energies, strict=True)])
-        np.testing.assert_allclose(samplers.mean_of_best(actions, energies, m), expected,
-                                   rtol=1e-6)
-    np.testing.assert_array_equal(samplers.mean_of_best(actions, energies, 1),
+        expected = np.stack([a[np.argsort(e)[:m]] for a, e in zip(actions, energies,
+                                                                  strict=True)])
+        np.testing.assert_array_equal(samplers.best_samples(actions, energies, m), expected)
+    np.testing.assert_array_equal(samplers.best_samples(actions, energies, 1)[:, 0],
                                   samplers.best_sample(actions, energies))

@@ -312,8 +312,18 @@ class IBCAgent:
         with `inference.warm_start` set, the chains then start around it (see
         `WarmStartConfig`); with `inference.coherence` > 0 the choice among the final samples
         prefers those near it. Without it (or without either) this is cold inference:
-        `num_action_samples` uniform draws refined by the inference sampler, lowest energy taken.
+        `num_action_samples` uniform draws refined by the inference sampler, lowest energy taken
+        (with `inference.average` = m > 1: the mean of the m best, `best_actions`).
         """
+        best = self.best_actions(state, obs, key, previous)
+        return best[..., 0, :] if best.shape[-2] == 1 else jnp.mean(best, axis=-2)
+
+    def best_actions(self, state: AgentState, obs: jnp.ndarray, key: jax.Array,
+                     previous: jnp.ndarray | None = None) -> jnp.ndarray:
+        """The `inference.average` = m best final samples, best first: `[B, m, act_dim]` (or
+        `[m, act_dim]` for one observation), env units, ranked by energy (+ coherence). A
+        caller that decodes actions non-linearly (e.g. a scaled action chunk) averages them in
+        its own units; `act` averages them as they are."""
         obs, single = as_batch(obs, self.obs_dim)
         cfg, inf = self.config, self.config.inference
         norm = state.normalization
@@ -340,11 +350,11 @@ class IBCAgent:
             gap = jnp.mean((actions - previous_n[:, None, :]) ** 2, axis=-1)
             energies = energies + inf.coherence * gap
         if inf.average > 1:
-            chosen = samplers.mean_of_best(actions, energies, inf.average)
+            chosen = samplers.best_samples(actions, energies, inf.average)
         else:
-            chosen = samplers.best_sample(actions, energies)
-        action = norm.env_bounds.clip(norm.act.denormalize(chosen))
-        return action[0] if single else action
+            chosen = samplers.best_sample(actions, energies)[:, None, :]
+        best = norm.env_bounds.clip(norm.act.denormalize(chosen))
+        return best[0] if single else best
 
     def _warm_chains(self, energy_fn, obs_n, norm, previous_n, k_init, k_refine):
         """Short Langevin chains from around `previous_n [B, A]` plus a few uniform ones."""

@@ -2,6 +2,7 @@
 (`ibc_jax.tasks.gaze.design`, `ibc_jax.rollout.chunk_policy`, `ibc_jax.tasks.gaze.env`)."""
 
 import dataclasses
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -247,3 +248,28 @@ def test_dct_basis_chunks(episodes):
     assert pairs["action"].shape == (4 * 49, 6) and env.shape == (4 * 49 * 8, 2)
     with pytest.raises(UserError, match="design.basis must be an integer in"):
         gd.GazeDesign(horizon=4, execute=2, basis=5)
+
+
+def test_averaged_plans_are_means_in_radians(episodes):
+    """With `inference.average` = m, a plan is the mean of the m best samples *decoded* (rad):
+    under the asinh scale that differs from decoding their mean in scaled units."""
+    d = gd.GazeDesign(action="goal_offset", horizon=2, execute=2, scale="asinh",
+                      asinh_scale=0.02, time_to_go=True)
+    near, far = np.zeros(4, np.float32), np.full(4, 0.09, np.float32)  # scaled goal offsets
+
+    class TwoPlanAgent:
+        config = SimpleNamespace(inference=SimpleNamespace(average=2, warm_start=None,
+                                                           coherence=0.0))
+
+        def best_actions(self, state, obs, key, previous=None):
+            return jnp.broadcast_to(jnp.stack([near, far]), (obs.shape[0], 2, 4))
+
+    params = GazeParams.create(episodes, np.array([[-3.0, -3.0], [3.0, 3.0]]),
+                               action_kind="setpoint", time_to_go=True)
+    traj, _ = rollout.make_rollout(
+        ENV, lambda s: gd.design_policy(d, TwoPlanAgent(), s), 2, batch_policy=True)(
+        None, params, jax.random.key(0))
+    setpoint = np.asarray(traj["action"])[:, 0]                          # [E, 2] step 0
+    offset = 0.5 * (0.0 + 0.02 * np.sinh(0.09 / 0.02))                  # mean in rad
+    np.testing.assert_allclose(setpoint - episodes.goal, offset, rtol=1e-4)
+    assert offset > 4 * 0.02 * np.sinh(0.045 / 0.02)                    # ≠ decoded mean

@@ -245,7 +245,8 @@ def design_policy(design: GazeDesign, agent, agent_state):
     world setpoint. The paper's design (H = k = 1, change, linear) is `rollout.agent_policy`.
     An IBC agent with `inference.warm_start` starts each re-plan's chains around the previous
     plan advanced by `execute` steps (`rollout.shift_plan`), the first plan cold; with
-    `inference.coherence` it prefers, among its samples, the plan nearest that one."""
+    `inference.coherence` it prefers, among its samples, the plan nearest that one; with
+    `inference.average` = m > 1 a plan is the mean of its m best samples decoded (rad)."""
     import jax.numpy as jnp
 
     from ibc_jax import rollout
@@ -253,18 +254,26 @@ def design_policy(design: GazeDesign, agent, agent_state):
     if design.horizon == 1 and design.action == "change" and design.scale == "linear":
         return rollout.agent_policy(agent, agent_state)
 
+    inference = getattr(agent.config, "inference", None)
+    average = getattr(inference, "average", 1) > 1
+
+    def decoded(hist, key, goal, previous=None):
+        if not average:
+            return decode(design, agent.act(agent_state, hist, key, previous=previous), goal,
+                          xp=jnp)
+        # The mean of the best plans in env units (rad), not in the agent's scaled units:
+        # under the asinh scale a mean of scaled offsets is pulled towards the goal.
+        best = agent.best_actions(agent_state, hist, key, previous=previous)  # [E, m, A]
+        return jnp.mean(decode(design, best, goal[..., None, :], xp=jnp), axis=-3)
+
     def plan(obs, hist, key):
-        u = agent.act(agent_state, hist, key)
-        return decode(design, u, goal_of(obs), xp=jnp)
+        return decoded(hist, key, goal_of(obs))
 
     def warm_plan(obs, hist, key, previous):  # previous [E, H, 2] env units → agent units
         goal = goal_of(obs)
         prev = previous - goal[..., None, :] if design.action == "goal_offset" else previous
-        u_prev = encode(design, prev, xp=jnp)
-        u = agent.act(agent_state, hist, key, previous=u_prev)
-        return decode(design, u, goal, xp=jnp)
+        return decoded(hist, key, goal, encode(design, prev, xp=jnp))
 
-    inference = getattr(agent.config, "inference", None)
     warm = inference is not None and (inference.warm_start is not None
                                       or getattr(inference, "coherence", 0) > 0)
     return rollout.chunk_policy(plan, design.horizon, design.execute, design.num_plans,
