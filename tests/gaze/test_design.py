@@ -273,3 +273,29 @@ def test_averaged_plans_are_means_in_radians(episodes):
     offset = 0.5 * (0.0 + 0.02 * np.sinh(0.09 / 0.02))                  # mean in rad
     np.testing.assert_allclose(setpoint - episodes.goal, offset, rtol=1e-4)
     assert offset > 4 * 0.02 * np.sinh(0.045 / 0.02)                    # ≠ decoded mean
+
+
+@pytest.mark.parametrize("agent_name", ["mse", "ibc"])
+def test_design_policies_of_both_agents_roll_out(episodes, agent_name):
+    """A chunked goal-offset design rolls out an (untrained) MSE and IBC agent alike: the
+    policy calls each agent as it can be called (MSE acts without a carry)."""
+    from ibc_jax import configs
+    from ibc_jax.normalizers import fit_normalization
+
+    d = gd.GazeDesign(action="goal_offset", horizon=4, execute=2, scale="asinh",
+                      time_to_go=True, feedback=False)
+    pairs, env_actions = gd.training_data(d, episodes)
+    c = configs.base_config(agent_name)
+    c.network.width = 8
+    if agent_name == "ibc":
+        c.inference.num_action_samples = 4
+        c.inference.langevin_num_iterations = 2
+    agent = configs.make_agent(c, pairs["observation"].shape[1], d.act_dim)
+    norm = fit_normalization(pairs["observation"], pairs["action"], pairs["action"].min(0),
+                             pairs["action"].max(0), agent.action_norm)
+    state = agent.init(jax.random.key(0), norm)
+    params = GazeParams.create(episodes, env_actions, action_kind="setpoint", time_to_go=True,
+                               feedback=False)
+    pred, _ = make_rollouts(lambda s: gd.design_policy(d, agent, s))(
+        state, params, jax.random.key(1))
+    assert pred.shape == (4, 50, 2) and np.isfinite(np.asarray(pred)).all()

@@ -259,8 +259,8 @@ def design_policy(design: GazeDesign, agent, agent_state):
 
     def decoded(hist, key, goal, previous=None):
         if not average:
-            return decode(design, agent.act(agent_state, hist, key, previous=previous), goal,
-                          xp=jnp)
+            kwargs = {} if previous is None else {"previous": previous}  # MSE: no carry
+            return decode(design, agent.act(agent_state, hist, key, **kwargs), goal, xp=jnp)
         # The mean of the best plans in env units (rad), not in the agent's scaled units:
         # under the asinh scale a mean of scaled offsets is pulled towards the goal.
         best = agent.best_actions(agent_state, hist, key, previous=previous)  # [E, m, A]
