@@ -16,6 +16,7 @@ design; overrides of `inference.*` only) evaluates that design's checkpoints ano
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 from ibc_jax.configs import set_dotted
 from ibc_jax.errors import UserError
@@ -147,6 +148,13 @@ DESIGNS = {
         checkpoints_of="goal_offset_h16_openloop_sharp_s02_dct6",
         ibc={"inference.coherence": 2.0},
         note="goal_offset_h16_openloop_sharp_s02_dct6 with coherent re-plans (weight 2)"),
+    # ... and the overlapping plans of re-plans every k steps averaged (ACT's ensembling).
+    **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean8_ens{k}": dict(
+        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
+        design={"execute": k, "ensemble": 0.0},
+        ibc={"inference.coherence": 2.0, "inference.average": 8},
+        note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8, re-planned every {k} "
+             "steps, the overlapping plans averaged") for k in (1, 2, 4)},
     # ... and each plan's samples polished by a noiseless second Langevin pass (10 steps).
     **{f"goal_offset_chunk_openloop_sharp_s02{c}_polish{tag}": dict(
         checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
@@ -198,6 +206,8 @@ DESIGNS = {
 # Override keys that leave training alone (an inference variant may set only these): the
 # inference section, and the 'optimize again' pass of the Langevin section (run at inference).
 INFERENCE_ONLY = ("inference.", "langevin.again_")
+# Design fields that change how a trained policy's plans are executed, not what it learns.
+EXECUTION_FIELDS = ("execute", "ensemble")
 
 
 def get(name: str) -> dict:
@@ -205,8 +215,9 @@ def get(name: str) -> dict:
     `note`, `checkpoints_of` (the design whose trained checkpoints it evaluates, or None).
 
     An entry with `checkpoints_of` is an *inference variant*: it inherits that design's fields
-    and overrides, and may change only `INFERENCE_ONLY` keys (how the trained energy is sampled),
-    so it is evaluated on the source's checkpoints instead of training again."""
+    and overrides, and may change only `INFERENCE_ONLY` keys (how the trained energy is sampled)
+    and the design's `EXECUTION_FIELDS` (how plans are executed), so it is evaluated on the
+    source's checkpoints instead of training again."""
     if name not in DESIGNS:
         raise UserError(f"gaze_config.designs: unknown design {name!r}; known: "
                         f"{sorted(DESIGNS)} (experiments/configs/gaze_designs.py)")
@@ -220,9 +231,11 @@ def get(name: str) -> dict:
     if source_name not in DESIGNS or DESIGNS[source_name].get("checkpoints_of"):
         raise UserError(f"{where}: checkpoints_of must name a design that trains, got "
                         f"{source_name!r}")
-    if "design" in entry:
-        raise UserError(f"{where}: an inference variant takes the design of {source_name!r}; "
-                        "drop its 'design' field")
+    bad = sorted(set(entry.get("design", {})) - set(EXECUTION_FIELDS))
+    if bad:
+        raise UserError(f"{where}: an inference variant takes the design of {source_name!r} "
+                        f"and may change only how plans are executed {EXECUTION_FIELDS}; "
+                        f"drop {bad} from its 'design' field")
     source = get(source_name)
     for agent in ("ibc", "mse"):
         bad = [k for k in entry.get(agent, {}) if not k.startswith(INFERENCE_ONLY)]
@@ -230,7 +243,8 @@ def get(name: str) -> dict:
             raise UserError(f"{where}: an inference variant may override only keys starting "
                             f"with {INFERENCE_ONLY} (it reuses the checkpoints of "
                             f"{source_name!r}), got {bad}")
-    return {"name": name, "design": source["design"],
+    design = dataclasses.replace(source["design"], **dict(entry.get("design", {})))
+    return {"name": name, "design": GazeDesign.from_config(dataclasses.asdict(design)),
             "ibc": {**source["ibc"], **entry.get("ibc", {})},
             "mse": {**source["mse"], **entry.get("mse", {})},
             "note": entry.get("note", ""), "checkpoints_of": source_name}

@@ -240,7 +240,7 @@ def train_eval(agent_config, gaze_config, builder, facilitator_type: str, fold: 
         eval_record = {**run_record(eval_config, g, entry["design"]), "checkpoints": workdir}
         eval_dir = os.path.join(g.runs_dir, run_tag(eval_record), design, agent_name, cell)
     train_eps, test_eps = load_fold(builder, facilitator_type, fold)
-    data, params, agent, state = prepare_training(train_config, g, train_eps, entry["design"])
+    data, params, agent, state = prepare_training(train_config, g, train_eps, source["design"])
     train_cfg = configs.make_train_config(train_config)
     check_data(data, train_cfg)
     os.makedirs(workdir, exist_ok=True)

@@ -220,7 +220,7 @@ def test_an_inference_variant_evaluates_its_source_checkpoints(tmp_path, monkeyp
 
 @pytest.mark.parametrize("entry, match", [
     (dict(checkpoints_of="nowhere"), "must name a design that trains"),
-    (dict(checkpoints_of="paper", design={"time_to_go": True}), "drop its 'design' field"),
+    (dict(checkpoints_of="paper", design={"time_to_go": True}), "drop \\['time_to_go'\\]"),
     (dict(checkpoints_of="paper", ibc={"langevin.num_iterations": 3}), "may override only"),
     (dict(checkpoints_of="paper", mse={"network.width": 8}), "may override only"),
 ])
