@@ -155,6 +155,13 @@ DESIGNS = {
         ibc={"inference.coherence": 2.0, "inference.average": 8},
         note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8, re-planned every {k} "
              "steps, the overlapping plans averaged") for k in (1, 2, 4)},
+    # ... executed by a softer servo (a low-pass on the setpoints).
+    **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean8{e}_servo{w}": dict(
+        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
+        design={"servo_omega": float(w), **({"execute": 2, "ensemble": 0.0} if e else {})},
+        ibc={"inference.coherence": 2.0, "inference.average": 8},
+        note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8{e}, the PD servo at "
+             f"ω = {w} rad/s instead of 300") for w in (20, 30, 40, 60) for e in ("", "_ens2")},
     # ... and each plan's samples polished by a noiseless second Langevin pass (10 steps).
     **{f"goal_offset_chunk_openloop_sharp_s02{c}_polish{tag}": dict(
         checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
@@ -207,7 +214,7 @@ DESIGNS = {
 # inference section, and the 'optimize again' pass of the Langevin section (run at inference).
 INFERENCE_ONLY = ("inference.", "langevin.again_")
 # Design fields that change how a trained policy's plans are executed, not what it learns.
-EXECUTION_FIELDS = ("execute", "ensemble")
+EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega")
 
 
 def get(name: str) -> dict:

@@ -43,6 +43,9 @@ from ibc_jax.training import check_data, train
 RERUN_HINT = "delete the run directory to retrain it"
 # The gaze settings that shape an agent's training data (and so belong to its run directory).
 DATA_KEYS = ("scheme", "k", "stride", "max_gap")
+# Design fields newer than recorded runs, left out of a record at their default (those runs keep
+# their directories).
+DESIGN_LATER_DEFAULTS = {"servo_omega": 300.0}
 
 
 def require_participants(gaze_config) -> bool:
@@ -97,7 +100,8 @@ def run_record(agent_config, gaze_config, design: gaze_design.GazeDesign = gaze_
     if not require_participants(gaze_config):
         record["data"]["require_participants"] = False
     record["data"]["corpus"] = corpus_fingerprint(gaze_config.corpus_dir)
-    record["data"]["design"] = dataclasses.asdict(design)
+    record["data"]["design"] = {k: v for k, v in dataclasses.asdict(design).items()
+                                if DESIGN_LATER_DEFAULTS.get(k, object()) != v}
     return record
 
 
@@ -162,6 +166,7 @@ def prepare_training(agent_config, gaze_config, train_eps: Episodes,
     perm = np.random.default_rng(agent_config.train.seed).permutation(len(data["action"]))
     data = {k: v[perm] for k, v in data.items()}
     params = GazeParams.create(train_eps, env_actions, action_kind=design.env_kind,
+                               **design.servo_gains,
                                time_to_go=design.time_to_go, speaking=design.speaking,
                                feedback=design.feedback)
     agent = configs.make_agent(agent_config, data["observation"].shape[1], design.act_dim)
@@ -193,7 +198,7 @@ def evaluate_policy(agent, state, params: GazeParams, eps: Episodes, seed: int,
     metrics: the paper's (ASM, R², SPARC), SPARC over the joined profiles, and the
     human-likeness figures (`metrics.human_likeness`; the speaker-gaze fraction needs `faces`
     [E, 5, 2] and episodes with speech activity)."""
-    params = params.with_episodes(eps)
+    params = params.with_episodes(eps).replace(**design.servo_gains)
     rollouts = make_rollouts(lambda s: gaze_design.design_policy(design, agent, s))
     pred, _ = rollouts(state, params, jax.random.key(seed))
     pred = np.asarray(pred)

@@ -299,3 +299,28 @@ def test_design_policies_of_both_agents_roll_out(episodes, agent_name):
     pred, _ = make_rollouts(lambda s: gd.design_policy(d, agent, s))(
         state, params, jax.random.key(1))
     assert pred.shape == (4, 50, 2) and np.isfinite(np.asarray(pred)).all()
+
+
+def test_a_soft_servo_follows_the_critically_damped_step_response(episodes):
+    """`servo_omega` ω sets kp = ω², kv = 2ω; held on a setpoint step of 0.3 rad from rest
+    for 5 frames, the head follows x(t) = 0.3 (1 − (1 + ωt) e^(−ωt)) (semi-implicit Euler at
+    1500 Hz: within 1 % of the step)."""
+    d = gd.GazeDesign(action="goal_offset", horizon=2, execute=1, servo_omega=30.0)
+    assert d.servo_gains == {"kp": 900.0, "kv": 60.0} and d.name().endswith("+servo30")
+    ep = episodes.take(np.arange(1))
+    params = GazeParams.create(ep, np.array([[-1.0, -1.0], [1.0, 1.0]]),
+                               action_kind="setpoint", **d.servo_gains).select(0)
+    _, s = reset(jax.random.key(0), params)
+    s = s.replace(vel=jnp.zeros(2))
+    x0 = np.asarray(s.pos, np.float64)
+    sp = jnp.asarray(x0 + 0.3)
+    got = []
+    for _ in range(5):
+        _, s, *_ = step(jax.random.key(0), s, sp, params)
+        got.append(np.asarray(s.pos) - x0)
+    t = np.arange(1, 6)[:, None] / 30.0
+    expected = 0.3 * (1 - (1 + 30 * t) * np.exp(-30 * t))
+    np.testing.assert_allclose(np.asarray(got), np.broadcast_to(expected, (5, 2)), atol=3e-3)
+    assert expected[0, 0] < 0.3 * 0.3                     # lags: a quarter of the way after 1
+    with pytest.raises(UserError, match="servo_omega"):
+        gd.GazeDesign(servo_omega=0.0)

@@ -232,3 +232,16 @@ def test_bad_inference_variants_are_named(monkeypatch, entry, match):
     with pytest.raises(UserError, match=match) as err:
         gaze_designs.get("bad_variant")
     assert "bad_variant" in str(err.value)
+
+
+def test_new_design_fields_at_their_default_keep_run_directories(tmp_path):
+    """`servo_omega` (added after runs were recorded) is absent from a record at its default
+    300 rad/s, so earlier run directories keep their hash; another value moves the run."""
+    from ibc_jax.tasks.gaze.design import GazeDesign
+
+    _, mse, g = tiny_configs(tmp_path)
+    record = pipeline.run_record(mse, g, GazeDesign(action="setpoint"))
+    assert "servo_omega" not in record["data"]["design"]
+    soft = pipeline.run_record(mse, g, GazeDesign(action="setpoint", servo_omega=30.0))
+    assert soft["data"]["design"]["servo_omega"] == 30.0
+    assert pipeline.run_tag(soft) != pipeline.run_tag(record)

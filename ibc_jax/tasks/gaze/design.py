@@ -28,6 +28,11 @@
   their precision under the agent's min-max / standard normalisation of a heavy-tailed range.
 * `time_to_go`, `speaking` — observation cues (`ibc_jax.tasks.gaze.episodes`): the fraction
   of the episode still to go, and every seat's speech activity.
+* `servo_omega` ω (rad/s) — the bandwidth of the env's critically damped PD servo (kp = ω²,
+  kv = 2ω): 300 (the default) settles within a frame, so the head is where the setpoint says;
+  a lower ω (e.g. 30: a time constant of one frame at 30 fps) low-passes the setpoints, as the
+  original particle env's soft servo does (kp 10, kv 5). It changes how plans are executed,
+  not what the policy learns.
 * `feedback` — True (the paper's): the observation holds the facilitator's current gaze and
   velocity; False: the episode's start gaze and zero velocity instead, so the policy is an
   open-loop plan of setpoints from (start, goal, time to go, the others' gaze and speech) and
@@ -71,6 +76,7 @@ class GazeDesign:
     speaking: bool = False
     feedback: bool = True
     basis: int = 0
+    servo_omega: float = 300.0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -92,6 +98,9 @@ class GazeDesign:
         if not self.feedback and self.action == "change":
             raise UserError("design.feedback=False needs setpoint actions: changes applied "
                             "without seeing the current gaze drift without bound")
+        if not (np.isfinite(self.servo_omega) and self.servo_omega > 0):
+            raise UserError(f"design.servo_omega must be a frequency > 0 rad/s, got "
+                            f"{self.servo_omega!r}")
         if not self.asinh_scale > 0:
             raise UserError(f"design.asinh_scale must be > 0 rad, got {self.asinh_scale!r}")
 
@@ -137,7 +146,13 @@ class GazeDesign:
         if self.scale == "asinh":
             s += f"-asinh{self.asinh_scale:g}"
         return s + ("+ttg" if self.time_to_go else "") + ("+spk" if self.speaking else "") + (
-            "" if self.feedback else "+openloop")
+            "" if self.feedback else "+openloop") + (
+            "" if self.servo_omega == 300.0 else f"+servo{self.servo_omega:g}")
+
+    @property
+    def servo_gains(self) -> dict:
+        """The env's PD gains `{"kp": ω² [1/s²], "kv": 2ω [1/s]}` (critically damped)."""
+        return {"kp": float(self.servo_omega) ** 2, "kv": 2.0 * float(self.servo_omega)}
 
 
 PAPER = GazeDesign()
