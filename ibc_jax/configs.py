@@ -60,7 +60,7 @@ def base_config(agent: str = "ibc") -> ml_collections.ConfigDict:
     IBC sections: `ibc` (IBCConfig's scalars), `gradient_penalty` (+ `enabled`), `langevin`
     (the training chains; `optimize_again` is an inference option, under `inference`), `dfo`,
     `inference` (`langevin_num_iterations`: 0 = as `langevin.num_iterations`; `warm_start`
-    + `enabled`; `coherence`; `average`), `chains`.
+    + `enabled`; `coherence`; `average`, `average_temperature`), `chains`.
     """
     if agent not in AGENTS:
         raise UserError(f"config.agent must be one of {AGENTS}, got {agent!r}")
@@ -137,7 +137,8 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
     gp_cfg = _build(GradientPenaltyConfig, gp, "gradient_penalty") if gp.pop("enabled") else None
     inf = _section(config, "inference")
     _check_fields(inf, ("num_action_samples", "sampler", "langevin_num_iterations",
-                        "optimize_again", "warm_start", "coherence", "average"),
+                        "optimize_again", "warm_start", "coherence", "average",
+                        "average_temperature"),
                  "inference")
     ibc_fields = _section(config, "ibc")
     _check_fields(ibc_fields, _fields(IBCConfig()), "ibc")
@@ -159,6 +160,7 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
             langevin=inference_langevin, warm_start=warm_cfg,
             coherence=inf.get("coherence", 0.0),  # absent in configs written before it
             average=inf.get("average", 1),
+            average_temperature=inf.get("average_temperature", 0.0),
         ),
         chains=_build(ChainConfig, _section(config, "chains"), "chains"),
         **ibc_fields,
@@ -193,7 +195,7 @@ def check_config(config: ml_collections.ConfigDict) -> None:
 
 
 # (section, key) → default of knobs newer than recorded runs (`operative` leaves them out).
-LATER_DEFAULTS = {("inference", "average"): 1}
+LATER_DEFAULTS = {("inference", "average"): 1, ("inference", "average_temperature"): 0.0}
 
 # Keys a rerun of a run directory may change: a larger `train.num_steps` continues the run.
 EXTENDABLE = ("train.num_steps",)

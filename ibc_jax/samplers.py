@@ -230,8 +230,9 @@ def best_sample(actions: jnp.ndarray, energies: jnp.ndarray) -> jnp.ndarray:
     return jnp.take_along_axis(actions, idx[..., None, None], axis=-2)[..., 0, :]
 
 
-def best_samples(actions: jnp.ndarray, energies: jnp.ndarray, m: int) -> jnp.ndarray:
-    """The `m` lowest-energy actions, lowest first: `actions [..., N, A]`, `energies [..., N]`
-    → `[..., m, A]` (their mean: the `inference.average` action)."""
-    _, idx = jax.lax.top_k(-energies, m)
-    return jnp.take_along_axis(actions, idx[..., None], axis=-2)
+def best_samples(actions: jnp.ndarray, energies: jnp.ndarray, m: int
+                 ) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The `m` lowest-energy actions, lowest first, and their energies: `actions [..., N, A]`,
+    `energies [..., N]` → `([..., m, A], [..., m])` (averaged: the `inference.average` action)."""
+    neg, idx = jax.lax.top_k(-energies, m)
+    return jnp.take_along_axis(actions, idx[..., None], axis=-2), -neg

@@ -255,15 +255,27 @@ def test_averaged_inference_takes_the_mean_of_the_best_samples():
                                         (128, 1)), -1.0, 1.0, action_norm="minmax")
     obs, key = jnp.asarray(X[:16]), jax.random.key(1)
 
-    def act(average):
+    def act(average, temperature=0.0):
         agent = TwoMinimaAgent(dataclasses.replace(base, inference=InferenceConfig(
-            num_action_samples=64, langevin=NOISELESS, average=average)), 3, 2)
-        return np.asarray(agent.act(agent.init(jax.random.key(0), norm), obs, key))
+            num_action_samples=64, langevin=NOISELESS, average=average,
+            average_temperature=temperature)), 3, 2)
+        state = agent.init(jax.random.key(0), norm)
+        best, w = agent.best_actions(state, obs, key)
+        assert best.shape == (16, average, 2) and w.shape == (16, average)
+        np.testing.assert_allclose(np.asarray(w).sum(-1), 1.0, rtol=1e-5)
+        return np.asarray(agent.act(state, obs, key))
 
     np.testing.assert_allclose(act(1), np.tile(np.asarray(M1), (16, 1)), atol=0.1)
     mean = act(64)
     d1, d2 = (np.linalg.norm(mean - np.asarray(m), axis=-1) for m in (M1, M2))
     gap = float(np.linalg.norm(np.asarray(M1) - np.asarray(M2)))
     assert (d1 > 0.1 * gap).all() and (d2 > 0.1 * gap).all() and (d1 + d2 < 1.2 * gap).all()
+    # Boltzmann weights: a cold temperature lets the lowest minimum (M1, 0.2 below M2)
+    # decide; a hot one is the uniform mean.
+    np.testing.assert_allclose(act(64, temperature=0.01), np.tile(np.asarray(M1), (16, 1)),
+                               atol=0.1)
+    np.testing.assert_allclose(act(64, temperature=1e4), mean, atol=1e-4)
     with pytest.raises(UserError, match="inference.average"):
         InferenceConfig(num_action_samples=8, average=9)
+    with pytest.raises(UserError, match="inference.average_temperature"):
+        InferenceConfig(average_temperature=-1.0)

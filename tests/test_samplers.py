@@ -133,6 +133,8 @@ def test_best_samples_against_numpy():
     for m in (1, 3, 10):
         expected = np.stack([a[np.argsort(e)[:m]] for a, e in zip(actions, energies,
                                                                   strict=True)])
-        np.testing.assert_array_equal(samplers.best_samples(actions, energies, m), expected)
-    np.testing.assert_array_equal(samplers.best_samples(actions, energies, 1)[:, 0],
+        got, got_e = samplers.best_samples(actions, energies, m)
+        np.testing.assert_array_equal(got, expected)
+        np.testing.assert_array_equal(got_e, np.sort(energies, axis=-1)[:, :m])
+    np.testing.assert_array_equal(samplers.best_samples(actions, energies, 1)[0][:, 0],
                                   samplers.best_sample(actions, energies))

@@ -34,6 +34,8 @@ CUES = {"time_to_go": True, "speaking": True}
 S02 = {"action": "goal_offset", "scale": "asinh", "asinh_scale": 0.02, "horizon": 8, "execute": 4,
        **CUES}
 OPENLOOP_S02 = {**S02, "feedback": False}
+# The design whose checkpoints the coherent inference variants evaluate.
+COHERENT = "goal_offset_chunk_openloop_sharp_s02_coherent"
 
 DESIGNS = {
     "paper": dict(design={}, note="the paper's protocol: per-frame change, no cues"),
@@ -128,18 +130,25 @@ DESIGNS = {
         design=OPENLOOP_S02,
         ibc={**SHARP, "inference.coherence": 30.0},
         note="as goal_offset_chunk_openloop_sharp_s02_coherent with weight 30"),
-    # Inference variants of goal_offset_chunk_openloop_sharp_s02 (its checkpoints, sampled
-    # another way): each plan the mean of its m lowest-energy final samples.
+    # Inference variants of goal_offset_chunk_openloop_sharp_s02 and of COHERENT (their
+    # checkpoints, sampled another way): each plan the mean of its m lowest-energy final
+    # samples (in radians).
     **{f"goal_offset_chunk_openloop_sharp_s02_mean{m}": dict(
         checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
         ibc={"inference.average": m},
         note=f"as goal_offset_chunk_openloop_sharp_s02, each plan the mean of its {m} "
              "lowest-energy final samples (inference only)") for m in (4, 8, 16, 32)},
     **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean{m}": dict(
-        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
-        ibc={"inference.coherence": 2.0, "inference.average": m},
+        checkpoints_of=COHERENT,
+        ibc={"inference.average": m},
         note=f"as goal_offset_chunk_openloop_sharp_s02_coherent, each plan the mean of its {m} "
              "best final samples by energy + coherence (inference only)") for m in (8, 16, 32)},
+    # ... weighted by the energy model's probabilities, softmax(−E / T), over the m best.
+    **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean{m}_T{t:g}": dict(
+        checkpoints_of=COHERENT,
+        ibc={"inference.average": m, "inference.average_temperature": t},
+        note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean{m}, the samples weighted "
+             f"by softmax(-E / {t:g})") for m in (16, 64) for t in (0.3, 1.0, 3.0)},
     "goal_offset_chunk_openloop_sharp_s02_dct4_coherent": dict(
         checkpoints_of="goal_offset_chunk_openloop_sharp_s02_dct4",
         ibc={"inference.coherence": 2.0},
@@ -150,22 +159,22 @@ DESIGNS = {
         note="goal_offset_h16_openloop_sharp_s02_dct6 with coherent re-plans (weight 2)"),
     # ... and the overlapping plans of re-plans every k steps averaged (ACT's ensembling).
     **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean8_ens{k}": dict(
-        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
+        checkpoints_of=COHERENT,
         design={"execute": k, "ensemble": 0.0},
-        ibc={"inference.coherence": 2.0, "inference.average": 8},
+        ibc={"inference.average": 8},
         note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8, re-planned every {k} "
              "steps, the overlapping plans averaged") for k in (1, 2, 4)},
     # ... executed by a softer servo (a low-pass on the setpoints).
     **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean8{e}_servo{w}": dict(
-        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
+        checkpoints_of=COHERENT,
         design={"servo_omega": float(w), **({"execute": 2, "ensemble": 0.0} if e else {})},
-        ibc={"inference.coherence": 2.0, "inference.average": 8},
+        ibc={"inference.average": 8},
         note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8{e}, the PD servo at "
              f"ω = {w} rad/s instead of 300") for w in (20, 30, 40, 60) for e in ("", "_ens2")},
     # ... and each plan's samples polished by a noiseless second Langevin pass (10 steps).
     **{f"goal_offset_chunk_openloop_sharp_s02{c}_polish{tag}": dict(
-        checkpoints_of="goal_offset_chunk_openloop_sharp_s02",
-        ibc={**({"inference.coherence": 2.0} if c else {}), "inference.optimize_again": True,
+        checkpoints_of=f"goal_offset_chunk_openloop_sharp_s02{c}",
+        ibc={"inference.optimize_again": True,
              "langevin.again_num_iterations": 10, "langevin.again_noise_scale": 0.0,
              "langevin.again_stepsize_init": step, "langevin.again_stepsize_final": step / 10},
         note=f"as goal_offset_chunk_openloop_sharp_s02{c}, the final samples polished by 10 "

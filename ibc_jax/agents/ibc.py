@@ -70,6 +70,9 @@ class InferenceConfig:
     instead of the single lowest (1, the original): with the samples drawn near the energy's
     modes, their mean estimates the policy's conditional mean where the modes differ only in
     timing (a squared-error optimum), and is steadier from one re-plan to the next.
+    `average_temperature` T: 0 weighs the m samples equally; T > 0 by softmax(−E / T) (the
+    energy model's own probabilities at T = 1, over the m samples), so a sharp minimum decides
+    alone and a flat one is averaged.
     """
 
     num_action_samples: int = 512
@@ -79,6 +82,7 @@ class InferenceConfig:
     warm_start: WarmStartConfig | None = None
     coherence: float = 0.0
     average: int = 1
+    average_temperature: float = 0.0
 
     def __post_init__(self):
         if self.num_action_samples < 1:
@@ -90,6 +94,9 @@ class InferenceConfig:
         if not 1 <= self.average <= self.num_action_samples:
             raise UserError(f"inference.average must be in [1, num_action_samples = "
                             f"{self.num_action_samples}], got {self.average}")
+        if not self.average_temperature >= 0:
+            raise UserError(f"inference.average_temperature must be >= 0, got "
+                            f"{self.average_temperature}")
         if self.warm_start is not None and self.sampler != "langevin":
             raise UserError("inference.warm_start needs inference.sampler='langevin', got "
                             f"{self.sampler!r}")
@@ -315,15 +322,19 @@ class IBCAgent:
         `num_action_samples` uniform draws refined by the inference sampler, lowest energy taken
         (with `inference.average` = m > 1: the mean of the m best, `best_actions`).
         """
-        best = self.best_actions(state, obs, key, previous)
-        return best[..., 0, :] if best.shape[-2] == 1 else jnp.mean(best, axis=-2)
+        best, weights = self.best_actions(state, obs, key, previous)
+        if best.shape[-2] == 1:
+            return best[..., 0, :]
+        return jnp.sum(weights[..., None] * best, axis=-2)
 
     def best_actions(self, state: AgentState, obs: jnp.ndarray, key: jax.Array,
-                     previous: jnp.ndarray | None = None) -> jnp.ndarray:
-        """The `inference.average` = m best final samples, best first: `[B, m, act_dim]` (or
-        `[m, act_dim]` for one observation), env units, ranked by energy (+ coherence). A
-        caller that decodes actions non-linearly (e.g. a scaled action chunk) averages them in
-        its own units; `act` averages them as they are."""
+                     previous: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """The `inference.average` = m best final samples, best first, and the weights of
+        their mean: `([B, m, act_dim], [B, m])` (or without `B` for one observation), env
+        units, ranked by energy (+ coherence); weights uniform or softmax(−E / T)
+        (`inference.average_temperature`), summing to 1. A caller that decodes actions
+        non-linearly (e.g. a scaled action chunk) averages them in its own units; `act`
+        averages them as they are."""
         obs, single = as_batch(obs, self.obs_dim)
         cfg, inf = self.config, self.config.inference
         norm = state.normalization
@@ -350,11 +361,16 @@ class IBCAgent:
             gap = jnp.mean((actions - previous_n[:, None, :]) ** 2, axis=-1)
             energies = energies + inf.coherence * gap
         if inf.average > 1:
-            chosen = samplers.best_samples(actions, energies, inf.average)
+            chosen, chosen_e = samplers.best_samples(actions, energies, inf.average)
         else:
             chosen = samplers.best_sample(actions, energies)[:, None, :]
+            chosen_e = jnp.min(energies, axis=-1, keepdims=True)
+        if inf.average_temperature > 0:
+            weights = jax.nn.softmax(-chosen_e / inf.average_temperature, axis=-1)
+        else:
+            weights = jnp.full(chosen_e.shape, 1.0 / chosen_e.shape[-1], chosen_e.dtype)
         best = norm.env_bounds.clip(norm.act.denormalize(chosen))
-        return best[0] if single else best
+        return (best[0], weights[0]) if single else (best, weights)
 
     def _warm_chains(self, energy_fn, obs_n, norm, previous_n, k_init, k_refine):
         """Short Langevin chains from around `previous_n [B, A]` plus a few uniform ones."""

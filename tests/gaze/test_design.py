@@ -262,7 +262,8 @@ def test_averaged_plans_are_means_in_radians(episodes):
                                                            coherence=0.0))
 
         def best_actions(self, state, obs, key, previous=None):
-            return jnp.broadcast_to(jnp.stack([near, far]), (obs.shape[0], 2, 4))
+            return (jnp.broadcast_to(jnp.stack([near, far]), (obs.shape[0], 2, 4)),
+                    jnp.full((obs.shape[0], 2), 0.5))
 
     params = GazeParams.create(episodes, np.array([[-3.0, -3.0], [3.0, 3.0]]),
                                action_kind="setpoint", time_to_go=True)

@@ -261,7 +261,8 @@ def design_policy(design: GazeDesign, agent, agent_state):
     An IBC agent with `inference.warm_start` starts each re-plan's chains around the previous
     plan advanced by `execute` steps (`rollout.shift_plan`), the first plan cold; with
     `inference.coherence` it prefers, among its samples, the plan nearest that one; with
-    `inference.average` = m > 1 a plan is the mean of its m best samples decoded (rad)."""
+    `inference.average` = m > 1 a plan is the (weighted) mean of its m best samples decoded
+    (rad)."""
     import jax.numpy as jnp
 
     from ibc_jax import rollout
@@ -278,8 +279,9 @@ def design_policy(design: GazeDesign, agent, agent_state):
             return decode(design, agent.act(agent_state, hist, key, **kwargs), goal, xp=jnp)
         # The mean of the best plans in env units (rad), not in the agent's scaled units:
         # under the asinh scale a mean of scaled offsets is pulled towards the goal.
-        best = agent.best_actions(agent_state, hist, key, previous=previous)  # [E, m, A]
-        return jnp.mean(decode(design, best, goal[..., None, :], xp=jnp), axis=-3)
+        best, w = agent.best_actions(agent_state, hist, key, previous=previous)  # [E, m, ·]
+        plans = decode(design, best, goal[..., None, :], xp=jnp)                 # [E, m, H, 2]
+        return jnp.sum(w[..., None, None] * plans, axis=-3)
 
     def plan(obs, hist, key):
         return decoded(hist, key, goal_of(obs))
