@@ -177,7 +177,8 @@ def shift_plan(plan: jnp.ndarray, steps: int) -> jnp.ndarray:
 
 
 def chunk_policy(plan: Callable, horizon: int, execute: int, num_plans: int = 1,
-                 ensemble: float | None = None, warm_plan: Callable | None = None) -> Policy:
+                 ensemble: float | None = None, warm_plan: Callable | None = None,
+                 lead: int = 0) -> Policy:
     """Action chunks in receding horizon: `plan(obs, history, key) -> [..., horizon, A]` is
     called on the first step and then every `execute` steps (exactly `execute` steps of each
     plan are executed, the rest is dropped at the re-plan); between plans the carry holds it.
@@ -192,9 +193,15 @@ def chunk_policy(plan: Callable, horizon: int, execute: int, num_plans: int = 1,
     `warm_plan(obs, history, key, previous) -> [..., horizon, A]`: re-plans after the first
     start from `previous`, the newest plan advanced by `execute` steps (`shift_plan`), e.g. an
     IBC agent's warm-started chains; the first plan is `plan`'s (cold).
+
+    `lead` L: the step `age` steps after a plan executes the plan's step `age + L` (clipped to
+    its last), i.e. the plan `L` steps ahead — feed-forward for a servo that lags by L steps.
     """
     if not 1 <= execute <= horizon:
         raise ValueError(f"execute must be in [1, horizon = {horizon}], got {execute}")
+    if not 0 <= lead <= horizon - execute:
+        raise ValueError(f"lead must be in [0, horizon - execute = {horizon - execute}], "
+                         f"got {lead}")
     if num_plans < 1 or (ensemble is None and num_plans != 1):
         raise ValueError(f"num_plans must be 1 without ensembling, >= 1 with, got {num_plans}")
 
@@ -221,7 +228,7 @@ def chunk_policy(plan: Callable, horizon: int, execute: int, num_plans: int = 1,
         c = jax.lax.cond(carry.since >= execute, replan, lambda c: c, carry)
         n = jnp.arange(num_plans)
         age = c.since + n * execute                               # [N] steps since plan n
-        idx = jnp.clip(age, 0, horizon - 1)
+        idx = jnp.clip(age + lead, 0, horizon - 1)
         pred = c.plans[..., n, idx, :]                            # [..., N, A]
         if ensemble is None:
             action = pred[..., 0, :]

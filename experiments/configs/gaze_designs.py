@@ -171,6 +171,14 @@ DESIGNS = {
         ibc={"inference.average": 8},
         note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8{e}, the PD servo at "
              f"ω = {w} rad/s instead of 300") for w in (20, 30, 40, 60) for e in ("", "_ens2")},
+    # ... with the plan fed L steps ahead (feed-forward for the soft servo's lag).
+    **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean8_servo{w}_lead{lead}": dict(
+        checkpoints_of=COHERENT,
+        design={"servo_omega": float(w), "servo_lead": lead},
+        ibc={"inference.average": 8},
+        note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8_servo{w}, each step "
+             f"executing the plan's setpoint {lead} steps ahead")
+      for w in (20, 30) for lead in (1, 2, 3)},
     # ... and each plan's samples polished by a noiseless second Langevin pass (10 steps).
     **{f"goal_offset_chunk_openloop_sharp_s02{c}_polish{tag}": dict(
         checkpoints_of=f"goal_offset_chunk_openloop_sharp_s02{c}",
@@ -223,7 +231,7 @@ DESIGNS = {
 # inference section, and the 'optimize again' pass of the Langevin section (run at inference).
 INFERENCE_ONLY = ("inference.", "langevin.again_")
 # Design fields that change how a trained policy's plans are executed, not what it learns.
-EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega")
+EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 
 
 def get(name: str) -> dict:

@@ -45,7 +45,7 @@ RERUN_HINT = "delete the run directory to retrain it"
 DATA_KEYS = ("scheme", "k", "stride", "max_gap")
 # Design fields newer than recorded runs, left out of a record at their default (those runs keep
 # their directories).
-DESIGN_LATER_DEFAULTS = {"servo_omega": 300.0}
+DESIGN_LATER_DEFAULTS = {"servo_omega": 300.0, "servo_lead": 0}
 
 
 def require_participants(gaze_config) -> bool:

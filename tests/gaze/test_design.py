@@ -93,19 +93,22 @@ def _tagging_plan(horizon):
     return plan
 
 
-@pytest.mark.parametrize("horizon, execute", [(8, 4), (5, 2), (3, 3), (1, 1)])
-def test_chunked_rollout_equals_hand_loop_and_executes_k_per_plan(episodes, horizon, execute):
+@pytest.mark.parametrize("horizon, execute, lead", [(8, 4, 0), (5, 2, 0), (3, 3, 0), (1, 1, 0),
+                                                   (8, 4, 2), (5, 2, 3)])
+def test_chunked_rollout_equals_hand_loop_and_executes_k_per_plan(episodes, horizon, execute,
+                                                                  lead):
     params = GazeParams.create(episodes, np.array([[-1.0, -1.0], [1.0, 1.0]]), time_to_go=True)
     plan = _tagging_plan(horizon)
-    policy = rollout.chunk_policy(plan, horizon, execute)
+    policy = rollout.chunk_policy(plan, horizon, execute, lead=lead)
     key = jax.random.key(3)
     traj, _ = rollout.make_rollout(ENV, lambda _: policy, 2, batch_policy=True)(None, params, key)
     actions = np.asarray(traj["action"])                                  # [E, 49, 2]
     tag = np.round((actions[..., 0] - (actions[..., 0] + actions[..., 1]) / 2) * 1e6)
     t = np.arange(49)
     np.testing.assert_array_equal(tag // 100, np.broadcast_to(t - t % execute, tag.shape))
-    np.testing.assert_array_equal(tag % 100, np.broadcast_to(t % execute, tag.shape))
-    # The hand-written loop: plan at t % k == 0 with the step's key, execute plan[t - t_plan].
+    np.testing.assert_array_equal(tag % 100, np.broadcast_to(t % execute + lead, tag.shape))
+    # The hand-written loop: plan at t % k == 0 with the step's key, execute
+    # plan[t - t_plan + lead].
     e = len(episodes)
     v_reset = jax.jit(jax.vmap(reset, in_axes=(0, params.batch_axes())))
     v_step = jax.jit(jax.vmap(step, in_axes=(0, 0, 0, params.batch_axes())))
@@ -116,7 +119,7 @@ def test_chunked_rollout_equals_hand_loop_and_executes_k_per_plan(episodes, hori
         if k % execute == 0:
             current, t_plan = plan(obs, hist, jax.random.fold_in(key, k)), k
             calls += 1
-        a = current[:, k - t_plan]
+        a = current[:, k - t_plan + lead]
         np.testing.assert_allclose(a, actions[:, k], atol=1e-7)
         nxt, state, *_ = v_step(jax.random.split(key, e), state, a, params)
         hist, obs = jnp.concatenate([obs, nxt], -1), nxt
@@ -325,3 +328,6 @@ def test_a_soft_servo_follows_the_critically_damped_step_response(episodes):
     assert expected[0, 0] < 0.3 * 0.3                     # lags: a quarter of the way after 1
     with pytest.raises(UserError, match="servo_omega"):
         gd.GazeDesign(servo_omega=0.0)
+    with pytest.raises(UserError, match="servo_lead must be an integer in \\[0, horizon - "
+                                        "execute = 4\\]"):
+        gd.GazeDesign(horizon=8, execute=4, servo_lead=5)

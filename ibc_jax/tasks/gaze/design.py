@@ -32,7 +32,9 @@
   kv = 2ω): 300 (the default) settles within a frame, so the head is where the setpoint says;
   a lower ω (e.g. 30: a time constant of one frame at 30 fps) low-passes the setpoints, as the
   original particle env's soft servo does (kp 10, kv 5). It changes how plans are executed,
-  not what the policy learns.
+  not what the policy learns. `servo_lead` L (frames): each executed step takes the plan's
+  setpoint L steps ahead (0 ≤ L ≤ H − k), feed-forward for the soft servo's lag (a critically
+  damped servo trails a moving setpoint by 2/ω s: 2 frames at ω = 30 rad/s, 30 fps).
 * `feedback` — True (the paper's): the observation holds the facilitator's current gaze and
   velocity; False: the episode's start gaze and zero velocity instead, so the policy is an
   open-loop plan of setpoints from (start, goal, time to go, the others' gaze and speech) and
@@ -77,6 +79,7 @@ class GazeDesign:
     feedback: bool = True
     basis: int = 0
     servo_omega: float = 300.0
+    servo_lead: int = 0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -101,6 +104,10 @@ class GazeDesign:
         if not (np.isfinite(self.servo_omega) and self.servo_omega > 0):
             raise UserError(f"design.servo_omega must be a frequency > 0 rad/s, got "
                             f"{self.servo_omega!r}")
+        if not (isinstance(self.servo_lead, int)
+                and 0 <= self.servo_lead <= self.horizon - self.execute):
+            raise UserError(f"design.servo_lead must be an integer in [0, horizon - execute = "
+                            f"{self.horizon - self.execute}], got {self.servo_lead!r}")
         if not self.asinh_scale > 0:
             raise UserError(f"design.asinh_scale must be > 0 rad, got {self.asinh_scale!r}")
 
@@ -147,7 +154,8 @@ class GazeDesign:
             s += f"-asinh{self.asinh_scale:g}"
         return s + ("+ttg" if self.time_to_go else "") + ("+spk" if self.speaking else "") + (
             "" if self.feedback else "+openloop") + (
-            "" if self.servo_omega == 300.0 else f"+servo{self.servo_omega:g}")
+            "" if self.servo_omega == 300.0 else f"+servo{self.servo_omega:g}") + (
+            f"+lead{self.servo_lead}" if self.servo_lead else "")
 
     @property
     def servo_gains(self) -> dict:
@@ -294,4 +302,5 @@ def design_policy(design: GazeDesign, agent, agent_state):
     warm = inference is not None and (inference.warm_start is not None
                                       or getattr(inference, "coherence", 0) > 0)
     return rollout.chunk_policy(plan, design.horizon, design.execute, design.num_plans,
-                                design.ensemble, warm_plan if warm else None)
+                                design.ensemble, warm_plan if warm else None,
+                                lead=design.servo_lead)
