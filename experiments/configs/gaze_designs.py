@@ -165,12 +165,13 @@ DESIGNS = {
         note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8, re-planned every {k} "
              "steps, the overlapping plans averaged") for k in (1, 2, 4)},
     # ... executed by a softer servo (a low-pass on the setpoints).
-    **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean8{e}_servo{w}": dict(
+    **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean{m}{e}_servo{w}": dict(
         checkpoints_of=COHERENT,
         design={"servo_omega": float(w), **({"execute": 2, "ensemble": 0.0} if e else {})},
-        ibc={"inference.average": 8},
-        note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean8{e}, the PD servo at "
-             f"ω = {w} rad/s instead of 300") for w in (20, 30, 40, 60) for e in ("", "_ens2")},
+        ibc={"inference.average": m},
+        note=f"as goal_offset_chunk_openloop_sharp_s02_coherent_mean{m}{e}, the PD servo at "
+             f"ω = {w} rad/s instead of 300")
+      for m in (8, 16) for w in (20, 30, 40, 60) for e in ("", "_ens2")},
     # ... with the plan fed L steps ahead (feed-forward for the soft servo's lag).
     **{f"goal_offset_chunk_openloop_sharp_s02_coherent_mean8_servo{w}_lead{lead}": dict(
         checkpoints_of=COHERENT,
