@@ -32,7 +32,7 @@ from data_prep.gaze.table import FACILITATOR_TYPES
 
 SCHEDULES = ("original", "table", "run")
 # The paper's protocol, then the default design (the design study, docs/gaze.md §11).
-DEFAULT_DESIGNS = "paper,goal_offset_chunk_openloop_sharp_s02_coherent"
+DEFAULT_DESIGNS = "paper,goal_offset_chunk_openloop_sharp_s02_coherent_mean16_servo20"
 
 
 def get_config(schedule: str = "run") -> ml_collections.ConfigDict:

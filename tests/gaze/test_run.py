@@ -34,7 +34,7 @@ def tiny_configs(tmp_path):
         c.train.checkpoint_every = 10
         if c.agent == "ibc":
             c.langevin.num_iterations = 2
-            c.inference.num_action_samples = 8
+            c.inference.num_action_samples = 16  # the default design averages 16
         agents.append(c)
     return (*agents, g)
 
