@@ -6,8 +6,9 @@ place for every agent of a run; `get_config("run" | "table" | "original")`.
 
 Schedules (the agents' schedules are in experiments/configs/gaze_common.py):
 
-* `original`: stride 10, both folds of the paper's scheme, 64 evaluation episodes per
-  (type, fold), results in `experiments/results/gaze_original`.
+* `original`: stride 10, both folds of the paper's scheme, 256 evaluation episodes per
+  (type, fold) (64 give R² to about ±0.05 between evaluation seeds, docs/gaze.md §11), results
+  in `experiments/results/gaze_original`.
 * `table` (`make gaze-table`): the same, results in `experiments/results/gaze_table`.
 * `run` (`make run`): fold 0 only, stride 25, 32 evaluation episodes per type, results in
   `experiments/results/gaze_run`.
@@ -51,7 +52,7 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
         require_participants=True,
         folds=(0, 1),
         types=FACILITATOR_TYPES,
-        eval_episodes=64,
+        eval_episodes=256,
         eval_seed=0,
         runs_dir="runs/gaze",
         designs=DEFAULT_DESIGNS,
