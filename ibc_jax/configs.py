@@ -168,6 +168,10 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
     return IBCAgent(ibc, obs_dim, act_dim)
 
 
+# (section, key) → default of knobs newer than recorded runs (`operative` leaves them out).
+LATER_DEFAULTS = {("inference", "average"): 1, ("inference", "average_temperature"): 0.0}
+
+
 def operative(config: ml_collections.ConfigDict | dict) -> dict:
     """`config` as JSON data without the agent sections its agent does not read (an MSE
     config's IBC sections): what a run directory records and is keyed by."""
@@ -193,9 +197,6 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     make_agent(config, 1, 1)
     make_train_config(config)
 
-
-# (section, key) → default of knobs newer than recorded runs (`operative` leaves them out).
-LATER_DEFAULTS = {("inference", "average"): 1, ("inference", "average_temperature"): 0.0}
 
 # Keys a rerun of a run directory may change: a larger `train.num_steps` continues the run.
 EXTENDABLE = ("train.num_steps",)
