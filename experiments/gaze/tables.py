@@ -115,34 +115,32 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
         md.write(f"| {label(ft)} | " + " | ".join(cells) +
                  f" | {_f(get(first, 'ibc', ft, 'hold_asm_reached'))} | "
                  f"{_f(get(first, 'ibc', ft, 'goal_distance'), 3)} |\n")
-    md.write("\n### Table 2: R² of the trajectory (pitch / yaw)\n\n")
-    md.write(f"| |{head} IBC (published) | MSE (published) |\n|---|{sep}---|---|\n")
-    for ft in order:
-        (ip, iy), (mp, my) = PAPER["r2"][ft]
-        cells = [f"{_f(get(d, a, ft, 'r2_pitch'))} / {_f(get(d, a, ft, 'r2_yaw'))}"
-                 for d in designs for a in ("ibc", "mse")]
-        md.write(f"| {label(ft)} | " + " | ".join(cells) +
-                 f" | {ip:.2f} / {iy:.2f} | {mp:.2f} / {my:.2f} |\n")
-    def sparc_rows(key: str, nd: int) -> None:
-        """Table 3 / 3b body: `<key>_pitch / <key>_yaw` per design and agent, the human's, the
-        paper's."""
-        md.write(f"| |{head} human | IBC (published) | MSE (published) |\n|---|{sep}---|---|---|\n")
+    def axis_rows(key: str, nd: int, published: str, human: bool) -> None:
+        """Tables 2 / 3 / 3b body: `<key>_pitch / <key>_yaw` per design and agent, the
+        human's (`human`), the paper's `PAPER[published]`."""
+        extra, extra_sep = (" human |", "---|") if human else ("", "")
+        md.write(f"| |{head}{extra} IBC (published) | MSE (published) |\n"
+                 f"|---|{sep}{extra_sep}---|---|\n")
         for ft in order:
-            (ip, iy), (mp, my) = PAPER["sparc"][ft]
+            (ip, iy), (mp, my) = PAPER[published][ft]
             cells = [f"{_f(get(d, a, ft, key + '_pitch'), nd)} / {_f(get(d, a, ft, key + '_yaw'), nd)}"
                      for d in designs for a in ("ibc", "mse")]
+            if human:
+                cells.append(f"{_f(get(first, 'ibc', ft, key + '_pitch_human'), nd)} / "
+                             f"{_f(get(first, 'ibc', ft, key + '_yaw_human'), nd)}")
             md.write(f"| {label(ft)} | " + " | ".join(cells) +
-                     f" | {_f(get(first, 'ibc', ft, key + '_pitch_human'), nd)} / "
-                     f"{_f(get(first, 'ibc', ft, key + '_yaw_human'), nd)} | {ip:.2f} / {iy:.2f} | "
-                     f"{mp:.2f} / {my:.2f} |\n")
+                     f" | {ip:.2f} / {iy:.2f} | {mp:.2f} / {my:.2f} |\n")
+
+    md.write("\n### Table 2: R² of the trajectory (pitch / yaw)\n\n")
+    axis_rows("r2", 2, "r2", human=False)
 
     md.write("\n### Table 3: SPARC per episode (pitch / yaw; standard scale, closer to 0 = "
              "smoother; the human's beside it; the paper's values are on another scale, see "
              "Table 3b)\n\n")
-    sparc_rows("sparc", 2)
+    axis_rows("sparc", 2, "sparc", human=True)
     md.write("\n### Table 3b: SPARC over each cell's speed profiles joined end to end (pitch / "
              "yaw; the scale of the paper's figures)\n\n")
-    sparc_rows("sparc_joined", 1)
+    axis_rows("sparc_joined", 1, "sparc", human=True)
     md.write("\n### Table 4: human-likeness, averaged over types (dwell-time and shift-amplitude "
              "distributions against the human's: Wasserstein-1; medians; shifts per episode; "
              "fraction of participant-speech frames spent looking at a speaker)\n\n")
