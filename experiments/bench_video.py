@@ -9,7 +9,8 @@ Measures (best of `--repeats` timings, so other jobs on a shared machine disturb
               achievable f32 rate (GFLOP/s), timed alternately with the L2CS forward in
               `--roofline_rounds` rounds (best of each kept)
   l2cs        the jitted L2CS forward as the estimator runs it (ResNet-50, 448 x 448, random
-              weights of the real size, BatchNorm folded) on a batch of `--batch_size` faces:
+              weights of the real size, BatchNorm folded, the faces split over the CPU cores
+              as devices, `--cpu_devices`) on a batch of `--batch_size` faces:
               seconds per face and GFLOP/s, where the FLOPs are XLA's count for the plain
               reference forward (`l2cs.L2CS`, lowered `cost_analysis`), and that rate as a
               fraction of the matmul rate
@@ -36,10 +37,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from absl import flags, logging
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from data_prep.video import faces, l2cs, pipeline, scenes
 from data_prep.video import seats as seats_lib
-from ibc_jax import cli
+from ibc_jax import cli, devices
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json
 
@@ -52,7 +55,10 @@ def define_flags():
                          "full pipeline).")
     flags.DEFINE_list("people", ["4", "6"], "Numbers of people to benchmark.")
     flags.DEFINE_float("face_deg", 9.0, "Face width in the synthetic videos (degrees).")
-    flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
+    flags.DEFINE_integer("batch_size", 8, "L2CS batch size (rounded up to a multiple of the "
+                         "devices).")
+    flags.DEFINE_integer("cpu_devices", 0, "CPU devices the L2CS faces are split over (0: one "
+                         "per usable core; 1: one device whose operations use all cores).")
     flags.DEFINE_integer("repeats", 3, "Timings per measurement (the best is kept).")
     flags.DEFINE_integer("pipeline_rounds", 3, "Alternating full-pipeline / L2CS-alone timing "
                          "rounds per case (the best of each is kept).")
@@ -104,8 +110,9 @@ def l2cs_roofline(est: l2cs.GazeEstimator, repeats: int) -> dict:
     s/face, GFLOP/s vs the matmul rate. The matmul and the forward are timed alternately,
     `repeats` rounds, and the best of each is kept (a shared machine disturbs both less)."""
     bs = est.batch_size
-    x = jnp.asarray(np.random.default_rng(1).standard_normal(
-        (bs, est.arch.image_size, est.arch.image_size, 3)), jnp.float32)
+    x = jax.device_put(np.random.default_rng(1).standard_normal(
+        (bs, est.arch.image_size, est.arch.image_size, 3)).astype(np.float32),
+        NamedSharding(est.mesh, P(l2cs.FACES)))
     compiled = est._predict.lower(est.folded, x).compile()
     jax.block_until_ready(compiled(est.folded, x))
     flops = reference_flops(est.arch, bs)
@@ -162,8 +169,9 @@ def scene(people: int, width: int, frames: int, face_deg: float) -> scenes.Scene
 
 def print_roofline(results: dict) -> None:
     r = results["roofline"]
-    print(f"\n{results['cpu_model']}, {results['cpu_count']} CPUs, {results['device']}, load "
-          f"average {results['load_average'][0]:.1f} (at the start)")
+    print(f"\n{results['cpu_model']}, {results['cpu_count']} CPUs, {results['device']} "
+          f"(faces split over {results['devices']} device(s)), load average "
+          f"{results['load_average'][0]:.1f} (at the start)")
     print(f"dense f32 matmul (2048^3): {r['matmul_gflops']:.1f} GFLOP/s")
     print(f"L2CS forward (batch {r['batch']}, {r['gflop_per_face']:.1f} GFLOP/face): "
           f"{r['s_per_face']:.3f} s/face, {r['gflops']:.1f} GFLOP/s = "
@@ -178,6 +186,7 @@ def main(argv):
     for name in ("repeats", "roofline_rounds", "pipeline_rounds", "frames"):
         if FLAGS[name].value < 1:
             raise UserError(f"--{name} must be >= 1, got {FLAGS[name].value}")
+    num_devices = devices.use_cpu_cores_as_devices(FLAGS.cpu_devices)
     arch = l2cs.L2CSArch.full()
     t = time.perf_counter()
     variables = l2cs.init_variables(arch, jax.random.PRNGKey(0))
@@ -185,7 +194,8 @@ def main(argv):
     est([np.zeros((224, 224, 3), np.uint8)] * FLAGS.batch_size)
     compile_s = time.perf_counter() - t
     roof = l2cs_roofline(est, FLAGS.roofline_rounds)
-    results = {"device": str(jax.devices()[0]), "cpu_model": cpu_model(),
+    results = {"device": str(jax.devices()[0]), "devices": est.mesh.size,
+               "cpu_devices_asked": num_devices, "cpu_model": cpu_model(),
                "cpu_count": os.cpu_count(), "load_average": os.getloadavg(),
                "width": width, "height": width // 2, "face_deg": FLAGS.face_deg,
                "l2cs": "ResNet-50 448x448, random weights", "l2cs_init_compile_s": compile_s,

@@ -8,7 +8,7 @@ from __future__ import annotations
 from absl import app, flags, logging
 
 from data_prep.video import pipeline
-from ibc_jax import cli
+from ibc_jax import cli, devices
 
 FLAGS = flags.FLAGS
 
@@ -28,7 +28,11 @@ def define_flags() -> None:
     flags.DEFINE_string("yunet_model", None, "ONNX model for --detector=yunet (user-supplied).")
     flags.DEFINE_enum("l2cs_arch", "full", ["full", "tiny"], "L2CS trunk (tiny: tests only).")
     flags.DEFINE_enum("bins", "gaze360", ["gaze360", "mpiigaze"], "Weights' bin layout.")
-    flags.DEFINE_integer("batch_size", 8, "L2CS batch size.")
+    flags.DEFINE_integer("batch_size", 8, "L2CS batch size (rounded up to a multiple of the "
+                         "devices).")
+    flags.DEFINE_integer("cpu_devices", 0, "On a CPU: devices the L2CS faces are split over, "
+                         "each running its own faces (0: one per usable core, the fastest; 1: "
+                         "one device whose operations use all cores). Ignored on a GPU.")
     flags.DEFINE_float("seat_fov_deg", 75.0, "Horizontal FOV of the per-seat crop (degrees).")
     flags.DEFINE_integer("discover_frames", 8, "Frames sampled for seat discovery (no --seats).")
     flags.DEFINE_integer("facilitator_seat", 0, "Facilitator seat index for discovered seats "
@@ -38,6 +42,7 @@ def define_flags() -> None:
     flags.DEFINE_bool("contact_sheets", False, "Also write <out>.contact/seat-N.png: per seat a "
                       "strip of sampled crops with the picked face box.")
     flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
+
 
 def config_from_flags() -> pipeline.PipelineConfig:
     return pipeline.PipelineConfig(
@@ -54,6 +59,7 @@ def config_from_flags() -> pipeline.PipelineConfig:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    devices.use_cpu_cores_as_devices(FLAGS.cpu_devices)  # before JAX starts
     summary = pipeline.run(config_from_flags())
     logging.info("done: %d rows, %d frames", summary["rows"], summary["frames_in_table"])
 

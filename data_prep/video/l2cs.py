@@ -21,7 +21,10 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
+FACES = "faces"  # the mesh axis faces are split over
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
@@ -254,16 +257,18 @@ def preprocess(faces_bgr: Sequence[np.ndarray], image_size: int = 448) -> np.nda
 
 
 @functools.lru_cache(maxsize=8)
-def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360):
+def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360, mesh: Mesh | None = None):
     """Jitted predict(folded, images (N,S,S,3)) -> (yaw_rad, pitch_rad), each (N,), where
     `folded = fold_batchnorm(variables, arch)`.
 
-    Memoised on the (frozen, hashable) arch/bins so repeated pipeline runs in one process
-    reuse the compiled function instead of recompiling.
+    With a `mesh` (1-D, axis `faces`) the faces are split evenly over its devices (N must
+    divide by its size) and the folded parameters are replicated: on a CPU whose cores are
+    devices (`ibc_jax.devices.use_cpu_cores_as_devices`) each core runs its own faces.
+    Memoised on the (frozen, hashable) arch / bins / mesh, so repeated pipeline runs in one
+    process reuse the compiled function instead of recompiling.
     """
 
-    @jax.jit
-    def predict(folded, images):
+    def predict_shard(folded, images):
         # One face at a time (lax.map) inside the one call: a single face's activations
         # (~70 MB at 448 x 448) stay in cache far better than a batch's, and the call's
         # scratch memory is touched once for the whole batch: ~10 % faster on XLA:CPU than
@@ -271,19 +276,39 @@ def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360):
         yaw_l, pitch_l = jax.lax.map(lambda im: folded_forward(folded, im[None], arch), images)
         return (decode_bins(yaw_l[:, 0], bins), decode_bins(pitch_l[:, 0], bins))
 
-    return predict
+    if mesh is None:
+        return jax.jit(predict_shard)
+    faces, replicated = NamedSharding(mesh, P(FACES)), NamedSharding(mesh, P())
+    sharded = jax.shard_map(predict_shard, mesh=mesh, in_specs=(P(), P(FACES)),
+                            out_specs=(P(FACES), P(FACES)))
+    return jax.jit(sharded, in_shardings=(replicated, faces), out_shardings=(faces, faces))
+
+
+def faces_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
+    """A 1-D mesh named `faces` over `devices` (default: the default backend's local devices:
+    every CPU device, or the accelerators when there are some)."""
+    return Mesh(np.asarray(list(devices) if devices is not None else jax.local_devices()),
+                (FACES,))
 
 
 class GazeEstimator:
-    """Batched L2CS inference with a fixed batch size (pads, so one compilation).
+    """Batched L2CS inference with a fixed batch size (pads, so one compilation), data-parallel
+    over the devices of `mesh` (default `faces_mesh()`): the batch size is rounded up to a
+    multiple of the device count, and each device runs batch / devices faces per call.
     BatchNorm is folded into the convolutions once, here (`fold_batchnorm`)."""
 
-    def __init__(self, arch: L2CSArch, variables, bins: BinSpec = GAZE360, batch_size: int = 8):
+    def __init__(self, arch: L2CSArch, variables, bins: BinSpec = GAZE360, batch_size: int = 8,
+                 mesh: Mesh | None = None):
         if arch.num_bins != bins.num_bins:
             raise ValueError(f"arch has {arch.num_bins} bins but BinSpec has {bins.num_bins}")
-        self.arch, self.variables, self.bins, self.batch_size = arch, variables, bins, batch_size
-        self.folded = fold_batchnorm(variables, arch)
-        self._predict = make_predict(arch, bins)
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.mesh = mesh if mesh is not None else faces_mesh()
+        self.arch, self.variables, self.bins = arch, variables, bins
+        self.batch_size = -(-batch_size // self.mesh.size) * self.mesh.size
+        self.folded = jax.device_put(fold_batchnorm(variables, arch),
+                                     NamedSharding(self.mesh, P()))
+        self._predict = make_predict(arch, bins, self.mesh)
 
     def __call__(self, faces_bgr: Sequence[np.ndarray]):
         """Face crops (BGR uint8) -> (yaw, pitch) float64 arrays (N,), crop-frame radians."""

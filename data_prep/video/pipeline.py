@@ -132,7 +132,10 @@ def build_estimator(cfg: PipelineConfig):
 
     arch = make_arch(cfg)
     variables = convert.load_l2cs_weights(cfg.weights, arch)
-    return l2cs.GazeEstimator(arch, variables, bin_spec(cfg.bins), cfg.batch_size)
+    est = l2cs.GazeEstimator(arch, variables, bin_spec(cfg.bins), cfg.batch_size)
+    logging.info("L2CS: faces split over %d %s device(s), batch %d", est.mesh.size,
+                 est.mesh.devices.flat[0].platform, est.batch_size)
+    return est
 
 
 def open_video(path: str):

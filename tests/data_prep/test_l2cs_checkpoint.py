@@ -2,6 +2,9 @@
 import io
 import os
 import pickle
+import subprocess
+import sys
+import textwrap
 import tracemalloc
 import zipfile
 
@@ -101,6 +104,40 @@ def test_flax_matches_numpy_reference_via_torch_zip(tmp_path):
 
     np.testing.assert_allclose(ey, dec(ry2), atol=1e-4)
     np.testing.assert_allclose(ep, dec(rp2), atol=1e-4)
+
+
+DATA_PARALLEL_SCRIPT = textwrap.dedent("""
+    import jax, numpy as np
+    from data_prep.video import l2cs
+    assert jax.device_count() == 2, jax.devices()
+    arch = l2cs.L2CSArch.tiny()
+    variables = l2cs.init_variables(arch, jax.random.PRNGKey(3))
+    faces = [np.random.default_rng(i).integers(0, 255, (30, 30, 3), dtype=np.uint8)
+             for i in range(5)]
+    two = l2cs.GazeEstimator(arch, variables, batch_size=3)
+    one = l2cs.GazeEstimator(arch, variables, batch_size=3,
+                             mesh=l2cs.faces_mesh(jax.devices()[:1]))
+    assert (two.mesh.size, two.batch_size, one.mesh.size, one.batch_size) == (2, 4, 1, 3)
+    (y2, p2), (y1, p1) = two(faces), one(faces)
+    assert y2.shape == (5,) and np.isfinite(y2).all() and np.ptp(y2) > 0
+    np.testing.assert_allclose(y2, y1, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(p2, p1, rtol=0, atol=1e-6)
+    # Each device computes half of the batch.
+    yaw, _ = two._predict(two.folded, l2cs.preprocess(faces[:4], arch.image_size))
+    assert sorted(s.data.shape for s in yaw.addressable_shards) == [(2,), (2,)]
+    assert len({s.device for s in yaw.addressable_shards}) == 2
+    print("DATA_PARALLEL_OK")
+""")
+
+
+def test_estimator_splits_faces_over_devices_with_the_same_angles():
+    """With two CPU devices the estimator rounds its batch up to a multiple of 2, gives each
+    device half of it, and returns the angles a one-device estimator returns."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "JAX_PLATFORMS": "cpu"}
+    result = subprocess.run([sys.executable, "-c", DATA_PARALLEL_SCRIPT], env=env,
+                            capture_output=True, text=True, timeout=300)
+    assert "DATA_PARALLEL_OK" in result.stdout, result.stdout + result.stderr
 
 
 def test_folded_forward_matches_plain_model_and_numpy():

@@ -69,10 +69,14 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
     cmd = [sys.executable, "-m", "data_prep.video.cli", f"--video={assets['video']}",
            f"--weights={assets['weights']}", f"--out={out}", "--chunk_frames=4",
            "--max_frames=4", "--l2cs_arch=tiny", "--batch_size=4", "--noprogress",
-           "--discover_frames=3", "--facilitator_type=teacher"]
-    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+           "--discover_frames=3", "--facilitator_type=teacher", "--cpu_devices=2"]
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120,
+                       env={**env, "JAX_PLATFORMS": "cpu"})
     assert r.returncode == 0, r.stderr[-3000:]
     assert "coverage person 2" in r.stderr
+    # --cpu_devices took effect before JAX started: the faces went over two devices.
+    assert "faces split over 2 cpu device(s), batch 4" in r.stderr
     t = _check_table(out, 4, 3)
     assert t.valid.all() and np.isfinite(t.yaw).all() and np.isfinite(t.pitch).all()
     np.testing.assert_allclose(np.rad2deg(t.seat_azimuths_rad), AZ, atol=3.0)
