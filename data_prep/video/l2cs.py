@@ -140,7 +140,49 @@ class L2CS(nn.Module):
 # NumPy forward). For inference the estimator folds each BatchNorm into the convolution in
 # front of it once, at load time, and runs `folded_forward`: conv -> + bias -> ReLU, with no
 # per-call normalisation arithmetic, the 1x1 convolutions as dots over channels, the two
-# branch biases of a residual block summed into one, and the global average pool as a dot.
+# branch biases of a residual block summed into one, the stride-1 3x3 convolutions of stages
+# 2-4 by Winograd's F(2x2, 3x3), and the global average pool as a dot.
+
+# Stages (1-based) whose stride-1 3x3 convolutions run as Winograd F(2x2, 3x3): per face on
+# 2 cores as devices (docs/video.md) 56x56x128: 4.6 -> 4.1 ms, 28x28x256: 5.0 -> 2.9 ms,
+# 14x14x512: 6.0 -> 3.6 ms; at 112x112x64 the transforms' memory traffic loses (5.2 -> 7.4 ms).
+WINOGRAD_STAGES = (2, 3, 4)
+# F(2x2, 3x3) (Lavin & Gray 2016): Y = A^T [(G g G^T) * (B^T d B)] A for a 4x4 input tile d,
+# a 3x3 filter g and a 2x2 output tile Y (cross-correlation, as lax.conv_general_dilated).
+_WINOGRAD_G = np.array([[1, 0, 0], [.5, .5, .5], [.5, -.5, .5], [0, 0, 1]], np.float32)
+
+
+def winograd_kernel(w):
+    """3x3 kernel (3, 3, in, out) -> its F(2x2, 3x3) transform (16, in, out): U = G w G^T per
+    (in, out) pair, the 4x4 tile flattened row-major."""
+    u = jnp.einsum("ai,ijco,bj->abco", _WINOGRAD_G, w, _WINOGRAD_G,
+                   precision=jax.lax.Precision.HIGHEST)
+    return u.reshape(16, *w.shape[2:])
+
+
+def conv3x3_winograd(x, u):
+    """3x3 / stride 1 / pad 1 convolution of x (N, H, W, in) with a kernel transformed by
+    `winograd_kernel` (16, in, out) -> (N, H, W, out): 16 (N*H*W/4, in) x (in, out) matrix
+    products on 2x2 output tiles instead of 9 per pixel (2.25x fewer multiplications). Odd H or
+    W get one more zero row / column, cropped from the result. Equal to the direct
+    convolution up to f32 rounding (relative error ~1e-6)."""
+    n, h, w, c = x.shape
+    th, tw = -(-h // 2), -(-w // 2)
+    xp = jnp.pad(x, ((0, 0), (1, 1 + 2 * th - h), (1, 1 + 2 * tw - w), (0, 0)))
+    # Input transform V = B^T d B, rows then columns, on strided views of the padded input:
+    # row r of every tile is xp[:, r::2] (tiles overlap by two rows).
+    r = [xp[:, i:i + 2 * th:2] for i in range(4)]
+    v = []
+    for t in (r[0] - r[2], r[1] + r[2], r[2] - r[1], r[1] - r[3]):
+        q = [t[:, :, j:j + 2 * tw:2] for j in range(4)]
+        v += [q[0] - q[2], q[1] + q[2], q[2] - q[1], q[1] - q[3]]
+    v = jnp.stack(v).reshape(16, n * th * tw, c)
+    m = jax.lax.dot_general(v, u, (((2,), (1,)), ((0,), (0,))))
+    m = m.reshape(4, 4, n, th, tw, u.shape[-1])
+    # Output transform Y = A^T M A, A^T = [[1, 1, 1, 0], [0, 1, -1, -1]].
+    rows = (m[0] + m[1] + m[2], m[1] - m[2] - m[3])
+    y = jnp.stack([jnp.stack([a[0] + a[1] + a[2], a[1] - a[2] - a[3]], -2) for a in rows], 2)
+    return y.reshape(n, 2 * th, 2 * tw, -1)[:, :h, :w]
 
 
 def _fold(kernel, bn_params, bn_stats, eps: float = 1e-5):
@@ -155,8 +197,9 @@ def fold_batchnorm(variables, arch: L2CSArch) -> dict:
     `folded_forward` reads (f32; computed once, e.g. when the estimator is built):
 
       stem: {w (7, 7, 3, stem), b (stem,)};  layer{l}_{b}: {w1 (in, width), b1, w2 (3, 3,
-      width, width), b2, w3 (width, out), b3 (out,) [+ wd (in, out)]} where b3 already holds
-      the downsample BatchNorm's shift; heads: {w (feat, 2 * bins), b (2 * bins,)}.
+      width, width) or, for the stride-1 blocks of `WINOGRAD_STAGES`, u2 (16, width, width)
+      (`winograd_kernel`), b2, w3 (width, out), b3 (out,) [+ wd (in, out)]} where b3 already
+      holds the downsample BatchNorm's shift; heads: {w (feat, 2 * bins), b (2 * bins,)}.
     """
     p, st = variables["params"], variables["batch_stats"]
     out = {}
@@ -170,6 +213,8 @@ def fold_batchnorm(variables, arch: L2CSArch) -> dict:
             w2, b2 = _fold(bp["conv2"]["kernel"], bp["bn2"], bs["bn2"])
             w3, b3 = _fold(bp["conv3"]["kernel"][0, 0], bp["bn3"], bs["bn3"])
             blk = {"w1": w1, "b1": b1, "w2": w2, "b2": b2, "w3": w3, "b3": b3}
+            if _block_stride(li, b) == 1 and li + 1 in WINOGRAD_STAGES:
+                blk["u2"] = winograd_kernel(blk.pop("w2"))
             if "downsample_conv" in bp:
                 wd, bd = _fold(bp["downsample_conv"]["kernel"][0, 0], bp["downsample_bn"],
                                bs["downsample_bn"])
@@ -193,10 +238,19 @@ def _max_pool_3x3_s2(x):
     return jax.lax.reduce_window(x, 0.0, jax.lax.max, (1, 3, 3, 1), (1, 2, 2, 1), "VALID")
 
 
+def _block_stride(stage: int, block: int) -> int:
+    """Stride of block `block` of stage `stage` (both 0-based): 2 on the first block of stages
+    2-4 (torchvision puts it on the 3x3 convolution)."""
+    return 2 if (block == 0 and stage > 0) else 1
+
+
 def _bottleneck(blk: dict, x, stride: int):
     """One folded Bottleneck, (N, H, W, in) -> (N, H/stride, W/stride, out)."""
     h = jax.nn.relu(jnp.dot(x, blk["w1"]) + blk["b1"])
-    h = jax.nn.relu(_conv(h, blk["w2"], stride, 1) + blk["b2"])
+    if "u2" in blk:
+        h = jax.nn.relu(conv3x3_winograd(h, blk["u2"]) + blk["b2"])
+    else:
+        h = jax.nn.relu(_conv(h, blk["w2"], stride, 1) + blk["b2"])
     y = jnp.dot(h, blk["w3"])
     if "wd" in blk:
         xs = x[:, ::stride, ::stride, :] if stride > 1 else x
@@ -206,20 +260,33 @@ def _bottleneck(blk: dict, x, stride: int):
     return jax.nn.relu(y + blk["b3"])
 
 
-def folded_forward(folded: dict, x, arch: L2CSArch):
-    """The L2CS forward on BatchNorm-folded parameters (see `fold_batchnorm`):
-    (N, S, S, 3) normalised images -> (yaw_logits, pitch_logits), each (N, bins).
-    Equal to `L2CS(arch).apply(variables, x)` up to f32 rounding."""
-    x = jax.nn.relu(_conv(x, folded["stem"]["w"], 2, 3) + folded["stem"]["b"])
-    x = _max_pool_3x3_s2(x)
-    for li, nb in enumerate(arch.blocks):
-        for b in range(nb):
-            stride = 2 if (b == 0 and li > 0) else 1
-            x = _bottleneck(folded[f"layer{li + 1}_{b}"], x, stride)
+def folded_stages(folded: dict, x, arch: L2CSArch, start: int, stop: int):
+    """Stages [start, stop) (0-based; stage 0 begins with the stem and max-pool) of the folded
+    trunk: (N, S, S, 3) images when start == 0, else stage `start - 1`'s output -> stage
+    `stop - 1`'s output (N, h, w, width * expansion)."""
+    if start == 0:
+        x = jax.nn.relu(_conv(x, folded["stem"]["w"], 2, 3) + folded["stem"]["b"])
+        x = _max_pool_3x3_s2(x)
+    for li in range(start, stop):
+        for b in range(arch.blocks[li]):
+            x = _bottleneck(folded[f"layer{li + 1}_{b}"], x, _block_stride(li, b))
+    return x
+
+
+def folded_heads(folded: dict, x, arch: L2CSArch):
+    """Last stage's output (N, h, w, C) -> global average pool -> (yaw_logits, pitch_logits),
+    each (N, bins)."""
     n, hh, ww, c = x.shape
     feat = jnp.dot(jnp.full((hh * ww,), 1.0 / (hh * ww), x.dtype), x.reshape(n, hh * ww, c))
     logits = jnp.dot(feat, folded["heads"]["w"]) + folded["heads"]["b"]
     return logits[:, :arch.num_bins], logits[:, arch.num_bins:]
+
+
+def folded_forward(folded: dict, x, arch: L2CSArch):
+    """The L2CS forward on BatchNorm-folded parameters (see `fold_batchnorm`):
+    (N, S, S, 3) normalised images -> (yaw_logits, pitch_logits), each (N, bins).
+    Equal to `L2CS(arch).apply(variables, x)` up to f32 rounding."""
+    return folded_heads(folded, folded_stages(folded, x, arch, 0, len(arch.blocks)), arch)
 
 
 def init_variables(arch: L2CSArch, key: jax.Array):
@@ -269,12 +336,17 @@ def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360, mesh: Mesh | None = No
     """
 
     def predict_shard(folded, images):
-        # One face at a time (lax.map) inside the one call: a single face's activations
-        # (~70 MB at 448 x 448) stay in cache far better than a batch's, and the call's
-        # scratch memory is touched once for the whole batch: ~10 % faster on XLA:CPU than
-        # the forward on the whole batch at once.
-        yaw_l, pitch_l = jax.lax.map(lambda im: folded_forward(folded, im[None], arch), images)
-        return (decode_bins(yaw_l[:, 0], bins), decode_bins(pitch_l[:, 0], bins))
+        # Stem and stages 1-3 one face at a time (lax.map) inside the one call: a single
+        # face's activations (~70 MB at 448 x 448) stay in cache far better than a batch's,
+        # and the call's scratch memory is touched once for the whole batch (~10 % faster on
+        # XLA:CPU than the whole batch at once). Stage 4 then runs on all the faces at once:
+        # its 14 x 14 maps make matrix products of 49 (Winograd) or 196 rows per face, too
+        # few alone (5 % faster per face with 4 faces per device, docs/video.md).
+        last = len(arch.blocks) - 1
+        x = jax.lax.map(lambda im: folded_stages(folded, im[None], arch, 0, last)[0], images)
+        yaw_l, pitch_l = folded_heads(folded, folded_stages(folded, x, arch, last, last + 1),
+                                      arch)
+        return decode_bins(yaw_l, bins), decode_bins(pitch_l, bins)
 
     if mesh is None:
         return jax.jit(predict_shard)

@@ -160,6 +160,43 @@ def test_folded_forward_matches_plain_model_and_numpy():
     np.testing.assert_allclose(np.asarray(fp), rp, rtol=2e-4, atol=2e-4)
 
 
+@pytest.mark.parametrize("shape", [(2, 6, 8, 5), (1, 7, 5, 3), (1, 1, 1, 2)])
+def test_winograd_conv_matches_direct_convolution(shape):
+    """F(2x2, 3x3) on even and odd sizes (odd ones padded and cropped) equals the direct
+    3x3 / stride 1 / pad 1 cross-correlation."""
+    rng = np.random.default_rng(sum(shape))
+    x = rng.standard_normal(shape).astype(np.float32)
+    w = rng.standard_normal((3, 3, shape[-1], 7)).astype(np.float32)
+    direct = jax.lax.conv_general_dilated(x, w, (1, 1), ((1, 1), (1, 1)),
+                                          dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                          precision=jax.lax.Precision.HIGHEST)
+    wino = jax.jit(l2cs.conv3x3_winograd)(x, l2cs.winograd_kernel(w))
+    assert wino.shape == direct.shape == shape[:3] + (7,)
+    np.testing.assert_allclose(np.asarray(wino), np.asarray(direct), rtol=1e-5,
+                               atol=1e-5 * float(np.abs(direct).max()))
+
+
+def test_folded_forward_with_winograd_blocks_matches_plain_model_and_numpy():
+    """With two blocks per stage the stride-1 3x3 convolutions of stages 2-4 take the
+    Winograd path (stage 1 and the strided first blocks stay direct); the forward still equals
+    the plain model and the NumPy reference."""
+    arch = l2cs.L2CSArch(blocks=(2, 2, 2, 2), widths=(4, 8, 8, 16), stem_width=8, image_size=64)
+    sd = random_l2cs_state_dict(np.random.default_rng(8), arch.blocks, arch.widths,
+                                arch.stem_width, arch.expansion, arch.num_bins)
+    variables = convert.state_dict_to_variables(sd, arch)
+    folded = l2cs.fold_batchnorm(variables, arch)
+    assert {k for k in folded if "u2" in folded[k]} == {"layer2_1", "layer3_1", "layer4_1"}
+    assert folded["layer2_1"]["u2"].shape == (16, 8, 8) and "w2" not in folded["layer2_1"]
+    x = np.random.default_rng(9).standard_normal((2, 64, 64, 3)).astype(np.float32)
+    fy, fp = jax.jit(lambda f, x: l2cs.folded_forward(f, x, arch))(folded, x)
+    py, pp = jax.jit(l2cs.L2CS(arch).apply)(variables, x)
+    np.testing.assert_allclose(np.asarray(fy), np.asarray(py), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(fp), np.asarray(pp), rtol=1e-4, atol=1e-5)
+    ry, rp = numpy_l2cs_forward(sd, x, arch.blocks)
+    np.testing.assert_allclose(np.asarray(fy), ry, rtol=2e-4, atol=2e-4)
+    np.testing.assert_allclose(np.asarray(fp), rp, rtol=2e-4, atol=2e-4)
+
+
 def test_module_prefix_and_round_trip(tmp_path):
     sd = _tiny_sd(seed=2)
     write_torch_zip(tmp_path / "m.pkl", sd, module_prefix=True)
