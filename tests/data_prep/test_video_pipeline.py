@@ -246,17 +246,20 @@ def test_user_errors_come_first_and_name_the_input(assets, tmp_path, case, match
     assert not out.exists() and not pipeline.parts_dir(out).exists()
 
 
-@pytest.mark.parametrize("case", ["no_video", "no_type"])
+@pytest.mark.parametrize("case", ["no_video", "no_type", "bad_devices"])
 def test_cli_user_error_is_one_line(assets, tmp_path, case):
     video = str(tmp_path / "nope.mp4") if case == "no_video" else assets["video"]
     cmd = [sys.executable, "-m", "data_prep.video.cli", f"--video={video}",
            f"--out={tmp_path / 'o.csv'}", "--noprogress"]
+    if case == "bad_devices":
+        cmd.append("--cpu_devices=-1")
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr[-3000:]
     assert "Traceback" not in r.stderr
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("error: ")
-    assert ("nope.mp4' not found" if case == "no_video" else "--facilitator_type") in last
+    assert {"no_video": "nope.mp4' not found", "no_type": "--facilitator_type",
+            "bad_devices": "--cpu_devices must be >= 0"}[case] in last
 
 
 def test_video_decoding_fewer_frames_than_declared_warns(tmp_path, caplog):
