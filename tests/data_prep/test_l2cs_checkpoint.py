@@ -151,11 +151,16 @@ def test_folded_forward_matches_plain_model_and_numpy():
     assert not np.allclose(folded["layer1_0"]["w2"], variables["params"]["layer1_0"]["conv2"]
                            ["kernel"])
     x = np.random.default_rng(5).standard_normal((3, 64, 64, 3)).astype(np.float32)
-    fy, fp = jax.jit(lambda f, x: l2cs.folded_forward(f, x, TINY))(folded, x)
-    py, pp = jax.jit(l2cs.L2CS(TINY).apply)(variables, x)
+    _check_folded_forward(sd, variables, folded, TINY, x)
+
+
+def _check_folded_forward(sd, variables, folded, arch, x):
+    """folded_forward == the plain Flax model (1e-4) == the NumPy reference (2e-4)."""
+    fy, fp = jax.jit(lambda f, x: l2cs.folded_forward(f, x, arch))(folded, x)
+    py, pp = jax.jit(l2cs.L2CS(arch).apply)(variables, x)
     np.testing.assert_allclose(np.asarray(fy), np.asarray(py), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(np.asarray(fp), np.asarray(pp), rtol=1e-4, atol=1e-5)
-    ry, rp = numpy_l2cs_forward(sd, x, TINY.blocks)
+    ry, rp = numpy_l2cs_forward(sd, x, arch.blocks)
     np.testing.assert_allclose(np.asarray(fy), ry, rtol=2e-4, atol=2e-4)
     np.testing.assert_allclose(np.asarray(fp), rp, rtol=2e-4, atol=2e-4)
 
@@ -188,13 +193,7 @@ def test_folded_forward_with_winograd_blocks_matches_plain_model_and_numpy():
     assert {k for k in folded if "u2" in folded[k]} == {"layer2_1", "layer3_1", "layer4_1"}
     assert folded["layer2_1"]["u2"].shape == (16, 8, 8) and "w2" not in folded["layer2_1"]
     x = np.random.default_rng(9).standard_normal((2, 64, 64, 3)).astype(np.float32)
-    fy, fp = jax.jit(lambda f, x: l2cs.folded_forward(f, x, arch))(folded, x)
-    py, pp = jax.jit(l2cs.L2CS(arch).apply)(variables, x)
-    np.testing.assert_allclose(np.asarray(fy), np.asarray(py), rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(fp), np.asarray(pp), rtol=1e-4, atol=1e-5)
-    ry, rp = numpy_l2cs_forward(sd, x, arch.blocks)
-    np.testing.assert_allclose(np.asarray(fy), ry, rtol=2e-4, atol=2e-4)
-    np.testing.assert_allclose(np.asarray(fp), rp, rtol=2e-4, atol=2e-4)
+    _check_folded_forward(sd, variables, folded, arch, x)
 
 
 def test_module_prefix_and_round_trip(tmp_path):
