@@ -36,7 +36,7 @@ from ibc_jax.tasks.gaze import design as gaze_design
 from ibc_jax.tasks.gaze import metrics
 from ibc_jax.tasks.gaze.env import GazeParams, make_rollouts
 from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS, Episodes
-from ibc_jax.training import check_data, train
+from ibc_jax.training import check_data, data_mesh, train
 
 # Run directories are named by the hash of their record (`run_record`), so another config never
 # lands in one; if the recorded config differs anyway (a hand-edited file), it is not reused.
@@ -88,14 +88,19 @@ def corpus_fingerprint(corpus_dir: str) -> str:
     return h.hexdigest()[:8]
 
 
-def run_record(agent_config, gaze_config, design: gaze_design.GazeDesign = gaze_design.PAPER
-               ) -> dict:
+def run_record(agent_config, gaze_config, design: gaze_design.GazeDesign = gaze_design.PAPER,
+               devices: int = 1) -> dict:
     """What a run directory is keyed by and records (`operative_config.json`): the sections the
     agent reads (`configs.operative`: an MSE run ignores every IBC section; with the design's
     overrides applied) and the gaze settings that shape its training data — shards, the
     corpus' fingerprint, the episode rule when lenient (absent under the paper's rule, so
-    those runs keep their directories) and the design (action representation, chunks, cues)."""
+    those runs keep their directories) and the design (action representation, chunks, cues) —
+    and, when training is data-parallel over `devices` > 1, their number (the batch's gradient
+    is summed in another order, so the checkpoints differ in the last bits and diverge from
+    there; absent on one device, so those runs keep their directories)."""
     record = configs.operative(agent_config)
+    if devices > 1:
+        record["devices"] = devices
     record["data"] = {k: gaze_config[k] for k in DATA_KEYS}
     if not require_participants(gaze_config):
         record["data"]["require_participants"] = False
@@ -237,7 +242,9 @@ def train_eval(agent_config, gaze_config, builder, facilitator_type: str, fold: 
     eval_config = gaze_designs.apply(agent_config, entry[agent_name])
     check_configs(train_config, g)
     check_configs(eval_config, g)
-    record = run_record(train_config, g, source["design"])
+    mesh = data_mesh() if jax.device_count() > 1 else None
+    record = run_record(train_config, g, source["design"],
+                        devices=mesh.size if mesh is not None else 1)
     workdir = os.path.join(g.runs_dir, run_tag(record), source["name"], agent_name, cell)
     configs.check_rerun(workdir, record, RERUN_HINT)
     eval_dir = workdir
@@ -251,7 +258,8 @@ def train_eval(agent_config, gaze_config, builder, facilitator_type: str, fold: 
     os.makedirs(workdir, exist_ok=True)
     configs.write_operative_config(workdir, record, RERUN_HINT)
     t0 = time.time()
-    state, history = train(agent, state, data, train_cfg, workdir=workdir, progress=progress)
+    state, history = train(agent, state, data, train_cfg, workdir=workdir, progress=progress,
+                           mesh=mesh)
     train_s = time.time() - t0
     if eval_dir != workdir:
         agent = configs.make_agent(eval_config, agent.obs_dim, agent.act_dim)

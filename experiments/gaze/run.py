@@ -27,7 +27,8 @@ from absl import flags, logging
 from data_prep.gaze.simulator import CORPUS, build_corpus
 from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, tables
-from ibc_jax import cli
+from ibc_jax import cli, devices
+from ibc_jax.errors import UserError
 
 
 def own_tables(corpus_dir: str) -> list[str]:
@@ -98,10 +99,18 @@ def define_flags() -> None:
     cli.define_config_file("ibc_config", "experiments/configs/gaze_ibc.py:run", "IBC config file.")
     cli.define_config_file("mse_config", "experiments/configs/gaze_mse.py:run", "MSE config file.")
     flags.DEFINE_bool("progress", True, "Show training progress bars.")
+    flags.DEFINE_integer("cpu_devices", 1, "On a CPU: devices training is data-parallel over "
+                         "(1: one device whose operations use all cores, the committed results; "
+                         "0: one per usable core, faster; the batch must divide by it). On "
+                         "several accelerators training is data-parallel over them anyway.")
 
 
 def main(_):
     logging.set_verbosity(logging.WARNING)
+    if flags.FLAGS.cpu_devices < 0:
+        raise UserError(f"--cpu_devices must be >= 0 (0: one per usable core), got "
+                        f"{flags.FLAGS.cpu_devices}")
+    devices.use_cpu_cores_as_devices(flags.FLAGS.cpu_devices)  # before JAX starts
     import tensorflow_datasets as tfds
 
     tfds.disable_progress_bar()

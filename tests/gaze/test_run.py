@@ -115,6 +115,46 @@ def test_run_directories_are_keyed_by_what_the_agent_uses(tmp_path):
     assert pipeline.run_tag(pipeline.run_record(wider, g)) == tag
     wider.network.width = 64
     assert pipeline.run_tag(pipeline.run_record(wider, g)) != tag
+    # Data-parallel training (several devices) gets its own directory; one device keeps it.
+    assert pipeline.run_tag(pipeline.run_record(mse, g, devices=1)) == tag
+    assert pipeline.run_record(mse, g, devices=2)["devices"] == 2
+    assert pipeline.run_tag(pipeline.run_record(mse, g, devices=2)) != tag
+
+
+DATA_PARALLEL_SCRIPT = """
+import sys
+sys.path.insert(0, {root!r})
+import jax
+from experiments.gaze.run import run
+from tests.gaze.test_run import tiny_configs
+import pathlib
+assert jax.device_count() == 2, jax.devices()
+ibc, mse, g = tiny_configs(pathlib.Path({tmp!r}))
+g.designs = "paper"
+for row in run(ibc, mse, g, progress=False)["rows"]:
+    print("WORKDIR", row["workdir"], row["train_steps"])
+"""
+
+
+@pytest.mark.slow
+def test_training_is_data_parallel_on_two_devices(tmp_path):
+    """With two devices a gaze cell trains data-parallel (batch split over them) into a
+    directory of its own, keyed by the device count."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "JAX_NUM_CPU_DEVICES"}
+    env.update(XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    script = DATA_PARALLEL_SCRIPT.format(root=ROOT, tmp=str(tmp_path))
+    r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    runs = [line.split()[1:] for line in r.stdout.splitlines() if line.startswith("WORKDIR")]
+    assert len(runs) == 2  # IBC and MSE, paper protocol, teacher fold 0
+    for workdir, steps in runs:
+        assert int(steps) == 20
+        record = json.load(open(os.path.join(workdir, "operative_config.json")))
+        assert record["devices"] == 2
 
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
