@@ -186,7 +186,7 @@ def main(argv):
     for name in ("repeats", "roofline_rounds", "pipeline_rounds", "frames"):
         if FLAGS[name].value < 1:
             raise UserError(f"--{name} must be >= 1, got {FLAGS[name].value}")
-    num_devices = devices.use_cpu_cores_as_devices(FLAGS.cpu_devices)
+    num_devices = devices.use_cpu_cores_as_devices(FLAGS.cpu_devices, "--cpu_devices")
     arch = l2cs.L2CSArch.full()
     t = time.perf_counter()
     variables = l2cs.init_variables(arch, jax.random.PRNGKey(0))

@@ -30,9 +30,9 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def use_cpu_cores_as_devices(count: int = 0) -> int:
+def use_cpu_cores_as_devices(count: int = 0, name: str = "the CPU device count") -> int:
     """Ask JAX for `count` CPU devices (0: one per usable core) -> the CPU device count the
-    process ends up with.
+    process ends up with. `name` is what a bad `count`'s error calls it (a script's flag).
 
     Leaves alone a count already set by the user (`XLA_FLAGS=
     --xla_force_host_platform_device_count=N` or `JAX_NUM_CPU_DEVICES=N`). When JAX's
@@ -41,7 +41,7 @@ def use_cpu_cores_as_devices(count: int = 0) -> int:
     `jax.local_devices()` then uses them instead.
     """
     if count < 0:
-        raise UserError(f"the CPU device count must be >= 0 (0: one per core), got {count}")
+        raise UserError(f"{name} must be >= 0 (0: one per usable core), got {count}")
     wanted = count or usable_cores()
     preset = _FLAG.search(os.environ.get("XLA_FLAGS", ""))
     if preset:

@@ -60,5 +60,7 @@ def test_a_count_the_user_set_wins(env):
 
 
 def test_negative_count_is_a_user_error():
-    with pytest.raises(UserError, match="CPU device count must be >= 0.*got -1"):
+    with pytest.raises(UserError, match="the CPU device count must be >= 0.*got -1"):
         devices.use_cpu_cores_as_devices(-1)
+    with pytest.raises(UserError, match="^--cpu_devices must be >= 0"):
+        devices.use_cpu_cores_as_devices(-2, "--cpu_devices")

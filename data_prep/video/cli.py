@@ -9,7 +9,6 @@ from absl import app, flags, logging
 
 from data_prep.video import pipeline
 from ibc_jax import cli, devices
-from ibc_jax.errors import UserError
 
 FLAGS = flags.FLAGS
 
@@ -60,10 +59,7 @@ def config_from_flags() -> pipeline.PipelineConfig:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    if FLAGS.cpu_devices < 0:
-        raise UserError(f"--cpu_devices must be >= 0 (0: one per usable core), got "
-                        f"{FLAGS.cpu_devices}")
-    devices.use_cpu_cores_as_devices(FLAGS.cpu_devices)  # before JAX starts
+    devices.use_cpu_cores_as_devices(FLAGS.cpu_devices, "--cpu_devices")  # before JAX
     summary = pipeline.run(config_from_flags())
     logging.info("done: %d rows, %d frames", summary["rows"], summary["frames_in_table"])
 

@@ -28,7 +28,6 @@ from data_prep.gaze.simulator import CORPUS, build_corpus
 from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, tables
 from ibc_jax import cli, devices
-from ibc_jax.errors import UserError
 
 
 def own_tables(corpus_dir: str) -> list[str]:
@@ -107,10 +106,7 @@ def define_flags() -> None:
 
 def main(_):
     logging.set_verbosity(logging.WARNING)
-    if flags.FLAGS.cpu_devices < 0:
-        raise UserError(f"--cpu_devices must be >= 0 (0: one per usable core), got "
-                        f"{flags.FLAGS.cpu_devices}")
-    devices.use_cpu_cores_as_devices(flags.FLAGS.cpu_devices)  # before JAX starts
+    devices.use_cpu_cores_as_devices(flags.FLAGS.cpu_devices, "--cpu_devices")  # before JAX
     import tensorflow_datasets as tfds
 
     tfds.disable_progress_bar()

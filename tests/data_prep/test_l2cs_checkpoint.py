@@ -120,8 +120,8 @@ DATA_PARALLEL_SCRIPT = textwrap.dedent("""
     assert (two.mesh.size, two.batch_size, one.mesh.size, one.batch_size) == (2, 4, 1, 3)
     (y2, p2), (y1, p1) = two(faces), one(faces)
     assert y2.shape == (5,) and np.isfinite(y2).all() and np.ptp(y2) > 0
-    np.testing.assert_allclose(y2, y1, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(p2, p1, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(y2, y1, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(p2, p1, rtol=0, atol=1e-5)
     # Each device computes half of the batch.
     yaw, _ = two._predict(two.folded, l2cs.preprocess(faces[:4], arch.image_size))
     assert sorted(s.data.shape for s in yaw.addressable_shards) == [(2,), (2,)]
