@@ -324,13 +324,14 @@ def preprocess(faces_bgr: Sequence[np.ndarray], image_size: int = 448) -> np.nda
 
 
 @functools.lru_cache(maxsize=8)
-def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360, mesh: Mesh | None = None):
+def make_predict(arch: L2CSArch, bins: BinSpec, mesh: Mesh):
     """Jitted predict(folded, images (N,S,S,3)) -> (yaw_rad, pitch_rad), each (N,), where
     `folded = fold_batchnorm(variables, arch)`.
 
-    With a `mesh` (1-D, axis `faces`) the faces are split evenly over its devices (N must
-    divide by its size) and the folded parameters are replicated: on a CPU whose cores are
-    devices (`ibc_jax.devices.use_cpu_cores_as_devices`) each core runs its own faces.
+    The faces are split evenly over the devices of `mesh` (1-D, axis `faces`, see
+    `faces_mesh`; N must divide by its size) and the folded parameters are replicated: on
+    a CPU whose cores are devices (`ibc_jax.devices.use_cpu_cores_as_devices`) each core runs
+    its own faces.
     Memoised on the (frozen, hashable) arch / bins / mesh, so repeated pipeline runs in one
     process reuse the compiled function instead of recompiling.
     """
@@ -348,8 +349,6 @@ def make_predict(arch: L2CSArch, bins: BinSpec = GAZE360, mesh: Mesh | None = No
                                       arch)
         return decode_bins(yaw_l, bins), decode_bins(pitch_l, bins)
 
-    if mesh is None:
-        return jax.jit(predict_shard)
     faces, replicated = NamedSharding(mesh, P(FACES)), NamedSharding(mesh, P())
     sharded = jax.shard_map(predict_shard, mesh=mesh, in_specs=(P(), P(FACES)),
                             out_specs=(P(FACES), P(FACES)))
