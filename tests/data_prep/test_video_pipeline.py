@@ -64,13 +64,31 @@ def _check_table(path, n_frames, n_people, fps=10.0):
     return t
 
 
+def _assert_same_table(path_a, path_b, gaze_atol):
+    """Two tables with the same rows: yaw / pitch within gaze_atol rad, all else equal."""
+    a, b = gt.read_table(str(path_a)), gt.read_table(str(path_b))
+    assert (a.num_frames, a.num_people) == (b.num_frames, b.num_people)
+    np.testing.assert_array_equal(a.valid, b.valid)
+    np.testing.assert_array_equal(a.confidence, b.confidence)
+    np.testing.assert_allclose(a.yaw, b.yaw, rtol=0, atol=gaze_atol)
+    np.testing.assert_allclose(a.pitch, b.pitch, rtol=0, atol=gaze_atol)
+    np.testing.assert_array_equal(a.face_box, b.face_box)
+    np.testing.assert_array_equal(a.face_score, b.face_score)
+
+
 def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
     out = tmp_path / "gaze.csv"
     cmd = [sys.executable, "-m", "data_prep.video.cli", f"--video={assets['video']}",
            f"--weights={assets['weights']}", f"--out={out}", "--chunk_frames=4",
            "--max_frames=4", "--l2cs_arch=tiny", "--batch_size=4", "--noprogress",
            "--discover_frames=3", "--facilitator_type=teacher", "--cpu_devices=2"]
+    # --cpu_devices must decide the device count: drop a forced count, keep other XLA flags
+    # (e.g. --xla_cpu_max_isa=AVX2).
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    xla_flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+                 if not f.startswith("--xla_force_host_platform_device_count")]
+    if xla_flags:
+        env["XLA_FLAGS"] = " ".join(xla_flags)
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120,
                        env={**env, "JAX_PLATFORMS": "cpu"})
     assert r.returncode == 0, r.stderr[-3000:]
@@ -98,13 +116,22 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
     assert counts["candidates"] == 4 and len(eps) == 4 and eps.fac.shape == (4, 4, 2)
     assert set(eps.facilitator_type) == {"teacher"}
 
-    # Same table as an uninterrupted run.
+    # The same table as an uninterrupted run. Chunk 0 came from the CLI on two devices and the
+    # rest from this process: across device counts (and instruction sets) the L2CS angles
+    # agree to float tolerance, not to the bit; everything else is identical.
     out2 = tmp_path / "straight.csv"
     s2 = pipeline.run(_cfg(assets, out2))
     assert s2["chunks_written"] == [0, 1, 2] and s2["chunks_skipped"] == []
-    assert out.read_bytes() == out2.read_bytes()
+    _assert_same_table(out, out2, gaze_atol=1e-5)
     m1, m2 = gt.read_meta(str(out)), gt.read_meta(str(out2))
     assert m1["seat_azimuths_rad"] == m2["seat_azimuths_rad"]
+
+    # Resume on the same settings in the same process is bit-exact: drop one part and rerun.
+    straight = out2.read_bytes()
+    pipeline.part_path(str(out2), 1).unlink()
+    s3 = pipeline.run(_cfg(assets, out2))
+    assert s3["chunks_written"] == [1] and s3["chunks_skipped"] == [0, 2]
+    assert out2.read_bytes() == straight
 
     # Changed settings with existing parts -> clear refusal, no output touched.
     with pytest.raises(ValueError, match=r"different settings.*stride"):
