@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install run demo gaze-table gaze-sim-report test test-slow test-all bench lint clean video-gaze bench-video
+.PHONY: install run demo gaze-table gaze-study gaze-sim-report test test-slow test-all bench lint clean video-gaze bench-video
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,13 +18,16 @@ install: $(STAMP)
 
 ## The main job (docs/gaze.md): default corpus → shards → IBC + MSE → the paper's three tables.
 run: install
-	$(BIN)/python -m experiments.gaze.run --noprogress --gaze_config=experiments/configs/gaze.py:run \
-	  --ibc_config=experiments/configs/gaze_ibc.py:run --mse_config=experiments/configs/gaze_mse.py:run
+	$(BIN)/python -m experiments.gaze.run --config=experiments/configs/gaze.py:run
 
 ## Every facilitator type and fold of the paper's scheme, larger CPU schedule (docs/gaze.md).
 gaze-table: install
-	$(BIN)/python -m experiments.gaze.run --noprogress --gaze_config=experiments/configs/gaze.py:table \
-	  --ibc_config=experiments/configs/gaze_ibc.py:table --mse_config=experiments/configs/gaze_mse.py:table
+	$(BIN)/python -m experiments.gaze.run --config=experiments/configs/gaze.py:table
+
+## The design study: the default's one-change ablations, both folds, run schedule (docs/gaze_study.md).
+gaze-study: install
+	$(BIN)/python -m experiments.gaze.study --config=experiments/configs/gaze.py:run \
+	  --config.task.folds=0,1 --base=facilitator --out=experiments/results/gaze_study
 
 ## Simulator statistics against the literature (experiments/results/gaze_simulator_stats.md).
 gaze-sim-report: install

@@ -100,3 +100,23 @@ def world_to_camera_gaze(direction, face_azimuth, face_elevation):
     r, d = np.broadcast_arrays(r, d[..., :, None])
     g = np.sum(r * d, axis=-2) * Y_DOWN_TO_UP  # R^T d
     return np.arctan2(-g[..., 0], -g[..., 2]), np.arcsin(np.clip(-g[..., 1], -1.0, 1.0))
+
+
+def look_at_angles(face_azimuth, face_elevation=None, radius: float = 1.0):
+    """`[..., P, P, 2]`: the gaze-table (yaw, pitch) (rad; relative to the line face → camera,
+    `world_to_camera_gaze`) with which face i looks at face j, for P faces seen from the camera
+    at `face_azimuth [..., P]`, `face_elevation [..., P]` (rad; default 0), all at one distance
+    `radius` from it (it cancels). The diagonal (i looking at itself) is 0."""
+    az = np.asarray(face_azimuth, np.float64)
+    el = np.zeros_like(az) if face_elevation is None else np.broadcast_to(
+        np.asarray(face_elevation, np.float64), az.shape)
+    pos = radius * angles_to_dir(az, el)                                    # [..., P, 3]
+    d = pos[..., None, :, :] - pos[..., :, None, :]                         # [..., i, j, 3]
+    p = az.shape[-1]
+    eye = np.eye(p, dtype=bool)
+    d = np.where(eye[..., None], np.array([0.0, 0.0, 1.0]), d)  # i = j: any direction, zeroed
+    world_az, world_el = dir_to_angles(d)
+    yaw, pitch = world_to_camera_gaze(angles_to_dir(world_az, world_el),
+                                      az[..., :, None], el[..., :, None])
+    out = np.stack([yaw, pitch], -1)
+    return np.where(eye[..., None], 0.0, out)

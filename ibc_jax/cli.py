@@ -21,6 +21,10 @@ from ml_collections.config_flags.config_flags import ConfigFileFlagParser
 from ibc_jax.errors import UserError
 
 EXIT_USER_ERROR = 2
+# Scripts import TensorFlow (the data layer) before `main` runs: its C++ INFO lines are off
+# unless the user asks for them (`IBC_VERBOSE=1` or their own TF_CPP_MIN_LOG_LEVEL).
+if not os.environ.get("IBC_VERBOSE"):
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 
 def _fail(message: str):
@@ -113,3 +117,33 @@ def run(main: Callable) -> None:
     """`absl.app.run(main)`, with user errors and bad command lines reported as one line (see
     `guarded`, `parse_flags`)."""
     app.run(guarded(main), flags_parser=parse_flags)
+
+
+def quiet_libraries() -> None:
+    """Library chatter off: absl / orbax / JAX / TensorFlow INFO logs and TFDS progress bars
+    (set `IBC_VERBOSE=1` to keep them). Call at the start of `main`."""
+    import logging as py_logging
+
+    if os.environ.get("IBC_VERBOSE"):
+        return
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    from absl import logging as absl_logging
+
+    absl_logging.set_verbosity(absl_logging.WARNING)
+    for name in ("orbax", "jax", "tensorflow", "tensorflow_datasets", "absl"):
+        py_logging.getLogger(name).setLevel(py_logging.WARNING)
+    # TFDS warns about every builder config it was not shipped with: ours are all custom.
+    py_logging.getLogger("absl").addFilter(
+        lambda record: "Using custom data configuration" not in record.getMessage())
+    if "tensorflow_datasets" in sys.modules:
+        sys.modules["tensorflow_datasets"].disable_progress_bar()
+
+
+def stage(text: str) -> None:
+    """One line announcing a stage of a long job (flushed, so it shows in logs at once)."""
+    print(f"» {text}", flush=True)
+
+
+def note(text: str) -> None:
+    """One indented line under the current stage."""
+    print(f"  {text}", flush=True)

@@ -158,9 +158,8 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
         inference=InferenceConfig(
             num_action_samples=inf["num_action_samples"], sampler=inf["sampler"],
             langevin=inference_langevin, warm_start=warm_cfg,
-            coherence=inf.get("coherence", 0.0),  # absent in configs written before it
-            average=inf.get("average", 1),
-            average_temperature=inf.get("average_temperature", 0.0),
+            coherence=inf["coherence"], average=inf["average"],
+            average_temperature=inf["average_temperature"],
         ),
         chains=_build(ChainConfig, _section(config, "chains"), "chains"),
         **ibc_fields,
@@ -168,23 +167,49 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
     return IBCAgent(ibc, obs_dim, act_dim)
 
 
-# (section, key) → default of knobs newer than recorded runs (`operative` leaves them out).
-LATER_DEFAULTS = {("inference", "average"): 1, ("inference", "average_temperature"): 0.0}
+# The format of run records (`operative`): a run directory recorded by another format is
+# refused (`check_rerun`), never reinterpreted.
+RUN_FORMAT = 2
 
 
 def operative(config: ml_collections.ConfigDict | dict) -> dict:
     """`config` as JSON data without the agent sections its agent does not read (an MSE
-    config's IBC sections): what a run directory records and is keyed by."""
+    config's IBC sections), with the run format: what a run directory records."""
     out = json.loads(config.to_json()) if isinstance(config, ml_collections.ConfigDict) else (
-        dict(config))
+        json.loads(json.dumps(dict(config), default=str)))
     used = AGENT_SECTIONS.get(out.get("agent"), ())
     for name in set(AGENT_SECTIONS["ibc"]) - set(used):
         out.pop(name, None)
-    # Knobs added after runs were recorded, absent at their default: those runs keep their
-    # directories (and their hashes).
-    for (section, key), default in LATER_DEFAULTS.items():
-        if out.get(section, {}).get(key, default) == default:
-            out.get(section, {}).pop(key, None)
+    out.setdefault("format", RUN_FORMAT)
+    return out
+
+
+def _is_inference_key(section: str, key: str) -> bool:
+    """Keys that only change how a trained agent acts: the inference section, and the Langevin
+    section's second ('again') pass, which runs at inference."""
+    return section == "inference" or (section == "langevin" and key.startswith("again_"))
+
+
+def training_sections(config) -> dict:
+    """`operative(config)` without the inference keys: what shapes the checkpoints."""
+    out = operative(config)
+    for section in list(out):
+        if isinstance(out[section], dict):
+            out[section] = {k: v for k, v in out[section].items()
+                            if not _is_inference_key(section, k)}
+            if not out[section]:
+                out.pop(section)
+    return out
+
+
+def inference_sections(config) -> dict:
+    """The inference keys of `operative(config)` (`{section: {key: value}}`)."""
+    out = {}
+    for section, values in operative(config).items():
+        if isinstance(values, dict):
+            keys = {k: v for k, v in values.items() if _is_inference_key(section, k)}
+            if keys:
+                out[section] = keys
     return out
 
 
@@ -236,6 +261,11 @@ def check_rerun(workdir: str, config: ml_collections.ConfigDict | dict,
             old = json.load(f)
     except (OSError, ValueError) as e:
         raise UserError(f"{path}: unreadable ({e}); delete {workdir} or {hint}") from e
+    if not isinstance(old, dict) or old.get("format") != RUN_FORMAT:
+        found = old.get("format", "none (older code)") if isinstance(old, dict) else "?"
+        raise UserError(f"{workdir} holds a run of record format {found}, this code writes "
+                        f"format {RUN_FORMAT}: its checkpoints are not read as another format; "
+                        f"{hint}")
     changes = config_changes(operative(old), operative(config))
     steps = changes.pop("train.num_steps", None)
     if steps is not None and not (isinstance(steps[0], int) and isinstance(steps[1], int)

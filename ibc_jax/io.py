@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import shutil
+import tempfile
 from collections.abc import Callable
 from typing import IO, Any
 
@@ -47,3 +50,28 @@ def undefined_to_null(obj):
         return x
 
     return walk(obj, ""), names
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str):
+    """Yields a fresh temp directory next to `path`; on success it replaces `path` as a whole
+    (the old one renamed away, the new one renamed in, the old one deleted); on an exception
+    `path` is left untouched and the temp directory removed. So a reader finds either the
+    previous set of files or the new one, never a mix."""
+    parent = os.path.dirname(os.path.abspath(path)) or "."
+    os.makedirs(parent, exist_ok=True)
+    base = os.path.basename(os.path.abspath(path))
+    tmp = tempfile.mkdtemp(prefix=f".{base}.new-", dir=parent)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if os.path.exists(path):
+        old = tempfile.mkdtemp(prefix=f".{base}.old-", dir=parent)
+        os.rmdir(old)
+        os.rename(path, old)
+    os.rename(tmp, path)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

@@ -27,7 +27,8 @@ import os
 
 import numpy as np
 
-from data_prep.gaze.table import GazeTable, from_world, meta_path, write_table
+from data_prep.gaze.table import GazeTable, meta_path, write_table
+from data_prep.geometry import look_at_angles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,17 +97,6 @@ def seat_azimuths(num_people: int) -> np.ndarray:
     """Equally spaced seats, facilitator (seat 0) at azimuth 0; + = to the camera's right."""
     return np.arctan2(np.sin(2 * np.pi * np.arange(num_people) / num_people),
                       np.cos(2 * np.pi * np.arange(num_people) / num_people))
-
-
-def look_at_angles(azimuths: np.ndarray, radius: float = 1.2) -> np.ndarray:
-    """`[P, P, 2]`: camera-relative (yaw, pitch) of person i looking at person j's face."""
-    pos = radius * np.stack([np.sin(azimuths), np.cos(azimuths)], -1)  # (x, z), faces at y = 0
-    d = pos[None, :, :] - pos[:, None, :]
-    world_az = np.arctan2(d[..., 0], d[..., 1])
-    yaw, pitch = from_world(world_az, np.zeros_like(world_az), azimuths[:, None])
-    out = np.stack([yaw, pitch], -1)
-    out[np.arange(len(azimuths)), np.arange(len(azimuths))] = 0.0
-    return out
 
 
 def min_jerk(tau: np.ndarray) -> np.ndarray:
@@ -243,12 +233,16 @@ class SessionTruth:
     clean: np.ndarray
 
 
+# The angular width of a 16 cm face seen from the camera at the seats' 1.2 m: 2 atan(0.08 / 1.2).
+FACE_WIDTH_RAD = 0.133
+
+
 def simulate_session(cfg: SimConfig, seed: int, name: str = "session"):
     """Returns `(GazeTable, SessionTruth)` for one seeded session."""
     rng = np.random.default_rng(seed)
     style = STYLES[cfg.facilitator_type]
     az = seat_azimuths(cfg.num_people)
-    angles = look_at_angles(az, cfg.seat_radius_m)
+    angles = look_at_angles(az, None, cfg.seat_radius_m)
     turn_starts, speakers = _speaker_track(cfg, style, rng)
     t = np.arange(cfg.num_frames) / cfg.fps
     speaker = speakers[np.searchsorted(turn_starts, t, side="right") - 1]
@@ -275,6 +269,11 @@ def simulate_session(cfg: SimConfig, seed: int, name: str = "session"):
         facilitator_type=cfg.facilitator_type, seat_azimuths_rad=az,
         source=f"simulator(seed={seed})", name=name,
         speaking=speaker[:, None] == np.arange(p)[None],  # [T, P]: the turn's holder talks
+        # Faces where the seats are, at the camera's height, always seen (a dropout is the
+        # gaze estimator's, not the face detector's).
+        face_box=np.broadcast_to(np.stack([az, np.zeros(p), np.full(p, FACE_WIDTH_RAD)], -1),
+                                 (cfg.num_frames, p, 3)).copy(),
+        face_score=np.ones((cfg.num_frames, p)),
     )
     return table.validate(name), SessionTruth(speaker=speaker, target=looked, clean=clean)
 

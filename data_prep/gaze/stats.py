@@ -1,17 +1,20 @@
 """Gaze statistics measured from a gaze table (and a speaker track), to compare with the
 literature: who looks at whom, dwell times, head-shift durations and peak speeds.
 
-Everything is measured from the trajectories themselves (not from the simulator's events):
-a person "looks at" j on a frame when their gaze is within `on_target_rad` of the direction of
-j's face (seat geometry); shifts are runs of angular speed above `shift_speed_rad_s`.
+Everything is measured from the trajectories themselves (not from the simulator's events),
+with the project's one looked-at rule and one shift segmentation (`ibc_jax.tasks.gaze.metrics`:
+`looked_at` within `LOOK_TOLERANCE` of a face's direction, from the table's face directions or
+seats; `shift_runs` above `SHIFT_SPEED`), so the simulator is validated with the definitions
+the policies are scored with.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from data_prep.gaze.simulator import look_at_angles
-from data_prep.gaze.table import GazeTable
+from data_prep.gaze.table import GazeTable, face_directions
+from data_prep.geometry import look_at_angles
+from ibc_jax.tasks.gaze import metrics
 
 LITERATURE = {
     # statistic: (low, high, source)
@@ -24,45 +27,37 @@ LITERATURE = {
 }
 
 
-def looked_at(table: GazeTable, on_target_rad: float = 0.15) -> np.ndarray:
-    """`[T, P]` index of the person looked at, -1 = nobody (or invalid frame)."""
-    angles = look_at_angles(np.asarray(table.seat_azimuths_rad))  # [P, P, 2]
-    gaze = np.stack([table.yaw, table.pitch], -1)  # [T, P, 2]
-    dist = np.linalg.norm(gaze[:, :, None, :] - angles[None], axis=-1)  # [T, P, P]
+def looked_at(table: GazeTable, tolerance: float = metrics.LOOK_TOLERANCE) -> np.ndarray:
+    """`[T, P]` index of the person each person looks at, −1 = nobody (or an invalid frame)."""
+    az, el = face_directions(table)
+    targets = look_at_angles(az, el)                                   # [T, P, P, 2]
+    gaze = np.stack([table.yaw, table.pitch], -1)                      # [T, P, 2]
     p = table.num_people
-    dist[:, np.arange(p), np.arange(p)] = np.inf
-    dist = np.where(np.isnan(dist), np.inf, dist)
-    best = dist.argmin(-1)
-    ok = np.take_along_axis(dist, best[..., None], -1)[..., 0] <= on_target_rad
-    return np.where(ok & table.valid, best, -1)
+    others = np.broadcast_to(~np.eye(p, dtype=bool), targets.shape[:-1])
+    who = metrics.looked_at(gaze, targets, others, tolerance)
+    return np.where(table.valid, who, -1)
 
 
-def _runs(mask: np.ndarray):
-    """(start, end) index pairs of the True runs of a 1-D bool array (end exclusive)."""
-    d = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-
-
-def shifts_and_dwells(yaw, pitch, valid, fps, shift_speed_rad_s=0.6):
-    """Per person: arrays of shift amplitudes (rad), durations (s), peak speeds (rad/s), dwell
-    durations (s, between consecutive shifts). Runs touching invalid frames are skipped."""
+def shifts_and_dwells(yaw, pitch, valid, fps, threshold: float = metrics.SHIFT_SPEED):
+    """Per person: shift amplitudes (rad), durations (s), peak speeds (rad/s), and dwell
+    durations (s, between consecutive shift onsets), from `metrics.shift_runs`. A shift counts
+    when it lasts at least 2 steps, away from the table's ends, on valid frames around it; its
+    duration and amplitude run from onset to offset, where the speed falls below a quarter of
+    the threshold (the shift's ramps below the I-VT threshold are part of the movement)."""
     g = np.stack([yaw, pitch], -1)
     speed = np.linalg.norm(np.diff(g, axis=0), axis=-1) * fps
-    ok = valid[1:] & valid[:-1]
-    moving = np.where(ok, speed > shift_speed_rad_s, False)
-    s, e = _runs(moving)
-    # Require both ends on valid frames and at least 2 frames of movement.
+    starts, ends, moving, ok = metrics.shift_runs(g, fps, valid, threshold)
+    s, e = starts[moving], ends[moving]
     good = (e - s >= 2) & (s > 0) & (e < len(speed))
     if len(s):
         good &= np.array([ok[max(a - 1, 0):b + 1].all() for a, b in zip(s, e, strict=True)])
     s, e = s[good], e[good]
-    # Extend each run to where speed falls below a quarter of the threshold (onset / offset).
     amp, dur, peak = [], [], []
     for a, b in zip(s, e, strict=True):
         a0, b0 = a, b
-        while a0 > 0 and ok[a0 - 1] and speed[a0 - 1] > shift_speed_rad_s / 4:
+        while a0 > 0 and ok[a0 - 1] and speed[a0 - 1] > threshold / 4:
             a0 -= 1
-        while b0 < len(speed) and ok[b0] and speed[b0] > shift_speed_rad_s / 4:
+        while b0 < len(speed) and ok[b0] and speed[b0] > threshold / 4:
             b0 += 1
         amp.append(np.linalg.norm(g[b0] - g[a0]))
         dur.append((b0 - a0) / fps)

@@ -450,3 +450,21 @@ def from_world(azimuth, elevation, face_azimuth, face_elevation=0.0):
     """Inverse of `to_world`: world gaze direction → camera-relative (yaw, pitch)."""
     return geometry.world_to_camera_gaze(geometry.angles_to_dir(azimuth, elevation),
                                          face_azimuth, face_elevation)
+
+
+def face_directions(table: GazeTable) -> tuple[np.ndarray, np.ndarray]:
+    """`(azimuth [T, P], elevation [T, P])` (rad, world): where each person's face is seen from
+    the camera on each frame — the table's face columns where a face was found; elsewhere (no
+    face on that frame, or a table without face columns) the seat's azimuth and the person's
+    median face elevation over the table (0 without any face)."""
+    t, p = table.num_frames, table.num_people
+    az = np.broadcast_to(np.asarray(table.seat_azimuths_rad, float), (t, p)).copy()
+    el = np.zeros((t, p))
+    if table.face_box is not None:
+        found = np.isfinite(table.face_box[..., 0])
+        az = np.where(found, table.face_box[..., 0], az)
+        with np.errstate(all="ignore"):
+            median = np.where(found.any(0), np.nanmedian(
+                np.where(found, table.face_box[..., 1], np.nan), axis=0), 0.0)
+        el = np.where(found, table.face_box[..., 1], median[None])
+    return az, el

@@ -1,13 +1,14 @@
 """TFDS builder of the gaze-facilitation episodes, and the reader the training pipeline uses.
 
 `GazeFacilitation` reads a corpus directory of gaze tables (`<session>.csv` + `.meta.json`, see
-data_prep/gaze/table.py) given as the TFDS manual dir, cuts episodes (data_prep/gaze/episodes.py)
+data_prep/gaze/table.py) given as the TFDS manual dir, cuts episodes (data_prep/gaze/windows.py)
 and writes them as TFRecord shards, one TFDS split per (facilitator type, fold, train|test) of the
 config's split scheme (`splits.split_name`, e.g. `teacher_fold0_train`; `cells` lists the
 (type, fold) pairs a dataset holds). One BuilderConfig per split scheme (`paper_2fold`,
 `kfold3`); a custom `ShardConfig` (other stride / gap / folds / episode rule) may be passed.
-Each episode carries the frame rate of its table (`fps`) and, since 1.3.0, the per-frame
-participant mask (`valid [50, 5]`).
+Each episode carries the frame rate of its table (`fps`), the per-frame participant mask
+(`valid [50, 5]`) and, since 1.4.0, the per-frame directions of the participants' faces as the
+facilitator sees them (`faces [50, 5, 2]`, from the table's face columns or seats).
 
 `load_split` reads a split back into `ibc_jax.tasks.gaze.episodes.Episodes` (NumPy, in memory,
 with the split's one frame rate), checking
@@ -29,7 +30,7 @@ import tensorflow_datasets as tfds
 from etils import epath
 
 from data_prep import shards
-from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.windows import make_episodes
 from data_prep.gaze.splits import PARTS, make_splits, scheme_folds, split_name
 from data_prep.gaze.table import FACILITATOR_TYPES, read_meta, read_table
 from data_prep.shards import ShardError
@@ -72,7 +73,7 @@ class ShardConfig(tfds.core.BuilderConfig):
 class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
     """Facilitator-gaze episodes (50 frames, goal = gaze at frame 49) from multiparty sessions."""
 
-    VERSION = tfds.core.Version("1.3.0")
+    VERSION = tfds.core.Version("1.4.0")
     RELEASE_NOTES = {
         "1.0.0": "Episodes of 50 frames; participants padded to 5 with a mask.",
         "1.1.0": "Each episode records the frame rate of its gaze table (`fps`, Hz), which "
@@ -81,8 +82,10 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                  "whether the table had it (`speaking_known`).",
         "1.3.0": "The per-frame participant mask (`valid [50, 5]`: 1 = present and gaze usable "
                  "on that frame, 0 = padding or missing there, its gaze zeroed), next to the "
-                 "per-episode `mask [5]`; with the paper rule it is `mask` on every frame. "
-                 "1.2.0 shards still read (their per-episode mask broadcast over frames).",
+                 "per-episode `mask [5]`; with the paper rule it is `mask` on every frame.",
+        "1.4.0": "The per-frame directions in which the facilitator looks at each participant's "
+                 "face (`faces [50, 5, 2]`, rad), from the table's face columns (people who "
+                 "move are followed) or its seats; metrics that need them read them here.",
     }
     MANUAL_DOWNLOAD_INSTRUCTIONS = (
         "Pass the corpus directory (gaze tables <session>.csv + <session>.meta.json) as "
@@ -121,6 +124,7 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                 "fps": tfds.features.Scalar(dtype=np.float64),
                 "speaking": f32((k, SPEAKING_DIM)),
                 "speaking_known": tfds.features.Scalar(dtype=np.bool_),
+                "faces": f32((k, MAX_PARTICIPANTS, 2)),
             }),
             supervised_keys=None,
             homepage="docs/gaze.md",
@@ -168,6 +172,7 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                     "speaking": (eps.speaking[i] if known else
                                  np.zeros((EPISODE_LENGTH, SPEAKING_DIM))).astype(np.float32),
                     "speaking_known": known,
+                    "faces": eps.faces[i].astype(np.float32),
                 }
 
 
@@ -215,24 +220,21 @@ def shard_paths(builder, split: str) -> list[str]:
 
 # Features `load_split` needs, and the version that added each (older shards lack them).
 _REQUIRED = {**dict.fromkeys(Episodes.ARRAYS, "1.0.0"), "fps": "1.1.0",
-             "speaking": "1.2.0", "speaking_known": "1.2.0"}
+             "speaking": "1.2.0", "speaking_known": "1.2.0", "valid": "1.3.0", "faces": "1.4.0"}
 
 
 def load_split(builder, split: str) -> Episodes:
     """All episodes of `split` as NumPy `Episodes`; a missing / corrupt shard names the file.
 
-    The per-frame mask (`valid`, version 1.3.0) comes back as `Episodes.valid`; shards of
-    version 1.2.0 (no `valid`, e.g. read with `tfds.builder_from_directory`) give `valid=None`,
-    i.e. the per-episode mask on every frame. Older shards raise a `UserError` naming the
-    version and the missing feature."""
+    Shards of an older version (e.g. read with `tfds.builder_from_directory`) raise a
+    `UserError` naming their version and the first feature they lack."""
     features = builder.info.features
     missing = [k for k in _REQUIRED if k not in features]
     if missing:
         raise UserError(f"{builder.data_dir}: shards of version {builder.info.version} lack "
                         f"{missing[0]!r} (added in {_REQUIRED[missing[0]]}); rebuild them with "
                         f"this version ({GazeFacilitation.VERSION}, data_prep.gaze.tfds.build)")
-    has_valid = "valid" in features
-    parts = {k: [] for k in (*_REQUIRED, *(("valid",) if has_valid else ()))}
+    parts = {k: [] for k in _REQUIRED}
     paths = shard_paths(builder, split)
     lengths = list(builder.info.splits[split].shard_lengths)
     what = f"split {split!r}"
@@ -267,6 +269,6 @@ def load_split(builder, split: str) -> Episodes:
                         f"speech activity (no 'speaking' column: "
                         f"{sorted(set(cat['session'][~known]))}); give every table of the "
                         "corpus one (e.g. from RTTM files) or none")
-    valid = cat.pop("valid", None)
+    valid, faces = cat.pop("valid"), cat.pop("faces")
     return Episodes(**cat, fps=float(rates[0]), valid=valid,
-                    speaking=speaking if known.all() else None)
+                    speaking=speaking if known.all() else None, faces=faces)

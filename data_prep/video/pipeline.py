@@ -592,8 +592,8 @@ def _report(cfg, seats, table, loop: LoopResult, frames: dict, rows: int, estima
 
 def _episode_counts(table) -> dict:
     """Episodes (the gaze task's defaults) the table yields under both rules, logged so a
-    recording's usable data is known at once; see data_prep.gaze.episodes."""
-    from data_prep.gaze.episodes import make_episodes
+    recording's usable data is known at once; see data_prep.gaze.windows."""
+    from data_prep.gaze.windows import make_episodes
 
     out = {}
     for name, strict in (("paper", True), ("lenient", False)):

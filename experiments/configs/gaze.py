@@ -1,47 +1,45 @@
-"""The gaze task's settings: corpus, shards, splits, evaluation and output directories, in one
-place for every agent of a run; `get_config("run" | "table" | "original")`.
+"""The gaze task's one config: the task's settings and both agents', for one schedule.
 
-    python -m experiments.gaze.run --gaze_config=experiments/configs/gaze.py:run \
-        --ibc_config=experiments/configs/gaze_ibc.py:run --mse_config=...
+    python -m experiments.gaze.run --config=experiments/configs/gaze.py:table \
+        --config.task.stride=10 --config.ibc.train.num_steps=300
 
-Schedules (the agents' schedules are in experiments/configs/gaze_common.py):
+`get_config(schedule)` returns three sections chosen together by the schedule:
 
-* `original`: stride 10, both folds of the paper's scheme, 256 evaluation episodes per
-  (type, fold) (64 give R² to about ±0.05 between evaluation seeds, docs/gaze.md §11), results
-  in `experiments/results/gaze_original`.
-* `table` (`make gaze-table`): the same, results in `experiments/results/gaze_table`.
-* `run` (`make run`): fold 0 only, stride 25, 32 evaluation episodes per type, results in
-  `experiments/results/gaze_run`.
+* `task` — corpus, shards, splits, evaluation and output directories (`experiments.gaze.
+  settings.TaskSettings` validates them), and `designs`, the policy designs every run trains
+  and evaluates (names of `experiments/configs/gaze_designs.py`, comma-separated: the paper's
+  protocol, then the product default `facilitator`);
+* `ibc`, `mse` — each agent and its training schedule (`ibc_jax.configs.base_config`: the
+  original particle defaults, then the schedule's changes).
 
-`designs`: the policy designs each run trains and evaluates, for IBC and MSE alike, as names
-of `experiments/configs/gaze_designs.py` (action representation, chunks, cues, agent
-overrides), comma-separated; the first is the paper's protocol, the second the default design.
+Schedules:
 
-`require_participants`: the episode rule of the shards (`data_prep.gaze.episodes.make_episodes`).
-True (default) is the paper's: every participant's gaze on every frame (gaps of at most
-`max_gap` frames interpolated). False is the lenient rule for real recordings: only a long gap
-in the facilitator's gaze drops an episode; a participant missing beyond `max_gap` is zeroed and
-flagged 0 on those frames. The two kinds of shards never share a directory (`_lenient` in the
-shard config's name) nor a run directory.
+| schedule | what | task | IBC | MSE |
+|---|---|---|---|---|
+| `run` (`make run`) | fold 0, ≈ 10 min on 2 CPU cores | stride 25, 32 evaluation episodes per type | 128 × 2, batch 128, 3,000 steps, 64 × 10 inference | 128 × 2, 5,000 steps |
+| `table` (`make gaze-table`) | both folds, ≈ 1 h on 2 cores | stride 10, 256 evaluation episodes per cell | 256 × 2, batch 128, 3,000 steps, 128 × 10 inference | 6,000 steps |
+| `original` | the original hyper-parameters: a GPU schedule | as `table` | 256 × 2, batch 512, 100 Langevin iterations, 512 samples, 100k steps | 50k steps |
+
+`task.require_participants`: the episode rule of the shards
+(`data_prep.gaze.windows.make_episodes`): True (the paper's) keeps an episode only when every
+participant's gaze is usable on every frame (gaps of at most `max_gap` frames interpolated);
+False (for real recordings) drops an episode only for a long gap in the facilitator's gaze and
+zeroes and flags missing participants frame by frame.
 """
 
 from __future__ import annotations
 
 import ml_collections
 
-from data_prep.gaze.table import FACILITATOR_TYPES
+from ibc_jax.configs import base_config
 
-SCHEDULES = ("original", "table", "run")
-# The paper's protocol, then the default design (the design study, docs/gaze.md §11).
-DEFAULT_DESIGNS = "paper,goal_offset_chunk_openloop_sharp_s02_coherent_mean16_servo20"
+SCHEDULES = ("run", "table", "original")
+# The paper's protocol, then the product default (docs/gaze_study.md).
+DEFAULT_DESIGNS = "paper,facilitator"
 
 
-def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
-    schedule = schedule or "run"
-    if schedule not in SCHEDULES:
-        raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
+def task_config(schedule: str) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict(dict(
-        schedule=schedule,
         corpus_dir="data/gaze/corpus",
         num_frames=30_000,  # per simulated session, when the default corpus is built
         data_dir="data/gaze/tfds",
@@ -51,18 +49,47 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
         max_gap=5,
         require_participants=True,
         folds=(0, 1),
-        types=FACILITATOR_TYPES,
+        labels="",  # facilitator labels to run, comma-separated; "" = every label of the corpus
         eval_episodes=256,
         eval_seed=0,
         runs_dir="runs/gaze",
         designs=DEFAULT_DESIGNS,
-        results_dir="experiments/results/gaze_table",
+        results_dir=f"experiments/results/gaze_{schedule}",
     ))
-    if schedule == "original":
-        c.results_dir = "experiments/results/gaze_original"
-    elif schedule == "run":
+    if schedule == "run":
         c.stride = 25
         c.folds = (0,)
         c.eval_episodes = 32
-        c.results_dir = "experiments/results/gaze_run"
     return c
+
+
+def agent_config(agent: str, schedule: str) -> ml_collections.ConfigDict:
+    c = base_config(agent)
+    c.train.log_every = 100
+    c.train.checkpoint_every = 500
+    c.train.num_steps = 100_000 if agent == "ibc" else 50_000
+    if schedule == "original":
+        c.train.checkpoint_every = 10_000
+        return c
+    c.train.batch_size = 128
+    if schedule == "table":
+        c.train.num_steps = 3_000 if agent == "ibc" else 6_000
+        if agent == "ibc":
+            c.langevin.num_iterations = 10
+            c.inference.num_action_samples = 128
+    else:  # run
+        c.network.width = 128
+        c.train.num_steps = 3_000 if agent == "ibc" else 5_000
+        if agent == "ibc":
+            c.langevin.num_iterations = 10
+            c.inference.num_action_samples = 64
+    return c
+
+
+def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
+    schedule = schedule or "run"
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
+    return ml_collections.ConfigDict(dict(
+        schedule=schedule, task=task_config(schedule),
+        ibc=agent_config("ibc", schedule), mse=agent_config("mse", schedule)))

@@ -8,7 +8,7 @@ import os
 
 from absl import flags
 
-from experiments.gaze import tables
+from experiments.gaze import report
 from ibc_jax import cli
 from ibc_jax.errors import UserError
 
@@ -44,7 +44,7 @@ def define_flags() -> None:
 def main(_):
     f = flags.FLAGS
     rows = read_rows(f.rows)
-    md, _ = tables.write_report(rows, f.out or os.path.dirname(f.rows))
+    md, _ = report.write_report(rows, f.out or os.path.dirname(f.rows))
     print(md)
 
 

@@ -1,19 +1,14 @@
-"""The main job (`make run`, and `make gaze-table` with the `table` schedules).
+"""The main job (`make run`; `make gaze-table` with the `table` schedule).
 
-Builds the default corpus if missing (not in a corpus directory holding other tables, e.g. ones
-from your own videos: `run.own_tables`), writes the TFDS shards, trains IBC (Langevin) and MSE for
-every design of the gaze config (`designs`: the paper's protocol, then the default design), every
-facilitator type and fold of its split scheme, evaluates them in closed loop on the held-out
-sessions, and writes / prints the paper's three tables (each design beside the paper's figures),
-the human-likeness table and trajectory plots.
+Builds the default simulated corpus if the corpus directory is empty (never into a directory
+of your own tables), writes the TFDS shards, trains IBC and MSE for every design of the config
+(the paper's protocol, then the product default `facilitator`), facilitator label and fold of
+its split scheme, evaluates them in closed loop on the held-out sessions beside the scripted
+baselines, and writes / prints the report (summary, the paper's three tables, plots).
 
-    python -m experiments.gaze.run --gaze_config=experiments/configs/gaze.py:run \
-        --ibc_config=experiments/configs/gaze_ibc.py:run \
-        --mse_config=experiments/configs/gaze_mse.py:run
-
-The task's settings (corpus, shards, folds, types, evaluation, directories) are the gaze
-config's, shared by both agents (`--gaze_config.stride=10`); each agent config holds the agent
-and its schedule (`--ibc_config.train.num_steps=300`).
+    python -m experiments.gaze.run --config=experiments/configs/gaze.py:run
+    python -m experiments.gaze.run --config=experiments/configs/gaze.py:table \
+        --config.task.designs=paper,facilitator --config.ibc.train.num_steps=300
 """
 
 from __future__ import annotations
@@ -22,82 +17,75 @@ import glob
 import os
 import time
 
-from absl import flags, logging
+from absl import flags
 
 from data_prep.gaze.simulator import CORPUS, build_corpus
-from experiments.configs import gaze_designs
-from experiments.gaze import pipeline, tables
-from ibc_jax import cli, devices
+from experiments.gaze import pipeline, report
+from experiments.gaze.settings import TaskSettings
+from ibc_jax import cli, configs, devices
 
 
 def own_tables(corpus_dir: str) -> list[str]:
     """The gaze tables in `corpus_dir` that are not default-corpus sessions (e.g. tables from
-    your own videos): when there is one, the default corpus is neither built nor completed
+    your own recordings): when there is one, the default corpus is neither built nor completed
     there, so simulated sessions never mix into a corpus of recordings."""
     default = {name for name, _, _ in CORPUS}
     names = (os.path.basename(p)[:-4] for p in glob.glob(os.path.join(corpus_dir, "*.csv")))
     return sorted(n for n in names if n not in default)
 
 
-def run(ibc_config, mse_config, gaze_config, progress: bool = True) -> dict:
+def run(config, progress: bool | None = None) -> dict:
     from data_prep.gaze.tfds import cells as dataset_cells
 
     t_start = time.time()
-    g = gaze_config
-    for config in (ibc_config, mse_config):
-        pipeline.check_configs(config, g)
-    print(f"[1/4] corpus: {g.corpus_dir}", flush=True)
-    own = own_tables(g.corpus_dir)
+    s = TaskSettings.from_config(config.task)
+    for agent in ("ibc", "mse"):
+        configs.check_config(config[agent])
+    cli.stage(f"corpus: {s.corpus_dir}")
+    own = own_tables(s.corpus_dir)
+    corpus = "recorded" if own else "simulated"
     if own:
-        print(f"      your tables ({len(own)}; the default corpus is not written there)",
-              flush=True)
-    elif build_corpus(g.corpus_dir, g.num_frames):
-        print("      built the default simulated corpus (16 sessions)", flush=True)
+        cli.note(f"your tables ({len(own)}; the default corpus is not written there)")
+    elif build_corpus(s.corpus_dir, s.num_frames):
+        cli.note("built the default simulated corpus (16 sessions)")
     else:
-        print("      present", flush=True)
-    print(f"[2/4] shards: {g.data_dir} ({g.scheme}, stride {g.stride}, max gap {g.max_gap})",
-          flush=True)
-    builder = pipeline.write_shards(g)
-    cells = [(ft, fold) for ft, fold in dataset_cells(builder)
-             if ft in g.types and fold in g.folds]
-    print(f"      {builder.data_dir}: {len(builder.info.splits)} splits; cells {cells}",
-          flush=True)
+        cli.note("present")
+    cli.stage(f"shards: {s.data_dir} ({s.scheme}, stride {s.stride}, max gap {s.max_gap})")
+    builder = pipeline.write_shards(s)
+    cells = [(label, fold) for label, fold in dataset_cells(builder)
+             if s.runs_label(label) and fold in s.folds]
+    cli.note(f"{len(builder.info.splits)} splits; cells {cells}")
     rows = []
-    designs = gaze_designs.names(g.designs)
-    print(f"[3/4] train + evaluate: designs {designs}", flush=True)
-    for design in designs:
-        for ft, fold in cells:
-            for config in (ibc_config, mse_config):
-                row = pipeline.train_eval(config, g, builder, ft, fold, progress=progress,
-                                          design=design)
+    cli.stage(f"train + evaluate: designs {list(s.designs)}")
+    for label, fold in cells:
+        rows += pipeline.baseline_rows(s, builder, label, fold, corpus)
+    for design in s.designs:
+        for label, fold in cells:
+            for agent in ("ibc", "mse"):
+                row = pipeline.train_eval(config[agent], s, builder, label, fold, design,
+                                          progress=progress, corpus=corpus)
                 rows.append(row)
-                print(f"      {design} {config.agent.upper():3s} {ft:13s} fold {fold}: ASM "
-                      f"{row['asm']:.2f} (reached {row['asm_reached']:.2f}) R2 pitch/yaw "
-                      f"{row['r2_pitch']:.2f}/{row['r2_yaw']:.2f} SPARC pitch/yaw "
-                      f"{row['sparc_pitch']:.2f}/{row['sparc_yaw']:.2f} (human "
-                      f"{row['sparc_pitch_human']:.2f}/{row['sparc_yaw_human']:.2f}) "
-                      f"({row['num_episodes']} eps; train {row['train_s']:.0f}s, "
-                      f"eval {row['eval_s']:.0f}s)", flush=True)
-    print("[4/4] tables and plots", flush=True)
-    out = g.results_dir
-    md, plots = tables.write_report(rows, out)
+                cli.note(f"{design} {agent.upper():3s} {label} fold {fold}: ASM "
+                         f"{row['asm']:.2f} R² {row['r2_pitch']:.2f}/{row['r2_yaw']:.2f} "
+                         f"SPARC {row['sparc_pitch']:.2f}/{row['sparc_yaw']:.2f} "
+                         f"shifts/ep {row['shifts_per_episode']:.2f} "
+                         f"({row['num_episodes']} episodes; train {row['train_s']:.0f} s"
+                         f"{'' if row['trained_now'] else ', reused'}, eval "
+                         f"{row['eval_s']:.0f} s)")
+    cli.stage("report")
+    md, plots = report.write_report(rows, s.results_dir)
     print()
     print(md)
     total = time.time() - t_start
-    print(f"tables: {out}/tables.md, {out}/tables.csv")
-    print(f"plots:  {', '.join(plots)}")
-    print(f"checkpoints and rollouts: {g.runs_dir}/<schedule>-<hash>/<design>/{{ibc,mse}}/"
-          f"<type>_fold<f>/ (e.g. {os.path.dirname(rows[0]['workdir'])})")
+    print(f"report: {s.results_dir}/tables.md, tables.csv, rows.jsonl, {len(plots)} plots")
+    print(f"checkpoints and rollouts: {s.runs_dir}/<agent>-<hash>/<label>_fold<f>/")
     print(f"total {total:.0f} s")
     return {"rows": rows, "total_s": total}
 
 
 def define_flags() -> None:
-    cli.define_config_file("gaze_config", "experiments/configs/gaze.py:run",
-                           "Gaze task config (corpus, shards, evaluation).")
-    cli.define_config_file("ibc_config", "experiments/configs/gaze_ibc.py:run", "IBC config file.")
-    cli.define_config_file("mse_config", "experiments/configs/gaze_mse.py:run", "MSE config file.")
-    flags.DEFINE_bool("progress", True, "Show training progress bars.")
+    cli.define_config_file("config", "experiments/configs/gaze.py:run",
+                           "Gaze config: the task's settings and both agents', one schedule.")
     flags.DEFINE_integer("cpu_devices", 1, "On a CPU: devices training is data-parallel over "
                          "(1: one device whose operations use all cores, the committed results; "
                          "0: one per usable core, faster; the batch must divide by it). On "
@@ -105,13 +93,9 @@ def define_flags() -> None:
 
 
 def main(_):
-    logging.set_verbosity(logging.WARNING)
     devices.use_cpu_cores_as_devices(flags.FLAGS.cpu_devices, "--cpu_devices")  # before JAX
-    import tensorflow_datasets as tfds
-
-    tfds.disable_progress_bar()
-    f = flags.FLAGS
-    run(f.ibc_config, f.mse_config, f.gaze_config, f.progress)
+    cli.quiet_libraries()
+    run(flags.FLAGS.config)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,8 @@
-"""Trains and evaluates one agent on one facilitator type and fold (the corpus must exist).
+"""Trains (or reuses) and evaluates one agent under one design on one facilitator label and
+fold (the corpus must exist); prints its evaluation row as JSON.
 
-    python -m experiments.gaze.train_eval --config=experiments/configs/gaze_ibc.py:run \
-        --gaze_config=experiments/configs/gaze.py:run --type=teacher --fold=0 --design=paper
-
-`--design`: a name of experiments/configs/gaze_designs.py (action representation, cues, agent
-overrides).
+    python -m experiments.gaze.train_eval --config=experiments/configs/gaze.py:run \
+        --agent=ibc --label=teacher --fold=0 --design=facilitator
 """
 
 import json
@@ -12,25 +10,27 @@ import json
 from absl import flags
 
 from experiments.gaze import pipeline
-from ibc_jax import cli
+from experiments.gaze.settings import TaskSettings
+from ibc_jax import cli, configs
 
 
 def define_flags() -> None:
-    cli.define_config_file("config", "experiments/configs/gaze_ibc.py:run", "Agent config file.")
-    cli.define_config_file("gaze_config", "experiments/configs/gaze.py:run",
-                           "Gaze task config (corpus, shards, evaluation).")
-    flags.DEFINE_string("type", "teacher", "Facilitator type.")
-    flags.DEFINE_integer("fold", 0, "Fold of the gaze config's split scheme.")
-    flags.DEFINE_string("design", "paper", "Design (experiments/configs/gaze_designs.py).")
+    cli.define_config_file("config", "experiments/configs/gaze.py:run",
+                           "Gaze config: the task's settings and both agents', one schedule.")
+    flags.DEFINE_enum("agent", "ibc", ["ibc", "mse"], "Which agent.")
+    flags.DEFINE_string("label", "teacher", "Facilitator label (type).")
+    flags.DEFINE_integer("fold", 0, "Fold of the task's split scheme.")
+    flags.DEFINE_string("design", "facilitator", "Design (experiments/configs/gaze_designs.py).")
 
 
 def main(_):
     f = flags.FLAGS
-    pipeline.check_configs(f.config, f.gaze_config)
-    builder = pipeline.write_shards(f.gaze_config)
-    row = pipeline.train_eval(f.config, f.gaze_config, builder, f.type, f.fold,
-                              design=f.design)
-    print(json.dumps(row, indent=2, default=float))
+    cli.quiet_libraries()
+    settings = TaskSettings.from_config(f.config.task)
+    configs.check_config(f.config[f.agent])
+    builder = pipeline.write_shards(settings)
+    row = pipeline.train_eval(f.config[f.agent], settings, builder, f.label, f.fold, f.design)
+    print(json.dumps(pipeline.json_row(row), indent=2, default=float))
 
 
 if __name__ == "__main__":

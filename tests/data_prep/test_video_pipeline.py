@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from data_prep.gaze import table as gt
-from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.windows import make_episodes
 from data_prep.video import equirect as eq
 from data_prep.video import l2cs, pipeline
 from tests.data_prep import synth

@@ -1,5 +1,6 @@
 """Action representations, chunks in receding horizon, temporal ensembling and the setpoint env
-(`ibc_jax.tasks.gaze.design`, `ibc_jax.rollout.chunk_policy`, `ibc_jax.tasks.gaze.env`)."""
+(`ibc_jax.tasks.gaze.design`, `.policy`, `ibc_jax.rollout.chunk_policy`,
+`ibc_jax.tasks.gaze.env`)."""
 
 import dataclasses
 from types import SimpleNamespace
@@ -9,12 +10,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from data_prep.gaze.episodes import make_episodes
 from data_prep.gaze.simulator import SimConfig, simulate_session
+from data_prep.gaze.windows import make_episodes
 from ibc_jax import rollout
 from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze import design as gd
 from ibc_jax.tasks.gaze.env import ENV, GazeParams, make_rollouts, replay, reset, step
+from ibc_jax.tasks.gaze.observation import ObservationLayout
+from ibc_jax.tasks.gaze.policy import design_policy
+
+TTG = ObservationLayout(time_to_go=True)
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +90,7 @@ def test_setpoint_step_against_hand_computation(episodes):
 def _tagging_plan(horizon):
     """A plan whose j-th step reads `100 t_plan + j` (t_plan from the time-to-go cue)."""
     def plan(obs, hist, key):
-        t_plan = jnp.round(49 * (1 - obs[..., 21]))                    # [E]
+        t_plan = jnp.round(49 * (1 - TTG.get(obs, "time_to_go")[..., 0]))   # [E]
         j = jnp.arange(horizon)
         tag = 100 * t_plan[:, None] + j[None]                             # [E, H]
         noise = 1e-3 * jax.random.uniform(key, (obs.shape[0], 1, 1))
@@ -152,7 +157,7 @@ def test_temporal_ensembling_weights_by_hand(episodes):
         np.testing.assert_allclose(got[t], np.sum(w * vals) / w.sum(), atol=1e-7)
 
 
-def test_design_validation_and_names():
+def test_design_validation_description_and_training_record():
     with pytest.raises(UserError, match="design.execute must be an integer in"):
         gd.GazeDesign(horizon=4, execute=5)
     with pytest.raises(UserError, match="feedback=False needs setpoint actions"):
@@ -162,9 +167,18 @@ def test_design_validation_and_names():
     with pytest.raises(UserError, match="unknown field"):
         gd.GazeDesign.from_config({"horizon": 2, "shape": 1})
     assert gd.GazeDesign.from_config({"ensemble": -1.0}).ensemble is None
-    assert gd.PAPER.name() == "change"
-    assert gd.GazeDesign("goal_offset", 8, 4, 0.1, "asinh", 0.05, True, True).name() == (
-        "goal_offset-H8k4e0.1-asinh0.05+ttg+spk")
+    assert gd.PAPER_PROTOCOL.describe() == "per-frame change of gaze; cues: none; servo ω = 300 rad/s"
+    d = gd.GazeDesign("goal_offset", 8, 4, 0.1, "asinh", 0.05, True, True)
+    assert d.describe() == ("setpoints relative to the goal, chunks of 8 (4 executed per plan, "
+                            "overlapping plans ensembled, m = 0.1), asinh-scaled (0.05 rad "
+                            "knee); cues: time to go, speech; servo ω = 300 rad/s")
+    assert d.layout == ObservationLayout(time_to_go=True, speaking=True) and d.layout.dim == 28
+    # How plans are executed is not what is trained: the training record ignores it.
+    soft = dataclasses.replace(d, execute=2, ensemble=None, servo_omega=20.0, servo_lead=1)
+    assert soft.training_record() == d.training_record()
+    assert dataclasses.replace(d, horizon=4).training_record() != d.training_record()
+    assert set(gd.TRAINING_FIELDS) | set(gd.EXECUTION_FIELDS) == {
+        f.name for f in dataclasses.fields(gd.GazeDesign)}
 
 
 @pytest.mark.parametrize("feedback", [True, False])
@@ -230,7 +244,7 @@ def test_dct_basis_chunks(episodes):
     np.testing.assert_allclose(c @ c.T, np.eye(8), atol=1e-12)          # orthonormal
     full = gd.GazeDesign(action="goal_offset", horizon=8, execute=4, basis=8)
     low = gd.GazeDesign(action="goal_offset", horizon=8, execute=4, basis=3)
-    assert full.act_dim == 16 and low.act_dim == 6 and low.name() == "goal_offset-H8k4-dct3"
+    assert full.act_dim == 16 and low.act_dim == 6 and "3 DCT coefficients" in low.describe()
     t = gd.chunk_targets(full, episodes)[:, :5]                          # [E, 5, 8, 2]
     goal = np.broadcast_to(episodes.goal[:, None], (4, 5, 2))
     np.testing.assert_allclose(gd.decode(full, gd.encode(full, t), goal) - goal[..., None, :],
@@ -271,7 +285,7 @@ def test_averaged_plans_are_means_in_radians(episodes):
     params = GazeParams.create(episodes, np.array([[-3.0, -3.0], [3.0, 3.0]]),
                                action_kind="setpoint", time_to_go=True)
     traj, _ = rollout.make_rollout(
-        ENV, lambda s: gd.design_policy(d, TwoPlanAgent(), s), 2, batch_policy=True)(
+        ENV, lambda s: design_policy(d, TwoPlanAgent(), s), 2, batch_policy=True)(
         None, params, jax.random.key(0))
     setpoint = np.asarray(traj["action"])[:, 0]                          # [E, 2] step 0
     offset = 0.5 * (0.0 + 0.02 * np.sinh(0.09 / 0.02))                  # mean in rad
@@ -300,7 +314,7 @@ def test_design_policies_of_both_agents_roll_out(episodes, agent_name):
     state = agent.init(jax.random.key(0), norm)
     params = GazeParams.create(episodes, env_actions, action_kind="setpoint", time_to_go=True,
                                feedback=False)
-    pred, _ = make_rollouts(lambda s: gd.design_policy(d, agent, s))(
+    pred, _ = make_rollouts(lambda s: design_policy(d, agent, s))(
         state, params, jax.random.key(1))
     assert pred.shape == (4, 50, 2) and np.isfinite(np.asarray(pred)).all()
 
@@ -310,10 +324,10 @@ def test_a_soft_servo_follows_the_critically_damped_step_response(episodes):
     for 5 frames, the head follows x(t) = 0.3 (1 − (1 + ωt) e^(−ωt)) (semi-implicit Euler at
     1500 Hz: within 1 % of the step)."""
     d = gd.GazeDesign(action="goal_offset", horizon=2, execute=1, servo_omega=30.0)
-    assert d.servo_gains == {"kp": 900.0, "kv": 60.0} and d.name().endswith("+servo30")
+    assert d.describe().endswith("servo ω = 30 rad/s")
     ep = episodes.take(np.arange(1))
     params = GazeParams.create(ep, np.array([[-1.0, -1.0], [1.0, 1.0]]),
-                               action_kind="setpoint", **d.servo_gains).select(0)
+                               action_kind="setpoint", servo_omega=d.servo_omega).select(0)
     _, s = reset(jax.random.key(0), params)
     s = s.replace(vel=jnp.zeros(2))
     x0 = np.asarray(s.pos, np.float64)

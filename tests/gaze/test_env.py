@@ -3,22 +3,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from data_prep.gaze.episodes import make_episodes
 from data_prep.gaze.simulator import SimConfig, simulate_session
+from data_prep.gaze.windows import make_episodes
 from ibc_jax import rollout
 from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze import metrics
-from ibc_jax.tasks.gaze.env import (
-    ENV,
-    GazeGymEnv,
-    GazeParams,
-    make_rollouts,
-    pd_frame,
-    replay,
-    reset,
-    step,
-)
-from ibc_jax.tasks.gaze.episodes import training_pairs
+from ibc_jax.tasks.gaze.design import GazeDesign, training_data
+from ibc_jax.tasks.gaze.env import ENV, GazeParams, make_rollouts, pd_frame, replay, reset, step
+from ibc_jax.tasks.gaze.gym import GazeGymEnv
+from ibc_jax.tasks.gaze.observation import ObservationLayout, episode_observations, stack_history
+
+PAPER_LAYOUT = ObservationLayout()
+
+
+def training_pairs(eps, time_to_go=False):
+    """The paper design's training pairs (per-frame changes), optionally with time to go."""
+    return training_data(GazeDesign(time_to_go=time_to_go), eps)[0]
 
 
 @pytest.fixture(scope="module")
@@ -128,11 +128,13 @@ def test_env_observations_match_training_data(episodes, time_to_go):
         seen.append(obs)
     seen = np.stack(seen)
     assert seen.shape == pairs["observation"].shape
-    d = 22 if time_to_go else 21
-    vel = np.r_[2:4, d + 2:d + 4]
+    lay = ObservationLayout(time_to_go=time_to_go)
+    d = lay.dim
+    vel = np.r_[lay.slice("velocity"), d + np.r_[lay.slice("velocity")]]
     other = np.setdiff1d(np.arange(2 * d), vel)
     if time_to_go:
-        np.testing.assert_allclose(seen[[0, 1, 48], 2 * d - 1], [1.0, 48 / 49, 1 / 49], atol=1e-6)
+        np.testing.assert_allclose(lay.latest(seen, "time_to_go")[[0, 1, 48], 0],
+                                   [1.0, 48 / 49, 1 / 49], atol=1e-6)
     np.testing.assert_allclose(seen[:, other], pairs["observation"][:, other], atol=2e-3)
     np.testing.assert_allclose(seen[:, vel], pairs["observation"][:, vel], atol=0.1)
 
@@ -142,8 +144,6 @@ def test_env_observation_carries_the_per_frame_participant_mask():
     observation zeroes and flags exactly the participants missing at t, equal to the
     training-pair observation of the same episode."""
     import dataclasses
-
-    from ibc_jax.tasks.gaze.episodes import episode_observations, stack_history
 
     table, _ = simulate_session(SimConfig(num_people=6, num_frames=400), seed=7)
     valid, yaw, pitch = table.valid.copy(), table.yaw.copy(), table.pitch.copy()
@@ -173,14 +173,18 @@ def test_env_observation_carries_the_per_frame_participant_mask():
     seen = np.asarray(jnp.stack(seen))  # [50, 21]
     assert np.isfinite(seen).all()
     want = episode_observations(ep)[0]
-    # The mask (values 16..20) and the participants' gaze (6..15) are those of frame t.
-    np.testing.assert_array_equal(seen[:, 16:21], fm)
-    np.testing.assert_array_equal(seen[:, 16:21], want[:, 16:21])
-    np.testing.assert_allclose(seen[:, 6:16], want[:, 6:16], atol=1e-6)
-    gone = seen[:, 6:16].reshape(50, 5, 2)[fm == 0]
+    lay = PAPER_LAYOUT
+    # The mask and the participants' gaze are those of frame t.
+    np.testing.assert_array_equal(lay.get(seen, "mask"), fm)
+    np.testing.assert_array_equal(lay.get(seen, "mask"), lay.get(want, "mask"))
+    np.testing.assert_allclose(lay.get(seen, "participants"), lay.get(want, "participants"),
+                               atol=1e-6)
+    gone = lay.get(seen, "participants").reshape(50, 5, 2)[fm == 0]
     assert gone.size and (gone == 0).all()
     # And the policy's history input equals the training pairs' observation.
     pairs = training_pairs(ep)["observation"]
     hist = stack_history(seen[None])[0, :-1]
-    np.testing.assert_allclose(hist[:, 6:21], pairs[:, 6:21], atol=1e-6)
-    np.testing.assert_allclose(hist[:, 27:42], pairs[:, 27:42], atol=1e-6)
+    for frame in (slice(0, lay.dim), slice(lay.dim, 2 * lay.dim)):
+        for field in ("participants", "mask"):
+            np.testing.assert_allclose(lay.get(hist[:, frame], field),
+                                       lay.get(pairs[:, frame], field), atol=1e-6)

@@ -74,7 +74,7 @@ def test_world_geometry_reference_case():
 def test_extra_meta_and_no_gaze_rows(tmp_path, table):
     """Extra sidecar keys round-trip; a table with no gaze at all (valid = 0, NaN angles, a
     face-detection confidence) is valid and yields no episodes rather than an error."""
-    from data_prep.gaze.episodes import make_episodes
+    from data_prep.gaze.windows import make_episodes
 
     table.extra = {"gaze_available": False, "coverage": {"0": 0.5}, "fps": "ignored"}
     table.yaw[:] = np.nan

@@ -3,7 +3,7 @@ import os
 import numpy as np
 import pytest
 
-from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.windows import make_episodes
 from data_prep.gaze.simulator import SimConfig, simulate_session
 from data_prep.gaze.table import read_table, write_table
 from data_prep.gaze.tfds import ShardConfig, ShardError, build, cells, load_split, shard_paths

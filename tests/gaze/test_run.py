@@ -1,55 +1,59 @@
-"""End to end on a tiny corpus: corpus → shards → IBC + MSE → tables and plots (slow: jit), and
-what a run directory is keyed by."""
+"""End to end on a tiny corpus: corpus → shards → IBC + MSE → report and plots (slow: jit), and
+what run directories are keyed by (`experiments.gaze.pipeline`, `.settings`, `.run`)."""
 
 import copy
+import dataclasses
 import json
 import os
 
 import numpy as np
 import pytest
 
-from experiments.configs import gaze
-from experiments.configs.gaze_ibc import get_config as ibc_config
-from experiments.configs.gaze_mse import get_config as mse_config
+from experiments.configs import gaze, gaze_designs
 from experiments.gaze import pipeline
 from experiments.gaze.run import run
+from experiments.gaze.settings import TaskSettings
+from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze import metrics
+from ibc_jax.tasks.gaze.design import GazeDesign
 from ibc_jax.tasks.gaze.env import GazeParams, replay
 
 
-def tiny_configs(tmp_path):
-    g = gaze.get_config("run")
-    g.corpus_dir = str(tmp_path / "corpus")
-    g.data_dir = str(tmp_path / "tfds")
-    g.runs_dir = str(tmp_path / "runs")
-    g.results_dir = str(tmp_path / "results")
-    g.num_frames = 450
-    g.eval_episodes = 4
-    g.types = ("teacher",)
-    agents = []
-    for get in (ibc_config, mse_config):
-        c = get("run")
-        c.train.num_steps = 20
-        c.train.log_every = 10
-        c.train.checkpoint_every = 10
-        if c.agent == "ibc":
-            c.langevin.num_iterations = 2
-            c.inference.num_action_samples = 16  # the default design averages 16
-        agents.append(c)
-    return (*agents, g)
+def tiny_config(tmp_path):
+    c = gaze.get_config("run")
+    t = c.task
+    t.corpus_dir = str(tmp_path / "corpus")
+    t.data_dir = str(tmp_path / "tfds")
+    t.runs_dir = str(tmp_path / "runs")
+    t.results_dir = str(tmp_path / "results")
+    t.num_frames = 450
+    t.eval_episodes = 4
+    t.labels = "teacher"
+    for agent in ("ibc", "mse"):
+        a = c[agent]
+        a.train.num_steps = 20
+        a.train.log_every = 10
+        a.train.checkpoint_every = 10
+        if agent == "ibc":
+            a.langevin.num_iterations = 2
+            a.inference.num_action_samples = 16  # the default design averages 16
+    return c
 
 
 @pytest.mark.slow
 def test_run_end_to_end(tmp_path):
-    ibc, mse, g = tiny_configs(tmp_path)
-    out = run(ibc, mse, g, progress=False)
-    design = g.designs.split(",")[1]
-    assert [(r["design"], r["agent"], r["facilitator_type"], r["fold"]) for r in out["rows"]] == [
+    c = tiny_config(tmp_path)
+    out = run(c, progress=False)
+    agents = [r for r in out["rows"] if r["design"] != "scripted"]
+    assert [(r["design"], r["agent"], r["facilitator_type"], r["fold"]) for r in agents] == [
         ("paper", "ibc", "teacher", 0), ("paper", "mse", "teacher", 0),
-        (design, "ibc", "teacher", 0), (design, "mse", "teacher", 0)]
+        ("facilitator", "ibc", "teacher", 0), ("facilitator", "mse", "teacher", 0)]
+    scripted = [r for r in out["rows"] if r["design"] == "scripted"]
+    assert [r["agent"] for r in scripted] == ["hold", "ramp", "min_jerk"]
     md = (tmp_path / "results" / "tables.md").read_text()
-    for r in out["rows"]:
+    for r in agents:
         assert r["train_steps"] == 20 and r["num_episodes"] == 4 and r["fps"] == 30.0
+        assert r["trained_now"] and r["train_s"] > 0
         assert not set(r["train_sessions"]) & set(r["test_sessions"])
         # The reported metrics are the ones of the saved rollouts, recomputed.
         ro = np.load(os.path.join(r["workdir"], "rollouts.npz"))
@@ -59,66 +63,129 @@ def test_run_end_to_end(tmp_path):
         for k in ("asm", "asm_reached", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw",
                   "sparc_yaw_human", "final_distance", "sparc_joined_yaw"):
             assert r[k] == pytest.approx(again[k], nan_ok=True), k
-        assert r["hold_asm"] == metrics.asm(ro["true"][:, 0], ro["goal"])
         # eval.json and the tables carry the same numbers.
         saved = json.load(open(os.path.join(r["workdir"], "eval.json")))
         assert saved["asm"] == r["asm"] and saved["r2_yaw"] == pytest.approx(r["r2_yaw"])
-        assert r["workdir"].startswith(str(tmp_path / "runs"))
+        assert r["workdir"].startswith(os.path.join(r["checkpoints"], "evals"))
         assert 0 <= r["speaker_gaze_human"] <= 1 and r["shifts_per_episode_human"] > 0
-    ibc_row, mse_row, ibc_d, mse_d = out["rows"]
+    hold = scripted[0]
+    ro = np.load(os.path.join(agents[0]["workdir"], "rollouts.npz"))
+    assert hold["asm"] == metrics.asm(ro["true"][:, 0], ro["goal"])
+    ibc_row, mse_row, ibc_d, mse_d = agents
     assert (f"| Teacher | {ibc_row['asm']:.2f} | {mse_row['asm']:.2f} | {ibc_d['asm']:.2f} | "
-            f"{mse_d['asm']:.2f} | 0.96 | 0.92 | 4 |" in md)
+            f"{mse_d['asm']:.2f} | 0.96 | 0.92 | 4 | {hold['asm']:.2f} |" in md)
     assert (f"| Teacher | {ibc_row['r2_pitch']:.2f} / {ibc_row['r2_yaw']:.2f} | "
             f"{mse_row['r2_pitch']:.2f} / {mse_row['r2_yaw']:.2f} | "
             f"{ibc_d['r2_pitch']:.2f} / {ibc_d['r2_yaw']:.2f} |" in md)
+    assert f"| IBC facilitator | {ibc_d['asm']:.2f} |" in md and "| min-jerk |" in md
     res = tmp_path / "results"
     assert os.path.getsize(res / "trajectories_teacher_fold0.png") > 1000
     assert (res / "tables.csv").read_text().startswith("table,design,facilitator_type")
     rows = [json.loads(line) for line in open(res / "rows.jsonl")]
     assert [row["asm"] for row in rows] == [r["asm"] for r in out["rows"]]
     # The replayed ground truth of the evaluation episodes scores ASM 1 and R² ≈ 1.
-    ro = np.load(os.path.join(mse_row["workdir"], "rollouts.npz"))
-    builder = pipeline.write_shards(g)
+    settings = TaskSettings.from_config(c.task)
+    builder = pipeline.write_shards(settings)
     _, test_eps = pipeline.load_fold(builder, "teacher", 0)
-    sel = pipeline.eval_subset(test_eps, g.eval_episodes, g.eval_seed)
-    np.testing.assert_array_equal(sel.fac, ro["true"])
+    sel = pipeline.eval_subset(test_eps, settings.eval_episodes, settings.eval_seed)
+    np.testing.assert_array_equal(sel.fac, np.load(os.path.join(mse_row["workdir"],
+                                                                "rollouts.npz"))["true"])
     truth = np.asarray(replay(GazeParams.create(sel, sel.actions), sel.actions))
     replayed = metrics.evaluate(truth, sel.fac, sel.goal, sel.fps)
     assert replayed["asm"] == 1.0 and min(replayed["r2_pitch"], replayed["r2_yaw"]) > 0.999
-    # A second run reuses the checkpoints (no training) and reports the same numbers.
-    again = run(ibc, mse, g, progress=False)
+    # A second run reuses the checkpoints (no training: the training seconds stay those of
+    # the first run) and reports the same numbers.
+    again = run(c, progress=False)
     for a, b in zip(again["rows"], out["rows"], strict=True):
-        assert a["workdir"] == b["workdir"] and a["asm"] == b["asm"]
+        assert a.get("workdir") == b.get("workdir") and a["asm"] == b["asm"]
         assert a["sparc_yaw"] == pytest.approx(b["sparc_yaw"], nan_ok=True)
+        if "trained_now" in a:
+            assert not a["trained_now"] and a["train_s"] == b["train_s"]
 
 
-def test_run_directories_are_keyed_by_what_the_agent_uses(tmp_path):
-    """An IBC-only edit, an evaluation setting or an output directory leave the MSE run
-    directory where it is; the agent's own sections and the data settings move it."""
-    _, mse, g = tiny_configs(tmp_path)
-    tag = pipeline.run_tag(pipeline.run_record(mse, g))
-    assert "langevin" not in mse and "ibc" not in pipeline.run_record(mse, g)
-    for key, value in (("eval_episodes", 7), ("results_dir", "elsewhere"), ("types", ())):
-        g2 = copy.deepcopy(g)
-        g2[key] = value
-        assert pipeline.run_tag(pipeline.run_record(mse, g2)) == tag, key
+def _train_hash(config, settings, design=GazeDesign(), devices=1):
+    return pipeline.record_hash(pipeline.train_record(config, settings, design, devices))
+
+
+def test_run_directories_are_keyed_by_what_the_agent_trains(tmp_path):
+    """An IBC-only edit, an inference setting, how plans are executed, an evaluation setting or
+    an output directory leave a run directory where it is; the agent's training sections, the
+    data settings, what the design trains and the device count move it."""
+    c = tiny_config(tmp_path)
+    s = TaskSettings.from_config(c.task)
+    mse, ibc = c.mse, c.ibc
+    base = _train_hash(mse, s)
+    assert "langevin" not in pipeline.train_record(mse, s, GazeDesign())
+    for key, value in (("eval_episodes", 7), ("results_dir", "elsewhere"), ("labels", ""),
+                       ("designs", "paper")):
+        t = copy.deepcopy(c.task)
+        t[key] = value
+        assert _train_hash(mse, TaskSettings.from_config(t)) == base, key
     for key, value in (("stride", 10), ("max_gap", 3)):
-        g2 = copy.deepcopy(g)
-        g2[key] = value
-        assert pipeline.run_tag(pipeline.run_record(mse, g2)) != tag, key
-    from ibc_jax.tasks.gaze.design import GazeDesign
+        t = copy.deepcopy(c.task)
+        t[key] = value
+        assert _train_hash(mse, TaskSettings.from_config(t)) != base, key
     for design in (GazeDesign(time_to_go=True), GazeDesign(action="setpoint"),
                    GazeDesign(horizon=4, execute=2)):
-        assert pipeline.run_tag(pipeline.run_record(mse, g, design)) != tag, design
-    wider = mse_config("run")
-    wider.train.num_steps, wider.train.log_every, wider.train.checkpoint_every = 20, 10, 10
-    assert pipeline.run_tag(pipeline.run_record(wider, g)) == tag
+        assert _train_hash(mse, s, design) != base, design
+    chunks = GazeDesign(action="goal_offset", horizon=8, execute=4)
+    assert _train_hash(mse, s, chunks) == _train_hash(
+        mse, s, dataclasses.replace(chunks, execute=2, servo_omega=20.0, servo_lead=1))
+    wider = copy.deepcopy(mse)
     wider.network.width = 64
-    assert pipeline.run_tag(pipeline.run_record(wider, g)) != tag
-    # Data-parallel training (several devices) gets its own directory; one device keeps it.
-    assert pipeline.run_tag(pipeline.run_record(mse, g, devices=1)) == tag
-    assert pipeline.run_record(mse, g, devices=2)["devices"] == 2
-    assert pipeline.run_tag(pipeline.run_record(mse, g, devices=2)) != tag
+    assert _train_hash(wider, s) != base
+    ibc_base = _train_hash(ibc, s)
+    sampled = gaze_designs.apply(ibc, {"inference.average": 16, "inference.coherence": 2.0,
+                                       "langevin.again_num_iterations": 3})
+    assert _train_hash(sampled, s) == ibc_base
+    assert _train_hash(gaze_designs.apply(ibc, {"langevin.num_iterations": 3}), s) != ibc_base
+    # Data-parallel training (several devices) gets its own directory.
+    assert _train_hash(mse, s, devices=2) != base
+    # The evaluation record moves with inference, execution and the evaluation sample.
+    e = pipeline.eval_record(ibc, s, chunks)
+    assert pipeline.eval_record(sampled, s, chunks) != e
+    assert pipeline.eval_record(ibc, s, dataclasses.replace(chunks, servo_omega=20.0)) != e
+
+
+def test_designs_that_differ_only_in_inference_share_checkpoints(tmp_path, monkeypatch):
+    """Two designs that train the same thing (here: the paper's, and the paper's with plans
+    averaged over 2 samples) train once: the second evaluates the same checkpoints and writes
+    its evaluation to a directory of its own."""
+    from data_prep.gaze.simulator import build_corpus
+
+    monkeypatch.setitem(gaze_designs.INFERENCES, "mean2", {"inference.average": 2})
+    monkeypatch.setitem(gaze_designs.DESIGNS, "paper_mean2", dataclasses.replace(
+        gaze_designs.DESIGNS["paper"], inference="mean2"))
+    c = tiny_config(tmp_path)
+    s = TaskSettings.from_config(c.task)
+    build_corpus(s.corpus_dir, s.num_frames)
+    builder = pipeline.write_shards(s)
+    src = pipeline.train_eval(c.ibc, s, builder, "teacher", 0, "paper", progress=False)
+    var = pipeline.train_eval(c.ibc, s, builder, "teacher", 0, "paper_mean2", progress=False)
+    assert var["checkpoints"] == src["checkpoints"] and var["workdir"] != src["workdir"]
+    assert src["trained_now"] and not var["trained_now"] and var["train_steps"] == 20
+    assert var["train_s"] == src["train_s"]
+    record = json.load(open(os.path.join(var["workdir"], "eval_record.json")))
+    assert record["inference"]["inference"]["average"] == 2
+    src_pred = np.load(os.path.join(src["workdir"], "rollouts.npz"))["pred"]
+    var_pred = np.load(os.path.join(var["workdir"], "rollouts.npz"))["pred"]
+    assert not np.array_equal(src_pred, var_pred)  # the averaged plans differ
+    assert json.load(open(os.path.join(src["workdir"], "eval.json")))["asm"] == src["asm"]
+
+
+def test_a_run_directory_of_an_older_format_is_refused(tmp_path):
+    """A run directory recorded by older code (no run format) is named, never reinterpreted."""
+    from ibc_jax import configs
+
+    c = tiny_config(tmp_path)
+    s = TaskSettings.from_config(c.task)
+    record = pipeline.train_record(c.mse, s, GazeDesign())
+    workdir = tmp_path / "runs" / "old"
+    (workdir / "checkpoints" / "20").mkdir(parents=True)
+    old = {k: v for k, v in record.items() if k != "format"}
+    (workdir / "operative_config.json").write_text(json.dumps(old))
+    with pytest.raises(UserError, match="record format none .* this code writes format 2"):
+        configs.check_rerun(str(workdir), record, "delete it")
 
 
 DATA_PARALLEL_SCRIPT = """
@@ -126,13 +193,14 @@ import sys
 sys.path.insert(0, {root!r})
 import jax
 from experiments.gaze.run import run
-from tests.gaze.test_run import tiny_configs
+from tests.gaze.test_run import tiny_config
 import pathlib
 assert jax.device_count() == 2, jax.devices()
-ibc, mse, g = tiny_configs(pathlib.Path({tmp!r}))
-g.designs = "paper"
-for row in run(ibc, mse, g, progress=False)["rows"]:
-    print("WORKDIR", row["workdir"], row["train_steps"])
+c = tiny_config(pathlib.Path({tmp!r}))
+c.task.designs = "paper"
+for row in run(c, progress=False)["rows"]:
+    if row["design"] != "scripted":
+        print("WORKDIR", row["checkpoints"], row["train_steps"])
 """
 
 
@@ -167,33 +235,40 @@ def test_cli_missing_corpus_is_one_line(tmp_path):
     corpus = str(tmp_path / "no_corpus")
     env = dict(os.environ, PYTHONPATH=ROOT, TF_CPP_MIN_LOG_LEVEL="2")
     cmd = [sys.executable, "-m", "experiments.gaze.train_eval",
-           "--config=experiments/configs/gaze_ibc.py:run", f"--gaze_config.corpus_dir={corpus}",
-           f"--gaze_config.data_dir={tmp_path / 'tfds'}", f"--gaze_config.runs_dir={tmp_path}"]
+           "--config=experiments/configs/gaze.py:run", f"--config.task.corpus_dir={corpus}",
+           f"--config.task.data_dir={tmp_path / 'tfds'}", f"--config.task.runs_dir={tmp_path}"]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("error: gaze_config.corpus_dir") and corpus in last, last
+    assert last.startswith("error: task.corpus_dir") and corpus in last, last
 
 
-def test_bad_gaze_settings_are_named():
-    from ibc_jax.errors import UserError
+@pytest.mark.parametrize("key, value, message", [
+    ("folds", (2,), r"task.folds must be among \(0, 1\)"),
+    ("eval_episodes", 0, "task.eval_episodes must be an integer >= 1"),
+    ("scheme", "loo", "task.scheme must be one of"),
+    ("stride", 0, "task.stride must be an integer >= 1, got 0"),
+    ("num_frames", -1, "task.num_frames must be an integer >= 50, got -1"),
+    ("max_gap", -3, "task.max_gap must be an integer >= 0, got -3"),
+    ("require_participants", "no", "task.require_participants must be True or False, got 'no'"),
+    ("designs", "paper,nope", "unknown design 'nope'"),
+    ("labels", 3, "task.labels must be a comma-separated string"),
+])
+def test_bad_task_settings_are_named(key, value, message):
+    task = dict(gaze.get_config("run").task)  # a plain dict: ConfigDicts refuse other types
+    task[key] = value
+    with pytest.raises(UserError, match=message):
+        TaskSettings.from_config(task)
 
-    for key, value, message in (("folds", (2,), r"gaze_config.folds must be among \(0, 1\)"),
-                                ("types", ("poet",), "gaze_config.types must be among"),
-                                ("eval_episodes", 0, "gaze_config.eval_episodes must be >= 1"),
-                                ("scheme", "loo", "gaze_config.scheme must be one of")):
-        g = gaze.get_config("run")
-        g[key] = value
-        with pytest.raises(UserError, match=message):
-            pipeline.check_configs(mse_config("run"), g)
-    g = gaze.get_config("run")
-    del g["require_participants"]
-    pipeline.check_configs(mse_config("run"), g)  # a config without the field: the paper's rule
-    assert pipeline.shard_config(g).require_participants is True
-    g.require_participants = "no"
-    with pytest.raises(UserError, match="gaze_config.require_participants must be True or "
-                                        "False, got 'no'"):
-        pipeline.check_configs(mse_config("run"), g)
+
+def test_task_settings_refuse_unknown_and_missing_fields():
+    c = gaze.get_config("run")
+    t = dict(c.task)
+    with pytest.raises(UserError, match=r"unknown field\(s\) \['typo'\]"):
+        TaskSettings.from_config({**t, "typo": 1})
+    del t["scheme"]
+    with pytest.raises(UserError, match=r"lacks field\(s\) \['scheme'\]"):
+        TaskSettings.from_config(t)
 
 
 def test_own_tables_keep_the_default_corpus_out(tmp_path):
@@ -212,76 +287,9 @@ def test_own_tables_keep_the_default_corpus_out(tmp_path):
 
 
 def test_undefined_metrics_are_null_in_json_rows():
-    from experiments.gaze.tables import json_row
-
-    row = json_row({"asm": np.float32(0.5), "sparc_yaw": float("nan"), "r2": [1.0, np.inf],
-                    "agent": "ibc"})
+    row = pipeline.json_row({"asm": np.float32(0.5), "sparc_yaw": float("nan"),
+                             "r2": [1.0, np.inf], "agent": "ibc"})
     text = json.dumps(row, allow_nan=False)
     assert json.loads(text)["sparc_yaw"] is None and row["r2"] == [1.0, None]
     assert row["asm"] == 0.5 and row["null_metrics"]["names"] == ["sparc_yaw", "r2[1]"]
-    assert json_row({"asm": 1.0}) == {"asm": 1.0}
-
-
-def test_tables_read_null_metrics_as_undefined():
-    from experiments.gaze.tables import aggregate
-
-    rows = [{"agent": "ibc", "facilitator_type": "teacher", "num_episodes": 2, "asm": 1.0,
-             "sparc_yaw": None}, {"agent": "ibc", "facilitator_type": "teacher",
-                                  "num_episodes": 2, "asm": 0.5, "sparc_yaw": -3.0}]
-    out = aggregate(rows)[("ibc", "teacher")]
-    assert out["asm"] == 0.75 and np.isnan(out["sparc_yaw"])
-
-
-def test_an_inference_variant_evaluates_its_source_checkpoints(tmp_path, monkeypatch):
-    """A `checkpoints_of` design trains nothing: it evaluates the source design's run
-    directory with its own inference settings and writes its evaluation elsewhere."""
-    from experiments.configs import gaze_designs
-
-    monkeypatch.setitem(gaze_designs.DESIGNS, "paper_mean2", dict(
-        checkpoints_of="paper", ibc={"inference.average": 2}))
-    from data_prep.gaze.simulator import build_corpus
-
-    ibc, _, g = tiny_configs(tmp_path)
-    build_corpus(g.corpus_dir, g.num_frames)
-    builder = pipeline.write_shards(g)
-    src = pipeline.train_eval(ibc, g, builder, "teacher", 0, progress=False, design="paper")
-    var = pipeline.train_eval(ibc, g, builder, "teacher", 0, progress=False,
-                              design="paper_mean2")
-    assert var["checkpoints"] == src["workdir"] == src["checkpoints"]
-    assert var["workdir"] != src["workdir"] and var["train_steps"] == src["train_steps"] == 20
-    assert not os.path.exists(os.path.join(var["workdir"], "checkpoints"))
-    record = json.load(open(os.path.join(var["workdir"], "operative_config.json")))
-    assert record["inference"]["average"] == 2 and record["checkpoints"] == src["workdir"]
-    src_pred = np.load(os.path.join(src["workdir"], "rollouts.npz"))["pred"]
-    var_pred = np.load(os.path.join(var["workdir"], "rollouts.npz"))["pred"]
-    assert not np.array_equal(src_pred, var_pred)  # the averaged plans differ
-    assert json.load(open(os.path.join(src["workdir"], "eval.json")))["asm"] == src["asm"]
-
-
-@pytest.mark.parametrize("entry, match", [
-    (dict(checkpoints_of="nowhere"), "must name a design that trains"),
-    (dict(checkpoints_of="paper", design={"time_to_go": True}), "drop \\['time_to_go'\\]"),
-    (dict(checkpoints_of="paper", ibc={"langevin.num_iterations": 3}), "may override only"),
-    (dict(checkpoints_of="paper", mse={"network.width": 8}), "may override only"),
-])
-def test_bad_inference_variants_are_named(monkeypatch, entry, match):
-    from experiments.configs import gaze_designs
-    from ibc_jax.errors import UserError
-
-    monkeypatch.setitem(gaze_designs.DESIGNS, "bad_variant", entry)
-    with pytest.raises(UserError, match=match) as err:
-        gaze_designs.get("bad_variant")
-    assert "bad_variant" in str(err.value)
-
-
-def test_new_design_fields_at_their_default_keep_run_directories(tmp_path):
-    """`servo_omega` (added after runs were recorded) is absent from a record at its default
-    300 rad/s, so earlier run directories keep their hash; another value moves the run."""
-    from ibc_jax.tasks.gaze.design import GazeDesign
-
-    _, mse, g = tiny_configs(tmp_path)
-    record = pipeline.run_record(mse, g, GazeDesign(action="setpoint"))
-    assert "servo_omega" not in record["data"]["design"]
-    soft = pipeline.run_record(mse, g, GazeDesign(action="setpoint", servo_omega=30.0))
-    assert soft["data"]["design"]["servo_omega"] == 30.0
-    assert pipeline.run_tag(soft) != pipeline.run_tag(record)
+    assert pipeline.json_row({"asm": 1.0}) == {"asm": 1.0}

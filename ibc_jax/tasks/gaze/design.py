@@ -26,7 +26,7 @@
   `"asinh"`: u = s·asinh(a / s), s = `asinh_scale` (rad), decoded a = s·sinh(u / s); near-linear
   for |a| ≪ s and logarithmic beyond, so small values (holding still, being at the goal) keep
   their precision under the agent's min-max / standard normalisation of a heavy-tailed range.
-* `time_to_go`, `speaking` — observation cues (`ibc_jax.tasks.gaze.episodes`): the fraction
+* `time_to_go`, `speaking` — observation cues (`ibc_jax.tasks.gaze.observation`): the fraction
   of the episode still to go, and every seat's speech activity.
 * `servo_omega` ω (rad/s) — the bandwidth of the env's critically damped PD servo (kp = ω²,
   kv = 2ω): 300 (the default) settles within a frame, so the head is where the setpoint says;
@@ -40,9 +40,13 @@
   open-loop plan of setpoints from (start, goal, time to go, the others' gaze and speech) and
   never sees its own deviations (meant for setpoint actions, whose errors do not compound).
 
-`chunk_targets` builds the training targets from recorded `Episodes`; `encode` / `decode` map
-between env units (rad) and what the agent learns; `training_data` gives the agent's training
-pairs and the env's action bounds; `env_kind` tells the env how to read one step's action.
+The fields split into what a design trains (`TRAINING_FIELDS`: the action representation and
+the cues) and how its plans are executed (`EXECUTION_FIELDS`); designs that differ only in the
+latter share their checkpoints. `chunk_targets` builds the training targets from recorded
+`Episodes`; `encode` / `decode` map between env units (rad) and what the agent learns;
+`training_data` gives the agent's training pairs and the env's action bounds; `env_kind` tells
+the env how to read one step's action. How a trained agent acts under a design:
+`ibc_jax.tasks.gaze.policy`.
 """
 
 from __future__ import annotations
@@ -52,15 +56,16 @@ import dataclasses
 import numpy as np
 
 from ibc_jax.errors import UserError
-from ibc_jax.tasks.gaze.episodes import (
-    Episodes,
-    episode_observations,
-    frame_obs_dim,
-    stack_history,
-)
+from ibc_jax.tasks.gaze.episodes import Episodes
+from ibc_jax.tasks.gaze.observation import ObservationLayout, episode_observations, stack_history
 
 ACTIONS = ("change", "setpoint", "goal_offset")
 SCALES = ("linear", "asinh")
+# What a design trains (the rest says how its trained plans are sampled and executed: a design
+# that differs only there evaluates the same checkpoints).
+TRAINING_FIELDS = ("action", "horizon", "scale", "asinh_scale", "time_to_go", "speaking",
+                   "feedback", "basis")
+EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,37 +138,41 @@ class GazeDesign:
         return 2 * (self.basis or self.horizon)
 
     @property
-    def frame_obs_dim(self) -> int:
-        return frame_obs_dim(self.time_to_go, self.speaking)
+    def layout(self) -> ObservationLayout:
+        """The frame observation this design's policy sees (its cues)."""
+        return ObservationLayout(time_to_go=self.time_to_go, speaking=self.speaking)
 
     @property
     def num_plans(self) -> int:
         """Chunks kept in the policy's carry: ceil(H / k) with ensembling, else 1."""
         return -(-self.horizon // self.execute) if self.ensemble is not None else 1
 
-    def name(self) -> str:
-        """Short label, e.g. `goal_offset-H8k4-asinh+ttg+spk` (`change` alone: the paper)."""
-        s = self.action
+    def training_record(self) -> dict:
+        """The fields that shape what the agent learns (`TRAINING_FIELDS`)."""
+        return {k: getattr(self, k) for k in TRAINING_FIELDS}
+
+    def describe(self) -> str:
+        """What the design is, in words (e.g. for a table's legend)."""
+        what = {"change": "per-frame change of gaze", "setpoint": "absolute setpoints",
+                "goal_offset": "setpoints relative to the goal"}[self.action]
         if self.horizon > 1:
-            s += f"-H{self.horizon}k{self.execute}"
-            if self.ensemble is not None:
-                s += f"e{self.ensemble:g}"
+            what += f", chunks of {self.horizon} ({self.execute} executed per plan"
+            what += (f", overlapping plans ensembled, m = {self.ensemble:g})"
+                     if self.ensemble is not None else ")")
             if self.basis:
-                s += f"-dct{self.basis}"
+                what += f" as {self.basis} DCT coefficients per axis"
         if self.scale == "asinh":
-            s += f"-asinh{self.asinh_scale:g}"
-        return s + ("+ttg" if self.time_to_go else "") + ("+spk" if self.speaking else "") + (
-            "" if self.feedback else "+openloop") + (
-            "" if self.servo_omega == 300.0 else f"+servo{self.servo_omega:g}") + (
-            f"+lead{self.servo_lead}" if self.servo_lead else "")
-
-    @property
-    def servo_gains(self) -> dict:
-        """The env's PD gains `{"kp": ω² [1/s²], "kv": 2ω [1/s]}` (critically damped)."""
-        return {"kp": float(self.servo_omega) ** 2, "kv": 2.0 * float(self.servo_omega)}
+            what += f", asinh-scaled ({self.asinh_scale:g} rad knee)"
+        cues = [c for c, on in (("time to go", self.time_to_go), ("speech", self.speaking))
+                if on]
+        what += "; cues: " + (", ".join(cues) if cues else "none")
+        if not self.feedback:
+            what += "; open loop"
+        what += f"; servo ω = {self.servo_omega:g} rad/s"
+        return what + (f", lead {self.servo_lead}" if self.servo_lead else "")
 
 
-PAPER = GazeDesign()
+PAPER_PROTOCOL = GazeDesign()  # the paper: per-frame change, one step, no cues
 
 
 def chunk_targets(design: GazeDesign, eps: Episodes) -> np.ndarray:
@@ -235,14 +244,15 @@ def decode(design: GazeDesign, u, goal=None, xp=np):
 
 def training_data(design: GazeDesign, eps: Episodes):
     """`(pairs, env_actions)`: the agent's training pairs `{"observation": [N, 2 D],
-    "action": [N, 2H]}` (float32, N = E · 49, D = `design.frame_obs_dim`, actions encoded) and
+    "action": [N, 2H]}` (float32, N = E · 49, D = `design.layout.dim`, actions encoded) and
     the per-step env-unit actions `[N·H, 2]` (changes or world setpoints) the env's action
     bounds are fitted on."""
-    frame = episode_observations(eps, design.time_to_go, design.speaking)
+    layout = design.layout
+    frame = episode_observations(eps, layout)
     if not design.feedback:  # the start gaze, zero velocity on every frame (as the env shows)
         frame = frame.copy()
-        frame[..., 0:2] = eps.fac[:, :1]
-        frame[..., 2:4] = 0.0
+        frame[..., layout.slice("gaze")] = eps.fac[:, :1]
+        frame[..., layout.slice("velocity")] = 0.0
     obs = stack_history(frame)[:, :-1]
     targets = chunk_targets(design, eps)                       # [E, 49, H, 2]
     act = encode(design, targets)                              # [E, 49, act_dim]
@@ -254,53 +264,3 @@ def training_data(design: GazeDesign, eps: Episodes):
     pairs = {"observation": obs.reshape(-1, obs.shape[-1]).astype(np.float32),
              "action": act.reshape(-1, design.act_dim).astype(np.float32)}
     return pairs, env.reshape(-1, 2).astype(np.float32)
-
-
-def goal_of(obs):
-    """The episode's goal `[..., 2]` from a frame observation `[..., D]` (its values 4:6)."""
-    return obs[..., 4:6]
-
-
-def design_policy(design: GazeDesign, agent, agent_state):
-    """The batch policy of a trained agent under `design` (for `rollout.make_rollout`):
-    it plans `agent.act(history) → decode` chunks of H steps, executes `execute` of them per
-    plan (temporal ensembling if `design.ensemble`), and hands the env one step's change or
-    world setpoint. The paper's design (H = k = 1, change, linear) is `rollout.agent_policy`.
-    An IBC agent with `inference.warm_start` starts each re-plan's chains around the previous
-    plan advanced by `execute` steps (`rollout.shift_plan`), the first plan cold; with
-    `inference.coherence` it prefers, among its samples, the plan nearest that one; with
-    `inference.average` = m > 1 a plan is the (weighted) mean of its m best samples decoded
-    (rad)."""
-    import jax.numpy as jnp
-
-    from ibc_jax import rollout
-
-    if design.horizon == 1 and design.action == "change" and design.scale == "linear":
-        return rollout.agent_policy(agent, agent_state)
-
-    inference = getattr(agent.config, "inference", None)
-    average = getattr(inference, "average", 1) > 1
-
-    def decoded(hist, key, goal, previous=None):
-        if not average:
-            kwargs = {} if previous is None else {"previous": previous}  # MSE: no carry
-            return decode(design, agent.act(agent_state, hist, key, **kwargs), goal, xp=jnp)
-        # The mean of the best plans in env units (rad), not in the agent's scaled units:
-        # under the asinh scale a mean of scaled offsets is pulled towards the goal.
-        best, w = agent.best_actions(agent_state, hist, key, previous=previous)  # [E, m, ·]
-        plans = decode(design, best, goal[..., None, :], xp=jnp)                 # [E, m, H, 2]
-        return jnp.sum(w[..., None, None] * plans, axis=-3)
-
-    def plan(obs, hist, key):
-        return decoded(hist, key, goal_of(obs))
-
-    def warm_plan(obs, hist, key, previous):  # previous [E, H, 2] env units → agent units
-        goal = goal_of(obs)
-        prev = previous - goal[..., None, :] if design.action == "goal_offset" else previous
-        return decoded(hist, key, goal, encode(design, prev, xp=jnp))
-
-    warm = inference is not None and (inference.warm_start is not None
-                                      or getattr(inference, "coherence", 0) > 0)
-    return rollout.chunk_policy(plan, design.horizon, design.execute, design.num_plans,
-                                design.ensemble, warm_plan if warm else None,
-                                lead=design.servo_lead)

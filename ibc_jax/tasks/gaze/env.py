@@ -7,8 +7,8 @@ participants' gaze, the goal, the start) — and `reset(key, params)` / `step(ke
 params)` are pure functions (deterministic: the keys are unused). With a batch of episodes in
 `params.episode` (leading `[E]`), `GazeParams.batch_axes` tells `vmap` to map the episodes and
 share the controller. `make_rollouts` runs a policy over such a batch with `rollout.make_rollout`
-(one jitted `lax.scan`), `replay` feeds recorded actions; `GazeGymEnv` wraps the same
-functions for gymnasium, its spaces derived from the params.
+(one jitted `lax.scan`), `replay` feeds recorded actions; `ibc_jax.tasks.gaze.gym.GazeGymEnv`
+wraps the same functions for gymnasium.
 
 Action semantics (`GazeParams.action_kind`). `"change"` (the paper's; the training data's
 action is the change of the facilitator's gaze between consecutive frames): each frame the
@@ -20,12 +20,12 @@ action is a position). Either setpoint is clipped to the head's range ±π/2 (th
 [-π/2, π/2] action space read as a position range) and held for one frame (1/fps s)
 while the PD law `u = kp (setpoint - x) - kv v` is integrated with `substeps` semi-implicit
 Euler steps. `fps` is the episodes' frame rate (`Episodes.fps`, from the gaze table).
-The default gains are critically damped with ω = 300 rad/s (kp = ω², kv = 2ω), so the head
-settles within a frame (residual (1 + ω/fps) e^(-ω/fps) ≈ 5e-4 of the commanded change at
-30 fps) and fed the ground-truth actions the particle reproduces the human trajectory (see tests
+The gains are critically damped, kp = ω², kv = 2ω, ω = `servo_omega`; the default ω = 300
+rad/s settles within a frame (residual (1 + ω/fps) e^(-ω/fps) ≈ 5e-4 of the commanded change
+at 30 fps) and fed the ground-truth actions the particle reproduces the human trajectory (see tests
 and docs/gaze.md). The observed velocity is the frame difference × fps, as in the data.
 
-Observation: the frame observation of `ibc_jax.tasks.gaze.episodes.frame_observations` (21
+Observation: the frame observation of `ibc_jax.tasks.gaze.observation.frame_observations` (21
 values; + 1 with the `time_to_go` cue, + 6 with the `speaking` cue, replayed from the
 episode), the participants' gaze and mask those of the current frame (the per-frame mask, so
 a participant missing on frame k is zeroed and flagged 0 at k, as in the training pairs); a
@@ -36,7 +36,6 @@ at the episode start. Action chunks are the policy's business
 
 from __future__ import annotations
 
-import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,14 +43,8 @@ from flax import struct
 
 from ibc_jax import rollout
 from ibc_jax.errors import UserError
-from ibc_jax.tasks.gaze.episodes import (
-    HISTORY,
-    SPEAKING_DIM,
-    Episodes,
-    frame_obs_dim,
-    frame_observations,
-    time_to_go_fraction,
-)
+from ibc_jax.tasks.gaze.episodes import SPEAKING_DIM, Episodes
+from ibc_jax.tasks.gaze.observation import HISTORY, frame_observations, time_to_go_fraction
 
 ACTION_KINDS = ("change", "setpoint")
 
@@ -84,9 +77,9 @@ class EpisodeData:
 
 @struct.dataclass
 class GazeParams:
-    """Controller, timing and the replayed episode(s). `fps` [Hz] (the data's), `kp` [1/s²],
-    `kv` [1/s]; bounds `[2]` in rad/frame (changes) or rad (setpoints); `episode` one
-    `EpisodeData` or a batch `[E]`; `action_kind` "change" | "setpoint"; `time_to_go`,
+    """Controller, timing and the replayed episode(s). `fps` [Hz] (the data's), `servo_omega`
+    ω [rad/s] of the critically damped PD servo (kp = ω² [1/s²], kv = 2ω [1/s]); bounds `[2]`
+    in rad/frame (changes) or rad (setpoints); `episode` one `EpisodeData` or a batch `[E]`; `action_kind` "change" | "setpoint"; `time_to_go`,
     `speaking`: the observation cues; `feedback`: whether the observation shows the current
     gaze (the paper's) or the episode's start."""
 
@@ -95,8 +88,7 @@ class GazeParams:
     action_high: jnp.ndarray
     fps: float
     gaze_limit: float = float(np.pi / 2)  # head range: setpoints clipped to ±this (rad)
-    kp: float = 9.0e4
-    kv: float = 600.0
+    servo_omega: float = 300.0
     substeps: int = struct.field(pytree_node=False, default=50)
     # Cues outside the paper: the fraction of the episode still to go; speech per seat.
     time_to_go: bool = struct.field(pytree_node=False, default=False)
@@ -135,7 +127,7 @@ class GazeParams:
     def batch_axes(self) -> GazeParams:
         """`vmap` axes: episodes mapped along their leading axis, the controller shared."""
         return self.replace(episode=0, action_low=None, action_high=None, fps=None,
-                            gaze_limit=None, kp=None, kv=None)
+                            gaze_limit=None, servo_omega=None)
 
     def select(self, i) -> GazeParams:
         """The params of episode `i` of a batch."""
@@ -184,10 +176,11 @@ def reset(key: jax.Array, params: GazeParams):
 def pd_frame(params: GazeParams, pos, vel, setpoint):
     """Integrates the PD law over one frame (1 / fps s); returns `(pos, vel)`."""
     dt = 1.0 / (params.fps * params.substeps)
+    kp, kv = params.servo_omega * params.servo_omega, 2.0 * params.servo_omega
 
     def sub(carry, _):
         x, v = carry
-        v = v + (params.kp * (setpoint - x) - params.kv * v) * dt
+        v = v + (kp * (setpoint - x) - kv * v) * dt
         return (x + v * dt, v), None
 
     (pos, vel), _ = jax.lax.scan(sub, (pos, vel), None, length=params.substeps)
@@ -246,55 +239,3 @@ def replay(params: GazeParams, actions) -> jnp.ndarray:
     recorded trajectory back, within the PD residual)."""
     return make_rollouts(replay_policy)(jnp.asarray(actions, jnp.float32), params,
                                         jax.random.key(0))[0]
-
-
-def observation_space(params: GazeParams) -> gym.spaces.Box:
-    """What the policy sees: `HISTORY` frames of `frame_obs_dim` values."""
-    dim = HISTORY * frame_obs_dim(params.time_to_go, params.speaking)
-    return gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
-
-
-def action_space(params: GazeParams) -> gym.spaces.Box:
-    """The change of gaze per frame, or the setpoint (rad), within the data's bounds."""
-    return gym.spaces.Box(np.asarray(params.action_low), np.asarray(params.action_high), (2,),
-                          np.float32)
-
-
-class GazeGymEnv(gym.Env):
-    """gymnasium.Env over the recorded episodes of `params` (a batch), stepping the same pure
-    `reset` / `step`.
-
-    `reset(seed=None, options={"episode": i})` picks episode `i` (default: random).
-    Observation: the policy's input `[42]` float32 (`HISTORY` frames, the first tiled, as in
-    `rollout.make_rollout`); action: `[2]` change of gaze (rad) in the data's bounds.
-    """
-
-    metadata = {"render_modes": []}
-
-    def __init__(self, params: GazeParams):
-        self.params = params
-        self.observation_space = observation_space(params)
-        self.action_space = action_space(params)
-        self._reset = jax.jit(reset)
-        self._step = jax.jit(step)
-        self._episode = None
-        self._state = None
-        self._history = None
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        n = self.params.episode.goal.shape[0]
-        i = (options or {}).get("episode")
-        i = int(self.np_random.integers(n)) if i is None else int(i)
-        self._episode = self.params.select(i)
-        obs, self._state = self._reset(jax.random.key(0), self._episode)
-        self._history = jnp.repeat(obs[None], HISTORY, axis=0)
-        return np.asarray(self._history.reshape(-1), np.float32), {"episode": i}
-
-    def step(self, action):
-        obs, self._state, reward, done, info = self._step(
-            jax.random.key(0), self._state, jnp.asarray(action, jnp.float32), self._episode)
-        self._history = rollout.push_history(self._history, obs)
-        info = {"pos": np.asarray(info["pos"]), "distance": float(-reward)}
-        return (np.asarray(self._history.reshape(-1), np.float32), float(reward), bool(done),
-                False, info)

@@ -17,10 +17,11 @@
   `sparc_joined`: the same SPARC over all of a cell's speed profiles joined end to end (one long
   profile, as a whole-session computation would see them): the scale of the paper's figures.
 
-Human-likeness (beyond the paper's metrics), from a velocity-threshold segmentation
-(`segment`, I-VT): a frame-to-frame step is part of a *shift* when the gaze speed
-‖ΔG‖·fps exceeds `SHIFT_SPEED` (rad/s), else of a *fixation*; maximal runs of each are the
-segments (truncated by the episode's window, the same for policy and human).
+Human-likeness (beyond the paper's metrics), from the one shift segmentation of the project
+(`shift_runs`, I-VT: a frame-to-frame step is part of a *shift* when the gaze speed ‖ΔG‖·fps
+exceeds `SHIFT_SPEED`, else of a *fixation*; maximal runs of each are the segments, truncated
+by the episode's window, the same for policy and human) and the one looked-at rule
+(`looked_at`). The simulator's validation (`data_prep.gaze.stats`) uses the same two.
 
 * `dwell_times`: fixation durations (s, steps / fps); `shift_amplitudes`: ‖G_end − G_start‖
   of each shift (rad); compared between rollout and human by the 1-D Wasserstein distance
@@ -35,8 +36,14 @@ from __future__ import annotations
 import numpy as np
 
 SUCCESS_RAD = 0.02
-SHIFT_SPEED = 0.5      # rad/s: a step faster than this is part of a gaze shift (I-VT)
-LOOK_TOLERANCE = 0.25  # rad: within this of a face's direction = looking at that person
+# I-VT's classic saccade threshold, 30 °/s ≈ 0.5 rad/s (Salvucci & Goldberg 2000): head shifts
+# of 20–90° peak at 1.875·A/T ≈ 1.7–4.7 rad/s (min-jerk over 0.3–0.6 s), sway and estimator
+# noise stay far below it.
+SHIFT_SPEED = 0.5      # rad/s
+# Looking at a face = the gaze within 0.25 rad (14°) of its direction: above L2CS-Net's 10.4°
+# mean error on Gaze360, below half of the 30° between neighbouring faces seen by a six-person
+# circle's facilitator, so two faces' regions never overlap.
+LOOK_TOLERANCE = 0.25  # rad
 
 
 def asm(final: np.ndarray, goal: np.ndarray, threshold: float = SUCCESS_RAD) -> float:
@@ -97,18 +104,33 @@ def sparc_joined(traj: np.ndarray, fs: float) -> tuple[float, float]:
     return sparc(speed[..., 0].reshape(-1), fs), sparc(speed[..., 1].reshape(-1), fs)
 
 
-def segment(traj: np.ndarray, fs: float, threshold: float = SHIFT_SPEED):
-    """Velocity-threshold segmentation of one trajectory `[K, 2]` (rad).
+def shift_runs(traj: np.ndarray, fs: float, valid: np.ndarray | None = None,
+               threshold: float = SHIFT_SPEED):
+    """The one shift segmentation (I-VT) of a trajectory `traj [K, 2]` (rad) at `fs` Hz.
 
-    Returns `(dwell [F] s, amplitudes [S] rad)`: the durations of the fixations (maximal runs of
-    steps with speed ‖G[t+1] − G[t]‖·fs <= threshold, in steps / fs) and the amplitudes
-    ‖G[end] − G[start]‖ of the shifts (maximal runs of faster steps)."""
+    Step t (frame t → t + 1) is *moving* when its speed ‖G[t+1] − G[t]‖·fs exceeds `threshold`
+    (rad/s). Returns `(starts, ends, moving, usable)`: the maximal runs of equal `moving` over
+    the K − 1 steps, as step indices [start, end) with their kind, and `usable [K − 1]` (both
+    frames of the step valid; `valid [K]` bool, None = all). A step touching an invalid frame
+    is never moving, so such a run is a fixation; measures that need clean runs check
+    `usable` over the run (e.g. `data_prep.gaze.stats`)."""
     x = np.asarray(traj, float)
-    moving = np.linalg.norm(np.diff(x, axis=0), axis=-1) * fs > threshold       # [K - 1]
+    speed = np.linalg.norm(np.diff(x, axis=0), axis=-1) * fs                   # [K - 1]
+    usable = (np.ones(len(speed), bool) if valid is None
+              else np.asarray(valid, bool)[1:] & np.asarray(valid, bool)[:-1])
+    moving = np.where(usable, np.nan_to_num(speed) > threshold, False)
     edges = np.flatnonzero(np.diff(moving.astype(int))) + 1
-    starts = np.concatenate([[0], edges])
-    ends = np.concatenate([edges, [len(moving)]])
-    kind = moving[starts]
+    starts = np.concatenate([[0], edges]).astype(int)
+    ends = np.concatenate([edges, [len(moving)]]).astype(int)
+    return starts, ends, moving[starts], usable
+
+
+def segment(traj: np.ndarray, fs: float, threshold: float = SHIFT_SPEED):
+    """`(dwell [F] s, amplitudes [S] rad)` of one trajectory `[K, 2]` (`shift_runs`): the
+    durations of the fixations (steps / fs) and the amplitudes ‖G[end] − G[start]‖ of the
+    shifts."""
+    x = np.asarray(traj, float)
+    starts, ends, kind, _ = shift_runs(x, fs, threshold=threshold)
     dwell = (ends - starts)[~kind] / fs
     amp = np.linalg.norm(x[ends[kind]] - x[starts[kind]], axis=-1)
     return dwell, amp
@@ -136,13 +158,17 @@ def wasserstein1(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sum(np.abs(fa - fb) * np.diff(grid)))
 
 
-def looked_at(traj: np.ndarray, faces: np.ndarray, mask: np.ndarray,
+def looked_at(gaze: np.ndarray, targets: np.ndarray, present: np.ndarray,
               tolerance: float = LOOK_TOLERANCE) -> np.ndarray:
-    """`[E, K]` index of the participant looked at (−1: none): the nearest of `faces [E, P, 2]`
-    (the facilitator's (yaw, pitch) toward each participant's face, rad; `mask [E, P]` 1 =
-    present) within `tolerance` rad (Euclidean in (yaw, pitch)) of the gaze `traj [E, K, 2]`."""
-    d = np.linalg.norm(np.asarray(traj)[:, :, None, :] - np.asarray(faces)[:, None], axis=-1)
-    d = np.where(np.asarray(mask)[:, None, :] > 0, d, np.inf)
+    """The one looked-at rule: `[...]` index of the target looked at (−1: none) — the nearest of
+    `targets [..., P, 2]` (the (yaw, pitch) at which the gaze would meet each target, rad;
+    `present [..., P]` true where the target is there) within `tolerance` rad (Euclidean in
+    (yaw, pitch)) of `gaze [..., 2]` (NaN: none). Leading axes broadcast, e.g. a rollout
+    `[E, K, 2]` against per-frame faces `[E, K, P, 2]`, or every person of a table `[T, P, 2]`
+    against everyone's face `[T, P, P, 2]`."""
+    d = np.linalg.norm(np.asarray(gaze, float)[..., None, :] - np.asarray(targets, float),
+                       axis=-1)
+    d = np.where(np.asarray(present, bool) & np.isfinite(d), d, np.inf)
     nearest = np.argmin(d, axis=-1)
     return np.where(np.min(d, axis=-1) <= tolerance, nearest, -1)
 
@@ -150,9 +176,12 @@ def looked_at(traj: np.ndarray, faces: np.ndarray, mask: np.ndarray,
 def speaker_gaze_fraction(traj: np.ndarray, faces: np.ndarray, mask: np.ndarray,
                           speaking: np.ndarray, tolerance: float = LOOK_TOLERANCE) -> float:
     """Of the frames on which a participant speaks (`speaking [E, K, P]` 0/1, participants in
-    the order of `faces`), the fraction on which the facilitator looks at a speaking one; NaN
-    without such frames."""
-    who = looked_at(traj, faces, mask, tolerance)
+    the order of `faces [E, K, P, 2]`, the per-frame directions of their faces; `mask [E, P]`
+    or `[E, K, P]` 1 = present), the fraction on which the gaze `traj [E, K, 2]` looks at a
+    speaking one; NaN without such frames."""
+    mask = np.asarray(mask)
+    present = mask[:, None] if mask.ndim == 2 else mask
+    who = looked_at(traj, faces, np.broadcast_to(present, np.shape(faces)[:-1]) > 0, tolerance)
     spk = np.asarray(speaking) > 0
     listening = spk.any(-1)
     if not listening.any():
@@ -165,8 +194,8 @@ def human_likeness(pred: np.ndarray, true: np.ndarray, fs: float, faces=None, ma
                    speaking=None) -> dict:
     """Dwell-time and shift-amplitude distributions of the rollout `pred [E, K, 2]` against the
     human's `true [E, K, 2]` (Wasserstein-1, medians, shifts per episode) and, given the faces'
-    directions and participants' speech (`speaker_gaze_fraction`), how often each looks at the
-    current speaker."""
+    per-frame directions `faces [E, K, P, 2]`, `mask` and participants' speech `speaking
+    [E, K, P]` (`speaker_gaze_fraction`), how often each looks at the current speaker."""
     dp, ap, rate_p = segments(pred, fs)
     dt, at, rate_t = segments(true, fs)
     med = lambda x: float(np.median(x)) if len(x) else float("nan")

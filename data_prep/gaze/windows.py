@@ -4,8 +4,10 @@ exactly as the paper: 50 frames from t, goal = facilitator gaze at t + 49.
 Per frame the episodes hold the facilitator's gaze (yaw, pitch, rad), its velocity
 (G_f[t] - G_f[t-1]) * fps (rad/s, 0 on a session's first frame, `fps` the table's), every
 participant's gaze in seat order, zero-padded to 5 with a mask, the table's frame rate, and,
-when the table has a `speaking` column, every seat's speech activity (the facilitator first).
-The observation layout built from them is in `ibc_jax.tasks.gaze.episodes`.
+when the table has a `speaking` column, every seat's speech activity (the facilitator first),
+and on every frame the direction in which the facilitator would look at each participant's
+face (`Episodes.faces`, from the table's face columns or its seats: `participant_faces`).
+What a policy sees of them is `ibc_jax.tasks.gaze.observation`'s layout.
 
 Missing data: gaps of at most `max_gap` invalid frames between valid ones are linearly
 interpolated. What else happens is the `require_participants` rule of `make_episodes`:
@@ -20,7 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from data_prep.gaze.table import GazeTable
+from data_prep.gaze.table import GazeTable, face_directions
+from data_prep.geometry import look_at_angles
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
 
 
@@ -44,6 +47,19 @@ def fill_gaps(values: np.ndarray, valid: np.ndarray, max_gap: int):
         filled[a:b] = interp[a:b]
         usable[a:b] = True
     return filled, usable
+
+
+def participant_faces(table: GazeTable) -> np.ndarray:
+    """`[T, 5, 2]`: on each frame, the (yaw, pitch) (rad, the gaze convention) with which the
+    facilitator looks at each participant's face, in seat order, zero-padded; from where the
+    faces are seen on that frame (`table.face_directions`), all at one distance from the camera
+    (it cancels), so people who move are followed."""
+    az, el = face_directions(table)
+    angles = look_at_angles(az, el)                          # [T, P, P, 2]
+    f = table.facilitator_person
+    out = np.zeros((table.num_frames, MAX_PARTICIPANTS, 2))
+    out[:, :len(table.participants)] = angles[:, f, table.participants]
+    return out
 
 
 def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
@@ -92,12 +108,14 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
         track[:, 0] = table.speaking[:, f]
         track[:, 1:1 + len(parts)] = table.speaking[:, parts]
         speaking = track[idx]
+    faces = participant_faces(table)
     eps = Episodes(
         fac=gaze[idx, f], vel=vel[idx], participants=padded[idx],
         mask=np.broadcast_to(mask, (e, MAX_PARTICIPANTS)).copy(),
         session=np.full(e, table.name, dtype=object),
         facilitator_type=np.full(e, table.facilitator_type, dtype=object),
         start=kept.astype(np.int64), fps=table.fps, valid=frame_ok[idx], speaking=speaking,
+        faces=faces[idx],
     )
     counts = {
         "candidates": int(len(starts)), "kept": int(e), "dropped": int(len(starts) - e),

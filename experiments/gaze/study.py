@@ -1,26 +1,31 @@
-"""The design-study table of docs/gaze.md §11 from the `rows.jsonl` of several runs.
+"""The design study: one-change variants of a design, generated from its parts, trained and
+evaluated on every cell, one `rows.jsonl` per variant, and the study table (docs/gaze_study.md).
 
-    python -m experiments.gaze.study_table runs_study/results/*/rows.jsonl > study.md
-    python -m experiments.gaze.study_table --compact runs_study/results/*/rows.jsonl
+    python -m experiments.gaze.study --config=experiments/configs/gaze.py:run \
+        --config.task.folds=0,1 --base=facilitator --out=experiments/results/gaze_study
+    python -m experiments.gaze.study --table experiments/results/gaze_study/*.jsonl
 
-`--compact`: one line per design, IBC · MSE side by side, each figure the mean over folds
-(ASM also per fold), the human's SPARC in the header.
-
-One line per (design, agent, fold), averaged over facilitator types: ASM, ASM reached, R² pitch /
-yaw, per-episode SPARC pitch / yaw with the human's, SPARC of the joined profiles (yaw), dwell-
-time and shift-amplitude Wasserstein-1, shifts per episode, the fraction of participant-speech
-frames spent looking at a speaker (the human's in the last line), train and evaluation seconds
-(summed over types); then the mean over folds.
+`--base`: a design of experiments/configs/gaze_designs.py; the study runs it, the paper's
+protocol and `gaze_designs.ablations(base)` (each swapping one part). `--table`: only print the
+table of existing rows files. One line per (design, agent, fold), averaged over facilitator
+labels: ASM, ASM reached, R² pitch / yaw, per-episode SPARC pitch / yaw with the human's, SPARC
+of the joined profiles (yaw), dwell-time and shift-amplitude Wasserstein-1, shifts per episode,
+the fraction of participant-speech frames spent looking at a speaker (the human's in the last
+line), train and evaluation seconds (summed over labels).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import numpy as np
+from absl import flags
 
 from experiments.configs import gaze_designs
+from ibc_jax import cli
+from ibc_jax.errors import UserError
 
 COLUMNS = (("asm", 2), ("asm_reached", 2), ("r2_pitch", 2), ("r2_yaw", 2), ("sparc_pitch", 2),
            ("sparc_yaw", 2), ("sparc_joined_yaw", 1), ("dwell_w1_s", 2),
@@ -44,9 +49,10 @@ def _mean(rows, key):
 def summarise(rows: list[dict]) -> dict:
     """`{(design, agent, fold): {metric: mean over types}}` (train / eval s: summed)."""
     out = {}
-    keys = sorted({(r.get("design", "paper"), r["agent"], r["fold"]) for r in rows},
-                  key=lambda k: (list(gaze_designs.DESIGNS).index(k[0])
-                                 if k[0] in gaze_designs.DESIGNS else 99, k[1], k[2]))
+    order = list(gaze_designs.all_designs())
+    keys = sorted({(r.get("design", "paper"), r["agent"], r["fold"]) for r in rows
+                   if r.get("design") != "scripted"},
+                  key=lambda k: (order.index(k[0]) if k[0] in order else 99, k[0], k[1], k[2]))
     for d, a, fold in keys:
         rs = [r for r in rows if r.get("design", "paper") == d and r["agent"] == a
               and r["fold"] == fold]
@@ -122,9 +128,60 @@ def compact(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def run_study(config, base: str, out: str) -> list[str]:
+    """Runs `paper`, `base` and its ablations on every cell of `config`; writes one
+    `<out>/<design>.jsonl` per design; returns the paths."""
+    from data_prep.gaze.tfds import cells as dataset_cells
+    from experiments.gaze import pipeline
+    from experiments.gaze.settings import TaskSettings
+
+    if base not in gaze_designs.DESIGNS:
+        raise UserError(f"--base={base!r}: not a design of experiments/configs/"
+                            f"gaze_designs.py ({sorted(gaze_designs.DESIGNS)})")
+    settings = TaskSettings.from_config(config.task)
+    builder = pipeline.write_shards(settings)
+    cells = [(label, fold) for label, fold in dataset_cells(builder)
+             if settings.runs_label(label) and fold in settings.folds]
+    paths = []
+    for design in ["paper", base, *gaze_designs.ablations(base)]:
+        rows = []
+        for label, fold in cells:
+            for agent in ("ibc", "mse"):
+                rows.append(pipeline.train_eval(config[agent], settings, builder, label, fold,
+                                                design))
+                cli.note(f"{design} {agent} {label} fold {fold}: ASM {rows[-1]['asm']:.2f}")
+        path = os.path.join(out, f"{design}.jsonl")
+        from experiments.gaze.report import write_text
+
+        write_text(path, "".join(json.dumps(pipeline.json_row(r), default=float,
+                                            allow_nan=False) + "\n" for r in rows))
+        paths.append(path)
+    return paths
+
+
+def define_flags() -> None:
+    cli.define_config_file("config", "experiments/configs/gaze.py:run",
+                           "Gaze config: the task's settings and both agents', one schedule.")
+    flags.DEFINE_string("base", "facilitator", "The design whose one-change ablations to run.")
+    flags.DEFINE_string("out", "experiments/results/gaze_study", "Rows files go here.")
+    flags.DEFINE_bool("compact", False, "One line per design (IBC · MSE side by side).")
+
+
+def main(_):
+    f = flags.FLAGS
+    cli.quiet_libraries()
+    paths = run_study(f.config, f.base, f.out)
+    rows = load(paths)
+    sys.stdout.write(compact(rows) if f.compact else markdown(rows))
+
+
 if __name__ == "__main__":
-    args = sys.argv[1:]
-    if args and args[0] == "--compact":
-        sys.stdout.write(compact(load(args[1:])))
+    if len(sys.argv) > 1 and sys.argv[1] == "--table":
+        args = sys.argv[2:]
+        if args and args[0] == "--compact":
+            sys.stdout.write(compact(load(args[1:])))
+        else:
+            sys.stdout.write(markdown(load(args)))
     else:
-        sys.stdout.write(markdown(load(args)))
+        define_flags()
+        cli.run(main)

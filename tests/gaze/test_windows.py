@@ -1,8 +1,18 @@
+"""Tables cut into episodes (`data_prep.gaze.windows`) and what a policy sees of them
+(`ibc_jax.tasks.gaze.observation`)."""
+
 import numpy as np
 
-from data_prep.gaze.episodes import fill_gaps, make_episodes
-from ibc_jax.tasks.gaze.episodes import FRAME_OBS_DIM, episode_observations, training_pairs
+from data_prep.gaze.windows import fill_gaps, make_episodes
+from ibc_jax.tasks.gaze.design import PAPER_PROTOCOL, training_data
+from ibc_jax.tasks.gaze.observation import FRAME_OBS_DIM, ObservationLayout, episode_observations
 from tests.gaze.conftest import small_table
+
+LAYOUT = ObservationLayout()
+
+
+def training_pairs(eps):
+    return training_data(PAPER_PROTOCOL, eps)[0]
 
 
 def test_features_and_actions_by_hand():
@@ -13,12 +23,15 @@ def test_features_and_actions_by_hand():
     obs = episode_observations(eps)
     assert obs.shape == (3, 4, FRAME_OBS_DIM)
     o = obs[1, 0]  # episode starting at frame 2, its first frame
-    np.testing.assert_allclose(o[0:2], [0.02, -0.04])                    # facilitator gaze
-    np.testing.assert_allclose(o[2:4], [0.01 * 30, -0.02 * 30])          # velocity
-    np.testing.assert_allclose(o[4:6], [0.05, -0.10])                    # goal = frame 5
-    np.testing.assert_allclose(o[6:12], [0.12, 0.01, 0.22, 0.06, 0.32, 0.11])  # participants
-    np.testing.assert_allclose(o[12:16], [0, 0, 0, 0])                   # padding (4 people)
-    np.testing.assert_allclose(o[16:21], [1, 1, 1, 0, 0])                # mask
+    get = lambda field: LAYOUT.get(o, field)
+    assert [LAYOUT.slice(f) for f in ("gaze", "velocity", "goal", "participants", "mask")] == [
+        slice(0, 2), slice(2, 4), slice(4, 6), slice(6, 16), slice(16, 21)]
+    np.testing.assert_allclose(get("gaze"), [0.02, -0.04])               # facilitator gaze
+    np.testing.assert_allclose(get("velocity"), [0.01 * 30, -0.02 * 30])
+    np.testing.assert_allclose(get("goal"), [0.05, -0.10])               # goal = frame 5
+    np.testing.assert_allclose(get("participants"),                       # 4 people: padded
+                               [0.12, 0.01, 0.22, 0.06, 0.32, 0.11, 0, 0, 0, 0])
+    np.testing.assert_allclose(get("mask"), [1, 1, 1, 0, 0])
     np.testing.assert_allclose(eps.actions, np.tile([0.01, -0.02], (3, 3, 1)), atol=1e-12)
 
 
@@ -87,12 +100,14 @@ def test_lenient_rule_keeps_episodes_and_flags_missing_participants():
     assert set(lc) == set(pc)
     e = lenient.take(np.flatnonzero(lenient.start == 9))  # frames 9..12; gap from frame 10
     obs = episode_observations(e)[0]
-    # person 2 is participant slot 1 (facilitator 0 is not a participant): obs 8:10, mask 17.
-    np.testing.assert_allclose(obs[:, 17], [1, 0, 0, 0])
-    np.testing.assert_allclose(obs[1:, 8:10], 0.0)
-    np.testing.assert_allclose(obs[0, 8:10], [0.01 * 9 + 0.2, -0.02 * 9 + 0.1], atol=1e-12)
-    np.testing.assert_allclose(obs[:, [16, 18]], 1.0)       # the other participants: present
-    np.testing.assert_allclose(obs[:, 19:21], 0.0)          # padding
+    # person 2 is participant slot 1 (facilitator 0 is not a participant).
+    mask = LAYOUT.get(obs, "mask")
+    slot1 = LAYOUT.get(obs, "participants").reshape(4, 5, 2)[:, 1]
+    np.testing.assert_allclose(mask[:, 1], [1, 0, 0, 0])
+    np.testing.assert_allclose(slot1[1:], 0.0)
+    np.testing.assert_allclose(slot1[0], [0.01 * 9 + 0.2, -0.02 * 9 + 0.1], atol=1e-12)
+    np.testing.assert_allclose(mask[:, [0, 2]], 1.0)        # the other participants: present
+    np.testing.assert_allclose(mask[:, 3:], 0.0)            # padding
     # masked frames: (frames 10..19 of person 2) counted once per kept episode they fall in.
     assert lc["masked_participant_frames"] == sum(
         len(set(range(s, s + 4)) & set(range(10, 20))) for s in range(27))
@@ -142,3 +157,71 @@ def test_eighty_percent_coverage_keeps_most_episodes_with_the_lenient_rule():
     paper, pc = make_episodes(t)
     assert lc["candidates"] == pc["candidates"] == 26
     assert lc["kept"] >= 0.7 * lc["candidates"] and pc["kept"] <= 0.3 * pc["candidates"]
+
+
+def _moving_table(t=60):
+    """Four people; participant 2 walks from seat azimuth 180° to 120° over the table (its face
+    columns follow it), the others sit still at their seats. The facilitator (person 0) looks at
+    person 2's face on every frame, following it; person 2 speaks throughout."""
+    import dataclasses
+
+    from data_prep.geometry import look_at_angles
+
+    table = small_table(t=t, p=4)
+    seats = np.deg2rad([0.0, 90.0, 180.0, -90.0])
+    az = np.broadcast_to(seats, (t, 4)).copy()
+    az[:, 2] = np.deg2rad(np.linspace(180.0, 120.0, t))
+    el = np.zeros((t, 4))
+    box = np.stack([az, el, np.full((t, 4), 0.13)], -1)
+    toward = look_at_angles(az, el)[:, 0, 2]                # [T, 2]: 0 looking at 2's face
+    yaw, pitch = table.yaw.copy(), table.pitch.copy()
+    yaw[:, 0], pitch[:, 0] = toward[:, 0], toward[:, 1]
+    speaking = np.zeros((t, 4), bool)
+    speaking[:, 2] = True
+    return dataclasses.replace(table, yaw=yaw, pitch=pitch, seat_azimuths_rad=seats,
+                               face_box=box, face_score=np.ones((t, 4)),
+                               speaking=speaking).validate("moving")
+
+
+def test_face_directions_follow_people_who_move():
+    """`Episodes.faces` comes from the table's per-frame face directions: a participant who
+    walks from 180° to 120° is where the recording saw it, not at its seat."""
+    from data_prep.gaze.windows import participant_faces
+    from data_prep.geometry import look_at_angles
+
+    table = _moving_table()
+    faces = participant_faces(table)                               # [T, 5, 2]
+    az = table.face_box[..., 0]
+    expected = look_at_angles(az, np.zeros_like(az))[:, 0, 1:]    # 0 toward 1, 2, 3
+    np.testing.assert_allclose(faces[:, :3], expected, atol=1e-12)
+    np.testing.assert_allclose(faces[:, 3:], 0.0)
+    # Person 2 (slot 1) moves: its direction changes over the table; the seated ones do not.
+    assert np.ptp(faces[:, 1, 0]) > 0.4 and np.ptp(faces[:, 0, 0]) < 1e-12
+    # A table without face columns: the seats (at the camera's height).
+    import dataclasses
+
+    seated = participant_faces(dataclasses.replace(table, face_box=None, face_score=None))
+    np.testing.assert_allclose(seated, np.broadcast_to(seated[0], seated.shape))
+    np.testing.assert_allclose(seated[0, :3], look_at_angles(table.seat_azimuths_rad)[0, 1:],
+                               atol=1e-12)
+    eps, _ = make_episodes(table, stride=10)
+    np.testing.assert_allclose(eps.faces, faces[eps.start[:, None] + np.arange(50)])
+
+
+def test_looks_at_speaker_follows_the_recording_on_moving_faces():
+    """The facilitator follows a walking speaker with its gaze: scored against the recorded
+    face directions it looks at the speaker on every frame; against the seats (where the
+    speaker is no longer) it would look at nobody for most of the episode."""
+    import dataclasses
+
+    from data_prep.gaze.windows import participant_faces
+    from ibc_jax.tasks.gaze import evaluation, metrics
+
+    table = _moving_table()
+    eps, _ = make_episodes(table, stride=10)
+    row = evaluation.score(eps.fac, eps)              # the human's own trajectory
+    assert row["speaker_gaze_human"] == 1.0 and row["speaker_gaze"] == 1.0
+    seats = participant_faces(dataclasses.replace(table, face_box=None, face_score=None))
+    at_seats = metrics.speaker_gaze_fraction(eps.fac, seats[eps.start[:, None] + np.arange(50)],
+                                             eps.mask, eps.speaking[:, :, 1:])
+    assert at_seats < 0.5

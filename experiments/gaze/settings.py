@@ -1,0 +1,95 @@
+"""The gaze task's settings (the `task` section of `experiments/configs/gaze.py`), validated
+once at the start of a run: a bad value is a `UserError` naming `task.<field>` and the value,
+before any corpus, shard or checkpoint is touched."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from data_prep.gaze.splits import SCHEMES, scheme_folds
+from experiments.configs import gaze_designs
+from ibc_jax.errors import UserError
+
+EPISODE_FRAMES = 50
+
+
+def _int(name, value, low):
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise UserError(f"task.{name} must be an integer >= {low}, got {value!r}")
+    return value
+
+
+def _path(name, value):
+    if not isinstance(value, str) or not value.strip():
+        raise UserError(f"task.{name} must be a directory path, got {value!r}")
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSettings:
+    """Corpus (`corpus_dir`, `num_frames` per simulated session), shards (`data_dir`, `scheme`,
+    `k`, `stride` frames between episode starts, `max_gap` interpolated frames,
+    `require_participants`, `folds`), which facilitator `labels` to run ("" = all), evaluation
+    (`eval_episodes` per cell, `eval_seed`), outputs (`runs_dir`, `results_dir`) and the
+    `designs` to compare."""
+
+    corpus_dir: str
+    num_frames: int
+    data_dir: str
+    scheme: str
+    k: int
+    stride: int
+    max_gap: int
+    require_participants: bool
+    folds: tuple
+    labels: tuple
+    eval_episodes: int
+    eval_seed: int
+    runs_dir: str
+    results_dir: str
+    designs: tuple
+
+    @classmethod
+    def from_config(cls, section) -> TaskSettings:
+        d = dict(section)
+        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise UserError(f"task has unknown field(s) {unknown}; known: "
+                            f"{sorted(f.name for f in dataclasses.fields(cls))}")
+        missing = sorted({f.name for f in dataclasses.fields(cls)} - set(d))
+        if missing:
+            raise UserError(f"task lacks field(s) {missing} (start from "
+                            "experiments/configs/gaze.py)")
+        for name in ("corpus_dir", "data_dir", "runs_dir", "results_dir"):
+            _path(name, d[name])
+        _int("num_frames", d["num_frames"], EPISODE_FRAMES)
+        _int("stride", d["stride"], 1)
+        _int("max_gap", d["max_gap"], 0)
+        _int("k", d["k"], 2)
+        _int("eval_episodes", d["eval_episodes"], 1)
+        _int("eval_seed", d["eval_seed"], 0)
+        if d["scheme"] not in SCHEMES:
+            raise UserError(f"task.scheme must be one of {SCHEMES}, got {d['scheme']!r}")
+        if not isinstance(d["require_participants"], bool):
+            raise UserError("task.require_participants must be True or False, got "
+                            f"{d['require_participants']!r}")
+        folds = tuple(d["folds"]) if isinstance(d["folds"], (tuple, list)) else (d["folds"],)
+        known = scheme_folds(d["scheme"], d["k"])
+        if not folds or set(folds) - set(known):
+            raise UserError(f"task.folds must be among {known} ({d['scheme']}), got "
+                            f"{d['folds']!r}")
+        labels = d["labels"]
+        if not isinstance(labels, str):
+            raise UserError(f"task.labels must be a comma-separated string, got {labels!r}")
+        d.update(folds=folds, labels=tuple(x.strip() for x in labels.split(",") if x.strip()),
+                 designs=tuple(gaze_designs.names(d["designs"])))
+        return cls(**d)
+
+    def runs_label(self, label: str) -> bool:
+        """Whether cells of facilitator `label` are run ("" labels: all)."""
+        return not self.labels or label in self.labels
+
+    def data_record(self) -> dict:
+        """The settings that shape an agent's training data (part of its run directory's key)."""
+        return {"scheme": self.scheme, "k": self.k, "stride": self.stride,
+                "max_gap": self.max_gap, "require_participants": self.require_participants}

@@ -1,0 +1,117 @@
+"""What a gaze policy sees: the per-frame observation as named fields, and its history.
+
+Per frame k the observation is a flat vector laid out by `ObservationLayout` (units: rad,
+rad/s, 0/1):
+
+| field | size | meaning |
+|---|---|---|
+| `gaze` | 2 | the facilitator's gaze G_f[k] (yaw, pitch) |
+| `velocity` | 2 | (G_f[k] − G_f[k−1]) · fps; 0 on a session's first frame |
+| `goal` | 2 | G_f at the episode's last frame |
+| `participants` | 10 | every participant's (yaw, pitch) in seat order, zero-padded to 5 |
+| `mask` | 5 | 1 = that participant is present and its gaze usable on frame k |
+| `time_to_go` | 1 | optional cue: the fraction of the episode still to go, (49 − k) / 49 |
+| `speaking` | 6 | optional cue: speech activity per seat, the facilitator first, then the participants (padded) |
+
+Padding to 5 participants lets 4- and 6-person sessions share one model (one `dim`). A policy
+sees the last `HISTORY` = 2 frames concatenated, [obs[k−1], obs[k]] (obs[0] tiled at k = 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
+
+HISTORY = 2
+_BASE_FIELDS = (("gaze", 2), ("velocity", 2), ("goal", 2),
+                ("participants", 2 * MAX_PARTICIPANTS), ("mask", MAX_PARTICIPANTS))
+FRAME_OBS_DIM = sum(n for _, n in _BASE_FIELDS)  # 21: the paper's observation
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationLayout:
+    """The frame observation's fields (module table); `time_to_go`, `speaking`: the cues."""
+
+    time_to_go: bool = False
+    speaking: bool = False
+
+    @property
+    def fields(self) -> tuple[tuple[str, int], ...]:
+        return _BASE_FIELDS + ((("time_to_go", 1),) if self.time_to_go else ()) + (
+            (("speaking", SPEAKING_DIM),) if self.speaking else ())
+
+    @property
+    def dim(self) -> int:
+        """Values per frame: 21, + 1 with `time_to_go`, + 6 with `speaking`."""
+        return sum(n for _, n in self.fields)
+
+    def slice(self, name: str) -> slice:
+        """Where field `name` sits in a frame observation."""
+        start = 0
+        for field, size in self.fields:
+            if field == name:
+                return slice(start, start + size)
+            start += size
+        raise KeyError(f"observation has no field {name!r}; fields: "
+                       f"{[f for f, _ in self.fields]}")
+
+    def get(self, obs, name: str):
+        """Field `name` of frame observations `obs [..., dim]` (numpy or jax)."""
+        return obs[..., self.slice(name)]
+
+    def latest(self, history, name: str):
+        """Field `name` of the newest frame of a history `[..., HISTORY * dim]`."""
+        return self.get(history[..., -self.dim:], name)
+
+
+def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=None,
+                       speaking=None):
+    """Per-frame observations `[..., K, dim]` (layout order) from `fac [..., K, 2]`,
+    `vel [..., K, 2]`, `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]` (per
+    episode) or `[..., K, 5]` (per frame), and the optional cues `time_to_go [..., K, 1]`,
+    `speaking [..., K, 6]`; `xp`: numpy or jax.numpy."""
+    k = fac.shape[-2]
+    goal_k = xp.broadcast_to(goal[..., None, :], fac.shape[:-1] + (2,))
+    flat_p = participants.reshape(participants.shape[:-2] + (2 * MAX_PARTICIPANTS,))
+    per_frame = mask.ndim == fac.ndim
+    mask_k = xp.broadcast_to(mask if per_frame else mask[..., None, :],
+                             fac.shape[:-2] + (k, MAX_PARTICIPANTS))
+    parts = [fac, vel, goal_k, flat_p, mask_k]
+    if time_to_go is not None:
+        parts.append(xp.broadcast_to(time_to_go, fac.shape[:-1] + (1,)))
+    if speaking is not None:
+        parts.append(xp.asarray(speaking, fac.dtype))
+    return xp.concatenate(parts, axis=-1)
+
+
+def time_to_go_fraction(k, last: int):
+    """(last − k) / last: the fraction of an episode of `last + 1` frames still to go at frame
+    `k` (numpy or jax; 1 at frame 0, 0 at the last frame)."""
+    return (last - k) / last
+
+
+def episode_observations(eps: Episodes, layout: ObservationLayout = ObservationLayout()
+                         ) -> np.ndarray:
+    """`[E, 50, layout.dim]` frame observations of the recorded episodes; the `speaking` cue
+    needs episodes with speech activity (`Episodes.speaking`)."""
+    length = eps.fac.shape[1]
+    ttg = (time_to_go_fraction(np.arange(length), length - 1)[:, None]
+           if layout.time_to_go else None)
+    if layout.speaking and eps.speaking is None:
+        raise UserError("the speaking cue needs episodes with speech activity: the gaze tables "
+                        "have no 'speaking' column (add one from an RTTM file with "
+                        "data_prep.gaze.importers.add_rttm)")
+    return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.frame_mask,
+                              time_to_go=ttg,
+                              speaking=eps.speaking if layout.speaking else None)
+
+
+def stack_history(frame_obs: np.ndarray) -> np.ndarray:
+    """`[E, K, D]` → `[E, K, HISTORY · D]`: [obs[k−1], obs[k]], obs[0] tiled at k = 0."""
+    k = frame_obs.shape[1]
+    idx = np.clip(np.arange(k)[:, None] + np.arange(1 - HISTORY, 1)[None], 0, None)  # [K, H]
+    return np.concatenate([frame_obs[:, idx[:, h]] for h in range(HISTORY)], axis=-1)
