@@ -60,8 +60,11 @@ def main(argv):
         print(f"{name}: {near.mean():6.1%} of predictions within 0.1 of a branch "
               f"({plus:.0%} on y = +x), for |x| > 0.2")
 
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError:  # the library alone (`pip install ibc-jax`): numbers, no picture
+        print("no plot: matplotlib is not installed (pip install 'ibc-jax[experiments]')")
+        return
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

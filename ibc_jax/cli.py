@@ -15,8 +15,6 @@ import sys
 from collections.abc import Callable
 
 from absl import app, flags
-from ml_collections import config_flags
-from ml_collections.config_flags.config_flags import ConfigFileFlagParser
 
 from ibc_jax.errors import UserError
 
@@ -75,6 +73,10 @@ def _missing_field(e: BaseException, argv: list[str]) -> str:
 def _check_config_files() -> None:
     """Every config-file flag names a file that exists and loaded (ml_collections otherwise
     defers the error until the config is first used)."""
+    if "ml_collections" not in sys.modules:  # no config flag can have been defined
+        return
+    from ml_collections.config_flags.config_flags import ConfigFileFlagParser
+
     for name in list(flags.FLAGS):
         flag = flags.FLAGS[name]
         if name != flag.name or not isinstance(flag.parser, ConfigFileFlagParser):
@@ -105,6 +107,8 @@ def define_config_file(name: str, default: str | None = None, help_string: str =
                        **kwargs):
     """`config_flags.DEFINE_config_file`, with its errors (raised at import when `--<name>` is
     not on the command line but overrides of it are) as one line and exit 2."""
+    from ml_collections import config_flags
+
     try:
         return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
     except (KeyError, AttributeError) as e:

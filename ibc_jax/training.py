@@ -20,6 +20,8 @@ import functools
 import glob
 import json
 import os
+import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -28,7 +30,6 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
-from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ibc_jax.agents.common import AgentState
@@ -198,34 +199,9 @@ def _read_all(step_dir: str) -> None:
             store.read(key).result()
 
 
-class _StateWithoutEMA(struct.PyTreeNode):
-    """`AgentState` as checkpoints wrote it before `ema_params` existed (session 4)."""
-
-    step: Any
-    params: Any
-    batch_stats: Any
-    opt_state: Any
-    normalization: Any
-    sampler_state: Any
-
-
 def _restore(mngr: ocp.CheckpointManager, step: int, target: AgentState) -> AgentState:
-    """Restores `step` onto `target`; a checkpoint written before `ema_params` existed restores
-    onto a target without a moving average (it cannot hold one)."""
-    try:
-        return mngr.restore(step, args=ocp.args.StandardRestore(target))
-    except Exception as first:
-        if target.ema_params:
-            raise
-        legacy = _StateWithoutEMA(**{f: getattr(target, f) for f in _LEGACY_FIELDS})
-        try:
-            old = mngr.restore(step, args=ocp.args.StandardRestore(legacy))
-        except Exception:
-            raise first from None
-        return target.replace(**{f: getattr(old, f) for f in _LEGACY_FIELDS})
-
-
-_LEGACY_FIELDS = ("step", "params", "batch_stats", "opt_state", "normalization", "sampler_state")
+    """Restores `step` onto `target` (a checkpoint of another state structure fails)."""
+    return mngr.restore(step, args=ocp.args.StandardRestore(target))
 
 
 def restore_good(mngr: ocp.CheckpointManager, target: AgentState
@@ -282,6 +258,38 @@ def _set_aside(mngr: ocp.CheckpointManager, workdir: str, steps: list[int]) -> N
         mngr.reload()
 
 
+class _Progress:
+    """Training progress: a tqdm bar on a terminal; elsewhere (a log file, CI) or without tqdm,
+    one plain line per tenth of the run (steps, loss, steps/s)."""
+
+    def __init__(self, total: int, start: int):
+        self.total, self.start, self.step, self.t0 = total, start, start, time.time()
+        self.next_line = start
+        self.bar = None
+        if sys.stderr.isatty():
+            try:
+                from tqdm.auto import tqdm
+            except ImportError:
+                tqdm = None
+            if tqdm is not None:
+                self.bar = tqdm(total=total, initial=start, unit="step", dynamic_ncols=True)
+
+    def update(self, n: int, loss: float) -> None:
+        self.step += n
+        if self.bar is not None:
+            self.bar.update(n)
+            self.bar.set_postfix(loss=f"{loss:.4f}")
+        elif self.step >= self.next_line or self.step == self.total:
+            rate = (self.step - self.start) / max(time.time() - self.t0, 1e-9)
+            print(f"    step {self.step}/{self.total}  loss {loss:.4f}  {rate:.1f} steps/s",
+                  file=sys.stderr, flush=True)
+            self.next_line = self.step + max(self.total // 10, 1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def train(
     agent,
     state: AgentState,
@@ -331,11 +339,7 @@ def train(
     log = _MetricsLog(workdir, start)
     key = jax.random.key(cfg.seed)
     history: list[dict] = []
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=cfg.num_steps, initial=start, unit="step", dynamic_ncols=True)
+    bar = _Progress(cfg.num_steps, start) if progress else None
     step = start
     end = cfg.num_steps
     try:
@@ -363,8 +367,7 @@ def train(
             ):
                 mngr.save(step, args=ocp.args.StandardSave(state))
             if bar is not None:
-                bar.update(n)
-                bar.set_postfix(loss=f"{row.get('train/loss', float('nan')):.4f}")
+                bar.update(n, row.get("train/loss", float("nan")))
     finally:
         if bar is not None:
             bar.close()

@@ -130,13 +130,27 @@ def test_set_dotted_names_the_missing_part():
         set_dotted(c, "a.c", 2, "design override")
 
 
-def test_knobs_newer_than_recorded_runs_stay_out_of_the_record_at_their_default():
-    """`inference.average` = 1 is absent from the operative record (run directories recorded
-    before it keep their hash); another value is recorded and reaches the agent."""
-    from ibc_jax.configs import operative
+def test_records_carry_the_run_format_and_split_training_from_inference():
+    """Every operative record carries the run format (older ones are refused, not
+    reinterpreted); `training_sections` drops what only changes how a trained agent acts."""
+    from ibc_jax.configs import (
+        RUN_FORMAT,
+        inference_sections,
+        operative,
+        training_sections,
+    )
 
     c = base_config()
-    assert "average" not in operative(c)["inference"]
+    record = operative(c)
+    assert record["format"] == RUN_FORMAT and record["inference"]["average"] == 1
     c.inference.average = 4
     assert operative(c)["inference"]["average"] == 4
     assert make_agent(c, 3, 2).config.inference.average == 4
+    train = training_sections(c)
+    assert "inference" not in train and train["format"] == RUN_FORMAT
+    assert not [k for k in train["langevin"] if k.startswith("again_")]
+    assert train["langevin"]["num_iterations"] == c.langevin.num_iterations
+    inf = inference_sections(c)
+    assert inf["inference"]["average"] == 4 and set(inf["langevin"]) == {
+        k for k in c.langevin if k.startswith("again_")}
+    assert "train" not in inf and "network" not in inf

@@ -70,25 +70,18 @@ def test_a_bad_decay_is_named(decay):
         OptimizerConfig(ema_decay=decay)
 
 
-def test_a_checkpoint_written_before_the_moving_average_existed_still_restores(tmp_path):
-    """Checkpoints of earlier versions hold no `ema_params`: they restore onto a state without
-    a moving average, bit-exactly; a run that keeps an average cannot start from one."""
-    import orbax.checkpoint as ocp
-
+def test_a_checkpoint_without_the_moving_average_is_not_restored_into_one(tmp_path):
+    """A checkpoint of a state without `ema_params` cannot start a run that keeps a moving
+    average: it is named (`CheckpointError`), not half-restored."""
     from ibc_jax import training
 
     agent = MSEAgent(MSEConfig(network=NetworkConfig(width=8, depth=2)), 3, 2)
     state = agent.init(jax.random.key(0), NORM)
-    state, _ = jax.jit(agent.train_step)(state, {k: v[:32] for k, v in DATA.items()},
-                                         jax.random.key(1))
-    old = training._StateWithoutEMA(**{f: getattr(state, f) for f in training._LEGACY_FIELDS})
     with training.checkpoint_manager(str(tmp_path)) as mngr:
-        mngr.save(1, args=ocp.args.StandardSave(old))
+        import orbax.checkpoint as ocp
+
+        mngr.save(1, args=ocp.args.StandardSave(state))
         mngr.wait_until_finished()
-    fresh = agent.init(jax.random.key(5), NORM)
-    restored = restore_latest(str(tmp_path), fresh)
-    assert restored.ema_params == {} and int(restored.step) == 1
-    jax.tree_util.tree_map(np.testing.assert_array_equal, restored.params, state.params)
     ema_agent = MSEAgent(MSEConfig(network=NetworkConfig(width=8, depth=2), optimizer=EMA), 3, 2)
     with pytest.raises(training.CheckpointError):
         restore_latest(str(tmp_path), ema_agent.init(jax.random.key(5), NORM))

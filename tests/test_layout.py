@@ -90,3 +90,29 @@ def test_no_script_imports_another_script():
            for path, tree in sources(package)
            for line, module in imported_modules(tree) if module in scripts]
     assert len(scripts) >= 14 and not bad, "\n".join(bad)
+
+
+def _definitions(name: str) -> list[str]:
+    return [f"{path}:{node.lineno}" for package in ("ibc_jax", "data_prep", "experiments")
+            for path, tree in sources(package) for node in ast.walk(tree)
+            if isinstance(node, ast.FunctionDef) and node.name == name]
+
+
+def test_one_looked_at_rule_and_one_shift_segmentation_in_the_tree():
+    """Who looks at whom and where a gaze shift starts are defined once (the simulator's
+    validation and the policies' scores use the same two functions)."""
+    assert _definitions("looked_at") == ["ibc_jax/tasks/gaze/metrics.py:" + _definitions(
+        "looked_at")[0].split(":")[1]]
+    assert [d.split(":")[0] for d in _definitions("shift_runs")] == [
+        "ibc_jax/tasks/gaze/metrics.py"]
+
+
+def test_the_gaze_experiments_compute_no_metric():
+    """`experiments/gaze/` holds scripts and reporting: every figure it prints comes from the
+    task's evaluator (`ibc_jax.tasks.gaze.evaluation`), none from its own arithmetic on
+    trajectories."""
+    bad = [f"{path}:{line} imports {module}" for path, tree in sources("experiments")
+           if path.startswith(os.path.join("experiments", "gaze"))
+           for line, module in imported_modules(tree)
+           if module.startswith(("ibc_jax.tasks.gaze.metrics", "ibc_jax.tasks.gaze.baselines"))]
+    assert not bad, "\n".join(bad)

@@ -27,7 +27,7 @@ LITERATURE = {
 }
 
 
-def looked_at(table: GazeTable, tolerance: float = metrics.LOOK_TOLERANCE) -> np.ndarray:
+def who_looks_at_whom(table: GazeTable, tolerance: float = metrics.LOOK_TOLERANCE) -> np.ndarray:
     """`[T, P]` index of the person each person looks at, −1 = nobody (or an invalid frame)."""
     az, el = face_directions(table)
     targets = look_at_angles(az, el)                                   # [T, P, P, 2]
@@ -71,7 +71,7 @@ def session_statistics(table: GazeTable, speaker: np.ndarray) -> dict:
 
     `speaker [T]`: the person speaking on each frame.
     """
-    look = looked_at(table)
+    look = who_looks_at_whom(table)
     p, fac = table.num_people, table.facilitator_person
     parts = table.participants
     listen, speak = [], []

@@ -30,9 +30,9 @@ import tensorflow_datasets as tfds
 from etils import epath
 
 from data_prep import shards
-from data_prep.gaze.windows import make_episodes
 from data_prep.gaze.splits import PARTS, make_splits, scheme_folds, split_name
 from data_prep.gaze.table import FACILITATOR_TYPES, read_meta, read_table
+from data_prep.gaze.windows import make_episodes
 from data_prep.shards import ShardError
 from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes

@@ -12,13 +12,17 @@
 * `ibc`, `mse` — each agent and its training schedule (`ibc_jax.configs.base_config`: the
   original particle defaults, then the schedule's changes).
 
-Schedules:
+Schedules (CPU-sized but `original`):
 
-| schedule | what | task | IBC | MSE |
-|---|---|---|---|---|
-| `run` (`make run`) | fold 0, ≈ 10 min on 2 CPU cores | stride 25, 32 evaluation episodes per type | 128 × 2, batch 128, 3,000 steps, 64 × 10 inference | 128 × 2, 5,000 steps |
-| `table` (`make gaze-table`) | both folds, ≈ 1 h on 2 cores | stride 10, 256 evaluation episodes per cell | 256 × 2, batch 128, 3,000 steps, 128 × 10 inference | 6,000 steps |
-| `original` | the original hyper-parameters: a GPU schedule | as `table` | 256 × 2, batch 512, 100 Langevin iterations, 512 samples, 100k steps | 50k steps |
+* `run` (`make run`, fold 0, ≈ 10 min on 2 CPU cores): stride 25, 32 evaluation episodes per
+  label; IBC 128 × 2, batch 128, 3,000 steps, 64 × 10 inference samples; MSE 128 × 2, 5,000
+  steps.
+* `table` (`make gaze-table`, both folds, ≈ 1 h on 2 cores): stride 10, 256 evaluation
+  episodes per cell; IBC 256 × 2, batch 128, 3,000 steps, 128 × 10 inference samples; MSE
+  6,000 steps.
+* `original`: the original IBC hyper-parameters (256 × 2, batch 512, 100 Langevin
+  iterations, 512 inference samples, 100k IBC / 50k MSE steps), a GPU schedule; the task as
+  `table`.
 
 `task.require_participants`: the episode rule of the shards
 (`data_prep.gaze.windows.make_episodes`): True (the paper's) keeps an episode only when every

@@ -136,7 +136,7 @@ def summary_table(rows: list[dict]) -> str:
     if pol:
         v = agg[(pol[0][0], pol[0][1], "average")]
         g = lambda k, nd=2: _f(v.get(k), nd)
-        md.write(f"| human | 1.00 | " + ("| " if spread else "") +
+        md.write("| human | 1.00 | " + ("| " if spread else "") +
                  f"1.00 / 1.00 | {g('sparc_pitch_human')} / {g('sparc_yaw_human')} | "
                  f"{g('shifts_per_episode_human')} | {g('dwell_median_s_human')} | 0 | 0 | "
                  f"{g('speaker_gaze_human')} | {v['num_episodes']} | | |\n")
@@ -241,7 +241,7 @@ def _csv(rows, agg, order, published) -> str:
             if v is None:
                 continue
 
-            def row(t, x, y="", pub=None, v=v, d=d, a=a, ft=ft):
+            def row(t, x, y="", pub=None, v=v, d=d, a=a, ft=ft, ai=ai):
                 p = pub if (published and ai is not None and pub is not None) else ("", "")
                 w.writerow([t, d, ft, a, x, y, *p, v["folds"], v["num_episodes"]])
 

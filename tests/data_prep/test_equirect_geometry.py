@@ -147,12 +147,13 @@ def test_batched_rotations_match_single():
         pytest.approx(0.3)
 
 
-def test_looked_at_rule():
-    """One `looked_at` (data_prep.gaze.stats): person i looks at j when i's face-relative gaze is
-    within `on_target_rad` of the direction of j's face (faces on a circle around the camera);
-    nobody (-1) otherwise or on invalid rows."""
-    from data_prep.gaze.simulator import look_at_angles
-    from data_prep.gaze.stats import looked_at
+def test_who_looks_at_whom_on_a_table():
+    """`data_prep.gaze.stats.who_looks_at_whom` (the one looked-at rule, applied to every person
+    of a table): person i looks at j when i's face-relative gaze is within `LOOK_TOLERANCE` of
+    the direction of j's face (faces on a circle around the camera); nobody (-1) otherwise or
+    on invalid rows."""
+    from data_prep.gaze.stats import who_looks_at_whom as looked_at
+    from data_prep.geometry import look_at_angles
 
     seats = np.deg2rad([0.0, 90.0, 180.0, -90.0])
     target = look_at_angles(seats)  # [P, P, 2] face-relative angles of i looking at j

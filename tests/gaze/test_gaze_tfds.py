@@ -3,10 +3,10 @@ import os
 import numpy as np
 import pytest
 
-from data_prep.gaze.windows import make_episodes
 from data_prep.gaze.simulator import SimConfig, simulate_session
 from data_prep.gaze.table import read_table, write_table
 from data_prep.gaze.tfds import ShardConfig, ShardError, build, cells, load_split, shard_paths
+from data_prep.gaze.windows import make_episodes
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def built(tmp_path_factory):
 
 def test_round_trip(built):
     builder, corpus = built
-    assert builder.info.version == "1.3.0"
+    assert builder.info.version == "1.4.0"
     assert set(builder.info.splits) == {f"{ft}_fold{f}_{p}" for ft in ("teacher", "musician")
                                         for f in (0, 1) for p in ("train", "test")}
     assert cells(builder) == [("musician", 0), ("musician", 1), ("teacher", 0), ("teacher", 1)]
@@ -46,6 +46,9 @@ def test_round_trip(built):
     assert eps.speaking.shape == (len(eps), 50, 6)
     np.testing.assert_array_equal(eps.speaking[order], expected.speaking)
     assert (eps.speaking.sum(-1) == 1).all()  # the simulator: one turn holder per frame
+    # The participants' face directions, per frame, as the table's geometry gives them.
+    assert eps.faces.shape == (len(eps), 50, 5, 2)
+    np.testing.assert_allclose(eps.faces[order], expected.faces, atol=1e-6)
     # Train and test of a fold never share a session.
     train = load_split(builder, "musician_fold0_train")
     assert not set(train.session) & set(eps.session)
@@ -157,7 +160,7 @@ def _gappy_corpus(corpus):
 def test_per_frame_mask_round_trips_through_shards(tmp_path):
     """Lenient episodes (participants missing on some frames) come back from the shards with
     their per-frame mask intact, and give the same observations as before writing."""
-    from ibc_jax.tasks.gaze.episodes import episode_observations
+    from ibc_jax.tasks.gaze.observation import episode_observations
 
     corpus = tmp_path / "corpus"
     _gappy_corpus(corpus)
@@ -187,38 +190,39 @@ def test_per_frame_mask_round_trips_through_shards(tmp_path):
     assert (e.participants[0][e.valid[0] == 0] == 0).all()
 
 
-def test_version_1_2_shards_read_with_the_episode_mask(tmp_path):
-    """Shards written by version 1.2.0 (no `valid` feature), opened from their directory, read
-    back with `valid=None`: the per-episode mask on every frame."""
+def test_version_1_3_shards_are_named_not_misread(tmp_path):
+    """Shards written by version 1.3.0 (no `faces` feature), opened from their directory, are
+    refused with one line naming their version and what they lack: their face directions
+    would otherwise be guessed from seats."""
     import tensorflow_datasets as tfds
 
     from data_prep.gaze.tfds import GazeFacilitation
+    from ibc_jax.errors import UserError
 
     class OldGaze(GazeFacilitation, skip_registration=True):
-        VERSION = tfds.core.Version("1.2.0")
+        VERSION = tfds.core.Version("1.3.0")
 
         def _info(self):
-            feats = {k: v for k, v in super()._info().features.items() if k != "valid"}
+            feats = {k: v for k, v in super()._info().features.items() if k != "faces"}
             return self.dataset_info_from_configs(
-                description="1.2.0 layout", features=tfds.features.FeaturesDict(feats))
+                description="1.3.0 layout", features=tfds.features.FeaturesDict(feats))
 
         def _generate_examples(self, corpus, sessions):
             for key, ex in super()._generate_examples(corpus, sessions):
-                ex.pop("valid")
+                ex.pop("faces")
                 yield key, ex
 
     corpus = tmp_path / "corpus"
     _gappy_corpus(corpus)
-    cfg = ShardConfig(name="old_k2", scheme="kfold", k=2, stride=40, version="1.2.0")
+    cfg = ShardConfig(name="old_k2", scheme="kfold", k=2, stride=40, version="1.3.0")
     old = OldGaze(data_dir=str(tmp_path / "tfds"), config=cfg)
     old.download_and_prepare(download_config=tfds.download.DownloadConfig(
         manual_dir=str(corpus)))
     reader = tfds.builder_from_directory(old.data_dir)
-    assert str(reader.info.version) == "1.2.0" and "valid" not in reader.info.features
-    eps = load_split(reader, "teacher_fold0_test")
-    assert eps.valid is None and len(eps) > 0
-    np.testing.assert_array_equal(eps.frame_mask,
-                                  np.broadcast_to(eps.mask[:, None], (len(eps), 50, 5)))
+    assert str(reader.info.version) == "1.3.0" and "faces" not in reader.info.features
+    with pytest.raises(UserError, match=r"shards of version 1\.3\.0 lack 'faces' \(added in "
+                                        r"1\.4\.0\); rebuild them with this version \(1\.4\.0"):
+        load_split(reader, "teacher_fold0_test")
 
 
 def test_older_shards_fail_naming_the_version():
@@ -233,7 +237,7 @@ def test_older_shards_fail_naming_the_version():
                           data_dir="/data/gaze_facilitation/x/1.1.0")
     with pytest.raises(UserError, match=r"/data/gaze_facilitation/x/1\.1\.0: shards of version "
                                         r"1\.1\.0 lack 'speaking' \(added in 1\.2\.0\); "
-                                        r"rebuild them with this version \(1\.3\.0"):
+                                        r"rebuild them with this version \(1\.4\.0"):
         load_split(old, "teacher_fold0_train")
 
 
@@ -245,17 +249,20 @@ def test_pipeline_shards_follow_the_gaze_config_episode_rule(tmp_path):
     import copy
 
     from experiments.configs import gaze
-    from experiments.configs.gaze_mse import get_config as mse_config
     from experiments.gaze import pipeline
+    from experiments.gaze.settings import TaskSettings
+    from ibc_jax.tasks.gaze.design import PAPER_PROTOCOL
 
     corpus = tmp_path / "corpus"
     _gappy_corpus(corpus)
-    g = gaze.get_config("run")
-    g.corpus_dir, g.data_dir = str(corpus), str(tmp_path / "tfds")
-    g.scheme, g.k, g.folds, g.stride = "kfold", 2, (0, 1), 10
-    lenient = copy.deepcopy(g)
-    lenient.require_participants = False
-    assert g.require_participants is True  # the paper's rule by default
+    c = gaze.get_config("run")
+    t = c.task
+    t.corpus_dir, t.data_dir = str(corpus), str(tmp_path / "tfds")
+    t.scheme, t.k, t.folds, t.stride = "kfold", 2, (0, 1), 10
+    lenient_task = copy.deepcopy(t)
+    lenient_task.require_participants = False
+    assert t.require_participants is True  # the paper's rule by default
+    g, lenient = TaskSettings.from_config(t), TaskSettings.from_config(lenient_task)
     got = {}
     for rule, cfg in (("paper", g), ("lenient", lenient)):
         builder = pipeline.write_shards(cfg)
@@ -275,7 +282,6 @@ def test_pipeline_shards_follow_the_gaze_config_episode_rule(tmp_path):
     assert len(got["lenient"]) > len(got["paper"]) and got["paper"] < got["lenient"]
     assert got["paper_dir"] != got["lenient_dir"] and "_lenient_" in got["lenient_dir"]
     assert "_lenient" not in got["paper_dir"] and "kfold2_s10_g5_" in got["paper_dir"]
-    mse = mse_config("run")
-    paper_record = pipeline.run_record(mse, g)
-    assert "require_participants" not in paper_record["data"]  # paper runs keep their tags
-    assert pipeline.run_tag(pipeline.run_record(mse, lenient)) != pipeline.run_tag(paper_record)
+    hashes = {pipeline.record_hash(pipeline.train_record(c.mse, s, PAPER_PROTOCOL))
+              for s in (g, lenient)}
+    assert len(hashes) == 2  # the two rules never share a run directory

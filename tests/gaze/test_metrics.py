@@ -105,10 +105,16 @@ def test_segmentation_and_wasserstein_against_hand_computation():
 def test_speaker_gaze_fraction_by_hand():
     from ibc_jax.tasks.gaze.metrics import looked_at, speaker_gaze_fraction
 
-    faces = np.array([[[0.5, 0.0], [-0.5, 0.0], [0.0, 0.0]]])        # 3 participants
+    still = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.0]])           # 3 participants
+    faces = np.broadcast_to(still, (1, 5, 3, 2))                       # [E, K, P, 2]
     mask = np.array([[1, 1, 0]])                                       # the third is absent
     traj = np.array([[[0.5, 0.0], [0.45, 0.1], [-0.2, 0.0], [0.0, 0.0], [-0.5, 0.05]]])
-    np.testing.assert_array_equal(looked_at(traj, faces, mask), [[0, 0, -1, -1, 1]])
+    present = np.broadcast_to(mask[:, None] > 0, (1, 5, 3))
+    np.testing.assert_array_equal(looked_at(traj, faces, present), [[0, 0, -1, -1, 1]])
+    # Within 0.25 rad (LOOK_TOLERANCE) of a face: (0.45, 0.1) is 0.11 from face 0; NaN: none.
+    assert looked_at(np.array([0.5, 0.24]), still, [True] * 3) == 0
+    assert looked_at(np.array([0.5, 0.26]), still, [True] * 3) == -1
+    assert looked_at(np.array([np.nan, 0.0]), still, [True] * 3) == -1
     speaking = np.zeros((1, 5, 3))
     speaking[0, 0:3, 0] = 1        # frames 0-2: participant 0 talks
     speaking[0, 4, 0] = 1          # frame 4: participant 0 talks, the facilitator looks at 1
@@ -117,6 +123,13 @@ def test_speaker_gaze_fraction_by_hand():
     speaking[0, 4, 1] = 1          # overlap: 0 and 1 both talk at frame 4 → a hit
     assert speaker_gaze_fraction(traj, faces, mask, speaking) == pytest.approx(3 / 4)
     assert np.isnan(speaker_gaze_fraction(traj, faces, mask, np.zeros((1, 5, 3))))
+    # Faces that move: participant 1 walks onto the gaze of frame 2 (−0.2, 0): a hit there.
+    moving = faces.copy()
+    moving[0, 2, 1] = [-0.2, 0.0]
+    speaking[0, 2, 1] = 1
+    speaking[0, 2, 0] = 0
+    assert looked_at(traj, moving, present)[0, 2] == 1
+    assert speaker_gaze_fraction(traj, moving, mask, speaking) == pytest.approx(4 / 4)
 
 
 def test_sparc_joined_is_the_whole_profile():

@@ -103,7 +103,8 @@ def test_run_end_to_end(tmp_path):
             assert not a["trained_now"] and a["train_s"] == b["train_s"]
 
 
-def _train_hash(config, settings, design=GazeDesign(), devices=1):
+def _train_hash(config, settings, design=None, devices=1):
+    design = GazeDesign() if design is None else design
     return pipeline.record_hash(pipeline.train_record(config, settings, design, devices))
 
 

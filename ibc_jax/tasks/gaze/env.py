@@ -79,9 +79,10 @@ class EpisodeData:
 class GazeParams:
     """Controller, timing and the replayed episode(s). `fps` [Hz] (the data's), `servo_omega`
     ω [rad/s] of the critically damped PD servo (kp = ω² [1/s²], kv = 2ω [1/s]); bounds `[2]`
-    in rad/frame (changes) or rad (setpoints); `episode` one `EpisodeData` or a batch `[E]`; `action_kind` "change" | "setpoint"; `time_to_go`,
-    `speaking`: the observation cues; `feedback`: whether the observation shows the current
-    gaze (the paper's) or the episode's start."""
+    in rad/frame (changes) or rad (setpoints); `episode` one `EpisodeData` or a batch `[E]`;
+    `action_kind` "change" | "setpoint"; `time_to_go`, `speaking`: the observation cues;
+    `feedback`: whether the observation shows the current gaze (the paper's) or the
+    episode's start."""
 
     episode: EpisodeData
     action_low: jnp.ndarray

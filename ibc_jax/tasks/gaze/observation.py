@@ -11,7 +11,7 @@ rad/s, 0/1):
 | `participants` | 10 | every participant's (yaw, pitch) in seat order, zero-padded to 5 |
 | `mask` | 5 | 1 = that participant is present and its gaze usable on frame k |
 | `time_to_go` | 1 | optional cue: the fraction of the episode still to go, (49 − k) / 49 |
-| `speaking` | 6 | optional cue: speech activity per seat, the facilitator first, then the participants (padded) |
+| `speaking` | 6 | optional cue: speech per seat, the facilitator first, then the participants |
 
 Padding to 5 participants lets 4- and 6-person sessions share one model (one `dim`). A policy
 sees the last `HISTORY` = 2 frames concatenated, [obs[k−1], obs[k]] (obs[0] tiled at k = 0).
