@@ -23,6 +23,8 @@ EXIT_USER_ERROR = 2
 # unless the user asks for them (`IBC_VERBOSE=1` or their own TF_CPP_MIN_LOG_LEVEL).
 if not os.environ.get("IBC_VERBOSE"):
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    # TF only reads shards here (no arithmetic): its oneDNN notice is noise.
+    os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
 
 def _fail(message: str):
