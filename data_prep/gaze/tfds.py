@@ -194,6 +194,7 @@ def build(data_dir: str, corpus_dir: str, config: ShardConfig | str = "paper_2fo
     fresh = not builder.is_prepared()
     if fresh:
         _corpus_tables(corpus_dir)  # TFDS would fail with an AssertionError
+    tfds.disable_progress_bar()  # nested bars per split: the caller reports the stage
     builder.download_and_prepare(
         download_config=tfds.download.DownloadConfig(manual_dir=corpus_dir))
     if fresh:

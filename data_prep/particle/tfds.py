@@ -113,6 +113,7 @@ def write_dataset(episodes: dict, dim: int, data_dir: str, num_shards: int,
                               "remove it or choose another --dataset_path")
     builder = ParticleOracle(config=f"dim_{dim}", data_dir=data_dir, episodes=episodes,
                              policy=policy)
+    tfds.disable_progress_bar()  # nested bars per split: the caller reports the stage
     builder.download_and_prepare(
         download_dir=os.path.join(data_dir, "downloads"),
         download_config=tfds.download.DownloadConfig(num_shards=num_shards,
