@@ -34,7 +34,7 @@ def own_tables(corpus_dir: str) -> list[str]:
     return sorted(n for n in names if n not in default)
 
 
-def run(config, progress: bool | None = None) -> dict:
+def run(config, progress: bool = True) -> dict:
     from data_prep.gaze.tfds import cells as dataset_cells
 
     t_start = time.time()
