@@ -1,6 +1,8 @@
 """Running absl scripts: a user error is one line on stderr and exit code 2, not a traceback.
 
-User errors are `UserError`s raised by `main`, and bad command lines: an unknown or malformed
+User errors are `UserError`s raised by `main`; file-system errors (an `OSError` such as a full
+disk, a read-only directory, a file where a directory should be: `ibc_jax.io.USER_ERRNOS`),
+reported with the path the OS names; and bad command lines: an unknown or malformed
 flag, a config file (`ml_collections.config_flags`) that is missing or whose `get_config` fails,
 an override of a config field that does not exist (`--config.foo.bar=1`). ml_collections parses
 the default config file and its overrides already when the flag is defined (at import), so
@@ -19,6 +21,7 @@ from ml_collections import config_flags
 from ml_collections.config_flags.config_flags import ConfigFileFlagParser
 
 from ibc_jax.errors import UserError
+from ibc_jax.io import USER_ERRNOS, fs_error
 
 EXIT_USER_ERROR = 2
 
@@ -29,13 +32,19 @@ def _fail(message: str):
 
 
 def guarded(main: Callable) -> Callable:
-    """`main` with each `UserError` printed as `error: <message>` and `SystemExit(2)`."""
+    """`main` with each `UserError`, and each `OSError` of a file-system condition the user can
+    fix (`USER_ERRNOS`: disk full, read-only, not a directory, ...), printed as
+    `error: <message>` (one line naming the path) and `SystemExit(2)`."""
 
     def wrapped(argv):
         try:
             return main(argv)
         except UserError as e:
             _fail(str(e))
+        except OSError as e:
+            if e.errno not in USER_ERRNOS:
+                raise
+            _fail(str(fs_error(e, "(the OS names no file)", "file-system error")))
 
     wrapped.__name__ = getattr(main, "__name__", "main")
     wrapped.__doc__ = main.__doc__
