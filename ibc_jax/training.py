@@ -11,6 +11,12 @@ Non-finite values never reach a checkpoint or a log: each chunk also returns whe
 loss and every state value are finite, and a run that diverges stops with `TrainingDiverged`.
 A checkpoint that cannot be read, or restores non-finite values, is named in a warning and the
 next older one is used (`CheckpointError` when none is good).
+
+One job at a time per run directory: `train` holds `workdir/.lock` (`ibc_jax.io.lock`; a second
+job gets a `LockedError` naming it and the holder's PID) and, under it, removes what a killed
+job left (unfinished orbax `*.orbax-checkpoint-tmp*` steps, temp files). `metrics.jsonl` is cut
+back to the restored step; a torn last line (a crash mid-write) is dropped with a warning, a
+corrupt line before it is a `UserError` naming the file and line.
 """
 
 from __future__ import annotations
@@ -33,7 +39,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ibc_jax.agents.common import AgentState
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_write
+from ibc_jax.io import atomic_write, fs_error, lock, remove_litter
+
+LOCK_FILE = ".lock"  # in the run directory
 
 
 class CheckpointError(UserError):
@@ -128,6 +136,34 @@ def check_data(data: dict[str, Any], cfg: TrainConfig) -> int:
     return size
 
 
+def read_metrics(path: str) -> list[dict]:
+    """The rows of a `metrics.jsonl`. A torn last line (a job killed or out of disk space while
+    writing it) is dropped with a warning naming the file; an unreadable line before the last
+    one, or a row without an integer `step`, is a `UserError` naming the file and line."""
+    try:
+        with open(path, "rb") as f:
+            lines = f.read().split(b"\n")
+    except OSError as e:
+        raise fs_error(e, path, "cannot read") from None
+    numbered = [(i + 1, line) for i, line in enumerate(lines) if line.strip()]
+    rows = []
+    for k, (number, line) in enumerate(numbered):
+        try:
+            row = json.loads(line.decode("utf-8"))
+            if not (isinstance(row, dict) and isinstance(row.get("step"), int)):
+                raise ValueError("not a row with an integer 'step'")
+        except (UnicodeDecodeError, ValueError) as e:
+            if k == len(numbered) - 1:  # the last line: the write a crash cut off
+                logging.warning("%s: line %d is cut off (a run stopped while writing it): "
+                                "dropped", path, number)
+                break
+            reason = e.msg if isinstance(e, json.JSONDecodeError) else str(e)
+            raise UserError(f"{path}: line {number}: not a metrics row ({reason}); delete the "
+                            "line (or the file) to resume") from None
+        rows.append(row)
+    return rows
+
+
 class _MetricsLog:
     """`metrics.jsonl` plus TensorBoard; rows past a resumed step are dropped first."""
 
@@ -137,9 +173,7 @@ class _MetricsLog:
         if workdir is None:
             return
         if os.path.exists(self.path):
-            with open(self.path) as f:
-                rows = [r for r in (json.loads(line) for line in f if line.strip())
-                        if r["step"] <= resume_step]
+            rows = [r for r in read_metrics(self.path) if r["step"] <= resume_step]
             atomic_write(self.path, lambda f: f.writelines(json.dumps(r) + "\n" for r in rows))
         try:
             from tensorboardX import SummaryWriter
@@ -151,8 +185,11 @@ class _MetricsLog:
     def write(self, step: int, metrics: dict[str, float]) -> None:
         if self.path is None:
             return
-        with open(self.path, "a") as f:
-            f.write(json.dumps({"step": step, **metrics}) + "\n")
+        try:
+            with open(self.path, "a") as f:
+                f.write(json.dumps({"step": step, **metrics}) + "\n")
+        except OSError as e:
+            raise fs_error(e, self.path) from None
         if self.writer is not None:
             for name, value in metrics.items():
                 self.writer.add_scalar(name, value, step)
@@ -302,9 +339,38 @@ def train(
 
     Unusable checkpoints are moved to `workdir/bad_checkpoints/` and training resumes from the
     newest good one (`CheckpointError` if none is). `TrainingDiverged` when a chunk's mean loss
-    or the state is not finite; that chunk is neither logged nor saved.
+    or the state is not finite; that chunk is neither logged nor saved. The run holds
+    `workdir/.lock` throughout (`LockedError` when another job holds it).
     """
     check_data(data, cfg)
+    if workdir is None:
+        return _train(agent, state, data, cfg, None, eval_fn, mesh, progress)
+    with lock(os.path.join(workdir, LOCK_FILE), f"the training run in {workdir}"):
+        # Under the lock no other job writes here: what is unfinished was left by a killed one.
+        remove_litter(os.path.join(workdir, "checkpoints"), ("*.orbax-checkpoint-tmp*",),
+                      "a killed training job")
+        remove_litter(workdir, ("*.tmp-*",), "a killed training job")
+        return _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress)
+
+
+def _save(mngr: ocp.CheckpointManager, step: int, state: AgentState | None) -> None:
+    """Saves `state` at `step` (None: waits for the saves in flight); a file-system error (disk
+    full, read-only) is a one-line `FileSystemError` naming the checkpoint directory."""
+    try:
+        if state is None:
+            mngr.wait_until_finished()
+        else:
+            mngr.save(step, args=ocp.args.StandardSave(state))
+    except Exception as e:
+        cause = e
+        while cause is not None and not isinstance(cause, OSError):
+            cause = cause.__cause__ or cause.__context__
+        if cause is None:
+            raise
+        raise fs_error(cause, str(mngr.directory), "cannot save a checkpoint") from None
+
+
+def _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress):
     chains = state.sampler_state.get("chains") if isinstance(state.sampler_state, dict) else None
     if chains is not None and chains.shape[0] != len(jax.tree_util.tree_leaves(data)[0]):
         raise UserError(f"the state's persistent chains cover {chains.shape[0]} examples, the "
@@ -361,7 +427,7 @@ def train(
             if mngr is not None and (
                 step == end or (cfg.checkpoint_every and step % cfg.checkpoint_every == 0)
             ):
-                mngr.save(step, args=ocp.args.StandardSave(state))
+                _save(mngr, step, state)
             if bar is not None:
                 bar.update(n)
                 bar.set_postfix(loss=f"{row.get('train/loss', float('nan')):.4f}")
@@ -369,7 +435,9 @@ def train(
         if bar is not None:
             bar.close()
         if mngr is not None:
-            mngr.wait_until_finished()
-            mngr.close()
+            try:
+                _save(mngr, step, None)
+            finally:
+                mngr.close()
         log.close()
     return state, history

@@ -234,3 +234,97 @@ def test_two_devices_give_the_same_losses_as_one():
     result = subprocess.run([sys.executable, "-c", MULTI_DEVICE_SCRIPT], env=env,
                             capture_output=True, text=True, timeout=300)
     assert "MULTI_DEVICE_OK" in result.stdout, result.stdout + result.stderr
+
+
+# -- a run killed mid-write, run twice, or out of disk space -----------------------------------
+
+def test_a_torn_last_metrics_line_is_dropped_and_the_log_cut_to_the_checkpoint(whole_run, tmp_path,
+                                                                           caplog):
+    full, full_hist, killed = whole_run
+    workdir = _copy(killed, tmp_path / "run")
+    log = os.path.join(workdir, "metrics.jsonl")
+    # Killed by a full disk while writing step 50's row, after the step-40 checkpoint.
+    with open(log, "a") as f:
+        f.write(json.dumps(full_hist[4])[:25])
+    with caplog.at_level(logging.WARNING):
+        _, hist = train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+    assert any(log in r.getMessage() and "line 5" in r.getMessage() for r in caplog.records)
+    assert hist == full_hist[4:]
+    with open(log) as f:
+        rows = [json.loads(line) for line in f]
+    assert rows == full_hist  # each step once, no duplicated row
+
+
+def test_a_corrupt_metrics_line_before_the_last_is_one_user_error(whole_run, tmp_path):
+    _, _, killed = whole_run
+    workdir = _copy(killed, tmp_path / "run")
+    log = os.path.join(workdir, "metrics.jsonl")
+    lines = open(log).read().splitlines()
+    lines[1] = lines[1][:10]
+    open(log, "w").write("\n".join(lines) + "\n")
+    with pytest.raises(UserError) as info:
+        train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+    assert str(info.value).startswith(f"{log}: line 2: not a metrics row")
+    assert "\n" not in str(info.value)
+
+
+def test_a_second_job_on_the_run_directory_is_refused(tmp_path):
+    from ibc_jax.io import LockedError
+
+    workdir = str(tmp_path / "run")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom ibc_jax.io import lock\n"
+         "with lock(sys.argv[1], 'x'):\n    print('locked', flush=True)\n    time.sleep(120)",
+         os.path.join(workdir, ".lock")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(LockedError) as info:
+            train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+        assert str(info.value).startswith(f"{os.path.join(workdir, '.lock')}: the training run "
+                                          f"in {workdir} is in use by another job "
+                                          f"(PID {holder.pid})")
+        assert sorted(os.listdir(workdir)) == [".lock"]  # nothing touched
+    finally:
+        holder.kill()
+        holder.wait()
+    _, hist = train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+    assert hist[-1]["step"] == 60
+
+
+def test_a_killed_jobs_litter_is_removed_on_the_next_run(whole_run, tmp_path, caplog):
+    _, full_hist, killed = whole_run
+    workdir = _copy(killed, tmp_path / "run")
+    tmp_step = os.path.join(workdir, "checkpoints", "60.orbax-checkpoint-tmp-1700000000")
+    os.makedirs(os.path.join(tmp_step, "default"))
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    tmp_file = os.path.join(workdir, f"metrics.jsonl.tmp-{dead.pid}")
+    open(tmp_file, "w").write("{half")
+    with caplog.at_level(logging.WARNING):
+        _, hist = train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+    assert hist == full_hist[4:]
+    assert not os.path.exists(tmp_step) and not os.path.exists(tmp_file)
+    text = " ".join(r.getMessage() for r in caplog.records)
+    assert tmp_step in text and tmp_file in text
+    assert sorted(os.listdir(os.path.join(workdir, "checkpoints"))) == ["40", "60"]
+
+
+def test_a_full_disk_while_logging_is_one_line_naming_the_log(tmp_path, monkeypatch):
+    import errno
+
+    from ibc_jax.io import FileSystemError
+
+    workdir = str(tmp_path / "run")
+    real_open = open
+
+    def full_after_first_row(file, mode="r", *args, **kwargs):
+        if str(file).endswith("metrics.jsonl") and "a" in mode and os.path.exists(file):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_open(file, mode, *args, **kwargs)
+
+    monkeypatch.setattr("builtins.open", full_after_first_row)
+    with pytest.raises(FileSystemError) as info:
+        train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+    assert str(info.value) == (f"{os.path.join(workdir, 'metrics.jsonl')}: cannot write (No "
+                               "space left on device; the disk is full: free space or choose "
+                               "another directory)")
