@@ -23,11 +23,17 @@ minimum-jerk interpolation); there is no Python loop over frames.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import os
+import re
 
 import numpy as np
 
 from data_prep.gaze.table import GazeTable, from_world, meta_path, write_table
+from ibc_jax.errors import UserError
+from ibc_jax.io import atomic_json, check_writable, lock, remove_litter
+from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH
 
 
 @dataclasses.dataclass(frozen=True)
@@ -303,13 +309,105 @@ def corpus_complete(out: str) -> bool:
                os.path.exists(meta_path(os.path.join(out, f"{n}.csv"))) for n, _, _ in CORPUS)
 
 
+# Bump when the simulator's model changes what a seed produces: corpora of another version are
+# refused (`build_corpus`), not reused.
+SIMULATOR_VERSION = 1
+MANIFEST = "corpus.json"  # in the corpus directory: the settings that made it
+LOCK = ".corpus.lock"
+MAX_NUM_FRAMES = 1_000_000  # per session: 9.3 h at 30 fps, ~0.4 GB of arrays while simulating
+
+
+def corpus_manifest(num_frames: int, seed: int = 0) -> dict:
+    """The settings that make the default corpus: simulator version, frames per session, seed,
+    the sessions (`CORPUS`) and a fingerprint of the model's parameters (`SimConfig` defaults,
+    `STYLES`), so a changed model is told apart even without a version bump."""
+    model = repr((dataclasses.asdict(SimConfig()), {k: dataclasses.asdict(v)
+                                                     for k, v in sorted(STYLES.items())}))
+    return {"simulator_version": SIMULATOR_VERSION, "num_frames": int(num_frames),
+            "seed": int(seed), "corpus": [list(c) for c in CORPUS],
+            "model": hashlib.sha1(model.encode()).hexdigest()[:12]}
+
+
+def check_num_frames(num_frames) -> None:
+    """`UserError` unless `num_frames` (frames per simulated session) is an integer in
+    [EPISODE_LENGTH, MAX_NUM_FRAMES]."""
+    if isinstance(num_frames, bool) or not isinstance(num_frames, (int, np.integer)) or not (
+            EPISODE_LENGTH <= num_frames <= MAX_NUM_FRAMES):
+        raise UserError(f"num_frames (frames per simulated session) must be an integer in "
+                        f"[{EPISODE_LENGTH}, {MAX_NUM_FRAMES}] (one episode .. 9.3 h at 30 fps), "
+                        f"got {num_frames!r}")
+
+
+def _read_manifest(path: str) -> dict:
+    try:
+        with open(path, encoding="utf-8") as f:
+            manifest = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"{path}: unreadable corpus manifest ({e}); delete the corpus "
+                        "directory to rebuild it") from None
+    if not isinstance(manifest, dict):
+        raise UserError(f"{path}: not a corpus manifest (a JSON object); delete the corpus "
+                        "directory to rebuild it")
+    return manifest
+
+
+def _table_settings(out: str) -> dict:
+    """`{"num_frames": ..., "seed": ...}` of a corpus written before manifests existed, from its
+    tables (data lines / people, cheaply counted) and sidecars (`source`: the session's seed)."""
+    frames, seeds = set(), set()
+    for i, (name, p, _) in enumerate(CORPUS):
+        path = os.path.join(out, f"{name}.csv")
+        with open(path, "rb") as f:
+            lines = sum(block.count(b"\n") for block in iter(lambda: f.read(1 << 20), b""))
+        frames.add((lines - 1) // p)
+        with open(meta_path(path), encoding="utf-8") as f:
+            source = str(json.load(f).get("source", ""))
+        m = re.fullmatch(r"simulator\(seed=(\d+)\)", source)
+        seeds.add((int(m.group(1)) - i) // 1000 if m else None)
+    return {"num_frames": frames.pop() if len(frames) == 1 else sorted(frames),
+            "seed": seeds.pop() if len(seeds) == 1 else sorted(seeds, key=str)}
+
+
+def _mismatch(out: str, have: dict, want: dict, where: str) -> UserError:
+    diff = [k for k in want if have.get(k) != want[k]]
+    listed = ", ".join(f"{k} {have.get(k)!r} (asked: {want[k]!r})" if k != "corpus" else
+                       "the sessions (CORPUS)" for k in diff)
+    return UserError(f"{out}: the corpus there was built with other settings ({where}): "
+                     f"{listed}; use another corpus_dir, or delete {out} to rebuild it")
+
+
 def build_corpus(out: str, num_frames: int = 30_000, seed: int = 0, force: bool = False) -> bool:
-    """Writes the default corpus' tables to `out` (one line printed per table); returns False
-    (and writes nothing) if the corpus is complete and not `force`."""
-    if corpus_complete(out) and not force:
-        return False
-    for name, table, _ in default_corpus(num_frames, seed):
-        write_table(table, os.path.join(out, f"{name}.csv"))
-        print(f"  {name}: {table.num_frames} frames, {table.num_people} people, "
-              f"{100 * (1 - table.valid.mean()):.1f}% invalid", flush=True)
+    """Writes the default corpus' tables to `out` (one line printed per table) and its manifest
+    (`corpus.json`: `corpus_manifest`); returns False (and writes nothing) if the corpus is
+    complete and not `force`.
+
+    A complete corpus made with other settings (frames per session, seed, sessions, simulator
+    version or model) is refused (`UserError` naming the settings that differ), never reused;
+    one without a manifest (older code) is checked by its tables' frame counts and seeds, and
+    gets a manifest when they agree. The build holds `out/.corpus.lock` (`ibc_jax.io.lock`)
+    and first removes temp files a killed build left."""
+    check_num_frames(num_frames)
+    check_writable(out, "corpus_dir")
+    with lock(os.path.join(out, LOCK), f"the corpus build in {out}"):
+        remove_litter(out, ("*.tmp-*",), "a killed corpus build")
+        want = corpus_manifest(num_frames, seed)
+        mpath = os.path.join(out, MANIFEST)
+        have = _read_manifest(mpath) if os.path.exists(mpath) else None
+        complete = corpus_complete(out)
+        if not force:
+            if have is not None and have != want:
+                raise _mismatch(out, have, want, mpath)
+            if complete:
+                if have is None:
+                    found = _table_settings(out)
+                    if any(found[k] != want[k] for k in found):
+                        raise _mismatch(out, found, {k: want[k] for k in found},
+                                        "its tables; no corpus.json")
+                    atomic_json(mpath, want)
+                return False
+        atomic_json(mpath, want)  # first: the tables being written belong to these settings
+        for name, table, _ in default_corpus(num_frames, seed):
+            write_table(table, os.path.join(out, f"{name}.csv"))
+            print(f"  {name}: {table.num_frames} frames, {table.num_people} people, "
+                  f"{100 * (1 - table.valid.mean()):.1f}% invalid", flush=True)
     return True
