@@ -21,7 +21,20 @@ from __future__ import annotations
 import numpy as np
 
 from data_prep.gaze.table import GazeTable
+from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
+
+
+def check_episode_settings(stride, max_gap, length=EPISODE_LENGTH) -> None:
+    """`UserError` naming the first bad setting: `stride` (frames between episode starts) an
+    integer >= 1, `max_gap` (longest interpolated gap, frames) an integer >= 0, `length`
+    (frames per episode) an integer >= 2."""
+    for name, value, minimum, what in (
+            ("stride", stride, 1, "frames between episode starts"),
+            ("max_gap", max_gap, 0, "longest gap of invalid frames interpolated"),
+            ("length", length, 2, "frames per episode")):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+            raise UserError(f"{name} ({what}) must be an integer >= {minimum}, got {value!r}")
 
 
 def fill_gaps(values: np.ndarray, valid: np.ndarray, max_gap: int):
@@ -55,13 +68,13 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
     frame of an episode); False = only the facilitator's, missing participants zeroed and
     flagged per frame (module doc). `counts`: candidate, kept and dropped episodes,
     interpolated frames, long-gap frames, and `masked_participant_frames` (participant frames
-    flagged missing inside the kept episodes; always 0 under the paper rule).
+    flagged missing inside the kept episodes; always 0 under the paper rule). Bad settings
+    raise `UserError` naming the field (`check_episode_settings`).
     """
-    if stride < 1 or length < 2:
-        raise ValueError(f"stride must be >= 1 and length >= 2, got {stride}, {length}")
+    check_episode_settings(stride, max_gap, length)
     parts = table.participants
     if len(parts) > MAX_PARTICIPANTS:
-        raise ValueError(f"{table.name}: {len(parts)} participants, at most {MAX_PARTICIPANTS}")
+        raise UserError(f"{table.name}: {len(parts)} participants, at most {MAX_PARTICIPANTS}")
     t_len, p = table.num_frames, table.num_people
     yaw, pitch, usable = np.zeros((t_len, p)), np.zeros((t_len, p)), np.zeros((t_len, p), bool)
     for i in range(p):

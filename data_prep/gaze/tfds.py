@@ -29,11 +29,12 @@ import tensorflow_datasets as tfds
 from etils import epath
 
 from data_prep import shards
-from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.episodes import check_episode_settings, make_episodes
 from data_prep.gaze.splits import PARTS, make_splits, scheme_folds, split_name
 from data_prep.gaze.table import FACILITATOR_TYPES, read_meta, read_table
 from data_prep.shards import ShardError
 from ibc_jax.errors import UserError
+from ibc_jax.io import lock, remove_litter
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
 
 __all__ = ["CorpusError", "GazeFacilitation", "ShardConfig", "ShardError", "build", "cells",
@@ -62,6 +63,7 @@ class ShardConfig(tfds.core.BuilderConfig):
 
     def __init__(self, *, scheme: str, k: int = 3, stride: int = 10, max_gap: int = 5,
                  folds: tuple | None = None, require_participants: bool = True, **kwargs):
+        check_episode_settings(stride, max_gap)
         kwargs.setdefault("version", GazeFacilitation.VERSION)
         super().__init__(**kwargs)
         self.scheme, self.k, self.stride, self.max_gap = scheme, k, stride, max_gap
@@ -183,17 +185,31 @@ def make_builder(data_dir: str, config: ShardConfig | str = "paper_2fold"):
     return GazeFacilitation(data_dir=data_dir, config=config)
 
 
+def lock_path(builder) -> str:
+    """The lock file of a builder's shards: `<data_dir>/<name>/<config>/.lock`, beside the
+    version directories (and TFDS' unfinished `incomplete.*` ones)."""
+    return os.path.join(os.path.dirname(os.fspath(builder.data_dir)), ".lock")
+
+
 def build(data_dir: str, corpus_dir: str, config: ShardConfig | str = "paper_2fold"):
-    """Writes the shards (no-op if this version/config is already complete); returns builder."""
+    """Writes the shards (no-op if this version/config is already complete); returns builder.
+
+    Holds the shard directory's lock (`lock_path`; a second job gets a `LockedError` naming it
+    and the holder's PID) and, under it, removes what a killed build left (TFDS `incomplete.*`
+    directories, temp files)."""
     builder = make_builder(data_dir, config)
-    fresh = not builder.is_prepared()
-    if fresh:
-        _corpus_tables(corpus_dir)  # TFDS would fail with an AssertionError
-    builder.download_and_prepare(
-        download_config=tfds.download.DownloadConfig(manual_dir=corpus_dir))
-    if fresh:
-        shards.write_checksums(builder.data_dir, [f for split in builder.info.splits.values()
-                                                  for f in split.filenames])
+    with lock(lock_path(builder), f"the shards {builder.builder_config.name}"):
+        remove_litter(os.path.dirname(lock_path(builder)), ("incomplete.*",),
+                      "a killed shard build")
+        remove_litter(os.fspath(builder.data_dir), ("*.tmp-*",), "a killed shard build")
+        fresh = not builder.is_prepared()
+        if fresh:
+            _corpus_tables(corpus_dir)  # TFDS would fail with an AssertionError
+        builder.download_and_prepare(
+            download_config=tfds.download.DownloadConfig(manual_dir=corpus_dir))
+        if fresh:
+            shards.write_checksums(builder.data_dir, [
+                f for split in builder.info.splits.values() for f in split.filenames])
     return builder
 
 

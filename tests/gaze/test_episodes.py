@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from data_prep.gaze.episodes import fill_gaps, make_episodes
 from ibc_jax.tasks.gaze.episodes import FRAME_OBS_DIM, episode_observations, training_pairs
@@ -142,3 +143,14 @@ def test_eighty_percent_coverage_keeps_most_episodes_with_the_lenient_rule():
     paper, pc = make_episodes(t)
     assert lc["candidates"] == pc["candidates"] == 26
     assert lc["kept"] >= 0.7 * lc["candidates"] and pc["kept"] <= 0.3 * pc["candidates"]
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(stride=0), "stride"), (dict(stride=-2), "stride"), (dict(stride=1.5), "stride"),
+    (dict(max_gap=-3), "max_gap"), (dict(length=1), "length"), (dict(length=-1), "length"),
+])
+def test_bad_settings_are_user_errors_naming_the_field(kwargs, field):
+    from ibc_jax.errors import UserError
+
+    with pytest.raises(UserError, match=rf"^{field} \(.*\) must be an integer >= "):
+        make_episodes(small_table(t=8), **kwargs)

@@ -279,3 +279,66 @@ def test_pipeline_shards_follow_the_gaze_config_episode_rule(tmp_path):
     paper_record = pipeline.run_record(mse, g)
     assert "require_participants" not in paper_record["data"]  # paper runs keep their tags
     assert pipeline.run_tag(pipeline.run_record(mse, lenient)) != pipeline.run_tag(paper_record)
+
+
+def _tiny_corpus(corpus, frames=120):
+    for i in range(2):
+        table, _ = simulate_session(SimConfig(num_people=4, num_frames=frames,
+                                              facilitator_type="teacher"), seed=i, name=f"s{i}")
+        write_table(table, str(corpus / f"s{i}.csv"))
+    return str(corpus)
+
+
+def test_a_second_build_of_the_shards_is_refused_naming_the_lock(tmp_path):
+    import subprocess
+    import sys
+
+    from data_prep.gaze.tfds import lock_path, make_builder
+    from ibc_jax.io import LockedError
+
+    corpus = _tiny_corpus(tmp_path / "corpus")
+    cfg = ShardConfig(name="lock_k2", scheme="kfold", k=2, stride=40)
+    path = lock_path(make_builder(str(tmp_path / "tfds"), cfg))
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom ibc_jax.io import lock\n"
+         "with lock(sys.argv[1], 'x'):\n    print('locked', flush=True)\n    time.sleep(120)",
+         path], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(LockedError) as info:
+            build(str(tmp_path / "tfds"), corpus, cfg)
+        assert str(info.value).startswith(f"{path}: the shards lock_k2 is in use by another "
+                                          f"job (PID {holder.pid})")
+        assert os.listdir(os.path.dirname(path)) == [".lock"]  # TFDS did not start
+    finally:
+        holder.kill()
+        holder.wait()
+    assert cells(build(str(tmp_path / "tfds"), corpus, cfg)) == [("teacher", 0), ("teacher", 1)]
+
+
+def test_a_killed_builds_incomplete_directory_is_removed(tmp_path, caplog):
+    import logging
+
+    from data_prep.gaze.tfds import lock_path, make_builder
+
+    corpus = _tiny_corpus(tmp_path / "corpus")
+    cfg = ShardConfig(name="litter_k2", scheme="kfold", k=2, stride=40)
+    root = os.path.dirname(lock_path(make_builder(str(tmp_path / "tfds"), cfg)))
+    left = os.path.join(root, "incomplete.AB12CD_1.3.0")
+    os.makedirs(left)
+    open(os.path.join(left, "gaze_facilitation-teacher_fold0_train.tfrecord-00000-of-00001"),
+         "wb").write(b"\x00" * 10)
+    with caplog.at_level(logging.WARNING):
+        builder = build(str(tmp_path / "tfds"), corpus, cfg)
+    assert not os.path.exists(left) and any(left in r.getMessage() for r in caplog.records)
+    assert sorted(os.listdir(root)) == [".lock", "1.3.0"]
+    assert len(load_split(builder, "teacher_fold0_test"))
+
+
+@pytest.mark.parametrize("kwargs, field", [(dict(stride=0), "stride"),
+                                           (dict(max_gap=-3), "max_gap")])
+def test_bad_shard_settings_are_refused_before_tfds_starts(kwargs, field):
+    from ibc_jax.errors import UserError
+
+    with pytest.raises(UserError, match=rf"^{field} \("):
+        ShardConfig(name="bad", scheme="kfold", k=2, **kwargs)
