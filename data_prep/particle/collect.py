@@ -48,9 +48,10 @@ def collect_dataset(dim: int, num_episodes: int, replicas: int, dataset_path: st
     if policy not in POLICIES:
         raise UserError(f"policy must be one of {sorted(POLICIES)}, got {policy!r}")
     start = time.time()
-    episodes = collect_episodes(dim, num_episodes * replicas, seed, POLICIES[policy])
-    rollout_s = time.time() - start
-    particle_tfds.write_dataset(episodes, dim, dataset_path, replicas, POLICIES[policy])
+    with particle_tfds.dataset_lock(dataset_path, dim):  # before collecting: one job at a time
+        episodes = collect_episodes(dim, num_episodes * replicas, seed, POLICIES[policy])
+        rollout_s = time.time() - start
+        particle_tfds.write_dataset(episodes, dim, dataset_path, replicas, POLICIES[policy])
     return dict(dim=dim, episodes=num_episodes * replicas, shards=replicas,
                 oracle_success=float(episodes["metrics"]["success"].mean()),
                 rollout_s=round(rollout_s, 2), total_s=round(time.time() - start, 2),

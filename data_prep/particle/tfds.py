@@ -35,6 +35,7 @@ from etils import epath
 from data_prep import shards
 from data_prep.shards import MissingShardError, ShardError
 from ibc_jax.errors import UserError
+from ibc_jax.io import lock, remove_litter
 from ibc_jax.tasks.particle import env as particle
 
 DIMS = (1, 2, 4, 8, 16, 32)
@@ -101,25 +102,39 @@ class ParticleOracle(tfds.core.GeneratorBasedBuilder):
             }
 
 
+def dataset_lock(data_dir: str, dim: int):
+    """The lock (`ibc_jax.io.lock`) of the dim's dataset, `<data_dir>/particle_oracle/dim_<N>/
+    .lock`: held while it is collected and written, so a second job is refused (naming the
+    lock file and the holder's PID) instead of colliding in TFDS' rename."""
+    root = os.path.dirname(dataset_dir(data_dir, dim))
+    return lock(os.path.join(root, ".lock"), f"the particle dataset {root}")
+
+
 def write_dataset(episodes: dict, dim: int, data_dir: str, num_shards: int,
                   policy: str = "oracle") -> ParticleOracle:
     """Writes `episodes` as `num_shards` TFRecord shards under `data_dir` (TFDS layout).
 
     Refuses to touch an existing dataset (TFDS would silently reuse it, whatever its policy).
+    Holds `dataset_lock` and, under it, removes what a killed write left (TFDS `incomplete.*`
+    directories).
     """
-    existing = os.path.join(dataset_dir(data_dir, dim), "dataset_info.json")
-    if os.path.exists(existing):
-        raise DatasetExistsError(f"a particle dataset already exists at {os.path.dirname(existing)}; "
-                              "remove it or choose another --dataset_path")
-    builder = ParticleOracle(config=f"dim_{dim}", data_dir=data_dir, episodes=episodes,
-                             policy=policy)
-    builder.download_and_prepare(
-        download_dir=os.path.join(data_dir, "downloads"),
-        download_config=tfds.download.DownloadConfig(num_shards=num_shards,
-                                                     try_download_gcs=False),
-    )
-    root = dataset_dir(data_dir, dim)
-    shards.write_checksums(root, [os.path.basename(p) for p in shard_paths(data_dir, dim)])
+    with dataset_lock(data_dir, dim):
+        existing = os.path.join(dataset_dir(data_dir, dim), "dataset_info.json")
+        if os.path.exists(existing):
+            raise DatasetExistsError(f"a particle dataset already exists at "
+                                     f"{os.path.dirname(existing)}; remove it or choose "
+                                     "another --dataset_path")
+        remove_litter(os.path.dirname(dataset_dir(data_dir, dim)), ("incomplete.*",),
+                      "a killed dataset write")
+        builder = ParticleOracle(config=f"dim_{dim}", data_dir=data_dir, episodes=episodes,
+                                 policy=policy)
+        builder.download_and_prepare(
+            download_dir=os.path.join(data_dir, "downloads"),
+            download_config=tfds.download.DownloadConfig(num_shards=num_shards,
+                                                         try_download_gcs=False),
+        )
+        root = dataset_dir(data_dir, dim)
+        shards.write_checksums(root, [os.path.basename(p) for p in shard_paths(data_dir, dim)])
     return builder
 
 

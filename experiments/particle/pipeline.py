@@ -13,7 +13,7 @@ import jax
 from absl import logging
 
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_json
+from ibc_jax.io import atomic_json, check_writable
 
 RERUN_HINT = "use a new --tag or --add_time"
 
@@ -42,6 +42,7 @@ def ensure_dataset(cfg) -> None:
             raise UserError(f"{os.path.dirname(info)} holds {found!r} demonstrations, "
                              f"config.data.policy asks for {wanted!r}")
         return
+    check_writable(cfg.dataset_path, "config.data.dataset_path (--dataset_path)")
     logging.info("no dataset at %s: collecting oracle demonstrations", info)
     collect.collect_dataset(cfg.dim, cfg.num_episodes, cfg.replicas, cfg.dataset_path,
                                   cfg.seed, cfg.policy)
@@ -82,6 +83,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
 
     check_config(config, skip_eval)
     configs.check_rerun(workdir, config, RERUN_HINT)
+    check_writable(workdir, "the run directory (--root_dir)")  # now, not after training
     # TensorFlow: imported once the config is known good.
     from data_prep.particle import tfds as particle_tfds
     from ibc_jax import rollout

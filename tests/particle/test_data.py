@@ -167,3 +167,35 @@ def test_checksum_sidecar_lists_every_shard(dataset):
         raw = open(p, "rb").read()
         assert sums[os.path.basename(p)] == {"bytes": len(raw),
                                              "sha256": hashlib.sha256(raw).hexdigest()}
+
+
+def test_a_second_job_writing_the_dataset_is_refused_and_litter_is_removed(tmp_path, caplog):
+    import logging
+    import subprocess
+    import sys
+
+    from ibc_jax.io import LockedError
+
+    data_dir = str(tmp_path / "tfds")
+    root = os.path.dirname(P.dataset_dir(data_dir, 2))
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom ibc_jax.io import lock\n"
+         "with lock(sys.argv[1], 'x'):\n    print('locked', flush=True)\n    time.sleep(120)",
+         os.path.join(root, ".lock")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(LockedError) as info:
+            collect.collect_dataset(2, 2, 1, data_dir, seed=0)
+        assert str(info.value).startswith(
+            f"{os.path.join(root, '.lock')}: the particle dataset {root} is in use by another "
+            f"job (PID {holder.pid})")
+        assert os.listdir(root) == [".lock"]
+    finally:
+        holder.kill()
+        holder.wait()
+    left = os.path.join(root, "incomplete.XYZ123_1.0.0")  # a write killed mid-way
+    os.makedirs(left)
+    with caplog.at_level(logging.WARNING):
+        collect.collect_dataset(2, 2, 1, data_dir, seed=0)
+    assert not os.path.exists(left) and any(left in r.getMessage() for r in caplog.records)
+    assert len(P.read_episodes(data_dir, 2)) == 2

@@ -201,3 +201,19 @@ def test_cli_bad_config_value_is_one_line(data_dir, tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert "error: network.depth must be an even number >= 2" in proc.stderr.splitlines()[-1]
     assert not os.path.exists(tmp_path / "particle_ibc_langevin" / "default")
+
+
+def test_cli_root_dir_that_is_a_file_is_one_line_before_anything_runs(data_dir, tmp_path):
+    env = dict(os.environ, PYTHONPATH=ROOT, TF_CPP_MIN_LOG_LEVEL="2")
+    root = tmp_path / "root"
+    root.write_text("a file, not a directory")
+    data = tmp_path / "data"
+    cmd = [sys.executable, "-m", "experiments.particle.train_eval", "--task=PARTICLE",
+           "--config=experiments/configs/particle_mse.py:tiny", f"--dataset_path={data}",
+           f"--root_dir={root}", "--progress=false", "--skip_eval"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: {root}") and "the run directory (--root_dir) is not " \
+        "writable (Not a directory; a file stands where a directory is needed" in last, last
+    assert not data.exists()  # checked before the dataset was collected
