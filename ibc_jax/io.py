@@ -135,6 +135,12 @@ def check_writable(path: str, what: str) -> str:
     return path
 
 
+def check_writable_dirs(named: dict[str, str]) -> None:
+    """`check_writable(path, name)` for each `{name: path}` (e.g. a config's output dirs)."""
+    for what, path in named.items():
+        check_writable(path, what)
+
+
 _PID_SUFFIX = re.compile(r"\.(?:tmp|old)-(\d+)$")  # atomic_write / atomic_directory
 
 

@@ -27,7 +27,7 @@ from absl import flags, logging
 from data_prep.gaze.simulator import CORPUS, build_corpus
 from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, tables
-from ibc_jax import cli, devices
+from ibc_jax import cli, devices, io
 
 
 def own_tables(corpus_dir: str) -> list[str]:
@@ -46,6 +46,7 @@ def run(ibc_config, mse_config, gaze_config, progress: bool = True) -> dict:
     g = gaze_config
     for config in (ibc_config, mse_config):
         pipeline.check_configs(config, g)
+    io.check_writable_dirs({f"gaze_config.{k}": g[k] for k in ("runs_dir", "data_dir", "results_dir")})
     print(f"[1/4] corpus: {g.corpus_dir}", flush=True)
     own = own_tables(g.corpus_dir)
     if own:

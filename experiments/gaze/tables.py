@@ -14,7 +14,7 @@ import os
 import numpy as np
 
 from data_prep.gaze.table import FACILITATOR_TYPES
-from ibc_jax.io import atomic_write, undefined_to_null
+from ibc_jax.io import atomic_directory, atomic_write, undefined_to_null
 
 LABELS = {"teacher": "Teacher", "musician": "Musician", "music_teacher": "Music teacher"}
 # Reported in the paper (shared/seed/paper.tex): {type: {agent: values}}.
@@ -197,7 +197,18 @@ def json_row(row: dict) -> dict:
     return out
 
 
+REPORT_FILES = ("tables.md", "tables.csv", "rows.jsonl", "trajectories_*.png")
+
+
 def write_report(rows: list[dict], out_dir: str) -> tuple[str, list[str]]:
+    """`_write_report` into a fresh directory that replaces `out_dir` whole once it is complete
+    (`ibc_jax.io.atomic_directory`): a kill never leaves new tables beside old plots."""
+    with atomic_directory(out_dir, expect=REPORT_FILES) as tmp:
+        md, plots = _write_report(rows, tmp)
+    return md, [os.path.join(out_dir, os.path.basename(p)) for p in plots]
+
+
+def _write_report(rows: list[dict], out_dir: str) -> tuple[str, list[str]]:
     """Writes `out_dir/{tables.md, tables.csv, rows.jsonl}` and one trajectory plot per
     (type, fold) whose runs kept their `rollouts.npz`; returns `(markdown, plot paths)`."""
     md, csv_text = make_tables(rows)

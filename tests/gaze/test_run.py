@@ -285,3 +285,16 @@ def test_new_design_fields_at_their_default_keep_run_directories(tmp_path):
     soft = pipeline.run_record(mse, g, GazeDesign(action="setpoint", servo_omega=30.0))
     assert soft["data"]["design"]["servo_omega"] == 30.0
     assert pipeline.run_tag(soft) != pipeline.run_tag(record)
+
+
+@pytest.mark.parametrize("field", ["runs_dir", "data_dir", "results_dir"])
+def test_an_output_directory_that_is_a_file_is_refused_before_any_work(tmp_path, field):
+    from ibc_jax.io import FileSystemError
+
+    ibc, mse, g = tiny_configs(tmp_path)
+    (tmp_path / "file").write_text("")
+    g[field] = str(tmp_path / "file")
+    with pytest.raises(FileSystemError, match=rf"^gaze_config.{field} .*file: is a file, not a "
+                                              "directory"):
+        run(ibc, mse, g, progress=False)
+    assert not os.path.exists(g.corpus_dir)  # nothing built

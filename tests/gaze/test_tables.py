@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -43,3 +45,60 @@ def test_make_tables_names_a_bad_rows_file(tmp_path, content, message):
         path.write_text(content)
     with pytest.raises(UserError, match=message):
         read_rows(str(path))
+
+
+def _rows_with_rollouts(tmp_path, types=("teacher",)):
+    rows = []
+    for ft in types:
+        for agent in ("ibc", "mse"):
+            workdir = tmp_path / "runs" / f"{agent}_{ft}"
+            workdir.mkdir(parents=True)
+            pred = np.zeros((3, 50, 2))
+            np.savez(workdir / "rollouts.npz", pred=pred, true=pred, goal=pred[:, -1],
+                     session=np.array(["s"] * 3), start=np.arange(3), fps=30.0)
+            rows.append(dict(row(agent, ft, 0, 0.5), workdir=str(workdir)))
+    return rows
+
+
+def test_write_report_replaces_the_whole_results_set(tmp_path):
+    from experiments.gaze.tables import write_report
+
+    out = tmp_path / "results"
+    md, plots = write_report(_rows_with_rollouts(tmp_path, ("teacher", "musician")), str(out))
+    assert sorted(os.listdir(out)) == ["rows.jsonl", "tables.csv", "tables.md",
+                                       "trajectories_musician_fold0.png",
+                                       "trajectories_teacher_fold0.png"]
+    assert all(os.path.isfile(p) and os.path.dirname(p) == str(out) for p in plots)
+    # A later run of one type: its set only, no plot of the previous run beside its tables.
+    write_report(_rows_with_rollouts(tmp_path / "later"), str(out))
+    assert sorted(os.listdir(out)) == ["rows.jsonl", "tables.csv", "tables.md",
+                                       "trajectories_teacher_fold0.png"]
+    assert sorted(os.listdir(tmp_path)) == ["later", "results", "runs"]
+
+
+def test_a_kill_during_the_report_leaves_the_previous_set_untouched(tmp_path, monkeypatch):
+    from experiments.gaze import tables
+
+    out = tmp_path / "results"
+    tables.write_report(_rows_with_rollouts(tmp_path), str(out))
+    before = {n: (out / n).read_bytes() for n in os.listdir(out)}
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tables, "plot_trajectories", killed)  # after the tables are written
+    with pytest.raises(KeyboardInterrupt):
+        tables.write_report(_rows_with_rollouts(tmp_path / "new", ("musician",)), str(out))
+    assert {n: (out / n).read_bytes() for n in os.listdir(out)} == before
+    assert sorted(os.listdir(tmp_path)) == ["new", "results", "runs"]  # no temp directory
+
+
+def test_write_report_refuses_a_directory_holding_other_files(tmp_path):
+    from experiments.gaze.tables import write_report
+    from ibc_jax.io import FileSystemError
+
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "notes.md").write_text("mine")
+    with pytest.raises(FileSystemError, match=r"holds \['notes.md'\]"):
+        write_report(_rows_with_rollouts(tmp_path), str(tmp_path / "results"))
+    assert os.listdir(tmp_path / "results") == ["notes.md"]
