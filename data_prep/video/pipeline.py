@@ -36,7 +36,7 @@ from data_prep.gaze import table as gaze_table
 from data_prep.video import equirect, faces, l2cs, seat_faces
 from data_prep.video import seats as seats_lib
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_write
+from ibc_jax.io import atomic_write, check_writable, lock, remove_litter
 
 WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which the user must "
                 "supply (--weights=...); writing NaN gaze with valid = 0 and the face detection "
@@ -142,6 +142,9 @@ def open_video(path: str):
     """-> (cv2.VideoCapture, fps, frame_count or -1, width, height); clear errors."""
     if not os.path.isfile(path):
         raise VideoError(f"--video '{path}' not found")
+    if os.path.getsize(path) == 0:
+        raise VideoError(f"--video '{path}' is empty (0 bytes): a copy or download that did not "
+                         "finish?")
     cap = cv2.VideoCapture(path)
     if not cap.isOpened():
         raise VideoError(f"--video '{path}': OpenCV cannot open it (unsupported codec/container?)")
@@ -368,13 +371,23 @@ def run(cfg: PipelineConfig, gaze_estimator=None, detector=None) -> dict:
     used when cfg.weights is None (tests / benchmarks inject random-weight models here).
     detector: optional face detector (see `faces`), default `cfg.detector`.
     Settings, video, seats file and weights are checked (UserErrors) before seat discovery
-    or any frame is processed.
+    or any frame is processed. One job per output: the run holds `<out>.lock` (a second job
+    gets a `LockedError` naming it and the holder's PID) and, under it, removes the temp files
+    a killed run left (of the table, its sidecar, seats file and parts).
     """
     cfg.validate()
     t_start = time.time()
     video = Video(cfg.video, *open_video(cfg.video))
     try:
-        return _run(cfg, video, gaze_estimator, detector, t_start)
+        out_dir = os.path.dirname(os.path.abspath(cfg.out))
+        check_writable(out_dir, "the directory of --out")
+        with lock(f"{cfg.out}.lock", f"the video pipeline's output {cfg.out}"):
+            stems = [os.path.basename(p) for p in (cfg.out, gaze_table.meta_path(cfg.out),
+                                                     seats_out_path(cfg.out))]
+            remove_litter(out_dir, tuple(f"{stem}.tmp-*" for stem in stems),
+                          "a killed video run")
+            remove_litter(str(parts_dir(cfg.out)), ("*.tmp-*",), "a killed video run")
+            return _run(cfg, video, gaze_estimator, detector, t_start)
     finally:
         video.cap.release()
 
@@ -404,8 +417,9 @@ def _run(cfg: PipelineConfig, video: Video, gaze_estimator, detector, t_start: f
 def _check_inputs(cfg: PipelineConfig, seats, parts: Path) -> None:
     """Seat count (when known) and facilitator type, before any heavy work."""
     if seats is not None:
-        _check_seat_count(seats, f"the seats file '{cfg.seats}'" if cfg.seats
-                          else f"{parts / 'manifest.json'}")
+        source = f"the seats file '{cfg.seats}'" if cfg.seats else f"{parts / 'manifest.json'}"
+        _check_seat_count(seats, source)
+        seats_lib.check_separation(seats, source, math.radians(cfg.seat_fov_deg))
     _check_facilitator_type(seats.facilitator_type if seats else cfg.facilitator_type, cfg)
 
 
@@ -435,6 +449,9 @@ def _final_seats(cfg: PipelineConfig, video: Video, seats, detector) -> seats_li
         logging.info("face widths (deg) from %d sampled frames: %s", len(frames),
                      [None if w is None else round(math.degrees(w), 1)
                       for w in seats.face_widths_rad])
+        seats_lib.check_separation(seats, f"the seats file '{cfg.seats}' (with the face widths "
+                                          "measured in the video)",
+                                   math.radians(cfg.seat_fov_deg))
         return seats
     logging.info("discovering seats from %d sampled frames", len(frames))
     seats, found = seats_lib.discover_seats(frames, detector, facilitator=0,

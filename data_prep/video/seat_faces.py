@@ -30,6 +30,14 @@ JUMP_WIDTHS = 1.0       # a move this far (face widths) between picks starts a n
 COAST_FRAMES = 15       # frames a lost track's position is still used as the reference
 MAX_FOV = math.radians(100.0)
 MIN_CROP_PX, MAX_CROP_PX = 128, 960
+WIDE_CROP_PX = (160, 640)  # side of the wide crop of a seat without a known face width
+SMALLEST_FACE_PX = 24   # the smallest face box the detectors look for (faces.HaarDetector)
+
+
+def smallest_face(seat_fov: float) -> float:
+    """The narrowest face (rad) a seat crop can find: `SMALLEST_FACE_PX` in the widest wide crop
+    (`WIDE_CROP_PX[1]` px over `seat_fov` rad); 2.8° at the default 75° crop."""
+    return SMALLEST_FACE_PX / WIDE_CROP_PX[1] * seat_fov
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,7 +64,7 @@ def seat_view(theta: float, phi: float, face_width: float | None, nearest: float
     angle (rad) to the nearest other seat; `seat_fov`: the wide crop's FOV (rad)."""
     if face_width is None:
         radius = min(0.5 * nearest, 0.4 * seat_fov)
-        size = int(np.clip(equirect.native_crop_width(frame_width, seat_fov), 160, 640))
+        size = int(np.clip(equirect.native_crop_width(frame_width, seat_fov), *WIDE_CROP_PX))
         return SeatView(theta, phi, None, radius, seat_fov, size, None)
     radius = max(0.75 * face_width, min(RADIUS_WIDTHS * face_width, 0.5 * nearest))
     fov = min(MAX_FOV, 2.0 * (radius + 0.75 * face_width))

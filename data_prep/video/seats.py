@@ -14,6 +14,12 @@ cluster must be seen in `min_fraction` of the frames; two nearby clusters (withi
 `SAME_TRACK_WIDTHS` face widths) that are (almost) never seen on the same frame are one person
 moving (the same track) and are joined; of two clusters seen together but closer than
 `MIN_FACE_GAP` face widths (closer than two faces can be), the weaker is dropped.
+
+A seats file is held to the same rule (`check_separation`): two seats closer than `MIN_FACE_GAP`
+face widths (the seat's `face_width_deg`, or, when unknown, the smallest face a seat crop finds,
+`seat_faces.smallest_face`: 1.5 x 2.8° = 4.2° at the default 75° crop) are refused, naming
+both: their crops would gate the same face (a seat's neighbourhood is at least 0.75 face widths
+and at most half the way to the next seat) and the other face would be lost.
 """
 from __future__ import annotations
 
@@ -135,8 +141,42 @@ def seats_from_dict(d: dict, source: str = "seats") -> Seats:
     if not isinstance(ftype, str):
         raise SeatsError(f"{source}: 'facilitator_type' must be a string, got {ftype!r}")
     widths = tuple(fw) if any(w is not None for w in fw) else ()
-    return Seats(tuple(float(equirect.wrap_angle(math.radians(a))) for a in az),
-                 tuple(math.radians(e) for e in el), fac, tuple(names), ftype, widths)
+    seats = Seats(tuple(float(equirect.wrap_angle(math.radians(a))) for a in az),
+                  tuple(math.radians(e) for e in el), fac, tuple(names), ftype, widths)
+    check_separation(seats, source)
+    return seats
+
+
+DEFAULT_SEAT_FOV = math.radians(75.0)  # the video pipeline's default --seat_fov_deg
+
+
+def min_separation(seats: Seats, i: int, j: int, seat_fov: float = DEFAULT_SEAT_FOV) -> float:
+    """Smallest angle (rad) seats i and j may be apart: `MIN_FACE_GAP` x the wider of their
+    face widths (`seat_faces.smallest_face(seat_fov)` where a width is unknown)."""
+    from data_prep.video import seat_faces
+
+    widths = [seats.face_width(k) for k in (i, j)]
+    floor = seat_faces.smallest_face(seat_fov)
+    return MIN_FACE_GAP * max(floor if w is None else w for w in widths)
+
+
+def check_separation(seats: Seats, source: str, seat_fov: float = DEFAULT_SEAT_FOV) -> None:
+    """`SeatsError` naming the first two seats (index, name, azimuth) closer than
+    `min_separation`: duplicates (-15° twice, or -15.001° and -15°) would share one face."""
+    d = equirect.angles_to_dir(np.asarray(seats.azimuths_rad, float),
+                               np.asarray(seats.elevations_rad, float))
+    for i in range(seats.num):
+        for j in range(i + 1, seats.num):
+            gap = float(equirect.angle_between(d[i], d[j]))
+            need = min_separation(seats, i, j, seat_fov)
+            if gap < need:
+                name = lambda k: (f"seat {k}" + (f" ({seats.names[k]})" if seats.names else "")
+                                  + f" at azimuth {math.degrees(seats.azimuths_rad[k]):.3f}°")
+                raise SeatsError(
+                    f"{source}: {name(i)} and {name(j)} are {math.degrees(gap):.3f}° apart, "
+                    f"closer than two faces can be ({math.degrees(need):.1f}° = {MIN_FACE_GAP} "
+                    "face widths): one face would be found for both and the other lost; "
+                    "remove the duplicate seat or correct its azimuth")
 
 
 def load_seats_json(path) -> Seats:

@@ -128,3 +128,34 @@ def test_detector_factory_errors(tmp_path):
     with pytest.raises(ValueError, match="'haar' or 'yunet'.*'dlib'"):
         faces.make_detector("dlib")
     assert isinstance(faces.make_detector("haar"), faces.HaarDetector)
+
+
+@pytest.mark.parametrize("azimuths, pair", [
+    ([-15, -15, 75, 179], ("seat 0 (person0) at azimuth -15.000°",
+                           "seat 1 (person1) at azimuth -15.000°")),
+    ([-15.001, -15, 75, 179], ("seat 0 (person0) at azimuth -15.001°",
+                               "seat 1 (person1) at azimuth -15.000°")),
+    ([-100, 75, 179, -179], ("seat 2 (person2) at azimuth 179.000°",
+                             "seat 3 (person3) at azimuth -179.000°")),  # across the seam
+])
+def test_seats_closer_than_two_faces_are_refused_naming_both(azimuths, pair):
+    with pytest.raises(seats.SeatsError) as info:
+        seats.seats_from_dict({"azimuths_deg": azimuths}, "s.json")
+    message = str(info.value)
+    assert message.startswith(f"s.json: {pair[0]} and {pair[1]} are ")
+    assert "closer than two faces can be (4.2° = 1.5 face widths)" in message
+
+
+def test_the_minimum_separation_follows_the_face_width():
+    from data_prep.video import seat_faces
+
+    # Unknown widths: 1.5 x the smallest face a 75° seat crop finds (24 of 640 px).
+    floor = seats.MIN_FACE_GAP * seat_faces.smallest_face(math.radians(75))
+    assert math.degrees(floor) == pytest.approx(1.5 * 24 / 640 * 75)
+    assert seats.seats_from_dict({"azimuths_deg": [-15, -10, 75]}).num == 3  # 5° > 4.2°
+    nine = lambda az: {"seats": [{"azimuth_deg": a, "face_width_deg": 9} for a in az]}
+    assert seats.seats_from_dict(nine([-15, 0, 75])).num == 3  # 15° >= 13.5°
+    with pytest.raises(seats.SeatsError, match=r"are 10\.000° apart, .*\(13\.5° = 1\.5 face"):
+        seats.seats_from_dict(nine([-15, -5, 75]))
+    # Elevation counts: one azimuth, faces one above the other.
+    assert seats.seats_from_dict({"azimuths_deg": [0, 0], "elevations_deg": [-20, 20]}).num == 2

@@ -241,6 +241,10 @@ def _never_called(crop):
     ("seats_without_type", r"facilitator type 'unknown' \(the seats file '.*s\.json' or"),
     ("one_seat", r"the seats file '.*one\.json' gives 1 seat\(s\); a gaze table needs at least 2"),
     ("bad_chunk", r"--chunk_frames must be >= 1, got 0"),
+    ("empty_video", r"--video '.*empty\.avi' is empty \(0 bytes\)"),
+    ("duplicate_seats", r"dup\.json: seat 0 \(person0\) at azimuth -15\.000° and seat 1 "
+                        r"\(person1\) at azimuth -15\.000° are 0\.000° apart, closer than two "
+                        r"faces can be"),
 ])
 def test_user_errors_come_first_and_name_the_input(assets, tmp_path, case, match):
     """Each user mistake is a UserError naming the file or flag, raised before seat discovery
@@ -252,6 +256,9 @@ def test_user_errors_come_first_and_name_the_input(assets, tmp_path, case, match
                                        else json.dumps({"seats": [{"azimuth_deg": "east"}]}))
     (tmp_path / "s.json").write_text(json.dumps({"azimuths_deg": AZ}))
     (tmp_path / "one.json").write_text(json.dumps({"azimuths_deg": [0]}))
+    (tmp_path / "empty.avi").write_bytes(b"")
+    (tmp_path / "dup.json").write_text(json.dumps({"azimuths_deg": [-15, -15, 75, 179],
+                                                   "facilitator_type": "teacher"}))
     (tmp_path / "not_zip.pkl").write_bytes(b"\x80\x02}q\x00.")
     kw = {"no_video": dict(video=str(tmp_path / "nope.mp4")),
           "video_is_dir": dict(video=str(tmp_path)),
@@ -266,7 +273,9 @@ def test_user_errors_come_first_and_name_the_input(assets, tmp_path, case, match
           "no_type": dict(facilitator_type="unknown"),
           "seats_without_type": dict(facilitator_type="unknown", seats=str(tmp_path / "s.json")),
           "one_seat": dict(seats=str(tmp_path / "one.json")),
-          "bad_chunk": dict(chunk_frames=0)}[case]
+          "bad_chunk": dict(chunk_frames=0),
+          "empty_video": dict(video=str(tmp_path / "empty.avi")),
+          "duplicate_seats": dict(seats=str(tmp_path / "dup.json"))}[case]
     out = tmp_path / "o.csv"
     with pytest.raises(UserError, match=match):
         pipeline.run(_cfg(assets, out, **kw), detector=_never_called)
@@ -394,3 +403,34 @@ def test_too_few_discovered_seats_stop_with_one_line(assets, tmp_path):
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith("error: seat discovery: no face seen")
+
+
+def test_a_second_job_on_one_output_is_refused_and_a_killed_runs_temp_files_removed(
+        assets, tmp_path, caplog):
+    from ibc_jax.errors import UserError
+
+    out = tmp_path / "o.csv"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom ibc_jax.io import lock\n"
+         "with lock(sys.argv[1], 'x'):\n    print('locked', flush=True)\n    time.sleep(120)",
+         f"{out}.lock"], cwd=REPO, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(UserError) as info:
+            pipeline.run(_cfg(assets, out), detector=_never_called)
+        assert str(info.value).startswith(f"{out}.lock: the video pipeline's output {out} is in "
+                                          f"use by another job (PID {holder.pid})")
+        assert os.listdir(tmp_path) == ["o.csv.lock"]
+    finally:
+        holder.kill()
+        holder.wait()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    litter = [tmp_path / f"o.csv.tmp-{dead.pid}", tmp_path / f"o.meta.json.tmp-{dead.pid}"]
+    for path in litter:
+        path.write_text("half")
+    with caplog.at_level(logging.WARNING):
+        pipeline.run(_cfg(assets, out, max_frames=4))
+    assert not any(p.exists() for p in litter)
+    assert all(any(str(p) in r.getMessage() for r in caplog.records) for p in litter)
+    _check_table(out, 4, 3)
