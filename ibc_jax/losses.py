@@ -6,6 +6,7 @@ Energies are "lower is better"; InfoNCE treats `-energy / temperature` as logits
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -37,8 +38,11 @@ class GradientPenaltyConfig:
     def __post_init__(self):
         if self.norm not in GRAD_NORMS:
             raise UserError(f"gradient_penalty.norm must be one of {GRAD_NORMS}, got {self.norm!r}")
-        if self.weight < 0:
-            raise UserError(f"gradient_penalty.weight must be >= 0, got {self.weight}")
+        for name in ("weight", "margin"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise UserError(f"gradient_penalty.{name} must be a finite number >= 0, got "
+                                f"{value}")
 
 
 def grad_norm(grads: jnp.ndarray, norm: str) -> jnp.ndarray:

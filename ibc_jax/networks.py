@@ -25,6 +25,10 @@ Norm = Literal["none", "layer", "batch"]
 NORMS = ("none", "layer", "batch")
 KERNEL_INITS = ("normal", "lecun")
 LAYERS = ("resnet", "mlp")
+# Size bounds: a trunk past them would not fit a machine's memory (XLA aborts the process
+# instead of raising); far above any useful setting (the original's largest: 2048 x 8).
+MAX_WIDTH = 1 << 16
+MAX_PARAM_BYTES = 1 << 30  # float32 parameters; Adam keeps three more copies while training
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +50,10 @@ class NetworkConfig:
             raise UserError(f"network.layers must be one of {LAYERS}, got {self.layers!r}")
         if self.width <= 0:
             raise UserError(f"network.width must be positive, got {self.width}")
+        if self.width > MAX_WIDTH:
+            raise UserError(f"network.width must be <= {MAX_WIDTH}, got {self.width}")
+        if not 1 <= self.depth <= 1024:
+            raise UserError(f"network.depth must be in [1, 1024], got {self.depth}")
         if self.layers == "resnet" and (self.depth < 2 or self.depth % 2):
             raise UserError("network.depth must be an even number >= 2 (blocks of two layers), "
                             f"got {self.depth}")
@@ -61,6 +69,21 @@ class NetworkConfig:
         if self.kernel_init not in KERNEL_INITS:
             raise UserError(f"network.kernel_init must be one of {KERNEL_INITS}, got "
                             f"{self.kernel_init!r}")
+        size = 4 * self.min_parameters()
+        if size > MAX_PARAM_BYTES:
+            raise UserError(
+                f"network.width = {self.width} with network.depth = {self.depth} needs at least "
+                f"{self.min_parameters():,} parameters ({size / 2**30:.1f} GiB as float32), "
+                f"more than the {MAX_PARAM_BYTES / 2**30:.0f} GiB allowed: lower network.width "
+                "or network.depth")
+
+    def min_parameters(self) -> int:
+        """Parameters of the trunk plus a one-unit head for a one-dimensional input (more for
+        wider inputs): the input layer (2w), the square hidden layers (w² + w each: `depth` of
+        them in a ResNet, `depth - 1` in an MLP) and the head (w + 1)."""
+        w = self.width
+        square = self.depth if self.layers == "resnet" else self.depth - 1
+        return 2 * w + square * (w * w + w) + w + 1
 
 
 def _initializers(kernel_init: str) -> tuple[Callable, Callable]:

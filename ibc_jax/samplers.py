@@ -10,6 +10,7 @@ whatever its number of iterations. Actions live in normalised units, inside `bou
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 
 import jax
@@ -20,6 +21,11 @@ from ibc_jax.normalizers import Bounds
 
 EnergyFn = Callable[[jnp.ndarray, jnp.ndarray], jnp.ndarray]
 NOISE_FORMS = ("original", "textbook")
+MAX_ITERATIONS = 1 << 20  # sampler iterations: one key each is allocated up front (lax.scan)
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,19 +55,24 @@ class LangevinConfig:
     again_stepsize_final: float = 1e-5
 
     def __post_init__(self):
-        if self.num_iterations < 1:
-            raise UserError(f"langevin.num_iterations must be >= 1, got {self.num_iterations}")
-        if self.again_num_iterations is not None and self.again_num_iterations < 1:
-            raise UserError(
-                f"langevin.again_num_iterations must be >= 1, got {self.again_num_iterations}"
-            )
+        if not 1 <= self.num_iterations <= MAX_ITERATIONS:
+            raise UserError(f"langevin.num_iterations must be in [1, {MAX_ITERATIONS}], got "
+                            f"{self.num_iterations}")
+        if self.again_num_iterations is not None and not (
+                1 <= self.again_num_iterations <= MAX_ITERATIONS):
+            raise UserError(f"langevin.again_num_iterations must be in [1, {MAX_ITERATIONS}], "
+                            f"got {self.again_num_iterations}")
         if self.noise_form not in NOISE_FORMS:
             raise UserError(f"langevin.noise_form must be one of {NOISE_FORMS}, got {self.noise_form!r}")
-        for name in ("stepsize_init", "stepsize_final", "delta_action_clip"):
-            if getattr(self, name) <= 0:
-                raise UserError(f"langevin.{name} must be positive, got {getattr(self, name)}")
-        if self.noise_scale < 0 or self.again_noise_scale < 0:
-            raise UserError("langevin.noise_scale and again_noise_scale must be >= 0")
+        for name in ("stepsize_init", "stepsize_final", "delta_action_clip",
+                     "again_stepsize_init", "again_stepsize_final"):
+            if not (_finite(getattr(self, name)) and getattr(self, name) > 0):
+                raise UserError(f"langevin.{name} must be a finite number > 0, got "
+                                f"{getattr(self, name)}")
+        for name in ("noise_scale", "again_noise_scale", "grad_scale", "stepsize_power"):
+            if not (_finite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise UserError(f"langevin.{name} must be a finite number >= 0, got "
+                                f"{getattr(self, name)}")
 
     def second_pass(self) -> LangevinConfig:
         """The configuration of the 'optimize again' chain."""
@@ -85,10 +96,15 @@ class DFOConfig:
     temperature: float = 1.0
 
     def __post_init__(self):
-        if self.num_iterations < 1:
-            raise UserError(f"dfo.num_iterations must be >= 1, got {self.num_iterations}")
-        if self.temperature <= 0:
-            raise UserError(f"dfo.temperature must be positive, got {self.temperature}")
+        if not 1 <= self.num_iterations <= MAX_ITERATIONS:
+            raise UserError(f"dfo.num_iterations must be in [1, {MAX_ITERATIONS}], got "
+                            f"{self.num_iterations}")
+        if not (_finite(self.temperature) and self.temperature > 0):
+            raise UserError(f"dfo.temperature must be a finite number > 0, got "
+                            f"{self.temperature}")
+        if not (_finite(self.noise_scale) and self.noise_scale >= 0):
+            raise UserError(f"dfo.noise_scale must be a finite number >= 0, got "
+                            f"{self.noise_scale}")
         if not 0 < self.noise_shrink <= 1:
             raise UserError(f"dfo.noise_shrink must be in (0, 1], got {self.noise_shrink}")
 

@@ -42,6 +42,7 @@ from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write, fs_error, lock, remove_litter
 
 LOCK_FILE = ".lock"  # in the run directory
+MAX_BATCH_SIZE = 1 << 20  # examples per step; more would not fit a machine's memory
 
 
 class CheckpointError(UserError):
@@ -68,6 +69,11 @@ class TrainConfig:
         for name in ("num_steps", "batch_size", "log_every"):
             if getattr(self, name) < 1:
                 raise UserError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        if self.batch_size > MAX_BATCH_SIZE:
+            raise UserError(f"train.batch_size must be <= {MAX_BATCH_SIZE}, got "
+                            f"{self.batch_size}")
+        if self.max_checkpoints < 1:
+            raise UserError(f"train.max_checkpoints must be >= 1, got {self.max_checkpoints}")
         for name in ("checkpoint_every", "eval_every"):
             value = getattr(self, name)
             if value < 0 or (value and value % self.log_every):

@@ -140,3 +140,37 @@ def test_knobs_newer_than_recorded_runs_stay_out_of_the_record_at_their_default(
     c.inference.average = 4
     assert operative(c)["inference"]["average"] == 4
     assert make_agent(c, 3, 2).config.inference.average == 4
+
+
+NAN = float("nan")
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("optimizer.learning_rate", NAN, r"optimizer.learning_rate must be a finite number > 0, "
+                                     r"got nan"),
+    ("optimizer.learning_rate", float("inf"), "optimizer.learning_rate must be a finite number"),
+    ("ibc.temperature", NAN, "ibc.temperature must be a finite number > 0"),
+    ("langevin.stepsize_init", NAN, "langevin.stepsize_init must be a finite number > 0"),
+    ("langevin.noise_scale", NAN, "langevin.noise_scale must be a finite number >= 0"),
+    ("dfo.temperature", NAN, "dfo.temperature must be a finite number > 0"),
+    ("gradient_penalty.weight", NAN, "gradient_penalty.weight must be a finite number >= 0"),
+    ("inference.coherence", NAN, "inference.coherence must be >= 0"),
+    ("chains.near_expert_std", NAN, "chains.near_expert_std must be >= 0"),
+    ("network.width", 10**9, r"network.width must be <= 65536, got 1000000000"),
+    ("network.depth", 10**6, r"network.depth must be in \[1, 1024\]"),
+    ("ibc.num_counter_examples", 10**7, r"ibc.num_counter_examples must be in \[1, 4096\]"),
+    ("inference.num_action_samples", 10**8, r"inference.num_action_samples must be in "
+                                            r"\[1, 65536\]"),
+    ("langevin.num_iterations", 10**9, r"langevin.num_iterations must be in \[1, 1048576\]"),
+    ("train.batch_size", 10**9, r"train.batch_size must be <= 1048576"),
+])
+def test_absurd_or_undefined_values_are_refused_naming_the_field(key, value, message):
+    """Values that would diverge at once (NaN) or allocate beyond memory (XLA aborts the
+    process: rc 134) are UserErrors naming the field, before anything runs."""
+    from ibc_jax.configs import check_config, set_dotted
+    from ibc_jax.errors import UserError
+
+    c = base_config()
+    set_dotted(c, key, value, "--config")
+    with pytest.raises(UserError, match=message):
+        check_config(c)

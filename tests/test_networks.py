@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ibc_jax.errors import UserError
 from ibc_jax.networks import MSEMLP, EnergyMLP, MLPDropoutTrunk, NetworkConfig, ResNetDenseTrunk
 
 
@@ -94,3 +95,22 @@ def test_bad_network_config_names_field(kwargs, field):
 
     with pytest.raises(UserError, match=f"network.{field}"):
         NetworkConfig(**kwargs)
+
+
+def test_a_trunk_too_large_for_memory_is_refused_naming_width_and_depth():
+    from ibc_jax.networks import MAX_PARAM_BYTES
+
+    big = NetworkConfig(width=2048, depth=8)  # the original's "best" configs: accepted
+    assert 4 * big.min_parameters() < MAX_PARAM_BYTES
+    # The estimate is a lower bound of the parameters flax creates (input width 1).
+    params = EnergyMLP(NetworkConfig(width=24, depth=4)).init(
+        jax.random.key(0), jnp.zeros((1, 0)), jnp.zeros((1, 1)))
+    count = sum(x.size for x in jax.tree_util.tree_leaves(params))
+    assert count == NetworkConfig(width=24, depth=4).min_parameters()
+    mlp = EnergyMLP(NetworkConfig(width=24, depth=3, layers="mlp")).init(
+        jax.random.key(0), jnp.zeros((1, 0)), jnp.zeros((1, 1)))
+    assert sum(x.size for x in jax.tree_util.tree_leaves(mlp)) == NetworkConfig(
+        width=24, depth=3, layers="mlp").min_parameters()
+    with pytest.raises(UserError, match=r"network.width = 16384 with network.depth = 2 needs at "
+                                        r"least 536,952,833 parameters \(2.0 GiB as float32\)"):
+        NetworkConfig(width=16384, depth=2)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -30,8 +31,9 @@ class OptimizerConfig:
     ema_decay: float = 0.0
 
     def __post_init__(self):
-        if self.learning_rate <= 0:
-            raise UserError(f"optimizer.learning_rate must be positive, got {self.learning_rate}")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise UserError(f"optimizer.learning_rate must be a finite number > 0, got "
+                            f"{self.learning_rate}")
         if not 0 <= self.ema_decay < 1:
             raise UserError(f"optimizer.ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.decay_steps < 1 or not 0 < self.decay_rate <= 1:

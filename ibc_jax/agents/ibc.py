@@ -8,6 +8,7 @@ Batches are `{"observation": [B, obs_dim], "action": [B, act_dim]}` in environme
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +28,10 @@ from ibc_jax.networks import EnergyMLP, NetworkConfig
 from ibc_jax.normalizers import Normalization
 
 SAMPLERS = ("langevin", "dfo", "uniform")
+# Sample counts beyond these would allocate more than a machine holds (each sample is a forward
+# pass of the energy network per observation): far above any useful value, refused as mistakes.
+MAX_SAMPLES = 1 << 16
+MAX_COUNTER_EXAMPLES = 4096
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +57,14 @@ class WarmStartConfig:
                             "num_uniform_samples >= 0 and num_iterations >= 1, got "
                             f"{self.num_warm_samples}, {self.num_uniform_samples}, "
                             f"{self.num_iterations}")
-        if self.std < 0:
+        for name in ("num_warm_samples", "num_uniform_samples"):
+            if getattr(self, name) > MAX_SAMPLES:
+                raise UserError(f"inference.warm_start.{name} must be <= {MAX_SAMPLES}, got "
+                                f"{getattr(self, name)}")
+        if self.num_iterations > samplers.MAX_ITERATIONS:
+            raise UserError(f"inference.warm_start.num_iterations must be <= "
+                            f"{samplers.MAX_ITERATIONS}, got {self.num_iterations}")
+        if not self.std >= 0:
             raise UserError(f"inference.warm_start.std must be >= 0, got {self.std}")
 
 
@@ -85,16 +97,17 @@ class InferenceConfig:
     average_temperature: float = 0.0
 
     def __post_init__(self):
-        if self.num_action_samples < 1:
-            raise UserError(f"inference.num_action_samples must be >= 1, got {self.num_action_samples}")
+        if not 1 <= self.num_action_samples <= MAX_SAMPLES:
+            raise UserError(f"inference.num_action_samples must be in [1, {MAX_SAMPLES}], got "
+                            f"{self.num_action_samples}")
         if self.sampler not in SAMPLERS:
             raise UserError(f"inference.sampler must be one of {SAMPLERS}, got {self.sampler!r}")
-        if self.coherence < 0:
+        if not (math.isfinite(self.coherence) and self.coherence >= 0):
             raise UserError(f"inference.coherence must be >= 0, got {self.coherence}")
         if not 1 <= self.average <= self.num_action_samples:
             raise UserError(f"inference.average must be in [1, num_action_samples = "
                             f"{self.num_action_samples}], got {self.average}")
-        if not self.average_temperature >= 0:
+        if not (math.isfinite(self.average_temperature) and self.average_temperature >= 0):
             raise UserError(f"inference.average_temperature must be >= 0, got "
                             f"{self.average_temperature}")
         if self.warm_start is not None and self.sampler != "langevin":
@@ -123,7 +136,7 @@ class ChainConfig:
         for name in ("restart_fraction", "fraction_near_expert"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UserError(f"chains.{name} must be in [0, 1], got {getattr(self, name)}")
-        if self.near_expert_std < 0:
+        if not (math.isfinite(self.near_expert_std) and self.near_expert_std >= 0):
             raise UserError(f"chains.near_expert_std must be >= 0, got {self.near_expert_std}")
 
 
@@ -144,8 +157,9 @@ class IBCConfig:
     chains: ChainConfig = ChainConfig()
 
     def __post_init__(self):
-        if self.num_counter_examples < 1:
-            raise UserError(f"ibc.num_counter_examples must be >= 1, got {self.num_counter_examples}")
+        if not 1 <= self.num_counter_examples <= MAX_COUNTER_EXAMPLES:
+            raise UserError(f"ibc.num_counter_examples must be in [1, {MAX_COUNTER_EXAMPLES}], "
+                            f"got {self.num_counter_examples}")
         for name in ("fraction_langevin", "fraction_dfo"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UserError(f"ibc.{name} must be in [0, 1], got {getattr(self, name)}")
@@ -154,8 +168,8 @@ class IBCConfig:
                 "ibc.fraction_langevin + ibc.fraction_dfo must be <= 1, got "
                 f"{self.fraction_langevin} + {self.fraction_dfo}"
             )
-        if self.temperature <= 0:
-            raise UserError(f"ibc.temperature must be positive, got {self.temperature}")
+        if not (math.isfinite(self.temperature) and self.temperature > 0):
+            raise UserError(f"ibc.temperature must be a finite number > 0, got {self.temperature}")
 
     def counter_example_split(self) -> tuple[int, int, int]:
         """(number refined by Langevin, by DFO, left uniform)."""
