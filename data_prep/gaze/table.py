@@ -36,6 +36,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import itertools
 import json
 import math
 import os
@@ -309,129 +310,249 @@ def read_meta(path: str) -> dict:
     return meta
 
 
-def read_table(path: str) -> GazeTable:
-    """Reads and validates a table; errors name the file, line and column."""
+# Reading streams the file: a first pass counts its lines, then blocks of `BLOCK_ROWS` lines are
+# parsed (NumPy's C parser; the csv module for a block it refuses, to name the line and column)
+# and checked into arrays allocated once, so memory stays a small multiple of the final arrays.
+BLOCK_ROWS = 1 << 16
+MAX_TABLE_BYTES = 2 << 30  # the final arrays of one table (2 GiB: ~80 M rows without faces)
+_ROLE_CODES = {"participant": 0.0, "facilitator": 1.0}
+_INTEGERS = ("frame", "person", "valid", SPEAKING_COLUMN)
+
+
+def _role_code(text: str) -> float:
+    return _ROLE_CODES.get(text.strip(), np.nan)
+
+
+def table_bytes(rows: int, faces: bool, speaking: bool) -> int:
+    """Bytes of the arrays `read_table` returns for `rows` rows: yaw, pitch, confidence
+    (float64), valid (bool), the face columns (4 x float64) and speaking (bool) when present."""
+    return rows * (3 * 8 + 1 + (4 * 8 if faces else 0) + (1 if speaking else 0))
+
+
+def _count_lines(f) -> int:
+    """Lines from the current position of binary file `f` to its end (a last line without a
+    newline counts)."""
+    n, last = 0, b"\n"
+    for block in iter(lambda: f.read(1 << 24), b""):
+        n += block.count(b"\n")
+        last = block[-1:]
+    return n + (last != b"\n")
+
+
+class _Block:
+    """Lines `first + 2 ...` of a table of `people` persons (`raw`: bytes, newline kept; file
+    offset `offset`), parsed: `values [n, C]` float (role as 1 = facilitator, 0 = participant,
+    nan = neither)."""
+
+    def __init__(self, path: str, raw: list[bytes], first: int, offset: int, names: tuple,
+                 people: int):
+        self.path, self.raw, self.first, self.names, self.people = path, raw, first, names, people
+        joined = b"".join(raw)
+        try:
+            text = joined.decode("utf-8")
+        except UnicodeDecodeError as e:
+            line = first + 2 + joined[: e.start].count(b"\n")
+            raise GazeTableError(f"{path}: line {line}: not UTF-8 text (byte "
+                                 f"{joined[e.start:e.start + 1]!r} at offset "
+                                 f"{offset + e.start})") from None
+        self.values = None
+        try:
+            values = np.loadtxt(io.StringIO(text), delimiter=",", comments=None, quotechar='"',
+                                dtype=float, ndmin=2,
+                                converters={names.index("role"): _role_code})
+            if values.shape == (len(raw), len(names)):  # blank lines are skipped: not here
+                self.values = values
+        except ValueError:
+            pass
+        if self.values is None:
+            self.values = self._parse_slowly()
+
+    def cells(self, k: int) -> list[str]:
+        """The cells of the block's line `k`, as the csv module reads them."""
+        line = self.raw[k].decode("utf-8").rstrip("\n").rstrip("\r")
+        return next(csv.reader([line]), [])
+
+    def fail(self, k: int, col: str, what: str):
+        raise GazeTableError(f"{self.path}: line {self.first + k + 2}, column {col!r}: {what}")
+
+    def _parse_slowly(self) -> np.ndarray:
+        """The csv module and `float`, cell by cell: names the first bad line and column."""
+        values = np.empty((len(self.raw), len(self.names)))
+        for k in range(len(self.raw)):
+            cells = self.cells(k)
+            line = self.first + k + 2
+            if not cells or (len(cells) == 1 and not cells[0].strip()):
+                row = self.first + k
+                raise GazeTableError(
+                    f"{self.path}: line {line}: blank line where frame {row // self.people}, "
+                    f"person {row % self.people} was expected (one row per line, sorted by "
+                    "frame then person)")
+            if len(cells) != len(self.names):
+                raise GazeTableError(f"{self.path}: line {line}: expected {len(self.names)} "
+                                     f"columns, got {len(cells)}")
+            for j, (col, text) in enumerate(zip(self.names, cells, strict=True)):
+                if col == "role":
+                    values[k, j] = _role_code(text)
+                    continue
+                try:
+                    values[k, j] = float(text)
+                except ValueError:
+                    self.fail(k, col, f"cannot parse {text!r} as a number")
+        return values
+
+    def col(self, name: str) -> np.ndarray:
+        return self.values[:, self.names.index(name)]
+
+    def cell(self, k: int, name: str) -> str:
+        return self.cells(k)[self.names.index(name)]
+
+
+def _check_block(b: _Block, meta: dict) -> None:
+    """Every per-row rule of the format on one block (messages name file, line and column)."""
+    p, fps = int(meta["num_people"]), float(meta["fps"])
+    for col in _INTEGERS:
+        if col in b.names:
+            v = b.col(col)
+            bad = v != np.round(v)
+            if bad.any():
+                k = int(np.flatnonzero(bad)[0])
+                b.fail(k, col, f"{b.cell(k, col)!r} is not an integer")
+    rows = b.first + np.arange(len(b.raw))
+    expect_frame, expect_person = rows // p, rows % p
+    bad = (b.col("frame") != expect_frame) | (b.col("person") != expect_person)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise GazeTableError(f"{b.path}: line {b.first + k + 2}: expected frame "
+                             f"{expect_frame[k]}, person {expect_person[k]} (rows sorted by "
+                             f"frame then person), got {b.cell(k, 'frame')}, "
+                             f"{b.cell(k, 'person')}")
+    expect_time = expect_frame / fps
+    bad = ~(np.abs(b.col("time_s") - expect_time) <= TIME_TOL_S)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        b.fail(k, "time_s", f"expected {expect_time[k]:.6f} (frame {expect_frame[k]} / fps "
+                            f"{fps}), found {b.cell(k, 'time_s')!r}")
+    expect_az = np.asarray(meta["seat_azimuths_rad"], float)[expect_person]
+    diff = np.angle(np.exp(1j * (b.col("seat_azimuth_rad") - expect_az)))
+    bad = ~(np.abs(diff) <= SEAT_TOL_RAD)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        b.fail(k, "seat_azimuth_rad", f"expected {expect_az[k]:.6f} (the sidecar's "
+                                      f"seat_azimuths_rad[{expect_person[k]}]), found "
+                                      f"{b.cell(k, 'seat_azimuth_rad')!r}")
+    facilitator = expect_person == int(meta["facilitator_person"])
+    bad = b.col("role") != facilitator
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        b.fail(k, "role", f"{b.cell(k, 'role').strip()!r}, expected "
+                          f"{ROLES[0] if facilitator[k] else ROLES[1]!r}")
+    bad = ~np.isin(b.col("valid"), (0, 1))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        b.fail(k, "valid", f"must be 0 or 1, got {b.cell(k, 'valid')!r}")
+    valid = b.col("valid") == 1
+    for col in ("yaw", "pitch"):
+        v = b.col(col)
+        bad = valid & ~(np.abs(v) <= np.pi + 1e-6)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            b.fail(k, col, f"{b.cell(k, col)} on a valid row is not finite or outside [-pi, pi]")
+        bad = ~valid & ~np.isnan(v)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            b.fail(k, col, f"{b.cell(k, col)!r} on a row with valid = 0: must be nan (such a "
+                           "row has no usable angle; set valid to 1 if it has one)")
+    c = b.col("confidence")
+    bad = ~((c >= 0) & (c <= 1))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        b.fail(k, "confidence", f"{b.cell(k, 'confidence')!r} outside [0, 1]")
+    if SPEAKING_COLUMN in b.names:
+        bad = ~np.isin(b.col(SPEAKING_COLUMN), (0, 1))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            b.fail(k, SPEAKING_COLUMN, f"must be 0 or 1, got {b.cell(k, SPEAKING_COLUMN)!r}")
+
+
+def read_table(path: str, max_bytes: int = MAX_TABLE_BYTES) -> GazeTable:
+    """Reads and validates a table; errors name the file, line and column.
+
+    Streams the file (`BLOCK_ROWS` lines at a time into arrays allocated once); a table whose
+    arrays would take more than `max_bytes` (`table_bytes`) is refused before any is
+    allocated."""
     meta = read_meta(path)
     num_people = int(meta["num_people"])
     fps = float(meta["fps"])
     try:
-        with open(path, "rb") as f:
-            text = _decode(path, f.read())
+        f = open(path, "rb")
     except OSError as e:
         raise GazeTableError(f"{path}: cannot open ({e.strerror})") from None
-    reader = csv.reader(io.StringIO(text, newline=""))
-    header = next(reader, None)
-    names = None if header is None else tuple(h.strip() for h in header)
-    allowed = [COLUMNS + faces + speaking for faces in ((), FACE_COLUMNS)
-               for speaking in ((), (SPEAKING_COLUMN,))]
-    if names not in allowed:
+    with f:
+        head = f.readline()
+        text = _decode(path, head)
+        header = next(csv.reader([text.rstrip("\n").rstrip("\r")]), None) if head else None
+        names = None if header is None else tuple(h.strip() for h in header)
+        allowed = [COLUMNS + faces + speaking for faces in ((), FACE_COLUMNS)
+                   for speaking in ((), (SPEAKING_COLUMN,))]
+        if names not in allowed:
+            raise GazeTableError(
+                f"{path}: line 1: header must be {','.join(COLUMNS)} (optionally followed by "
+                f"{','.join(FACE_COLUMNS)}, then optionally {SPEAKING_COLUMN}), got {header}")
+        with_faces, with_speaking = FACE_COLUMNS[0] in names, SPEAKING_COLUMN in names
+        n = _count_lines(f)
+        if n == 0:
+            raise GazeTableError(f"{path}: no data rows after the header")
+        need = table_bytes(n, with_faces, with_speaking)
+        if need > max_bytes:
+            raise GazeTableError(
+                f"{path}: {n:,} rows would take {need / 2**30:.2f} GiB in memory, above the "
+                f"limit of {max_bytes / 2**30:.2f} GiB (read_table's max_bytes, "
+                "data_prep.gaze.table.MAX_TABLE_BYTES): split the session into shorter tables")
+        out = {k: np.empty(n) for k in ("yaw", "pitch", "confidence")}
+        out["valid"] = np.empty(n, bool)
+        box = np.empty((n, 4)) if with_faces else None
+        speaking = np.empty(n, bool) if with_speaking else None
+        f.seek(len(head))
+        row, offset = 0, len(head)
+        while row < n:
+            raw = list(itertools.islice(f, BLOCK_ROWS))
+            if not raw:  # the file shrank between the passes
+                raise GazeTableError(f"{path}: changed while being read")
+            block = _Block(path, raw, row, offset, names, num_people)
+            _check_block(block, meta)
+            sl = slice(row, row + len(raw))
+            for k in ("yaw", "pitch", "confidence"):
+                out[k][sl] = block.col(k)
+            out["valid"][sl] = block.col("valid") == 1
+            if box is not None:
+                box[sl] = np.stack([block.col(k) for k in FACE_COLUMNS], -1)
+            if speaking is not None:
+                speaking[sl] = block.col(SPEAKING_COLUMN) == 1
+            row += len(raw)
+            offset += sum(len(r) for r in raw)
+    if n % num_people:
         raise GazeTableError(
-            f"{path}: line 1: header must be {','.join(COLUMNS)} (optionally followed by "
-            f"{','.join(FACE_COLUMNS)}, then optionally {SPEAKING_COLUMN}), got {header}")
-    rows = list(reader)
-    if not rows:
-        raise GazeTableError(f"{path}: no data rows after the header")
-    if len(rows) % num_people:
-        raise GazeTableError(f"{path}: {len(rows)} rows is not a multiple of num_people "
-                             f"({num_people})")
-    t = len(rows) // num_people
-    lengths = np.array([len(r) for r in rows])
-    if (lengths != len(names)).any():
-        i = int(np.flatnonzero(lengths != len(names))[0])
-        raise GazeTableError(f"{path}: line {i + 2}: expected {len(names)} columns, "
-                             f"got {lengths[i]}")
-    cells = np.array(rows, dtype=object).reshape(len(rows), len(names))
-    cols = {}
-
-    def fail(i, col, what):
-        raise GazeTableError(f"{path}: line {i + 2}, column {col!r}: {what}")
-
-    for j, col in enumerate(names):
-        if col == "role":
-            cols[col] = np.char.strip(cells[:, j].astype(str))
-            continue
-        try:
-            values = cells[:, j].astype(float)
-        except ValueError:
-            for i, text in enumerate(cells[:, j]):
-                try:
-                    float(text)
-                except ValueError:
-                    fail(i, col, f"cannot parse {text!r} as a number")
-        if col in ("frame", "person", "valid", SPEAKING_COLUMN) and (
-                values != np.round(values)).any():
-            i = int(np.flatnonzero(values != np.round(values))[0])
-            fail(i, col, f"{cells[i, j]!r} is not an integer")
-        cols[col] = values
-    expect_frame = np.repeat(np.arange(t), num_people)
-    expect_person = np.tile(np.arange(num_people), t)
-    bad = (cols["frame"] != expect_frame) | (cols["person"] != expect_person)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise GazeTableError(f"{path}: line {i + 2}: expected frame {expect_frame[i]}, person "
-                             f"{expect_person[i]} (rows sorted by frame then person), got "
-                             f"{cells[i, 0]}, {cells[i, 2]}")
-    expect_time = expect_frame / fps
-    bad = ~(np.abs(cols["time_s"] - expect_time) <= TIME_TOL_S)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        fail(i, "time_s", f"expected {expect_time[i]:.6f} (frame {expect_frame[i]} / fps {fps}), "
-                          f"found {cells[i, 1]!r}")
-    expect_az = np.asarray(meta["seat_azimuths_rad"], float)[expect_person]
-    diff = np.angle(np.exp(1j * (cols["seat_azimuth_rad"] - expect_az)))
-    bad = ~(np.abs(diff) <= SEAT_TOL_RAD)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        fail(i, "seat_azimuth_rad", f"expected {expect_az[i]:.6f} (the sidecar's "
-                                    f"seat_azimuths_rad[{expect_person[i]}]), found "
-                                    f"{cells[i, 4]!r}")
-    facilitator = int(meta["facilitator_person"])
-    expect_role = np.where(expect_person == facilitator, "facilitator", "participant")
-    bad = cols["role"] != expect_role
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        fail(i, "role", f"{cols['role'][i]!r}, expected {expect_role[i]!r}")
-    bad = ~np.isin(cols["valid"], (0, 1))
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        fail(i, "valid", f"must be 0 or 1, got {cells[i, 7]!r}")
-    valid = cols["valid"] == 1
-    for col in ("yaw", "pitch"):
-        v = cols[col]
-        bad = valid & ~(np.abs(v) <= np.pi + 1e-6)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            fail(i, col, f"{cells[i, COLUMNS.index(col)]} on a valid row is not finite or "
-                         f"outside [-pi, pi]")
-    c = cols["confidence"]
-    bad = ~((c >= 0) & (c <= 1))
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        fail(i, "confidence", f"{cells[i, 8]!r} outside [0, 1]")
-    speaking = None
-    if SPEAKING_COLUMN in cols:
-        bad = ~np.isin(cols[SPEAKING_COLUMN], (0, 1))
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            fail(i, SPEAKING_COLUMN,
-                 f"must be 0 or 1, got {cells[i, names.index(SPEAKING_COLUMN)]!r}")
-        speaking = cols[SPEAKING_COLUMN].reshape(t, num_people) == 1
-    out = {k: cols[k].reshape(t, num_people) for k in ("yaw", "pitch", "valid", "confidence")}
+            f"{path}: line {n + 1}: the table ends after frame {(n - 1) // num_people}, person "
+            f"{(n - 1) % num_people}; every frame needs a row per person (num_people "
+            f"{num_people}): rows are missing")
+    t = n // num_people
+    shape = (t, num_people)
     face_box = face_score = None
-    if FACE_COLUMNS[0] in names:
-        face_box = np.stack([cols[k].reshape(t, num_people) for k in FACE_COLUMNS[:3]], -1)
-        face_score = cols["face_score"].reshape(t, num_people)
-        _check_faces(path, face_box, face_score, (t, num_people),
-                     lambda f, p: f"line {f * num_people + p + 2}")
+    if box is not None:
+        face_box, face_score = box[:, :3].reshape(t, num_people, 3), box[:, 3].reshape(shape)
+        _check_faces(path, face_box, face_score, shape,
+                     lambda fr, p: f"line {fr * num_people + p + 2}")
     name = os.path.basename(path)
     table = GazeTable(
-        yaw=out["yaw"], pitch=out["pitch"], valid=out["valid"].astype(bool),
-        confidence=out["confidence"], fps=fps, facilitator_person=facilitator,
+        yaw=out["yaw"].reshape(shape), pitch=out["pitch"].reshape(shape),
+        valid=out["valid"].reshape(shape), confidence=out["confidence"].reshape(shape), fps=fps,
+        facilitator_person=int(meta["facilitator_person"]),
         facilitator_type=meta["facilitator_type"],
         seat_azimuths_rad=np.asarray(meta["seat_azimuths_rad"], float), source=meta["source"],
         name=name[:-4] if name.endswith(".csv") else name,
         extra={k: v for k, v in meta.items() if k not in META_FIELDS},
-        face_box=face_box, face_score=face_score, speaking=speaking,
+        face_box=face_box, face_score=face_score,
+        speaking=None if speaking is None else speaking.reshape(shape),
     )
     return table.validate(path)
 

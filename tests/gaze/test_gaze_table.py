@@ -193,3 +193,96 @@ def test_valid_angle_out_of_range_names_line(tmp_path):
     _edit_cell(path, 2, "pitch", "4.0")
     with pytest.raises(GazeTableError, match=r"s\.csv: line 4, column 'pitch': 4\.0 .*\[-pi, pi\]"):
         read_table(path)
+
+
+# -- streaming: blocks, messages naming the line, a memory bound --------------------------------
+
+def _speaking_faces_table(t=40, p=4):
+    table = small_table(t=t, p=p)
+    rng = np.random.default_rng(1)
+    table.valid = rng.random((t, p)) > 0.2
+    table.yaw = np.where(table.valid, table.yaw, np.nan)
+    table.pitch = np.where(table.valid, table.pitch, np.nan)
+    found = rng.random((t, p)) > 0.3
+    box = np.stack([rng.uniform(-3, 3, (t, p)), rng.uniform(-1, 1, (t, p)),
+                    rng.uniform(0.05, 0.3, (t, p))], -1)
+    table.face_box = np.where(found[..., None], box, np.nan)
+    table.face_score = np.where(found, rng.random((t, p)), 0.0)
+    return table.with_speaking(rng.random((t, p)) > 0.5)
+
+
+def test_reading_in_blocks_gives_the_same_table(tmp_path, monkeypatch):
+    import data_prep.gaze.table as gt
+
+    table = _speaking_faces_table()
+    path = _written(tmp_path, table)
+    whole = read_table(path)
+    monkeypatch.setattr(gt, "BLOCK_ROWS", 7)  # blocks that cut frames in the middle
+    blocks = read_table(path)
+    for k in ("yaw", "pitch", "valid", "confidence", "face_box", "face_score", "speaking"):
+        np.testing.assert_array_equal(getattr(blocks, k), getattr(whole, k))
+        assert getattr(blocks, k).dtype == getattr(whole, k).dtype
+    np.testing.assert_array_equal(whole.valid, table.valid)
+    np.testing.assert_array_equal(whole.speaking, table.speaking)
+    np.testing.assert_allclose(whole.yaw[table.valid], table.yaw[table.valid], atol=1e-6)
+    # An error in a later block names its line in the file.
+    _edit_cell(path, 100, "confidence", "7")
+    with pytest.raises(GazeTableError, match=r"s\.csv: line 102, column 'confidence': '7'"):
+        read_table(path)
+
+
+def test_a_quoted_or_spaced_cell_reads_as_the_csv_module_reads_it(tmp_path, monkeypatch):
+    path = _written(tmp_path)
+    _edit_cell(path, 4, "yaw", '"0.25"')
+    _edit_cell(path, 5, "role", " participant ")
+    _edit_cell(path, 6, "pitch", " 0.1_5 ")  # a float Python reads and NumPy's parser does not
+    back = read_table(path)
+    assert back.yaw[1, 0] == 0.25 and back.pitch[1, 2] == 0.15
+
+
+def test_a_blank_line_is_named_with_the_row_expected_there(tmp_path):
+    path = _written(tmp_path)  # 8 frames x 4 people
+    lines = open(path).read().splitlines()
+    lines.insert(10, "")  # before data row 9 (frame 2, person 1)
+    open(path, "w").write("\n".join(lines) + "\n")
+    with pytest.raises(GazeTableError, match=r"^.*s\.csv: line 11: blank line where frame 2, "
+                                             r"person 1 was expected"):
+        read_table(path)
+
+
+def test_a_missing_row_is_named_where_the_sequence_breaks(tmp_path):
+    path = _written(tmp_path)
+    lines = open(path).read().splitlines()
+    del lines[14]  # data row 13: frame 3, person 1
+    open(path, "w").write("\n".join(lines) + "\n")
+    with pytest.raises(GazeTableError, match=r"s\.csv: line 15: expected frame 3, person 1 "
+                                             r"\(rows sorted by frame then person\), got 3, 2"):
+        read_table(path)
+    lines = open(_written(tmp_path)).read().splitlines()[:-1]  # the last row (frame 7, person 3)
+    open(path, "w").write("\n".join(lines) + "\n")
+    with pytest.raises(GazeTableError, match=r"s\.csv: line 32: the table ends after frame 7, "
+                                             r"person 2; every frame needs a row per person"):
+        read_table(path)
+
+
+@pytest.mark.parametrize("column", ["yaw", "pitch"])
+def test_an_angle_on_an_invalid_row_is_refused(tmp_path, column):
+    path = _written(tmp_path)
+    _edit_cell(path, 5, "valid", "0")  # the row keeps its angles
+    _edit_cell(path, 5, "yaw" if column == "pitch" else "pitch", "nan")
+    with pytest.raises(GazeTableError, match=rf"s\.csv: line 7, column '{column}': '[-0-9.]+' on "
+                                             r"a row with valid = 0: must be nan"):
+        read_table(path)
+
+
+def test_a_table_above_the_memory_bound_is_refused_naming_the_limit(tmp_path):
+    from data_prep.gaze.table import MAX_TABLE_BYTES, table_bytes
+
+    path = _written(tmp_path)  # 32 rows: 25 bytes each
+    assert table_bytes(32, False, False) == 800
+    with pytest.raises(GazeTableError, match=r"s\.csv: 32 rows would take 0\.00 GiB in memory, "
+                                             r"above the limit of 0\.00 GiB \(read_table's "
+                                             r"max_bytes"):
+        read_table(path, max_bytes=799)
+    assert read_table(path, max_bytes=800).num_frames == 8
+    assert MAX_TABLE_BYTES // table_bytes(1, True, True) > 30_000_000  # 9 h of 6 people, 30 fps
