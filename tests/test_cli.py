@@ -90,3 +90,32 @@ def test_config_flag_errors_are_one_line(tmp_path, args, message):
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
+
+
+@pytest.mark.parametrize("error, line", [
+    (OSError(28, "No space left on device", "runs/x/metrics.jsonl"),
+     "error: runs/x/metrics.jsonl: file-system error (No space left on device; the disk is "
+     "full: free space or choose another directory)"),
+    (OSError(30, "Read-only file system", "/mnt/ro/tables.md"),
+     "error: /mnt/ro/tables.md: file-system error (Read-only file system; read-only file "
+     "system: choose another directory)"),
+    (NotADirectoryError(20, "Not a directory", "runs/file/x"),
+     "error: runs/file/x: file-system error (Not a directory; a file stands where a directory "
+     "is needed: move it or choose another path)"),
+])
+def test_guarded_turns_a_file_system_error_into_one_line_and_exit_2(capsys, error, line):
+    def main(argv):
+        raise error
+
+    with pytest.raises(SystemExit) as exit_info:
+        cli.guarded(main)(["prog"])
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err == line + "\n"
+
+
+def test_guarded_keeps_the_traceback_of_other_os_errors():
+    def main(argv):
+        raise OSError(5000, "made up")
+
+    with pytest.raises(OSError, match="made up"):
+        cli.guarded(main)(["prog"])

@@ -328,3 +328,24 @@ def test_a_full_disk_while_logging_is_one_line_naming_the_log(tmp_path, monkeypa
     assert str(info.value) == (f"{os.path.join(workdir, 'metrics.jsonl')}: cannot write (No "
                                "space left on device; the disk is full: free space or choose "
                                "another directory)")
+
+
+def test_a_full_disk_while_saving_a_checkpoint_names_the_checkpoint_directory(tmp_path,
+                                                                              monkeypatch):
+    import errno
+
+    from ibc_jax.io import FileSystemError
+
+    def full(self, *args, **kwargs):
+        try:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        except OSError as e:  # orbax / tensorstore wrap the OS error
+            raise ValueError("tensorstore write failed") from e
+
+    monkeypatch.setattr(ocp.CheckpointManager, "save", full)
+    workdir = str(tmp_path / "run")
+    with pytest.raises(FileSystemError) as info:
+        train(AGENT, fresh_state(), DATA, CFG, workdir=workdir, progress=False)
+    assert str(info.value) == (f"{os.path.join(workdir, 'checkpoints')}: cannot save a "
+                               "checkpoint (No space left on device; the disk is full: free "
+                               "space or choose another directory)")
