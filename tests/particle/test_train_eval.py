@@ -217,3 +217,38 @@ def test_cli_root_dir_that_is_a_file_is_one_line_before_anything_runs(data_dir, 
     assert last.startswith(f"error: {root}") and "the run directory (--root_dir) is not " \
         "writable (Not a directory; a file stands where a directory is needed" in last, last
     assert not data.exists()  # checked before the dataset was collected
+
+
+@pytest.mark.slow
+def test_cli_two_jobs_on_one_run_directory(data_dir, tmp_path):
+    """A second train_eval on the run directory a first one is training in stops with one line
+    naming the lock file and the first's PID, touching nothing; killed, the first resumes."""
+    import time
+
+    env = dict(os.environ, PYTHONPATH=ROOT, TF_CPP_MIN_LOG_LEVEL="2")
+    cmd = [sys.executable, "-m", "experiments.particle.train_eval", "--task=PARTICLE",
+           "--config=experiments/configs/particle_mse.py:tiny", f"--dataset_path={data_dir}",
+           f"--root_dir={tmp_path}", "--progress=false", "--skip_eval",
+           "--config.train.num_steps=100000000", "--config.train.checkpoint_every=100"]
+    workdir = tmp_path / "particle_mse" / "default"
+    first = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 240
+        while not (workdir / "checkpoints").is_dir() or not training.has_checkpoint(str(workdir)):
+            assert first.poll() is None and time.time() < deadline, first.stderr.read()
+            time.sleep(0.5)
+        rows = open(workdir / "metrics.jsonl").read().count("\n")
+        second = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
+                                timeout=300)
+        assert second.returncode == 2 and "Traceback" not in second.stderr, second.stderr
+        assert second.stderr.strip().splitlines()[-1].startswith(
+            f"error: {workdir / '.lock'}: the training run in {workdir} is in use by another "
+            f"job (PID {first.pid})")
+        assert first.poll() is None  # the first goes on
+        log = open(workdir / "metrics.jsonl").read().splitlines()
+        steps = [json.loads(line)["step"] for line in log if line.strip().endswith("}")]
+        assert len(steps) >= rows and steps == sorted(set(steps))  # no duplicated row
+    finally:
+        first.kill()
+        first.wait()
