@@ -263,15 +263,21 @@ def write_text(path: str, text: str) -> None:
     atomic_write(path, lambda f: f.write(text))
 
 
+# What a report directory holds: `write_report` replaces only a directory of these.
+REPORT_FILES = ("tables.md", "tables.csv", "rows.jsonl", "trajectories_*.png")
+
+
 def write_report(rows: list[dict], out_dir: str) -> tuple[str, list[str]]:
     """Writes `out_dir/{tables.md, tables.csv, rows.jsonl}` and one trajectory plot per
-    (label, fold) whose runs kept their `rollouts.npz`, all at once (a run killed while
-    writing leaves the previous report whole); returns `(markdown, plot paths)`."""
+    (label, fold) whose runs kept their `rollouts.npz`, into a fresh directory that replaces
+    `out_dir` whole once complete (`ibc_jax.io.atomic_directory`: a kill never leaves new
+    tables beside old plots; a directory holding other files is refused); returns
+    `(markdown, plot paths)`."""
     from experiments.gaze.pipeline import json_row
 
     md, csv_text = make_tables(rows)
     plots = []
-    with atomic_directory(out_dir) as tmp:
+    with atomic_directory(out_dir, expect=REPORT_FILES) as tmp:
         write_text(os.path.join(tmp, "tables.md"), md)
         write_text(os.path.join(tmp, "tables.csv"), csv_text)
         write_text(os.path.join(tmp, "rows.jsonl"),

@@ -22,7 +22,7 @@ from absl import flags
 from data_prep.gaze.simulator import CORPUS, build_corpus
 from experiments.gaze import pipeline, report
 from experiments.gaze.settings import TaskSettings
-from ibc_jax import cli, configs, devices
+from ibc_jax import cli, configs, devices, io
 
 
 def own_tables(corpus_dir: str) -> list[str]:
@@ -41,6 +41,8 @@ def run(config, progress: bool = True) -> dict:
     s = TaskSettings.from_config(config.task)
     for agent in ("ibc", "mse"):
         configs.check_config(config[agent])
+    io.check_writable_dirs({f"task.{k}": getattr(s, k) for k in ("runs_dir", "data_dir",
+                                                                 "results_dir")})
     cli.stage(f"corpus: {s.corpus_dir}")
     own = own_tables(s.corpus_dir)
     corpus = "recorded" if own else "simulated"

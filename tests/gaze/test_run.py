@@ -294,3 +294,28 @@ def test_undefined_metrics_are_null_in_json_rows():
     assert json.loads(text)["sparc_yaw"] is None and row["r2"] == [1.0, None]
     assert row["asm"] == 0.5 and row["null_metrics"]["names"] == ["sparc_yaw", "r2[1]"]
     assert pipeline.json_row({"asm": 1.0}) == {"asm": 1.0}
+
+
+def test_the_report_reads_null_metrics_as_undefined():
+    from experiments.gaze.report import aggregate
+
+    rows = [{"design": "paper", "agent": "ibc", "facilitator_type": "teacher", "fold": 0,
+             "num_episodes": 2, "asm": 1.0, "sparc_yaw": None},
+            {"design": "paper", "agent": "ibc", "facilitator_type": "teacher", "fold": 1,
+             "num_episodes": 2, "asm": 0.5, "sparc_yaw": -3.0}]
+    out = aggregate(rows)[("paper", "ibc", "teacher")]
+    assert out["asm"] == 0.75 and out["sparc_yaw"] == -3.0  # the mean of the defined ones
+    assert np.isnan(aggregate(rows[:1])[("paper", "ibc", "teacher")]["sparc_yaw"])
+
+
+@pytest.mark.parametrize("field", ["runs_dir", "data_dir", "results_dir"])
+def test_an_output_directory_that_is_a_file_is_refused_before_any_work(tmp_path, field):
+    from ibc_jax.io import FileSystemError
+
+    c = tiny_config(tmp_path)
+    (tmp_path / "file").write_text("")
+    c.task[field] = str(tmp_path / "file")
+    with pytest.raises(FileSystemError, match=rf"^task.{field} .*file: is a file, not a "
+                                              "directory"):
+        run(c, progress=False)
+    assert not os.path.exists(c.task.corpus_dir)  # nothing built

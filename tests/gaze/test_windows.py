@@ -2,6 +2,7 @@
 (`ibc_jax.tasks.gaze.observation`)."""
 
 import numpy as np
+import pytest
 
 from data_prep.gaze.windows import fill_gaps, make_episodes
 from ibc_jax.tasks.gaze.design import PAPER_PROTOCOL, training_data
@@ -225,3 +226,12 @@ def test_looks_at_speaker_follows_the_recording_on_moving_faces():
     at_seats = metrics.speaker_gaze_fraction(eps.fac, seats[eps.start[:, None] + np.arange(50)],
                                              eps.mask, eps.speaking[:, :, 1:])
     assert at_seats < 0.5
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(stride=0), "stride"), (dict(stride=-2), "stride"), (dict(stride=1.5), "stride"),
+    (dict(max_gap=-3), "max_gap"), (dict(length=1), "length"), (dict(length=-1), "length"),
+])
+def test_bad_settings_are_user_errors_naming_the_field(kwargs, field):
+    from ibc_jax.errors import UserError
+
+    with pytest.raises(UserError, match=rf"^{field} \(.*\) must be an integer >= "):
+        make_episodes(small_table(t=8), **kwargs)
