@@ -28,6 +28,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import warnings
 
 import numpy as np
 
@@ -68,10 +69,12 @@ def _read_text(path: str) -> str:
 
 
 def _read_columns(path: str, required: tuple, optional: tuple = (),
-                  any_of: tuple = ()) -> _Columns:
+                  any_of: tuple = (), hint=None) -> _Columns:
     """Numeric columns of a CSV by (stripped) header name; errors name file, line, column.
 
-    `any_of`: groups of columns of which at least one must be complete (all are read)."""
+    `any_of`: groups of columns of which at least one must be complete (all are read).
+    `hint(names) -> str`: appended to a missing-column error (e.g. which option reads the
+    columns the file does have)."""
     reader = csv.reader(io.StringIO(_read_text(path), newline=""))
     header = next(reader, None)
     if header is None:
@@ -83,8 +86,9 @@ def _read_columns(path: str, required: tuple, optional: tuple = (),
         what = [repr(missing)] if missing else []
         if groups and all(groups):
             what.append(" or ".join(repr(g) for g in groups))
+        extra = hint(names) if hint else ""
         raise EstimatorFileError(f"{path}: line 1: missing column(s) {' and '.join(what)} (the "
-                                 f"header has {len(names)} columns)")
+                                 f"header has {len(names)} columns){extra}")
     wanted = [c for c in dict.fromkeys(required + optional + sum(any_of, ())) if c in names]
     idx = {c: names.index(c) for c in wanted}
     out = {c: [] for c in wanted}
@@ -311,6 +315,18 @@ def import_openface(paths: dict, seat_azimuths, facilitator_person: int, facilit
                                                             GAZE_VECTORS)
     else:
         need, any_of = ("frame", "confidence", "success", "pose_Rx", "pose_Ry"), ()
+
+    def hint(names):
+        """Which `use` reads the angle columns the file does have."""
+        if use == "gaze" and {"pose_Rx", "pose_Ry"} <= set(names):
+            return ("; the file has the head-pose columns pose_Rx, pose_Ry: use='head' reads "
+                    "them (spec: \"use\": \"head\")")
+        if use == "head" and ({"gaze_angle_x", "gaze_angle_y"} <= set(names)
+                              or set(GAZE_VECTORS) <= set(names)):
+            return ("; the file has eye-gaze columns: use='gaze' reads them (spec: \"use\": "
+                    "\"gaze\")")
+        return ""
+
     p = len(seat_azimuths)
     seen = {}
     files = []
@@ -320,7 +336,7 @@ def import_openface(paths: dict, seat_azimuths, facilitator_person: int, facilit
         if person in seen:
             raise UserError(f"{path} and {seen[person]} are both mapped to person {person}")
         seen[person] = path
-        cols = _read_columns(path, need, ("face_id",), any_of)
+        cols = _read_columns(path, need, ("face_id",), any_of, hint)
         want = face_id.get(path) if isinstance(face_id, dict) else face_id
         keep = _select_face(path, cols, want)
         cols = _Columns({k: x[keep] for k, x in cols.values.items()},
@@ -353,6 +369,10 @@ RTTM_TYPES = ("SPEAKER", "SEGMENT", "NOSCORE", "NO_RT_METADATA", "LEXEME", "NON-
 
 class RTTMError(UserError):
     """A malformed RTTM file or a speaker the mapping does not know; names file and line."""
+
+
+class RTTMWarning(UserWarning):
+    """RTTM segments (partly) past the session's end: cut there, counted in the message."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -409,6 +429,41 @@ def read_rttm(path: str) -> list[RTTMSegment]:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class RTTMOverlap:
+    """How an RTTM file's segments meet a session of `duration_s` seconds: `segments` counted,
+    `inside` wholly within [0, duration_s), `partly_past` starting inside and ending past the
+    end, `past` starting at or after the end; `first_onset_s`, `last_end_s` their span (s)."""
+
+    segments: int
+    inside: int
+    partly_past: int
+    past: int
+    first_onset_s: float
+    last_end_s: float
+    duration_s: float
+
+    @property
+    def overlapping(self) -> int:
+        return self.inside + self.partly_past
+
+    def describe(self) -> str:
+        return (f"{self.segments} segment(s) from {self.first_onset_s:.2f} to "
+                f"{self.last_end_s:.2f} s on a {self.duration_s:.2f} s session: "
+                f"{self.partly_past} end past it, {self.past} start past it")
+
+
+def rttm_overlap(segments: list[RTTMSegment], duration_s: float) -> RTTMOverlap:
+    """`RTTMOverlap` of `segments` with the session [0, `duration_s`) (s)."""
+    onset = np.array([s.onset_s for s in segments], float)
+    end = onset + np.array([s.duration_s for s in segments], float)
+    past = onset >= duration_s
+    partly = ~past & (end > duration_s)
+    return RTTMOverlap(len(segments), int((~past & ~partly).sum()), int(partly.sum()),
+                       int(past.sum()), float(onset.min()) if len(onset) else 0.0,
+                       float(end.max()) if len(end) else 0.0, float(duration_s))
+
+
 def speaking_from_rttm(path: str, speaker_to_seat: dict, num_frames: int, fps: float,
                        num_people: int, file_id: str | None = None,
                        ignore_speakers: tuple = ()) -> np.ndarray:
@@ -421,8 +476,11 @@ def speaking_from_rttm(path: str, speaker_to_seat: dict, num_frames: int, fps: f
     joined (union); different seats talking at once are all marked (overlapped speech is kept,
     not resolved). A speaker missing from the mapping raises `RTTMError` naming file, line and
     speaker (list it in `ignore_speakers` to drop it, e.g. a moderator's microphone). A file
-    holding several recordings (file ids) needs `file_id`; segments past the session's end are
-    cut there.
+    holding several recordings (file ids) needs `file_id`. Segments past the session's end
+    (`num_frames / fps` s) are cut there with an `RTTMWarning` counting them; a file none of
+    whose (mapped) segments overlaps the session — another recording's, or one with a time
+    offset — or that has no segment at all raises `RTTMError` (the speech cue would be all
+    zeros, silently).
     """
     if not (isinstance(num_frames, (int, np.integer)) and num_frames >= 1):
         raise UserError(f"num_frames must be an integer >= 1, got {num_frames!r}")
@@ -441,14 +499,28 @@ def speaking_from_rttm(path: str, speaker_to_seat: dict, num_frames: int, fps: f
         if file_id not in ids:
             raise RTTMError(f"{path}: no SPEAKER line for file id {file_id!r}; file ids: {ids}")
         segments = [s for s in segments if s.file_id == file_id]
-    delta = np.zeros((num_frames + 1, num_people), np.int64)
     for s in segments:
-        if s.speaker in ignore_speakers:
-            continue
-        if s.speaker not in speaker_to_seat:
+        if s.speaker not in speaker_to_seat and s.speaker not in ignore_speakers:
             raise RTTMError(f"{path}: line {s.line}: speaker {s.speaker!r} is not in "
                             f"speaker_to_seat (known: {sorted(speaker_to_seat)}); map it to a "
                             f"seat or list it in ignore_speakers")
+    which = f" for file id {file_id!r}" if file_id is not None else ""
+    mapped = [s for s in segments if s.speaker not in ignore_speakers]
+    if not mapped:
+        raise RTTMError(f"{path}: no SPEAKER segment{which}" + (
+            f" of a speaker not in ignore_speakers {sorted(ignore_speakers)}"
+            if segments else "") + "; the speech cue would be all zeros")
+    overlap = rttm_overlap(mapped, num_frames / fps)
+    if overlap.overlapping == 0:
+        raise RTTMError(f"{path}: none of its segments{which} overlaps the session "
+                        f"({overlap.describe()}); is it another recording's RTTM, or are its "
+                        f"times offset?")
+    if overlap.partly_past or overlap.past:
+        warnings.warn(RTTMWarning(f"{path}: {overlap.partly_past + overlap.past} of "
+                                  f"{overlap.segments} segments run past the session's end "
+                                  f"and are cut there ({overlap.describe()})"), stacklevel=2)
+    delta = np.zeros((num_frames + 1, num_people), np.int64)
+    for s in mapped:
         # Frames f with onset <= f / fps < onset + duration (1e-9 s slack for rounding).
         first = int(np.ceil(s.onset_s * fps - 1e-6))
         end = int(np.ceil((s.onset_s + s.duration_s) * fps - 1e-6))

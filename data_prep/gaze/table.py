@@ -13,6 +13,9 @@ and how sure the detector was; the video pipeline writes them)
 and a JSON sidecar `<table>.meta.json` with `fps`, `num_people`, `facilitator_type`,
 `facilitator_person`, `seat_azimuths_rad`, `source`; any other sidecar keys (e.g. the video
 pipeline's `seat_elevations_rad`, `gaze_available`, `coverage`) are kept in `GazeTable.extra`.
+`facilitator_type` is the facilitator's label: the simulator's styles (`FACILITATOR_TYPES`) or
+a lab's own (`moderator`, `robot`): lower-case letters, digits and underscores starting with a
+letter (`check_label`), since it names the TFDS splits `<label>_fold<f>_<train|test>`.
 
 Angles are radians in the L2CS-Net convention, relative to the line from the person's face to the
 360° camera at the centre of the group: (0, 0) = looking at the camera, yaw > 0 = toward the
@@ -39,6 +42,7 @@ import io
 import json
 import math
 import os
+import re
 
 import numpy as np
 
@@ -57,11 +61,37 @@ META_FIELDS = (
 )
 SPEAKING_COLUMN = "speaking"  # optional 10th column: 0/1 per (frame, person)
 ROLES = ("facilitator", "participant")
+# The simulator's facilitator styles (the paper's three types). A table's `facilitator_type` is
+# any label (`check_label`): a lab's own ("moderator", "robot") is as good as these.
 FACILITATOR_TYPES = ("teacher", "music_teacher", "musician")
+# A label names TFDS splits (`<label>_fold<f>_<train|test>`) and run directories: lower-case
+# letters, digits and underscores, starting with a letter.
+LABEL_PATTERN = re.compile(r"[a-z][a-z0-9_]{0,63}")
 
 
 class GazeTableError(UserError):
     """A gaze table (or its sidecar) that does not follow the format; names file, line, field."""
+
+
+def label_problem(label) -> str | None:
+    """Why `label` cannot be a facilitator label (None if it can): it must be a string of
+    lower-case letters, digits and underscores starting with a letter, at most 64 long."""
+    if not isinstance(label, str):
+        return f"must be a string, got {label!r}"
+    if not LABEL_PATTERN.fullmatch(label):
+        return (f"must be lower-case letters, digits and underscores, starting with a letter "
+                f"(at most 64; it names the TFDS splits '<label>_fold<f>_<train|test>'), got "
+                f"{label!r}")
+    return None
+
+
+def check_label(label, where: str, field: str = "facilitator_type") -> str:
+    """`label` if it is a sane facilitator label (`label_problem`), else `GazeTableError`
+    naming `where` and `field`."""
+    problem = label_problem(label)
+    if problem:
+        raise GazeTableError(f"{where}: {field} {problem}")
+    return label
 
 
 @dataclasses.dataclass
@@ -123,9 +153,7 @@ class GazeTable:
                     f"{where}: {field} has shape {np.shape(getattr(self, field))}, yaw has {shape}")
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise GazeTableError(f"{where}: fps must be positive, got {self.fps}")
-        if self.facilitator_type not in FACILITATOR_TYPES:
-            raise GazeTableError(f"{where}: facilitator_type {self.facilitator_type!r} is not one "
-                                 f"of {FACILITATOR_TYPES}")
+        check_label(self.facilitator_type, where)
         if not 0 <= self.facilitator_person < shape[1]:
             raise GazeTableError(f"{where}: facilitator_person {self.facilitator_person} is not a "
                                  f"person index in [0, {shape[1]})")
@@ -143,7 +171,8 @@ class GazeTable:
             if (np.abs(values[valid]) > np.pi + 1e-6).any():
                 t, p = np.argwhere(valid & (np.abs(np.nan_to_num(values)) > np.pi + 1e-6))[0]
                 raise GazeTableError(f"{where}: {field} = {values[t, p]} rad outside [-pi, pi] "
-                                     f"(frame {t}, person {p})")
+                                     f"(frame {t}, person {p}; degrees? the table holds "
+                                     f"radians)")
         c = self.confidence
         if (~np.isfinite(c) | (c < 0) | (c > 1)).any():
             t, p = np.argwhere(~np.isfinite(c) | (c < 0) | (c > 1))[0]
@@ -272,8 +301,9 @@ def _check_meta(mpath: str, meta: dict) -> None:
     p = int(meta["num_people"])
     if not (_is_int(meta["facilitator_person"]) and 0 <= meta["facilitator_person"] < p):
         bad("facilitator_person", f"a person index in [0, {p})")
-    if meta["facilitator_type"] not in FACILITATOR_TYPES:
-        bad("facilitator_type", f"one of {FACILITATOR_TYPES}")
+    problem = label_problem(meta["facilitator_type"])
+    if problem:
+        raise GazeTableError(f"{mpath}: field 'facilitator_type' {problem}")
     az = meta["seat_azimuths_rad"]
     if not isinstance(az, list) or len(az) != p:
         n = len(az) if isinstance(az, list) else type(az).__name__

@@ -3,8 +3,9 @@
 `GazeFacilitation` reads a corpus directory of gaze tables (`<session>.csv` + `.meta.json`, see
 data_prep/gaze/table.py) given as the TFDS manual dir, cuts episodes (data_prep/gaze/episodes.py)
 and writes them as TFRecord shards, one TFDS split per (facilitator type, fold, train|test) of the
-config's split scheme (`splits.split_name`, e.g. `teacher_fold0_train`; `cells` lists the
-(type, fold) pairs a dataset holds). One BuilderConfig per split scheme (`paper_2fold`,
+config's split scheme (`splits.split_name`, e.g. `teacher_fold0_train`, or
+`moderator_fold1_test` for a corpus labelled `moderator`; `cells` lists the (label, fold) pairs
+a dataset holds). One BuilderConfig per split scheme (`paper_2fold`,
 `kfold3`); a custom `ShardConfig` (other stride / gap / folds / episode rule) may be passed.
 Each episode carries the frame rate of its table (`fps`) and, since 1.3.0, the per-frame
 participant mask (`valid [50, 5]`).
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import glob
 import os
+import re
 
 import numpy as np
 import tensorflow as tf
@@ -31,7 +33,7 @@ from etils import epath
 from data_prep import shards
 from data_prep.gaze.episodes import make_episodes
 from data_prep.gaze.splits import PARTS, make_splits, scheme_folds, split_name
-from data_prep.gaze.table import FACILITATOR_TYPES, read_meta, read_table
+from data_prep.gaze.table import read_meta, read_table
 from data_prep.shards import ShardError
 from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
@@ -197,13 +199,18 @@ def build(data_dir: str, corpus_dir: str, config: ShardConfig | str = "paper_2fo
     return builder
 
 
+_SPLIT = re.compile(r"(?P<label>.+)_fold(?P<fold>\d+)_(?P<part>train|test)")
+
+
 def cells(builder) -> list[tuple[str, int]]:
-    """The `(facilitator type, fold)` pairs with a train and a test split in the dataset,
-    sorted (by type name, then fold)."""
+    """The `(facilitator label, fold)` pairs with a train and a test split in the dataset,
+    sorted (by label, then fold): the labels are the corpus' own (`splits.split_name`)."""
     cfg = builder.builder_config
     folds = cfg.folds if cfg.folds is not None else scheme_folds(cfg.scheme, cfg.k)
-    return sorted((ft, fold) for ft in FACILITATOR_TYPES for fold in folds
-                  if all(split_name(ft, fold, part) in builder.info.splits for part in PARTS))
+    found = {(m["label"], int(m["fold"])) for m in map(_SPLIT.fullmatch, builder.info.splits)
+             if m}
+    return sorted((ft, fold) for ft, fold in found if fold in folds
+                  and all(split_name(ft, fold, part) in builder.info.splits for part in PARTS))
 
 
 def shard_paths(builder, split: str) -> list[str]:

@@ -37,8 +37,10 @@ def define_flags() -> None:
     flags.DEFINE_integer("discover_frames", 8, "Frames sampled for seat discovery (no --seats).")
     flags.DEFINE_integer("facilitator_seat", 0, "Facilitator seat index for discovered seats "
                          "(seats are numbered by azimuth from -180°; printed when discovered).")
-    flags.DEFINE_string("facilitator_type", "unknown", "Facilitator type of the gaze table: teacher, "
-                        "music_teacher or musician (needed unless the seats file gives one).")
+    flags.DEFINE_string("facilitator_type", "unknown", "Facilitator label of the gaze table: "
+                        "lower-case letters, digits, underscores (the simulator's teacher, "
+                        "music_teacher, musician, or your own, e.g. robot); needed unless the "
+                        "seats file gives one.")
     flags.DEFINE_bool("contact_sheets", False, "Also write <out>.contact/seat-N.png: per seat a "
                       "strip of sampled crops with the picked face box.")
     flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")

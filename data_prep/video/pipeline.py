@@ -100,9 +100,9 @@ class PipelineConfig:
             raise VideoError(f"--bins must be 'gaze360' or 'mpiigaze', got {self.bins!r}")
         if self.detector not in ("haar", "yunet"):
             raise VideoError(f"--detector must be 'haar' or 'yunet', got {self.detector!r}")
-        if self.facilitator_type not in ("unknown", *gaze_table.FACILITATOR_TYPES):
-            raise VideoError(f"--facilitator_type must be one of "
-                             f"{gaze_table.FACILITATOR_TYPES}, got {self.facilitator_type!r}")
+        problem = gaze_table.label_problem(self.facilitator_type)
+        if problem:
+            raise VideoError(f"--facilitator_type {problem}")
         files = [("video", self.video), ("weights", self.weights), ("seats", self.seats)]
         if self.detector == "yunet":
             if not self.yunet_model:
@@ -342,11 +342,16 @@ def _check_seat_count(seats: seats_lib.Seats, source: str) -> None:
 
 
 def _check_facilitator_type(ftype: str, cfg: PipelineConfig) -> None:
-    if ftype not in gaze_table.FACILITATOR_TYPES:
-        where = (f"the seats file '{cfg.seats}' or --facilitator_type" if cfg.seats
-                 else "--facilitator_type")
-        raise VideoError(f"facilitator type {ftype!r} ({where}) must be one of "
-                         f"{gaze_table.FACILITATOR_TYPES}")
+    """The facilitator's label: given (not the placeholder 'unknown') and a sane identifier
+    (`gaze_table.check_label`: the simulator's types or a lab's own, e.g. 'robot')."""
+    where = (f"the seats file '{cfg.seats}' or --facilitator_type" if cfg.seats
+             else "--facilitator_type")
+    if ftype == "unknown":
+        raise VideoError(f"facilitator type 'unknown' ({where}) must be given: a label such as "
+                         f"{', '.join(gaze_table.FACILITATOR_TYPES)} or your own (e.g. robot)")
+    problem = gaze_table.label_problem(ftype)
+    if problem:
+        raise VideoError(f"facilitator type ({where}) {problem}")
 
 
 @dataclasses.dataclass

@@ -129,7 +129,9 @@ def _edit_cell(path, data_row, column, text):
     ("seat_azimuths_rad", [0.0, 1.0], r"'seat_azimuths_rad'.*4 numbers.*2"),
     ("facilitator_person", "0", r"'facilitator_person'.*'0'"),
     ("facilitator_person", 4, r"'facilitator_person'.*\[0, 4\).*4"),
-    ("facilitator_type", "coach", r"'facilitator_type'.*'coach'"),
+    ("facilitator_type", "Head Coach", r"'facilitator_type' must be lower-case letters.*"
+                                       r"TFDS splits.*'Head Coach'"),
+    ("facilitator_type", 3, r"'facilitator_type' must be a string, got 3"),
     ("source", 3, r"'source'.*string.*3"),
 ])
 def test_bad_sidecar_field_named(tmp_path, field, value, message):

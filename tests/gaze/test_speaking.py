@@ -8,6 +8,7 @@ import pytest
 
 from data_prep.gaze.importers import (
     RTTMError,
+    RTTMWarning,
     add_rttm,
     read_rttm,
     speaking_from_rttm,
@@ -138,5 +139,6 @@ def test_rttm_unknown_speaker_and_file_ids(tmp_path):
     two.write_text(GOOD + "SPEAKER other 1 0.0 9.0 <NA> <NA> bob <NA> <NA>\n")
     with pytest.raises(RTTMError, match=r"2 recordings \(file ids \['other', 'sess1'\]\)"):
         speaking_from_rttm(str(two), {"alice": 0, "bob": 1}, 16, 10.0, 3)
-    only = speaking_from_rttm(str(two), {"alice": 0, "bob": 1}, 16, 10.0, 3, file_id="other")
+    with pytest.warns(RTTMWarning, match=r"1 of 1 segments run past the session's end"):
+        only = speaking_from_rttm(str(two), {"alice": 0, "bob": 1}, 16, 10.0, 3, file_id="other")
     assert only[:, 1].all() and not only[:, 0].any()   # cut at the session's end
