@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install run demo gaze-table gaze-sim-report test test-slow test-all bench lint clean video-gaze bench-video
+.PHONY: install run demo gaze-table gaze-sim-report test test-slow test-all bench lint clean video-gaze bench-video import-recordings example-recordings
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -56,6 +56,20 @@ SEATS   ?=
 video-gaze: install
 	$(BIN)/python -m data_prep.video.cli --video=$(VIDEO) --weights=$(WEIGHTS) --seats=$(SEATS) --out=$(OUT) \
 	  $(if $(TYPE),--facilitator_type=$(TYPE))
+
+## A lab's own recordings -> a checked corpus of gaze tables (docs/own_recordings.md).
+## make import-recordings SPEC=examples/recordings/recordings.json OUT=data/gaze/example_corpus
+## IMPORT_FLAGS: e.g. --overwrite, --accept_signs, --k=3.
+SPEC ?=
+IMPORT_FLAGS ?=
+import-recordings: install
+	@test -n "$(SPEC)" || { echo "error: give SPEC=<spec.json> and OUT=<corpus dir>"; exit 2; }
+	@test "$(origin OUT)" != file || { echo "error: give OUT=<corpus dir> (e.g. OUT=data/gaze/my_corpus)"; exit 2; }
+	$(BIN)/python -m data_prep.gaze.import_cli --spec=$(SPEC) --out=$(OUT) $(IMPORT_FLAGS)
+
+## The worked example's files (examples/recordings/), regenerated from its script.
+example-recordings: install
+	$(BIN)/python -m data_prep.gaze.example_recordings --out=examples/recordings
 
 bench-video: install
 	$(BIN)/python -m experiments.bench_video

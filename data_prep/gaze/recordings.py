@@ -1,0 +1,667 @@
+"""A lab's own recordings → a corpus directory of gaze tables, checked, with a report.
+
+Input: a JSON spec file (schema in docs/own_recordings.md) naming, per session, the gaze files
+(per-person OpenFace CSVs, one L2CS-style CSV, or a gaze table from `make video-gaze`), an RTTM
+file with its speaker → seat map, the seats, the frame rate, the facilitator and its label.
+Relative paths are relative to the spec file. `"defaults"` holds keys every session shares
+(a session's own keys win; the `gaze` and `rttm` objects are merged key by key).
+
+`import_recordings(spec_path, out_dir)` reads and checks everything in memory, then writes the
+tables (`<session>.csv` + `.meta.json`), `import_manifest.json` and `import_report.txt` into a
+temporary directory beside `out_dir` and renames it into place: a failed import leaves nothing,
+a repeated one (`overwrite=True`) replaces the corpus whole.
+
+Checks, each a `RecordingsError` (a `UserError`: one line naming file, field and value):
+  * the spec's fields (types, ranges, unknown keys, session names, labels `table.check_label`);
+  * the gaze files (the importers' own checks: columns, lines, values);
+  * the RTTM file id against the session (a foreign RTTM is refused, naming the id it holds,
+    the session it was given for and the `rttm.file_id` override); segments past the end are
+    counted (a warning), none overlapping the session is refused (`importers.speaking_from_rttm`);
+  * the sign convention (`data_prep.gaze.signs`): refused when a flipped yaw or pitch puts the
+    gaze on the speaker's face clearly more often than the documented signs, naming the spec's
+    `sign_yaw` / `sign_pitch` fix (`accept_signs=True` imports anyway, with a warning);
+  * duplicates: one file in two places, two files with the same bytes, two sessions sharing a
+    stretch of identical gaze (`OVERLAP_FRAMES` frames), two sessions of one name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import warnings
+
+import numpy as np
+
+from data_prep.gaze import importers, signs
+from data_prep.gaze.episodes import make_episodes
+from data_prep.gaze.simulator import CORPUS
+from data_prep.gaze.splits import make_splits, single_session_folds, split_name
+from data_prep.gaze.table import GazeTable, check_label, read_table, write_table
+from ibc_jax.errors import UserError
+from ibc_jax.io import atomic_write
+
+MANIFEST = "import_manifest.json"
+REPORT = "import_report.txt"
+FORMATS = ("openface", "l2cs", "table")
+SESSION_KEYS = ("name", "fps", "label", "facilitator", "seat_azimuths_deg", "seat_azimuths_rad",
+                "seat_elevations_deg", "seat_elevations_rad", "num_frames", "gaze", "rttm")
+GAZE_KEYS = {"openface": ("format", "files", "use", "min_confidence", "sign_yaw", "sign_pitch",
+                          "face_id"),
+             "l2cs": ("format", "file", "face_to_person", "degrees", "sign_yaw", "sign_pitch"),
+             "table": ("format", "file", "sign_yaw", "sign_pitch")}
+RTTM_KEYS = ("file", "speakers", "file_id", "ignore")
+NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+DEFAULT_NAMES = frozenset(name for name, _, _ in CORPUS)
+OVERLAP_FRAMES = 50      # two sessions sharing this many frames of identical gaze overlap
+EPISODE_STRIDE = 10      # the report's episode counts: 50-frame episodes every 10 frames
+
+
+class RecordingsError(UserError):
+    """A bad spec or a failed check of a lab's recordings; the message names file and field."""
+
+
+# -- the spec ------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class GazeSource:
+    """Where a session's gaze comes from. `files`: {person: path} (openface) or one `file`
+    (l2cs, table); `sign_yaw`, `sign_pitch` multiply the angles (openface: its axes → the
+    table's, default -1; l2cs / table: as written, default +1)."""
+
+    format: str
+    files: dict
+    use: str = "gaze"
+    min_confidence: float = 0.5
+    sign_yaw: float = 1.0
+    sign_pitch: float = 1.0
+    face_id: object = None
+    face_to_person: dict | None = None
+    degrees: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class RTTMSource:
+    """A session's RTTM: `file`, `speakers` {speaker name: seat}, the `file_id` its SPEAKER
+    lines must carry (default: the session's name), speakers to `ignore`."""
+
+    file: str
+    speakers: dict
+    file_id: str
+    ignore: tuple = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionSpec:
+    """One session of the spec; `where` names it in messages (`spec.json: sessions[1]`).
+    Angles in radians; `seat_azimuths_rad` / `fps` / `facilitator` None for a table source
+    (taken from its sidecar) unless the spec gives them."""
+
+    name: str
+    label: str | None
+    fps: float | None
+    facilitator: int | None
+    seat_azimuths_rad: tuple | None
+    seat_elevations_rad: tuple | None
+    num_frames: int | None
+    gaze: GazeSource
+    rttm: RTTMSource | None
+    where: str      # "<spec file>: sessions[i]", for messages
+    key: str        # "sessions[i]", the spec's path to this session
+
+
+class _Fields:
+    """Typed access to one JSON object of the spec; errors name the spec file and the path."""
+
+    def __init__(self, spec: str, obj, where: str, allowed):
+        if not isinstance(obj, dict):
+            raise RecordingsError(f"{spec}: {where} must be a JSON object, got "
+                                  f"{type(obj).__name__}: {obj!r}")
+        unknown = sorted(set(obj) - set(allowed))
+        if unknown:
+            raise RecordingsError(f"{spec}: {where}: unknown key(s) {unknown} (known: "
+                                  f"{', '.join(allowed)})")
+        self.spec, self.obj, self.where = spec, obj, where
+
+    def fail(self, key: str, want: str):
+        raise RecordingsError(f"{self.spec}: {self.where}.{key} must be {want}, got "
+                              f"{self.obj[key]!r}")
+
+    def get(self, key, kind, default=dataclasses.MISSING, want: str | None = None):
+        if key not in self.obj:
+            if default is dataclasses.MISSING:
+                raise RecordingsError(f"{self.spec}: {self.where}: missing key {key!r}")
+            return default
+        v = self.obj[key]
+        ok = {"str": lambda: isinstance(v, str) and v != "",
+              "bool": lambda: isinstance(v, bool),
+              "int": lambda: isinstance(v, int) and not isinstance(v, bool),
+              "number": lambda: (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                 and np.isfinite(v)),
+              "list": lambda: isinstance(v, list),
+              "dict": lambda: isinstance(v, dict)}[kind]
+        if not ok():
+            self.fail(key, want or {"str": "a non-empty string", "bool": "true or false",
+                                    "int": "an integer", "number": "a finite number",
+                                    "list": "a list", "dict": "a JSON object"}[kind])
+        return v
+
+    def path(self, key, base: str) -> str:
+        p = self.get(key, "str", want="a file path")
+        full = p if os.path.isabs(p) else os.path.join(base, p)
+        if not os.path.isfile(full):
+            raise RecordingsError(f"{self.spec}: {self.where}.{key}: file {p!r} not found "
+                                  f"({'not a file' if os.path.exists(full) else 'no such file'}"
+                                  f"; relative paths are relative to the spec's directory)")
+        return os.path.normpath(full)
+
+
+def _merge(defaults: dict, session: dict) -> dict:
+    out = {**defaults, **session}
+    for key in ("gaze", "rttm"):
+        if isinstance(defaults.get(key), dict) and isinstance(session.get(key), dict):
+            out[key] = {**defaults[key], **session[key]}
+    return out
+
+
+def _angles(f: _Fields, name: str, count: int | None) -> tuple | None:
+    """`<name>_deg` or `<name>_rad` (not both) as radians; `count` numbers when given."""
+    keys = [k for k in (f"{name}_deg", f"{name}_rad") if k in f.obj]
+    if not keys:
+        return None
+    if len(keys) == 2:
+        raise RecordingsError(f"{f.spec}: {f.where}: give {name}_deg or {name}_rad, not both")
+    key = keys[0]
+    v = f.get(key, "list")
+    if not all(isinstance(a, (int, float)) and not isinstance(a, bool) and np.isfinite(a)
+               for a in v) or (count is not None and len(v) != count):
+        f.fail(key, "a list of finite numbers" if count is None
+               else f"a list of {count} finite numbers (one per seat)")
+    a = np.asarray(v, float)
+    return tuple(np.radians(a) if key.endswith("_deg") else a)
+
+
+def _persons(f: _Fields, key: str, base: str) -> dict:
+    """`files`: a list (index = person) or {"<person>": path}; returns {person: path}."""
+    v = f.get(key, "list" if isinstance(f.obj.get(key), list) else "dict",
+              want="a list of paths (one per person) or an object {person: path}")
+    items = enumerate(v) if isinstance(v, list) else v.items()
+    out = {}
+    for person, p in items:
+        try:
+            person = int(person)
+        except (TypeError, ValueError):
+            raise RecordingsError(f"{f.spec}: {f.where}.{key}: key {person!r} is not a person "
+                                  f"index") from None
+        sub = _Fields(f.spec, {"file": p}, f"{f.where}.{key}[{person}]", ("file",))
+        if p is None:
+            continue                                 # a seat without a file: all invalid
+        out[person] = sub.path("file", base)
+    if not out:
+        raise RecordingsError(f"{f.spec}: {f.where}.{key}: no gaze file")
+    return out
+
+
+def _gaze_source(spec: str, obj, where: str, base: str) -> GazeSource:
+    if not isinstance(obj, dict) or "format" not in obj:
+        raise RecordingsError(f"{spec}: {where} must be an object with a 'format' "
+                              f"({', '.join(FORMATS)}), got {obj!r}")
+    fmt = obj["format"]
+    if fmt not in FORMATS:
+        raise RecordingsError(f"{spec}: {where}.format must be one of {FORMATS}, got {fmt!r}")
+    f = _Fields(spec, obj, where, GAZE_KEYS[fmt])
+    sign_default = -1.0 if fmt == "openface" else 1.0
+    signs_ = {}
+    for key in ("sign_yaw", "sign_pitch"):
+        s = f.get(key, "number", sign_default)
+        if s not in (1, -1):
+            f.fail(key, "1 or -1")
+        signs_[key] = float(s)
+    if fmt == "openface":
+        use = f.get("use", "str", "gaze")
+        if use not in ("gaze", "head"):
+            f.fail("use", "'gaze' (gaze_angle_x/y or the eye vectors) or 'head' (pose_Rx/Ry)")
+        conf = f.get("min_confidence", "number", 0.5)
+        if not 0 <= conf <= 1:
+            f.fail("min_confidence", "a number in [0, 1]")
+        face_id = f.get("face_id", "int", None)
+        return GazeSource("openface", _persons(f, "files", base), use=use, min_confidence=conf,
+                          face_id=face_id, **signs_)
+    if fmt == "l2cs":
+        raw = f.get("face_to_person", "dict", want="an object {face id: person}")
+        try:
+            f2p = {int(k): int(v) for k, v in raw.items()}
+        except (TypeError, ValueError):
+            f.fail("face_to_person", "an object of integer face ids to person indices")
+        return GazeSource("l2cs", {None: f.path("file", base)}, face_to_person=f2p,
+                          degrees=f.get("degrees", "bool", False), **signs_)
+    return GazeSource("table", {None: f.path("file", base)}, **signs_)
+
+
+def _rttm_source(spec: str, obj, where: str, base: str, session: str,
+                 num_people: int | None) -> RTTMSource:
+    f = _Fields(spec, obj, where, RTTM_KEYS)
+    path = f.path("file", base)
+    speakers = f.get("speakers", "dict", want="an object {speaker name: seat}")
+    for name, seat in speakers.items():
+        if not (isinstance(seat, int) and not isinstance(seat, bool) and seat >= 0
+                and (num_people is None or seat < num_people)):
+            raise RecordingsError(f"{spec}: {where}.speakers[{name!r}] = {seat!r} is not a seat "
+                                  f"index" + (f" in [0, {num_people})" if num_people else ""))
+    ignore = f.get("ignore", "list", [])
+    if not all(isinstance(s, str) for s in ignore):
+        f.fail("ignore", "a list of speaker names")
+    return RTTMSource(path, dict(speakers), f.get("file_id", "str", session), tuple(ignore))
+
+
+def read_spec(path: str) -> list[SessionSpec]:
+    """The sessions of the spec file `path` (module doc; docs/own_recordings.md), checked."""
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except OSError as e:
+        raise RecordingsError(f"{path}: cannot open the spec ({e.strerror})") from None
+    try:
+        top = json.loads(raw.decode("utf-8-sig"))
+    except UnicodeDecodeError as e:
+        raise RecordingsError(f"{path}: not UTF-8 text (offset {e.start})") from None
+    except json.JSONDecodeError as e:
+        raise RecordingsError(f"{path}: line {e.lineno}, column {e.colno}: invalid JSON "
+                              f"({e.msg})") from None
+    base = os.path.dirname(os.path.abspath(path))
+    f = _Fields(path, top, "the spec", ("defaults", "sessions"))
+    defaults = f.get("defaults", "dict", {})
+    _Fields(path, defaults, "defaults", SESSION_KEYS[1:])   # unknown keys named early
+    items = f.get("sessions", "list")
+    if not items:
+        raise RecordingsError(f"{path}: 'sessions' is empty: nothing to import")
+    out, names = [], {}
+    for i, item in enumerate(items):
+        where = f"sessions[{i}]"
+        if not isinstance(item, dict):
+            raise RecordingsError(f"{path}: {where} must be a JSON object, got {item!r}")
+        s = _Fields(path, _merge(defaults, item), where, SESSION_KEYS)
+        name = s.get("name", "str")
+        if not (set(name) <= NAME_CHARS and len(name) <= 64 and name[0].isalnum()):
+            s.fail("name", "letters, digits, '_' and '-' (at most 64, starting with a letter "
+                           "or digit): it names the table's file")
+        if name in DEFAULT_NAMES:
+            s.fail("name", "a name other than the simulated default corpus' (experiments/"
+                           "gaze/run.py would add the simulated sessions beside it)")
+        if name in names:
+            raise RecordingsError(f"{path}: {where}.name {name!r} is also {names[name]}'s: "
+                                  f"session names must differ")
+        names[name] = where
+        gaze = _gaze_source(path, s.get("gaze", "dict"), f"{where}.gaze", base)
+        fps = s.get("fps", "number", None)
+        if fps is not None and fps <= 0:
+            s.fail("fps", "a positive frame rate (frames per second)")
+        if fps is None and gaze.format != "table":
+            raise RecordingsError(f"{path}: {where}: missing key 'fps' (frames per second of "
+                                  f"the gaze files)")
+        label = s.get("label", "str", None)
+        if label is None and gaze.format != "table":
+            raise RecordingsError(f"{path}: {where}: missing key 'label' (the facilitator's "
+                                  f"label, e.g. \"moderator\")")
+        if label is not None:
+            check_label(label, f"{path}: {where}", "label")
+        azimuths = _angles(s, "seat_azimuths", None)
+        if azimuths is None and gaze.format != "table":
+            raise RecordingsError(f"{path}: {where}: missing key 'seat_azimuths_deg' (or "
+                                  f"'_rad'): each seat's azimuth around the camera")
+        p = None if azimuths is None else len(azimuths)
+        if p is not None and p < 2:
+            s.fail("seat_azimuths_deg" if "seat_azimuths_deg" in s.obj else "seat_azimuths_rad",
+                   "at least 2 seats")
+        elevations = _angles(s, "seat_elevations", p)
+        facilitator = s.get("facilitator", "int", None)
+        if facilitator is None and gaze.format != "table":
+            raise RecordingsError(f"{path}: {where}: missing key 'facilitator' (the "
+                                  f"facilitator's person / seat index)")
+        if facilitator is not None and p is not None and not 0 <= facilitator < p:
+            s.fail("facilitator", f"a person index in [0, {p})")
+        for person in gaze.files:
+            if person is not None and not 0 <= person < p:
+                raise RecordingsError(f"{path}: {where}.gaze.files: person {person} outside "
+                                      f"[0, {p}) (seats: {p})")
+        if gaze.face_to_person:
+            bad = [v for v in gaze.face_to_person.values() if not 0 <= v < p]
+            if bad:
+                raise RecordingsError(f"{path}: {where}.gaze.face_to_person: person {bad[0]} "
+                                      f"outside [0, {p})")
+        num_frames = s.get("num_frames", "int", None)
+        if num_frames is not None and num_frames < 1:
+            s.fail("num_frames", "a positive frame count")
+        rttm = s.obj.get("rttm")
+        rttm = None if rttm is None else _rttm_source(path, rttm, f"{where}.rttm", base, name, p)
+        out.append(SessionSpec(name, label, fps, facilitator, azimuths, elevations, num_frames,
+                               gaze, rttm, f"{path}: {where}", where))
+    return out
+
+
+# -- duplicates ------------------------------------------------------------------------------------
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def check_duplicate_files(sessions: list[SessionSpec]) -> dict:
+    """Raises `RecordingsError` when one file serves twice (two persons, two sessions, gaze and
+    RTTM) or two files hold the same bytes; returns {path: sha256}."""
+    seen, by_hash = {}, {}
+    for s in sessions:
+        uses = [(f"{s.where}.gaze.files[{p}]" if p is not None else f"{s.where}.gaze.file", path)
+                for p, path in s.gaze.files.items()]
+        if s.rttm:
+            uses.append((f"{s.where}.rttm.file", s.rttm.file))
+        for what, path in uses:
+            real = os.path.realpath(path)
+            if real in seen:
+                raise RecordingsError(f"{what}: {path} is also {seen[real][0]}: the same file "
+                                      f"twice (a copy-paste slip in the spec?)")
+            seen[real] = (what, path)
+            digest = _sha256(path)
+            if digest in by_hash:
+                other_what, other = by_hash[digest]
+                raise RecordingsError(f"{what}: {path} has the same content as {other} "
+                                      f"({other_what}): the same recording twice?")
+            by_hash[digest] = (what, path)
+    return {path: digest for digest, (_, path) in by_hash.items()}
+
+
+def check_overlaps(tables: list[GazeTable], frames: int = OVERLAP_FRAMES) -> None:
+    """Raises `RecordingsError` when two sessions share `frames` consecutive frames of
+    identical facilitator gaze (all valid, not constant): one recording imported twice, or
+    two cuts of it that overlap. Every window of every table is hashed (16-byte digests)."""
+    windows = {}
+    for t in tables:
+        f = t.facilitator_person
+        if t.num_frames < frames:
+            continue
+        ok = t.valid[:, f]
+        # Rounded to 1e-5 rad: the same numbers written with other formatting still match.
+        g = np.round(np.stack([np.where(ok, t.yaw[:, f], 0.0), np.where(ok, t.pitch[:, f], 0.0)],
+                              -1), 5)
+        win = np.lib.stride_tricks.sliding_window_view(g, frames, axis=0)   # [W, 2, frames]
+        full = np.lib.stride_tricks.sliding_window_view(ok, frames).all(-1)
+        moving = np.ptp(win, axis=-1).max(-1) > 1e-4
+        mine = {}
+        for start in np.flatnonzero(full & moving):
+            key = hashlib.blake2b(np.ascontiguousarray(win[start]).tobytes(),
+                                  digest_size=16).digest()
+            if key in windows:
+                other, o_start = windows[key]
+                raise RecordingsError(
+                    f"sessions {other!r} and {t.name!r} overlap: frames {o_start}-"
+                    f"{o_start + frames - 1} of {other!r} and {start}-{start + frames - 1} of "
+                    f"{t.name!r} hold the same facilitator gaze (the same recording twice, or "
+                    f"two overlapping cuts of it?)")
+            mine.setdefault(key, (t.name, int(start)))
+        windows.update(mine)
+
+
+# -- one session -----------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class SessionResult:
+    """A session's table, its sign check and what the report says about it (`warnings`)."""
+
+    table: GazeTable
+    spec: SessionSpec
+    sign_check: signs.SignCheck
+    rttm_segments: int = 0
+    warnings: list = dataclasses.field(default_factory=list)
+
+
+def _flip(table: GazeTable, sign_yaw: float, sign_pitch: float) -> GazeTable:
+    if sign_yaw == 1 and sign_pitch == 1:
+        return table
+    return dataclasses.replace(table, yaw=sign_yaw * table.yaw, pitch=sign_pitch * table.pitch)
+
+
+def _gaze_table(s: SessionSpec) -> GazeTable:
+    g = s.gaze
+    if g.format == "openface":
+        return importers.import_openface(
+            {path: person for person, path in g.files.items()}, np.asarray(s.seat_azimuths_rad),
+            s.facilitator, s.label, fps=s.fps, num_frames=s.num_frames, use=g.use,
+            min_confidence=g.min_confidence, sign_yaw=g.sign_yaw, sign_pitch=g.sign_pitch,
+            face_id=g.face_id, name=s.name)
+    path = g.files[None]
+    if g.format == "l2cs":
+        t = importers.import_l2cs(path, g.face_to_person, np.asarray(s.seat_azimuths_rad),
+                                  s.facilitator, s.label, fps=s.fps, num_frames=s.num_frames,
+                                  degrees=g.degrees, name=s.name)
+        return _flip(t, g.sign_yaw, g.sign_pitch).validate(s.where)
+    t = read_table(path)
+    for field, spec_value, value in (
+            ("fps", s.fps, t.fps), ("facilitator", s.facilitator, t.facilitator_person)):
+        if spec_value is not None and spec_value != value:
+            raise RecordingsError(f"{s.where}.{field} = {spec_value} but the table {path} has "
+                                  f"{value}: drop the key (a table carries its own) or fix it")
+    if s.seat_azimuths_rad is not None and not np.allclose(
+            np.angle(np.exp(1j * (np.asarray(s.seat_azimuths_rad) - t.seat_azimuths_rad))), 0,
+            atol=1e-4):
+        raise RecordingsError(f"{s.where}: seat azimuths differ from those of the table {path} "
+                              f"({np.degrees(t.seat_azimuths_rad).round(1).tolist()}°): drop "
+                              f"the key or fix it")
+    if s.num_frames is not None and s.num_frames != t.num_frames:
+        raise RecordingsError(f"{s.where}.num_frames = {s.num_frames} but the table {path} has "
+                              f"{t.num_frames} frames")
+    t = dataclasses.replace(t, name=s.name, facilitator_type=s.label or t.facilitator_type,
+                            source=f"table:{path}")
+    return _flip(t, g.sign_yaw, g.sign_pitch).validate(s.where)
+
+
+def _rttm_id(s: SessionSpec, all_sessions: list[SessionSpec]) -> None:
+    """A foreign RTTM (its file id is not this session's) is refused, naming the fix."""
+    r = s.rttm
+    ids = sorted({seg.file_id for seg in importers.read_rttm(r.file)})
+    if r.file_id in ids:
+        return
+    owners = [o.name for o in all_sessions if o is not s and (
+        o.rttm.file_id if o.rttm else o.name) in ids]
+    whose = f" — that is session {owners[0]!r}'s id: RTTM files swapped?" if owners else ""
+    if not ids:
+        raise RecordingsError(f"{r.file}: no SPEAKER line (given for session {s.name!r}, "
+                              f"{s.where}.rttm)")
+    raise RecordingsError(
+        f"{r.file}: holds file id(s) {ids}{whose}; it was given for session {s.name!r} "
+        f"({s.where}.rttm), which expects file id {r.file_id!r}: give that session's RTTM, or, "
+        f"if this file is its recording under another id, set \"file_id\": \"{ids[0]}\" in "
+        f"{s.key}.rttm")
+
+
+def import_session(s: SessionSpec, all_sessions: list[SessionSpec],
+                   accept_signs: bool = False) -> SessionResult:
+    """Reads one session's files into a checked `GazeTable` (module doc)."""
+    table = _gaze_table(s)
+    result_warnings = []
+    segments = 0
+    if s.rttm is not None:
+        _rttm_id(s, all_sessions)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", importers.RTTMWarning)
+            speaking = importers.speaking_from_rttm(
+                s.rttm.file, s.rttm.speakers, table.num_frames, table.fps, table.num_people,
+                file_id=s.rttm.file_id, ignore_speakers=s.rttm.ignore)
+        result_warnings += [str(w.message) for w in caught
+                            if issubclass(w.category, importers.RTTMWarning)]
+        segments = sum(1 for seg in importers.read_rttm(s.rttm.file)
+                       if seg.file_id == s.rttm.file_id and seg.speaker not in s.rttm.ignore)
+        table = table.with_speaking(speaking)
+    elevations = s.seat_elevations_rad
+    if elevations is None:
+        elevations = table.extra.get("seat_elevations_rad")
+    check = signs.check_signs(table, elevations)
+    if elevations is not None:
+        table.extra["seat_elevations_rad"] = [float(e) for e in elevations]
+    if check.flipped:
+        fix = _sign_fix(s, check.flipped)
+        message = f"session {s.name!r}: {check.describe()}; fix: {fix}"
+        if not accept_signs:
+            raise RecordingsError(message + ", or pass --accept_signs to import it as it is")
+        result_warnings.append("IMPORTED DESPITE THE SIGN CHECK: " + message)
+    for person, hyp in check.flipped_people():
+        fr = check.per_person[person][1]
+        result_warnings.append(f"person {person}'s own gaze favours {hyp} ({fr[hyp]:.2f} vs "
+                               f"documented {fr['documented']:.2f}): is that file from another "
+                               f"tool or setting?")
+    if check.conclusive and check.axis("yaw") == "undecided":
+        result_warnings.append("the sign check could not confirm yaw" + (
+            " (no RTTM: with mirror-symmetric seats only speech tells a yaw flip)"
+            if s.rttm is None else ""))
+    return SessionResult(table, s, check, segments, result_warnings)
+
+
+def _sign_fix(s: SessionSpec, hypothesis: str) -> str:
+    g = s.gaze
+    keys = [k for k, axis in (("sign_yaw", "yaw"), ("sign_pitch", "pitch")) if axis in hypothesis]
+    now = {"sign_yaw": g.sign_yaw, "sign_pitch": g.sign_pitch}
+    return " and ".join(f"set \"{k}\": {int(-now[k])} in {s.key}.gaze (now {int(now[k])})"
+                        for k in keys)
+
+
+# -- the report ------------------------------------------------------------------------------------
+
+def _runs(invalid: np.ndarray) -> np.ndarray:
+    """Lengths (frames) of the runs of True in `invalid [T]`."""
+    d = np.diff(np.concatenate([[0], invalid.astype(int), [0]]))
+    return np.flatnonzero(d == -1) - np.flatnonzero(d == 1)
+
+
+def session_report(r: SessionResult) -> list[str]:
+    """The report's lines for one session: length, people (coverage, speech, gaps), RTTM,
+    sign check, episodes, warnings."""
+    t, s = r.table, r.spec
+    src = {"openface": f"OpenFace {s.gaze.use} ({len(s.gaze.files)} files)",
+           "l2cs": "L2CS rows", "table": "gaze table"}[s.gaze.format]
+    lines = [f"{t.name}: {t.num_frames} frames at {t.fps:g} fps ({t.num_frames / t.fps:.1f} s), "
+             f"{t.num_people} people, label {t.facilitator_type!r}, facilitator person "
+             f"{t.facilitator_person}; {src}" + (
+                 f", RTTM {os.path.basename(s.rttm.file)} (file id {s.rttm.file_id!r}, "
+                 f"{r.rttm_segments} segments)" if s.rttm else ", no RTTM (speech unknown)")]
+    lines.append("  person  role         seat az  coverage  speech  gaps (count, longest)")
+    for p in range(t.num_people):
+        runs = _runs(~t.valid[:, p])
+        speech = f"{t.speaking[:, p].mean():6.1%}" if t.speaking is not None else "     –"
+        gaps = f"{len(runs)}, {runs.max() / t.fps:.2f} s" if len(runs) else "0"
+        lines.append(f"  {p:<6d}  {'facilitator' if p == t.facilitator_person else 'participant':11s}"
+                     f"  {np.degrees(t.seat_azimuths_rad[p]):6.1f}°  {t.valid[:, p].mean():7.1%}"
+                     f"  {speech}  {gaps}")
+    lines.append("  " + r.sign_check.describe())
+    fac = r.sign_check.facilitator
+    lines.append(f"  the facilitator alone: documented {fac['documented']:.2f}, yaw flipped "
+                 f"{fac['yaw flipped']:.2f}, pitch flipped {fac['pitch flipped']:.2f}")
+    counts = {rule: make_episodes(t, stride=EPISODE_STRIDE, require_participants=rule)[1]
+              for rule in (True, False)}
+    lines.append(f"  episodes (50 frames every {EPISODE_STRIDE}): {counts[False]['kept']} of "
+                 f"{counts[False]['candidates']} under the lenient rule "
+                 f"(--gaze_config.require_participants=False), {counts[True]['kept']} under "
+                 f"the paper's")
+    lines += [f"  warning: {w}" for w in r.warnings]
+    return lines
+
+
+def splits_report(tables: list[GazeTable], k: int) -> list[str]:
+    """The kfold splits the corpus gives with `k` folds, and the single-session warnings."""
+    sessions = [(t.name, t.num_people, t.facilitator_type) for t in tables]
+    try:
+        splits = make_splits(sessions, "kfold", k=k)
+    except UserError as e:
+        return [f"splits (kfold, k={k}): none: {e}"]
+    lines = [f"splits (kfold, k={k}, by session within each label):"]
+    for (ft, fold), (train, test) in sorted(splits.items()):
+        lines.append(f"  {split_name(ft, fold, 'train')[:-6]}: train {train}, test {test}")
+    lines += [f"  warning: {w}" for w in single_session_folds(splits)]
+    return lines
+
+
+# -- the corpus ------------------------------------------------------------------------------------
+
+def _check_out(out_dir: str, overwrite: bool) -> None:
+    if not os.path.exists(out_dir):
+        return
+    if not os.path.isdir(out_dir):
+        raise RecordingsError(f"--out {out_dir}: exists and is not a directory")
+    entries = os.listdir(out_dir)
+    if not entries:
+        return
+    if not os.path.exists(os.path.join(out_dir, MANIFEST)):
+        raise RecordingsError(f"--out {out_dir}: exists and holds files this import did not "
+                              f"write (no {MANIFEST}); choose a new directory")
+    if not overwrite:
+        raise RecordingsError(f"--out {out_dir}: holds an imported corpus already; pass "
+                              f"--overwrite to replace it as a whole")
+
+
+def write_corpus(results: list[SessionResult], out_dir: str, manifest: dict, report: str,
+                 overwrite: bool = False) -> None:
+    """Writes the tables, manifest and report into a temporary directory beside `out_dir`,
+    then renames it into place (the old corpus, if any, is removed only after that)."""
+    _check_out(out_dir, overwrite)
+    parent = os.path.dirname(os.path.abspath(out_dir))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(os.path.abspath(out_dir))}.tmp-",
+                           dir=parent)
+    old = None
+    try:
+        for r in results:
+            write_table(r.table, os.path.join(tmp, f"{r.table.name}.csv"))
+        atomic_write(os.path.join(tmp, MANIFEST),
+                     lambda f: json.dump(manifest, f, indent=2, allow_nan=False))
+        atomic_write(os.path.join(tmp, REPORT), lambda f: f.write(report))
+        if os.path.isdir(out_dir) and os.listdir(out_dir):
+            old = f"{tmp}.old"
+            os.rename(out_dir, old)
+        os.replace(tmp, out_dir)
+    except BaseException:
+        if old and not os.path.exists(out_dir):
+            os.rename(old, out_dir)                  # put the previous corpus back
+            old = None
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        if old:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def import_recordings(spec_path: str, out_dir: str, overwrite: bool = False,
+                      accept_signs: bool = False, k: int = 2) -> dict:
+    """The whole import (module doc): returns {"report": text, "results": [SessionResult],
+    "manifest": dict}. Nothing is written unless every check passes."""
+    _check_out(out_dir, overwrite)                   # before any work
+    sessions = read_spec(spec_path)
+    digests = check_duplicate_files(sessions)
+    results = [import_session(s, sessions, accept_signs) for s in sessions]
+    tables = [r.table for r in results]
+    check_overlaps(tables)
+    lines = []
+    for r in results:
+        lines += session_report(r) + [""]
+    lines += splits_report(tables, k)
+    report = "\n".join(lines) + "\n"
+    manifest = {
+        "spec": os.path.abspath(spec_path),
+        "sessions": [{
+            "name": r.table.name, "label": r.table.facilitator_type,
+            "frames": r.table.num_frames, "fps": r.table.fps,
+            "sources": sorted([*r.spec.gaze.files.values()]
+                              + ([r.spec.rttm.file] if r.spec.rttm else [])),
+            "sign_check": {"statistic": r.sign_check.statistic,
+                           "observations": r.sign_check.observations,
+                           "fractions": r.sign_check.fractions,
+                           "flipped": r.sign_check.flipped},
+            "warnings": r.warnings,
+        } for r in results],
+        "sha256": {os.path.abspath(p): d for p, d in sorted(digests.items())},
+    }
+    write_corpus(results, out_dir, manifest, report, overwrite)
+    return {"report": report, "results": results, "manifest": manifest}
