@@ -32,8 +32,9 @@ def define_flags() -> None:
                          "--gaze_config.k).")
 
 
-def run_command(out: str, labels: list[str], k: int) -> str:
-    """The `experiments.gaze.run` command that trains and evaluates on the corpus `out`."""
+def run_command(out: str, labels: list[str], k: int, speech: bool = True) -> str:
+    """The `experiments.gaze.run` command that trains and evaluates on the corpus `out`
+    (`speech`: the tables have speech activity, which the default design's cue needs)."""
     python = os.path.relpath(sys.executable) if os.path.abspath(sys.executable).startswith(
         os.getcwd() + os.sep) else "python"
     return (f"{python} -m experiments.gaze.run --noprogress "
@@ -45,7 +46,8 @@ def run_command(out: str, labels: list[str], k: int) -> str:
             f"--gaze_config.folds={','.join(map(str, range(k)))} "
             f"--gaze_config.types={','.join(labels)} "
             f"--gaze_config.data_dir={out.rstrip('/')}_tfds "
-            f"--gaze_config.results_dir={out.rstrip('/')}_results")
+            f"--gaze_config.results_dir={out.rstrip('/')}_results"
+            + ("" if speech else " --gaze_config.designs=paper"))
 
 
 def main(argv):
@@ -66,7 +68,8 @@ def main(argv):
     labels = sorted({r.table.facilitator_type for r in done["results"]})
     print(f"\nwrote {len(done['results'])} gaze tables to {FLAGS.out}/ "
           f"(report: {FLAGS.out}/import_report.txt)")
-    print(f"train and evaluate:\n  {run_command(FLAGS.out, labels, FLAGS.k)}")
+    speech = all(r.table.speaking is not None for r in done["results"])
+    print(f"train and evaluate:\n  {run_command(FLAGS.out, labels, FLAGS.k, speech)}")
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ from data_prep.gaze import importers, signs
 from data_prep.gaze.episodes import make_episodes
 from data_prep.gaze.simulator import CORPUS
 from data_prep.gaze.splits import make_splits, single_session_folds, split_name
-from data_prep.gaze.table import GazeTable, check_label, read_table, write_table
+from data_prep.gaze.table import GazeTable, label_problem, read_table, write_table
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write
 
@@ -306,8 +306,8 @@ def read_spec(path: str) -> list[SessionSpec]:
         if label is None and gaze.format != "table":
             raise RecordingsError(f"{path}: {where}: missing key 'label' (the facilitator's "
                                   f"label, e.g. \"moderator\")")
-        if label is not None:
-            check_label(label, f"{path}: {where}", "label")
+        if label is not None and label_problem(label):
+            raise RecordingsError(f"{path}: {where}: label {label_problem(label)}")
         azimuths = _angles(s, "seat_azimuths", None)
         if azimuths is None and gaze.format != "table":
             raise RecordingsError(f"{path}: {where}: missing key 'seat_azimuths_deg' (or "
@@ -584,6 +584,20 @@ def splits_report(tables: list[GazeTable], k: int) -> list[str]:
     return lines
 
 
+def speech_report(tables: list[GazeTable]) -> list[str]:
+    """A warning when some sessions have speech activity and others not (the shards refuse
+    to mix them in a split), or none has it (the default design's speaking cue needs it)."""
+    without = [t.name for t in tables if t.speaking is None]
+    if not without:
+        return []
+    if len(without) < len(tables):
+        return [f"warning: sessions {without} have no RTTM while the others do: a split "
+                f"mixing them is refused when the shards are read; give every session an "
+                f"RTTM, or none"]
+    return ["warning: no session has speech activity (no RTTM): train with "
+            "--gaze_config.designs=paper (the default design's speaking cue needs it)"]
+
+
 # -- the corpus ------------------------------------------------------------------------------------
 
 def _check_out(out_dir: str, overwrite: bool) -> None:
@@ -646,7 +660,7 @@ def import_recordings(spec_path: str, out_dir: str, overwrite: bool = False,
     lines = []
     for r in results:
         lines += session_report(r) + [""]
-    lines += splits_report(tables, k)
+    lines += splits_report(tables, k) + speech_report(tables)
     report = "\n".join(lines) + "\n"
     manifest = {
         "spec": os.path.abspath(spec_path),
