@@ -271,7 +271,7 @@ def read_spec(path: str) -> list[SessionSpec]:
     except json.JSONDecodeError as e:
         raise RecordingsError(f"{path}: line {e.lineno}, column {e.colno}: invalid JSON "
                               f"({e.msg})") from None
-    base = os.path.dirname(os.path.abspath(path))
+    base = os.path.dirname(path)   # relative paths in the spec: relative to its directory
     f = _Fields(path, top, "the spec", ("defaults", "sessions"))
     defaults = f.get("defaults", "dict", {})
     _Fields(path, defaults, "defaults", SESSION_KEYS[1:])   # unknown keys named early
