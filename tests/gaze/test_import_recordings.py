@@ -403,3 +403,59 @@ def test_cli_one_line_errors_and_nothing_written(example, tmp_path):
     r = _cli(f"--spec={d / 'recordings.json'}", f"--out={d}", "--overwrite")
     assert r.returncode == 2 and "holds files this import did not write" in r.stderr
     assert (d / "recordings.json").exists()
+
+
+# -- the other input formats -------------------------------------------------------------------
+
+def test_l2cs_rows_and_a_video_table_import_as_the_openface_files_do(example, tmp_path):
+    """ex1 written as L2CS rows (0-based frames, one face id per person, the table's angles)
+    and as a gaze table (as `make video-gaze` writes one) imports to the same gaze."""
+    from data_prep.gaze.table import write_table
+
+    d, spec = example
+    ref_dir = tmp_path / "ref"
+    import_recordings(str(d / "recordings.json"), str(ref_dir))
+    ref = read_table(str(ref_dir / "ex1.csv"))
+    lines = ["frame,face_id,x_min,y_min,x_max,y_max,pitch,yaw,confidence"]
+    for f, p in zip(*np.nonzero(ref.valid), strict=True):
+        lines.append(f"{f},{10 + p},0,0,5,5,{ref.pitch[f, p]:.6f},{ref.yaw[f, p]:.6f},"
+                     f"{ref.confidence[f, p]:.4f}")
+    (d / "ex1_l2cs.csv").write_text("\n".join(lines) + "\n")
+    video = dataclasses.replace(ref, name="v", source="video", extra={
+        "seat_elevations_rad": [float(np.radians(15.0))] * 4}, facilitator_type="teacher")
+    write_table(dataclasses.replace(video, speaking=None), str(d / "video.csv"))
+    s1 = spec["sessions"][0]
+    l2cs = {**s1, "num_frames": 750, "gaze": {
+        "format": "l2cs", "file": "ex1_l2cs.csv",
+        "face_to_person": {str(10 + p): p for p in range(4)}}}
+    table = {"name": "ex1", "gaze": {"format": "table", "file": "video.csv"}, "label": "robot",
+             "rttm": s1["rttm"]}
+    for session in (l2cs, table):
+        one = {"defaults": {"fps": 25, "label": "teacher"} if session is l2cs else {},
+               "sessions": [session]}
+        out = tmp_path / f"c_{session['gaze']['format']}"
+        done = import_recordings(_write_spec(d, one, f"{session['gaze']['format']}.json"),
+                                 str(out))
+        got = read_table(str(out / "ex1.csv"))
+        np.testing.assert_array_equal(got.valid, ref.valid)
+        np.testing.assert_allclose(got.yaw[ref.valid], ref.yaw[ref.valid], atol=2e-6)
+        np.testing.assert_allclose(got.pitch[ref.valid], ref.pitch[ref.valid], atol=2e-6)
+        np.testing.assert_array_equal(got.speaking, ref.speaking)
+        assert "yaw confirmed" in done["report"]
+    assert got.facilitator_type == "robot"                         # the spec's label wins
+    assert "pitch confirmed" in done["report"]                     # elevations from the sidecar
+    # The table's own seats and rate are checked against the spec's, when given.
+    table["fps"] = 30
+    with pytest.raises(RecordingsError, match=r"sessions\[0\]\.fps = 30 but the table .*video"
+                                              r"\.csv has 25\.0"):
+        import_recordings(_write_spec(d, {"sessions": [table]}), str(tmp_path / "c3"))
+
+
+def test_video_pipeline_takes_a_labs_label():
+    from data_prep.video import pipeline
+
+    cfg = pipeline.PipelineConfig(video="v.mp4", out="o.csv", facilitator_type="robot")
+    pipeline._check_facilitator_type("robot", cfg)   # the seats example of docs/video.md
+    with pytest.raises(UserError, match=r"facilitator type \(--facilitator_type\) must be "
+                                        r"lower-case letters.*'Robot'"):
+        pipeline._check_facilitator_type("Robot", cfg)
