@@ -43,6 +43,7 @@ from data_prep.gaze.splits import make_splits, single_session_folds, split_name
 from data_prep.gaze.table import GazeTable, label_problem, read_table, write_table
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write
+from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS
 
 MANIFEST = "import_manifest.json"
 REPORT = "import_report.txt"
@@ -483,6 +484,10 @@ def import_session(s: SessionSpec, all_sessions: list[SessionSpec],
                    accept_signs: bool = False) -> SessionResult:
     """Reads one session's files into a checked `GazeTable` (module doc)."""
     table = _gaze_table(s)
+    if len(table.participants) > MAX_PARTICIPANTS:
+        raise RecordingsError(f"{s.where}: {table.num_people} people; the gaze task observes "
+                              f"at most {MAX_PARTICIPANTS} participants besides the "
+                              f"facilitator ({MAX_PARTICIPANTS + 1} people)")
     result_warnings = []
     segments = 0
     if s.rttm is not None:
@@ -518,6 +523,10 @@ def import_session(s: SessionSpec, all_sessions: list[SessionSpec],
         result_warnings.append("the sign check could not confirm yaw" + (
             " (no RTTM: with mirror-symmetric seats only speech tells a yaw flip)"
             if s.rttm is None else ""))
+    if check.conclusive and check.axis("pitch") == "undecided":
+        result_warnings.append("the sign check could not confirm pitch" + (
+            " (no seat elevations: give seat_elevations_deg, the faces' elevation above the "
+            "camera)" if not check.pitch_visible else ""))
     return SessionResult(table, s, check, segments, result_warnings)
 
 

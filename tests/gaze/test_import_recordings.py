@@ -459,3 +459,20 @@ def test_video_pipeline_takes_a_labs_label():
     with pytest.raises(UserError, match=r"facilitator type \(--facilitator_type\) must be "
                                         r"lower-case letters.*'Robot'"):
         pipeline._check_facilitator_type("Robot", cfg)
+
+
+def test_without_rttm_the_report_says_what_it_could_not_check(example, tmp_path):
+    d, spec = example
+    for s in spec["sessions"]:
+        s.pop("rttm")
+    spec["defaults"].pop("seat_elevations_deg")
+    done = import_recordings(_write_spec(d, spec), str(tmp_path / "c"))
+    report = done["report"]
+    assert report.count("could not confirm yaw (no RTTM") == 3
+    assert report.count("could not confirm pitch (no seat elevations") == 3
+    assert "looks at a face" in report and "no RTTM (speech unknown)" in report
+    assert "no session has speech activity (no RTTM): train with --gaze_config.designs=paper" \
+        in report
+    assert read_table(str(tmp_path / "c" / "ex1.csv")).speaking is None
+    from data_prep.gaze.import_cli import run_command
+    assert run_command("c", ["teacher"], 2, speech=False).endswith("--gaze_config.designs=paper")
