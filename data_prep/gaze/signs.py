@@ -38,6 +38,7 @@ import numpy as np
 
 from data_prep import geometry
 from data_prep.gaze.table import GazeTable
+from ibc_jax.errors import UserError
 
 # (sign of yaw, sign of pitch) applied to the table's angles, by name.
 HYPOTHESES = {"documented": (1, 1), "yaw flipped": (-1, 1), "pitch flipped": (1, -1),
@@ -148,9 +149,14 @@ def check_signs(table: GazeTable, seat_elevations_rad=None,
     if seat_elevations_rad is None:
         seat_elevations_rad = table.extra.get("seat_elevations_rad")
     p = table.num_people
-    el = np.zeros(p) if seat_elevations_rad is None else np.asarray(seat_elevations_rad, float)
+    try:
+        el = np.zeros(p) if seat_elevations_rad is None else np.asarray(seat_elevations_rad,
+                                                                         float)
+    except (TypeError, ValueError):
+        el = np.array([np.nan])
     if el.shape != (p,) or not np.isfinite(el).all():
-        raise ValueError(f"{table.name}: seat_elevations_rad needs {p} finite values, got {el}")
+        raise UserError(f"{table.name}: seat_elevations_rad needs {p} finite values (one per "
+                        f"seat), got {seat_elevations_rad!r}")
     az = np.asarray(table.seat_azimuths_rad, float)
     targets = face_directions(az, el)                        # [P, P, 3]
     valid = table.valid.astype(bool)
