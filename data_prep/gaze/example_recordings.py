@@ -39,7 +39,7 @@ import re
 import numpy as np
 
 from data_prep import geometry
-from data_prep.gaze.signs import face_directions
+from data_prep.gaze.signs import face_to_face_directions
 from ibc_jax.io import atomic_write
 
 FPS = 25
@@ -88,7 +88,7 @@ def _look_at(azimuths_rad: np.ndarray, elevation_rad: float) -> np.ndarray:
     """[P, P, 2] camera-relative (yaw, pitch) of person i looking at person j's face."""
     p = len(azimuths_rad)
     el = np.full(p, elevation_rad)
-    d = np.nan_to_num(face_directions(azimuths_rad, el))
+    d = np.nan_to_num(face_to_face_directions(azimuths_rad, el))
     yaw, pitch = geometry.world_to_camera_gaze(d, azimuths_rad[:, None], el[:, None])
     return np.stack([yaw, pitch], -1)
 

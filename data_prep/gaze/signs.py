@@ -50,7 +50,7 @@ CLEAR_MARGIN = 0.10      # ... and >= 0.10 above it
 LOW_FRACTION = 0.15      # best fraction below this: the angles may be in another frame
 
 
-def face_directions(seat_azimuths_rad, seat_elevations_rad=None) -> np.ndarray:
+def face_to_face_directions(seat_azimuths_rad, seat_elevations_rad=None) -> np.ndarray:
     """`[P, P, 3]` world unit directions from face i to face j (the diagonal is nan): faces at
     one horizontal distance from the camera, seen at the given azimuths / elevations (rad)."""
     az = np.asarray(seat_azimuths_rad, float)
@@ -158,7 +158,7 @@ def check_signs(table: GazeTable, seat_elevations_rad=None,
         raise UserError(f"{table.name}: seat_elevations_rad needs {p} finite values (one per "
                         f"seat), got {seat_elevations_rad!r}")
     az = np.asarray(table.seat_azimuths_rad, float)
-    targets = face_directions(az, el)                        # [P, P, 3]
+    targets = face_to_face_directions(az, el)               # [P, P, 3]
     valid = table.valid.astype(bool)
     yaw, pitch = np.where(valid, table.yaw, 0.0), np.where(valid, table.pitch, 0.0)
     others = ~np.eye(p, dtype=bool)                          # [P, P]: j is not i
