@@ -148,6 +148,43 @@ def summary_table(rows: list[dict]) -> str:
     return md.getvalue()
 
 
+def fold_table(rows: list[dict]) -> str:
+    """Markdown: one line per (policy, label, fold) of the learned policies: the figures, the
+    sessions trained and tested on, and the episodes evaluated of those held out."""
+    out = io.StringIO()
+    out.write("| policy | label | fold | ASM | R² pitch / yaw | SPARC pitch / yaw | shifts / "
+              "episode | train sessions | test sessions | episodes (of held out) |\n"
+              "|---|---|---|---|---|---|---|---|---|---|\n")
+    for r in rows:
+        if r["design"] == "scripted":
+            continue
+        g = lambda k, nd=2, r=r: _f(_value(r, k), nd)
+        out.write(f"| {_name(r['design'], r['agent'])} | {r['facilitator_type']} | {r['fold']} | "
+                  f"{g('asm')} | {g('r2_pitch')} / {g('r2_yaw')} | {g('sparc_pitch')} / "
+                  f"{g('sparc_yaw')} | {g('shifts_per_episode')} | "
+                  f"{len(r.get('train_sessions', []))} | {len(r.get('test_sessions', []))} | "
+                  f"{r['num_episodes']} ({r.get('test_episodes', '?')}) |\n")
+    return out.getvalue()
+
+
+def single_session_warnings(rows: list[dict]) -> list[str]:
+    """One line per (label, fold) that trains or tests on a single session: its figures
+    describe that recording, not the label's facilitators."""
+    out, seen = [], set()
+    for r in rows:
+        key = (r["facilitator_type"], r["fold"])
+        if r["design"] == "scripted" or key in seen:
+            continue
+        seen.add(key)
+        for part in ("train", "test"):
+            sessions = r.get(f"{part}_sessions", [])
+            if len(sessions) == 1:
+                out.append(f"{key[0]} fold {key[1]} {'trains' if part == 'train' else 'is tested'}"
+                           f" on one session ({sessions[0]}): its figures describe that "
+                           f"recording, not {key[0]!r} facilitators in general")
+    return out
+
+
 def make_tables(rows: list[dict]) -> tuple[str, str]:
     """`(markdown, csv_text)`: the summary, then the paper's three tables per label with one
     IBC / MSE column pair per design (the paper's protocol first); the published figures
@@ -172,7 +209,11 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
     md.write(summary_table(rows))
     if not published:
         md.write("\nA corpus of your own recordings: no published figures beside it; "
-                 "'episodes' is the number each figure rests on.\n")
+                 "'episodes' is the number of held-out episodes each figure rests on.\n")
+        md.write("\n### Per fold (how the folds spread; sessions and episodes per cell)\n\n")
+        md.write(fold_table(rows))
+        for line in single_session_warnings(rows):
+            md.write(f"\n**warning:** {line}\n")
     md.write("\n### Table 1: average success metric (ASM, final gaze within 0.02 rad)\n\n")
     md.write(f"| |{head}{pub_head} episodes | no-move ASM |\n|---|{sep}{pub_sep}---|---|\n")
     for ft in order:

@@ -44,12 +44,18 @@ def test_a_recorded_corpus_gets_no_published_figures_but_the_fold_spread():
             row("ibc", "moderator", 1, 0.6, corpus="recorded"),
             row("mse", "moderator", 0, 0.5, corpus="recorded"),
             row("mse", "moderator", 1, 0.7, corpus="recorded")]
+    for r in rows:
+        r.update(train_sessions=["a"] if r["fold"] == 0 else ["b", "c"],
+                 test_sessions=["b", "c"] if r["fold"] == 0 else ["a"], test_episodes=40)
     md, csv_text = make_tables(rows)
     assert "(published)" not in md and "0.96" not in md
     assert "| Moderator |" not in md and "| moderator | 0.40 | 0.60 | 20 |" in md
     assert "| IBC paper | 0.40 | 0.20–0.60 |" in md           # ASM, then its range over folds
     assert "no published figures" in md
     assert ",0.96," not in csv_text
+    # Per fold: the spread, and what each figure rests on; a warning for one-session folds.
+    assert "### Per fold" in md and "| IBC paper | moderator | 1 | 0.60 |" in md
+    assert "moderator fold 0 trains on one session (a)" in md
 
 
 @pytest.mark.parametrize("content, message", [(None, "cannot read"), ("", "no eval rows"),

@@ -235,3 +235,21 @@ def test_bad_settings_are_user_errors_naming_the_field(kwargs, field):
 
     with pytest.raises(UserError, match=rf"^{field} \(.*\) must be an integer >= "):
         make_episodes(small_table(t=8), **kwargs)
+
+
+def test_faces_above_the_camera_use_the_sidecars_seat_elevations():
+    """A table without face columns (e.g. imported from OpenFace) whose sidecar gives the seats'
+    elevations: the faces are looked at there, not at the camera's height."""
+    import dataclasses
+
+    from data_prep.gaze.windows import participant_faces
+    from data_prep.geometry import look_at_angles
+
+    table = small_table(t=5, p=4)
+    el = np.radians([15.0, 15.0, 15.0, 15.0])
+    raised = dataclasses.replace(table, extra={"seat_elevations_rad": el.tolist()})
+    faces = participant_faces(raised)
+    expected = look_at_angles(table.seat_azimuths_rad, el)[0, 1:]
+    np.testing.assert_allclose(faces[:, :3], np.broadcast_to(expected, (5, 3, 2)), atol=1e-12)
+    flat = participant_faces(table)
+    assert np.abs(faces[..., 1] - flat[..., 1]).max() > 0.05   # pitch toward the raised faces
