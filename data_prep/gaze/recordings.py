@@ -37,10 +37,10 @@ import warnings
 import numpy as np
 
 from data_prep.gaze import importers, signs
-from data_prep.gaze.windows import make_episodes
 from data_prep.gaze.simulator import CORPUS
 from data_prep.gaze.splits import make_splits, single_session_folds, split_name
 from data_prep.gaze.table import GazeTable, label_problem, read_table, write_table
+from data_prep.gaze.windows import make_episodes
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write
 from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS

@@ -275,9 +275,9 @@ def test_overlap_check_finds_a_shifted_copy():
 # -- labels ------------------------------------------------------------------------------------
 
 def test_a_labs_label_travels_table_episodes_splits_shards(example, tmp_path):
-    from data_prep.gaze.windows import make_episodes
     from data_prep.gaze.splits import make_splits, single_session_folds
     from data_prep.gaze.tfds import ShardConfig, build, cells, load_split
+    from data_prep.gaze.windows import make_episodes
 
     d, spec = example
     spec["defaults"]["label"] = "moderator"
