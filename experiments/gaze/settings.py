@@ -30,7 +30,7 @@ class TaskSettings:
     """Corpus (`corpus_dir`, `num_frames` per simulated session), shards (`data_dir`, `scheme`,
     `k`, `stride` frames between episode starts, `max_gap` interpolated frames,
     `require_participants`, `folds`), which facilitator `labels` to run ("" = all), evaluation
-    (`eval_episodes` per cell, `eval_seed`), outputs (`runs_dir`, `results_dir`) and the
+    (`eval_episodes` per cell, 0 = all held-out episodes; `eval_seed`), outputs (`runs_dir`, `results_dir`) and the
     `designs` to compare."""
 
     corpus_dir: str
@@ -66,7 +66,7 @@ class TaskSettings:
         _int("stride", d["stride"], 1)
         _int("max_gap", d["max_gap"], 0)
         _int("k", d["k"], 2)
-        _int("eval_episodes", d["eval_episodes"], 1)
+        _int("eval_episodes", d["eval_episodes"], 0)  # 0: every held-out episode
         _int("eval_seed", d["eval_seed"], 0)
         if d["scheme"] not in SCHEMES:
             raise UserError(f"task.scheme must be one of {SCHEMES}, got {d['scheme']!r}")

@@ -17,6 +17,7 @@ from data_prep.gaze.simulator import default_corpus
 from data_prep.gaze.stats import LITERATURE, session_statistics
 from data_prep.gaze.table import FACILITATOR_TYPES
 from ibc_jax import cli
+from ibc_jax.tasks.gaze import metrics
 from ibc_jax.io import atomic_write
 
 STYLE_KEYS = ("facilitator_speaking_share", "facilitator_looks_at_participants_speaking",
@@ -30,9 +31,11 @@ def report(num_frames: int) -> str:
         rows.append((name, table.facilitator_type, session_statistics(table, truth.speaker)))
     keys = list(LITERATURE)
     out = [f"# Simulator statistics ({len(rows)} sessions x {num_frames} frames at 30 fps)\n",
-           "Measured from the rendered gaze (data_prep/gaze/stats.py): a person looks at j when "
-           "their gaze is within 0.15 rad of j's face direction; shifts are runs of angular "
-           "speed > 0.6 rad/s. Regenerate with `make gaze-sim-report`.\n",
+           "Measured from the rendered gaze (data_prep/gaze/stats.py) with the project's one "
+           "looked-at rule and shift segmentation (ibc_jax/tasks/gaze/metrics.py): a person "
+           f"looks at j when their gaze is within {metrics.LOOK_TOLERANCE} rad of j's face "
+           f"direction; shifts are runs of angular speed > {metrics.SHIFT_SPEED} rad/s. "
+           "Regenerate with `make gaze-sim-report`.\n",
            "## Participants against the literature\n",
            "| statistic | literature | range used in tests | corpus mean | min | max | in range |",
            "|---|---|---|---|---|---|---|"]

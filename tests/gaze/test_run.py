@@ -246,7 +246,7 @@ def test_cli_missing_corpus_is_one_line(tmp_path):
 
 @pytest.mark.parametrize("key, value, message", [
     ("folds", (2,), r"task.folds must be among \(0, 1\)"),
-    ("eval_episodes", 0, "task.eval_episodes must be an integer >= 1"),
+    ("eval_episodes", -1, "task.eval_episodes must be an integer >= 0"),
     ("scheme", "loo", "task.scheme must be one of"),
     ("stride", 0, "task.stride must be an integer >= 1, got 0"),
     ("num_frames", -1, "task.num_frames must be an integer >= 50, got -1"),
