@@ -60,7 +60,7 @@ def base_config(agent: str = "ibc") -> ml_collections.ConfigDict:
     IBC sections: `ibc` (IBCConfig's scalars), `gradient_penalty` (+ `enabled`), `langevin`
     (the training chains; `optimize_again` is an inference option, under `inference`), `dfo`,
     `inference` (`langevin_num_iterations`: 0 = as `langevin.num_iterations`; `warm_start`
-    + `enabled`; `coherence`; `average`, `average_temperature`), `chains`.
+    + `enabled`; `coherence`; `average`, `average_temperature`; `sample_temperature`), `chains`.
     """
     if agent not in AGENTS:
         raise UserError(f"config.agent must be one of {AGENTS}, got {agent!r}")
@@ -138,7 +138,7 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
     inf = _section(config, "inference")
     _check_fields(inf, ("num_action_samples", "sampler", "langevin_num_iterations",
                         "optimize_again", "warm_start", "coherence", "average",
-                        "average_temperature"),
+                        "average_temperature", "sample_temperature"),
                  "inference")
     ibc_fields = _section(config, "ibc")
     _check_fields(ibc_fields, _fields(IBCConfig()), "ibc")
@@ -160,6 +160,7 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
             langevin=inference_langevin, warm_start=warm_cfg,
             coherence=inf["coherence"], average=inf["average"],
             average_temperature=inf["average_temperature"],
+            sample_temperature=inf["sample_temperature"],
         ),
         chains=_build(ChainConfig, _section(config, "chains"), "chains"),
         **ibc_fields,

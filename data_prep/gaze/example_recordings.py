@@ -38,8 +38,8 @@ import re
 
 import numpy as np
 
-from data_prep import geometry
 from data_prep.gaze.signs import face_to_face_directions
+from ibc_jax import geometry
 from ibc_jax.io import atomic_write
 
 FPS = 25

@@ -36,8 +36,8 @@ import dataclasses
 
 import numpy as np
 
-from data_prep import geometry
 from data_prep.gaze.table import GazeTable
+from ibc_jax import geometry
 from ibc_jax.errors import UserError
 
 # (sign of yaw, sign of pitch) applied to the table's angles, by name.

@@ -31,8 +31,8 @@ import re
 import numpy as np
 
 from data_prep.gaze.table import GazeTable, meta_path, write_table
-from data_prep.geometry import look_at_angles
 from ibc_jax.errors import UserError
+from ibc_jax.geometry import look_at_angles
 from ibc_jax.io import atomic_json, check_writable, lock, remove_litter
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from data_prep.gaze.table import GazeTable, face_directions
-from data_prep.geometry import look_at_angles
+from ibc_jax.geometry import look_at_angles
 from ibc_jax.tasks.gaze import metrics
 
 LITERATURE = {

@@ -47,9 +47,9 @@ import re
 
 import numpy as np
 
-from data_prep import geometry
-from data_prep.geometry import gaze_vector_camera  # noqa: F401  (re-exported)
+from ibc_jax import geometry
 from ibc_jax.errors import UserError
+from ibc_jax.geometry import gaze_vector_camera  # noqa: F401  (re-exported)
 from ibc_jax.io import atomic_write
 
 COLUMNS = (
@@ -591,7 +591,7 @@ def to_world(yaw, pitch, face_azimuth, face_elevation=0.0):
     """Camera-relative gaze of a face seen at (azimuth, elevation) → world (azimuth, elevation).
 
     World: x right, y up, z toward the image-centre column. All angles in radians, broadcastable
-    (`data_prep.geometry.camera_gaze_to_world`).
+    (`ibc_jax.geometry.camera_gaze_to_world`).
     """
     return geometry.dir_to_angles(
         geometry.camera_gaze_to_world(yaw, pitch, face_azimuth, face_elevation))

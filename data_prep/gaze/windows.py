@@ -23,9 +23,10 @@ from __future__ import annotations
 import numpy as np
 
 from data_prep.gaze.table import GazeTable, face_directions
-from data_prep.geometry import look_at_angles
 from ibc_jax.errors import UserError
+from ibc_jax.geometry import look_at_angles
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
+from ibc_jax.tasks.gaze.session import SessionStream
 
 
 def check_episode_settings(stride, max_gap, length=EPISODE_LENGTH) -> None:
@@ -138,3 +139,40 @@ def make_episodes(table: GazeTable, stride: int = 10, max_gap: int = 5,
         "masked_participant_frames": int((eps.mask[:, None, :] - eps.valid).sum()),
     }
     return eps, counts
+
+
+def session_stream(table: GazeTable, max_gap: int = 5) -> SessionStream:
+    """The whole session of `table` as the live facilitator sees it (`SessionStream`): gaze
+    gaps of at most `max_gap` frames interpolated (longer ones flagged), participants in seat
+    order, zero-padded to 5, their faces' directions per frame (`participant_faces`), present
+    where a face was seen (tables without face columns: always), speech per seat (zeros when
+    the table has none)."""
+    check_episode_settings(1, max_gap)
+    parts = table.participants
+    if len(parts) > MAX_PARTICIPANTS:
+        raise UserError(f"{table.name}: {len(parts)} participants, at most {MAX_PARTICIPANTS}")
+    t_len = table.num_frames
+    f = table.facilitator_person
+
+    def filled(person):
+        yaw, ok = fill_gaps(table.yaw[:, person], table.valid[:, person], max_gap)
+        pitch, _ = fill_gaps(table.pitch[:, person], table.valid[:, person], max_gap)
+        return np.stack([yaw, pitch], -1), ok
+
+    fac, fac_ok = filled(f)
+    gaze = np.zeros((t_len, MAX_PARTICIPANTS, 2))
+    gaze_ok = np.zeros((t_len, MAX_PARTICIPANTS))
+    present = np.zeros((t_len, MAX_PARTICIPANTS))
+    for slot, person in enumerate(parts):
+        g, ok = filled(person)
+        gaze[:, slot], gaze_ok[:, slot] = g * ok[:, None], ok
+        present[:, slot] = (np.isfinite(table.face_box[:, person, 0])
+                            if table.face_box is not None else 1.0)
+    speaking = np.zeros((t_len, SPEAKING_DIM))
+    if table.speaking is not None:
+        speaking[:, 0] = table.speaking[:, f]
+        speaking[:, 1:1 + len(parts)] = table.speaking[:, parts]
+    return SessionStream(name=table.name, label=table.facilitator_type, fps=table.fps, fac=fac,
+                         fac_valid=fac_ok, faces=participant_faces(table), participants=gaze,
+                         present=present, gaze_valid=gaze_ok, speaking=speaking,
+                         person_ids=tuple(str(p) for p in parts))

@@ -2,7 +2,7 @@
 
 Modules (one concept each):
   equirect        pixel <-> angles, gnomonic crops with seam wrap (directions and rotations
-                  come from data_prep.geometry).
+                  come from ibc_jax.geometry).
   faces           face detectors (Haar cascades on CLAHE crops with a verifier score, optional
                   YuNet ONNX) and box -> direction.
   seats           seats config (JSON), seat discovery by face detection, face-width calibration.

@@ -11,14 +11,14 @@ Conventions (see docs/video.md):
     d = R_y(theta0) R_x(phi0) ((x + 0.5 - w/2)/f, -(y + 0.5 - h/2)/f, 1).
 
 All angles are radians; all functions are pure and vectorised over leading dims (NumPy).
-Directions and rotations come from `data_prep.geometry` (re-exported here).
+Directions and rotations come from `ibc_jax.geometry` (re-exported here).
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-from data_prep.geometry import (  # noqa: F401  (the direction maths lives there)
+from ibc_jax.geometry import (  # noqa: F401  (the direction maths lives there)
     TWO_PI,
     angle_between,
     angles_to_dir,

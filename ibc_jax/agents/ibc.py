@@ -85,6 +85,10 @@ class InferenceConfig:
     `average_temperature` T: 0 weighs the m samples equally; T > 0 by softmax(−E / T) (the
     energy model's own probabilities at T = 1, over the m samples), so a sharp minimum decides
     alone and a flat one is averaged.
+    `sample_temperature` T > 0 (with `average` = 1): a stochastic policy — the action is one of
+    the final samples drawn with probability softmax(−E / T), so each mode is taken about as
+    often as the energy model gives it (at T = 1) instead of always the deepest one; 0: the
+    lowest energy (the original).
     """
 
     num_action_samples: int = 512
@@ -95,6 +99,7 @@ class InferenceConfig:
     coherence: float = 0.0
     average: int = 1
     average_temperature: float = 0.0
+    sample_temperature: float = 0.0
 
     def __post_init__(self):
         if not 1 <= self.num_action_samples <= MAX_SAMPLES:
@@ -110,6 +115,13 @@ class InferenceConfig:
         if not (math.isfinite(self.average_temperature) and self.average_temperature >= 0):
             raise UserError(f"inference.average_temperature must be >= 0, got "
                             f"{self.average_temperature}")
+        if not (math.isfinite(self.sample_temperature) and self.sample_temperature >= 0):
+            raise UserError(f"inference.sample_temperature must be >= 0, got "
+                            f"{self.sample_temperature}")
+        if self.sample_temperature > 0 and self.average > 1:
+            raise UserError("inference.sample_temperature (draw one sample) and "
+                            f"inference.average = {self.average} (average the best) exclude "
+                            "each other: set one")
         if self.warm_start is not None and self.sampler != "langevin":
             raise UserError("inference.warm_start needs inference.sampler='langevin', got "
                             f"{self.sampler!r}")
@@ -374,7 +386,12 @@ class IBCAgent:
         if previous_n is not None and inf.coherence > 0:
             gap = jnp.mean((actions - previous_n[:, None, :]) ** 2, axis=-1)
             energies = energies + inf.coherence * gap
-        if inf.average > 1:
+        if inf.sample_temperature > 0:
+            pick = jax.random.categorical(jax.random.fold_in(key, 7),
+                                          -energies / inf.sample_temperature, axis=-1)
+            chosen = jnp.take_along_axis(actions, pick[:, None, None], axis=1)
+            chosen_e = jnp.take_along_axis(energies, pick[:, None], axis=1)
+        elif inf.average > 1:
             chosen, chosen_e = samplers.best_samples(actions, energies, inf.average)
         else:
             chosen = samplers.best_sample(actions, energies)[:, None, :]

@@ -1,10 +1,10 @@
-"""Equirect geometry and crop-frame -> world gaze (`gaze_table.to_world`, `data_prep.geometry`)."""
+"""Equirect geometry and crop-frame -> world gaze (`gaze_table.to_world`, `ibc_jax.geometry`)."""
 import numpy as np
 import pytest
 
-from data_prep import geometry
 from data_prep.gaze import table as gt
 from data_prep.video import equirect as eq
+from ibc_jax import geometry
 
 W, H = 512, 256
 
@@ -153,7 +153,7 @@ def test_who_looks_at_whom_on_a_table():
     the direction of j's face (faces on a circle around the camera); nobody (-1) otherwise or
     on invalid rows."""
     from data_prep.gaze.stats import who_looks_at_whom as looked_at
-    from data_prep.geometry import look_at_angles
+    from ibc_jax.geometry import look_at_angles
 
     seats = np.deg2rad([0.0, 90.0, 180.0, -90.0])
     target = look_at_angles(seats)  # [P, P, 2] face-relative angles of i looking at j

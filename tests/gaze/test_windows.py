@@ -166,7 +166,7 @@ def _moving_table(t=60):
     person 2's face on every frame, following it; person 2 speaks throughout."""
     import dataclasses
 
-    from data_prep.geometry import look_at_angles
+    from ibc_jax.geometry import look_at_angles
 
     table = small_table(t=t, p=4)
     seats = np.deg2rad([0.0, 90.0, 180.0, -90.0])
@@ -188,7 +188,7 @@ def test_face_directions_follow_people_who_move():
     """`Episodes.faces` comes from the table's per-frame face directions: a participant who
     walks from 180° to 120° is where the recording saw it, not at its seat."""
     from data_prep.gaze.windows import participant_faces
-    from data_prep.geometry import look_at_angles
+    from ibc_jax.geometry import look_at_angles
 
     table = _moving_table()
     faces = participant_faces(table)                               # [T, 5, 2]
@@ -243,7 +243,7 @@ def test_faces_above_the_camera_use_the_sidecars_seat_elevations():
     import dataclasses
 
     from data_prep.gaze.windows import participant_faces
-    from data_prep.geometry import look_at_angles
+    from ibc_jax.geometry import look_at_angles
 
     table = small_table(t=5, p=4)
     el = np.radians([15.0, 15.0, 15.0, 15.0])

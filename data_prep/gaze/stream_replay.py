@@ -1,0 +1,90 @@
+"""A recorded session replayed as the live facilitator's input stream: JSON lines, one
+observation per frame, in the schema of `experiments/gaze/live.py` (docs/live.md).
+
+    python -m data_prep.gaze.stream_replay --table=data/gaze/corpus/s01_teacher_6p.csv \
+        --out=s01.jsonl [--start_s=60 --seconds=60]
+
+The first line is a `reset` (the seats of the participants and of the facilitator, whose place
+the robot takes, seen from the 360° camera), then one line per frame: `stamp` (s), and per
+participant its `id`, `face` direction (the table's face columns, else its seat), `gaze`
+(face-relative yaw / pitch, when valid) and `is_speaking`; `robot_is_speaking` is the human
+facilitator's speech (the robot speaks when the facilitator it replaces did). Add speech from
+an RTTM first with `data_prep.gaze.importers.add_rttm` (or `make import-recordings`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Iterator
+
+from absl import flags
+
+from data_prep.gaze.table import GazeTable, face_directions, read_table
+from ibc_jax import cli
+from ibc_jax.errors import UserError
+
+
+def _r(x: float) -> float:
+    return round(float(x), 6)
+
+
+def observation_lines(table: GazeTable, start_s: float = 0.0,
+                      seconds: float | None = None) -> Iterator[str]:
+    """The `reset` line, then one observation line per frame of `table` from `start_s` for
+    `seconds` (None: to the end)."""
+    f = table.facilitator_person
+    az, el = face_directions(table)
+    first = max(int(math.floor(start_s * table.fps)), 0)
+    last = table.num_frames if seconds is None else min(
+        table.num_frames, first + int(round(seconds * table.fps)))
+    if first >= last:
+        raise UserError(f"{table.name}: nothing to replay from {start_s} s (the table has "
+                        f"{table.num_frames / table.fps:.1f} s)")
+    parts = table.participants
+    seat = lambda p: {"azimuth": _r(az[first, p]), "elevation": _r(el[first, p])}
+    yield json.dumps({"type": "reset", "session": table.name, "fps": table.fps,
+                      "robot": seat(f), "seats": {f"p{p}": seat(p) for p in parts}})
+    for t in range(first, last):
+        persons = []
+        for p in parts:
+            person = {"id": f"p{p}", "face": {"azimuth": _r(az[t, p]),
+                                              "elevation": _r(el[t, p])},
+                      "is_speaking": bool(table.speaking[t, p]) if table.speaking is not None
+                      else False}
+            if table.valid[t, p]:
+                person["gaze"] = {"yaw": _r(table.yaw[t, p]), "pitch": _r(table.pitch[t, p])}
+            persons.append(person)
+        line = {"stamp": _r((t - first) / table.fps), "persons": persons,
+                "robot_is_speaking": bool(table.speaking[t, f]) if table.speaking is not None
+                else False}
+        yield json.dumps(line)
+
+
+def define_flags() -> None:
+    flags.DEFINE_string("table", None, "Gaze table (.csv with its .meta.json sidecar).")
+    flags.DEFINE_string("out", "-", "Where to write the JSON lines ('-': stdout).")
+    flags.DEFINE_float("start_s", 0.0, "Start of the replay in the session (s).")
+    flags.DEFINE_float("seconds", None, "Length of the replay (s); default: to the end.")
+    flags.mark_flag_as_required("table")
+
+
+def main(_):
+    f = flags.FLAGS
+    table = read_table(f.table)
+    lines = observation_lines(table, f.start_s, f.seconds)
+    if f.out == "-":
+        for line in lines:
+            sys.stdout.write(line + "\n")
+        return
+    from ibc_jax.io import atomic_write
+
+    atomic_write(f.out, lambda fh: fh.writelines(line + "\n" for line in lines))
+    print(f"wrote {f.out}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    define_flags()
+    cli.run(main)
+

@@ -1,0 +1,320 @@
+"""The live facilitator: where and when to look next, and how to move there, one tick per frame.
+
+Each tick (1 / fps s) takes what a robot observes now (`LiveObs`: the participants' faces, their
+gaze, who speaks) and its own head (`LiveState`), never the future:
+
+1. *timers* are updated: seconds since each seat's speech last changed, since the speaker set
+   last changed, since the head last moved fast (> `metrics.SHIFT_SPEED`), each clipped;
+2. *features* (`LIVE_LAYOUT`, named fields) are built from them;
+3. a *selector* proposes the next fixation target (yaw, pitch) — skipped while a shift is under
+   way: the head commits to a shift as people do;
+4. the *executor* launches a shift when the proposal lies more than `launch_rad` from the
+   current fixation and the head has dwelt at least `min_dwell_s`: a minimum-jerk movement to
+   the target over `timing.frames(amplitude)` (`primitives`), executed without re-planning.
+
+A selector is a pair of pure functions like `rollout.Policy`: `init(key, features) -> carry`,
+`propose(carry, features, key) -> (target [2], carry)`; `agent_selector` wraps a trained IBC /
+MSE agent (an IBC carry is its previous target: warm-started, coherent inference),
+`ibc_jax.tasks.gaze.rules` the scripted ones. `tick` is one jittable step (the runtime
+`facilitator.Facilitator` compiles it once); `session_runner` scans it over a whole recorded
+session; `teacher_features` computes the same features with the human's own gaze as the head
+(the training inputs), `fixation_targets` the training labels: the landing point of the
+fixation the human is in `lookahead` frames later.
+
+Angles are (yaw, pitch) in rad in the facilitator's convention ((0, 0) = the table's centre,
+the 360° camera; yaw > 0 toward the facilitator's right, pitch > 0 up); times in s unless
+named `_frames`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from ibc_jax.tasks.gaze import metrics
+from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS, SPEAKING_DIM
+from ibc_jax.tasks.gaze.primitives import ShiftTiming, shift_extents, shift_position
+from ibc_jax.tasks.gaze.session import SessionStream
+
+P = MAX_PARTICIPANTS
+
+
+@dataclasses.dataclass(frozen=True)
+class LiveConfig:
+    """How the facilitator ticks: `fps` (the policy's frame rate, its training data's),
+    `lookahead_frames` (how far ahead the training label looks: the fixation the human is in
+    then), `launch_rad` (a proposal this far from the current fixation starts a shift; smaller
+    moves are left to the eyes), `min_dwell_s` (no new shift sooner after landing), `clip_s`
+    (timers saturate here), `timing` (shift durations)."""
+
+    fps: float = 30.0
+    lookahead_frames: int = 3
+    launch_rad: float = 0.2
+    min_dwell_s: float = 0.2
+    clip_s: float = 4.0
+    timing: ShiftTiming = ShiftTiming()
+
+    def __post_init__(self):
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"LiveConfig.fps must be > 0, got {self.fps}")
+        if self.lookahead_frames < 0 or self.launch_rad <= 0 or self.min_dwell_s < 0:
+            raise ValueError("LiveConfig: lookahead_frames >= 0, launch_rad > 0 and "
+                             "min_dwell_s >= 0 are required")
+
+
+_FIELDS = (("gaze", 2), ("since_shift", 1), ("faces", 2 * P), ("present", P),
+           ("participants", 2 * P), ("gaze_valid", P), ("speaking", SPEAKING_DIM),
+           ("since_change", SPEAKING_DIM), ("since_turn", 1))
+
+
+class LiveLayout:
+    """The selector's input: named fields of one flat vector (46 values). `gaze`: the head's
+    current (yaw, pitch); `since_shift`: s since it last moved fast; `faces`, `present`: each
+    participant's face direction and presence; `participants`, `gaze_valid`: their gaze;
+    `speaking`, `since_change`: speech per seat (the facilitator first) and s since it last
+    changed; `since_turn`: s since the speaker set last changed."""
+
+    fields = _FIELDS
+    dim = sum(n for _, n in _FIELDS)
+
+    @classmethod
+    def slice(cls, name: str) -> slice:
+        start = 0
+        for field, size in cls.fields:
+            if field == name:
+                return slice(start, start + size)
+            start += size
+        raise KeyError(f"live features have no field {name!r}")
+
+    @classmethod
+    def get(cls, features, name: str):
+        return features[..., cls.slice(name)]
+
+
+LIVE_LAYOUT = LiveLayout
+
+
+@struct.dataclass
+class LiveObs:
+    """What the robot observes on one tick: `faces [5, 2]` where it must look to look at each
+    participant's face, `present [5]`, `participants [5, 2]` their gaze (zero where unknown),
+    `gaze_valid [5]`, `speaking [6]` (the robot / facilitator first)."""
+
+    faces: jnp.ndarray
+    present: jnp.ndarray
+    participants: jnp.ndarray
+    gaze_valid: jnp.ndarray
+    speaking: jnp.ndarray
+
+    @classmethod
+    def from_stream(cls, s: SessionStream) -> LiveObs:
+        """The whole session's observations, `[T, …]` (float32)."""
+        f32 = lambda x: jnp.asarray(np.asarray(x, np.float32))
+        return cls(faces=f32(s.faces), present=f32(s.present), participants=f32(s.participants),
+                   gaze_valid=f32(s.gaze_valid), speaking=f32(s.speaking))
+
+
+@struct.dataclass
+class LiveState:
+    """The facilitator between ticks: the head `pos [2]` and its current fixation `fix [2]`;
+    a shift under way (`shifting`, from `shift_start` to `shift_target` over `shift_frames`,
+    `shift_t` frames in); `dwell` frames since the last landing; the timers (s); the last
+    observed `speaking [6]`; the selector's carry."""
+
+    pos: jnp.ndarray
+    fix: jnp.ndarray
+    shifting: jnp.ndarray
+    shift_start: jnp.ndarray
+    shift_target: jnp.ndarray
+    shift_t: jnp.ndarray
+    shift_frames: jnp.ndarray
+    dwell: jnp.ndarray
+    since_shift: jnp.ndarray
+    since_change: jnp.ndarray
+    since_turn: jnp.ndarray
+    last_speaking: jnp.ndarray
+    selector: Any
+
+
+class Selector(NamedTuple):
+    init: Callable
+    propose: Callable
+
+
+def features(cfg: LiveConfig, pos, since_shift, obs: LiveObs, since_change, since_turn):
+    """The selector's input `[46]` (`LIVE_LAYOUT` order) from the head, the observation and the
+    timers (numpy or jax inputs; jax out)."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32).reshape(-1)
+    return jnp.concatenate([f32(pos), f32(since_shift), f32(obs.faces), f32(obs.present),
+                            f32(obs.participants), f32(obs.gaze_valid), f32(obs.speaking),
+                            f32(since_change), f32(since_turn)])
+
+
+def _speech_timers(cfg: LiveConfig, state: LiveState, speaking):
+    dt = 1.0 / cfg.fps
+    changed = speaking != state.last_speaking
+    since_change = jnp.where(changed, 0.0, jnp.minimum(state.since_change + dt, cfg.clip_s))
+    since_turn = jnp.where(changed.any(), 0.0, jnp.minimum(state.since_turn + dt, cfg.clip_s))
+    return since_change, since_turn
+
+
+def reset(cfg: LiveConfig, selector: Selector, pos, obs: LiveObs, key) -> LiveState:
+    """The state before the first tick: the head at `pos [2]`, fixating there, timers full
+    (nothing has happened yet), the selector's carry from the first observation."""
+    pos = jnp.asarray(pos, jnp.float32)
+    full = jnp.full((SPEAKING_DIM,), cfg.clip_s, jnp.float32)
+    since_shift = jnp.float32(cfg.clip_s)
+    feat = features(cfg, pos, since_shift, obs, full, jnp.float32(cfg.clip_s))
+    return LiveState(pos=pos, fix=pos, shifting=jnp.bool_(False), shift_start=pos,
+                     shift_target=pos, shift_t=jnp.float32(0), shift_frames=jnp.float32(1),
+                     dwell=jnp.float32(1e6), since_shift=since_shift, since_change=full,
+                     since_turn=jnp.float32(cfg.clip_s),
+                     last_speaking=jnp.asarray(obs.speaking, jnp.float32),
+                     selector=selector.init(key, feat))
+
+
+class TickOut(NamedTuple):
+    """What a tick commands: the head's `pos [2]` after it, the fixation `target [2]` it is
+    on or shifting to, `shifting` (bool), `launched` (a shift began this tick)."""
+
+    pos: jnp.ndarray
+    target: jnp.ndarray
+    shifting: jnp.ndarray
+    launched: jnp.ndarray
+
+
+def tick(cfg: LiveConfig, selector: Selector, state: LiveState, obs: LiveObs, key
+         ) -> tuple[LiveState, TickOut]:
+    """One frame: timers, features, a proposal (not while shifting), the executor (module
+    doc). Pure; jit it with `cfg` and `selector` static."""
+    since_change, since_turn = _speech_timers(cfg, state, obs.speaking)
+    feat = features(cfg, state.pos, state.since_shift, obs, since_change, since_turn)
+    target, carry = jax.lax.cond(
+        state.shifting, lambda: (state.shift_target, state.selector),
+        lambda: selector.propose(state.selector, feat, key))
+    target = jnp.asarray(target, jnp.float32)
+    far = jnp.linalg.norm(target - state.fix) > cfg.launch_rad
+    launch = (~state.shifting) & far & (state.dwell >= cfg.min_dwell_s * cfg.fps)
+    amplitude = jnp.linalg.norm(target - state.pos)
+    shifting = state.shifting | launch
+    start = jnp.where(launch, state.pos, state.shift_start)
+    goal = jnp.where(launch, target, state.shift_target)
+    frames = jnp.where(launch, cfg.timing.frames(amplitude, cfg.fps, jnp), state.shift_frames)
+    shift_t = jnp.where(launch, 0.0, state.shift_t) + shifting.astype(jnp.float32)
+    pos = jnp.where(shifting, shift_position(start, goal, 0.0, frames, shift_t, jnp), state.fix)
+    landed = shifting & (shift_t >= frames)
+    fix = jnp.where(landed, goal, state.fix)
+    dwell = jnp.where(landed, 0.0, jnp.where(shifting, state.dwell, state.dwell + 1.0))
+    fast = jnp.linalg.norm(pos - state.pos) * cfg.fps > metrics.SHIFT_SPEED
+    since_shift = jnp.where(fast, 0.0, jnp.minimum(state.since_shift + 1.0 / cfg.fps,
+                                                   cfg.clip_s))
+    new = state.replace(pos=pos, fix=fix, shifting=shifting & ~landed, shift_start=start,
+                        shift_target=goal, shift_t=shift_t, shift_frames=frames, dwell=dwell,
+                        since_shift=since_shift, since_change=since_change,
+                        since_turn=since_turn, last_speaking=obs.speaking, selector=carry)
+    return new, TickOut(pos=pos, target=jnp.where(shifting, goal, fix), shifting=shifting,
+                        launched=launch)
+
+
+def session_runner(cfg: LiveConfig, selector_fn: Callable[[Any], Selector]):
+    """`run(selector_state, stream, key) -> {"pos": [T, 2], "target": [T, 2], "shifting":
+    [T], "launched": [T]}` (NumPy): the facilitator live over a whole recorded session from
+    the human's gaze on its first frame, one jitted `lax.scan` over the frames (frame 0: the
+    start; `pos[t]` is where the head is on frame t). `selector_fn(selector_state)` builds the
+    selector from what it closes over (e.g. an `AgentState`), so one compilation serves every
+    state of that structure and every session of that length."""
+
+    @jax.jit
+    def scan(selector_state, start, obs: LiveObs, key):
+        selector = selector_fn(selector_state)
+        first = jax.tree_util.tree_map(lambda x: x[0], obs)
+        state = reset(cfg, selector, start, first, jax.random.fold_in(key, 2**31))
+
+        def body(s, inputs):
+            o, t = inputs
+            return tick(cfg, selector, s, o, jax.random.fold_in(key, t))
+
+        num = obs.speaking.shape[0]
+        _, out = jax.lax.scan(body, state, (obs, jnp.arange(num)))
+        return {"pos": jnp.concatenate([start[None], out.pos[:-1]]),
+                "target": jnp.concatenate([start[None], out.target[:-1]]),
+                "shifting": out.shifting, "launched": out.launched}
+
+    def run(selector_state, stream: SessionStream, key) -> dict[str, np.ndarray]:
+        out = scan(selector_state, jnp.asarray(np.asarray(stream.fac[0], np.float32)),
+                   LiveObs.from_stream(stream), key)
+        return {k: np.asarray(v) for k, v in out.items()}
+
+    return run
+
+
+def teacher_features(cfg: LiveConfig, stream: SessionStream) -> np.ndarray:
+    """`[T, 46]`: the features of every frame with the human's own gaze as the head (the
+    training inputs), computed by the same timers and `features` as the live ticks."""
+    obs = LiveObs.from_stream(stream)
+    fac = jnp.asarray(np.asarray(stream.fac, np.float32))
+
+    @jax.jit
+    def scan(fac, obs):
+        first = jax.tree_util.tree_map(lambda x: x[0], obs)
+        full = jnp.full((SPEAKING_DIM,), cfg.clip_s, jnp.float32)
+        init = (full, jnp.float32(cfg.clip_s), jnp.float32(cfg.clip_s), first.speaking, fac[0])
+
+        def body(carry, inputs):
+            since_change, since_turn, since_shift, last, prev = carry
+            o, pos = inputs
+            changed = o.speaking != last
+            dt = 1.0 / cfg.fps
+            since_change = jnp.where(changed, 0.0, jnp.minimum(since_change + dt, cfg.clip_s))
+            since_turn = jnp.where(changed.any(), 0.0, jnp.minimum(since_turn + dt, cfg.clip_s))
+            fast = jnp.linalg.norm(pos - prev) * cfg.fps > metrics.SHIFT_SPEED
+            since_shift = jnp.where(fast, 0.0, jnp.minimum(since_shift + dt, cfg.clip_s))
+            feat = features(cfg, pos, since_shift, o, since_change, since_turn)
+            return (since_change, since_turn, since_shift, o.speaking, pos), feat
+
+        return jax.lax.scan(body, init, (obs, fac))[1]
+
+    return np.asarray(scan(fac, obs))
+
+
+def fixation_targets(stream: SessionStream, lookahead_frames: int) -> np.ndarray:
+    """`[T, 2]` training labels: at frame t, where the human's fixation at frame
+    t + `lookahead_frames` lands — the median gaze of that fixation, or, inside a shift, of the
+    fixation it lands in (`primitives.shift_extents`); the last frames use the last fixation."""
+    fac = np.asarray(stream.fac, float)
+    t_len = len(fac)
+    on, off = shift_extents(fac, stream.fps, stream.fac_valid.astype(bool))
+    # Fixations: the spans between shifts; each frame's index into them (a frame inside a
+    # shift belongs to the fixation the shift lands in).
+    bounds = np.concatenate([[0], off]).astype(int)
+    ends = np.concatenate([on, [t_len]]).astype(int)
+    medians = np.stack([np.median(fac[a:max(b, a + 1)], axis=0)
+                        for a, b in zip(bounds, ends, strict=True)])
+    which = np.searchsorted(ends, np.arange(t_len), side="right")   # fixation index per frame
+    which = np.minimum(which, len(medians) - 1)
+    ahead = np.minimum(np.arange(t_len) + lookahead_frames, t_len - 1)
+    return medians[which[ahead]]
+
+
+def agent_selector(agent, agent_state) -> Selector:
+    """A trained `IBCAgent` / `MSEAgent` (on `LIVE_LAYOUT` features, 2-D targets) as a
+    selector. An IBC agent carries its previous target, so with `inference.warm_start` or
+    `inference.coherence` each proposal starts from (or prefers) it; MSE carries nothing."""
+    inference = getattr(agent.config, "inference", None)
+    stateful = inference is not None and (inference.warm_start is not None
+                                          or inference.coherence > 0)
+    if not stateful:
+        return Selector(init=lambda key, feat: jnp.zeros(2, jnp.float32),
+                        propose=lambda c, feat, key: (agent.act(agent_state, feat, key), c))
+
+    def propose(previous, feat, key):
+        target = agent.act(agent_state, feat, key, previous=previous)
+        return target, target
+
+    return Selector(init=lambda key, feat: agent.act(agent_state, feat, key), propose=propose)

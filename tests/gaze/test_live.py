@@ -1,0 +1,170 @@
+"""The live facilitator's tick (`ibc_jax.tasks.gaze.live`): training labels and features, the
+executor, the rules (`rules`) and the whole-session measures (`session_metrics`), against hand
+computations."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ibc_jax.tasks.gaze import live, rules
+from ibc_jax.tasks.gaze import session_metrics as sm
+from ibc_jax.tasks.gaze.primitives import ShiftTiming, min_jerk
+from ibc_jax.tasks.gaze.session import SessionStream
+
+FPS = 30.0
+A, B = np.array([0.3, -0.1]), np.array([-0.4, 0.05])
+
+
+def stream_of(fac, speaking=None, faces=None, present=None):
+    t = len(fac)
+    faces = np.zeros((t, 5, 2)) if faces is None else faces
+    present = np.zeros((t, 5)) if present is None else present
+    return SessionStream(name="hand", label="teacher", fps=FPS, fac=np.asarray(fac, float),
+                         fac_valid=np.ones(t), faces=faces, participants=np.zeros((t, 5, 2)),
+                         present=present, gaze_valid=np.zeros((t, 5)),
+                         speaking=np.zeros((t, 6)) if speaking is None else speaking)
+
+
+def one_shift(t=80, onset=30, frames=12):
+    """Fixation on A, a minimum-jerk shift to B over `frames` from `onset`, fixation on B."""
+    tau = np.clip((np.arange(t) - onset) / frames, 0, 1)
+    return A + (B - A) * min_jerk(tau)[:, None]
+
+
+def test_fixation_targets_are_the_landing_point_lookahead_frames_ahead():
+    fac = one_shift()
+    labels = live.fixation_targets(stream_of(fac), lookahead_frames=3)
+    # The shift's extent starts a frame or two before frame 30 (slow start): from a few frames
+    # before that, the label is B; before, A.
+    switch = np.flatnonzero(np.linalg.norm(labels - B, axis=-1) < 1e-9)[0]
+    assert 24 <= switch <= 28
+    np.testing.assert_allclose(labels[:switch], np.broadcast_to(A, (switch, 2)), atol=1e-9)
+    np.testing.assert_allclose(labels[switch:], np.broadcast_to(B, (80 - switch, 2)), atol=1e-9)
+
+
+def test_teacher_features_timers_by_hand():
+    t = 40
+    speaking = np.zeros((t, 6))
+    speaking[10:, 2] = 1          # participant slot 1 (seat index 2) starts talking at frame 10
+    fac = one_shift(t=t, onset=20, frames=10)
+    feats = live.teacher_features(live.LiveConfig(clip_s=1.0), stream_of(fac, speaking))
+    get = lambda name: live.LIVE_LAYOUT.get(feats, name)
+    since = get("since_change")[:, 2]
+    np.testing.assert_allclose(since[:10], 1.0)          # nothing has happened yet: full
+    assert since[10] == 0.0
+    np.testing.assert_allclose(since[11:20], np.arange(1, 10) / FPS, atol=1e-6)
+    np.testing.assert_allclose(get("since_turn")[:, 0], since, atol=1e-6)
+    np.testing.assert_allclose(get("gaze"), fac, atol=1e-6)
+    shift = get("since_shift")[:, 0]
+    fast = np.linalg.norm(np.diff(fac, axis=0), axis=-1) * FPS > 0.5
+    assert (shift[1:][fast] == 0).all() and shift[-1] > 0
+    assert feats.shape == (t, live.LIVE_LAYOUT.dim) == (t, 46)
+
+
+def constant(target):
+    return live.Selector(init=lambda key, feat: jnp.zeros(()),
+                         propose=lambda c, feat, key: (jnp.asarray(target, jnp.float32), c))
+
+
+def run(selector, fac_start, t, cfg=live.LiveConfig()):
+    stream = stream_of(np.broadcast_to(fac_start, (t, 2)))
+    return live.session_runner(cfg, lambda _: selector)(None, stream, jax.random.key(0))
+
+
+def test_the_executor_commits_to_a_minimum_jerk_shift_and_lands():
+    cfg = live.LiveConfig()
+    out = run(constant(B), A, 40, cfg)
+    frames = ShiftTiming().frames(np.linalg.norm(B - A), FPS)      # 0.25 + 0.22 * 0.71 s
+    k = np.arange(40)
+    expected = A + (B - A) * min_jerk(np.clip(k / frames, 0, 1))[:, None]
+    np.testing.assert_allclose(out["pos"], expected, atol=1e-5)
+    assert out["launched"].sum() == 1 and out["launched"][0]
+    assert out["shifting"][:int(np.ceil(frames))].all() and not out["shifting"][-1]
+    np.testing.assert_allclose(out["target"][1:], np.broadcast_to(B, (39, 2)), atol=1e-6)
+    # A proposal within launch_rad of the fixation moves nothing (left to the eyes).
+    still = run(constant(A + 0.1), A, 20, cfg)
+    np.testing.assert_allclose(still["pos"], np.broadcast_to(A, (20, 2)), atol=1e-6)
+    assert not still["launched"].any()
+
+
+def test_no_new_shift_before_the_minimum_dwell():
+    """A selector that flips between A and B every frame: after each landing the head stays
+    at least min_dwell_s before the next shift."""
+    flip = live.Selector(init=lambda key, feat: jnp.zeros((), jnp.int32),
+                         propose=lambda c, feat, key: (jnp.where(c % 2 == 0, jnp.asarray(B),
+                                                                 jnp.asarray(A)), c + 1))
+    cfg = live.LiveConfig(min_dwell_s=0.5)
+    out = run(flip, A, 150, cfg)
+    landings = np.flatnonzero(out["shifting"][:-1] & ~out["shifting"][1:]) + 1
+    launches = np.flatnonzero(out["launched"])
+    assert len(launches) >= 3
+    for land in landings:
+        nxt = launches[launches >= land]
+        if len(nxt):
+            assert nxt[0] - land >= 0.5 * FPS - 1
+
+
+def _stream_with_a_speaker(t=120, change=30):
+    faces = np.zeros((t, 5, 2))
+    faces[:, 0], faces[:, 1] = [0.4, 0.0], [-0.4, 0.0]
+    present = np.zeros((t, 5))
+    present[:, :2] = 1
+    speaking = np.zeros((t, 6))
+    speaking[:change, 1] = 1              # participant 0 talks, then participant 1
+    speaking[change:, 2] = 1
+    return stream_of(np.broadcast_to([0.4, 0.0], (t, 2)), speaking, faces, present)
+
+
+def test_the_speaker_rules_turn_to_the_new_speaker_after_their_reaction():
+    s = _stream_with_a_speaker()
+    params = rules.RuleParams(away=jnp.array([0.0, -0.3]), away_fraction=jnp.float32(0.2),
+                              dwell_s=jnp.array([1.0]), reaction_s=0.3, fps=FPS)
+    cfg = live.LiveConfig()
+    for name in ("current_speaker", "last_speaker"):
+        out = live.session_runner(cfg, rules.rule_selector(name))(params, s, jax.random.key(0))
+        launch = np.flatnonzero(out["launched"])
+        assert launch.tolist() == [30 + 9], name     # 0.3 s after participant 1 started
+        np.testing.assert_allclose(out["pos"][-1], [-0.4, 0.0], atol=1e-5)
+    silent = dataclasses.replace(s, speaking=np.zeros_like(s.speaking))
+    away = live.session_runner(cfg, rules.rule_selector("current_speaker"))(
+        params, silent, jax.random.key(0))
+    np.testing.assert_allclose(away["pos"][-1], [0.0, -0.3], atol=1e-5)   # nobody: away
+    hold = live.session_runner(cfg, rules.rule_selector("last_speaker"))(
+        params, silent, jax.random.key(0))
+    np.testing.assert_allclose(hold["pos"][-1], [0.4, 0.0], atol=1e-5)    # nobody: hold
+
+
+def test_random_dwell_draws_its_dwell_times():
+    s = _stream_with_a_speaker(t=600)
+    params = rules.RuleParams(away=jnp.array([0.0, -0.3]), away_fraction=jnp.float32(0.0),
+                              dwell_s=jnp.array([0.5]), reaction_s=0.3, fps=FPS)
+    out = live.session_runner(live.LiveConfig(), rules.rule_selector("random_dwell"))(
+        params, s, jax.random.key(1))
+    targets = {tuple(round(float(v), 3) for v in x) for x in out["target"]}
+    assert targets <= {(0.4, 0.0), (-0.4, 0.0)} and len(targets) == 2
+    assert 5 <= out["launched"].sum() <= 20      # a new draw every 0.5 s, half of them stay
+
+
+def test_session_figures_by_hand():
+    """Speaker 0 talks on frames 0–59, speaker 1 from 60; the gaze turns to speaker 1 with a
+    0.4-s minimum-jerk shift starting at frame 75."""
+    t = 180
+    s = _stream_with_a_speaker(t=t, change=60)
+    traj = np.broadcast_to([0.4, 0.0], (t, 2)).copy()
+    tau = np.clip((np.arange(t) - 75) / 12, 0, 1)
+    traj = traj + (np.array([-0.4, 0.0]) - traj) * min_jerk(tau)[:, None]
+    fig = sm.session_figures(traj, s)
+    reach = np.flatnonzero(np.linalg.norm(traj - [-0.4, 0.0], axis=-1) <= 0.25)[0]
+    assert fig["turn_latency_median_s"] == pytest.approx((reach - 60) / FPS)
+    assert fig["turns"] == 1 and fig["turns_missed"] == 0
+    looking = np.linalg.norm(traj - [0.4, 0.0], axis=-1) <= 0.25
+    on_speaker = np.where(np.arange(t) < 60, looking, ~looking & (np.arange(t) >= reach))
+    assert fig["speaker_gaze"] == pytest.approx(on_speaker.mean(), abs=1 / t)
+    assert fig["shifts_per_min"] == pytest.approx(1 / (t / FPS / 60))
+    assert fig["shift_amplitude_median_rad"] == pytest.approx(0.8, abs=0.01)
+    cmp = sm.compare(fig, sm.session_figures(traj, s))
+    assert cmp["amplitude_w1_rad"] == 0 and cmp["latency_w1_s"] == 0
+    assert np.isnan(cmp["dwell_w1_s"])  # both fixations touch the ends: no whole dwell
