@@ -7,7 +7,7 @@ export TF_CPP_MIN_LOG_LEVEL ?= 2
 export TF_ENABLE_ONEDNN_OPTS ?= 0
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install run demo gaze-table gaze-study gaze-sim-report test test-slow test-all bench lint clean video-gaze bench-video import-recordings example-recordings
+.PHONY: install run demo gaze-table gaze-study live-facilitator gaze-sim-report test test-slow test-all bench lint clean video-gaze bench-video import-recordings example-recordings
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,11 @@ gaze-study: install
 	$(BIN)/python -m experiments.gaze.study --config=experiments/configs/gaze.py:run \
 	  --config.task.folds=0,1 --base=facilitator --out=experiments/results/gaze_study
 
+## The live facilitator: selectors trained, run live over whole held-out sessions, exported,
+## replayed through the stream interface (docs/live.md).
+live-facilitator: install
+	$(BIN)/python -m experiments.gaze.live_eval --config=experiments/configs/gaze_live.py:run
+
 ## Simulator statistics against the literature (experiments/results/gaze_simulator_stats.md).
 gaze-sim-report: install
 	$(BIN)/python -m experiments.gaze.sim_report
@@ -50,6 +55,7 @@ test-all: install
 
 bench: install
 	$(BIN)/python -m experiments.bench_core --out experiments/results/bench_core.json
+	$(BIN)/python -m experiments.bench_live --out experiments/results/bench_live.json
 
 ## 360° video -> gaze table (docs/video.md). WEIGHTS and SEATS are optional.
 VIDEO   ?=

@@ -120,3 +120,20 @@ def look_at_angles(face_azimuth, face_elevation=None, radius: float = 1.0):
                                       az[..., :, None], el[..., :, None])
     out = np.stack([yaw, pitch], -1)
     return np.where(eye[..., None], 0.0, out)
+
+
+def look_from(origin_azimuth, origin_elevation, azimuth, elevation, radius: float = 1.0):
+    """`[..., 2]`: the gaze-table (yaw, pitch) (rad) with which a face seen from the camera at
+    (`origin_azimuth`, `origin_elevation`) looks at faces at (`azimuth`, `elevation`) (rad,
+    broadcast; all at one distance `radius` from the camera) — one row of `look_at_angles`,
+    with the same arithmetic. A face where the origin is (no direction) gives (0, 0)."""
+    az, el = np.broadcast_arrays(np.asarray(azimuth, np.float64),
+                                 np.asarray(elevation, np.float64))
+    oaz, oel = np.broadcast_arrays(np.asarray(origin_azimuth, np.float64),
+                                   np.asarray(origin_elevation, np.float64))
+    d = radius * angles_to_dir(az, el) - radius * angles_to_dir(oaz, oel)
+    same = np.linalg.norm(d, axis=-1) == 0
+    d = np.where(same[..., None], np.array([0.0, 0.0, 1.0]), d)
+    world_az, world_el = dir_to_angles(d)
+    yaw, pitch = world_to_camera_gaze(angles_to_dir(world_az, world_el), oaz, oel)
+    return np.where(same[..., None], 0.0, np.stack([yaw, pitch], -1))

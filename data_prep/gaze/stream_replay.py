@@ -5,7 +5,8 @@ observation per frame, in the schema of `experiments/gaze/live.py` (docs/live.md
         --out=s01.jsonl [--start_s=60 --seconds=60]
 
 The first line is a `reset` (the seats of the participants and of the facilitator, whose place
-the robot takes, seen from the 360° camera), then one line per frame: `stamp` (s), and per
+the robot takes, seen from the 360° camera, and the head's start: where the facilitator
+looked), then one line per frame: `stamp` (s), and per
 participant its `id`, `face` direction (the table's face columns, else its seat), `gaze`
 (face-relative yaw / pitch, when valid) and `is_speaking`; `robot_is_speaking` is the human
 facilitator's speech (the robot speaks when the facilitator it replaces did). Add speech from
@@ -19,6 +20,7 @@ import math
 import sys
 from collections.abc import Iterator
 
+import numpy as np
 from absl import flags
 
 from data_prep.gaze.table import GazeTable, face_directions, read_table
@@ -27,7 +29,7 @@ from ibc_jax.errors import UserError
 
 
 def _r(x: float) -> float:
-    return round(float(x), 6)
+    return float(x)  # JSON keeps a float's shortest repr: the replay is exact
 
 
 def observation_lines(table: GazeTable, start_s: float = 0.0,
@@ -44,8 +46,13 @@ def observation_lines(table: GazeTable, start_s: float = 0.0,
                         f"{table.num_frames / table.fps:.1f} s)")
     parts = table.participants
     seat = lambda p: {"azimuth": _r(az[first, p]), "elevation": _r(el[first, p])}
-    yield json.dumps({"type": "reset", "session": table.name, "fps": table.fps,
-                      "robot": seat(f), "seats": {f"p{p}": seat(p) for p in parts}})
+    reset = {"type": "reset", "session": table.name, "fps": table.fps, "robot": seat(f),
+             "seats": {f"p{p}": seat(p) for p in parts}}
+    valid = np.flatnonzero(table.valid[first:, f])
+    if len(valid):  # the robot's head starts where the facilitator looked
+        k = first + int(valid[0])
+        reset["head"] = {"yaw": _r(table.yaw[k, f]), "pitch": _r(table.pitch[k, f])}
+    yield json.dumps(reset)
     for t in range(first, last):
         persons = []
         for p in parts:

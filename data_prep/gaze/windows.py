@@ -24,7 +24,7 @@ import numpy as np
 
 from data_prep.gaze.table import GazeTable, face_directions
 from ibc_jax.errors import UserError
-from ibc_jax.geometry import look_at_angles
+from ibc_jax.geometry import look_from
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
 from ibc_jax.tasks.gaze.session import SessionStream
 
@@ -69,10 +69,9 @@ def participant_faces(table: GazeTable) -> np.ndarray:
     faces are seen on that frame (`table.face_directions`), all at one distance from the camera
     (it cancels), so people who move are followed."""
     az, el = face_directions(table)
-    angles = look_at_angles(az, el)                          # [T, P, P, 2]
-    f = table.facilitator_person
+    f, parts = table.facilitator_person, table.participants
     out = np.zeros((table.num_frames, MAX_PARTICIPANTS, 2))
-    out[:, :len(table.participants)] = angles[:, f, table.participants]
+    out[:, :len(parts)] = look_from(az[:, f, None], el[:, f, None], az[:, parts], el[:, parts])
     return out
 
 

@@ -5,7 +5,7 @@ line (docs/live.md has the schema and a ROS 2 wrapper).
         | python -m experiments.gaze.live --facilitator=runs/live/export/teacher_fold0 > cmd.jsonl
 
 Input lines: an optional `{"type": "reset", "seats": {id: {"azimuth", "elevation"}}, "robot":
-{...}}` (a new session; also sent first by `stream_replay`), then observations `{"stamp": s,
+{...}, "head": {"yaw", "pitch"}}` (a new session; also sent first by `stream_replay`), then observations `{"stamp": s,
 "persons": [{"id", "is_speaking", "face": {...}?, "gaze": {"yaw", "pitch"}?}],
 "robot_is_speaking": bool?}`. Output lines: `{"stamp", "yaw", "pitch", "target_id", "state"}`
 (`ibc_jax.tasks.gaze.facilitator.Facilitator.step`), plus `"held": true` on a line whose
@@ -46,7 +46,10 @@ def stream(facilitator, lines, out, err=sys.stderr, max_bad_lines: int = 300) ->
             except json.JSONDecodeError as e:
                 raise FacilitatorError(f"not JSON ({e.msg}, column {e.colno})") from None
             if isinstance(msg, dict) and msg.get("type") == "reset":
-                facilitator.reset(msg.get("seats", {}), msg.get("robot"))
+                head = msg.get("head")
+                facilitator.reset(msg.get("seats", {}), msg.get("robot"),
+                                  None if head is None else (head.get("yaw", 0.0),
+                                                             head.get("pitch", 0.0)))
                 last = None
                 continue
             command = facilitator.step(msg)
@@ -66,6 +69,21 @@ def stream(facilitator, lines, out, err=sys.stderr, max_bad_lines: int = 300) ->
         last = {k: v for k, v in command.items() if k != "held"}
     out.flush()
     return EXIT_BAD_LINES if bad_total else 0
+
+
+def replay_observations(facilitator, lines):
+    """`(head [2], LiveObs [T])`: what `facilitator` observes on each observation line of a
+    replay that starts with a `reset` (for comparing a stream with a whole-session scan)."""
+    import jax
+    import numpy as np
+
+    msgs = [json.loads(x) for x in lines if x.strip()]
+    reset = msgs[0]
+    head = reset.get("head", {"yaw": 0.0, "pitch": 0.0})
+    facilitator.reset(reset.get("seats", {}), reset.get("robot"))
+    obs = [facilitator.observe(m) for m in msgs[1:]]
+    return (np.array([head["yaw"], head["pitch"]], np.float32),
+            jax.tree_util.tree_map(lambda *x: jax.numpy.stack(x), *obs))
 
 
 def define_flags() -> None:

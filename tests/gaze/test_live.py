@@ -168,3 +168,31 @@ def test_session_figures_by_hand():
     cmp = sm.compare(fig, sm.session_figures(traj, s))
     assert cmp["amplitude_w1_rad"] == 0 and cmp["latency_w1_s"] == 0
     assert np.isnan(cmp["dwell_w1_s"])  # both fixations touch the ends: no whole dwell
+
+
+def test_next_fixation_labels_by_hand():
+    """Two shifts (A → B at 30, B → A at 70): on fixation A the label is B and the seconds to
+    the first onset; on B, A and the seconds to the second; inside a shift and after the last
+    one nothing is usable."""
+    t = 120
+    tau1 = np.clip((np.arange(t) - 30) / 10, 0, 1)
+    tau2 = np.clip((np.arange(t) - 70) / 10, 0, 1)
+    fac = A + (B - A) * min_jerk(tau1)[:, None] + (A - B) * min_jerk(tau2)[:, None]
+    cfg = live.LiveConfig(target="next_fixation", onset_scale_s=0.1)
+    labels, usable = live.training_targets(cfg, stream_of(fac))
+    assert labels.shape == (t, 3) and cfg.act_dim == 3
+    first_on = np.flatnonzero(~usable)[0]                 # the first shift's extent starts
+    assert 27 <= first_on <= 30
+    np.testing.assert_allclose(labels[:first_on, :2], np.broadcast_to(B, (first_on, 2)),
+                               atol=1e-9)
+    onset_s = cfg.onset_scale_s * np.sinh(labels[:first_on, 2])
+    np.testing.assert_allclose(onset_s, (first_on - np.arange(first_on)) / FPS, atol=1e-9)
+    on_b = np.flatnonzero(usable[first_on:])[0] + first_on
+    np.testing.assert_allclose(labels[on_b:on_b + 20, :2], np.broadcast_to(A, (20, 2)),
+                               atol=1e-9)
+    assert not usable[80:].any()                          # no shift after the second
+    # An onset proposal is due within a frame: launched; later: held.
+    out = run(constant([B[0], B[1], cfg.encode_onset(0.5)]), A, 10, cfg)
+    assert not out["launched"].any()
+    out = run(constant([B[0], B[1], cfg.encode_onset(0.01)]), A, 10, cfg)
+    assert out["launched"][0]

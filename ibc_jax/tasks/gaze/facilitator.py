@@ -64,7 +64,7 @@ def export(path: str, agent_config: dict, agent_state, cfg: live.LiveConfig,
     training record) and `state.msgpack`; returns `path`."""
     meta = {
         "format": EXPORT_FORMAT, "agent": agent_config["agent"], "agent_config": agent_config,
-        "obs_dim": live.LIVE_LAYOUT.dim, "act_dim": 2,
+        "obs_dim": live.LIVE_LAYOUT.dim, "act_dim": cfg.act_dim,
         "live": {**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
                     if f.name != "timing"}, "timing": dataclasses.asdict(cfg.timing)},
         "layout": [list(f) for f in live.LIVE_LAYOUT.fields], "label": label,
@@ -101,12 +101,14 @@ def load_export(path: str):
         cfg_fields = dict(meta["live"])
         timing = ShiftTiming(**cfg_fields.pop("timing"))
         cfg = live.LiveConfig(**cfg_fields, timing=timing)
+        if int(meta["act_dim"]) != cfg.act_dim:
+            raise ValueError(f"act_dim {meta['act_dim']} does not fit target {cfg.target!r}")
         agent = configs.make_agent(ml_collections.ConfigDict(meta["agent_config"]),
                                    int(meta["obs_dim"]), int(meta["act_dim"]))
     except (KeyError, TypeError, ValueError) as e:
         raise FacilitatorError(f"{meta_path}: bad field ({type(e).__name__}: {e})") from None
     zeros_obs = np.zeros((2, agent.obs_dim), np.float32)
-    zeros_act = np.array([[-1.0, -1.0], [1.0, 1.0]], np.float32)
+    zeros_act = np.stack([-np.ones(agent.act_dim), np.ones(agent.act_dim)]).astype(np.float32)
     template = agent.init(jax.random.key(0),
                           fit_normalization(zeros_obs, zeros_act, -1.0, 1.0, agent.action_norm))
     state_path = os.path.join(path, STATE)
@@ -243,7 +245,7 @@ class Facilitator:
                 gaze[slot] = (_finite(g.get("yaw"), f"{where}.gaze.yaw"),
                               _finite(g.get("pitch"), f"{where}.gaze.pitch"))
                 gaze_ok[slot] = 1.0
-        angles = geometry.look_at_angles(az, el)[0, 1:]            # robot → each slot
+        angles = geometry.look_from(az[0], el[0], az[1:], el[1:])  # robot → each slot
         faces = np.where(present[:, None] > 0, angles, 0.0)
         return self._obs(faces, present, gaze, gaze_ok, speaking)
 
@@ -260,7 +262,9 @@ class Facilitator:
             self._stamp0 = stamp
             self._state = self._start(self.agent_state, jnp.asarray(self.head, jnp.float32), o,
                                       jax.random.fold_in(self._key, 2**31))
-        due = int(math.floor((stamp - self._stamp0) * self.cfg.fps + 1e-6)) + 1 - self._ticks
+        # A tick is due at each 1 / fps from the first stamp (to a thousandth of a frame:
+        # stamps come rounded).
+        due = int(math.floor((stamp - self._stamp0) * self.cfg.fps + 1e-3)) + 1 - self._ticks
         due = min(due, int(MAX_CATCH_UP_S * self.cfg.fps))
         for _ in range(max(due, 0)):
             self._state, out = self._tick(self.agent_state, self._state, o,

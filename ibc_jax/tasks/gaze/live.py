@@ -45,16 +45,24 @@ from ibc_jax.tasks.gaze.session import SessionStream
 P = MAX_PARTICIPANTS
 
 
+TARGETS = ("next_fixation", "fixation_ahead")
+
+
 @dataclasses.dataclass(frozen=True)
 class LiveConfig:
-    """How the facilitator ticks: `fps` (the policy's frame rate, its training data's),
-    `lookahead_frames` (how far ahead the training label looks: the fixation the human is in
-    then), `launch_rad` (a proposal this far from the current fixation starts a shift; smaller
-    moves are left to the eyes), `min_dwell_s` (no new shift sooner after landing), `clip_s`
-    (timers saturate here), `timing` (shift durations)."""
+    """How the facilitator ticks: `fps` (the policy's frame rate, its training data's);
+    `target` — what a selector proposes: `"next_fixation"` (where the next fixation lands and
+    in how long the shift there starts: `[yaw, pitch, u]`, u = asinh(onset / `onset_scale_s`);
+    the shift is launched when the onset is due within a frame) or `"fixation_ahead"` (where
+    the head should be `lookahead_frames` later: `[yaw, pitch]`, launched at once);
+    `launch_rad` (a target this far from the current fixation starts a shift; smaller moves
+    are left to the eyes), `min_dwell_s` (no new shift sooner after landing), `clip_s` (timers
+    saturate here), `timing` (shift durations)."""
 
     fps: float = 30.0
-    lookahead_frames: int = 3
+    target: str = "next_fixation"
+    lookahead_frames: int = 1
+    onset_scale_s: float = 0.1
     launch_rad: float = 0.2
     min_dwell_s: float = 0.2
     clip_s: float = 4.0
@@ -63,9 +71,26 @@ class LiveConfig:
     def __post_init__(self):
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise ValueError(f"LiveConfig.fps must be > 0, got {self.fps}")
-        if self.lookahead_frames < 0 or self.launch_rad <= 0 or self.min_dwell_s < 0:
-            raise ValueError("LiveConfig: lookahead_frames >= 0, launch_rad > 0 and "
-                             "min_dwell_s >= 0 are required")
+        if self.target not in TARGETS:
+            raise ValueError(f"LiveConfig.target must be one of {TARGETS}, got {self.target!r}")
+        if (self.lookahead_frames < 0 or self.launch_rad <= 0 or self.min_dwell_s < 0
+                or self.onset_scale_s <= 0):
+            raise ValueError("LiveConfig: lookahead_frames >= 0, launch_rad > 0, "
+                             "onset_scale_s > 0 and min_dwell_s >= 0 are required")
+
+    @property
+    def act_dim(self) -> int:
+        """What a selector proposes: 3 values (`next_fixation`) or 2."""
+        return 3 if self.target == "next_fixation" else 2
+
+    def onset_s(self, proposal):
+        """Seconds until the proposed shift starts (0: now) from a proposal `[..., act_dim]`."""
+        if self.target != "next_fixation":
+            return jnp.zeros(proposal.shape[:-1])
+        return self.onset_scale_s * jnp.sinh(jnp.maximum(proposal[..., 2], 0.0))
+
+    def encode_onset(self, onset_s):
+        return np.arcsinh(np.asarray(onset_s) / self.onset_scale_s)
 
 
 _FIELDS = (("gaze", 2), ("since_shift", 1), ("faces", 2 * P), ("present", P),
@@ -189,18 +214,30 @@ class TickOut(NamedTuple):
     launched: jnp.ndarray
 
 
+def _proposal(cfg: LiveConfig, out):
+    """A selector's `(proposal, carry)` with the proposal `[act_dim]` float32 (a rule's
+    `[2]` target means: now)."""
+    proposal, carry = out
+    proposal = jnp.asarray(proposal, jnp.float32)
+    if proposal.shape[-1] < cfg.act_dim:
+        proposal = jnp.concatenate([proposal, jnp.zeros((cfg.act_dim - proposal.shape[-1],))])
+    return proposal, carry
+
+
 def tick(cfg: LiveConfig, selector: Selector, state: LiveState, obs: LiveObs, key
          ) -> tuple[LiveState, TickOut]:
     """One frame: timers, features, a proposal (not while shifting), the executor (module
     doc). Pure; jit it with `cfg` and `selector` static."""
     since_change, since_turn = _speech_timers(cfg, state, obs.speaking)
     feat = features(cfg, state.pos, state.since_shift, obs, since_change, since_turn)
-    target, carry = jax.lax.cond(
-        state.shifting, lambda: (state.shift_target, state.selector),
-        lambda: selector.propose(state.selector, feat, key))
-    target = jnp.asarray(target, jnp.float32)
+    hold = jnp.concatenate([state.shift_target, jnp.full((cfg.act_dim - 2,), 10.0)])
+    proposal, carry = jax.lax.cond(
+        state.shifting, lambda: (hold, state.selector),
+        lambda: _proposal(cfg, selector.propose(state.selector, feat, key)))
+    target = proposal[:2]
+    due = cfg.onset_s(proposal) < 1.0 / cfg.fps
     far = jnp.linalg.norm(target - state.fix) > cfg.launch_rad
-    launch = (~state.shifting) & far & (state.dwell >= cfg.min_dwell_s * cfg.fps)
+    launch = (~state.shifting) & due & far & (state.dwell >= cfg.min_dwell_s * cfg.fps)
     amplitude = jnp.linalg.norm(target - state.pos)
     shifting = state.shifting | launch
     start = jnp.where(launch, state.pos, state.shift_start)
@@ -246,9 +283,13 @@ def session_runner(cfg: LiveConfig, selector_fn: Callable[[Any], Selector]):
                 "target": jnp.concatenate([start[None], out.target[:-1]]),
                 "shifting": out.shifting, "launched": out.launched}
 
-    def run(selector_state, stream: SessionStream, key) -> dict[str, np.ndarray]:
-        out = scan(selector_state, jnp.asarray(np.asarray(stream.fac[0], np.float32)),
-                   LiveObs.from_stream(stream), key)
+    def run(selector_state, stream: SessionStream, key, start=None,
+            obs: LiveObs | None = None) -> dict[str, np.ndarray]:
+        """`start [2]`: the head's first position (default: the human's first gaze);
+        `obs`: the observations (default: the stream's)."""
+        head = stream.fac[0] if start is None else start
+        out = scan(selector_state, jnp.asarray(np.asarray(head, np.float32)),
+                   LiveObs.from_stream(stream) if obs is None else obs, key)
         return {k: np.asarray(v) for k, v in out.items()}
 
     return run
@@ -283,23 +324,54 @@ def teacher_features(cfg: LiveConfig, stream: SessionStream) -> np.ndarray:
     return np.asarray(scan(fac, obs))
 
 
-def fixation_targets(stream: SessionStream, lookahead_frames: int) -> np.ndarray:
-    """`[T, 2]` training labels: at frame t, where the human's fixation at frame
-    t + `lookahead_frames` lands — the median gaze of that fixation, or, inside a shift, of the
-    fixation it lands in (`primitives.shift_extents`); the last frames use the last fixation."""
+def _fixations(stream: SessionStream):
+    """`(on, off, medians [F, 2], which [T])`: the human's shift extents, the median gaze of
+    each fixation between them (the first before the first shift), and each frame's fixation
+    (a frame inside a shift: the one it lands in)."""
     fac = np.asarray(stream.fac, float)
     t_len = len(fac)
     on, off = shift_extents(fac, stream.fps, stream.fac_valid.astype(bool))
-    # Fixations: the spans between shifts; each frame's index into them (a frame inside a
-    # shift belongs to the fixation the shift lands in).
     bounds = np.concatenate([[0], off]).astype(int)
     ends = np.concatenate([on, [t_len]]).astype(int)
     medians = np.stack([np.median(fac[a:max(b, a + 1)], axis=0)
                         for a, b in zip(bounds, ends, strict=True)])
-    which = np.searchsorted(ends, np.arange(t_len), side="right")   # fixation index per frame
-    which = np.minimum(which, len(medians) - 1)
+    which = np.minimum(np.searchsorted(ends, np.arange(t_len), side="right"),
+                       len(medians) - 1)
+    return on, off, medians, which
+
+
+def fixation_targets(stream: SessionStream, lookahead_frames: int) -> np.ndarray:
+    """`[T, 2]` labels of the `fixation_ahead` target: at frame t, where the human's fixation
+    at frame t + `lookahead_frames` lands — the median gaze of that fixation, or, inside a
+    shift, of the fixation it lands in (`primitives.shift_extents`)."""
+    _, _, medians, which = _fixations(stream)
+    t_len = len(which)
     ahead = np.minimum(np.arange(t_len) + lookahead_frames, t_len - 1)
     return medians[which[ahead]]
+
+
+def training_targets(cfg: LiveConfig, stream: SessionStream) -> tuple[np.ndarray, np.ndarray]:
+    """`(labels [T, act_dim], usable [T])` of `cfg.target`. `next_fixation`: at a frame of
+    fixation k, where fixation k + 1 lands and u of the seconds until the shift there starts
+    (the human's `lookahead_frames` are not used); frames inside a shift (when the robot is
+    committed and proposes nothing), after the last shift and on unusable gaze are not
+    usable."""
+    usable = stream.fac_valid.astype(bool).copy()
+    if cfg.target == "fixation_ahead":
+        return fixation_targets(stream, cfg.lookahead_frames), usable
+    on, off, medians, which = _fixations(stream)
+    t_len = len(which)
+    frame = np.arange(t_len)
+    inside = np.zeros(t_len, bool)
+    for a, b in zip(on, off, strict=True):
+        inside[a:b] = True
+    nxt = np.minimum(which + 1, len(medians) - 1)
+    onset = np.concatenate([on, [t_len]])[np.minimum(which, len(on))]
+    usable &= ~inside & (which < len(on))
+    tau = np.maximum(onset - frame, 0) / stream.fps
+    labels = np.concatenate([medians[nxt], cfg.encode_onset(np.minimum(tau, cfg.clip_s))
+                             [:, None]], -1)
+    return labels, usable
 
 
 def agent_selector(agent, agent_state) -> Selector:

@@ -64,13 +64,13 @@ def shift_extents(traj: np.ndarray, fps: float, valid: np.ndarray | None = None,
     return np.asarray(on, int), np.asarray(off, int)
 
 
-def fit_shift_timing(trajectories: np.ndarray, fps: float, min_amplitude: float = 0.1
-                     ) -> ShiftTiming:
+def fit_shift_timing(trajectories, fps: float, min_amplitude: float = 0.1) -> ShiftTiming:
     """Least-squares T = t0 + k · A over the shifts (amplitude ≥ `min_amplitude` rad, not
-    touching a trajectory's ends) of `trajectories [E, K, 2]`; the simulator's timing if fewer
-    than 10 such shifts."""
+    touching a trajectory's ends) of `trajectories` (`[E, K, 2]`, or a list of `[K_i, 2]`);
+    the simulator's timing if fewer than 10 such shifts."""
     amp, dur = [], []
-    for x in np.asarray(trajectories, float):
+    for x in trajectories:
+        x = np.asarray(x, float)
         for a, b in zip(*shift_extents(x, fps), strict=True):
             if a > 0 and b < len(x) - 1:
                 size = float(np.linalg.norm(x[b] - x[a]))

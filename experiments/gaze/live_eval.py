@@ -1,0 +1,333 @@
+"""The live facilitator end to end (`make live-facilitator`): for every facilitator type and
+fold, train the selectors (IBC, MSE) on the training sessions, run them live over each held-out
+session from its first frame to its last — beside the rule baselines — and compare with the
+human; export the IBC facilitator of every cell; replay one held-out session through the
+stream interface; write the session table, a timeline and a rendered clip.
+
+    python -m experiments.gaze.live_eval --config=experiments/configs/gaze_live.py:run
+
+Outputs in `task.results_dir`: `sessions.md` / `sessions.csv` / `rows.jsonl` (one row per
+session, policy and seed; the table averages over sessions, folds and seeds per type, then
+over types), `timeline.png` (one held-out minute: who speaks, whom the human looks at, whom
+each policy looks at), `clip.gif` (the same minute from above: seats, speech, the human's and
+the robot's gaze rays), `live_replay.json` (the stream interface on that session: its
+commands against the whole-session scan's). Checkpoints in `task.runs_dir/<agent>-<hash>/`,
+exports in `task.runs_dir/export/<type>_fold<f>/` (`python -m experiments.gaze.live`).
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import hashlib
+import io
+import json
+import os
+import time
+
+import jax
+import numpy as np
+from absl import flags
+
+from data_prep.gaze.simulator import build_corpus
+from data_prep.gaze.splits import make_splits
+from data_prep.gaze.table import read_meta, read_table
+from data_prep.gaze.windows import session_stream
+from experiments.gaze.run import own_tables
+from ibc_jax import cli, configs
+from ibc_jax.errors import UserError
+from ibc_jax.io import atomic_directory, atomic_json, atomic_write, undefined_to_null
+from ibc_jax.normalizers import fit_normalization
+from ibc_jax.tasks.gaze import live, rules
+from ibc_jax.tasks.gaze import session_metrics as sm
+from ibc_jax.tasks.gaze.facilitator import export
+from ibc_jax.tasks.gaze.primitives import fit_shift_timing
+from ibc_jax.training import TrainConfig, train
+
+POLICIES = ("ibc", "mse") + rules.RULES
+FIGURES = ("speaker_gaze", "turn_latency_median_s", "turns_missed", "shifts_per_min",
+           "dwell_median_s", "dwell_w1_s", "shift_amplitude_median_rad", "amplitude_w1_rad",
+           "shift_sparc_mean")
+LITERATURE = {"speaker_gaze": "listeners look at the speaker 70–88 % of the time "
+                              "(Vertegaal et al. 2000; Argyle & Cook 1976)"}
+RESULT_FILES = ("sessions.md", "sessions.csv", "rows.jsonl", "timeline.png", "clip.gif",
+                "live_replay.json")
+
+
+def load_streams(corpus_dir: str) -> dict:
+    """`{session: (SessionStream, table)}` of every gaze table in `corpus_dir`."""
+    out = {}
+    for path in sorted(glob.glob(os.path.join(corpus_dir, "*.csv"))):
+        table = read_table(path)
+        out[table.name] = (session_stream(table), table)
+    if not out:
+        raise UserError(f"task.corpus_dir {corpus_dir!r}: no gaze tables (*.csv)")
+    return out
+
+
+def live_config(section, train_streams) -> live.LiveConfig:
+    """The tick's settings (`config.live`), at the corpus' frame rate, with the shift timing
+    fitted to the training sessions' own shifts."""
+    fps = {s.fps for s in train_streams}
+    if len(fps) != 1:
+        raise UserError(f"the training sessions mix frame rates {sorted(fps)}")
+    fps = fps.pop()
+    timing = fit_shift_timing([s.fac for s in train_streams], fps)
+    return live.LiveConfig(fps=fps, timing=timing, **dict(section))
+
+
+def training_pairs(cfg: live.LiveConfig, streams, stride: int) -> dict:
+    """`{"observation": [N, 46], "action": [N, act_dim]}`: the teacher-forced features of
+    every `stride`-th usable frame and its label (`live.training_targets`)."""
+    obs, act = [], []
+    for s in streams:
+        labels, usable = live.training_targets(cfg, s)
+        ok = usable[::stride]
+        obs.append(live.teacher_features(cfg, s)[::stride][ok])
+        act.append(labels[::stride][ok])
+    return {"observation": np.concatenate(obs).astype(np.float32),
+            "action": np.concatenate(act).astype(np.float32)}
+
+
+def _hash(record) -> str:
+    return hashlib.sha1(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()[:8]
+
+
+def train_selector(agent_config, cfg: live.LiveConfig, train_streams, stride: int, seed: int,
+                   runs_dir: str, cell: str, progress: bool = True):
+    """Trains (or resumes) one selector; returns `(agent, state, workdir, record, seconds)`."""
+    config = agent_config.copy_and_resolve_references()
+    config.train.seed = seed
+    record = configs.training_sections(config)
+    record["data"] = {"sessions": sorted(s.name for s in train_streams), "stride": stride,
+                      "fps": cfg.fps, "target": cfg.target,
+                      "lookahead_frames": cfg.lookahead_frames,
+                      "onset_scale_s": cfg.onset_scale_s, "clip_s": cfg.clip_s,
+                      "frames": [s.num_frames for s in train_streams]}
+    workdir = os.path.join(runs_dir, f"{config.agent}-{_hash(record)}", cell)
+    configs.check_rerun(workdir, record, "delete the run directory to retrain it")
+    data = training_pairs(cfg, train_streams, stride)
+    perm = np.random.default_rng(seed).permutation(len(data["action"]))
+    data = {k: v[perm] for k, v in data.items()}
+    agent = configs.make_agent(config, live.LIVE_LAYOUT.dim, cfg.act_dim)
+    act = data["action"]
+    norm = fit_normalization(data["observation"], act, act.min(0), act.max(0), agent.action_norm)
+    os.makedirs(workdir, exist_ok=True)
+    configs.write_operative_config(workdir, record, "delete the run directory to retrain it")
+    t0 = time.time()
+    state, _ = train(agent, agent.init(jax.random.key(seed), norm), data,
+                     configs.make_train_config(config), workdir=workdir, progress=progress)
+    return agent, state, workdir, configs.operative(config), time.time() - t0
+
+
+def evaluate(cfg, selector_fn, selector_state, streams, seed: int) -> dict:
+    """`{session: trajectory dict}` of one selector live over each of `streams`."""
+    runner = live.session_runner(cfg, selector_fn)
+    return {s.name: runner(selector_state, s, jax.random.key(seed)) for s in streams}
+
+
+def session_rows(label, fold, seed, policy, runs, streams) -> list[dict]:
+    rows = []
+    for s in streams:
+        ok = s.fac_valid.astype(bool)
+        human = sm.session_figures(s.fac, s, ok)
+        robot = sm.session_figures(runs[s.name]["pos"], s, ok)
+        rows.append({"label": label, "fold": fold, "seed": seed, "policy": policy,
+                     "session": s.name, **sm.compare(robot, human)})
+    return rows
+
+
+def _f(x, nd=2):
+    return "–" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def summarise(rows: list[dict]) -> dict:
+    """`{(label, policy): {figure: mean over sessions, folds, seeds}}` plus label "average"
+    (the mean over labels), and the human's figures under policy "human"."""
+    out = {}
+    labels = sorted({r["label"] for r in rows})
+    for policy in dict.fromkeys(r["policy"] for r in rows):
+        per = {}
+        for label in labels:
+            rs = [r for r in rows if r["policy"] == policy and r["label"] == label]
+            if rs:
+                mean = lambda k, rs=rs: float(np.nanmean([np.nan if r[k] is None else r[k]
+                                                          for r in rs]))
+                per[label] = {k: mean(k) for k in FIGURES}
+                per[label]["n"] = len(rs)
+                if policy == "ibc":
+                    out[(label, "human")] = {k: mean(f"{k}_human") for k in FIGURES
+                                             if f"{k}_human" in rs[0]}
+        out.update({(label, policy): v for label, v in per.items()})
+        out[("average", policy)] = {k: float(np.nanmean([v[k] for v in per.values()]))
+                                    for k in FIGURES}
+    humans = [v for (label, p), v in out.items() if p == "human" and label != "average"]
+    if humans:
+        out[("average", "human")] = {k: float(np.nanmean([h[k] for h in humans]))
+                                     for k in humans[0]}
+    return out
+
+
+def markdown(rows: list[dict]) -> str:
+    agg = summarise(rows)
+    labels = sorted({r["label"] for r in rows}) + ["average"]
+    cols = ("speaker_gaze", "turn_latency_median_s", "shifts_per_min", "dwell_median_s",
+            "dwell_w1_s", "amplitude_w1_rad", "turns_missed")
+    head = ("| type | policy | looks at speaker | turn latency median (s) | shifts / min | "
+            "dwell median (s) | dwell W1 (s) | amplitude W1 (rad) | turns missed |\n"
+            "|---|---|---|---|---|---|---|---|---|\n")
+    md = io.StringIO()
+    md.write(head)
+    for label in labels:
+        for policy in ("human",) + POLICIES:
+            v = agg.get((label, policy))
+            if v is None:
+                continue
+            w1 = lambda k, v=v, policy=policy: "0" if policy == "human" else _f(v.get(k))
+            md.write(f"| {label} | {policy.replace('_', ' ')} | {_f(v['speaker_gaze'])} | "
+                     f"{_f(v['turn_latency_median_s'])} | {_f(v['shifts_per_min'], 1)} | "
+                     f"{_f(v['dwell_median_s'])} | {w1('dwell_w1_s')} | "
+                     f"{w1('amplitude_w1_rad')} | {_f(v['turns_missed'])} |\n")
+    seeds = sorted({r["seed"] for r in rows})
+    sessions = sorted({r["session"] for r in rows})
+    md.write(f"\n{len(sessions)} held-out sessions ({', '.join(sessions)}), seeds {seeds}; "
+             f"{LITERATURE['speaker_gaze']}.\n")
+    return md.getvalue()
+
+
+def to_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    keys = ["label", "fold", "seed", "policy", "session"] + [
+        k for k in rows[0] if k not in ("label", "fold", "seed", "policy", "session")]
+    w = csv.DictWriter(buf, fieldnames=keys, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    return buf.getvalue()
+
+
+def run(config, progress: bool = True) -> dict:
+    t_start = time.time()
+    t = config.task
+    if not own_tables(t.corpus_dir):
+        build_corpus(t.corpus_dir, t.num_frames)
+    cli.stage(f"sessions: {t.corpus_dir}")
+    data = load_streams(t.corpus_dir)
+    sessions = [(n, int(read_meta(os.path.join(t.corpus_dir, f"{n}.csv"))["num_people"]),
+                 table.facilitator_type) for n, (_, table) in data.items()]
+    splits = make_splits(sessions, t.scheme, k=t.k)
+    wanted = {x.strip() for x in t.labels.split(",") if x.strip()}
+    cells = [(label, fold) for label, fold in sorted(splits)
+             if fold in t.folds and (not wanted or label in wanted)]
+    cli.note(f"{len(data)} sessions; cells {cells}")
+    rows, clip_runs = [], {}
+    for label, fold in cells:
+        train_names, test_names = splits[(label, fold)]
+        train_s = [data[n][0] for n in train_names]
+        test_s = [data[n][0] for n in test_names]
+        cfg = live_config(config.live, train_s)
+        params = rules.fit_rule_params(train_s, cfg.lookahead_frames)
+        cell = f"{label}_fold{fold}"
+        cli.stage(f"{cell}: train {train_names}, test {test_names}")
+        for rule in rules.RULES:
+            runs = evaluate(cfg, rules.rule_selector(rule), params, test_s, 0)
+            rows += session_rows(label, fold, 0, rule, runs, test_s)
+            clip_runs.setdefault(rule, {}).update(runs)
+        for seed in t.seeds:
+            for agent_name in ("ibc", "mse"):
+                agent, state, workdir, operative, secs = train_selector(
+                    config[agent_name], cfg, train_s, t.train_stride, seed, t.runs_dir,
+                    f"{cell}_seed{seed}", progress)
+                runs = evaluate(cfg, lambda s, a=agent: live.agent_selector(a, s), state,
+                                test_s, seed)
+                new = session_rows(label, fold, seed, agent_name, runs, test_s)
+                rows += new
+                if seed == t.seeds[0]:
+                    clip_runs.setdefault(agent_name, {}).update(runs)
+                fig = {k: np.nanmean([r[k] for r in new]) for k in ("speaker_gaze",
+                                                                     "shifts_per_min")}
+                cli.note(f"{agent_name} seed {seed}: looks at speaker "
+                         f"{fig['speaker_gaze']:.2f}, shifts/min {fig['shifts_per_min']:.1f} "
+                         f"(train {secs:.0f} s)")
+                if agent_name == "ibc" and seed == t.seeds[0]:
+                    export(os.path.join(t.runs_dir, "export", cell), operative, state, cfg,
+                           label=label, trained_on=train_names,
+                           record={"workdir": workdir})
+    cli.stage("report")
+    md = markdown(rows)
+    clip = t.clip_session if t.clip_session in data else next(iter(data))
+    replay = replay_check(config, data, clip, cells, splits)
+    with atomic_directory(t.results_dir, expect=RESULT_FILES) as tmp:
+        atomic_write(os.path.join(tmp, "sessions.md"), lambda f: f.write(md))
+        atomic_write(os.path.join(tmp, "sessions.csv"), lambda f: f.write(to_csv(rows)))
+        atomic_write(os.path.join(tmp, "rows.jsonl"), lambda f: f.writelines(
+            json.dumps(undefined_to_null(r)[0]) + "\n" for r in rows))
+        atomic_json(os.path.join(tmp, "live_replay.json"), replay)
+        if all(clip in runs for runs in clip_runs.values()):
+            from experiments.gaze import live_plots
+
+            stream, table = data[clip]
+            live_plots.timeline(stream, {p: r[clip] for p, r in clip_runs.items()},
+                                os.path.join(tmp, "timeline.png"), t.clip_start_s,
+                                t.clip_seconds)
+            live_plots.clip_gif(stream, table, clip_runs["ibc"][clip],
+                                os.path.join(tmp, "clip.gif"), t.clip_start_s,
+                                t.clip_seconds)
+    print()
+    print(md)
+    print(f"live replay of {clip}: {replay['summary']}")
+    total = time.time() - t_start
+    print(f"results: {t.results_dir}/ (sessions.md, timeline.png, clip.gif); exports: "
+          f"{t.runs_dir}/export/<type>_fold<f>/; total {total:.0f} s")
+    return {"rows": rows, "total_s": total, "replay": replay}
+
+
+def replay_check(config, data, clip: str, cells, splits) -> dict:
+    """`clip`'s table through the stream interface (JSON lines → `experiments.gaze.live`)
+    with the export of the cell that holds it out; the commands against the whole-session
+    scan of the same facilitator (they share the compiled tick, so they agree to float
+    precision)."""
+    from data_prep.gaze.stream_replay import observation_lines
+    from experiments.gaze.live import stream as run_stream
+    from ibc_jax.tasks.gaze.facilitator import Facilitator
+
+    t = config.task
+    cell = next(((label, fold) for label, fold in cells if clip in splits[(label, fold)][1]),
+                None)
+    if cell is None:
+        return {"summary": f"{clip} is held out by no cell run here"}
+    path = os.path.join(t.runs_dir, "export", f"{cell[0]}_fold{cell[1]}")
+    fac = Facilitator.load(path, seed=t.seeds[0])
+    stream, table = data[clip]
+    lines = list(observation_lines(table, t.clip_start_s, t.clip_seconds))
+    out = io.StringIO()
+    t0 = time.time()
+    code = run_stream(fac, lines, out, err=io.StringIO())
+    seconds = time.time() - t0
+    commands = [json.loads(line) for line in out.getvalue().splitlines()]
+    first = int(round(t.clip_start_s * stream.fps))
+    window = stream.window(first, first + len(commands))
+    scan = live.session_runner(fac.cfg, lambda s: live.agent_selector(fac.agent, s))(
+        fac.agent_state, window, jax.random.key(t.seeds[0]))
+    got = np.array([[c["yaw"], c["pitch"]] for c in commands])
+    gap = float(np.abs(got[:-1] - scan["pos"][1:]).max())
+    return {"session": clip, "export": path, "lines": len(lines), "exit_code": code,
+            "seconds": round(seconds, 2), "max_gap_rad": gap,
+            "summary": f"{len(commands)} commands in {seconds:.1f} s, exit code {code}, "
+                       f"largest gap to the scan {gap:.2g} rad"}
+
+
+def define_flags() -> None:
+    cli.define_config_file("config", "experiments/configs/gaze_live.py:run",
+                           "Live facilitator config (task, tick, selector agents).")
+
+
+def main(_):
+    cli.quiet_libraries()
+    run(flags.FLAGS.config)
+
+
+if __name__ == "__main__":
+    define_flags()
+    cli.run(main)
+

@@ -1,0 +1,186 @@
+"""The live facilitator as a component (`ibc_jax.tasks.gaze.facilitator`) and its stream
+interface (`experiments.gaze.live`, `data_prep.gaze.stream_replay`): export → load → the same
+commands as the whole-session scan, the CLI the same as the Python API, no reading of the
+future, bad input named line by line, bounded memory."""
+
+import io
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from data_prep.gaze.simulator import SimConfig, simulate_session
+from data_prep.gaze.stream_replay import observation_lines
+from data_prep.gaze.windows import session_stream
+from experiments.gaze.live import stream
+from ibc_jax import configs
+from ibc_jax.normalizers import fit_normalization
+from ibc_jax.tasks.gaze import live
+from ibc_jax.tasks.gaze.facilitator import Facilitator, FacilitatorError, export
+from ibc_jax.training import TrainConfig, train
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _train(agent_name, data, overrides):
+    c = configs.base_config(agent_name)
+    c.network.width = 32
+    for key, value in overrides.items():
+        configs.set_dotted(c, key, value, "test")
+    agent = configs.make_agent(c, live.LIVE_LAYOUT.dim, 2)
+    act = data["action"]
+    norm = fit_normalization(data["observation"], act, act.min(0), act.max(0),
+                             agent.action_norm)
+    state, _ = train(agent, agent.init(jax.random.key(0), norm), data,
+                     TrainConfig(num_steps=200, batch_size=64, log_every=100,
+                                 checkpoint_every=0), progress=False)
+    return c, agent, state
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """A small IBC selector (uniform candidates, drawn with softmax(−E)) and an MSE one,
+    trained 200 steps on a simulated session, exported; and another session to replay."""
+    table, _ = simulate_session(SimConfig(num_people=4, num_frames=1800), seed=2)
+    other, _ = simulate_session(SimConfig(num_people=4, num_frames=900), seed=9, name="other")
+    cfg = live.LiveConfig(lookahead_frames=1, min_dwell_s=0.3)
+    s = session_stream(table)
+    data = {"observation": live.teacher_features(cfg, s).astype(np.float32),
+            "action": live.fixation_targets(s, 1).astype(np.float32)}
+    c, agent, state = _train("ibc", data, {
+        "ibc.fraction_langevin": 0.0, "ibc.num_counter_examples": 16,
+        "gradient_penalty.enabled": False, "inference.sampler": "uniform",
+        "inference.num_action_samples": 64, "inference.sample_temperature": 1.0})
+    root = tmp_path_factory.mktemp("export")
+    path = export(str(root / "fac"), configs.operative(c), state, cfg, label="teacher",
+                  trained_on=[table.name])
+    mc, magent, mstate = _train("mse", data, {})
+    mse_path = export(str(root / "mse"), configs.operative(mc), mstate, cfg, label="teacher")
+    return path, other, agent, state, cfg, mse_path
+
+
+def _commands(fac, lines):
+    out = io.StringIO()
+    code = stream(fac, lines, out, err=io.StringIO())
+    return code, [json.loads(line) for line in out.getvalue().splitlines()]
+
+
+def test_the_runtime_gives_the_whole_session_scans_commands(exported):
+    """Stepped one observation at a time, the runtime commands what the jitted scan over the
+    whole session does with the same observations (a deterministic MSE selector: to float
+    precision on every frame; the stochastic IBC one: until the first draw that float noise
+    tips)."""
+    from experiments.gaze.live import replay_observations
+
+    path, other, agent, state, cfg, mse_path = exported
+    for p, first in ((mse_path, None), (path, 30)):
+        fac = Facilitator.load(p)
+        assert fac.label == "teacher" and fac.cfg == cfg
+        lines = list(observation_lines(other))
+        code, cmds = _commands(fac, lines)
+        assert code == 0 and len(cmds) == other.num_frames
+        head, obs = replay_observations(Facilitator.load(p), lines)
+        scan = live.session_runner(cfg, lambda s, a=fac.agent: live.agent_selector(a, s))(
+            fac.agent_state, session_stream(other), jax.random.key(0), start=head, obs=obs)
+        got = np.array([[c["yaw"], c["pitch"]] for c in cmds])
+        close = np.all(np.abs(got[:-1] - scan["pos"][1:]) < 1e-4, axis=-1)
+        if first is None:
+            assert close.all()
+            assert scan["launched"].sum() >= 3 and {c["state"] for c in cmds} == {
+                "fixating", "shifting"}
+        else:
+            assert close[:first].all(), np.flatnonzero(~close)[:3]
+        assert all(c["target_id"] in (None, "p1", "p2", "p3") for c in cmds)
+
+
+def test_the_cli_gives_the_python_apis_commands(exported, tmp_path):
+    path, other, *_ = exported
+    lines = list(observation_lines(other, start_s=2.0, seconds=10.0))
+    (tmp_path / "in.jsonl").write_text("\n".join(lines) + "\n")
+    r = subprocess.run([sys.executable, "-m", "experiments.gaze.live", f"--facilitator={path}",
+                        f"--input={tmp_path / 'in.jsonl'}", f"--output={tmp_path / 'out.jsonl'}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    cli = [json.loads(line) for line in (tmp_path / "out.jsonl").read_text().splitlines()]
+    _, api = _commands(Facilitator.load(path), lines)
+    assert cli == api and len(api) == 300
+
+
+def test_the_facilitator_never_reads_the_future(exported):
+    """Changing every observation after frame 120 leaves every command up to it unchanged."""
+    path, other, *_ = exported
+    lines = list(observation_lines(other, seconds=8.0))
+    changed = lines[:122] + [json.dumps({**json.loads(x), "persons": [
+        {**p, "is_speaking": not p["is_speaking"], "face": {"azimuth": 0.5, "elevation": 0.2}}
+        for p in json.loads(x)["persons"]]}) for x in lines[122:]]
+    _, a = _commands(Facilitator.load(path), lines)
+    _, b = _commands(Facilitator.load(path), changed)
+    assert a[:121] == b[:121] and a != b
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("not json", "line 3: not JSON"),
+    ('{"persons": []}', "line 3: field 'stamp'"),
+    ('{"stamp": 0.05, "persons": [{"id": "p1"}]}', "line 3: field 'persons[0].is_speaking': "
+                                                   "missing"),
+    ('{"stamp": 0.05, "persons": [{"id": "p1", "is_speaking": false, "gaze": {"yaw": NaN, '
+     '"pitch": 0}}]}', "line 3: field 'persons[0].gaze.yaw': must be a finite number"),
+    ('{"stamp": -1.0, "persons": []}', "line 3: field 'stamp': -1.0 s is before"),
+    ('{"stamp": 0.05, "persons": [{"id": "zed", "is_speaking": true}]}',
+     "line 3: field 'persons[0].face': person 'zed' has no seat"),
+])
+def test_bad_input_is_named_and_the_last_command_held(exported, bad, message):
+    path, other, *_ = exported
+    lines = list(observation_lines(other, seconds=0.2))
+    err = io.StringIO()
+    out = io.StringIO()
+    code = stream(Facilitator.load(path), lines[:2] + [bad] + lines[2:], out, err=err)
+    assert code == 1 and err.getvalue().startswith(message), err.getvalue()
+    cmds = [json.loads(x) for x in out.getvalue().splitlines()]
+    assert cmds[1]["held"] is True and {k: v for k, v in cmds[1].items() if k != "held"} == \
+        cmds[0]
+    assert len(cmds) == len(lines)  # the stream went on
+
+
+def test_a_stream_of_nothing_usable_gives_up(exported):
+    path, *_ = exported
+    code = stream(Facilitator.load(path), ["nope"] * 10, io.StringIO(), err=io.StringIO(),
+                  max_bad_lines=5)
+    assert code == 3
+
+
+def test_a_vanished_person_and_more_than_five_are_handled(exported):
+    path, *_ = exported
+    fac = Facilitator.load(path)
+    fac.reset({f"p{i}": {"azimuth": 0.5 * i} for i in range(1, 6)})
+    c = fac.step({"stamp": 0.0, "persons": [{"id": "p2", "is_speaking": True}]})
+    assert set(c) == {"stamp", "yaw", "pitch", "target_id", "state"}
+    with pytest.raises(FacilitatorError, match="person 'p9': no free slot"):
+        fac.step({"stamp": 0.1, "persons": [{"id": "p9", "is_speaking": False,
+                                             "face": {"azimuth": 2.0}}]})
+    with pytest.raises(FacilitatorError, match="at most 5"):
+        fac.reset({f"p{i}": {"azimuth": 0.1 * i} for i in range(6)})
+
+
+def test_inputs_at_another_rate_are_resampled(exported):
+    """Observations at 10 Hz drive a 30-Hz policy: each runs the three ticks due."""
+    path, other, *_ = exported
+    fac = Facilitator.load(path)
+    lines = [json.loads(x) for x in observation_lines(other, seconds=2.0)]
+    fac.reset(lines[0]["seats"], lines[0]["robot"])
+    for obs in lines[1::3]:
+        fac.step(obs)
+    assert fac._ticks == 58 and fac._last_stamp == pytest.approx(57 / 30)
+
+
+def test_a_bad_export_is_named(tmp_path):
+    with pytest.raises(FacilitatorError, match="not a facilitator export"):
+        Facilitator.load(str(tmp_path))
+    (tmp_path / "facilitator.json").write_text('{"format": 99}')
+    with pytest.raises(FacilitatorError, match="export format 99"):
+        Facilitator.load(str(tmp_path))
