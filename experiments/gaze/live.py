@@ -5,8 +5,9 @@ line (docs/live.md has the schema and a ROS 2 wrapper).
         | python -m experiments.gaze.live --facilitator=runs/live/export/teacher_fold0 > cmd.jsonl
 
 Input lines: an optional `{"type": "reset", "seats": {id: {"azimuth", "elevation"}}, "robot":
-{...}, "head": {"yaw", "pitch"}}` (a new session; also sent first by `stream_replay`), then observations `{"stamp": s,
-"persons": [{"id", "is_speaking", "face": {...}?, "gaze": {"yaw", "pitch"}?}],
+{...}, "head": {"yaw", "pitch"}}` (a new session; also sent first by `stream_replay`), then
+observations `{"stamp": s, "persons": [{"id", "is_speaking", "face": {...}?, "gaze": {"yaw",
+"pitch"}?}],
 "robot_is_speaking": bool?}`. Output lines: `{"stamp", "yaw", "pitch", "target_id", "state"}`
 (`ibc_jax.tasks.gaze.facilitator.Facilitator.step`), plus `"held": true` on a line whose
 input was bad.

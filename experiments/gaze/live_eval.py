@@ -42,7 +42,7 @@ from ibc_jax.tasks.gaze import live, rules
 from ibc_jax.tasks.gaze import session_metrics as sm
 from ibc_jax.tasks.gaze.facilitator import export
 from ibc_jax.tasks.gaze.primitives import fit_shift_timing
-from ibc_jax.training import TrainConfig, train
+from ibc_jax.training import train
 
 POLICIES = ("ibc", "mse") + rules.RULES
 FIGURES = ("speaker_gaze", "turn_latency_median_s", "turns_missed", "shifts_per_min",
@@ -171,8 +171,6 @@ def summarise(rows: list[dict]) -> dict:
 def markdown(rows: list[dict]) -> str:
     agg = summarise(rows)
     labels = sorted({r["label"] for r in rows}) + ["average"]
-    cols = ("speaker_gaze", "turn_latency_median_s", "shifts_per_min", "dwell_median_s",
-            "dwell_w1_s", "amplitude_w1_rad", "turns_missed")
     head = ("| type | policy | looks at speaker | turn latency median (s) | shifts / min | "
             "dwell median (s) | dwell W1 (s) | amplitude W1 (rad) | turns missed |\n"
             "|---|---|---|---|---|---|---|---|---|\n")

@@ -69,7 +69,8 @@ def constant(target):
                          propose=lambda c, feat, key: (jnp.asarray(target, jnp.float32), c))
 
 
-def run(selector, fac_start, t, cfg=live.LiveConfig()):
+def run(selector, fac_start, t, cfg=None):
+    cfg = live.LiveConfig() if cfg is None else cfg
     stream = stream_of(np.broadcast_to(fac_start, (t, 2)))
     return live.session_runner(cfg, lambda _: selector)(None, stream, jax.random.key(0))
 

@@ -79,8 +79,9 @@ def export(path: str, agent_config: dict, agent_state, cfg: live.LiveConfig,
 
 def load_export(path: str):
     """`(meta, agent, agent_state, live_config)` of an export directory."""
-    from ibc_jax import configs  # the agent factory (ml_collections configs)
     import ml_collections
+
+    from ibc_jax import configs  # the agent factory (ml_collections configs)
 
     meta_path = os.path.join(path, META)
     try:
@@ -90,9 +91,10 @@ def load_export(path: str):
         raise FacilitatorError(f"{path}: not a facilitator export ({META} missing)") from None
     except (OSError, ValueError) as e:
         raise FacilitatorError(f"{meta_path}: unreadable ({e})") from None
-    if not isinstance(meta, dict) or meta.get("format") != EXPORT_FORMAT:
-        raise FacilitatorError(f"{meta_path}: export format {meta.get('format') if isinstance(meta, dict) else '?'}"
-                               f", this code reads format {EXPORT_FORMAT}; export it again")
+    found = meta.get("format") if isinstance(meta, dict) else "?"
+    if found != EXPORT_FORMAT:
+        raise FacilitatorError(f"{meta_path}: export format {found}, this code reads format "
+                               f"{EXPORT_FORMAT}; export it again")
     layout = [tuple(f) for f in meta.get("layout", [])]
     if layout != [tuple(f) for f in live.LIVE_LAYOUT.fields]:
         raise FacilitatorError(f"{meta_path}: field 'layout' {layout} is not this code's input "
