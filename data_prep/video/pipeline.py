@@ -390,15 +390,47 @@ def _run(cfg: PipelineConfig, video: Video, gaze_estimator, detector, t_start: f
     proc = SeatProcessor(seats, video.width, video.height, detector, cfg.seat_fov_deg,
                          cfg.face_margin, cfg.face_size, source=cfg.video)
     loop = _process_chunks(cfg, video, proc, estimator)
+    return finish(cfg, video, seats, tag, estimator is not None, loop, t_start)
+
+
+def prepare(cfg: PipelineConfig, video: Video, detector, tag: str) -> seats_lib.Seats:
+    """The steps of `run` before the first frame, for a caller that runs the chunks itself
+    (`data_prep.video.beam`): the seats (seats file, parts manifest or discovery, written to
+    `seats_out_path`), checked, and the parts folder's manifest (refused when existing parts
+    were made with other settings, else written). `tag`: `estimator_tag(cfg, ...)`."""
+    parts = parts_dir(cfg.out)
+    seats, saved = _resolve_seats(cfg, parts)
+    _check_inputs(cfg, seats, parts)
+    seats = _final_seats(cfg, video, seats, detector)
+    _write_manifest(cfg, parts, seats, tag, saved)
+    return seats
+
+
+def estimator_tag(cfg: PipelineConfig, injected: bool = False) -> str:
+    """What the manifest and the table's `source` call the gaze estimator."""
+    if cfg.weights:
+        return f"l2cs-{cfg.bins}"
+    return f"l2cs-{cfg.bins}-injected" if injected else "detection-only"
+
+
+def finish(cfg: PipelineConfig, video: Video, seats: seats_lib.Seats, tag: str,
+           gaze_available: bool, loop: LoopResult, t_start: float) -> dict:
+    """The steps of `run` after the last chunk: every finished part (+ a tail cut by
+    --max_frames) merged into the gaze table and its sidecar (written atomically), contact
+    sheets if asked, the logged report; returns `run`'s summary."""
     frames = _decoded_counts(cfg, video, loop.frames_decoded)
     lines = _collect_lines(cfg, loop)
     table = _merge(MergeInputs(lines=lines, seats=seats, fps=video.fps, stride=cfg.stride,
-                               video=cfg.video, tag=tag, gaze_available=estimator is not None,
+                               video=cfg.video, tag=tag, gaze_available=gaze_available,
                                frame_size=(video.width, video.height), frames=frames,
-                               parts=parts))
+                               parts=parts_dir(cfg.out)))
     gaze_table.write_table(table, cfg.out)
-    sheets = _contact_sheets(cfg, table, proc) if cfg.contact_sheets else []
-    return _report(cfg, seats, table, loop, frames, len(lines), estimator, t_start, sheets)
+    sheets = []
+    if cfg.contact_sheets:
+        proc = SeatProcessor(seats, video.width, video.height, None, cfg.seat_fov_deg,
+                             cfg.face_margin, cfg.face_size, source=cfg.video)
+        sheets = _contact_sheets(cfg, table, proc)
+    return _report(cfg, seats, table, loop, frames, len(lines), gaze_available, t_start, sheets)
 
 
 def _check_inputs(cfg: PipelineConfig, seats, parts: Path) -> None:
@@ -411,12 +443,13 @@ def _check_inputs(cfg: PipelineConfig, seats, parts: Path) -> None:
 
 def _setup_estimator(cfg: PipelineConfig, injected):
     """-> (estimator or None, tag for the manifest and the table's `source`)."""
+    tag = estimator_tag(cfg, injected is not None)
     if cfg.weights:
-        return build_estimator(cfg), f"l2cs-{cfg.bins}"
+        return build_estimator(cfg), tag
     if injected is not None:
-        return injected, f"l2cs-{cfg.bins}-injected"
+        return injected, tag
     logging.warning(WEIGHTS_HINT)
-    return None, "detection-only"
+    return None, tag
 
 
 def _final_seats(cfg: PipelineConfig, video: Video, seats, detector) -> seats_lib.Seats:
@@ -493,8 +526,8 @@ def _frame_limit(cfg: PipelineConfig) -> int:
 def _process_chunks(cfg: PipelineConfig, video: Video, proc: SeatProcessor,
                     estimator) -> LoopResult:
     """The resumable loop: per chunk of `chunk_frames` frame indices, skip it when its part
-    exists, else detect faces on every stride-th frame, estimate gaze for all faces of the
-    chunk in one estimator call, and write the part atomically."""
+    exists, else `read_chunk` (detect faces on every stride-th frame, estimate gaze for all
+    faces of the chunk in one estimator call, write the part atomically)."""
     from tqdm import tqdm
 
     limit = _frame_limit(cfg)
@@ -504,7 +537,7 @@ def _process_chunks(cfg: PipelineConfig, video: Video, proc: SeatProcessor,
     res, frame_idx, eof = LoopResult(), 0, False
     while not eof and frame_idx < limit:
         chunk = res.chunks
-        start, end = chunk * cfg.chunk_frames, (chunk + 1) * cfg.chunk_frames
+        end = (chunk + 1) * cfg.chunk_frames
         res.chunks += 1
         if part_path(cfg.out, chunk).exists():
             while frame_idx < end:
@@ -515,29 +548,97 @@ def _process_chunks(cfg: PipelineConfig, video: Video, proc: SeatProcessor,
                 bar.update(1)
             res.skipped.append(chunk)
             continue
-        proc.reset()
-        ids, dets = [], []
-        while frame_idx < min(end, limit):
-            ok, frame = video.cap.read()
-            if not ok:
-                eof = True
-                break
-            if frame_idx % cfg.stride == 0:
-                ids.append(frame_idx)
-                dets.append(proc.detect(frame))
-                res.frames_processed += 1
-            frame_idx += 1
-            bar.update(1)
-        lines = _chunk_rows(ids, dets, proc.seats.num, estimator)
-        if frame_idx >= end or eof:
-            if ids or start < frame_idx:
-                _write_part(part_path(cfg.out, chunk), lines)
-                res.written.append(chunk)
-        else:
-            res.partial_lines = lines  # stopped by --max_frames mid-chunk: not a finished part
+        read = read_chunk(cfg, video.cap, proc, estimator, chunk, bar.update)
+        frame_idx, eof = read.frame_idx, read.eof
+        res.frames_processed += read.processed
+        if read.written:
+            res.written.append(chunk)
+        elif not read.finished:
+            res.partial_lines = read.lines  # cut by --max_frames: not a finished part
     bar.close()
     res.frames_decoded = frame_idx
     return res
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkRead:
+    """What `read_chunk` did: the chunk's part lines, the frame index after it, whether a read
+    failed (end of the video), frames processed (every stride-th), whether the chunk is
+    finished (its end or the video's end reached, not cut by --max_frames) and whether its
+    part was written (a finished chunk that decoded at least one frame)."""
+
+    lines: list
+    frame_idx: int
+    eof: bool
+    processed: int
+    finished: bool
+    written: bool
+
+
+def read_chunk(cfg: PipelineConfig, cap, proc: SeatProcessor, estimator, chunk: int,
+               on_frame=None) -> ChunkRead:
+    """Chunk `chunk` (video frames [chunk * chunk_frames, (chunk + 1) * chunk_frames), below
+    --max_frames) from `cap`, which must stand at its first frame: fresh tracks, faces on every
+    stride-th frame, gaze for all faces of the chunk in one estimator call; a finished chunk's
+    part is written atomically. `on_frame(1)` is called per decoded frame (a progress bar)."""
+    start, end = chunk * cfg.chunk_frames, (chunk + 1) * cfg.chunk_frames
+    limit = _frame_limit(cfg)
+    proc.reset()
+    ids, dets, frame_idx, eof = [], [], start, False
+    while frame_idx < min(end, limit):
+        ok, frame = cap.read()
+        if not ok:
+            eof = True
+            break
+        if frame_idx % cfg.stride == 0:
+            ids.append(frame_idx)
+            dets.append(proc.detect(frame))
+        frame_idx += 1
+        if on_frame is not None:
+            on_frame(1)
+    lines = _chunk_rows(ids, dets, proc.seats.num, estimator)
+    finished = frame_idx >= end or eof
+    written = finished and bool(ids or start < frame_idx)
+    if written:
+        _write_part(part_path(cfg.out, chunk), lines)
+    return ChunkRead(lines, frame_idx, eof, len(ids), finished, written)
+
+
+def count_frames(path: str, limit: int) -> tuple[int, bool]:
+    """(frames that decode in order below `limit`, whether decoding stopped at the end of the
+    file): the frame count `run`'s loop would see, for chunking a video before reading it."""
+    cap = cv2.VideoCapture(path)
+    n, eof = 0, False
+    try:
+        while n < limit:
+            if not cap.grab():
+                eof = True
+                break
+            n += 1
+    finally:
+        cap.release()
+    return n, eof
+
+
+def open_at(path: str, frame: int, seek: bool = True):
+    """A `cv2.VideoCapture` of `path` standing at video frame `frame`: by seeking
+    (`CAP_PROP_POS_FRAMES`, frame-exact in FFmpeg for constant-frame-rate streams; checked)
+    or, with `seek=False` or when the seek lands elsewhere, by decoding the frames before it
+    (exact for any stream). VideoError when the video has fewer frames."""
+    cap = cv2.VideoCapture(path)
+    if frame == 0:
+        return cap
+    if seek and cap.set(cv2.CAP_PROP_POS_FRAMES, frame) and \
+            int(round(cap.get(cv2.CAP_PROP_POS_FRAMES))) == frame:
+        return cap
+    cap.release()
+    cap = cv2.VideoCapture(path)
+    for i in range(frame):
+        if not cap.grab():
+            cap.release()
+            raise VideoError(f"--video '{path}': only {i} frames decode, cannot start a chunk "
+                             f"at frame {frame}")
+    return cap
 
 
 def _decoded_counts(cfg: PipelineConfig, video: Video, decoded: int) -> dict:
@@ -570,8 +671,8 @@ def _contact_sheets(cfg: PipelineConfig, table, proc: SeatProcessor) -> list[str
     return paths
 
 
-def _report(cfg, seats, table, loop: LoopResult, frames: dict, rows: int, estimator,
-            t_start: float, sheets: list) -> dict:
+def _report(cfg, seats, table, loop: LoopResult, frames: dict, rows: int,
+            gaze_available: bool, t_start: float, sheets: list) -> dict:
     """Log the coverage per person and return the run's summary."""
     coverage = {s: table.extra["coverage"][str(s)] for s in range(seats.num)}
     elapsed = time.time() - t_start
@@ -580,8 +681,8 @@ def _report(cfg, seats, table, loop: LoopResult, frames: dict, rows: int, estima
     for s in range(seats.num):
         logging.info("coverage person %d (%s, az %.1f°): %.1f%% of %d frames", s, seats.role(s),
                      math.degrees(seats.azimuths_rad[s]), 100 * coverage[s], table.num_frames)
-    episodes = _episode_counts(table) if estimator is not None else None
-    if estimator is None:
+    episodes = _episode_counts(table) if gaze_available else None
+    if not gaze_available:
         logging.warning(WEIGHTS_HINT)
     return {"out": cfg.out, "meta": str(meta_file), "rows": rows, "episodes": episodes,
             "frames_in_table": table.num_frames, "frames_processed": loop.frames_processed,
