@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from absl import app, flags, logging
 
-from data_prep.video import pipeline
+from data_prep.video import options, pipeline
 from ibc_jax import cli, devices
 
 FLAGS = flags.FLAGS
@@ -21,46 +21,15 @@ def define_flags() -> None:
     flags.DEFINE_string("seats", None, "Seats JSON (see docs/video.md); default: discover seats "
                         "and write them to <out>.seats.json (edit it and pass it here).")
     flags.DEFINE_string("out", None, "Output gaze table CSV; parts go to <out>.parts/.")
-    flags.DEFINE_integer("chunk_frames", 300, "Frames per resumable part file.")
-    flags.DEFINE_integer("max_frames", None, "Only frames with index < max_frames.")
-    flags.DEFINE_integer("stride", 1, "Process every stride-th frame.")
-    flags.DEFINE_enum("detector", "haar", ["haar", "yunet"], "Face detector.")
-    flags.DEFINE_string("yunet_model", None, "ONNX model for --detector=yunet (user-supplied).")
-    flags.DEFINE_enum("l2cs_arch", "full", ["full", "tiny"], "L2CS trunk (tiny: tests only).")
-    flags.DEFINE_enum("bins", "gaze360", ["gaze360", "mpiigaze"], "Weights' bin layout.")
-    flags.DEFINE_integer("batch_size", 8, "L2CS batch size (rounded up to a multiple of the "
-                         "devices).")
-    flags.DEFINE_integer("cpu_devices", 0, "On a CPU: devices the L2CS faces are split over, "
-                         "each running its own faces (0: one per usable core, the fastest; 1: "
-                         "one device whose operations use all cores). Ignored on a GPU.")
-    flags.DEFINE_float("seat_fov_deg", 75.0, "Horizontal FOV of the per-seat crop (degrees).")
-    flags.DEFINE_integer("discover_frames", 8, "Frames sampled for seat discovery (no --seats).")
-    flags.DEFINE_integer("facilitator_seat", 0, "Facilitator seat index for discovered seats "
-                         "(seats are numbered by azimuth from -180°; printed when discovered).")
-    flags.DEFINE_string("facilitator_type", "unknown", "Facilitator type of the gaze table: teacher, "
-                        "music_teacher or musician (needed unless the seats file gives one).")
-    flags.DEFINE_bool("contact_sheets", False, "Also write <out>.contact/seat-N.png: per seat a "
-                      "strip of sampled crops with the picked face box.")
-    flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
-
-
-def config_from_flags() -> pipeline.PipelineConfig:
-    return pipeline.PipelineConfig(
-        video=FLAGS.video, out=FLAGS.out, weights=FLAGS.weights or None,
-        seats=FLAGS.seats or None, chunk_frames=FLAGS.chunk_frames, max_frames=FLAGS.max_frames,
-        stride=FLAGS.stride, detector=FLAGS.detector, yunet_model=FLAGS.yunet_model,
-        l2cs_arch=FLAGS.l2cs_arch, bins=FLAGS.bins, batch_size=FLAGS.batch_size,
-        seat_fov_deg=FLAGS.seat_fov_deg, discover_frames=FLAGS.discover_frames,
-        facilitator_seat=FLAGS.facilitator_seat,
-        facilitator_type=FLAGS.facilitator_type, contact_sheets=FLAGS.contact_sheets,
-        progress=FLAGS.progress)
+    options.define_flags()
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     devices.use_cpu_cores_as_devices(FLAGS.cpu_devices, "--cpu_devices")  # before JAX
-    summary = pipeline.run(config_from_flags())
+    summary = pipeline.run(options.config_from_flags(FLAGS.video, FLAGS.out, FLAGS.weights,
+                                                   FLAGS.seats))
     logging.info("done: %d rows, %d frames", summary["rows"], summary["frames_in_table"])
 
 

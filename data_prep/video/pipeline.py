@@ -12,7 +12,10 @@ stride (meta `video_fps`, `stride`; table frame k = video frame k * stride).
 Work is split into chunks of `chunk_frames` video frame indices. Each finished chunk is written
 atomically to `<out>.parts/part-NNNNNN.csv` (an internal format, `PART_HEADER`); a restart
 skips chunks whose part exists (the parts folder's `manifest.json` must match the run's
-settings and fixes the seats), then all parts are merged into `<out>` and its sidecar.
+settings and fixes the seats), then all parts are merged into `<out>` and its sidecar, and
+`<out>.parts/table.json` records the merged table's digests (`table_done`). The stages
+(`prepare`, `read_chunk`, `finish`) are also run chunk by chunk on Apache Beam workers
+(`data_prep.video.beam`), which skips a table `table_done` says is finished.
 
 Errors a user can fix (flags, video, seats, weights, parts folder) are `UserError`s (here
 `VideoError`), checked before any heavy work where possible. A video that decodes fewer frames
@@ -32,6 +35,7 @@ import cv2
 import numpy as np
 from absl import logging
 
+from data_prep import shards
 from data_prep.gaze import table as gaze_table
 from data_prep.video import equirect, faces, l2cs, seat_faces
 from data_prep.video import seats as seats_lib
@@ -406,6 +410,32 @@ def prepare(cfg: PipelineConfig, video: Video, detector, tag: str) -> seats_lib.
     return seats
 
 
+DONE = "table.json"  # in the parts folder: the merged table's digests and frame limit
+
+
+def _write_done(cfg: PipelineConfig) -> None:
+    record = {"max_frames": cfg.max_frames, "table": shards.digest(cfg.out),
+              "meta": shards.digest(gaze_table.meta_path(cfg.out))}
+    atomic_write(str(parts_dir(cfg.out) / DONE), lambda f: f.write(json.dumps(record, indent=2)))
+
+
+def table_done(cfg: PipelineConfig) -> bool:
+    """Whether `cfg.out` is the finished table of its parts folder: written by `finish` with
+    this --max_frames, and table and sidecar unchanged since (sizes and SHA-256 as recorded).
+    Call after `prepare`, which refuses a parts folder of other settings."""
+    path = parts_dir(cfg.out) / DONE
+    meta = gaze_table.meta_path(cfg.out)
+    if not (path.exists() and os.path.exists(cfg.out) and os.path.exists(meta)):
+        return False
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return (isinstance(record, dict) and record.get("max_frames") == cfg.max_frames
+            and record.get("table") == shards.digest(cfg.out)
+            and record.get("meta") == shards.digest(meta))
+
+
 def estimator_tag(cfg: PipelineConfig, injected: bool = False) -> str:
     """What the manifest and the table's `source` call the gaze estimator."""
     if cfg.weights:
@@ -425,6 +455,7 @@ def finish(cfg: PipelineConfig, video: Video, seats: seats_lib.Seats, tag: str,
                                frame_size=(video.width, video.height), frames=frames,
                                parts=parts_dir(cfg.out)))
     gaze_table.write_table(table, cfg.out)
+    _write_done(cfg)
     sheets = []
     if cfg.contact_sheets:
         proc = SeatProcessor(seats, video.width, video.height, None, cfg.seat_fov_deg,
@@ -501,7 +532,9 @@ def _write_manifest(cfg: PipelineConfig, parts: Path, seats, tag: str, saved) ->
             f"{parts}: existing partial results were made with different settings ({diff}); "
             f"delete {parts} or choose another --out")
     parts.mkdir(parents=True, exist_ok=True)
-    atomic_write(str(parts / "manifest.json"), lambda f: f.write(json.dumps(manifest, indent=2)))
+    if saved != manifest:  # an unchanged manifest stays as it was (resumes touch nothing)
+        atomic_write(str(parts / "manifest.json"),
+                     lambda f: f.write(json.dumps(manifest, indent=2)))
     logging.info("seats (deg): %s; facilitator = %d",
                  [round(math.degrees(a), 1) for a in seats.azimuths_rad], seats.facilitator)
 
