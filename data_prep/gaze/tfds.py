@@ -15,11 +15,14 @@ each shard with `data_prep.shards` (also used by the particle reader): a missing
 truncated shard, one whose size / SHA-256 differs from `shard_checksums.json` (written by `build`)
 or whose episode count differs from `dataset_info.json`'s shard length raises `ShardError`
 naming the file.
+`build(..., beam_options=...)` writes the same shards through Apache Beam (TFDS's Beam support:
+`_generate_examples` returns a PTransform, `data_prep.gaze.beam`), for corpora of many sessions.
 This module is the only place in the gaze task that imports TensorFlow.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import os
 
@@ -36,8 +39,8 @@ from data_prep.shards import ShardError
 from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, MAX_PARTICIPANTS, SPEAKING_DIM, Episodes
 
-__all__ = ["CorpusError", "GazeFacilitation", "ShardConfig", "ShardError", "build", "cells",
-           "load_split", "make_builder", "shard_paths"]
+__all__ = ["CorpusError", "EpisodeSettings", "GazeFacilitation", "ShardConfig", "ShardError",
+           "build", "cells", "load_split", "make_builder", "session_examples", "shard_paths"]
 
 
 class CorpusError(UserError, FileNotFoundError):
@@ -147,28 +150,53 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
         return gens
 
     def _generate_examples(self, corpus: str, sessions):
+        """The episodes of `sessions` as (key, example): a generator in this process, or, when
+        `build` was given Beam options (`use_beam`), a Beam PTransform that spreads the
+        sessions over the pipeline's workers (`data_prep.gaze.beam`)."""
         cfg = self.builder_config
-        for name in sessions:
-            table = read_table(os.path.join(corpus, f"{name}.csv"))
-            eps, _ = make_episodes(table, stride=cfg.stride, max_gap=cfg.max_gap,
-                                   require_participants=cfg.require_participants)
-            frame_mask = eps.frame_mask
-            known = eps.speaking is not None
-            for i in range(len(eps)):
-                yield f"{name}_{int(eps.start[i]):06d}", {
-                    "fac": eps.fac[i].astype(np.float32),
-                    "vel": eps.vel[i].astype(np.float32),
-                    "participants": eps.participants[i].astype(np.float32),
-                    "mask": eps.mask[i].astype(np.float32),
-                    "valid": frame_mask[i].astype(np.float32),
-                    "session": name,
-                    "facilitator_type": table.facilitator_type,
-                    "start": int(eps.start[i]),
-                    "fps": float(eps.fps),
-                    "speaking": (eps.speaking[i] if known else
-                                 np.zeros((EPISODE_LENGTH, SPEAKING_DIM))).astype(np.float32),
-                    "speaking_known": known,
-                }
+        settings = EpisodeSettings(cfg.stride, cfg.max_gap, cfg.require_participants)
+        if self.use_beam:
+            from data_prep.gaze import beam
+
+            return beam.session_examples(corpus, sessions, settings)
+        return (item for name in sessions for item in session_examples(corpus, name, settings))
+
+    use_beam = False  # set by `build(..., beam_options=...)`
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeSettings:
+    """How a table is cut into episodes (`make_episodes`): every `stride` frames, gaps of at most
+    `max_gap` frames interpolated, and the episode rule."""
+
+    stride: int
+    max_gap: int
+    require_participants: bool
+
+
+def session_examples(corpus: str, name: str, settings: EpisodeSettings):
+    """(key `<session>_<start:06d>`, example) for every episode of table `<corpus>/<name>.csv`:
+    the one definition of an example, used in this process and by Beam workers alike."""
+    table = read_table(os.path.join(corpus, f"{name}.csv"))
+    eps, _ = make_episodes(table, stride=settings.stride, max_gap=settings.max_gap,
+                           require_participants=settings.require_participants)
+    frame_mask = eps.frame_mask
+    known = eps.speaking is not None
+    for i in range(len(eps)):
+        yield f"{name}_{int(eps.start[i]):06d}", {
+            "fac": eps.fac[i].astype(np.float32),
+            "vel": eps.vel[i].astype(np.float32),
+            "participants": eps.participants[i].astype(np.float32),
+            "mask": eps.mask[i].astype(np.float32),
+            "valid": frame_mask[i].astype(np.float32),
+            "session": name,
+            "facilitator_type": table.facilitator_type,
+            "start": int(eps.start[i]),
+            "fps": float(eps.fps),
+            "speaking": (eps.speaking[i] if known else
+                         np.zeros((EPISODE_LENGTH, SPEAKING_DIM))).astype(np.float32),
+            "speaking_known": known,
+        }
 
 
 GazeFacilitation.BUILDER_CONFIGS = [
@@ -183,14 +211,27 @@ def make_builder(data_dir: str, config: ShardConfig | str = "paper_2fold"):
     return GazeFacilitation(data_dir=data_dir, config=config)
 
 
-def build(data_dir: str, corpus_dir: str, config: ShardConfig | str = "paper_2fold"):
-    """Writes the shards (no-op if this version/config is already complete); returns builder."""
+def build(data_dir: str, corpus_dir: str, config: ShardConfig | str = "paper_2fold",
+          beam_options=None):
+    """Writes the shards (no-op if this version/config is already complete); returns builder.
+
+    `beam_options` (Beam's command-line options as a list of strings, or `PipelineOptions`):
+    the sessions are cut into episodes and the shards written by an Apache Beam pipeline
+    (TFDS's Beam support), e.g. `["--direct_running_mode=multi_processing",
+    "--direct_num_workers=4"]` on this machine or `["--runner=DataflowRunner", ...]`; the same
+    examples as without it, and the same checks (`load_split`). None: in this process."""
     builder = make_builder(data_dir, config)
     fresh = not builder.is_prepared()
     if fresh:
         _corpus_tables(corpus_dir)  # TFDS would fail with an AssertionError
-    builder.download_and_prepare(
-        download_config=tfds.download.DownloadConfig(manual_dir=corpus_dir))
+    download_config = tfds.download.DownloadConfig(manual_dir=corpus_dir)
+    if beam_options is not None and fresh:
+        from data_prep.gaze import beam
+
+        builder.use_beam = True
+        download_config = tfds.download.DownloadConfig(
+            manual_dir=corpus_dir, beam_options=beam.pipeline_options(beam_options))
+    builder.download_and_prepare(download_config=download_config)
     if fresh:
         shards.write_checksums(builder.data_dir, [f for split in builder.info.splits.values()
                                                   for f in split.filenames])

@@ -17,7 +17,7 @@ import time
 
 from absl import flags, logging
 
-from data_prep.video import beam, options, pipeline
+from data_prep.video import options, pipeline
 from ibc_jax import cli
 from ibc_jax.errors import UserError
 
@@ -42,6 +42,10 @@ def define_flags() -> None:
 
 def main(argv):
     beam_args = argv[1:]
+    try:
+        from data_prep.video import beam
+    except ImportError as e:
+        raise UserError(f"Apache Beam is not installed ({e}): pip install -e '.[beam]'") from None
     py_logging.getLogger("apache_beam").setLevel(py_logging.WARNING)
     if not FLAGS.videos:
         raise UserError("--videos (globs or paths of 360° videos) is required")
