@@ -5,7 +5,10 @@ Each step draws its batch with replacement from a key that depends only on `(see
 run killed and resumed from a checkpoint continues with exactly the results it would have had.
 Steps run `log_every` at a time in one jitted `lax.scan`; between chunks the host logs, evaluates
 and checkpoints (orbax). With several devices the batch is sharded along a `data` mesh axis and
-the parameters are replicated; XLA inserts the gradient all-reduce.
+the parameters are replicated; XLA inserts the gradient all-reduce. The devices may be those of
+several processes (`ibc_jax.distributed`): every process then holds the same training set, draws
+the same batch indices and computes its devices' share of the batch; process 0 alone writes the
+logs, orbax writes each checkpoint once, and `train` returns this process' replica.
 
 Non-finite values never reach a checkpoint or a log: each chunk also returns whether its mean
 loss and every state value are finite, and a run that diverges stops with `TrainingDiverged`.
@@ -31,6 +34,7 @@ from absl import logging
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ibc_jax import distributed
 from ibc_jax.agents.common import AgentState
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write
@@ -270,6 +274,11 @@ def restore_latest(workdir: str, target: AgentState) -> AgentState | None:
 def _set_aside(mngr: ocp.CheckpointManager, workdir: str, steps: list[int]) -> None:
     """Moves the unusable checkpoints `steps` to `workdir/bad_checkpoints/`, out of the way of
     the steps about to be saved again."""
+    if not distributed.is_primary():  # the primary moves them; the others wait and reload
+        distributed.barrier("set-aside-bad-checkpoints")
+        if steps:
+            mngr.reload()
+        return
     for step in steps:
         src = os.path.join(str(mngr.directory), str(step))
         dst = os.path.join(workdir, "bad_checkpoints", str(step))
@@ -278,6 +287,7 @@ def _set_aside(mngr: ocp.CheckpointManager, workdir: str, steps: list[int]) -> N
             dst = f"{dst}-{os.getpid()}"
         os.replace(src, dst)
         logging.warning("moved the unusable checkpoint %s to %s", src, dst)
+    distributed.barrier("set-aside-bad-checkpoints")
     if steps:
         mngr.reload()
 
@@ -301,7 +311,9 @@ def train(
     logged rows.
 
     Unusable checkpoints are moved to `workdir/bad_checkpoints/` and training resumes from the
-    newest good one (`CheckpointError` if none is). `TrainingDiverged` when a chunk's mean loss
+    newest good one (`CheckpointError` if none is). When `mesh` spans several processes
+    (`ibc_jax.distributed`), every process calls `train` with the same arguments; the state
+    returned (and passed to `eval_fn`) is this process' replica. `TrainingDiverged` when a chunk's mean loss
     or the state is not finite; that chunk is neither logged nor saved.
     """
     check_data(data, cfg)
@@ -310,6 +322,11 @@ def train(
         raise UserError(f"the state's persistent chains cover {chains.shape[0]} examples, the "
                         f"training data has {len(jax.tree_util.tree_leaves(data)[0])}: init the "
                         "agent with num_examples equal to the training set size")
+    # Over several processes every array is one global array (each process passes its same
+    # copy), also the restore target, so that orbax restores onto the global sharding.
+    multi = distributed.spans_processes(mesh)
+    if multi:
+        state = distributed.global_replicated(state, mesh)
     mngr = checkpoint_manager(workdir, cfg.max_checkpoints) if workdir else None
     if mngr is not None:
         try:
@@ -319,20 +336,26 @@ def train(
             raise
         _set_aside(mngr, workdir, bad)
         state = state if restored is None else restored
-    # The chunks donate the state's buffers: work on a copy so the caller's arrays survive.
-    state = jax.tree_util.tree_map(jnp.array, state)
-    if mesh is not None:
-        replicated = NamedSharding(mesh, PartitionSpec())
-        state = jax.device_put(state, replicated)
-        data = jax.device_put(data, replicated)
+    if multi:
+        data = distributed.global_replicated(data, mesh)
     else:
-        data = jax.device_put(data)
+        # The chunks donate the state's buffers: work on a copy so the caller's arrays survive.
+        state = jax.tree_util.tree_map(jnp.array, state)
+        if mesh is not None:
+            replicated = NamedSharding(mesh, PartitionSpec())
+            state = jax.device_put(state, replicated)
+            data = jax.device_put(data, replicated)
+        else:
+            data = jax.device_put(data)
     start = int(state.step)
-    log = _MetricsLog(workdir, start)
+    primary = distributed.is_primary()
+    log = _MetricsLog(workdir if primary else None, start)
     key = jax.random.key(cfg.seed)
+    if multi:
+        key = distributed.global_replicated(key, mesh)
     history: list[dict] = []
     bar = None
-    if progress:
+    if progress and primary:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=cfg.num_steps, initial=start, unit="step", dynamic_ncols=True)
@@ -355,7 +378,8 @@ def train(
             if eval_fn is not None and (
                 step == cfg.num_steps or (cfg.eval_every and step % cfg.eval_every == 0)
             ):
-                row.update({f"eval/{k}": float(v) for k, v in eval_fn(state).items()})
+                evaluated = eval_fn(distributed.local_replica(state) if multi else state)
+                row.update({f"eval/{k}": float(v) for k, v in evaluated.items()})
             log.write(step, row)
             history.append({"step": step, **row})
             if mngr is not None and (
@@ -372,4 +396,4 @@ def train(
             mngr.wait_until_finished()
             mngr.close()
         log.close()
-    return state, history
+    return (distributed.local_replica(state) if multi else state), history

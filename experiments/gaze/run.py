@@ -14,12 +14,18 @@ the human-likeness table and trajectory plots.
 The task's settings (corpus, shards, folds, types, evaluation, directories) are the gaze
 config's, shared by both agents (`--gaze_config.stride=10`); each agent config holds the agent
 and its schedule (`--ibc_config.train.num_steps=300`).
+
+Several processes (hosts) train each agent together with `--coordinator_address=host:port
+--num_processes=N --process_id=R` on every process (or `--distributed` where JAX detects them:
+Slurm, Open MPI; docs/scale.md): process 0 builds the corpus and shards first, every process
+trains on its devices' share of each batch and evaluates its replica, process 0 writes the tables.
 """
 
 from __future__ import annotations
 
 import glob
 import os
+import sys
 import time
 
 from absl import flags, logging
@@ -27,7 +33,7 @@ from absl import flags, logging
 from data_prep.gaze.simulator import CORPUS, build_corpus
 from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, tables
-from ibc_jax import cli, devices
+from ibc_jax import cli, devices, distributed
 
 
 def own_tables(corpus_dir: str) -> list[str]:
@@ -51,13 +57,13 @@ def run(ibc_config, mse_config, gaze_config, progress: bool = True) -> dict:
     if own:
         print(f"      your tables ({len(own)}; the default corpus is not written there)",
               flush=True)
-    elif build_corpus(g.corpus_dir, g.num_frames):
+    elif distributed.primary_first(lambda: build_corpus(g.corpus_dir, g.num_frames), "corpus"):
         print("      built the default simulated corpus (16 sessions)", flush=True)
     else:
         print("      present", flush=True)
     print(f"[2/4] shards: {g.data_dir} ({g.scheme}, stride {g.stride}, max gap {g.max_gap})",
           flush=True)
-    builder = pipeline.write_shards(g)
+    builder = distributed.primary_first(lambda: pipeline.write_shards(g), "shards")
     cells = [(ft, fold) for ft, fold in dataset_cells(builder)
              if ft in g.types and fold in g.folds]
     print(f"      {builder.data_dir}: {len(builder.info.splits)} splits; cells {cells}",
@@ -78,6 +84,8 @@ def run(ibc_config, mse_config, gaze_config, progress: bool = True) -> dict:
                       f"{row['sparc_pitch_human']:.2f}/{row['sparc_yaw_human']:.2f}) "
                       f"({row['num_episodes']} eps; train {row['train_s']:.0f}s, "
                       f"eval {row['eval_s']:.0f}s)", flush=True)
+    if not distributed.is_primary():  # process 0 writes the tables
+        return {"rows": rows, "total_s": time.time() - t_start}
     print("[4/4] tables and plots", flush=True)
     out = g.results_dir
     md, plots = tables.write_report(rows, out)
@@ -102,11 +110,14 @@ def define_flags() -> None:
                          "(1: one device whose operations use all cores, the committed results; "
                          "0: one per usable core, faster; the batch must divide by it). On "
                          "several accelerators training is data-parallel over them anyway.")
+    distributed.define_flags()
 
 
 def main(_):
     logging.set_verbosity(logging.WARNING)
     devices.use_cpu_cores_as_devices(flags.FLAGS.cpu_devices, "--cpu_devices")  # before JAX
+    if distributed.initialize(distributed.spec_from_flags()) and not distributed.is_primary():
+        sys.stdout = open(os.devnull, "w")  # one copy of the progress lines: process 0's
     import tensorflow_datasets as tfds
 
     tfds.disable_progress_bar()

@@ -78,7 +78,7 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     The config is checked (`check_config`, then against the run directory's earlier
     `operative_config.json`, and the batch against the dataset) before anything is written.
     """
-    from ibc_jax import configs, training
+    from ibc_jax import configs, distributed, training
 
     check_config(config, skip_eval)
     configs.check_rerun(workdir, config, RERUN_HINT)
@@ -88,7 +88,8 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
     from ibc_jax.tasks.particle import env as particle
 
     dim, seq = config.data.dim, config.data.sequence_length
-    ensure_dataset(config.data)
+    # Several processes: the first collects the dataset, the others then read it.
+    distributed.primary_first(lambda: ensure_dataset(config.data), "particle-dataset")
     data = particle_tfds.load_windows(config.data.dataset_path, dim, seq)
     agent, norm = agent_and_normalization(config, data)
     train_cfg = configs.make_train_config(config)
@@ -122,6 +123,8 @@ def train_eval(config, workdir: str, skip_eval: bool = False, video: bool = Fals
         "eval_episodes": 0 if skip_eval else config.eval.num_episodes,
         **{k: v for k, v in final.items() if k != "step"},
     }
+    if not distributed.is_primary():  # process 0 writes the results
+        return summary
     if video:
         summary["video"] = write_video(agent, state, params, config, workdir)
     atomic_json(os.path.join(workdir, "results.json"), summary, sort_keys=True, allow_nan=False)

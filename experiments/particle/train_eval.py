@@ -9,7 +9,9 @@ Gin bindings become config overrides (`--config.train.num_steps=2000`). The run 
 rerun with another config is refused, except a larger `train.num_steps`; an unusable checkpoint
 is moved to `bad_checkpoints/` and the previous one resumes) and `results.json` (final
 evaluation, wall times). The oracle dataset is collected first if missing. Bad flags, config
-values and files are reported as one `error:` line (exit code 2).
+values and files are reported as one `error:` line (exit code 2). Several processes train
+together with `--coordinator_address=host:port --num_processes=N --process_id=R` (or
+`--distributed` under Slurm / Open MPI), the batch split over all their devices (docs/scale.md).
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from absl import flags
 from ml_collections import config_flags
 
 from experiments.particle.pipeline import run_dir, train_eval
-from ibc_jax import cli
+from ibc_jax import cli, distributed
+from ibc_jax.errors import UserError
 
 FLAGS = flags.FLAGS
 
@@ -40,10 +43,14 @@ def define_flags() -> None:
     flags.DEFINE_string("dataset_path", None, "TFDS data dir (overrides config.data.dataset_path).")
     flags.DEFINE_bool("data_parallel", False, "Shard batches over all devices (automatic if >1).")
     flags.DEFINE_bool("progress", True, "Show a tqdm progress bar.")
+    distributed.define_flags()
 
 
 def main(argv):
     del argv
+    if distributed.initialize(distributed.spec_from_flags()) and FLAGS.add_time:
+        raise UserError("--add_time names the run directory by each process' clock: with "
+                        "several processes give a --tag instead")
     config = FLAGS.config
     with config.unlocked():
         if FLAGS.dim is not None:
@@ -54,7 +61,8 @@ def main(argv):
                       FLAGS.tag, FLAGS.add_time)
     summary = train_eval(config, workdir, FLAGS.skip_eval, FLAGS.video, FLAGS.data_parallel,
                          FLAGS.progress)
-    print(json.dumps({"workdir": workdir, **summary}, indent=2))
+    if distributed.is_primary():
+        print(json.dumps({"workdir": workdir, **summary}, indent=2))
 
 
 if __name__ == "__main__":
