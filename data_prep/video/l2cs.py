@@ -192,12 +192,13 @@ def _fold(kernel, bn_params, bn_stats, eps: float = 1e-5):
     return kernel * s, bn_params["bias"] - bn_stats["mean"] * s
 
 
-def fold_batchnorm(variables, arch: L2CSArch) -> dict:
+def fold_batchnorm(variables, arch: L2CSArch, winograd_stages=WINOGRAD_STAGES) -> dict:
     """Flax variables {'params', 'batch_stats'} of `L2CS(arch)` -> the folded parameter tree
     `folded_forward` reads (f32; computed once, e.g. when the estimator is built):
 
       stem: {w (7, 7, 3, stem), b (stem,)};  layer{l}_{b}: {w1 (in, width), b1, w2 (3, 3,
-      width, width) or, for the stride-1 blocks of `WINOGRAD_STAGES`, u2 (16, width, width)
+      width, width) or, for the stride-1 blocks of `winograd_stages` (default
+      `WINOGRAD_STAGES`; `()` on accelerators, whose libraries pick their own), u2 (16, width, width)
       (`winograd_kernel`), b2, w3 (width, out), b3 (out,) [+ wd (in, out)]} where b3 already
       holds the downsample BatchNorm's shift; heads: {w (feat, 2 * bins), b (2 * bins,)}.
     """
@@ -213,7 +214,7 @@ def fold_batchnorm(variables, arch: L2CSArch) -> dict:
             w2, b2 = _fold(bp["conv2"]["kernel"], bp["bn2"], bs["bn2"])
             w3, b3 = _fold(bp["conv3"]["kernel"][0, 0], bp["bn3"], bs["bn3"])
             blk = {"w1": w1, "b1": b1, "w2": w2, "b2": b2, "w3": w3, "b3": b3}
-            if _block_stride(li, b) == 1 and li + 1 in WINOGRAD_STAGES:
+            if _block_stride(li, b) == 1 and li + 1 in winograd_stages:
                 blk["u2"] = winograd_kernel(blk.pop("w2"))
             if "downsample_conv" in bp:
                 wd, bd = _fold(bp["downsample_conv"]["kernel"][0, 0], bp["downsample_bn"],
@@ -324,9 +325,12 @@ def preprocess(faces_bgr: Sequence[np.ndarray], image_size: int = 448) -> np.nda
 
 
 @functools.lru_cache(maxsize=8)
-def make_predict(arch: L2CSArch, bins: BinSpec, mesh: Mesh):
+def make_predict(arch: L2CSArch, bins: BinSpec, mesh: Mesh, per_face: bool = True):
     """Jitted predict(folded, images (N,S,S,3)) -> (yaw_rad, pitch_rad), each (N,), where
     `folded = fold_batchnorm(variables, arch)`.
+
+    `per_face`: the stem and stages 1-3 take one face at a time (what XLA:CPU runs fastest,
+    below); False: every layer takes the device's whole share of the batch (accelerators).
 
     The faces are split evenly over the devices of `mesh` (1-D, axis `faces`, see
     `faces_mesh`; N must divide by its size) and the folded parameters are replicated: on
@@ -343,6 +347,9 @@ def make_predict(arch: L2CSArch, bins: BinSpec, mesh: Mesh):
         # XLA:CPU than the whole batch at once). Stage 4 then runs on all the faces at once:
         # its 14 x 14 maps make matrix products of 49 (Winograd) or 196 rows per face, too
         # few alone (5 % faster per face with 4 faces per device, docs/video.md).
+        if not per_face:
+            yaw_l, pitch_l = folded_forward(folded, images, arch)
+            return decode_bins(yaw_l, bins), decode_bins(pitch_l, bins)
         last = len(arch.blocks) - 1
         x = jax.lax.map(lambda im: folded_stages(folded, im[None], arch, 0, last)[0], images)
         yaw_l, pitch_l = folded_heads(folded, folded_stages(folded, x, arch, last, last + 1),
@@ -366,7 +373,10 @@ class GazeEstimator:
     """Batched L2CS inference with a fixed batch size (pads, so one compilation), data-parallel
     over the devices of `mesh` (default `faces_mesh()`): the batch size is rounded up to a
     multiple of the device count, and each device runs batch / devices faces per call.
-    BatchNorm is folded into the convolutions once, here (`fold_batchnorm`)."""
+    BatchNorm is folded into the convolutions once, here (`fold_batchnorm`). The forward is
+    chosen by the mesh's platform: on CPUs the measured XLA:CPU forms (Winograd 3x3
+    convolutions, faces one at a time through stages 1-3); on accelerators plain convolutions
+    on the whole batch (`cpu_forms=False`; the same angles to f32 rounding)."""
 
     def __init__(self, arch: L2CSArch, variables, bins: BinSpec = GAZE360, batch_size: int = 8,
                  mesh: Mesh | None = None):
@@ -377,9 +387,10 @@ class GazeEstimator:
         self.mesh = mesh if mesh is not None else faces_mesh()
         self.arch, self.variables, self.bins = arch, variables, bins
         self.batch_size = -(-batch_size // self.mesh.size) * self.mesh.size
-        self.folded = jax.device_put(fold_batchnorm(variables, arch),
-                                     NamedSharding(self.mesh, P()))
-        self._predict = make_predict(arch, bins, self.mesh)
+        self.cpu_forms = self.mesh.devices.flat[0].platform == "cpu"
+        folded = fold_batchnorm(variables, arch, WINOGRAD_STAGES if self.cpu_forms else ())
+        self.folded = jax.device_put(folded, NamedSharding(self.mesh, P()))
+        self._predict = make_predict(arch, bins, self.mesh, per_face=self.cpu_forms)
 
     def __call__(self, faces_bgr: Sequence[np.ndarray]):
         """Face crops (BGR uint8) -> (yaw, pitch) float64 arrays (N,), crop-frame radians."""
