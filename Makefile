@@ -7,6 +7,7 @@ export TF_CPP_MIN_LOG_LEVEL ?= 2
 export PYTHONUNBUFFERED := 1
 
 .PHONY: install run demo gaze-table gaze-sim-report test test-slow test-all bench lint clean video-gaze bench-video
+.PHONY: install-beam video-beam test-scale gpu-check bench-beam-video
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -59,6 +60,40 @@ video-gaze: install
 
 bench-video: install
 	$(BIN)/python -m experiments.bench_video
+
+## Running at scale (docs/scale.md). Apache Beam is an optional extra, installed by these targets.
+BEAM_STAMP := $(VENV)/.installed-beam-stamp
+$(BEAM_STAMP): $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[test,beam]"
+	touch $(BEAM_STAMP)
+
+install-beam: $(BEAM_STAMP)
+
+## Many 360° videos -> gaze tables on Beam: VIDEOS is a glob (quoted), one table per video in OUT_DIR.
+## BEAM_OPTS picks the runner (default: the DirectRunner with one worker process per core).
+VIDEOS    ?=
+OUT_DIR   ?= data/gaze/video_tables
+SEATS_DIR ?=
+WORKERS   ?= $(shell nproc)
+BEAM_OPTS ?= --direct_running_mode=multi_processing --direct_num_workers=$(WORKERS)
+video-beam: install-beam
+	$(BIN)/python -m data_prep.video.beam_cli --videos='$(VIDEOS)' --out_dir=$(OUT_DIR) \
+	  --weights=$(WEIGHTS) $(if $(SEATS_DIR),--seats_dir=$(SEATS_DIR)) \
+	  $(if $(TYPE),--facilitator_type=$(TYPE)) -- $(BEAM_OPTS)
+
+## The Beam, multi-process and accelerator tests (Beam installed first), slow ones included.
+test-scale: install-beam
+	$(BIN)/python -m pytest -q -m "slow or not slow" tests/data_prep/test_video_beam.py \
+	  tests/data_prep/test_video_chunks.py tests/gaze/test_gaze_beam.py tests/test_distributed.py \
+	  tests/test_gpu_check.py tests/data_prep/test_l2cs_devices.py
+
+## The hot paths on the default device (a GPU when JAX sees one) against the CPU (a few minutes).
+gpu-check: install
+	$(BIN)/python -m experiments.gpu_check
+
+## Sequential CLI against Beam workers on synthetic videos (WEIGHTS: an L2CS file of the real size).
+bench-beam-video: install-beam
+	$(BIN)/python -m experiments.bench_beam_video --weights=$(WEIGHTS)
 
 lint: install
 	$(BIN)/ruff check ibc_jax data_prep experiments tests
