@@ -110,3 +110,35 @@ def test_two_processes_train_like_one_and_resume(tmp_path):
     rows = [json.loads(line) for line in open(workdir / "metrics.jsonl")]
     assert [r["step"] for r in rows] == [10, 20, 30, 40]
     assert sorted(os.listdir(workdir / "checkpoints")) == ["20", "40"]
+
+
+TINY_RUN = ["--noprogress", "--gaze_config.num_frames=450", "--gaze_config.eval_episodes=4",
+            "--gaze_config.types=teacher", "--gaze_config.designs=paper",
+            "--ibc_config.langevin.num_iterations=2",
+            "--ibc_config.inference.num_action_samples=16",
+            *(f"--{a}_config.train.{k}={v}" for a in ("ibc", "mse")
+              for k, v in (("num_steps", 20), ("log_every", 10), ("checkpoint_every", 10)))]
+
+
+@pytest.mark.slow
+def test_the_gaze_job_on_two_processes(tmp_path):
+    """`experiments.gaze.run` on ranks 0 and 1: process 0 builds the corpus and shards, both
+    train and evaluate, process 0 alone prints the progress and writes the tables."""
+    port = _port()
+    dirs = [f"--gaze_config.{k}_dir={tmp_path / k}" for k in ("corpus", "data", "runs", "results")]
+    procs = [subprocess.Popen(
+        [sys.executable, "-m", "experiments.gaze.run", f"--coordinator_address=127.0.0.1:{port}",
+         "--num_processes=2", f"--process_id={rank}", *dirs, *TINY_RUN], cwd=REPO, env=_env(),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for rank in (0, 1)]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    assert "[4/4] tables and plots" in outs[0][0] and "built the default simulated corpus" in outs[0][0]
+    assert outs[1][0] == ""  # rank 1's progress lines go nowhere
+    assert (tmp_path / "results" / "tables.md").exists()
+    for agent in ("ibc", "mse"):
+        (cell,) = (tmp_path / "runs").glob(f"*/paper/{agent}/teacher_fold0")
+        rows = [json.loads(line) for line in open(cell / "metrics.jsonl")]
+        assert [r["step"] for r in rows] == [10, 20]
+        assert json.loads((cell / "operative_config.json").read_text())["devices"] == 2
+        assert (cell / "eval.json").exists()
