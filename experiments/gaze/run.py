@@ -9,12 +9,19 @@ baselines, and writes / prints the report (summary, the paper's three tables, pl
     python -m experiments.gaze.run --config=experiments/configs/gaze.py:run
     python -m experiments.gaze.run --config=experiments/configs/gaze.py:table \
         --config.task.designs=paper,facilitator --config.ibc.train.num_steps=300
+
+Several processes (hosts) train each agent together with `--coordinator_address=host:port
+--num_processes=N --process_id=R` on every process (or `--distributed` where JAX detects them:
+Slurm, Open MPI; docs/scale.md): process 0 builds the corpus and shards first, every process
+trains on its devices' share of each batch and evaluates its replica, process 0 writes the
+report.
 """
 
 from __future__ import annotations
 
 import glob
 import os
+import sys
 import time
 
 from absl import flags
@@ -22,7 +29,7 @@ from absl import flags
 from data_prep.gaze.simulator import CORPUS, build_corpus
 from experiments.gaze import pipeline, report
 from experiments.gaze.settings import TaskSettings
-from ibc_jax import cli, configs, devices, io
+from ibc_jax import cli, configs, devices, distributed, io
 
 
 def own_tables(corpus_dir: str) -> list[str]:
@@ -48,12 +55,12 @@ def run(config, progress: bool = True) -> dict:
     corpus = "recorded" if own else "simulated"
     if own:
         cli.note(f"your tables ({len(own)}; the default corpus is not written there)")
-    elif build_corpus(s.corpus_dir, s.num_frames):
+    elif distributed.primary_first(lambda: build_corpus(s.corpus_dir, s.num_frames), "corpus"):
         cli.note("built the default simulated corpus (16 sessions)")
     else:
         cli.note("present")
     cli.stage(f"shards: {s.data_dir} ({s.scheme}, stride {s.stride}, max gap {s.max_gap})")
-    builder = pipeline.write_shards(s)
+    builder = distributed.primary_first(lambda: pipeline.write_shards(s), "shards")
     cells = [(label, fold) for label, fold in dataset_cells(builder)
              if s.runs_label(label) and fold in s.folds]
     cli.note(f"{len(builder.info.splits)} splits; cells {cells}")
@@ -74,6 +81,8 @@ def run(config, progress: bool = True) -> dict:
                          f"({row['num_episodes']} episodes; train {row['train_s']:.0f} s"
                          f"{'' if row['trained_now'] else ', reused'}, eval "
                          f"{row['eval_s']:.0f} s)")
+    if not distributed.is_primary():  # process 0 writes the report
+        return {"rows": rows, "total_s": time.time() - t_start}
     cli.stage("report")
     md, plots = report.write_report(rows, s.results_dir)
     print()
@@ -92,11 +101,14 @@ def define_flags() -> None:
                          "(1: one device whose operations use all cores, the committed results; "
                          "0: one per usable core, faster; the batch must divide by it). On "
                          "several accelerators training is data-parallel over them anyway.")
+    distributed.define_flags()
 
 
 def main(_):
     devices.use_cpu_cores_as_devices(flags.FLAGS.cpu_devices, "--cpu_devices")  # before JAX
     cli.quiet_libraries()
+    if distributed.initialize(distributed.spec_from_flags()) and not distributed.is_primary():
+        sys.stdout = open(os.devnull, "w")  # one copy of the progress lines: process 0's
     run(flags.FLAGS.config)
 
 

@@ -1,6 +1,11 @@
 """Writes the TFDS shards of the gaze episodes for a gaze config (the corpus must exist).
 
-    python -m experiments.gaze.write_shards --config=experiments/configs/gaze.py:run
+    python -m experiments.gaze.write_shards --config=experiments/configs/gaze.py:run \
+        [-- --direct_running_mode=multi_processing --direct_num_workers=4]
+
+Options after `--` are Apache Beam's: the shards are then written by a Beam pipeline (TFDS's
+Beam support, `data_prep.gaze.beam`; Flink / Spark / Dataflow with `--runner=...`,
+docs/scale.md), the same records as in this process; `make run` then finds them present.
 """
 
 from absl import flags
@@ -15,9 +20,14 @@ def define_flags() -> None:
                            "Gaze config (its task section: corpus, shards).")
 
 
-def main(_):
+def main(argv):
     cli.quiet_libraries()
-    builder = pipeline.write_shards(TaskSettings.from_config(flags.FLAGS.config.task))
+    g = TaskSettings.from_config(flags.FLAGS.config.task)
+    if len(argv) > 1:  # Beam's pipeline options
+        from data_prep.gaze.tfds import build
+
+        build(g.data_dir, g.corpus_dir, pipeline.shard_config(g), beam_options=argv[1:])
+    builder = pipeline.write_shards(g)
     for name, split in sorted(builder.info.splits.items()):
         print(f"{name}: {split.num_examples} episodes, {split.num_shards} shard(s)")
     print(f"shards in {builder.data_dir}")

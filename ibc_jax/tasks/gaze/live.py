@@ -53,7 +53,7 @@ class LiveConfig:
     """How the facilitator ticks: `fps` (the policy's frame rate, its training data's);
     `target` — what a selector proposes: `"next_fixation"` (where the next fixation lands and
     in how long the shift there starts: `[yaw, pitch, u]`, u = asinh(onset / `onset_scale_s`);
-    the shift is launched when the onset is due within a frame) or `"fixation_ahead"` (where
+    the shift is launched when it starts on the next frame) or `"fixation_ahead"` (where
     the head should be `lookahead_frames` later: `[yaw, pitch]`, launched at once);
     `launch_rad` (a target this far from the current fixation starts a shift; smaller moves
     are left to the eyes), `min_dwell_s` (no new shift sooner after landing), `clip_s` (timers
@@ -235,7 +235,7 @@ def tick(cfg: LiveConfig, selector: Selector, state: LiveState, obs: LiveObs, ke
         state.shifting, lambda: (hold, state.selector),
         lambda: _proposal(cfg, selector.propose(state.selector, feat, key)))
     target = proposal[:2]
-    due = cfg.onset_s(proposal) < 1.0 / cfg.fps
+    due = cfg.onset_s(proposal) < 1.5 / cfg.fps   # the shift starts on the next frame
     far = jnp.linalg.norm(target - state.fix) > cfg.launch_rad
     launch = (~state.shifting) & due & far & (state.dwell >= cfg.min_dwell_s * cfg.fps)
     amplitude = jnp.linalg.norm(target - state.pos)
