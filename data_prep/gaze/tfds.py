@@ -233,8 +233,8 @@ def build(data_dir: str, corpus_dir: str, config: ShardConfig | str = "paper_2fo
     Holds the shard directory's lock (`lock_path`; a second job gets a `LockedError` naming it
     and the holder's PID) and, under it, removes what a killed build left (TFDS `incomplete.*`
     directories, temp files). `beam_options` (Beam's command-line options as a list of
-    strings, or `PipelineOptions`): the sessions are cut into episodes and the shards written by an Apache Beam pipeline
-    (TFDS's Beam support), e.g. `["--direct_running_mode=multi_processing",
+    strings, or `PipelineOptions`): the sessions are cut into episodes and the shards written
+    by an Apache Beam pipeline (TFDS's Beam support), e.g. `["--direct_running_mode=multi_processing",
     "--direct_num_workers=4"]` on this machine or `["--runner=DataflowRunner", ...]`; the same
     examples as without it, and the same checks (`load_split`). None: in this process."""
     builder = make_builder(data_dir, config)
