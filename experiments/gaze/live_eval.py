@@ -282,9 +282,9 @@ def run(config, progress: bool = True) -> dict:
 
 def replay_check(config, data, clip: str, cells, splits) -> dict:
     """`clip`'s table through the stream interface (JSON lines → `experiments.gaze.live`)
-    with the export of the cell that holds it out; the commands against the whole-session
-    scan of the same facilitator (they share the compiled tick, so they agree to float
-    precision)."""
+    with the export of the cell that holds it out; its commands against the whole-session
+    scan of the same facilitator on the same observations (agreeing to float precision until
+    float noise tips one of the stochastic selector's draws)."""
     from data_prep.gaze.stream_replay import observation_lines
     from experiments.gaze.live import stream as run_stream
     from ibc_jax.tasks.gaze.facilitator import Facilitator
@@ -303,10 +303,13 @@ def replay_check(config, data, clip: str, cells, splits) -> dict:
     code = run_stream(fac, lines, out, err=io.StringIO())
     seconds = time.time() - t0
     commands = [json.loads(line) for line in out.getvalue().splitlines()]
+    from experiments.gaze.live import replay_observations
+
     first = int(round(t.clip_start_s * stream.fps))
     window = stream.window(first, first + len(commands))
+    head, obs = replay_observations(Facilitator.load(path, seed=t.seeds[0]), lines)
     scan = live.session_runner(fac.cfg, lambda s: live.agent_selector(fac.agent, s))(
-        fac.agent_state, window, jax.random.key(t.seeds[0]))
+        fac.agent_state, window, jax.random.key(t.seeds[0]), start=head, obs=obs)
     got = np.array([[c["yaw"], c["pitch"]] for c in commands])
     gap = float(np.abs(got[:-1] - scan["pos"][1:]).max())
     return {"session": clip, "export": path, "lines": len(lines), "exit_code": code,

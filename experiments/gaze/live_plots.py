@@ -92,7 +92,7 @@ def clip_gif(stream: SessionStream, table: GazeTable, robot: dict, path: str,
     robot_az = _ray_azimuths(table, robot["pos"], slice(None))
     fig, ax = plt.subplots(figsize=(3.6, 3.6))
     writer = PillowWriter(fps=fps)
-    with writer.saving(fig, path + ".tmp.gif", dpi=70):
+    with writer.saving(fig, path + ".tmp.gif", dpi=90):
         for k in frames:
             ax.clear()
             ax.set_xlim(-1.8, 1.8)

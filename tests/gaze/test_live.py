@@ -197,3 +197,18 @@ def test_next_fixation_labels_by_hand():
     assert not out["launched"].any()
     out = run(constant([B[0], B[1], cfg.encode_onset(0.01)]), A, 10, cfg)
     assert out["launched"][0]
+
+
+def test_a_shift_needs_confirm_frames_agreeing_proposals():
+    """Stray proposals (B on every third frame, the current fixation otherwise) start a shift
+    at once with `confirm_frames` = 1 and never with 2; a target proposed on two frames in a
+    row is launched on the second."""
+    stray = live.Selector(init=lambda key, feat: jnp.zeros((), jnp.int32),
+                          propose=lambda c, feat, key: (jnp.where(c % 3 == 0, jnp.asarray(B),
+                                                                  jnp.asarray(A)), c + 1))
+    once = run(stray, A, 30, live.LiveConfig(confirm_frames=1))
+    assert once["launched"][0]
+    twice = run(stray, A, 30, live.LiveConfig(confirm_frames=2))
+    assert not twice["launched"].any()
+    steady = run(constant(B), A, 10, live.LiveConfig(confirm_frames=2))
+    assert np.flatnonzero(steady["launched"]).tolist() == [1]

@@ -56,8 +56,10 @@ class LiveConfig:
     the shift is launched when it starts on the next frame) or `"fixation_ahead"` (where
     the head should be `lookahead_frames` later: `[yaw, pitch]`, launched at once);
     `launch_rad` (a target this far from the current fixation starts a shift; smaller moves
-    are left to the eyes), `min_dwell_s` (no new shift sooner after landing), `clip_s` (timers
-    saturate here), `timing` (shift durations)."""
+    are left to the eyes), `min_dwell_s` (no new shift sooner after landing),
+    `confirm_frames` (a shift is launched once that many proposals in a row agree, within
+    `confirm_rad`, on a target away from the fixation: a stochastic selector's stray draws
+    then start no shift), `clip_s` (timers saturate here), `timing` (shift durations)."""
 
     fps: float = 30.0
     target: str = "next_fixation"
@@ -65,6 +67,8 @@ class LiveConfig:
     onset_scale_s: float = 0.1
     launch_rad: float = 0.2
     min_dwell_s: float = 0.2
+    confirm_frames: int = 1
+    confirm_rad: float = 0.15
     clip_s: float = 4.0
     timing: ShiftTiming = ShiftTiming()
 
@@ -74,9 +78,10 @@ class LiveConfig:
         if self.target not in TARGETS:
             raise ValueError(f"LiveConfig.target must be one of {TARGETS}, got {self.target!r}")
         if (self.lookahead_frames < 0 or self.launch_rad <= 0 or self.min_dwell_s < 0
-                or self.onset_scale_s <= 0):
+                or self.onset_scale_s <= 0 or self.confirm_frames < 1 or self.confirm_rad <= 0):
             raise ValueError("LiveConfig: lookahead_frames >= 0, launch_rad > 0, "
-                             "onset_scale_s > 0 and min_dwell_s >= 0 are required")
+                             "onset_scale_s > 0, min_dwell_s >= 0, confirm_frames >= 1 and "
+                             "confirm_rad > 0 are required")
 
     @property
     def act_dim(self) -> int:
@@ -149,7 +154,8 @@ class LiveObs:
 class LiveState:
     """The facilitator between ticks: the head `pos [2]` and its current fixation `fix [2]`;
     a shift under way (`shifting`, from `shift_start` to `shift_target` over `shift_frames`,
-    `shift_t` frames in); `dwell` frames since the last landing; the timers (s); the last
+    `shift_t` frames in); `dwell` frames since the last landing; the `candidate [2]` target
+    the last `votes` proposals agreed on; the timers (s); the last
     observed `speaking [6]`; the selector's carry."""
 
     pos: jnp.ndarray
@@ -160,6 +166,8 @@ class LiveState:
     shift_t: jnp.ndarray
     shift_frames: jnp.ndarray
     dwell: jnp.ndarray
+    candidate: jnp.ndarray
+    votes: jnp.ndarray
     since_shift: jnp.ndarray
     since_change: jnp.ndarray
     since_turn: jnp.ndarray
@@ -198,7 +206,8 @@ def reset(cfg: LiveConfig, selector: Selector, pos, obs: LiveObs, key) -> LiveSt
     feat = features(cfg, pos, since_shift, obs, full, jnp.float32(cfg.clip_s))
     return LiveState(pos=pos, fix=pos, shifting=jnp.bool_(False), shift_start=pos,
                      shift_target=pos, shift_t=jnp.float32(0), shift_frames=jnp.float32(1),
-                     dwell=jnp.float32(1e6), since_shift=since_shift, since_change=full,
+                     dwell=jnp.float32(1e6), candidate=pos, votes=jnp.int32(0),
+                     since_shift=since_shift, since_change=full,
                      since_turn=jnp.float32(cfg.clip_s),
                      last_speaking=jnp.asarray(obs.speaking, jnp.float32),
                      selector=selector.init(key, feat))
@@ -236,8 +245,12 @@ def tick(cfg: LiveConfig, selector: Selector, state: LiveState, obs: LiveObs, ke
         lambda: _proposal(cfg, selector.propose(state.selector, feat, key)))
     target = proposal[:2]
     due = cfg.onset_s(proposal) < 1.5 / cfg.fps   # the shift starts on the next frame
-    far = jnp.linalg.norm(target - state.fix) > cfg.launch_rad
-    launch = (~state.shifting) & due & far & (state.dwell >= cfg.min_dwell_s * cfg.fps)
+    wants = (~state.shifting) & due & (jnp.linalg.norm(target - state.fix) > cfg.launch_rad)
+    agrees = jnp.linalg.norm(target - state.candidate) <= cfg.confirm_rad
+    votes = jnp.where(wants, jnp.where(agrees & (state.votes > 0), state.votes + 1, 1), 0)
+    candidate = jnp.where(wants & ~(agrees & (state.votes > 0)), target, state.candidate)
+    launch = wants & (votes >= cfg.confirm_frames) & (state.dwell >= cfg.min_dwell_s * cfg.fps)
+    votes = jnp.where(launch, 0, votes)
     amplitude = jnp.linalg.norm(target - state.pos)
     shifting = state.shifting | launch
     start = jnp.where(launch, state.pos, state.shift_start)
@@ -253,6 +266,7 @@ def tick(cfg: LiveConfig, selector: Selector, state: LiveState, obs: LiveObs, ke
                                                    cfg.clip_s))
     new = state.replace(pos=pos, fix=fix, shifting=shifting & ~landed, shift_start=start,
                         shift_target=goal, shift_t=shift_t, shift_frames=frames, dwell=dwell,
+                        candidate=candidate, votes=votes.astype(jnp.int32),
                         since_shift=since_shift, since_change=since_change,
                         since_turn=since_turn, last_speaking=obs.speaking, selector=carry)
     return new, TickOut(pos=pos, target=jnp.where(shifting, goal, fix), shifting=shifting,
