@@ -8,11 +8,13 @@ scheme, one training seed; ≈ 20 min on 2 CPU cores), `table` (the same with tw
 the committed results), `original` (the original IBC schedule: 100k steps, a GPU job).
 
 The selectors learn, from what a robot observes on each frame (`live.LIVE_LAYOUT`), where the
-human facilitator's gaze is one frame later — the landing point of the fixation it is then in.
-IBC is trained with uniform counter-examples (InfoNCE estimates the energy of every target
+human facilitator's gaze is one frame later — the landing point of the fixation it is then in
+(`live.target = "fixation_ahead"`; the study of docs/live.md chose it over `next_fixation`).
+IBC is trained with 64 uniform counter-examples (InfoNCE estimates the energy of every target
 against a uniform proposal) and acts by drawing one of 512 uniform candidates with
-probability softmax(−E / T): a stochastic policy that shifts about as often, and to whom, the
-human did in the same situation. MSE regresses the same target.
+probability softmax(−E / T), T = 0.8: a stochastic policy that shifts about as often, and to
+whom, the human did in the same situation; a shift needs 0.35 s of dwell since the last one.
+MSE regresses the same target.
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
         clip_session="s01_teacher_6p", clip_start_s=120.0, clip_seconds=60.0,
     ))
     live = ml_collections.ConfigDict(dict(
-        lookahead_frames=1, launch_rad=0.3, min_dwell_s=0.5, clip_s=4.0))
+        target="fixation_ahead", lookahead_frames=1, launch_rad=0.2, min_dwell_s=0.35,
+        confirm_frames=1, clip_s=4.0))
     ibc, mse = base_config("ibc"), base_config("mse")
     for agent in (ibc, mse):
         agent.network.width = 128
@@ -44,11 +47,11 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
         agent.train.checkpoint_every = 1000
     ibc.train.num_steps, mse.train.num_steps = 3_000, 5_000
     ibc.ibc.fraction_langevin = 0.0          # uniform counter-examples: a calibrated energy
-    ibc.ibc.num_counter_examples = 256
+    ibc.ibc.num_counter_examples = 64
     ibc.gradient_penalty.enabled = False
     ibc.inference.sampler = "uniform"
     ibc.inference.num_action_samples = 512
-    ibc.inference.sample_temperature = 0.7
+    ibc.inference.sample_temperature = 0.8
     if schedule == "original":
         ibc.train.num_steps, mse.train.num_steps = 100_000, 50_000
         for agent in (ibc, mse):

@@ -186,6 +186,26 @@ def markdown(rows: list[dict]) -> str:
                      f"{_f(v['turn_latency_median_s'])} | {_f(v['shifts_per_min'], 1)} | "
                      f"{_f(v['dwell_median_s'])} | {w1('dwell_w1_s')} | "
                      f"{w1('amplitude_w1_rad')} | {_f(v['turns_missed'])} |\n")
+    human = agg.get(("average", "human"), {})
+    gaps = {"speaker_gaze": "looks at speaker", "turn_latency_median_s": "turn latency",
+            "shifts_per_min": "shifts / min", "dwell_median_s": "dwell median"}
+    lines = []
+    for k, name in gaps.items():
+        off = {p: abs(agg[("average", p)][k] - human[k]) for p in POLICIES
+               if ("average", p) in agg and np.isfinite(agg[("average", p)][k])
+               and np.isfinite(human.get(k, np.nan))}
+        if off:
+            best = min(off, key=off.get)
+            lines.append(f"{name}: {best.replace('_', ' ')} (IBC off by {_f(off.get('ibc'))}, "
+                         f"{best.replace('_', ' ')} by {_f(off[best])})")
+    for k, name in (("dwell_w1_s", "dwell W1"), ("amplitude_w1_rad", "amplitude W1")):
+        vals = {p: agg[("average", p)][k] for p in POLICIES if ("average", p) in agg
+                and np.isfinite(agg[("average", p)][k])}
+        if vals:
+            best = min(vals, key=vals.get)
+            lines.append(f"{name}: {best.replace('_', ' ')} ({_f(vals[best])}; IBC "
+                         f"{_f(vals.get('ibc'))})")
+    md.write("\nClosest to the human, averaged over types: " + "; ".join(lines) + ".\n")
     seeds = sorted({r["seed"] for r in rows})
     sessions = sorted({r["session"] for r in rows})
     md.write(f"\n{len(sessions)} held-out sessions ({', '.join(sessions)}), seeds {seeds}; "
