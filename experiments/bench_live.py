@@ -64,8 +64,8 @@ def time_steps(steps: int) -> dict:
     over a simulated six-person session; per-step latencies (ms)."""
     import jax
 
+    from data_prep.gaze.replay import observation_lines
     from data_prep.gaze.simulator import SimConfig, simulate_session
-    from data_prep.gaze.stream_replay import observation_lines
     from experiments.configs.gaze_live import get_config
     from ibc_jax import configs
     from ibc_jax.normalizers import fit_normalization

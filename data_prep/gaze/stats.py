@@ -16,6 +16,9 @@ from data_prep.gaze.table import GazeTable, face_directions
 from ibc_jax.geometry import look_at_angles
 from ibc_jax.tasks.gaze import metrics
 
+# The constants the statistics are measured with: the policies' (for the report's header).
+LOOK_TOLERANCE, SHIFT_SPEED = metrics.LOOK_TOLERANCE, metrics.SHIFT_SPEED
+
 LITERATURE = {
     # statistic: (low, high, source)
     "listener_looks_at_speaker": (0.60, 0.90, "~75% (Argyle & Cook 1976)"),

@@ -33,7 +33,7 @@ from data_prep.gaze.simulator import build_corpus
 from data_prep.gaze.splits import make_splits
 from data_prep.gaze.table import read_meta, read_table
 from data_prep.gaze.windows import session_stream
-from experiments.gaze.run import own_tables
+from experiments.gaze.pipeline import own_tables
 from ibc_jax import cli, configs
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_directory, atomic_json, atomic_write, undefined_to_null
@@ -305,9 +305,12 @@ def replay_check(config, data, clip: str, cells, splits) -> dict:
     with the export of the cell that holds it out; its commands against the whole-session
     scan of the same facilitator on the same observations (agreeing to float precision until
     float noise tips one of the stochastic selector's draws)."""
-    from data_prep.gaze.stream_replay import observation_lines
-    from experiments.gaze.live import stream as run_stream
-    from ibc_jax.tasks.gaze.facilitator import Facilitator
+    from data_prep.gaze.replay import observation_lines
+    from ibc_jax.tasks.gaze.facilitator import (
+        Facilitator,
+        replay_observations,
+        stream_commands,
+    )
 
     t = config.task
     cell = next(((label, fold) for label, fold in cells if clip in splits[(label, fold)][1]),
@@ -320,11 +323,9 @@ def replay_check(config, data, clip: str, cells, splits) -> dict:
     lines = list(observation_lines(table, t.clip_start_s, t.clip_seconds))
     out = io.StringIO()
     t0 = time.time()
-    code = run_stream(fac, lines, out, err=io.StringIO())
+    code = stream_commands(fac, lines, out, err=io.StringIO())
     seconds = time.time() - t0
     commands = [json.loads(line) for line in out.getvalue().splitlines()]
-    from experiments.gaze.live import replay_observations
-
     first = int(round(t.clip_start_s * stream.fps))
     window = stream.window(first, first + len(commands))
     head, obs = replay_observations(Facilitator.load(path, seed=t.seeds[0]), lines)

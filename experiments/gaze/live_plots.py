@@ -8,8 +8,8 @@ import numpy as np
 
 from data_prep.gaze.table import GazeTable, face_directions, to_world
 from ibc_jax.io import atomic_write
-from ibc_jax.tasks.gaze import metrics
 from ibc_jax.tasks.gaze.session import SessionStream
+from ibc_jax.tasks.gaze.session_metrics import looked_at_slots
 
 SEAT_RADIUS_M = 1.2
 
@@ -33,7 +33,7 @@ def timeline(stream: SessionStream, runs: dict, path: str, start_s: float = 0.0,
     t = np.arange(w.start, w.stop) / stream.fps
     slots = int(stream.present.max(0).sum())
     colours = plt.get_cmap("tab10")
-    rows = [("human", stream.fac[w])] + [(p, r["pos"][w]) for p, r in runs.items()]
+    rows = [("human", stream.fac)] + [(p, r["pos"]) for p, r in runs.items()]
     fig, ax = plt.subplots(figsize=(12, 1.2 + 0.45 * (len(rows) + slots + 1)))
     y = 0
     labels = []
@@ -47,7 +47,7 @@ def timeline(stream: SessionStream, runs: dict, path: str, start_s: float = 0.0,
     labels.append((y + 0.4, "facilitator speaks"))
     y += 1.5
     for name, traj in rows:
-        who = metrics.looked_at(traj, stream.faces[w], stream.present[w] > 0)
+        who = looked_at_slots(traj, stream)[w]
         for slot in range(-1, slots):
             ax.fill_between(t, y, y + 0.8, where=who == slot, step="post", lw=0,
                             color="0.85" if slot < 0 else colours(slot))

@@ -52,6 +52,17 @@ def corpus_fingerprint(corpus_dir: str) -> str:
     return h.hexdigest()[:8]
 
 
+def own_tables(corpus_dir: str) -> list[str]:
+    """The gaze tables in `corpus_dir` that are not default-corpus sessions (e.g. tables from
+    your own recordings): when there is one, the default corpus is neither built nor completed
+    there, so simulated sessions never mix into a corpus of recordings."""
+    from data_prep.gaze.simulator import CORPUS
+
+    default = {name for name, _, _ in CORPUS}
+    names = (os.path.basename(p)[:-4] for p in glob.glob(os.path.join(corpus_dir, "*.csv")))
+    return sorted(n for n in names if n not in default)
+
+
 def record_hash(record: dict) -> str:
     return hashlib.sha1(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()[:8]
 

@@ -19,26 +19,16 @@ report.
 
 from __future__ import annotations
 
-import glob
 import os
 import sys
 import time
 
 from absl import flags
 
-from data_prep.gaze.simulator import CORPUS, build_corpus
+from data_prep.gaze.simulator import build_corpus
 from experiments.gaze import pipeline, report
 from experiments.gaze.settings import TaskSettings
 from ibc_jax import cli, configs, devices, distributed, io
-
-
-def own_tables(corpus_dir: str) -> list[str]:
-    """The gaze tables in `corpus_dir` that are not default-corpus sessions (e.g. tables from
-    your own recordings): when there is one, the default corpus is neither built nor completed
-    there, so simulated sessions never mix into a corpus of recordings."""
-    default = {name for name, _, _ in CORPUS}
-    names = (os.path.basename(p)[:-4] for p in glob.glob(os.path.join(corpus_dir, "*.csv")))
-    return sorted(n for n in names if n not in default)
 
 
 def run(config, progress: bool = True) -> dict:
@@ -51,7 +41,7 @@ def run(config, progress: bool = True) -> dict:
     io.check_writable_dirs({f"task.{k}": getattr(s, k) for k in ("runs_dir", "data_dir",
                                                                  "results_dir")})
     cli.stage(f"corpus: {s.corpus_dir}")
-    own = own_tables(s.corpus_dir)
+    own = pipeline.own_tables(s.corpus_dir)
     corpus = "recorded" if own else "simulated"
     if own:
         cli.note(f"your tables ({len(own)}; the default corpus is not written there)")

@@ -14,11 +14,10 @@ import numpy as np
 from absl import flags
 
 from data_prep.gaze.simulator import default_corpus
-from data_prep.gaze.stats import LITERATURE, session_statistics
+from data_prep.gaze.stats import LITERATURE, LOOK_TOLERANCE, SHIFT_SPEED, session_statistics
 from data_prep.gaze.table import FACILITATOR_TYPES
 from ibc_jax import cli
 from ibc_jax.io import atomic_write
-from ibc_jax.tasks.gaze import metrics
 
 STYLE_KEYS = ("facilitator_speaking_share", "facilitator_looks_at_participants_speaking",
               "facilitator_looks_at_speaker_listening", "facilitator_dwell_median_s",
@@ -33,8 +32,8 @@ def report(num_frames: int) -> str:
     out = [f"# Simulator statistics ({len(rows)} sessions x {num_frames} frames at 30 fps)\n",
            "Measured from the rendered gaze (data_prep/gaze/stats.py) with the project's one "
            "looked-at rule and shift segmentation (ibc_jax/tasks/gaze/metrics.py): a person "
-           f"looks at j when their gaze is within {metrics.LOOK_TOLERANCE} rad of j's face "
-           f"direction; shifts are runs of angular speed > {metrics.SHIFT_SPEED} rad/s. "
+           f"looks at j when their gaze is within {LOOK_TOLERANCE} rad of j's face "
+           f"direction; shifts are runs of angular speed > {SHIFT_SPEED} rad/s. "
            "Regenerate with `make gaze-sim-report`.\n",
            "## Participants against the literature\n",
            "| statistic | literature | range used in tests | corpus mean | min | max | in range |",

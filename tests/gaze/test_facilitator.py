@@ -13,14 +13,19 @@ import jax
 import numpy as np
 import pytest
 
+from data_prep.gaze.replay import observation_lines
 from data_prep.gaze.simulator import SimConfig, simulate_session
-from data_prep.gaze.stream_replay import observation_lines
 from data_prep.gaze.windows import session_stream
-from experiments.gaze.live import stream
 from ibc_jax import configs
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.tasks.gaze import live
-from ibc_jax.tasks.gaze.facilitator import Facilitator, FacilitatorError, export
+from ibc_jax.tasks.gaze.facilitator import (
+    Facilitator,
+    FacilitatorError,
+    export,
+    replay_observations,
+)
+from ibc_jax.tasks.gaze.facilitator import stream_commands as stream
 from ibc_jax.training import TrainConfig, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -31,7 +36,7 @@ def _train(agent_name, data, overrides):
     c.network.width = 32
     for key, value in overrides.items():
         configs.set_dotted(c, key, value, "test")
-    agent = configs.make_agent(c, live.LIVE_LAYOUT.dim, 2)
+    agent = configs.make_agent(c, live.LIVE_LAYOUT.dim, data["action"].shape[1])
     act = data["action"]
     norm = fit_normalization(data["observation"], act, act.min(0), act.max(0),
                              agent.action_norm)
@@ -47,7 +52,7 @@ def exported(tmp_path_factory):
     trained 200 steps on a simulated session, exported; and another session to replay."""
     table, _ = simulate_session(SimConfig(num_people=4, num_frames=1800), seed=2)
     other, _ = simulate_session(SimConfig(num_people=4, num_frames=900), seed=9, name="other")
-    cfg = live.LiveConfig(lookahead_frames=1, min_dwell_s=0.3)
+    cfg = live.LiveConfig(target="fixation_ahead", lookahead_frames=1, min_dwell_s=0.3)
     s = session_stream(table)
     data = {"observation": live.teacher_features(cfg, s).astype(np.float32),
             "action": live.fixation_targets(s, 1).astype(np.float32)}
@@ -74,8 +79,6 @@ def test_the_runtime_gives_the_whole_session_scans_commands(exported):
     whole session does with the same observations (a deterministic MSE selector: to float
     precision on every frame; the stochastic IBC one: until the first draw that float noise
     tips)."""
-    from experiments.gaze.live import replay_observations
-
     path, other, agent, state, cfg, mse_path = exported
     for p, first in ((mse_path, None), (path, 30)):
         fac = Facilitator.load(p)

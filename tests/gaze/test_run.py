@@ -275,7 +275,7 @@ def test_task_settings_refuse_unknown_and_missing_fields():
 def test_own_tables_keep_the_default_corpus_out(tmp_path):
     """A corpus directory holding tables that are not default sessions (your own videos') is
     not filled with the simulated corpus; an empty one or a partial default corpus is."""
-    from experiments.gaze.run import own_tables
+    from experiments.gaze.pipeline import own_tables
 
     corpus = tmp_path / "corpus"
     assert own_tables(str(corpus)) == []

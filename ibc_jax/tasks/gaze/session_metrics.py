@@ -29,10 +29,15 @@ from ibc_jax.tasks.gaze.session import SessionStream
 MAX_LATENCY_S = 3.0
 
 
+def looked_at_slots(traj: np.ndarray, stream: SessionStream) -> np.ndarray:
+    """`[T]` the participant slot `traj [T, 2]` looks at on each frame (−1: nobody)."""
+    return metrics.looked_at(traj, stream.faces, stream.present > 0)
+
+
 def speaker_gaze(traj: np.ndarray, stream: SessionStream, valid=None) -> float:
     """Fraction of participant-speech frames (usable under `valid [T]`) on which `traj [T, 2]`
     looks at a speaking participant; NaN without such frames."""
-    who = metrics.looked_at(traj, stream.faces, stream.present > 0)
+    who = looked_at_slots(traj, stream)
     spk = stream.speaking[:, 1:] > 0
     frames = spk.any(-1) & (np.ones(len(traj), bool) if valid is None else valid)
     if not frames.any():
@@ -47,7 +52,7 @@ def turn_latencies(traj: np.ndarray, stream: SessionStream, valid=None,
     while not speaking before (a new speaker), the time until `traj` looks at that
     participant, if within `max_latency_s`, else a miss. Turns whose window has unusable
     frames (`valid [T]`) are skipped."""
-    who = metrics.looked_at(traj, stream.faces, stream.present > 0)
+    who = looked_at_slots(traj, stream)
     spk = stream.speaking[:, 1:] > 0
     starts = np.argwhere(spk[1:] & ~spk[:-1]) + [1, 0]              # [(frame, slot)]
     horizon = int(round(max_latency_s * stream.fps))
