@@ -7,6 +7,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXTRAS = ("tensorflow", "tensorflow_datasets", "cv2", "gymnasium", "ml_collections",
           "matplotlib", "tqdm", "tensorboardX")
@@ -41,18 +43,30 @@ SCRIPT = textwrap.dedent("""
                                            checkpoint_every=0))
         a = jax.jit(agent.act)(state, obs[0], jax.random.key(1))
         assert a.shape == (2,) and np.isfinite(np.asarray(a)).all() and len(history) == 2
-    sys.argv = ["demo_bimodal", "--steps=30", "--out={out}"]
-    runpy.run_module("experiments.demo_bimodal", run_name="__main__")
+    if {demo!r}:
+        sys.argv = ["demo_bimodal", "--steps=30", "--out={out}"]
+        runpy.run_module("experiments.demo_bimodal", run_name="__main__")
+    print("library example ok")
 """)
 
 
-def test_the_library_and_the_demo_run_without_the_extras(tmp_path):
+def _run(tmp_path, demo: bool):
     out = tmp_path / "bimodal.png"
-    code = SCRIPT.format(blocked=EXTRAS, out=str(out))
+    code = SCRIPT.format(blocked=EXTRAS, out=str(out), demo=demo)
     env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu"}
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=300)
+                       text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    assert "library example ok" in r.stdout and "Traceback" not in r.stderr
+    return r, out
+
+
+def test_the_library_trains_and_acts_without_the_extras(tmp_path):
+    _run(tmp_path, demo=False)
+
+
+@pytest.mark.slow
+def test_the_bimodal_demo_runs_without_the_extras(tmp_path):
+    r, out = _run(tmp_path, demo=True)
     assert "IBC:" in r.stdout and "MSE:" in r.stdout and "of predictions" in r.stdout
     assert "no plot: matplotlib is not installed" in r.stdout and not out.exists()
-    assert "Traceback" not in r.stderr

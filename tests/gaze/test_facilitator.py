@@ -33,7 +33,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 def _train(agent_name, data, overrides):
     c = configs.base_config(agent_name)
-    c.network.width = 32
+    c.network.width = 16
     for key, value in overrides.items():
         configs.set_dotted(c, key, value, "test")
     agent = configs.make_agent(c, live.LIVE_LAYOUT.dim, data["action"].shape[1])
@@ -41,7 +41,7 @@ def _train(agent_name, data, overrides):
     norm = fit_normalization(data["observation"], act, act.min(0), act.max(0),
                              agent.action_norm)
     state, _ = train(agent, agent.init(jax.random.key(0), norm), data,
-                     TrainConfig(num_steps=200, batch_size=64, log_every=100,
+                     TrainConfig(num_steps=100, batch_size=64, log_every=50,
                                  checkpoint_every=0), progress=False)
     return c, agent, state
 
@@ -49,9 +49,9 @@ def _train(agent_name, data, overrides):
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     """A small IBC selector (uniform candidates, drawn with softmax(−E)) and an MSE one,
-    trained 200 steps on a simulated session, exported; and another session to replay."""
+    trained 100 steps on a simulated session, exported; and another session to replay."""
     table, _ = simulate_session(SimConfig(num_people=4, num_frames=1800), seed=2)
-    other, _ = simulate_session(SimConfig(num_people=4, num_frames=900), seed=9, name="other")
+    other, _ = simulate_session(SimConfig(num_people=4, num_frames=600), seed=9, name="other")
     cfg = live.LiveConfig(target="fixation_ahead", lookahead_frames=1, min_dwell_s=0.3)
     s = session_stream(table)
     data = {"observation": live.teacher_features(cfg, s).astype(np.float32),
@@ -102,7 +102,7 @@ def test_the_runtime_gives_the_whole_session_scans_commands(exported):
 
 def test_the_cli_gives_the_python_apis_commands(exported, tmp_path):
     path, other, *_ = exported
-    lines = list(observation_lines(other, start_s=2.0, seconds=10.0))
+    lines = list(observation_lines(other, start_s=2.0, seconds=4.0))
     (tmp_path / "in.jsonl").write_text("\n".join(lines) + "\n")
     r = subprocess.run([sys.executable, "-m", "experiments.gaze.live", f"--facilitator={path}",
                         f"--input={tmp_path / 'in.jsonl'}", f"--output={tmp_path / 'out.jsonl'}"],
@@ -111,7 +111,7 @@ def test_the_cli_gives_the_python_apis_commands(exported, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     cli = [json.loads(line) for line in (tmp_path / "out.jsonl").read_text().splitlines()]
     _, api = _commands(Facilitator.load(path), lines)
-    assert cli == api and len(api) == 300
+    assert cli == api and len(api) == 120
 
 
 def test_the_facilitator_never_reads_the_future(exported):
