@@ -187,3 +187,29 @@ def test_a_bad_export_is_named(tmp_path):
     (tmp_path / "facilitator.json").write_text('{"format": 99}')
     with pytest.raises(FacilitatorError, match="export format 99"):
         Facilitator.load(str(tmp_path))
+
+
+def test_a_table_and_an_rttm_replay_as_observation_lines(tmp_path):
+    """`stream_replay`: a table without speech plus an RTTM — the lines say who speaks when,
+    the reset places the seats and the head where the facilitator looked."""
+    import dataclasses
+
+    from data_prep.gaze.stream_replay import replay_table
+    from data_prep.gaze.table import write_table
+
+    table, _ = simulate_session(SimConfig(num_people=4, num_frames=60), seed=1, name="g1")
+    path = tmp_path / "g1.csv"
+    write_table(dataclasses.replace(table, speaking=None), str(path))
+    rttm = tmp_path / "g1.rttm"
+    rttm.write_text("SPEAKER g1 1 0.50 0.50 <NA> <NA> anna <NA> <NA>\n")
+    t = replay_table(str(path), rttm=str(rttm), speakers='{"anna": 2}')
+    lines = [json.loads(x) for x in observation_lines(t)]
+    assert lines[0]["type"] == "reset" and set(lines[0]["seats"]) == {"p1", "p2", "p3"}
+    first = int(np.flatnonzero(t.valid[:, 0])[0])
+    assert (lines[0]["head"]["yaw"], lines[0]["head"]["pitch"]) == (t.yaw[first, 0],
+                                                                    t.pitch[first, 0])
+    speaking = [next(p["is_speaking"] for p in x["persons"] if p["id"] == "p2")
+                for x in lines[1:]]
+    assert [i for i, s in enumerate(speaking) if s] == list(range(15, 30))
+    with pytest.raises(Exception, match="give one of --table or --video"):
+        replay_table()
