@@ -31,6 +31,10 @@ ACTIONS = {
     "goal_offset_steps": dict(action="goal_offset", scale="asinh", asinh_scale=0.02),
     "setpoint_chunks": dict(action="setpoint", horizon=8),
     "goal_offset_chunks_linear": dict(action="goal_offset", horizon=8),
+    # Decisive shifts (ibc_jax/tasks/gaze/shifts.py): the onset of one minimum-jerk shift to the
+    # goal; or a plan of up to two, the onsets and where the first lands (asinh, 0.02 rad knee).
+    "shift_onset": dict(action="shift", shifts=1, asinh_scale=0.02),
+    "shift_plan": dict(action="shift", shifts=2, asinh_scale=0.02),
 }
 CUES = {
     "none": {},  # the paper's observation, closed loop
@@ -39,6 +43,9 @@ CUES = {
     "time_speech_open_loop": dict(time_to_go=True, speaking=True, feedback=False),
     "time_open_loop": dict(time_to_go=True, feedback=False),
     "open_loop": dict(feedback=False),
+    # The same with a causal cue: frames since the speaker last changed inside the episode.
+    "time_speech_age_open_loop": dict(time_to_go=True, speaking=True, speech_age=True,
+                                      feedback=False),
 }
 # Short-run Langevin chains: 10 iterations sized like the original 100 (step 1.0, noise 0.3,
 # per-step clip 0.5); "near_expert": 16 counter-examples, half of them started at the expert
@@ -55,12 +62,20 @@ INFERENCES = {
     # Re-plans prefer the previous plan's mode (energy + 2 · distance), each plan the mean of
     # its 16 best samples, in radians.
     "coherent_mean16": {"inference.coherence": 2.0, "inference.average": 16},
+    "mean16": {"inference.average": 16},  # the mean of the 16 best samples, decoded
 }
 EXECUTIONS = {
     "every_step": {},  # one step per plan, the stiff servo (ω = 300 rad/s)
     "every_step_soft": dict(servo_omega=20.0),
     "replan4": dict(execute=4),
     "replan4_soft": dict(execute=4, servo_omega=20.0),  # 4 steps per plan, ω = 20 rad/s
+    # Shifts (the "shift" actions): the plan re-made every frame until a shift is launched, or
+    # only on events (the first frame, a change of speaker, a landing); fixations with 0.003 rad
+    # of micro-motion per frame and axis (what the training sessions' fixations carry: 0.0030
+    # rad in every cell by shifts.fixation_noise), or still; the stiff servo (ω = 300 rad/s).
+    "shift_frame": dict(replan="frame", micro_motion=0.003),
+    "shift_event": dict(replan="event", micro_motion=0.003),
+    "shift_frame_still": dict(replan="frame"),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -87,6 +102,9 @@ DESIGNS = {
     "paper": Recipe("per_frame_change", "none", "original", "argmin", "every_step"),
     "facilitator": Recipe("goal_offset_chunks", "time_speech_open_loop", "near_expert",
                           "coherent_mean16", "replan4_soft"),
+    # Decisive shifts (issue #22): a plan of up to two minimum-jerk shifts, its onsets learned.
+    "decisive": Recipe("shift_plan", "time_speech_age_open_loop", "near_expert", "mean16",
+                       "shift_frame"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
 # design: without chunks there are no 4 steps per plan to execute.
@@ -96,7 +114,10 @@ ABLATIONS = {"facilitator": {"action": ("goal_offset_steps", "setpoint_chunks",
                                         "goal_offset_chunks_linear"),
                              "cues": ("time_open_loop", "open_loop"),
                              "sampler": ("original",), "inference": ("argmin",),
-                             "execution": ("replan4",)}}
+                             "execution": ("replan4",)},
+             "decisive": {"action": ("shift_onset",), "cues": ("time_speech_open_loop",),
+                          "inference": ("argmin",),
+                          "execution": ("shift_event", "shift_frame_still")}}
 
 
 def ablations(base: str) -> dict[str, Recipe]:

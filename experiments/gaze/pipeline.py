@@ -74,8 +74,7 @@ def eval_record(agent_config, settings: TaskSettings, design: GazeDesign) -> dic
     how the design's plans are executed, and the evaluation sample."""
     return {"format": configs.RUN_FORMAT,
             "inference": configs.inference_sections(agent_config),
-            "execution": {k: getattr(design, k) for k in
-                          ("execute", "ensemble", "servo_omega", "servo_lead")},
+            "execution": design.execution_record(),
             "eval": {"episodes": settings.eval_episodes, "seed": settings.eval_seed}}
 
 
@@ -132,7 +131,7 @@ def prepare_training(agent_config, train_eps: Episodes, design: GazeDesign):
     params = GazeParams.create(train_eps, env_actions, action_kind=design.env_kind,
                                servo_omega=float(design.servo_omega),
                                time_to_go=design.time_to_go, speaking=design.speaking,
-                               feedback=design.feedback)
+                               speech_age=design.speech_age, feedback=design.feedback)
     agent = configs.make_agent(agent_config, data["observation"].shape[1], design.act_dim)
     norm = fit_normalization(data["observation"], data["action"], data["action"].min(0),
                              data["action"].max(0), agent.action_norm)

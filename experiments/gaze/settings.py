@@ -30,8 +30,8 @@ class TaskSettings:
     """Corpus (`corpus_dir`, `num_frames` per simulated session), shards (`data_dir`, `scheme`,
     `k`, `stride` frames between episode starts, `max_gap` interpolated frames,
     `require_participants`, `folds`), which facilitator `labels` to run ("" = all), evaluation
-    (`eval_episodes` per cell, 0 = all held-out episodes; `eval_seed`), outputs (`runs_dir`, `results_dir`) and the
-    `designs` to compare."""
+    (`eval_episodes` per cell, 0 = all held-out episodes; `eval_seed`), outputs (`runs_dir`,
+    `results_dir`) and the `designs` to compare."""
 
     corpus_dir: str
     num_frames: int

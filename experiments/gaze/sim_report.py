@@ -17,8 +17,8 @@ from data_prep.gaze.simulator import default_corpus
 from data_prep.gaze.stats import LITERATURE, session_statistics
 from data_prep.gaze.table import FACILITATOR_TYPES
 from ibc_jax import cli
-from ibc_jax.tasks.gaze import metrics
 from ibc_jax.io import atomic_write
+from ibc_jax.tasks.gaze import metrics
 
 STYLE_KEYS = ("facilitator_speaking_share", "facilitator_looks_at_participants_speaking",
               "facilitator_looks_at_speaker_listening", "facilitator_dwell_median_s",

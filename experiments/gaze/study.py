@@ -6,7 +6,8 @@ evaluated on every cell, one `rows.jsonl` per variant, and the study table (docs
     python -m experiments.gaze.study --table experiments/results/gaze_study/*.jsonl
 
 `--base`: a design of experiments/configs/gaze_designs.py; the study runs it, the paper's
-protocol and `gaze_designs.ablations(base)` (each swapping one part). `--table`: only print the
+protocol and `gaze_designs.ablations(base)` (each swapping one part); `--designs=a,b`: only
+those. `--table`: only print the
 table of existing rows files. One line per (design, agent, fold), averaged over facilitator
 labels: ASM, ASM reached, R² pitch / yaw, per-episode SPARC pitch / yaw with the human's, SPARC
 of the joined profiles (yaw), dwell-time and shift-amplitude Wasserstein-1, shifts per episode,
@@ -128,9 +129,10 @@ def compact(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_study(config, base: str, out: str) -> list[str]:
-    """Runs `paper`, `base` and its ablations on every cell of `config`; writes one
-    `<out>/<design>.jsonl` per design; returns the paths."""
+def run_study(config, base: str, out: str, designs=None) -> list[str]:
+    """Runs `paper`, `base` and its ablations (or only `designs`, names of
+    gaze_designs.all_designs()) on every cell of `config`; writes one `<out>/<design>.jsonl` per
+    design; returns the paths."""
     from data_prep.gaze.tfds import cells as dataset_cells
     from experiments.gaze import pipeline
     from experiments.gaze.settings import TaskSettings
@@ -143,7 +145,7 @@ def run_study(config, base: str, out: str) -> list[str]:
     cells = [(label, fold) for label, fold in dataset_cells(builder)
              if settings.runs_label(label) and fold in settings.folds]
     paths = []
-    for design in ["paper", base, *gaze_designs.ablations(base)]:
+    for design in designs or ["paper", base, *gaze_designs.ablations(base)]:
         rows = []
         for label, fold in cells:
             for agent in ("ibc", "mse"):
@@ -165,12 +167,16 @@ def define_flags() -> None:
     flags.DEFINE_string("base", "facilitator", "The design whose one-change ablations to run.")
     flags.DEFINE_string("out", "experiments/results/gaze_study", "Rows files go here.")
     flags.DEFINE_bool("compact", False, "One line per design (IBC · MSE side by side).")
+    flags.DEFINE_list("designs", [], "Only these designs (instead of paper, --base and its "
+                      "ablations), in this order.")
 
 
 def main(_):
     f = flags.FLAGS
     cli.quiet_libraries()
-    paths = run_study(f.config, f.base, f.out)
+    if f.designs:
+        gaze_designs.names(f.designs)  # each checked before anything runs
+    paths = run_study(f.config, f.base, f.out, f.designs)
     rows = load(paths)
     sys.stdout.write(compact(rows) if f.compact else markdown(rows))
 

@@ -40,6 +40,18 @@
   open-loop plan of setpoints from (start, goal, time to go, the others' gaze and speech) and
   never sees its own deviations (meant for setpoint actions, whose errors do not compound).
 
+* `action = "shift"` — decisive shifts (`ibc_jax.tasks.gaze.shifts`): the action is the plan of
+  at most `shifts` (1 or 2) shifts — when each starts (frames from now) and, with 2, where the
+  first lands relative to the goal — and the policy (`policy.shift_policy`) executes each as
+  one minimum-jerk movement of `shift_t0_s + shift_k_s_per_rad · amplitude` seconds, the last
+  one landing on the goal, re-planned every frame (`replan = "frame"`) or only on an event
+  (`"event"`: the first frame, a change of the speaking cue, a landing) until a shift is
+  launched, then never during it; `micro_motion` σ (rad) adds N(0, σ²) per frame and axis to
+  the executed setpoints (a head's fixational micro-motion and its estimator's noise, which the
+  human's trajectories carry). Open loop only (`feedback=False`), one step per plan.
+* `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
+  (`observation.speech_age_fraction`).
+
 The fields split into what a design trains (`TRAINING_FIELDS`: the action representation and
 the cues) and how its plans are executed (`EXECUTION_FIELDS`); designs that differ only in the
 latter share their checkpoints. `chunk_targets` builds the training targets from recorded
@@ -56,16 +68,22 @@ import dataclasses
 import numpy as np
 
 from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze import primitives, shifts
 from ibc_jax.tasks.gaze.episodes import Episodes
 from ibc_jax.tasks.gaze.observation import ObservationLayout, episode_observations, stack_history
 
-ACTIONS = ("change", "setpoint", "goal_offset")
+ACTIONS = ("change", "setpoint", "goal_offset", "shift")
 SCALES = ("linear", "asinh")
+REPLANS = ("frame", "event")
 # What a design trains (the rest says how its trained plans are sampled and executed: a design
 # that differs only there evaluates the same checkpoints).
 TRAINING_FIELDS = ("action", "horizon", "scale", "asinh_scale", "time_to_go", "speaking",
                    "feedback", "basis")
 EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
+# Fields added with the "shift" action: in a record only where they differ from their defaults,
+# so the designs that came before them keep their run directories.
+NEW_TRAINING_FIELDS = ("shifts", "speech_age")
+NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +103,12 @@ class GazeDesign:
     basis: int = 0
     servo_omega: float = 300.0
     servo_lead: int = 0
+    shifts: int = 1
+    speech_age: bool = False
+    replan: str = "frame"
+    micro_motion: float = 0.0
+    shift_t0_s: float = 0.25
+    shift_k_s_per_rad: float = 0.22
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -115,6 +139,20 @@ class GazeDesign:
                             f"{self.horizon - self.execute}], got {self.servo_lead!r}")
         if not self.asinh_scale > 0:
             raise UserError(f"design.asinh_scale must be > 0 rad, got {self.asinh_scale!r}")
+        if self.shifts not in (1, 2):
+            raise UserError(f"design.shifts must be 1 or 2, got {self.shifts!r}")
+        if self.replan not in REPLANS:
+            raise UserError(f"design.replan must be one of {REPLANS}, got {self.replan!r}")
+        if not (np.isfinite(self.micro_motion) and self.micro_motion >= 0):
+            raise UserError(f"design.micro_motion must be a std >= 0 rad, got "
+                            f"{self.micro_motion!r}")
+        if not (self.shift_t0_s > 0 and self.shift_k_s_per_rad >= 0):
+            raise UserError(f"design.shift_t0_s must be > 0 s and shift_k_s_per_rad >= 0 s/rad, "
+                            f"got {self.shift_t0_s!r}, {self.shift_k_s_per_rad!r}")
+        if self.action == "shift" and (self.feedback or self.horizon != 1 or self.basis
+                                       or self.ensemble is not None or self.servo_lead):
+            raise UserError("design.action='shift' plans whole shifts open loop: it needs "
+                            "feedback=False, horizon=1, basis=0, no ensemble and no servo_lead")
 
     @classmethod
     def from_config(cls, config) -> GazeDesign:
@@ -135,12 +173,20 @@ class GazeDesign:
 
     @property
     def act_dim(self) -> int:
+        if self.action == "shift":
+            return shifts.act_dim(self.shifts)
         return 2 * (self.basis or self.horizon)
 
     @property
     def layout(self) -> ObservationLayout:
         """The frame observation this design's policy sees (its cues)."""
-        return ObservationLayout(time_to_go=self.time_to_go, speaking=self.speaking)
+        return ObservationLayout(time_to_go=self.time_to_go, speaking=self.speaking,
+                                 speech_age=self.speech_age)
+
+    @property
+    def timing(self) -> primitives.ShiftTiming:
+        """The duration of a shift of the `"shift"` action (s, from its amplitude)."""
+        return primitives.ShiftTiming(self.shift_t0_s, self.shift_k_s_per_rad)
 
     @property
     def num_plans(self) -> int:
@@ -148,11 +194,21 @@ class GazeDesign:
         return -(-self.horizon // self.execute) if self.ensemble is not None else 1
 
     def training_record(self) -> dict:
-        """The fields that shape what the agent learns (`TRAINING_FIELDS`)."""
-        return {k: getattr(self, k) for k in TRAINING_FIELDS}
+        """The fields that shape what the agent learns (`TRAINING_FIELDS`, and those of
+        `NEW_TRAINING_FIELDS` that differ from their defaults)."""
+        return {**{k: getattr(self, k) for k in TRAINING_FIELDS}, **_changed(
+            self, NEW_TRAINING_FIELDS)}
+
+    def execution_record(self) -> dict:
+        """How its plans are executed (`EXECUTION_FIELDS`, and those of
+        `NEW_EXECUTION_FIELDS` that differ from their defaults)."""
+        return {**{k: getattr(self, k) for k in EXECUTION_FIELDS}, **_changed(
+            self, NEW_EXECUTION_FIELDS)}
 
     def describe(self) -> str:
         """What the design is, in words (e.g. for a table's legend)."""
+        if self.action == "shift":
+            return self._describe_shift()
         what = {"change": "per-frame change of gaze", "setpoint": "absolute setpoints",
                 "goal_offset": "setpoints relative to the goal"}[self.action]
         if self.horizon > 1:
@@ -170,6 +226,25 @@ class GazeDesign:
             what += "; open loop"
         what += f"; servo ω = {self.servo_omega:g} rad/s"
         return what + (f", lead {self.servo_lead}" if self.servo_lead else "")
+
+    def _describe_shift(self) -> str:
+        what = ("decisive shifts: the onset of one shift to the goal" if self.shifts == 1 else
+                "decisive shifts: onsets of up to two shifts and where the first lands "
+                f"(asinh-scaled, {self.asinh_scale:g} rad knee)")
+        what += (f", minimum-jerk over {self.shift_t0_s:g} s + {self.shift_k_s_per_rad:g} s/rad")
+        cues = [c for c, on in (("time to go", self.time_to_go), ("speech", self.speaking),
+                                ("speech age", self.speech_age)) if on]
+        what += "; cues: " + (", ".join(cues) if cues else "none") + "; open loop"
+        what += ("; re-planned every frame until launched" if self.replan == "frame" else
+                 "; re-planned on events (speech change, landing) until launched")
+        if self.micro_motion:
+            what += f"; micro-motion {self.micro_motion:g} rad"
+        return what + f"; servo ω = {self.servo_omega:g} rad/s"
+
+
+def _changed(design: GazeDesign, names) -> dict:
+    defaults = GazeDesign()
+    return {k: getattr(design, k) for k in names if getattr(design, k) != getattr(defaults, k)}
 
 
 PAPER_PROTOCOL = GazeDesign()  # the paper: per-frame change, one step, no cues
@@ -249,6 +324,8 @@ def training_data(design: GazeDesign, eps: Episodes):
     bounds are fitted on."""
     layout = design.layout
     frame = episode_observations(eps, layout)
+    if design.action == "shift":
+        return _shift_training_data(design, eps, frame)
     if not design.feedback:  # the start gaze, zero velocity on every frame (as the env shows)
         frame = frame.copy()
         frame[..., layout.slice("gaze")] = eps.fac[:, :1]
@@ -264,3 +341,17 @@ def training_data(design: GazeDesign, eps: Episodes):
     pairs = {"observation": obs.reshape(-1, obs.shape[-1]).astype(np.float32),
              "action": act.reshape(-1, design.act_dim).astype(np.float32)}
     return pairs, env.reshape(-1, 2).astype(np.float32)
+
+
+def _shift_training_data(design: GazeDesign, eps: Episodes, frame: np.ndarray):
+    """`training_data` of the `"shift"` action: open-loop observations, the human's plan
+    seen from every frame (`shifts.targets`), and the human's gaze as the env's setpoint range."""
+    layout = design.layout
+    frame = frame.copy()
+    frame[..., layout.slice("gaze")] = eps.fac[:, :1]
+    frame[..., layout.slice("velocity")] = 0.0
+    obs = stack_history(frame)[:, :-1]
+    act = shifts.encode(shifts.targets(eps.fac, eps.fps, design.shifts), design.asinh_scale)
+    pairs = {"observation": obs.reshape(-1, obs.shape[-1]).astype(np.float32),
+             "action": act.reshape(-1, design.act_dim).astype(np.float32)}
+    return pairs, np.asarray(eps.fac, np.float32).reshape(-1, 2)

@@ -44,7 +44,12 @@ from flax import struct
 from ibc_jax import rollout
 from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze.episodes import SPEAKING_DIM, Episodes
-from ibc_jax.tasks.gaze.observation import HISTORY, frame_observations, time_to_go_fraction
+from ibc_jax.tasks.gaze.observation import (
+    HISTORY,
+    frame_observations,
+    speech_age_fraction,
+    time_to_go_fraction,
+)
 
 ACTION_KINDS = ("change", "setpoint")
 
@@ -80,7 +85,8 @@ class GazeParams:
     """Controller, timing and the replayed episode(s). `fps` [Hz] (the data's), `servo_omega`
     ω [rad/s] of the critically damped PD servo (kp = ω² [1/s²], kv = 2ω [1/s]); bounds `[2]`
     in rad/frame (changes) or rad (setpoints); `episode` one `EpisodeData` or a batch `[E]`;
-    `action_kind` "change" | "setpoint"; `time_to_go`, `speaking`: the observation cues;
+    `action_kind` "change" | "setpoint"; `time_to_go`, `speaking`, `speech_age`: the observation
+    cues;
     `feedback`: whether the observation shows the current gaze (the paper's) or the
     episode's start."""
 
@@ -97,6 +103,9 @@ class GazeParams:
     # facilitator's current gaze and velocity (an open-loop plan; `design.GazeDesign.feedback`).
     feedback: bool = struct.field(pytree_node=False, default=True)
     speaking: bool = struct.field(pytree_node=False, default=False)
+    # Frames since the speaking cue last changed inside the episode (`observation.
+    # speech_age_fraction`, causal).
+    speech_age: bool = struct.field(pytree_node=False, default=False)
     action_kind: str = struct.field(pytree_node=False, default="change")
 
     @classmethod
@@ -107,7 +116,7 @@ class GazeParams:
         if kwargs.get("action_kind", "change") not in ACTION_KINDS:
             raise UserError(f"action_kind must be one of {ACTION_KINDS}, got "
                             f"{kwargs['action_kind']!r}")
-        if kwargs.get("speaking") and episodes.speaking is None:
+        if (kwargs.get("speaking") or kwargs.get("speech_age")) and episodes.speaking is None:
             raise UserError("the speaking cue needs episodes with speech activity")
         a = np.asarray(actions).reshape(-1, 2)
         low = np.maximum(a.min(0), -np.pi / 2).astype(np.float32)
@@ -121,7 +130,7 @@ class GazeParams:
         if float(episodes.fps) != float(self.fps):
             raise UserError(f"episodes at {episodes.fps} fps, the environment runs at "
                             f"{self.fps} fps (the training data's)")
-        if self.speaking and episodes.speaking is None:
+        if (self.speaking or self.speech_age) and episodes.speaking is None:
             raise UserError("the speaking cue needs episodes with speech activity")
         return self.replace(episode=EpisodeData.from_episodes(episodes))
 
@@ -159,10 +168,12 @@ def _frame_obs(params: GazeParams, state_pos, obs_vel, k):
     ttg = jnp.reshape(time_to_go_fraction(k, last), (1, 1)) if params.time_to_go else None
     spk = (jax.lax.dynamic_index_in_dim(data.speaking, k, axis=0, keepdims=True)
            if params.speaking else None)
+    age = (jnp.reshape(speech_age_fraction(data.speaking, k, last, xp=jnp), (1, 1))
+           if params.speech_age else None)
     if not params.feedback:
         state_pos, obs_vel = data.start, jnp.zeros_like(obs_vel)
     return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, mask,
-                              xp=jnp, time_to_go=ttg, speaking=spk)[0]
+                              xp=jnp, time_to_go=ttg, speaking=spk, speech_age=age)[0]
 
 
 def reset(key: jax.Array, params: GazeParams):

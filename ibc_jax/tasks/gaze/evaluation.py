@@ -43,7 +43,7 @@ def rollout_agent(agent, state, params: GazeParams, eps: Episodes, seed: int,
     their frame rate (which must be the training data's, `params.fps`), executed by the servo
     of `design.servo_omega`; one jitted scan over the steps, the episodes batched."""
     params = params.with_episodes(eps).replace(servo_omega=float(design.servo_omega))
-    rollouts = make_rollouts(lambda s: design_policy(design, agent, s))
+    rollouts = make_rollouts(lambda s: design_policy(design, agent, s, float(params.fps)))
     pred, _ = rollouts(state, params, jax.random.key(seed))
     return np.asarray(pred)
 

@@ -12,6 +12,7 @@ rad/s, 0/1):
 | `mask` | 5 | 1 = that participant is present and its gaze usable on frame k |
 | `time_to_go` | 1 | optional cue: the fraction of the episode still to go, (49 − k) / 49 |
 | `speaking` | 6 | optional cue: speech per seat, the facilitator first, then the participants |
+| `speech_age` | 1 | optional causal cue: frames since the speaker last changed in the episode, / 49 |
 
 Padding to 5 participants lets 4- and 6-person sessions share one model (one `dim`). A policy
 sees the last `HISTORY` = 2 frames concatenated, [obs[k−1], obs[k]] (obs[0] tiled at k = 0).
@@ -34,19 +35,23 @@ FRAME_OBS_DIM = sum(n for _, n in _BASE_FIELDS)  # 21: the paper's observation
 
 @dataclasses.dataclass(frozen=True)
 class ObservationLayout:
-    """The frame observation's fields (module table); `time_to_go`, `speaking`: the cues."""
+    """The frame observation's fields (module table); `time_to_go`, `speaking`, `speech_age`:
+    the cues."""
 
     time_to_go: bool = False
     speaking: bool = False
+    speech_age: bool = False
 
     @property
     def fields(self) -> tuple[tuple[str, int], ...]:
         return _BASE_FIELDS + ((("time_to_go", 1),) if self.time_to_go else ()) + (
-            (("speaking", SPEAKING_DIM),) if self.speaking else ())
+            (("speaking", SPEAKING_DIM),) if self.speaking else ()) + (
+            (("speech_age", 1),) if self.speech_age else ())
 
     @property
     def dim(self) -> int:
-        """Values per frame: 21, + 1 with `time_to_go`, + 6 with `speaking`."""
+        """Values per frame: 21, + 1 with `time_to_go`, + 6 with `speaking`, + 1 with
+        `speech_age`."""
         return sum(n for _, n in self.fields)
 
     def slice(self, name: str) -> slice:
@@ -69,11 +74,11 @@ class ObservationLayout:
 
 
 def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=None,
-                       speaking=None):
+                       speaking=None, speech_age=None):
     """Per-frame observations `[..., K, dim]` (layout order) from `fac [..., K, 2]`,
     `vel [..., K, 2]`, `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]` (per
     episode) or `[..., K, 5]` (per frame), and the optional cues `time_to_go [..., K, 1]`,
-    `speaking [..., K, 6]`; `xp`: numpy or jax.numpy."""
+    `speaking [..., K, 6]`, `speech_age [..., K, 1]`; `xp`: numpy or jax.numpy."""
     k = fac.shape[-2]
     goal_k = xp.broadcast_to(goal[..., None, :], fac.shape[:-1] + (2,))
     flat_p = participants.reshape(participants.shape[:-2] + (2 * MAX_PARTICIPANTS,))
@@ -85,7 +90,26 @@ def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=Non
         parts.append(xp.broadcast_to(time_to_go, fac.shape[:-1] + (1,)))
     if speaking is not None:
         parts.append(xp.asarray(speaking, fac.dtype))
+    if speech_age is not None:
+        parts.append(xp.asarray(speech_age, fac.dtype))
     return xp.concatenate(parts, axis=-1)
+
+
+def speech_age_fraction(speaking, k, last: int, xp=np):
+    """The `speech_age` cue at frame(s) `k`: (k − the last frame j ≤ k on which the speaking
+    track `speaking [..., K, 6]` differs from frame j − 1, or 0 if none) / `last` — frames since
+    the speaker last changed inside the episode, in episode lengths (causal: frames ≤ k only).
+    `k`: an int / 0-d array (→ `[...]`) or `[K]` (→ `[..., K]`); numpy or jax."""
+    s = xp.asarray(speaking)
+    changed = xp.any(s[..., 1:, :] != s[..., :-1, :], axis=-1)          # [..., K - 1]
+    frames = xp.arange(1, s.shape[-2])                                  # change at frame j
+    k = xp.asarray(k)
+    upto = frames <= k[..., None] if k.ndim else frames <= k            # [K, K - 1] or [K - 1]
+    if k.ndim:
+        last_change = xp.max(xp.where(changed[..., None, :] & upto, frames, 0), axis=-1)
+    else:
+        last_change = xp.max(xp.where(changed & upto, frames, 0), axis=-1)
+    return (k - last_change) / last
 
 
 def time_to_go_fraction(k, last: int):
@@ -105,9 +129,14 @@ def episode_observations(eps: Episodes, layout: ObservationLayout = ObservationL
         raise UserError("the speaking cue needs episodes with speech activity: the gaze tables "
                         "have no 'speaking' column (add one from an RTTM file with "
                         "data_prep.gaze.importers.add_rttm)")
+    if layout.speech_age and eps.speaking is None:
+        raise UserError("the speech_age cue needs episodes with speech activity")
+    age = (speech_age_fraction(eps.speaking, np.arange(length), length - 1)[..., None]
+           if layout.speech_age else None)
     return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.frame_mask,
                               time_to_go=ttg,
-                              speaking=eps.speaking if layout.speaking else None)
+                              speaking=eps.speaking if layout.speaking else None,
+                              speech_age=age)
 
 
 def stack_history(frame_obs: np.ndarray) -> np.ndarray:

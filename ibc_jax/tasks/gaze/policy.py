@@ -9,18 +9,33 @@ IBC inference options it honours: `inference.warm_start` starts each re-plan's c
 previous plan advanced by `execute` steps (`rollout.shift_plan`), the first plan cold;
 `inference.coherence` prefers, among the samples, the plan nearest that one; `inference.average`
 = m > 1 makes a plan the (weighted) mean of its m best samples, decoded (rad) first.
+
+`shift_policy(design, agent, state, fps)` runs the `"shift"` action (`ibc_jax.tasks.gaze.shifts`):
+decisive minimum-jerk shifts whose onsets (and, with two, the first landing) the agent plans, the
+rest of the time a fixation (module doc of `shift_policy`).
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+from flax import struct
 
 from ibc_jax import rollout
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze import primitives, shifts
 from ibc_jax.tasks.gaze.design import GazeDesign, decode, encode
+from ibc_jax.tasks.gaze.observation import HISTORY
 
 
-def design_policy(design: GazeDesign, agent, agent_state) -> rollout.Policy:
-    """The batch policy of a trained `IBCAgent` / `MSEAgent` under `design` (module doc)."""
+def design_policy(design: GazeDesign, agent, agent_state, fps: float | None = None
+                  ) -> rollout.Policy:
+    """The batch policy of a trained `IBCAgent` / `MSEAgent` under `design` (module doc);
+    `fps` (the episodes' frame rate) is needed by the `"shift"` action's shift durations."""
+    if design.action == "shift":
+        if fps is None:
+            raise UserError("design.action='shift' needs the episodes' frame rate (fps)")
+        return shift_policy(design, agent, agent_state, fps)
     if design.horizon == 1 and design.action == "change" and design.scale == "linear":
         return rollout.agent_policy(agent, agent_state)
     layout = design.layout
@@ -50,3 +65,119 @@ def design_policy(design: GazeDesign, agent, agent_state) -> rollout.Policy:
     return rollout.chunk_policy(plan, design.horizon, design.execute, design.num_plans,
                                 design.ensemble, warm_plan if warm else None,
                                 lead=design.servo_lead)
+
+
+# Below this distance (rad) from the goal a fixation needs no shift; the last shift lands on the
+# goal itself.
+AT_GOAL = 0.005
+# An intermediate landing this close (rad) to the goal is the goal: the plan is one shift.
+SNAP = 0.05
+
+
+class ShiftCarry(struct.PyTreeNode):
+    """What the shift policy carries, per episode `[E]` (angles rad, times in frames):
+    the current movement from `origin [E, 2]` to `landing [E, 2]` starting at step `onset` and
+    lasting `duration` frames (a fixation at `landing` once over; `duration` 0 before the first
+    shift), `count` shifts made (2 = the one to the goal made), the `plan [E, 4]` (absolute
+    onsets T1, T2 in frames and the first landing L1, world rad) and the frame `k` (scalar)."""
+
+    origin: jnp.ndarray
+    landing: jnp.ndarray
+    onset: jnp.ndarray
+    duration: jnp.ndarray
+    count: jnp.ndarray
+    plan: jnp.ndarray
+    k: jnp.ndarray
+
+
+def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.Policy:
+    """Decisive shifts (`design.action == "shift"`), a batch policy for the env's `"setpoint"`
+    actions.
+
+    Each frame k the agent's plan is decoded (`shifts.decode`: onsets relative to k, the first
+    landing relative to the goal) and, when re-planning is due (`design.replan`: every frame, or
+    on the first frame, a change of the speaking cue between the two frames of the history and
+    the frame a shift lands), becomes the carried plan of absolute onsets. While the head is not
+    moving, a shift is launched at frame k when the plan's onset for the next shift is ≤ k, or
+    when the goal could not be reached by frame 49 any later (its duration D: k + D ≥ 49); it
+    goes to the goal, or, with `design.shifts = 2` and as the first shift, to the planned
+    landing L1 when L1 is more than `SNAP` from the goal and both shifts fit before frame 49. A
+    launched shift is executed to its end without re-planning: the setpoint of frame k + 1 is
+    `primitives.shift_position(origin, landing, onset, D, k + 1)`, D = the design's timing of
+    its amplitude in whole frames, plus N(0, micro_motion²) per axis. No shift is launched
+    within `AT_GOAL` of the goal. With `inference.average` = m > 1 the plan is the mean of the
+    agent's m best samples, decoded first."""
+    layout = design.layout
+    dim = layout.dim
+    inference = getattr(agent.config, "inference", None)
+    average = inference is not None and inference.average > 1
+    timing = design.timing
+    last = float(shifts.LAST_FRAME)
+
+    def frames(amplitude):
+        return jnp.ceil(timing.frames(amplitude, fps, xp=jnp))
+
+    def predict(hist, key):  # [E, 4] env units: Δ1, L1 − goal, Δ2 (zeros for what is unused)
+        if average:
+            best, w = agent.best_actions(agent_state, hist, key)
+            raw = jnp.sum(w[..., None] * shifts.decode(best, design.asinh_scale, xp=jnp), -2)
+        else:
+            raw = shifts.decode(agent.act(agent_state, hist, key), design.asinh_scale, xp=jnp)
+        if design.shifts == 1:
+            return jnp.concatenate([raw, jnp.zeros(raw.shape[:-1] + (2,)),
+                                    jnp.full(raw.shape[:-1] + (1,), shifts.NONE_ONSET)], -1)
+        return raw
+
+    def init(key, obs, hist):
+        start = layout.get(obs, "gaze")                       # open loop: the episode's start
+        e = start.shape[0]
+        return ShiftCarry(origin=start, landing=start, onset=jnp.zeros(e),
+                          duration=jnp.zeros(e), count=jnp.zeros(e, jnp.int32),
+                          plan=jnp.full((e, 4), shifts.NONE_ONSET),
+                          k=jnp.zeros((), jnp.int32))
+
+    def act(c: ShiftCarry, obs, hist, key):
+        k_plan, k_noise = jax.random.split(key)
+        kf = c.k.astype(jnp.float32)
+        goal = layout.get(obs, "goal")
+        raw = predict(hist, k_plan)
+        new = jnp.concatenate([kf + raw[:, :1], goal + raw[:, 1:3], kf + raw[:, 3:]], -1)
+        end = c.onset + c.duration
+        landed = (c.count > 0) & (kf == end)
+        if design.replan == "frame":
+            replan = jnp.ones_like(landed)
+        else:
+            spoken = layout.get(hist[:, (HISTORY - 1) * dim:], "speaking")
+            before = layout.get(hist[:, (HISTORY - 2) * dim:(HISTORY - 1) * dim], "speaking")
+            replan = (c.k == 0) | landed | jnp.any(spoken != before, axis=-1)
+        plan = jnp.where(replan[:, None], new, c.plan)
+        moving = kf < end
+        pos = c.landing
+        to_goal = jnp.linalg.norm(goal - pos, axis=-1)
+        d_goal = frames(to_goal)
+        mid = plan[:, 1:3]
+        d_mid = frames(jnp.linalg.norm(mid - pos, axis=-1))
+        d_back = frames(jnp.linalg.norm(goal - mid, axis=-1))
+        use_mid = ((c.count == 0) & (design.shifts == 2)
+                   & (jnp.linalg.norm(mid - goal, axis=-1) > SNAP)
+                   & (kf + d_mid + d_back <= last))
+        due = jnp.where(c.count == 0, plan[:, 0] <= kf, plan[:, 3] <= kf)
+        deadline = kf + d_goal >= last
+        launch = (~moving) & (c.count < 2) & (to_goal > AT_GOAL) & (due | deadline)
+        use_mid = use_mid & ~deadline
+        target = jnp.where(use_mid[:, None], mid, goal)
+        duration = jnp.where(use_mid, d_mid, d_goal)
+        c = c.replace(
+            origin=jnp.where(launch[:, None], pos, c.origin),
+            landing=jnp.where(launch[:, None], target, c.landing),
+            onset=jnp.where(launch, kf, c.onset),
+            duration=jnp.where(launch, duration, c.duration),
+            count=jnp.where(launch, jnp.where(use_mid, 1, 2), c.count), plan=plan)
+        setpoint = primitives.shift_position(c.origin, c.landing, c.onset,
+                                             jnp.maximum(c.duration, 1.0), kf + 1.0, xp=jnp)
+        if design.micro_motion:
+            setpoint = setpoint + design.micro_motion * jax.random.normal(k_noise,
+                                                                          setpoint.shape)
+        return setpoint, c.replace(k=c.k + 1)
+
+    return rollout.Policy(init=init, act=act)

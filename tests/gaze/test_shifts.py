@@ -1,0 +1,221 @@
+"""Decisive shifts: the training targets of the `"shift"` action, the speech-age cue and the
+policy that executes the plans (`ibc_jax.tasks.gaze.shifts`, `.policy.shift_policy`)."""
+
+import dataclasses
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from data_prep.gaze.simulator import SimConfig, simulate_session
+from data_prep.gaze.windows import make_episodes
+from ibc_jax import rollout
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze import design as gd
+from ibc_jax.tasks.gaze import primitives, shifts
+from ibc_jax.tasks.gaze.env import ENV, GazeParams, make_rollouts
+from ibc_jax.tasks.gaze.observation import episode_observations, speech_age_fraction
+from ibc_jax.tasks.gaze.policy import AT_GOAL, design_policy
+
+FPS = 30.0
+SHIFT = gd.GazeDesign(action="shift", shifts=2, asinh_scale=0.02, time_to_go=True,
+                      speaking=True, speech_age=True, feedback=False)
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    table, _ = simulate_session(SimConfig(num_people=6, num_frames=1200), seed=11)
+    eps, _ = make_episodes(table, stride=30)
+    return eps.take(np.arange(4))
+
+
+def two_shifts():
+    """One hand-made episode `[1, 50, 2]`: at (0, 0) until a 9-frame minimum-jerk shift to
+    (0.5, 0) starting at step 10, then one of 9 frames to (0.5, −0.45) from step 30."""
+    k = np.arange(50)
+    x = np.zeros((50, 2))
+    x[:, 0] = 0.5 * primitives.min_jerk((k - 10) / 9)
+    x[:, 1] = -0.45 * primitives.min_jerk((k - 30) / 9)
+    return x[None]
+
+
+def test_targets_of_a_hand_made_episode():
+    fac = two_shifts()
+    on, off = primitives.shift_extents(fac[0], FPS)
+    assert list(on) == [10, 30] and list(off) == [19, 39]   # the slow ends belong to the shift
+    p = shifts.plans(fac, FPS)
+    np.testing.assert_allclose(p[0], [10, 0.5, 0.0, 30], atol=1e-9)
+    t = shifts.targets(fac, FPS, shifts=2)
+    assert t.shape == (1, 49, 4)
+    np.testing.assert_allclose(t[0, 0], [10, 0.0, 0.45, 30], atol=1e-9)  # L1 − goal
+    np.testing.assert_allclose(t[0, 25], [-15, 0.0, 0.45, 5], atol=1e-9)  # overdue: < 0
+    np.testing.assert_allclose(shifts.targets(fac, FPS, shifts=1)[0, 7], [3.0])
+    # No shift: the onsets are censored past the episode, the landing is the goal.
+    still = np.full((1, 50, 2), 0.2)
+    np.testing.assert_allclose(shifts.plans(still, FPS)[0], [60, 0.2, 0.2, 60])
+    np.testing.assert_allclose(shifts.targets(still, FPS, 2)[0, 48], [12, 0, 0, 12])
+    # One shift: no second onset.
+    one = fac.copy()
+    one[0, :, 1] = 0.0
+    np.testing.assert_allclose(shifts.plans(one, FPS)[0], [10, 0.5, 0.0, 60], atol=1e-9)
+
+
+def test_encode_decode_round_trip_and_training_pairs(episodes):
+    a = np.array([[-12.0, 0.001, -0.4, 33.0], [60.0, 0.0, 0.0, 60.0]])
+    u = shifts.encode(a, 0.02)
+    np.testing.assert_allclose(u[0], [-12 / 49, 0.02 * np.arcsinh(0.05), -0.02 * np.arcsinh(20),
+                                      33 / 49])
+    np.testing.assert_allclose(shifts.decode(u, 0.02), a, atol=1e-12)
+    np.testing.assert_allclose(shifts.decode(shifts.encode(a[:, :1], 0.02), 0.02), a[:, :1])
+    pairs, env = gd.training_data(SHIFT, episodes)
+    assert pairs["observation"].shape == (4 * 49, 2 * SHIFT.layout.dim) and SHIFT.layout.dim == 29
+    assert pairs["action"].shape == (4 * 49, 4) and env.shape == (4 * 50, 2)
+    np.testing.assert_allclose(shifts.decode(pairs["action"].astype(float), 0.02),
+                               shifts.targets(episodes.fac, FPS, 2).reshape(-1, 4), atol=1e-5)
+    # Open loop: every frame shows the start gaze and no velocity.
+    obs = pairs["observation"].reshape(4, 49, -1)
+    np.testing.assert_allclose(obs[:, :, :2], np.repeat(episodes.fac[:, :1], 49, 1), atol=1e-6)
+    np.testing.assert_array_equal(obs[:, :, 2:4], 0.0)
+
+
+def test_speech_age_by_hand_and_in_the_env(episodes):
+    spk = np.zeros((50, 6))
+    spk[5:, 1] = 1.0                      # participant 1 starts speaking at frame 5 ...
+    spk[20:, 1], spk[20:, 0] = 0.0, 1.0   # ... the facilitator takes over at frame 20
+    age = speech_age_fraction(spk, np.arange(50), 49) * 49
+    np.testing.assert_allclose(age[[0, 3, 5, 10, 19, 20, 25, 49]], [0, 3, 0, 5, 14, 0, 5, 29])
+    np.testing.assert_allclose(float(speech_age_fraction(jnp.asarray(spk), jnp.asarray(10), 49,
+                                                         xp=jnp)) * 49, 5.0, rtol=1e-6)
+    # The env shows the same cue as the training pairs.
+    pairs, env_actions = gd.training_data(SHIFT, episodes)
+    params = GazeParams.create(episodes, env_actions, action_kind="setpoint", time_to_go=True,
+                               speaking=True, speech_age=True, feedback=False)
+    hold = rollout.Policy(init=lambda k, o, h: jnp.zeros((), jnp.int32),
+                          act=lambda t, o, h, k: (jnp.asarray(episodes.fac[:, 0]), t + 1))
+    traj, _ = rollout.make_rollout(ENV, lambda _: hold, 2, batch_policy=True)(
+        None, params, jax.random.key(0))
+    seen = np.asarray(traj["history"]).reshape(-1, 58)
+    np.testing.assert_allclose(seen[:, [28, 57]], pairs["observation"][:, [28, 57]], atol=1e-6)
+    frame = episode_observations(episodes, SHIFT.layout)
+    assert frame.shape == (4, 50, 29)
+
+
+class PlanAgent:
+    """A stand-in agent whose plan is fixed absolute onsets (frames) and a landing offset from
+    the goal (rad), read back relative to the frame it acts on (from the time-to-go cue)."""
+
+    config = SimpleNamespace(inference=None)
+
+    def __init__(self, design, t1, offset=(0.0, 0.0), t2=shifts.NONE_ONSET, relative=None):
+        self.design, self.t1, self.offset, self.t2, self.relative = design, t1, offset, t2, relative
+
+    def act(self, state, hist, key):
+        k = jnp.round(49.0 * (1.0 - self.design.layout.latest(hist, "time_to_go")))  # [E, 1]
+        if self.relative is not None:  # always `relative` frames from now
+            plan = jnp.concatenate([jnp.full_like(k, self.relative),
+                                    jnp.broadcast_to(jnp.asarray(self.offset), k.shape[:1] + (2,)),
+                                    jnp.full_like(k, shifts.NONE_ONSET)], -1)
+        else:
+            plan = jnp.concatenate([self.t1 - k, jnp.broadcast_to(jnp.asarray(self.offset),
+                                                                  k.shape[:1] + (2,)),
+                                    self.t2 - k], -1)
+        return shifts.encode(plan[:, :self.design.act_dim], self.design.asinh_scale, xp=jnp)
+
+
+def hand_rollout(start, goal, plan, design, fps=FPS):
+    """The shift policy by hand, one frame at a time (the docstring of `shift_policy`)."""
+    t1, mid, t2 = plan
+    timing = design.timing
+    frames = lambda a: float(np.ceil(timing.frames(np.linalg.norm(a), fps)))
+    x = [np.asarray(start, float)]
+    pos, origin, landing, onset, dur, count = start, start, start, 0.0, 0.0, 0
+    for k in range(49):
+        if k >= onset + dur and count < 2 and np.linalg.norm(goal - pos) > AT_GOAL:
+            deadline = k + frames(goal - pos) >= 49
+            due = (t1 if count == 0 else t2) <= k
+            if due or deadline:
+                use_mid = (count == 0 and design.shifts == 2 and not deadline
+                           and np.linalg.norm(mid - goal) > 0.05
+                           and k + frames(mid - pos) + frames(goal - mid) <= 49)
+                target = mid if use_mid else goal
+                origin, landing, onset, dur = pos, target, float(k), frames(target - pos)
+                count = 1 if use_mid else 2
+        x.append(primitives.shift_position(origin, landing, onset, max(dur, 1.0), k + 1))
+        pos = landing
+    return np.stack(x)
+
+
+@pytest.mark.parametrize("case", ["two", "one", "late", "none"])
+def test_shift_policy_rollout_equals_a_hand_loop(episodes, case):
+    """The jitted rollout (env at ω = 300, one `lax.scan`) follows the hand loop within the
+    servo's residual, and lands on the goal."""
+    d = SHIFT if case != "one" else dataclasses.replace(SHIFT, shifts=1)
+    t1, off, t2 = {"two": (6, (0.3, -0.2), 24), "one": (12, (0, 0), 60),
+                   "late": (40, (0.3, 0.1), 60), "none": (60, (0, 0), 60)}[case]
+    agent = PlanAgent(d, t1, off, t2)
+    pairs, env_actions = gd.training_data(d, episodes)
+    params = GazeParams.create(episodes, np.array([[-1.5, -1.5], [1.5, 1.5]]),
+                               action_kind="setpoint", time_to_go=True, speaking=True,
+                               speech_age=True, feedback=False)
+    pred, _ = make_rollouts(lambda s: design_policy(d, agent, s, FPS))(None, params,
+                                                                      jax.random.key(0))
+    pred = np.asarray(pred)
+    for e in range(len(episodes)):
+        start, goal = episodes.fac[e, 0], episodes.goal[e]
+        want = hand_rollout(start, goal, (t1, goal + np.asarray(off), t2), d)
+        np.testing.assert_allclose(pred[e], want, atol=2e-3)
+        assert np.linalg.norm(pred[e, -1] - goal) < 2e-3
+    if case == "two":  # two decisive shifts, the first launched at frame 6
+        speed = np.linalg.norm(np.diff(pred[0], axis=0), axis=-1) * FPS
+        assert speed[:6].max() < 1e-2 and speed[6] > 1e-2
+
+
+def test_event_replanning_holds_a_plan_that_frame_replanning_postpones(episodes):
+    """An agent that always answers 'in 5 frames': re-planned every frame, the shift never
+    comes due and waits for the deadline; re-planned on events (here only the first frame and
+    speaker changes), it is launched 5 frames after the last plan."""
+    ep = episodes.take(np.arange(1))
+    ep.speaking[:] = 0.0                                   # no speaker change: one plan
+    params = GazeParams.create(ep, np.array([[-1.5, -1.5], [1.5, 1.5]]), action_kind="setpoint",
+                               time_to_go=True, speaking=True, speech_age=True, feedback=False)
+    onsets = {}
+    for replan in ("frame", "event"):
+        d = dataclasses.replace(SHIFT, shifts=1, replan=replan)
+        pred, _ = make_rollouts(lambda s, d=d: design_policy(d, PlanAgent(d, 0, relative=5.0),
+                                                             s, FPS))(None, params,
+                                                                      jax.random.key(0))
+        speed = np.linalg.norm(np.diff(np.asarray(pred)[0], axis=0), axis=-1)
+        onsets[replan] = int(np.argmax(speed > 1e-4))
+    amp = np.linalg.norm(ep.goal[0] - ep.fac[0, 0])
+    assert amp > 0.05
+    assert onsets["event"] == 5
+    assert onsets["frame"] == 49 - int(np.ceil(SHIFT.timing.frames(amp, FPS)))
+
+
+def test_micro_motion_and_design_checks(episodes):
+    d = dataclasses.replace(SHIFT, shifts=1, micro_motion=0.003)
+    params = GazeParams.create(episodes, np.array([[-1.5, -1.5], [1.5, 1.5]]),
+                               action_kind="setpoint", time_to_go=True, speaking=True,
+                               speech_age=True, feedback=False)
+    still = dataclasses.replace(d, micro_motion=0.0)
+    run = lambda d: np.asarray(make_rollouts(lambda s: design_policy(
+        d, PlanAgent(d, 20), s, FPS))(None, params, jax.random.key(3))[0])
+    residual = run(d) - run(still)
+    assert 0.0025 < residual[:, 1:].std() < 0.0035          # N(0, 0.003²) per frame and axis
+    with pytest.raises(UserError, match="needs feedback=False"):
+        gd.GazeDesign(action="shift")
+    with pytest.raises(UserError, match="design.shifts must be 1 or 2"):
+        dataclasses.replace(SHIFT, shifts=3)
+    with pytest.raises(UserError, match="needs the episodes' frame rate"):
+        design_policy(SHIFT, PlanAgent(SHIFT, 10), None)
+    # The fields added with the shift action stay out of older designs' records.
+    assert set(gd.PAPER_PROTOCOL.training_record()) == set(gd.TRAINING_FIELDS)
+    assert set(gd.PAPER_PROTOCOL.execution_record()) == set(gd.EXECUTION_FIELDS)
+    assert SHIFT.training_record()["shifts"] == 2
+    assert dataclasses.replace(SHIFT, replan="event").training_record() == SHIFT.training_record()
+    assert SHIFT.describe().startswith("decisive shifts: onsets of up to two shifts")
+    # The fixation noise estimate of a white series of std 0.003 rad.
+    noisy = 0.003 * np.random.default_rng(0).standard_normal((200, 50, 2))
+    np.testing.assert_allclose(shifts.fixation_noise(noisy, FPS), 0.003, rtol=0.1)
