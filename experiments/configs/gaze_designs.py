@@ -46,6 +46,9 @@ CUES = {
     # The same with a causal cue: frames since the speaker last changed inside the episode.
     "time_speech_age_open_loop": dict(time_to_go=True, speaking=True, speech_age=True,
                                       feedback=False),
+    # ... and the head's velocity on the episode's first frame (a shift under way at its start).
+    "time_speech_age_velocity_open_loop": dict(time_to_go=True, speaking=True, speech_age=True,
+                                               start_velocity=True, feedback=False),
 }
 # Short-run Langevin chains: 10 iterations sized like the original 100 (step 1.0, noise 0.3,
 # per-step clip 0.5); "near_expert": 16 counter-examples, half of them started at the expert
@@ -103,8 +106,8 @@ DESIGNS = {
     "facilitator": Recipe("goal_offset_chunks", "time_speech_open_loop", "near_expert",
                           "coherent_mean16", "replan4_soft"),
     # Decisive shifts (issue #22): a plan of up to two minimum-jerk shifts, its onsets learned.
-    "decisive": Recipe("shift_plan", "time_speech_age_open_loop", "near_expert", "mean16",
-                       "shift_frame"),
+    "decisive": Recipe("shift_plan", "time_speech_age_velocity_open_loop", "near_expert",
+                       "mean16", "shift_frame"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
 # design: without chunks there are no 4 steps per plan to execute.
@@ -115,7 +118,8 @@ ABLATIONS = {"facilitator": {"action": ("goal_offset_steps", "setpoint_chunks",
                              "cues": ("time_open_loop", "open_loop"),
                              "sampler": ("original",), "inference": ("argmin",),
                              "execution": ("replan4",)},
-             "decisive": {"action": ("shift_onset",), "cues": ("time_speech_open_loop",),
+             "decisive": {"action": ("shift_onset",),
+                          "cues": ("time_speech_age_open_loop", "time_speech_open_loop"),
                           "inference": ("argmin",),
                           "execution": ("shift_event", "shift_frame_still")}}
 

@@ -131,7 +131,8 @@ def prepare_training(agent_config, train_eps: Episodes, design: GazeDesign):
     params = GazeParams.create(train_eps, env_actions, action_kind=design.env_kind,
                                servo_omega=float(design.servo_omega),
                                time_to_go=design.time_to_go, speaking=design.speaking,
-                               speech_age=design.speech_age, feedback=design.feedback)
+                               speech_age=design.speech_age, feedback=design.feedback,
+                               start_velocity=design.start_velocity)
     agent = configs.make_agent(agent_config, data["observation"].shape[1], design.act_dim)
     norm = fit_normalization(data["observation"], data["action"], data["action"].min(0),
                              data["action"].max(0), agent.action_norm)

@@ -100,6 +100,19 @@ def test_speech_age_by_hand_and_in_the_env(episodes):
     np.testing.assert_allclose(seen[:, [28, 57]], pairs["observation"][:, [28, 57]], atol=1e-6)
     frame = episode_observations(episodes, SHIFT.layout)
     assert frame.shape == (4, 50, 29)
+    # With `start_velocity`, the open-loop velocity field is the episode's first frame's.
+    moving = dataclasses.replace(SHIFT, start_velocity=True)
+    pairs, _ = gd.training_data(moving, episodes)
+    params = params.replace(start_velocity=True)
+    traj, _ = rollout.make_rollout(ENV, lambda _: hold, 2, batch_policy=True)(
+        None, params, jax.random.key(0))
+    seen = np.asarray(traj["history"]).reshape(4, 49, 58)
+    np.testing.assert_allclose(seen[..., 31:33], pairs["observation"].reshape(4, 49, 58)[
+        ..., 31:33], atol=1e-5)
+    np.testing.assert_allclose(seen[..., 31:33], np.repeat(episodes.vel[:, :1], 49, 1),
+                               atol=1e-5)
+    with pytest.raises(UserError, match="open-loop cue"):
+        gd.GazeDesign(start_velocity=True)
 
 
 class PlanAgent:

@@ -50,7 +50,9 @@
   the executed setpoints (a head's fixational micro-motion and its estimator's noise, which the
   human's trajectories carry). Open loop only (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
-  (`observation.speech_age_fraction`).
+  (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
+  the episode's start velocity (frames −1 → 0: a shift under way when the episode begins)
+  instead of zero.
 
 The fields split into what a design trains (`TRAINING_FIELDS`: the action representation and
 the cues) and how its plans are executed (`EXECUTION_FIELDS`); designs that differ only in the
@@ -82,7 +84,7 @@ TRAINING_FIELDS = ("action", "horizon", "scale", "asinh_scale", "time_to_go", "s
 EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 # Fields added with the "shift" action: in a record only where they differ from their defaults,
 # so the designs that came before them keep their run directories.
-NEW_TRAINING_FIELDS = ("shifts", "speech_age")
+NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad")
 
 
@@ -105,6 +107,7 @@ class GazeDesign:
     servo_lead: int = 0
     shifts: int = 1
     speech_age: bool = False
+    start_velocity: bool = False
     replan: str = "frame"
     micro_motion: float = 0.0
     shift_t0_s: float = 0.25
@@ -149,6 +152,8 @@ class GazeDesign:
         if not (self.shift_t0_s > 0 and self.shift_k_s_per_rad >= 0):
             raise UserError(f"design.shift_t0_s must be > 0 s and shift_k_s_per_rad >= 0 s/rad, "
                             f"got {self.shift_t0_s!r}, {self.shift_k_s_per_rad!r}")
+        if self.start_velocity and self.feedback:
+            raise UserError("design.start_velocity is an open-loop cue (feedback=False)")
         if self.action == "shift" and (self.feedback or self.horizon != 1 or self.basis
                                        or self.ensemble is not None or self.servo_lead):
             raise UserError("design.action='shift' plans whole shifts open loop: it needs "
@@ -233,7 +238,8 @@ class GazeDesign:
                 f"(asinh-scaled, {self.asinh_scale:g} rad knee)")
         what += (f", minimum-jerk over {self.shift_t0_s:g} s + {self.shift_k_s_per_rad:g} s/rad")
         cues = [c for c, on in (("time to go", self.time_to_go), ("speech", self.speaking),
-                                ("speech age", self.speech_age)) if on]
+                                ("speech age", self.speech_age),
+                                ("start velocity", self.start_velocity)) if on]
         what += "; cues: " + (", ".join(cues) if cues else "none") + "; open loop"
         what += ("; re-planned every frame until launched" if self.replan == "frame" else
                  "; re-planned on events (speech change, landing) until launched")
@@ -329,7 +335,7 @@ def training_data(design: GazeDesign, eps: Episodes):
     if not design.feedback:  # the start gaze, zero velocity on every frame (as the env shows)
         frame = frame.copy()
         frame[..., layout.slice("gaze")] = eps.fac[:, :1]
-        frame[..., layout.slice("velocity")] = 0.0
+        frame[..., layout.slice("velocity")] = eps.vel[:, :1] if design.start_velocity else 0.0
     obs = stack_history(frame)[:, :-1]
     targets = chunk_targets(design, eps)                       # [E, 49, H, 2]
     act = encode(design, targets)                              # [E, 49, act_dim]
@@ -349,7 +355,7 @@ def _shift_training_data(design: GazeDesign, eps: Episodes, frame: np.ndarray):
     layout = design.layout
     frame = frame.copy()
     frame[..., layout.slice("gaze")] = eps.fac[:, :1]
-    frame[..., layout.slice("velocity")] = 0.0
+    frame[..., layout.slice("velocity")] = eps.vel[:, :1] if design.start_velocity else 0.0
     obs = stack_history(frame)[:, :-1]
     act = shifts.encode(shifts.targets(eps.fac, eps.fps, design.shifts), design.asinh_scale)
     pairs = {"observation": obs.reshape(-1, obs.shape[-1]).astype(np.float32),

@@ -106,6 +106,9 @@ class GazeParams:
     # Frames since the speaking cue last changed inside the episode (`observation.
     # speech_age_fraction`, causal).
     speech_age: bool = struct.field(pytree_node=False, default=False)
+    # Open loop only: the velocity field shows the episode's start velocity (frames −1 → 0, the
+    # recorded head's; causal) instead of zero.
+    start_velocity: bool = struct.field(pytree_node=False, default=False)
     action_kind: str = struct.field(pytree_node=False, default="change")
 
     @classmethod
@@ -171,7 +174,8 @@ def _frame_obs(params: GazeParams, state_pos, obs_vel, k):
     age = (jnp.reshape(speech_age_fraction(data.speaking, k, last, xp=jnp), (1, 1))
            if params.speech_age else None)
     if not params.feedback:
-        state_pos, obs_vel = data.start, jnp.zeros_like(obs_vel)
+        state_pos = data.start
+        obs_vel = data.start_vel if params.start_velocity else jnp.zeros_like(obs_vel)
     return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, mask,
                               xp=jnp, time_to_go=ttg, speaking=spk, speech_age=age)[0]
 
