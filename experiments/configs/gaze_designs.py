@@ -66,6 +66,9 @@ INFERENCES = {
     # its 16 best samples, in radians.
     "coherent_mean16": {"inference.coherence": 2.0, "inference.average": 16},
     "mean16": {"inference.average": 16},  # the mean of the 16 best samples, decoded
+    # The mean of the 64 best: on the `run` schedule every sample, near the model's posterior
+    # mean (for an onset, what a squared error on positions prefers to the mode).
+    "mean64": {"inference.average": 64},
 }
 EXECUTIONS = {
     "every_step": {},  # one step per plan, the stiff servo (ω = 300 rad/s)
@@ -120,7 +123,7 @@ ABLATIONS = {"facilitator": {"action": ("goal_offset_steps", "setpoint_chunks",
                              "execution": ("replan4",)},
              "decisive": {"action": ("shift_onset",),
                           "cues": ("time_speech_age_open_loop", "time_speech_open_loop"),
-                          "inference": ("argmin",),
+                          "inference": ("argmin", "mean64"),
                           "execution": ("shift_event", "shift_frame_still")}}
 
 

@@ -177,8 +177,8 @@ def test_design_validation_description_and_training_record():
     soft = dataclasses.replace(d, execute=2, ensemble=None, servo_omega=20.0, servo_lead=1)
     assert soft.training_record() == d.training_record()
     assert dataclasses.replace(d, horizon=4).training_record() != d.training_record()
-    assert set(gd.TRAINING_FIELDS) | set(gd.EXECUTION_FIELDS) == {
-        f.name for f in dataclasses.fields(gd.GazeDesign)}
+    assert set(gd.TRAINING_FIELDS) | set(gd.EXECUTION_FIELDS) | set(gd.NEW_TRAINING_FIELDS) | set(
+        gd.NEW_EXECUTION_FIELDS) == {f.name for f in dataclasses.fields(gd.GazeDesign)}
 
 
 @pytest.mark.parametrize("feedback", [True, False])

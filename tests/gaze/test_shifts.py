@@ -232,3 +232,14 @@ def test_micro_motion_and_design_checks(episodes):
     # The fixation noise estimate of a white series of std 0.003 rad.
     noisy = 0.003 * np.random.default_rng(0).standard_normal((200, 50, 2))
     np.testing.assert_allclose(shifts.fixation_noise(noisy, FPS), 0.003, rtol=0.1)
+
+
+def test_the_decisive_design_resolves():
+    from experiments.configs import gaze_designs
+
+    d = gaze_designs.get("decisive")
+    assert d.gaze == gd.GazeDesign(action="shift", shifts=2, asinh_scale=0.02, time_to_go=True,
+                                   speaking=True, speech_age=True, start_velocity=True,
+                                   feedback=False, replan="frame", micro_motion=0.003)
+    assert d.ibc["inference.average"] == 16 and d.ibc["ibc.num_counter_examples"] == 16
+    assert gaze_designs.get("decisive-execution-shift_event").gaze.replan == "event"
