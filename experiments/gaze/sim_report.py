@@ -18,7 +18,6 @@ from data_prep.gaze.stats import LITERATURE, LOOK_TOLERANCE, SHIFT_SPEED, sessio
 from data_prep.gaze.table import FACILITATOR_TYPES
 from ibc_jax import cli
 from ibc_jax.io import atomic_write
-from ibc_jax.tasks.gaze import metrics
 
 STYLE_KEYS = ("facilitator_speaking_share", "facilitator_looks_at_participants_speaking",
               "facilitator_looks_at_speaker_listening", "facilitator_dwell_median_s",
