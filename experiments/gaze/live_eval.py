@@ -47,7 +47,7 @@ from ibc_jax.training import train
 POLICIES = ("ibc", "mse") + rules.RULES
 FIGURES = ("speaker_gaze", "turn_latency_median_s", "turns_missed", "shifts_per_min",
            "dwell_median_s", "dwell_w1_s", "shift_amplitude_median_rad", "amplitude_w1_rad",
-           "shift_sparc_mean")
+           "shift_sparc_mean", "latency_w1_s")
 LITERATURE = {"speaker_gaze": "listeners look at the speaker 70–88 % of the time "
                               "(Vertegaal et al. 2000; Argyle & Cook 1976)"}
 RESULT_FILES = ("sessions.md", "sessions.csv", "rows.jsonl", "timeline.png", "clip.gif",
@@ -168,12 +168,62 @@ def summarise(rows: list[dict]) -> dict:
     return out
 
 
+def closest(agg: dict) -> str:
+    """One line: per figure, the policy closest to the human (averaged over types) and IBC's
+    distance beside it."""
+    human = agg.get(("average", "human"), {})
+    policies = [p for p in POLICIES if ("average", p) in agg]
+    lines = []
+    for k, name in (("speaker_gaze", "looks at speaker"),
+                    ("turn_latency_median_s", "turn latency median"),
+                    ("shifts_per_min", "shifts / min"), ("dwell_median_s", "dwell median"),
+                    ("dwell_w1_s", "dwell W1"), ("amplitude_w1_rad", "amplitude W1"),
+                    ("latency_w1_s", "latency W1")):
+        is_w1 = k.endswith("_w1_s") or k.endswith("_w1_rad")
+        gap = {p: (agg[("average", p)].get(k, np.nan) if is_w1
+                   else abs(agg[("average", p)][k] - human.get(k, np.nan))) for p in policies}
+        gap = {p: g for p, g in gap.items() if np.isfinite(g)}
+        if not gap:
+            continue
+        best = min(gap, key=gap.get)
+        ibc = "" if best == "ibc" or "ibc" not in gap else f"; IBC {_f(gap['ibc'])}"
+        lines.append(f"{name}: {best.replace('_', ' ')} ({_f(gap[best])}{ibc})")
+    return ("Closest to the human, averaged over types (distance to the human's figure, or the "
+            "W1): " + "; ".join(lines) + ".\n")
+
+
+# The acceptance targets of the whole-session comparison (IBC against the human, averaged over
+# types): (figure, name, the test on IBC's value v and the human's h, the target in words).
+TARGETS = (
+    ("speaker_gaze", "looks at speaker", lambda v, h: abs(v - h) <= 0.05, "within 0.05"),
+    ("shifts_per_min", "shifts / min", lambda v, h: abs(v - h) <= 0.15 * h, "within 15 %"),
+    ("dwell_w1_s", "dwell W1", lambda v, h: v <= 0.25, "≤ 0.25 s"),
+    ("turn_latency_median_s", "turn latency median", lambda v, h: abs(v - h) <= 0.2,
+     "within 0.2 s"),
+)
+
+
+def targets(agg: dict) -> str:
+    """IBC against the targets, averaged over types, met or not, computed from the table."""
+    human, ibc = agg.get(("average", "human")), agg.get(("average", "ibc"))
+    if not human or not ibc:
+        return ""
+    out = ["| target (IBC, averaged over types) | human | IBC | met |", "|---|---|---|---|"]
+    for k, name, ok, words in TARGETS:
+        h, v = human.get(k, np.nan), ibc.get(k, np.nan)
+        shown_h = "0" if k.endswith("_w1_s") else _f(h)
+        met = "yes" if np.isfinite(v) and ok(v, h) else "no"
+        out.append(f"| {name} {words} | {shown_h} | {_f(v)} | {met} |")
+    return "\n".join(out) + "\n"
+
+
 def markdown(rows: list[dict]) -> str:
     agg = summarise(rows)
     labels = sorted({r["label"] for r in rows}) + ["average"]
-    head = ("| type | policy | looks at speaker | turn latency median (s) | shifts / min | "
-            "dwell median (s) | dwell W1 (s) | amplitude W1 (rad) | turns missed |\n"
-            "|---|---|---|---|---|---|---|---|---|\n")
+    head = ("| type | policy | looks at speaker | turn latency median (s) | latency W1 (s) | "
+            "turns missed | shifts / min | dwell median (s) | dwell W1 (s) | "
+            "amplitude median (rad) | amplitude W1 (rad) | SPARC per shift |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     md = io.StringIO()
     md.write(head)
     for label in labels:
@@ -183,29 +233,12 @@ def markdown(rows: list[dict]) -> str:
                 continue
             w1 = lambda k, v=v, policy=policy: "0" if policy == "human" else _f(v.get(k))
             md.write(f"| {label} | {policy.replace('_', ' ')} | {_f(v['speaker_gaze'])} | "
-                     f"{_f(v['turn_latency_median_s'])} | {_f(v['shifts_per_min'], 1)} | "
+                     f"{_f(v['turn_latency_median_s'])} | {w1('latency_w1_s')} | "
+                     f"{_f(v['turns_missed'])} | {_f(v['shifts_per_min'], 1)} | "
                      f"{_f(v['dwell_median_s'])} | {w1('dwell_w1_s')} | "
-                     f"{w1('amplitude_w1_rad')} | {_f(v['turns_missed'])} |\n")
-    human = agg.get(("average", "human"), {})
-    gaps = {"speaker_gaze": "looks at speaker", "turn_latency_median_s": "turn latency",
-            "shifts_per_min": "shifts / min", "dwell_median_s": "dwell median"}
-    lines = []
-    for k, name in gaps.items():
-        off = {p: abs(agg[("average", p)][k] - human[k]) for p in POLICIES
-               if ("average", p) in agg and np.isfinite(agg[("average", p)][k])
-               and np.isfinite(human.get(k, np.nan))}
-        if off:
-            best = min(off, key=off.get)
-            lines.append(f"{name}: {best.replace('_', ' ')} (IBC off by {_f(off.get('ibc'))}, "
-                         f"{best.replace('_', ' ')} by {_f(off[best])})")
-    for k, name in (("dwell_w1_s", "dwell W1"), ("amplitude_w1_rad", "amplitude W1")):
-        vals = {p: agg[("average", p)][k] for p in POLICIES if ("average", p) in agg
-                and np.isfinite(agg[("average", p)][k])}
-        if vals:
-            best = min(vals, key=vals.get)
-            lines.append(f"{name}: {best.replace('_', ' ')} ({_f(vals[best])}; IBC "
-                         f"{_f(vals.get('ibc'))})")
-    md.write("\nClosest to the human, averaged over types: " + "; ".join(lines) + ".\n")
+                     f"{_f(v['shift_amplitude_median_rad'])} | {w1('amplitude_w1_rad')} | "
+                     f"{_f(v['shift_sparc_mean'])} |\n")
+    md.write("\n" + closest(agg) + "\n" + targets(agg))
     seeds = sorted({r["seed"] for r in rows})
     sessions = sorted({r["session"] for r in rows})
     md.write(f"\n{len(sessions)} held-out sessions ({', '.join(sessions)}), seeds {seeds}; "
