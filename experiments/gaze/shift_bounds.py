@@ -26,7 +26,7 @@ import numpy as np
 
 from data_prep.gaze.simulator import default_corpus
 from data_prep.gaze.windows import make_episodes
-from ibc_jax.tasks.gaze import baselines, evaluation, primitives
+from ibc_jax.tasks.gaze import evaluation, primitives
 from ibc_jax.tasks.gaze.episodes import Episodes
 
 FPS = 30.0
@@ -132,8 +132,9 @@ def main():
         return traj
 
     first = first_onsets(test.fac)
-    rows = [("human", test.fac), ("ramp", baselines.ramp(test.fac)),
-            ("min-jerk over the episode", baselines.min_jerk(test.fac)),
+    scripted = evaluation.baseline_rows(test, ("ramp", "min_jerk"))
+    rows = [("human", test.fac), ("ramp", scripted["ramp"]),
+            ("min-jerk over the episode", scripted["min_jerk"]),
             ("oracle first onset", shift(np.where(np.isfinite(first), first, 99)))]
     for th in (0.4, 0.5, 0.6, 0.7):
         rows.append((f"causal rule, P >= {th}",
@@ -144,7 +145,7 @@ def main():
     print("| policy | ASM | R² pitch / yaw | SPARC pitch / yaw | shifts / episode | dwell median "
           "(s) | dwell W1 (s) | shift amp. W1 (rad) |\n|---|---|---|---|---|---|---|---|")
     for name, traj in rows:
-        r = evaluation.score(traj, test)
+        r = traj if isinstance(traj, dict) else evaluation.score(traj, test)
         print(f"| {name} | {r['asm']:.2f} | {r['r2_pitch']:.2f} / {r['r2_yaw']:.2f} | "
               f"{r['sparc_pitch']:.2f} / {r['sparc_yaw']:.2f} | {r['shifts_per_episode']:.2f} | "
               f"{r['dwell_median_s']:.2f} | {r['dwell_w1_s']:.2f} | "
