@@ -147,9 +147,11 @@ def quiet_libraries() -> None:
     absl_logging.set_verbosity(absl_logging.WARNING)
     for name in ("orbax", "jax", "tensorflow", "tensorflow_datasets", "absl"):
         py_logging.getLogger(name).setLevel(py_logging.WARNING)
-    # TFDS warns about every builder config it was not shipped with: ours are all custom.
+    # TFDS warns about every builder config it was not shipped with (ours are all custom) and
+    # about the empty version folder of shards it is about to write.
     py_logging.getLogger("absl").addFilter(
-        lambda record: "Using custom data configuration" not in record.getMessage())
+        lambda record: not any(text in record.getMessage() for text in (
+            "Using custom data configuration", "has no dataset_info.json")))
     if "tensorflow_datasets" in sys.modules:
         sys.modules["tensorflow_datasets"].disable_progress_bar()
 

@@ -94,6 +94,15 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
                  "face (`faces [50, 5, 2]`, rad), from the table's face columns (people who "
                  "move are followed) or its seats; metrics that need them read them here.",
     }
+    # TFDS prints "Downloading and preparing dataset …" and "… downloaded and prepared" for
+    # every build; nothing is downloaded here (the shards come from local tables) and the
+    # caller reports the stage.
+    def _log_download_bytes(self) -> None:
+        pass
+
+    def _log_download_done(self) -> None:
+        pass
+
     MANUAL_DOWNLOAD_INSTRUCTIONS = (
         "Pass the corpus directory (gaze tables <session>.csv + <session>.meta.json) as "
         "download_config=tfds.download.DownloadConfig(manual_dir=...). `make run` builds the "

@@ -348,3 +348,14 @@ def test_bad_shard_settings_are_refused_before_tfds_starts(kwargs, field):
 
     with pytest.raises(UserError, match=rf"^{field} \("):
         ShardConfig(name="bad", scheme="kfold", k=2, **kwargs)
+
+
+def test_a_shard_build_announces_no_download(tmp_path, capsys):
+    """Shards come from local tables: TFDS's "Downloading and preparing dataset …" lines are
+    not printed (the caller reports the stage)."""
+    corpus = _tiny_corpus(tmp_path / "corpus")
+    builder = build(str(tmp_path / "tfds"), corpus, ShardConfig(name="quiet_k2", scheme="kfold",
+                                                                 k=2, stride=40))
+    out = capsys.readouterr()
+    assert builder.is_prepared()
+    assert "Downloading" not in out.out + out.err and "downloaded" not in out.out + out.err
