@@ -213,3 +213,57 @@ def test_a_table_and_an_rttm_replay_as_observation_lines(tmp_path):
     assert [i for i, s in enumerate(speaking) if s] == list(range(15, 30))
     with pytest.raises(Exception, match="give one of --table or --video"):
         replay_table()
+
+
+class _Sink:
+    """An output stream that keeps nothing but a count of the lines written to it."""
+
+    def __init__(self):
+        self.lines = 0
+
+    def write(self, text):
+        self.lines += text.count("\n")
+
+    def flush(self):
+        pass
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="needs /proc (Linux)")
+def test_a_whole_session_stream_runs_in_bounded_memory(exported):
+    """32,000 observation lines (a 20-s session replayed 53 times end to end, stamps running
+    on) through `stream_commands`: the resident memory after the last line is within 8 MB of
+    what it was after the first 4,000 (a runtime that kept its inputs, commands or a history
+    per step would grow by tens of MB over the 28,000 steps between)."""
+    import itertools
+
+    path, other, *_ = exported
+    lines = list(observation_lines(other))
+    reset, frames = lines[0], [json.loads(line) for line in lines[1:]]
+    period = len(frames) / other.fps
+
+    def session(n):
+        yield reset
+        for i in range(n):
+            obs = frames[i % len(frames)]
+            yield json.dumps({**obs, "stamp": obs["stamp"] + (i // len(frames)) * period})
+
+    fac = Facilitator.load(path)
+    sizes = {}
+
+    def measured(source):
+        for i, line in enumerate(source, 1):
+            if i in (4_001, 32_001):
+                sizes[i] = _rss_bytes()
+            yield line
+
+    out = _Sink()
+    code = stream(fac, itertools.chain(measured(session(32_000)), [reset]), out,
+                  err=io.StringIO())
+    assert code == 0 and out.lines == 32_000
+    assert sizes[32_001] - sizes[4_001] < 8 * 2 ** 20, sizes
