@@ -111,7 +111,7 @@ class SessionSpec:
     gaze: GazeSource
     rttm: RTTMSource | None
     where: str      # "<spec file>: sessions[i]", for messages
-    key: str        # "sessions[i]", the spec's path to this session
+    key: str        # "sessions[i]", the spec's path to the session
 
 
 class _Fields:
@@ -462,7 +462,7 @@ def _gaze_table(s: SessionSpec) -> GazeTable:
 
 
 def _rttm_id(s: SessionSpec, all_sessions: list[SessionSpec]) -> None:
-    """A foreign RTTM (its file id is not this session's) is refused, naming the fix."""
+    """A foreign RTTM (its file id is not the session's) is refused, naming the fix."""
     r = s.rttm
     ids = sorted({seg.file_id for seg in importers.read_rttm(r.file)})
     if r.file_id in ids:
