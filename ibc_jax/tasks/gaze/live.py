@@ -39,6 +39,7 @@ from flax import struct
 
 from ibc_jax.tasks.gaze import metrics
 from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS, SPEAKING_DIM
+from ibc_jax.tasks.gaze.observation import FieldLayout
 from ibc_jax.tasks.gaze.primitives import ShiftTiming, shift_extents, shift_position
 from ibc_jax.tasks.gaze.session import SessionStream
 
@@ -103,7 +104,7 @@ _FIELDS = (("gaze", 2), ("since_shift", 1), ("faces", 2 * P), ("present", P),
            ("since_change", SPEAKING_DIM), ("since_turn", 1))
 
 
-class LiveLayout:
+class LiveLayout(FieldLayout):
     """The selector's input: named fields of one flat vector (46 values). `gaze`: the head's
     current (yaw, pitch); `since_shift`: s since it last moved fast; `faces`, `present`: each
     participant's face direction and presence; `participants`, `gaze_valid`: their gaze;
@@ -111,23 +112,10 @@ class LiveLayout:
     changed; `since_turn`: s since the speaker set last changed."""
 
     fields = _FIELDS
-    dim = sum(n for _, n in _FIELDS)
-
-    @classmethod
-    def slice(cls, name: str) -> slice:
-        start = 0
-        for field, size in cls.fields:
-            if field == name:
-                return slice(start, start + size)
-            start += size
-        raise KeyError(f"live features have no field {name!r}")
-
-    @classmethod
-    def get(cls, features, name: str):
-        return features[..., cls.slice(name)]
+    what = "live features"
 
 
-LIVE_LAYOUT = LiveLayout
+LIVE_LAYOUT = LiveLayout()
 
 
 @struct.dataclass

@@ -33,40 +33,48 @@ _BASE_FIELDS = (("gaze", 2), ("velocity", 2), ("goal", 2),
 FRAME_OBS_DIM = sum(n for _, n in _BASE_FIELDS)  # 21: the paper's observation
 
 
+class FieldLayout:
+    """Named fields of one flat vector: `fields` ((name, size), … in order) and `what` (for
+    messages) come from the subclass; `dim`, `slice(name)`, `get(x, name)` follow from them."""
+
+    what = "vector"
+
+    @property
+    def dim(self) -> int:
+        """Values in the vector."""
+        return sum(n for _, n in self.fields)
+
+    def slice(self, name: str) -> slice:
+        """Where field `name` sits in the vector."""
+        start = 0
+        for field, size in self.fields:
+            if field == name:
+                return slice(start, start + size)
+            start += size
+        raise KeyError(f"{self.what} has no field {name!r}; fields: "
+                       f"{[f for f, _ in self.fields]}")
+
+    def get(self, x, name: str):
+        """Field `name` of vectors `x [..., dim]` (numpy or jax)."""
+        return x[..., self.slice(name)]
+
+
 @dataclasses.dataclass(frozen=True)
-class ObservationLayout:
+class ObservationLayout(FieldLayout):
     """The frame observation's fields (module table); `time_to_go`, `speaking`, `speech_age`:
-    the cues."""
+    the cues. `dim`: values per frame, 21, + 1 with `time_to_go`, + 6 with `speaking`, + 1 with
+    `speech_age`."""
 
     time_to_go: bool = False
     speaking: bool = False
     speech_age: bool = False
+    what = "observation"
 
     @property
     def fields(self) -> tuple[tuple[str, int], ...]:
         return _BASE_FIELDS + ((("time_to_go", 1),) if self.time_to_go else ()) + (
             (("speaking", SPEAKING_DIM),) if self.speaking else ()) + (
             (("speech_age", 1),) if self.speech_age else ())
-
-    @property
-    def dim(self) -> int:
-        """Values per frame: 21, + 1 with `time_to_go`, + 6 with `speaking`, + 1 with
-        `speech_age`."""
-        return sum(n for _, n in self.fields)
-
-    def slice(self, name: str) -> slice:
-        """Where field `name` sits in a frame observation."""
-        start = 0
-        for field, size in self.fields:
-            if field == name:
-                return slice(start, start + size)
-            start += size
-        raise KeyError(f"observation has no field {name!r}; fields: "
-                       f"{[f for f, _ in self.fields]}")
-
-    def get(self, obs, name: str):
-        """Field `name` of frame observations `obs [..., dim]` (numpy or jax)."""
-        return obs[..., self.slice(name)]
 
     def latest(self, history, name: str):
         """Field `name` of the newest frame of a history `[..., HISTORY * dim]`."""
