@@ -74,14 +74,23 @@ def time_steps(steps: int) -> dict:
 
     c = get_config("run")
     cfg = live.LiveConfig(**dict(c.live))
-    agent = configs.make_agent(c.ibc, live.LIVE_LAYOUT.dim, cfg.act_dim)
     rng = np.random.default_rng(0)
-    obs, act = rng.normal(size=(64, agent.obs_dim)), rng.normal(size=(64, cfg.act_dim))
-    state = agent.init(jax.random.key(0), fit_normalization(obs, act, act.min(0), act.max(0),
-                                                            agent.action_norm))
+
+    def random_agent(section, act):
+        agent = configs.make_agent(section, live.LIVE_LAYOUT.dim, act.shape[1])
+        obs = rng.normal(size=(len(act), agent.obs_dim))
+        norm = fit_normalization(obs, act, act.min(0), act.max(0), agent.action_norm)
+        return agent, agent.init(jax.random.key(0), norm)
+
+    agent, state = random_agent(c.ibc, rng.normal(size=(64, cfg.act_dim)))
+    when = None
+    if cfg.target == "hazard":   # fires on about as many ticks as the human starts a shift on
+        _, when_state = random_agent(c.when, (rng.uniform(size=(64, 1)) < 0.03).astype(float))
+        when = (configs.operative(c.when), when_state)
     table, _ = simulate_session(SimConfig(num_people=6, num_frames=steps + 200), seed=4)
     with tempfile.TemporaryDirectory() as tmp:
-        path = export(os.path.join(tmp, "fac"), configs.operative(c.ibc), state, cfg)
+        path = export(os.path.join(tmp, "fac"), configs.operative(c.ibc), state, cfg,
+                      when=when)
         t0 = time.perf_counter()
         fac = Facilitator.load(path)
         load_s = time.perf_counter() - t0
@@ -90,17 +99,20 @@ def time_steps(steps: int) -> dict:
     for obs in lines[1:201]:            # warm-up
         fac.step(obs)
     lat = np.empty(steps)
-    shifting = 0
+    shifting = launches = 0
+    before = "fixating"
     for i, o in enumerate(lines[201:201 + steps]):
         t0 = time.perf_counter()
         out = fac.step(o)
         lat[i] = time.perf_counter() - t0
         shifting += out["state"] == "shifting"
+        launches += before != "shifting" and out["state"] == "shifting"
+        before = out["state"]
     ms = lat * 1e3
     return {"steps": steps, "p50_ms": float(np.percentile(ms, 50)),
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
             "mean_ms": float(ms.mean()), "load_and_compile_s": load_s,
-            "ticks_in_a_shift": int(shifting)}
+            "ticks_in_a_shift": int(shifting), "shifts": int(launches)}
 
 
 def run_mode(name: str, steps: int) -> dict:

@@ -76,12 +76,14 @@ def live_config(section, train_streams) -> live.LiveConfig:
     return live.LiveConfig(fps=fps, timing=timing, **dict(section))
 
 
-def training_pairs(cfg: live.LiveConfig, streams, stride: int) -> dict:
+def training_pairs(cfg: live.LiveConfig, streams, stride: int, model: str = "where") -> dict:
     """`{"observation": [N, 46], "action": [N, act_dim]}`: the teacher-forced features of
-    every `stride`-th usable frame and its label (`live.training_targets`)."""
+    every `stride`-th usable frame and its label — `live.training_targets` (`model="where"`)
+    or, for the *when* model of `target = "hazard"`, `live.shift_starts` (`[N, 1]`)."""
     obs, act = [], []
     for s in streams:
-        labels, usable = live.training_targets(cfg, s)
+        labels, usable = (live.shift_starts(s) if model == "when"
+                          else live.training_targets(cfg, s))
         ok = usable[::stride]
         obs.append(live.teacher_features(cfg, s)[::stride][ok])
         act.append(labels[::stride][ok])
@@ -94,22 +96,29 @@ def _hash(record) -> str:
 
 
 def train_selector(agent_config, cfg: live.LiveConfig, train_streams, stride: int, seed: int,
-                   runs_dir: str, cell: str, progress: bool = True):
-    """Trains (or resumes) one selector; returns `(agent, state, workdir, record, seconds)`."""
+                   runs_dir: str, cell: str, progress: bool = True, model: str = "where"):
+    """Trains (or resumes) one selector's agent — its *where* model (`cfg.target`'s labels)
+    or, `model="when"`, the hazard's *when* model; returns `(agent, state, workdir, record,
+    seconds)`. The *where* frames of `target = "hazard"` are sparse (`where_frames` per
+    shift) and all taken (stride 1)."""
     config = agent_config.copy_and_resolve_references()
     config.train.seed = seed
+    if model == "where" and cfg.target == "hazard":
+        stride = 1
     record = configs.training_sections(config)
     record["data"] = {"sessions": sorted(s.name for s in train_streams), "stride": stride,
-                      "fps": cfg.fps, "target": cfg.target,
+                      "fps": cfg.fps, "target": "shift_starts" if model == "when" else cfg.target,
                       "lookahead_frames": cfg.lookahead_frames,
                       "onset_scale_s": cfg.onset_scale_s, "clip_s": cfg.clip_s,
                       "frames": [s.num_frames for s in train_streams]}
+    if model == "where" and cfg.target == "hazard":
+        record["data"]["where_frames"] = cfg.where_frames
     workdir = os.path.join(runs_dir, f"{config.agent}-{_hash(record)}", cell)
     configs.check_rerun(workdir, record, "delete the run directory to retrain it")
-    data = training_pairs(cfg, train_streams, stride)
+    data = training_pairs(cfg, train_streams, stride, model)
     perm = np.random.default_rng(seed).permutation(len(data["action"]))
     data = {k: v[perm] for k, v in data.items()}
-    agent = configs.make_agent(config, live.LIVE_LAYOUT.dim, cfg.act_dim)
+    agent = configs.make_agent(config, live.LIVE_LAYOUT.dim, data["action"].shape[1])
     act = data["action"]
     norm = fit_normalization(data["observation"], act, act.min(0), act.max(0), agent.action_norm)
     os.makedirs(workdir, exist_ok=True)
@@ -285,11 +294,20 @@ def run(config, progress: bool = True) -> dict:
             rows += session_rows(label, fold, 0, rule, runs, test_s)
             clip_runs.setdefault(rule, {}).update(runs)
         for seed in t.seeds:
+            when = None
+            if cfg.target == "hazard":
+                when_agent, when_state, _, when_operative, secs = train_selector(
+                    config.when, cfg, train_s, t.train_stride, seed, t.runs_dir,
+                    f"{cell}_seed{seed}", progress, model="when")
+                when = (when_agent, when_state, when_operative)
+                cli.note(f"when (hazard) seed {seed}: train {secs:.0f} s")
             for agent_name in ("ibc", "mse"):
                 agent, state, workdir, operative, secs = train_selector(
                     config[agent_name], cfg, train_s, t.train_stride, seed, t.runs_dir,
                     f"{cell}_seed{seed}", progress)
-                runs = evaluate(cfg, lambda s, a=agent: live.agent_selector(a, s), state,
+                states = state if when is None else {"where": state, "when": when[1]}
+                runs = evaluate(cfg, live.learned_selector(agent, None if when is None else when[0]),
+                                states,
                                 test_s, seed)
                 new = session_rows(label, fold, seed, agent_name, runs, test_s)
                 rows += new
@@ -303,7 +321,8 @@ def run(config, progress: bool = True) -> dict:
                 if agent_name == "ibc" and seed == t.seeds[0]:
                     export(os.path.join(t.runs_dir, "export", cell), operative, state, cfg,
                            label=label, trained_on=train_names,
-                           record={"workdir": workdir})
+                           record={"workdir": workdir},
+                           when=None if when is None else (when[2], when[1]))
     cli.stage("report")
     md = markdown(rows)
     clip = t.clip_session if t.clip_session in data else next(iter(data))
@@ -362,8 +381,8 @@ def replay_check(config, data, clip: str, cells, splits) -> dict:
     first = int(round(t.clip_start_s * stream.fps))
     window = stream.window(first, first + len(commands))
     head, obs = replay_observations(Facilitator.load(path, seed=t.seeds[0]), lines)
-    scan = live.session_runner(fac.cfg, lambda s: live.agent_selector(fac.agent, s))(
-        fac.agent_state, window, jax.random.key(t.seeds[0]), start=head, obs=obs)
+    scan = live.session_runner(fac.cfg, fac.selector_fn)(
+        fac.selector_state, window, jax.random.key(t.seeds[0]), start=head, obs=obs)
     got = np.array([[c["yaw"], c["pitch"]] for c in commands])
     gap = float(np.abs(got[:-1] - scan["pos"][1:]).max())
     return {"session": clip, "export": path, "lines": len(lines), "exit_code": code,

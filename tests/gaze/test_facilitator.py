@@ -68,27 +68,50 @@ def exported(tmp_path_factory):
     return path, other, agent, state, cfg, mse_path
 
 
+@pytest.fixture(scope="module")
+def hazard_export(tmp_path_factory, exported):
+    """The *when* / *where* facilitator (`target = "hazard"`): an MSE *when* model of the
+    shift starts and an IBC *where* model of the next landing point, 100 steps each."""
+    table, _ = simulate_session(SimConfig(num_people=4, num_frames=1800), seed=2)
+    cfg = live.LiveConfig(target="hazard", where_frames=6, launch_rad=0.05, min_dwell_s=0.0)
+    s = session_stream(table)
+    feats = live.teacher_features(cfg, s).astype(np.float32)
+    labels, usable = live.training_targets(cfg, s)
+    starts, ok = live.shift_starts(s)
+    c, _, state = _train("ibc", {"observation": feats[usable],
+                                 "action": labels[usable].astype(np.float32)}, {
+        "ibc.fraction_langevin": 0.0, "ibc.num_counter_examples": 16,
+        "gradient_penalty.enabled": False, "inference.sampler": "uniform",
+        "inference.num_action_samples": 64, "inference.sample_temperature": 1.0})
+    wc, _, wstate = _train("mse", {"observation": feats[ok], "action": starts[ok]}, {})
+    path = export(str(tmp_path_factory.mktemp("hazard") / "fac"), configs.operative(c), state,
+                  cfg, label="teacher", when=(configs.operative(wc), wstate))
+    return path, cfg
+
+
 def _commands(fac, lines):
     out = io.StringIO()
     code = stream(fac, lines, out, err=io.StringIO())
     return code, [json.loads(line) for line in out.getvalue().splitlines()]
 
 
-def test_the_runtime_gives_the_whole_session_scans_commands(exported):
+def test_the_runtime_gives_the_whole_session_scans_commands(exported, hazard_export):
     """Stepped one observation at a time, the runtime commands what the jitted scan over the
     whole session does with the same observations (a deterministic MSE selector: to float
     precision on every frame; the stochastic IBC one: until the first draw that float noise
     tips)."""
     path, other, agent, state, cfg, mse_path = exported
-    for p, first in ((mse_path, None), (path, 30)):
+    hazard_path, hazard_cfg = hazard_export
+    for p, first, want in ((mse_path, None, cfg), (path, 30, cfg),
+                           (hazard_path, 30, hazard_cfg)):
         fac = Facilitator.load(p)
-        assert fac.label == "teacher" and fac.cfg == cfg
+        assert fac.label == "teacher" and fac.cfg == want
         lines = list(observation_lines(other))
         code, cmds = _commands(fac, lines)
         assert code == 0 and len(cmds) == other.num_frames
         head, obs = replay_observations(Facilitator.load(p), lines)
-        scan = live.session_runner(cfg, lambda s, a=fac.agent: live.agent_selector(a, s))(
-            fac.agent_state, session_stream(other), jax.random.key(0), start=head, obs=obs)
+        scan = live.session_runner(fac.cfg, fac.selector_fn)(
+            fac.selector_state, session_stream(other), jax.random.key(0), start=head, obs=obs)
         got = np.array([[c["yaw"], c["pitch"]] for c in cmds])
         close = np.all(np.abs(got[:-1] - scan["pos"][1:]) < 1e-4, axis=-1)
         if first is None:
@@ -100,8 +123,10 @@ def test_the_runtime_gives_the_whole_session_scans_commands(exported):
         assert all(c["target_id"] in (None, "p1", "p2", "p3") for c in cmds)
 
 
-def test_the_cli_gives_the_python_apis_commands(exported, tmp_path):
+@pytest.mark.parametrize("which", ["fixation_ahead", "hazard"])
+def test_the_cli_gives_the_python_apis_commands(exported, hazard_export, tmp_path, which):
     path, other, *_ = exported
+    path = path if which == "fixation_ahead" else hazard_export[0]
     lines = list(observation_lines(other, start_s=2.0, seconds=4.0))
     (tmp_path / "in.jsonl").write_text("\n".join(lines) + "\n")
     r = subprocess.run([sys.executable, "-m", "experiments.gaze.live", f"--facilitator={path}",
@@ -187,6 +212,28 @@ def test_a_bad_export_is_named(tmp_path):
     (tmp_path / "facilitator.json").write_text('{"format": 99}')
     with pytest.raises(FacilitatorError, match="export format 99"):
         Facilitator.load(str(tmp_path))
+
+
+def test_a_hazard_export_needs_its_when_model(hazard_export, exported, tmp_path):
+    """Export refuses a `"hazard"` facilitator without a *when* model and a *when* model
+    beside another target; load names a missing `when.msgpack`."""
+    import shutil
+
+    path, cfg = hazard_export
+    meta = json.loads(open(os.path.join(path, "facilitator.json")).read())
+    assert meta["format"] == 2 and meta["when"]["act_dim"] == 1
+    fac = Facilitator.load(path)
+    with pytest.raises(FacilitatorError, match="needs a \\*when\\* model"):
+        export(str(tmp_path / "a"), meta["agent_config"], fac.agent_state, cfg)
+    _, _, _, state, fa_cfg, _ = exported
+    with pytest.raises(FacilitatorError, match="takes no \\*when\\* model"):
+        export(str(tmp_path / "b"), meta["agent_config"], state, fa_cfg,
+               when=(meta["when"]["agent_config"], fac.selector_state["when"]))
+    broken = tmp_path / "broken"
+    shutil.copytree(path, broken)
+    os.remove(broken / "when.msgpack")
+    with pytest.raises(FacilitatorError, match="when.msgpack"):
+        Facilitator.load(str(broken))
 
 
 def test_a_table_and_an_rttm_replay_as_observation_lines(tmp_path):

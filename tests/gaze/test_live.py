@@ -212,3 +212,83 @@ def test_a_shift_needs_confirm_frames_agreeing_proposals():
     assert not twice["launched"].any()
     steady = run(constant(B), A, 10, live.LiveConfig(confirm_frames=2))
     assert np.flatnonzero(steady["launched"]).tolist() == [1]
+
+
+def _two_shifts(t=120):
+    tau1 = np.clip((np.arange(t) - 30) / 10, 0, 1)
+    tau2 = np.clip((np.arange(t) - 70) / 10, 0, 1)
+    return A + (B - A) * min_jerk(tau1)[:, None] + (A - B) * min_jerk(tau2)[:, None]
+
+
+def test_hazard_labels_by_hand():
+    """*When*: 1 on the last fixation frame before each shift, 0 on the other fixation
+    frames, nothing inside a shift; *where*: the next fixation's landing point on the last
+    `where_frames` fixation frames before each shift, nothing elsewhere."""
+    stream = stream_of(_two_shifts())
+    on, off, _, _ = live._fixations(stream)
+    assert len(on) == 2
+    starts, usable = live.shift_starts(stream)
+    assert starts.shape == (120, 1)
+    np.testing.assert_array_equal(np.flatnonzero(starts[:, 0]), on - 1)
+    inside = np.zeros(120, bool)
+    for a, b in zip(on, off):
+        inside[a:b] = True
+    np.testing.assert_array_equal(usable, ~inside)
+    assert usable[on - 1].all()
+    cfg = live.LiveConfig(target="hazard", where_frames=3)
+    labels, usable = live.training_targets(cfg, stream)
+    assert labels.shape == (120, 2) and cfg.act_dim == 2 and cfg.proposal_dim == 3
+    expected = np.zeros(120, bool)
+    for a in on:
+        expected[a - 3:a] = True
+    np.testing.assert_array_equal(usable, expected)
+    np.testing.assert_allclose(labels[on[0] - 3:on[0]], np.broadcast_to(B, (3, 2)), atol=1e-9)
+    np.testing.assert_allclose(labels[on[1] - 3:on[1]], np.broadcast_to(A, (3, 2)), atol=1e-9)
+
+
+class _ConstantHazard:
+    """A stand-in for a trained *when* agent: the same probability on every tick."""
+
+    def __init__(self, p):
+        self.p = p
+
+    def act(self, state, feat, key=None):
+        return jnp.full((1,), self.p, jnp.float32)
+
+
+def test_the_hazard_selector_fires_at_the_when_models_rate_and_asks_where_only_then():
+    """With a constant hazard p and a *where* model alternating between A and B, a shift
+    starts on a fraction p of the fixating ticks (binomial, 4 σ), every firing tick launches
+    one, and the *where* model is asked exactly once per shift."""
+    alternate = live.Selector(
+        init=lambda key, feat: jnp.zeros((), jnp.int32),
+        propose=lambda c, feat, key: (jnp.where(c % 2 == 0, jnp.asarray(B), jnp.asarray(A))
+                                      .astype(jnp.float32), c + 1))
+    cfg = live.LiveConfig(target="hazard", min_dwell_s=0.0)
+    t = 6000
+    for p in (0.02, 0.1):
+        selector = live.hazard_selector(alternate, _ConstantHazard(p), None)
+        stream = stream_of(np.broadcast_to(A, (t, 2)))
+        runner = live.session_runner(cfg, lambda _, s=selector: s)
+        out = runner(None, stream, jax.random.key(1))
+        fixating = int((~out["shifting"]).sum() + out["launched"].sum())
+        n = int(out["launched"].sum())
+        sigma = np.sqrt(fixating * p * (1 - p))
+        assert abs(n - p * fixating) <= 4 * sigma, (p, n, fixating)
+        # The where model's carry counts its calls: one per launched shift (the same run:
+        # the runner's keys).
+        assert int(_final_state(cfg, selector, stream, jax.random.key(1)).selector) == n
+
+
+def _final_state(cfg, selector, stream, key):
+    obs = live.LiveObs.from_stream(stream)
+    first = jax.tree_util.tree_map(lambda x: x[0], obs)
+    state = live.reset(cfg, selector, jnp.asarray(stream.fac[0], jnp.float32), first,
+                       jax.random.fold_in(key, 2**31))
+
+    def body(s, inputs):
+        o, i = inputs
+        return live.tick(cfg, selector, s, o, jax.random.fold_in(key, i))[0], None
+
+    return jax.jit(lambda s: jax.lax.scan(body, s, (obs, jnp.arange(stream.num_frames)))[0])(
+        state)

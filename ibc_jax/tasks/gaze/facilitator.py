@@ -7,9 +7,10 @@
     # {"stamp": 0.0, "yaw": …, "pitch": …, "target_id": "anna" | None, "state": "fixating"}
 
 An export (`export`) holds everything acting needs: the agent's config and state
-(`state.msgpack`), the `live.LiveConfig` (frame rate, executor, shift timing) and the input
-layout, in `facilitator.json` with a format version. `load` rebuilds the agent, restores the
-state and compiles one tick (`live.tick`) ahead of time for batch 1.
+(`state.msgpack`), for a `"hazard"` target the *when* model's too (`when.msgpack`), the
+`live.LiveConfig` (frame rate, executor, shift timing) and the input layout, in
+`facilitator.json` with a format version. `load` rebuilds the agents, restores their states
+and compiles one tick (`live.tick`) ahead of time for batch 1.
 
 Frames. Positions are directions seen from the 360° camera at the table's centre: `azimuth`
 (rad, + to the right in the equirectangular image), `elevation` (rad, + up); `seats` place the
@@ -51,9 +52,11 @@ from ibc_jax.tasks.gaze import live, metrics
 from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS
 from ibc_jax.tasks.gaze.primitives import ShiftTiming
 
-EXPORT_FORMAT = 1
+EXPORT_FORMAT = 2
+READS_FORMATS = (1, 2)  # 1: no *when* model (targets other than "hazard")
 META = "facilitator.json"
 STATE = "state.msgpack"
+WHEN_STATE = "when.msgpack"
 MAX_CATCH_UP_S = 1.0
 
 
@@ -62,10 +65,17 @@ class FacilitatorError(UserError):
 
 
 def export(path: str, agent_config: dict, agent_state, cfg: live.LiveConfig,
-           label: str = "", trained_on=(), record: dict | None = None) -> str:
+           label: str = "", trained_on=(), record: dict | None = None,
+           when: tuple | None = None) -> str:
     """Writes the export directory `path` (atomically, file by file): `facilitator.json`
     (format, agent config, dimensions, live config, layout, label, training sessions, the
-    training record) and `state.msgpack`; returns `path`."""
+    training record, the *when* model's config) and `state.msgpack` (+ `when.msgpack`);
+    returns `path`. `when`: `(agent config, state)` of the *when* model, required for
+    `cfg.target = "hazard"` and refused otherwise."""
+    if (when is None) != (cfg.target != "hazard"):
+        raise FacilitatorError(f"{path}: target {cfg.target!r} "
+                               + ("needs a *when* model" if when is None else
+                                  "takes no *when* model"))
     meta = {
         "format": EXPORT_FORMAT, "agent": agent_config["agent"], "agent_config": agent_config,
         "obs_dim": live.LIVE_LAYOUT.dim, "act_dim": cfg.act_dim,
@@ -73,16 +83,34 @@ def export(path: str, agent_config: dict, agent_state, cfg: live.LiveConfig,
                     if f.name != "timing"}, "timing": dataclasses.asdict(cfg.timing)},
         "layout": [list(f) for f in live.LIVE_LAYOUT.fields], "label": label,
         "trained_on": list(trained_on), "record": record or {},
+        "when": None if when is None else {"agent_config": when[0], "act_dim": 1},
     }
     os.makedirs(path, exist_ok=True)
-    state_bytes = serialization.to_bytes(agent_state)
-    atomic_write(os.path.join(path, STATE), lambda f: f.write(state_bytes), binary=True)
+    files = [(STATE, agent_state)] + ([] if when is None else [(WHEN_STATE, when[1])])
+    for name, state in files:
+        data = serialization.to_bytes(state)
+        atomic_write(os.path.join(path, name), lambda f, data=data: f.write(data), binary=True)
     atomic_json(os.path.join(path, META), meta, sort_keys=True)
     return path
 
 
+def _restore(agent, state_path: str):
+    """The agent's state from `state_path` (msgpack), into a template of its structure."""
+    zeros_obs = np.zeros((2, agent.obs_dim), np.float32)
+    zeros_act = np.stack([-np.ones(agent.act_dim), np.ones(agent.act_dim)]).astype(np.float32)
+    template = agent.init(jax.random.key(0),
+                          fit_normalization(zeros_obs, zeros_act, -1.0, 1.0, agent.action_norm))
+    try:
+        with open(state_path, "rb") as f:
+            return serialization.from_bytes(template, f.read())
+    except (OSError, ValueError, KeyError) as e:
+        raise FacilitatorError(f"{state_path}: cannot restore the agent's state "
+                               f"({type(e).__name__}: {e})") from None
+
+
 def load_export(path: str):
-    """`(meta, agent, agent_state, live_config)` of an export directory."""
+    """`(meta, agent, agent_state, live_config, when)` of an export directory; `when`:
+    `(agent, state)` of the *when* model, or None."""
     import ml_collections
 
     from ibc_jax import configs  # the agent factory (ml_collections configs)
@@ -96,9 +124,9 @@ def load_export(path: str):
     except (OSError, ValueError) as e:
         raise FacilitatorError(f"{meta_path}: unreadable ({e})") from None
     found = meta.get("format") if isinstance(meta, dict) else "?"
-    if found != EXPORT_FORMAT:
-        raise FacilitatorError(f"{meta_path}: export format {found}, this code reads format "
-                               f"{EXPORT_FORMAT}; export it again")
+    if found not in READS_FORMATS:
+        raise FacilitatorError(f"{meta_path}: export format {found}, this code reads formats "
+                               f"{', '.join(map(str, READS_FORMATS))}; export it again")
     layout = [tuple(f) for f in meta.get("layout", [])]
     if layout != [tuple(f) for f in live.LIVE_LAYOUT.fields]:
         raise FacilitatorError(f"{meta_path}: field 'layout' {layout} is not this code's input "
@@ -111,20 +139,18 @@ def load_export(path: str):
             raise ValueError(f"act_dim {meta['act_dim']} does not fit target {cfg.target!r}")
         agent = configs.make_agent(ml_collections.ConfigDict(meta["agent_config"]),
                                    int(meta["obs_dim"]), int(meta["act_dim"]))
+        when_meta = meta.get("when")
+        if (when_meta is None) != (cfg.target != "hazard"):
+            raise ValueError(f"field 'when' is {when_meta!r}, target {cfg.target!r}")
+        when_agent = None if when_meta is None else configs.make_agent(
+            ml_collections.ConfigDict(when_meta["agent_config"]), int(meta["obs_dim"]),
+            int(when_meta["act_dim"]))
     except (KeyError, TypeError, ValueError) as e:
         raise FacilitatorError(f"{meta_path}: bad field ({type(e).__name__}: {e})") from None
-    zeros_obs = np.zeros((2, agent.obs_dim), np.float32)
-    zeros_act = np.stack([-np.ones(agent.act_dim), np.ones(agent.act_dim)]).astype(np.float32)
-    template = agent.init(jax.random.key(0),
-                          fit_normalization(zeros_obs, zeros_act, -1.0, 1.0, agent.action_norm))
-    state_path = os.path.join(path, STATE)
-    try:
-        with open(state_path, "rb") as f:
-            state = serialization.from_bytes(template, f.read())
-    except (OSError, ValueError, KeyError) as e:
-        raise FacilitatorError(f"{state_path}: cannot restore the agent's state "
-                               f"({type(e).__name__}: {e})") from None
-    return meta, agent, state, cfg
+    state = _restore(agent, os.path.join(path, STATE))
+    when = None if when_agent is None else (
+        when_agent, _restore(when_agent, os.path.join(path, WHEN_STATE)))
+    return meta, agent, state, cfg, when
 
 
 def _finite(value, where: str) -> float:
@@ -148,11 +174,18 @@ def _direction(d, where: str) -> tuple[float, float]:
 class Facilitator:
     """A loaded facilitator (module doc). `step` is not thread-safe; one per robot."""
 
-    def __init__(self, meta: dict, agent, agent_state, cfg: live.LiveConfig, seed: int = 0):
+    def __init__(self, meta: dict, agent, agent_state, cfg: live.LiveConfig, seed: int = 0,
+                 when: tuple | None = None):
         self.meta, self.agent, self.agent_state, self.cfg = meta, agent, agent_state, cfg
         self.label = meta.get("label", "")
         self._key = jax.random.key(seed)
-        selector_fn = lambda s: live.agent_selector(agent, s)
+        # What the tick runs: the selector of `agent` (and of the *when* model), a function of
+        # `selector_state` (a pytree: one compilation for any trained state).
+        self.selector_fn = selector_fn = live.learned_selector(
+            agent, None if when is None else when[0])
+        self.selector_state = agent_state if when is None else {"where": agent_state,
+                                                                "when": when[1]}
+        agent_state = self.selector_state
 
         def one_tick(astate, state, obs, key):
             return live.tick(cfg, selector_fn(astate), state, obs, key)
@@ -172,8 +205,8 @@ class Facilitator:
 
     @classmethod
     def load(cls, path: str, seed: int = 0) -> Facilitator:
-        meta, agent, state, cfg = load_export(path)
-        return cls(meta, agent, state, cfg, seed)
+        meta, agent, state, cfg, when = load_export(path)
+        return cls(meta, agent, state, cfg, seed, when)
 
     @staticmethod
     def _obs(faces, present, gaze, gaze_valid, speaking) -> live.LiveObs:
@@ -266,14 +299,14 @@ class Facilitator:
         o = self.observe(obs)
         if self._state is None:
             self._stamp0 = stamp
-            self._state = self._start(self.agent_state, jnp.asarray(self.head, jnp.float32), o,
+            self._state = self._start(self.selector_state, jnp.asarray(self.head, jnp.float32), o,
                                       jax.random.fold_in(self._key, 2**31))
         # A tick is due at each 1 / fps from the first stamp (to a thousandth of a frame:
         # stamps come rounded).
         due = int(math.floor((stamp - self._stamp0) * self.cfg.fps + 1e-3)) + 1 - self._ticks
         due = min(due, int(MAX_CATCH_UP_S * self.cfg.fps))
         for _ in range(max(due, 0)):
-            self._state, out = self._tick(self.agent_state, self._state, o,
+            self._state, out = self._tick(self.selector_state, self._state, o,
                                           jax.random.fold_in(self._key, self._ticks))
             self._ticks += 1
             self._command = out

@@ -15,7 +15,9 @@ gaze, who speaks) and its own head (`LiveState`), never the future:
 A selector is a pair of pure functions like `rollout.Policy`: `init(key, features) -> carry`,
 `propose(carry, features, key) -> (target [2], carry)`; `agent_selector` wraps a trained IBC /
 MSE agent (an IBC carry is its previous target: warm-started, coherent inference),
-`ibc_jax.tasks.gaze.rules` the scripted ones. `tick` is one jittable step (the runtime
+`hazard_selector` splits *when* from *where* (`LiveConfig.target = "hazard"`: a model of the
+probability that a shift starts on this tick, drawn every tick, and the agent's draw of where
+the next fixation lands when it fires), `ibc_jax.tasks.gaze.rules` the scripted ones. `tick` is one jittable step (the runtime
 `facilitator.Facilitator` compiles it once); `session_runner` scans it over a whole recorded
 session; `teacher_features` computes the same features with the human's own gaze as the head
 (the training inputs), `fixation_targets` the training labels: the landing point of the
@@ -46,7 +48,7 @@ from ibc_jax.tasks.gaze.session import SessionStream
 P = MAX_PARTICIPANTS
 
 
-TARGETS = ("next_fixation", "fixation_ahead")
+TARGETS = ("next_fixation", "fixation_ahead", "hazard")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,8 +56,12 @@ class LiveConfig:
     """How the facilitator ticks: `fps` (the policy's frame rate, its training data's);
     `target` — what a selector proposes: `"next_fixation"` (where the next fixation lands and
     in how long the shift there starts: `[yaw, pitch, u]`, u = asinh(onset / `onset_scale_s`);
-    the shift is launched when it starts on the next frame) or `"fixation_ahead"` (where
-    the head should be `lookahead_frames` later: `[yaw, pitch]`, launched at once);
+    the shift is launched when it starts on the next frame), `"fixation_ahead"` (where
+    the head should be `lookahead_frames` later: `[yaw, pitch]`, launched at once) or
+    `"hazard"` (`[yaw, pitch, fire]`: a *when* model — the probability that the human's next
+    shift starts on this tick, learned from the shift-start indicator — is drawn on every
+    tick; when it fires, the agent draws where the next fixation lands, trained on the last
+    `where_frames` fixation frames before each of the human's shifts);
     `launch_rad` (a target this far from the current fixation starts a shift; smaller moves
     are left to the eyes), `min_dwell_s` (no new shift sooner after landing),
     `confirm_frames` (a shift is launched once that many proposals in a row agree, within
@@ -66,6 +72,7 @@ class LiveConfig:
     target: str = "next_fixation"
     lookahead_frames: int = 1
     onset_scale_s: float = 0.1
+    where_frames: int = 2
     launch_rad: float = 0.2
     min_dwell_s: float = 0.2
     confirm_frames: int = 1
@@ -79,20 +86,30 @@ class LiveConfig:
         if self.target not in TARGETS:
             raise ValueError(f"LiveConfig.target must be one of {TARGETS}, got {self.target!r}")
         if (self.lookahead_frames < 0 or self.launch_rad <= 0 or self.min_dwell_s < 0
-                or self.onset_scale_s <= 0 or self.confirm_frames < 1 or self.confirm_rad <= 0):
+                or self.onset_scale_s <= 0 or self.confirm_frames < 1 or self.confirm_rad <= 0
+                or self.where_frames < 1):
             raise ValueError("LiveConfig: lookahead_frames >= 0, launch_rad > 0, "
-                             "onset_scale_s > 0, min_dwell_s >= 0, confirm_frames >= 1 and "
-                             "confirm_rad > 0 are required")
+                             "onset_scale_s > 0, min_dwell_s >= 0, confirm_frames >= 1, "
+                             "confirm_rad > 0 and where_frames >= 1 are required")
 
     @property
     def act_dim(self) -> int:
-        """What a selector proposes: 3 values (`next_fixation`) or 2."""
+        """What the selector's agent predicts: 3 values (`next_fixation`) or 2."""
         return 3 if self.target == "next_fixation" else 2
 
+    @property
+    def proposal_dim(self) -> int:
+        """What a selector proposes to the executor: 3 values (`next_fixation`: the onset's
+        u; `hazard`: fire) or 2."""
+        return 2 if self.target == "fixation_ahead" else 3
+
     def onset_s(self, proposal):
-        """Seconds until the proposed shift starts (0: now) from a proposal `[..., act_dim]`."""
-        if self.target != "next_fixation":
+        """Seconds until the proposed shift starts (0: now) from a proposal
+        `[..., proposal_dim]`."""
+        if self.target == "fixation_ahead":
             return jnp.zeros(proposal.shape[:-1])
+        if self.target == "hazard":
+            return jnp.where(proposal[..., 2] > 0.5, 0.0, self.clip_s)
         return self.onset_scale_s * jnp.sinh(jnp.maximum(proposal[..., 2], 0.0))
 
     def encode_onset(self, onset_s):
@@ -212,12 +229,14 @@ class TickOut(NamedTuple):
 
 
 def _proposal(cfg: LiveConfig, out):
-    """A selector's `(proposal, carry)` with the proposal `[act_dim]` float32 (a rule's
-    `[2]` target means: now)."""
+    """A selector's `(proposal, carry)` with the proposal `[proposal_dim]` float32 (a
+    rule's `[2]` target means: now)."""
     proposal, carry = out
     proposal = jnp.asarray(proposal, jnp.float32)
-    if proposal.shape[-1] < cfg.act_dim:
-        proposal = jnp.concatenate([proposal, jnp.zeros((cfg.act_dim - proposal.shape[-1],))])
+    if proposal.shape[-1] < cfg.proposal_dim:
+        now = 1.0 if cfg.target == "hazard" else 0.0
+        proposal = jnp.concatenate([proposal, jnp.full((cfg.proposal_dim - proposal.shape[-1],),
+                                                       now)])
     return proposal, carry
 
 
@@ -227,7 +246,7 @@ def tick(cfg: LiveConfig, selector: Selector, state: LiveState, obs: LiveObs, ke
     doc). Pure; jit it with `cfg` and `selector` static."""
     since_change, since_turn = _speech_timers(cfg, state, obs.speaking)
     feat = features(cfg, state.pos, state.since_shift, obs, since_change, since_turn)
-    hold = jnp.concatenate([state.shift_target, jnp.full((cfg.act_dim - 2,), 10.0)])
+    hold = jnp.concatenate([state.shift_target, jnp.zeros((cfg.proposal_dim - 2,))])
     proposal, carry = jax.lax.cond(
         state.shifting, lambda: (hold, state.selector),
         lambda: _proposal(cfg, selector.propose(state.selector, feat, key)))
@@ -352,22 +371,48 @@ def fixation_targets(stream: SessionStream, lookahead_frames: int) -> np.ndarray
     return medians[which[ahead]]
 
 
+def _inside(on, off, t_len: int) -> np.ndarray:
+    """`[T]` bool: the frames inside one of the shifts `[on, off)`."""
+    inside = np.zeros(t_len, bool)
+    for a, b in zip(on, off, strict=True):
+        inside[a:b] = True
+    return inside
+
+
+def shift_starts(stream: SessionStream) -> tuple[np.ndarray, np.ndarray]:
+    """`(labels [T, 1], usable [T])` of the *when* model of `target = "hazard"`: 1 on the
+    last fixation frame before each of the human's shifts (a tick launched there moves the head
+    on the shift's first frame), 0 on every other fixation frame; frames inside a shift (when
+    the robot proposes nothing) and on unusable gaze are not usable. A model regressing it
+    estimates the per-tick probability that a shift starts — the discrete-time hazard."""
+    on, off, _, _ = _fixations(stream)
+    t_len = stream.num_frames
+    labels = np.zeros((t_len, 1), np.float32)
+    labels[np.maximum(on - 1, 0), 0] = 1.0
+    return labels, stream.fac_valid.astype(bool) & ~_inside(on, off, t_len)
+
+
 def training_targets(cfg: LiveConfig, stream: SessionStream) -> tuple[np.ndarray, np.ndarray]:
     """`(labels [T, act_dim], usable [T])` of `cfg.target`. `next_fixation`: at a frame of
     fixation k, where fixation k + 1 lands and u of the seconds until the shift there starts
     (the human's `lookahead_frames` are not used); frames inside a shift (when the robot is
     committed and proposes nothing), after the last shift and on unusable gaze are not
-    usable."""
+    usable. `hazard` (its *where* model): where fixation k + 1 lands, on the last
+    `cfg.where_frames` frames of fixation k before the shift (the *when* model's labels:
+    `shift_starts`)."""
     usable = stream.fac_valid.astype(bool).copy()
     if cfg.target == "fixation_ahead":
         return fixation_targets(stream, cfg.lookahead_frames), usable
     on, off, medians, which = _fixations(stream)
     t_len = len(which)
     frame = np.arange(t_len)
-    inside = np.zeros(t_len, bool)
-    for a, b in zip(on, off, strict=True):
-        inside[a:b] = True
+    inside = _inside(on, off, t_len)
     nxt = np.minimum(which + 1, len(medians) - 1)
+    if cfg.target == "hazard":
+        before = np.zeros(t_len, bool)
+        for a in on:
+            before[max(a - cfg.where_frames, 0):a] = True
+        return medians[nxt], usable & before & ~inside
     onset = np.concatenate([on, [t_len]])[np.minimum(which, len(on))]
     usable &= ~inside & (which < len(on))
     tau = np.maximum(onset - frame, 0) / stream.fps
@@ -392,3 +437,32 @@ def agent_selector(agent, agent_state) -> Selector:
         return target, target
 
     return Selector(init=lambda key, feat: agent.act(agent_state, feat, key), propose=propose)
+
+
+def hazard_selector(where: Selector, when_agent, when_state) -> Selector:
+    """*When* and *where* apart (`LiveConfig.target = "hazard"`): on every tick the *when*
+    model (an agent regressing `shift_starts`: the per-tick probability that a shift starts,
+    clipped to [0, 1]) is drawn; when it fires, `where` proposes the landing point of the next
+    fixation (only then: the *where* model runs on a firing tick alone). Proposes
+    `[yaw, pitch, fire]`; carries `where`'s carry."""
+
+    def propose(carry, feat, key):
+        k_when, k_where = jax.random.split(key)
+        p = jnp.clip(when_agent.act(when_state, feat)[0], 0.0, 1.0)
+        fire = jax.random.uniform(k_when) < p
+        target, carry = jax.lax.cond(
+            fire, lambda: where.propose(carry, feat, k_where),
+            lambda: (LIVE_LAYOUT.get(feat, "gaze"), carry))
+        return jnp.concatenate([target, fire.astype(jnp.float32)[None]]), carry
+
+    return Selector(init=where.init, propose=propose)
+
+
+def learned_selector(agent, when_agent=None) -> Callable[[Any], Selector]:
+    """`states -> Selector` of a trained agent: `agent_selector(agent, states)`, or with a
+    *when* agent (`target = "hazard"`), `hazard_selector` of `states = {"where": …, "when":
+    …}` — one function of a pytree, so one compilation serves every trained state."""
+    if when_agent is None:
+        return lambda states: agent_selector(agent, states)
+    return lambda states: hazard_selector(agent_selector(agent, states["where"]), when_agent,
+                                          states["when"])
