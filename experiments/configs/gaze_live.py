@@ -14,7 +14,7 @@ starts now — a regression (Brier score, so its minimiser is that probability) 
 shift-start indicator on what a robot observes (`live.LIVE_LAYOUT`), drawn as a coin; the
 time dwelt and the speech timers are among its inputs, so it learns the human's dwell
 distribution and its reactions to turns. *Where*, when the coin fires: the landing point of
-the next fixation, learned from the last `where_frames` = 2 fixation frames before each of the
+the next fixation, learned from the last `where_frames` = 6 fixation frames before each of the
 human's shifts. IBC is trained with 64 uniform counter-examples (InfoNCE estimates the energy
 of every target against a uniform proposal) and acts by drawing one of 512 uniform candidates
 with probability softmax(−E / T), T = 0.8 — it picks one person where the human might turn to
@@ -47,7 +47,7 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
         clip_session="s01_teacher_6p", clip_start_s=120.0, clip_seconds=60.0,
     ))
     live = ml_collections.ConfigDict(dict(
-        target="hazard", where_frames=2, lookahead_frames=1, launch_rad=0.05, min_dwell_s=0.0,
+        target="hazard", where_frames=6, lookahead_frames=1, launch_rad=0.05, min_dwell_s=0.0,
         confirm_frames=1, clip_s=4.0))
     ibc, mse, when = base_config("ibc"), base_config("mse"), base_config("mse")
     for agent in (ibc, mse, when):

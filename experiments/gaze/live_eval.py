@@ -1,8 +1,9 @@
 """The live facilitator end to end (`make live-facilitator`): for every facilitator type and
-fold, train the selectors (IBC, MSE) on the training sessions, run them live over each held-out
-session from its first frame to its last — beside the rule baselines — and compare with the
-human; export the IBC facilitator of every cell; replay one held-out session through the
-stream interface; write the session table, a timeline and a rendered clip.
+fold, train the selectors (the *when* model; IBC and MSE *where*) on the training sessions, run
+them live over each held-out session from its first frame to its last — beside the rule
+baselines — and compare with the human; export the IBC facilitator of every cell; replay one
+held-out session through the stream interface; write the session table, a timeline and a
+rendered clip.
 
     python -m experiments.gaze.live_eval --config=experiments/configs/gaze_live.py:run
 
@@ -305,10 +306,12 @@ def run(config, progress: bool = True) -> dict:
                 agent, state, workdir, operative, secs = train_selector(
                     config[agent_name], cfg, train_s, t.train_stride, seed, t.runs_dir,
                     f"{cell}_seed{seed}", progress)
-                states = state if when is None else {"where": state, "when": when[1]}
-                runs = evaluate(cfg, live.learned_selector(agent, None if when is None else when[0]),
-                                states,
-                                test_s, seed)
+                if when is None:
+                    selector_fn, states = live.learned_selector(agent), state
+                else:
+                    selector_fn = live.learned_selector(agent, when[0])
+                    states = {"where": state, "when": when[1]}
+                runs = evaluate(cfg, selector_fn, states, test_s, seed)
                 new = session_rows(label, fold, seed, agent_name, runs, test_s)
                 rows += new
                 if seed == t.seeds[0]:

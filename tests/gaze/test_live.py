@@ -231,7 +231,7 @@ def test_hazard_labels_by_hand():
     assert starts.shape == (120, 1)
     np.testing.assert_array_equal(np.flatnonzero(starts[:, 0]), on - 1)
     inside = np.zeros(120, bool)
-    for a, b in zip(on, off):
+    for a, b in zip(on, off, strict=True):
         inside[a:b] = True
     np.testing.assert_array_equal(usable, ~inside)
     assert usable[on - 1].all()

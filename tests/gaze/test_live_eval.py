@@ -78,7 +78,7 @@ def test_live_eval_end_to_end(tmp_path):
     t.results_dir = str(tmp_path / "results")
     t.num_frames, t.labels, t.folds = 1800, "teacher", (0,)
     t.clip_start_s, t.clip_seconds = 10.0, 5.0
-    for agent in (cfg.ibc, cfg.mse):
+    for agent in (cfg.ibc, cfg.mse, cfg.when):
         agent.train.num_steps, agent.train.checkpoint_every, agent.train.log_every = 30, 30, 10
         agent.network.width = 16
     cfg.ibc.inference.num_action_samples = 64
@@ -95,6 +95,6 @@ def test_live_eval_end_to_end(tmp_path):
         assert r["speaker_gaze_human"] == pytest.approx(rows[0]["speaker_gaze_human"])
     md = open(os.path.join(t.results_dir, "sessions.md")).read()
     assert "| average | ibc |" in md and "| target (IBC, averaged over types) |" in md
-    assert os.path.exists(os.path.join(t.runs_dir, "export", "teacher_fold0",
-                                       "facilitator.json"))
+    for name in ("facilitator.json", "state.msgpack", "when.msgpack"):   # the hazard design
+        assert os.path.exists(os.path.join(t.runs_dir, "export", "teacher_fold0", name))
     assert out["replay"]["exit_code"] == 0 and np.isfinite(out["replay"]["max_gap_rad"])

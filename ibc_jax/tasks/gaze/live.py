@@ -17,11 +17,11 @@ A selector is a pair of pure functions like `rollout.Policy`: `init(key, feature
 MSE agent (an IBC carry is its previous target: warm-started, coherent inference),
 `hazard_selector` splits *when* from *where* (`LiveConfig.target = "hazard"`: a model of the
 probability that a shift starts on this tick, drawn every tick, and the agent's draw of where
-the next fixation lands when it fires), `ibc_jax.tasks.gaze.rules` the scripted ones. `tick` is one jittable step (the runtime
-`facilitator.Facilitator` compiles it once); `session_runner` scans it over a whole recorded
-session; `teacher_features` computes the same features with the human's own gaze as the head
-(the training inputs), `fixation_targets` the training labels: the landing point of the
-fixation the human is in `lookahead` frames later.
+the next fixation lands when it fires), `ibc_jax.tasks.gaze.rules` the scripted ones. `tick` is
+one jittable step (the runtime `facilitator.Facilitator` compiles it once); `session_runner`
+scans it over a whole recorded session; `teacher_features` computes the same features with the
+human's own gaze as the head (the training inputs), `fixation_targets` the training labels: the
+landing point of the fixation the human is in `lookahead` frames later.
 
 Angles are (yaw, pitch) in rad in the facilitator's convention ((0, 0) = the table's centre,
 the 360° camera; yaw > 0 toward the facilitator's right, pitch > 0 up); times in s unless
@@ -72,7 +72,7 @@ class LiveConfig:
     target: str = "next_fixation"
     lookahead_frames: int = 1
     onset_scale_s: float = 0.1
-    where_frames: int = 2
+    where_frames: int = 6
     launch_rad: float = 0.2
     min_dwell_s: float = 0.2
     confirm_frames: int = 1
