@@ -19,6 +19,7 @@ exports in `task.runs_dir/export/<type>_fold<f>/` (`python -m experiments.gaze.l
 from __future__ import annotations
 
 import csv
+import dataclasses
 import glob
 import hashlib
 import io
@@ -134,6 +135,26 @@ def evaluate(cfg, selector_fn, selector_state, streams, seed: int) -> dict:
     """`{session: trajectory dict}` of one selector live over each of `streams`."""
     runner = live.session_runner(cfg, selector_fn)
     return {s.name: runner(selector_state, s, jax.random.key(seed)) for s in streams}
+
+
+def calibrate_hazard(cfg: live.LiveConfig, agent, when_agent, states, train_streams,
+                     seed: int, frames: int, rounds: int = 2) -> live.LiveConfig:
+    """`cfg` with the `hazard_gain` under which the facilitator, run live over the first
+    `frames` frames of each training session, makes as many shifts per minute as the human
+    did there (`rounds` fixed-point steps gain ← gain · human / robot, from 1): the *when*
+    model is calibrated on the human's frames, and the robot's own gaze shifts what it sees."""
+    streams = [s.window(0, min(frames, s.num_frames)) for s in train_streams]
+    human = np.mean([sm.session_figures(s.fac, s, s.fac_valid.astype(bool))["shifts_per_min"]
+                     for s in streams])
+    for _ in range(rounds):
+        runs = evaluate(cfg, live.learned_selector(agent, when_agent, cfg.hazard_gain), states,
+                        streams, seed)
+        robot = np.mean([sm.session_figures(runs[s.name]["pos"], s,
+                                            s.fac_valid.astype(bool))["shifts_per_min"]
+                         for s in streams])
+        cfg = dataclasses.replace(cfg, hazard_gain=float(
+            np.clip(cfg.hazard_gain * human / max(robot, 1e-6), 0.25, 4.0)))
+    return cfg
 
 
 def session_rows(label, fold, seed, policy, runs, streams) -> list[dict]:
@@ -306,13 +327,19 @@ def run(config, progress: bool = True) -> dict:
                 agent, state, workdir, operative, secs = train_selector(
                     config[agent_name], cfg, train_s, t.train_stride, seed, t.runs_dir,
                     f"{cell}_seed{seed}", progress)
-                if when is None:
-                    selector_fn, states = live.learned_selector(agent), state
-                else:
-                    selector_fn = live.learned_selector(agent, when[0])
-                    states = {"where": state, "when": when[1]}
-                runs = evaluate(cfg, selector_fn, states, test_s, seed)
+                agent_cfg, states, when_agent = cfg, state, None
+                if when is not None:
+                    when_agent, states = when[0], {"where": state, "when": when[1]}
+                    t0 = time.time()
+                    agent_cfg = calibrate_hazard(cfg, agent, when_agent, states, train_s, seed,
+                                                 t.calibrate_frames)
+                    cli.note(f"{agent_name} seed {seed}: hazard gain "
+                             f"{agent_cfg.hazard_gain:.3f} ({time.time() - t0:.0f} s)")
+                selector_fn = live.learned_selector(agent, when_agent, agent_cfg.hazard_gain)
+                runs = evaluate(agent_cfg, selector_fn, states, test_s, seed)
                 new = session_rows(label, fold, seed, agent_name, runs, test_s)
+                for r in new:
+                    r["hazard_gain"] = agent_cfg.hazard_gain if when is not None else None
                 rows += new
                 if seed == t.seeds[0]:
                     clip_runs.setdefault(agent_name, {}).update(runs)
@@ -322,7 +349,8 @@ def run(config, progress: bool = True) -> dict:
                          f"{fig['speaker_gaze']:.2f}, shifts/min {fig['shifts_per_min']:.1f} "
                          f"(train {secs:.0f} s)")
                 if agent_name == "ibc" and seed == t.seeds[0]:
-                    export(os.path.join(t.runs_dir, "export", cell), operative, state, cfg,
+                    export(os.path.join(t.runs_dir, "export", cell), operative, state,
+                           agent_cfg,
                            label=label, trained_on=train_names,
                            record={"workdir": workdir},
                            when=None if when is None else (when[2], when[1]))

@@ -68,6 +68,48 @@ def test_closest_names_the_policy_nearest_the_human():
     assert "dwell W1: ibc (0.10)" in line
 
 
+class _Stub:
+    """Stand-ins for trained agents: a *when* model of constant probability `p`, a *where*
+    model that always proposes the other of two faces (every firing tick launches a shift)."""
+
+    def __init__(self, p=None):
+        self.p, self.config = p, None
+
+    def act(self, state, feat, key=None):
+        import jax.numpy as jnp
+
+        from ibc_jax.tasks.gaze import live
+
+        if self.p is not None:
+            return jnp.full((1,), self.p, jnp.float32)
+        gaze = live.LIVE_LAYOUT.get(feat, "gaze")
+        return jnp.where(gaze[0] > 0, jnp.array([-0.4, 0.0]), jnp.array([0.4, 0.0]))
+
+
+def test_the_hazard_gain_makes_the_robot_shift_as_often_as_the_human():
+    """Too low a hazard gets a gain > 1, too high one < 1, and after calibration the robot's
+    shifts per minute on the calibration frames are within 15 % of the human's."""
+    from data_prep.gaze.simulator import SimConfig, simulate_session
+    from data_prep.gaze.windows import session_stream
+    from ibc_jax.tasks.gaze import live
+    from ibc_jax.tasks.gaze import session_metrics as sm
+
+    table, _ = simulate_session(SimConfig(num_people=4, num_frames=18000), seed=3)
+    stream = session_stream(table)
+    ok = stream.fac_valid.astype(bool)
+    human = sm.session_figures(stream.fac, stream, ok)["shifts_per_min"]
+    cfg = live.LiveConfig(target="hazard", launch_rad=0.05, min_dwell_s=0.0)
+    for p, direction in ((0.01, 1), (0.06, -1)):
+        out = live_eval.calibrate_hazard(cfg, _Stub(), _Stub(p), {"where": 0, "when": 0},
+                                         [stream], seed=0, frames=18000, rounds=3)
+        assert np.sign(np.log(out.hazard_gain)) == direction, (p, out.hazard_gain)
+        runs = live_eval.evaluate(out, live.learned_selector(_Stub(), _Stub(p),
+                                                             out.hazard_gain),
+                                  {"where": 0, "when": 0}, [stream], 0)
+        robot = sm.session_figures(runs[stream.name]["pos"], stream, ok)["shifts_per_min"]
+        assert abs(robot - human) <= 0.15 * human, (p, robot, human)
+
+
 @pytest.mark.slow
 def test_live_eval_end_to_end(tmp_path):
     from experiments.configs import gaze_live

@@ -61,7 +61,9 @@ class LiveConfig:
     `"hazard"` (`[yaw, pitch, fire]`: a *when* model — the probability that the human's next
     shift starts on this tick, learned from the shift-start indicator — is drawn on every
     tick; when it fires, the agent draws where the next fixation lands, trained on the last
-    `where_frames` fixation frames before each of the human's shifts);
+    `where_frames` fixation frames before each of the human's shifts; `hazard_gain` scales
+    its probability, fitted so that the facilitator run live over its training sessions shifts
+    as often as the human did there);
     `launch_rad` (a target this far from the current fixation starts a shift; smaller moves
     are left to the eyes), `min_dwell_s` (no new shift sooner after landing),
     `confirm_frames` (a shift is launched once that many proposals in a row agree, within
@@ -73,6 +75,7 @@ class LiveConfig:
     lookahead_frames: int = 1
     onset_scale_s: float = 0.1
     where_frames: int = 6
+    hazard_gain: float = 1.0
     launch_rad: float = 0.2
     min_dwell_s: float = 0.2
     confirm_frames: int = 1
@@ -87,10 +90,12 @@ class LiveConfig:
             raise ValueError(f"LiveConfig.target must be one of {TARGETS}, got {self.target!r}")
         if (self.lookahead_frames < 0 or self.launch_rad <= 0 or self.min_dwell_s < 0
                 or self.onset_scale_s <= 0 or self.confirm_frames < 1 or self.confirm_rad <= 0
-                or self.where_frames < 1):
+                or self.where_frames < 1 or not (np.isfinite(self.hazard_gain)
+                                                 and self.hazard_gain > 0)):
             raise ValueError("LiveConfig: lookahead_frames >= 0, launch_rad > 0, "
                              "onset_scale_s > 0, min_dwell_s >= 0, confirm_frames >= 1, "
-                             "confirm_rad > 0 and where_frames >= 1 are required")
+                             "confirm_rad > 0, where_frames >= 1 and hazard_gain > 0 are "
+                             "required")
 
     @property
     def act_dim(self) -> int:
@@ -439,16 +444,16 @@ def agent_selector(agent, agent_state) -> Selector:
     return Selector(init=lambda key, feat: agent.act(agent_state, feat, key), propose=propose)
 
 
-def hazard_selector(where: Selector, when_agent, when_state) -> Selector:
+def hazard_selector(where: Selector, when_agent, when_state, gain: float = 1.0) -> Selector:
     """*When* and *where* apart (`LiveConfig.target = "hazard"`): on every tick the *when*
     model (an agent regressing `shift_starts`: the per-tick probability that a shift starts,
-    clipped to [0, 1]) is drawn; when it fires, `where` proposes the landing point of the next
+    times `gain`, clipped to [0, 1]) is drawn; when it fires, `where` proposes the landing point of the next
     fixation (only then: the *where* model runs on a firing tick alone). Proposes
     `[yaw, pitch, fire]`; carries `where`'s carry."""
 
     def propose(carry, feat, key):
         k_when, k_where = jax.random.split(key)
-        p = jnp.clip(when_agent.act(when_state, feat)[0], 0.0, 1.0)
+        p = jnp.clip(gain * when_agent.act(when_state, feat)[0], 0.0, 1.0)
         fire = jax.random.uniform(k_when) < p
         target, carry = jax.lax.cond(
             fire, lambda: where.propose(carry, feat, k_where),
@@ -458,11 +463,12 @@ def hazard_selector(where: Selector, when_agent, when_state) -> Selector:
     return Selector(init=where.init, propose=propose)
 
 
-def learned_selector(agent, when_agent=None) -> Callable[[Any], Selector]:
+def learned_selector(agent, when_agent=None, hazard_gain: float = 1.0
+                     ) -> Callable[[Any], Selector]:
     """`states -> Selector` of a trained agent: `agent_selector(agent, states)`, or with a
     *when* agent (`target = "hazard"`), `hazard_selector` of `states = {"where": …, "when":
     …}` — one function of a pytree, so one compilation serves every trained state."""
     if when_agent is None:
         return lambda states: agent_selector(agent, states)
     return lambda states: hazard_selector(agent_selector(agent, states["where"]), when_agent,
-                                          states["when"])
+                                          states["when"], hazard_gain)
