@@ -43,7 +43,8 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
     task = ml_collections.ConfigDict(dict(
         corpus_dir="data/gaze/corpus", num_frames=30_000, scheme="paper_2fold", k=3,
         folds=(0, 1), labels="", seeds=(0,) if schedule == "run" else (0, 1),
-        train_stride=2, calibrate_frames=9_000, runs_dir="runs/live", results_dir=f"experiments/results/live_{schedule}",
+        train_stride=2, calibrate_frames=9_000, runs_dir="runs/live",
+        results_dir=f"experiments/results/live_{schedule}",
         clip_session="s01_teacher_6p", clip_start_s=120.0, clip_seconds=60.0,
     ))
     live = ml_collections.ConfigDict(dict(
