@@ -20,7 +20,10 @@ of every target against a uniform proposal) and acts by drawing one of 512 unifo
 with probability softmax(−E / T), T = 0.8 — it picks one person where the human might turn to
 several; MSE regresses the same landing point. The executor launches every shift of more than
 `launch_rad` = 0.05 rad (smaller ones are left to the eyes) with no minimum dwell (the
-hazard holds the head on a fixation as long as the human's would).
+hazard holds the head on a fixation as long as the human's would). The *when* model learns
+from the human's frames, but live the robot's own gaze changes what it sees; its probability is
+scaled by a gain fitted on the training sessions (`task.calibrate_frames` of each, run live:
+two steps of gain ← gain · human shifts per minute / robot shifts per minute).
 
 The earlier design, one proposal per tick of the fixation one frame ahead with a 0.35-s
 minimum dwell, is the override `--config.live.target=fixation_ahead
