@@ -79,7 +79,7 @@ def live_config(section, train_streams) -> live.LiveConfig:
 
 
 def training_pairs(cfg: live.LiveConfig, streams, stride: int, model: str = "where") -> dict:
-    """`{"observation": [N, 46], "action": [N, act_dim]}`: the teacher-forced features of
+    """`{"observation": [N, 51], "action": [N, act_dim]}`: the teacher-forced features of
     every `stride`-th usable frame and its label — `live.training_targets` (`model="where"`)
     or, for the *when* model of `target = "hazard"`, `live.shift_starts` (`[N, 1]`)."""
     obs, act = [], []
@@ -112,7 +112,8 @@ def train_selector(agent_config, cfg: live.LiveConfig, train_streams, stride: in
                       "fps": cfg.fps, "target": "shift_starts" if model == "when" else cfg.target,
                       "lookahead_frames": cfg.lookahead_frames,
                       "onset_scale_s": cfg.onset_scale_s, "clip_s": cfg.clip_s,
-                      "frames": [s.num_frames for s in train_streams]}
+                      "frames": [s.num_frames for s in train_streams],
+                      "features": [list(f) for f in live.LIVE_LAYOUT.fields]}
     if model == "where" and cfg.target == "hazard":
         record["data"]["where_frames"] = cfg.where_frames
     workdir = os.path.join(runs_dir, f"{config.agent}-{_hash(record)}", cell)

@@ -61,7 +61,22 @@ def test_teacher_features_timers_by_hand():
     shift = get("since_shift")[:, 0]
     fast = np.linalg.norm(np.diff(fac, axis=0), axis=-1) * FPS > 0.5
     assert (shift[1:][fast] == 0).all() and shift[-1] > 0
-    assert feats.shape == (t, live.LIVE_LAYOUT.dim) == (t, 46)
+    assert feats.shape == (t, live.LIVE_LAYOUT.dim) == (t, 51)
+
+
+def test_face_distance_is_the_heads_distance_to_each_present_face():
+    t = 10
+    faces = np.zeros((t, 5, 2))
+    faces[:, 0], faces[:, 1], faces[:, 2] = [0.3, -0.1], [-1.0, 0.2], [2.0, 0.0]
+    present = np.zeros((t, 5))
+    present[:, :2] = 1                       # the third face is given but nobody sits there
+    fac = np.broadcast_to(A, (t, 2))         # A = the first face: distance 0
+    feats = live.teacher_features(live.LiveConfig(), stream_of(fac, faces=faces,
+                                                               present=present))
+    d = live.LIVE_LAYOUT.get(feats, "face_distance")
+    np.testing.assert_allclose(d[:, 0], 0.0, atol=1e-6)
+    np.testing.assert_allclose(d[:, 1], np.hypot(1.3, 0.3), atol=1e-6)
+    np.testing.assert_allclose(d[:, 2:], live.FAR_RAD, atol=1e-6)
 
 
 def constant(target):

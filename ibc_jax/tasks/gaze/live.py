@@ -122,14 +122,17 @@ class LiveConfig:
 
 
 _FIELDS = (("gaze", 2), ("since_shift", 1), ("faces", 2 * P), ("present", P),
-           ("participants", 2 * P), ("gaze_valid", P), ("speaking", SPEAKING_DIM),
-           ("since_change", SPEAKING_DIM), ("since_turn", 1))
+           ("face_distance", P), ("participants", 2 * P), ("gaze_valid", P),
+           ("speaking", SPEAKING_DIM), ("since_change", SPEAKING_DIM), ("since_turn", 1))
+FAR_RAD = np.pi  # `face_distance` of an absent participant
 
 
 class LiveLayout(FieldLayout):
-    """The selector's input: named fields of one flat vector (46 values). `gaze`: the head's
+    """The selector's input: named fields of one flat vector (51 values). `gaze`: the head's
     current (yaw, pitch); `since_shift`: s since it last moved fast; `faces`, `present`: each
-    participant's face direction and presence; `participants`, `gaze_valid`: their gaze;
+    participant's face direction and presence; `face_distance`: how far (rad, Euclidean in
+    (yaw, pitch), as `metrics.looked_at`) the head is from each face (`FAR_RAD` where absent):
+    whom it looks at, made explicit; `participants`, `gaze_valid`: their gaze;
     `speaking`, `since_change`: speech per seat (the facilitator first) and s since it last
     changed; `since_turn`: s since the speaker set last changed."""
 
@@ -191,11 +194,15 @@ class Selector(NamedTuple):
 
 
 def features(cfg: LiveConfig, pos, since_shift, obs: LiveObs, since_change, since_turn):
-    """The selector's input `[46]` (`LIVE_LAYOUT` order) from the head, the observation and the
+    """The selector's input `[51]` (`LIVE_LAYOUT` order) from the head, the observation and the
     timers (numpy or jax inputs; jax out)."""
     f32 = lambda x: jnp.asarray(x, jnp.float32).reshape(-1)
+    faces = jnp.asarray(obs.faces, jnp.float32).reshape(P, 2)
+    distance = jnp.where(jnp.asarray(obs.present).reshape(P) > 0,
+                         jnp.minimum(jnp.linalg.norm(faces - f32(pos), axis=-1), FAR_RAD),
+                         FAR_RAD)
     return jnp.concatenate([f32(pos), f32(since_shift), f32(obs.faces), f32(obs.present),
-                            f32(obs.participants), f32(obs.gaze_valid), f32(obs.speaking),
+                            f32(distance), f32(obs.participants), f32(obs.gaze_valid), f32(obs.speaking),
                             f32(since_change), f32(since_turn)])
 
 
@@ -322,7 +329,7 @@ def session_runner(cfg: LiveConfig, selector_fn: Callable[[Any], Selector]):
 
 
 def teacher_features(cfg: LiveConfig, stream: SessionStream) -> np.ndarray:
-    """`[T, 46]`: the features of every frame with the human's own gaze as the head (the
+    """`[T, 51]`: the features of every frame with the human's own gaze as the head (the
     training inputs), computed by the same timers and `features` as the live ticks."""
     obs = LiveObs.from_stream(stream)
     fac = jnp.asarray(np.asarray(stream.fac, np.float32))
