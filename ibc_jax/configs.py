@@ -138,7 +138,7 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
     inf = _section(config, "inference")
     _check_fields(inf, ("num_action_samples", "sampler", "langevin_num_iterations",
                         "optimize_again", "warm_start", "coherence", "average",
-                        "average_temperature", "sample_temperature"),
+                        "average_temperature", "sample_temperature", "refine_iterations"),
                  "inference")
     ibc_fields = _section(config, "ibc")
     _check_fields(ibc_fields, _fields(IBCConfig()), "ibc")
@@ -161,6 +161,7 @@ def make_agent(config: ml_collections.ConfigDict, obs_dim: int, act_dim: int):
             coherence=inf["coherence"], average=inf["average"],
             average_temperature=inf["average_temperature"],
             sample_temperature=inf["sample_temperature"],
+            refine_iterations=inf.get("refine_iterations", 0),  # older exports: none
         ),
         chains=_build(ChainConfig, _section(config, "chains"), "chains"),
         **ibc_fields,

@@ -170,3 +170,31 @@ def test_bad_batch_and_config_are_named():
         IBCConfig(num_counter_examples=0)
     with pytest.raises(ValueError, match="num_action_samples"):
         InferenceConfig(num_action_samples=0)
+
+
+def test_refined_draws_land_on_the_mode_they_picked():
+    """A stochastic draw among uniform candidates (T = 1) lands anywhere in its mode's basin;
+    with `refine_iterations` it descends the energy from there: more draws land within 0.05
+    of a branch, each lower in energy than before the descent, and both branches are still
+    drawn (the descent stays in the mode the draw picked)."""
+    data = bimodal_data(seed=0)
+    ibc = IBCAgent(TINY_IBC, 1, 1)
+    state, _ = fit(ibc, data, 400, seed=0)
+    x = np.linspace(-0.9, 0.9, 256, dtype=np.float32)[:, None]
+    x = x[np.abs(x[:, 0]) > 0.3]
+    keys = jax.random.split(jax.random.key(3), len(x))
+    out = {}
+    for k in (0, 20):
+        inference = dataclasses.replace(TINY_IBC.inference, sampler="uniform",
+                                        sample_temperature=1.0, refine_iterations=k)
+        agent = IBCAgent(dataclasses.replace(TINY_IBC, inference=inference), 1, 1)
+        out[k] = np.asarray(jax.vmap(lambda o, key, a=agent: a.act(state, o, key))(x, keys))
+    near = lambda y: np.minimum(np.abs(y - x), np.abs(y + x)) < 0.05
+    assert near(out[20]).mean() > near(out[0]).mean() + 0.1, (near(out[0]).mean(),
+                                                              near(out[20]).mean())
+    energy = lambda y: np.asarray(jax.vmap(lambda o, a: ibc.energy_fn(state.variables())(
+        state.normalization.obs.normalize(o), state.normalization.act.normalize(a)[None])[0])(
+        jnp.asarray(x), jnp.asarray(y)))
+    assert np.mean(energy(out[20]) <= energy(out[0]) + 1e-6) > 0.9
+    plus = np.abs(out[20] - x) < 0.05
+    assert 0.2 < plus.sum() / near(out[20]).sum() < 0.8      # both branches drawn

@@ -89,6 +89,9 @@ class InferenceConfig:
     the final samples drawn with probability softmax(−E / T), so each mode is taken about as
     often as the energy model gives it (at T = 1) instead of always the deepest one; 0: the
     lowest energy (the original).
+    `refine_iterations` k > 0: the chosen sample(s) then descend the energy for k noise-free
+    steps of the inference Langevin schedule — a stochastic draw picks a mode, the descent
+    lands on its centre instead of wherever in its basin the candidate fell; 0: as chosen.
     """
 
     num_action_samples: int = 512
@@ -100,6 +103,7 @@ class InferenceConfig:
     average: int = 1
     average_temperature: float = 0.0
     sample_temperature: float = 0.0
+    refine_iterations: int = 0
 
     def __post_init__(self):
         if not 1 <= self.num_action_samples <= MAX_SAMPLES:
@@ -122,6 +126,9 @@ class InferenceConfig:
             raise UserError("inference.sample_temperature (draw one sample) and "
                             f"inference.average = {self.average} (average the best) exclude "
                             "each other: set one")
+        if not 0 <= self.refine_iterations <= samplers.MAX_ITERATIONS:
+            raise UserError(f"inference.refine_iterations must be in [0, "
+                            f"{samplers.MAX_ITERATIONS}], got {self.refine_iterations}")
         if self.warm_start is not None and self.sampler != "langevin":
             raise UserError("inference.warm_start needs inference.sampler='langevin', got "
                             f"{self.sampler!r}")
@@ -396,6 +403,12 @@ class IBCAgent:
         else:
             chosen = samplers.best_sample(actions, energies)[:, None, :]
             chosen_e = jnp.min(energies, axis=-1, keepdims=True)
+        if inf.refine_iterations > 0:
+            descent = dataclasses.replace(
+                inf.langevin or cfg.langevin, num_iterations=inf.refine_iterations,
+                noise_scale=0.0, optimize_again=False)
+            chosen, chosen_e = samplers.langevin_batch(
+                energy_fn, obs_n, chosen, jax.random.fold_in(key, 11), norm.bounds, descent)
         if inf.average_temperature > 0:
             weights = jax.nn.softmax(-chosen_e / inf.average_temperature, axis=-1)
         else:
