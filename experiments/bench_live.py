@@ -13,10 +13,12 @@ Each configuration runs in a process of its own (XLA's threading is fixed at sta
 * `beside_video`, `beside_video_niced`: one thread, while `experiments.bench_video` (the
   L2CS forward on all cores) runs beside it — as is, and at a lower priority (`nice 10`).
 
-Latency is wall time per `step` call, re-plans included (a proposal on every tick that is not
-in a shift), timed with `time.perf_counter` after a warm-up; p50, p99 and max over `--steps`
-steps. The model's parameters are random (latency does not depend on training): the bench
-needs no trained export.
+Latency is wall time per `step` call, proposals included (the *when* model on every tick that
+is not in a shift, the *where* draw — 512 candidates scored — on the ticks it fires), timed
+with `time.perf_counter` after a warm-up; p50, p99 and max over `--steps` steps, and the
+number of shifts launched. The models' parameters are random (latency does not depend on
+training; the *when* model's normaliser is fitted to a 3 % shift-start rate, about the
+human's): the bench needs no trained export.
 """
 
 from __future__ import annotations
