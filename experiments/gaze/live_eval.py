@@ -148,8 +148,8 @@ def calibrate_hazard(cfg: live.LiveConfig, agent, when_agent, states, train_stre
     human = np.mean([sm.session_figures(s.fac, s, s.fac_valid.astype(bool))["shifts_per_min"]
                      for s in streams])
     for _ in range(rounds):
-        runs = evaluate(cfg, live.learned_selector(agent, when_agent, cfg.hazard_gain), states,
-                        streams, seed)
+        runs = evaluate(cfg, live.learned_selector(agent, when_agent, cfg.hazard_gain,
+                                                   cfg.face_candidates), states, streams, seed)
         robot = np.mean([sm.session_figures(runs[s.name]["pos"], s,
                                             s.fac_valid.astype(bool))["shifts_per_min"]
                          for s in streams])
@@ -336,7 +336,8 @@ def run(config, progress: bool = True) -> dict:
                                                  t.calibrate_frames)
                     cli.note(f"{agent_name} seed {seed}: hazard gain "
                              f"{agent_cfg.hazard_gain:.3f} ({time.time() - t0:.0f} s)")
-                selector_fn = live.learned_selector(agent, when_agent, agent_cfg.hazard_gain)
+                selector_fn = live.learned_selector(agent, when_agent, agent_cfg.hazard_gain,
+                                                    agent_cfg.face_candidates)
                 runs = evaluate(agent_cfg, selector_fn, states, test_s, seed)
                 new = session_rows(label, fold, seed, agent_name, runs, test_s)
                 for r in new:

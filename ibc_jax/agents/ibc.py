@@ -345,7 +345,8 @@ class IBCAgent:
 
     # -- policy --------------------------------------------------------------------------------
     def act(self, state: AgentState, obs: jnp.ndarray, key: jax.Array,
-            previous: jnp.ndarray | None = None) -> jnp.ndarray:
+            previous: jnp.ndarray | None = None, candidates: jnp.ndarray | None = None,
+            candidates_valid: jnp.ndarray | None = None) -> jnp.ndarray:
         """Greedy implicit policy: `obs [B, obs_dim]` or `[obs_dim]` → actions in env units.
 
         `previous` (`[B, act_dim]` or `[act_dim]`, env units): the last action of a closed loop;
@@ -354,14 +355,20 @@ class IBCAgent:
         prefers those near it. Without it (or without either) this is cold inference:
         `num_action_samples` uniform draws refined by the inference sampler, lowest energy taken
         (with `inference.average` = m > 1: the mean of the m best, `best_actions`).
+        `candidates` (`[B, K, act_dim]` or `[K, act_dim]`, env units; `candidates_valid`
+        `[B, K]` / `[K]`, default all): actions the caller knows to be likely (e.g. where the
+        faces are) scored beside the uniform draws (cold inference only).
         """
-        best, weights = self.best_actions(state, obs, key, previous)
+        best, weights = self.best_actions(state, obs, key, previous, candidates,
+                                          candidates_valid)
         if best.shape[-2] == 1:
             return best[..., 0, :]
         return jnp.sum(weights[..., None] * best, axis=-2)
 
     def best_actions(self, state: AgentState, obs: jnp.ndarray, key: jax.Array,
-                     previous: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
+                     previous: jnp.ndarray | None = None, candidates: jnp.ndarray | None = None,
+                     candidates_valid: jnp.ndarray | None = None
+                     ) -> tuple[jnp.ndarray, jnp.ndarray]:
         """The `inference.average` = m best final samples, best first, and the weights of
         their mean: `([B, m, act_dim], [B, m])` (or without `B` for one observation), env
         units, ranked by energy (+ coherence); weights uniform or softmax(−E / T)
@@ -382,6 +389,9 @@ class IBCAgent:
                                                   k_refine)
         else:
             init = samplers.uniform(k_init, norm.bounds, (obs.shape[0], inf.num_action_samples))
+            if candidates is not None:
+                extra = jnp.reshape(candidates, (obs.shape[0], -1, self.act_dim))
+                init = jnp.concatenate([init, norm.bounds.clip(norm.act.normalize(extra))], 1)
             if inf.sampler == "langevin":
                 actions, energies = samplers.langevin_batch(
                     energy_fn, obs_n, init, k_refine, norm.bounds, inf.langevin or cfg.langevin)
@@ -390,6 +400,11 @@ class IBCAgent:
                     energy_fn, obs_n, init, k_refine, norm.bounds, inf.dfo or cfg.dfo)
             else:
                 actions, energies = init, jax.vmap(energy_fn)(obs_n, init)
+        if candidates is not None and candidates_valid is not None:
+            valid = jnp.concatenate([
+                jnp.ones((obs.shape[0], inf.num_action_samples), bool),
+                jnp.reshape(candidates_valid, (obs.shape[0], -1)).astype(bool)], axis=1)
+            energies = jnp.where(valid, energies, jnp.inf)
         if previous_n is not None and inf.coherence > 0:
             gap = jnp.mean((actions - previous_n[:, None, :]) ** 2, axis=-1)
             energies = energies + inf.coherence * gap

@@ -63,7 +63,8 @@ class LiveConfig:
     tick; when it fires, the agent draws where the next fixation lands, trained on the last
     `where_frames` fixation frames before each of the human's shifts; `hazard_gain` scales
     its probability, fitted so that the facilitator run live over its training sessions shifts
-    as often as the human did there);
+    as often as the human did there; `face_candidates`: an IBC agent scores the present
+    participants' faces beside its uniform candidates);
     `launch_rad` (a target this far from the current fixation starts a shift; smaller moves
     are left to the eyes), `min_dwell_s` (no new shift sooner after landing),
     `confirm_frames` (a shift is launched once that many proposals in a row agree, within
@@ -76,6 +77,7 @@ class LiveConfig:
     onset_scale_s: float = 0.1
     where_frames: int = 6
     hazard_gain: float = 1.0
+    face_candidates: bool = False
     launch_rad: float = 0.2
     min_dwell_s: float = 0.2
     confirm_frames: int = 1
@@ -433,16 +435,24 @@ def training_targets(cfg: LiveConfig, stream: SessionStream) -> tuple[np.ndarray
     return labels, usable
 
 
-def agent_selector(agent, agent_state) -> Selector:
+def agent_selector(agent, agent_state, face_candidates: bool = False) -> Selector:
     """A trained `IBCAgent` / `MSEAgent` (on `LIVE_LAYOUT` features, 2-D targets) as a
     selector. An IBC agent carries its previous target, so with `inference.warm_start` or
-    `inference.coherence` each proposal starts from (or prefers) it; MSE carries nothing."""
+    `inference.coherence` each proposal starts from (or prefers) it; MSE carries nothing.
+    `face_candidates`: an IBC agent also scores the present participants' faces."""
     inference = getattr(agent.config, "inference", None)
     stateful = inference is not None and (inference.warm_start is not None
                                           or inference.coherence > 0)
     if not stateful:
+        def act(feat, key):
+            if face_candidates and inference is not None:
+                return agent.act(agent_state, feat, key,
+                                 candidates=LIVE_LAYOUT.get(feat, "faces").reshape(P, 2),
+                                 candidates_valid=LIVE_LAYOUT.get(feat, "present") > 0)
+            return agent.act(agent_state, feat, key)
+
         return Selector(init=lambda key, feat: jnp.zeros(2, jnp.float32),
-                        propose=lambda c, feat, key: (agent.act(agent_state, feat, key), c))
+                        propose=lambda c, feat, key: (act(feat, key), c))
 
     def propose(previous, feat, key):
         target = agent.act(agent_state, feat, key, previous=previous)
@@ -470,12 +480,13 @@ def hazard_selector(where: Selector, when_agent, when_state, gain: float = 1.0) 
     return Selector(init=where.init, propose=propose)
 
 
-def learned_selector(agent, when_agent=None, hazard_gain: float = 1.0
-                     ) -> Callable[[Any], Selector]:
+def learned_selector(agent, when_agent=None, hazard_gain: float = 1.0,
+                     face_candidates: bool = False) -> Callable[[Any], Selector]:
     """`states -> Selector` of a trained agent: `agent_selector(agent, states)`, or with a
     *when* agent (`target = "hazard"`), `hazard_selector` of `states = {"where": …, "when":
     …}` — one function of a pytree, so one compilation serves every trained state."""
     if when_agent is None:
-        return lambda states: agent_selector(agent, states)
-    return lambda states: hazard_selector(agent_selector(agent, states["where"]), when_agent,
-                                          states["when"], hazard_gain)
+        return lambda states: agent_selector(agent, states, face_candidates)
+    return lambda states: hazard_selector(agent_selector(agent, states["where"],
+                                                         face_candidates),
+                                          when_agent, states["when"], hazard_gain)
