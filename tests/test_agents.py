@@ -198,3 +198,27 @@ def test_refined_draws_land_on_the_mode_they_picked():
     assert np.mean(energy(out[20]) <= energy(out[0]) + 1e-6) > 0.9
     plus = np.abs(out[20] - x) < 0.05
     assert 0.2 < plus.sum() / near(out[20]).sum() < 0.8      # both branches drawn
+
+
+def test_known_candidates_are_scored_beside_the_uniform_draws():
+    """With one uniform draw and three given candidates the greedy action is the lowest in
+    energy of the four; candidates marked invalid are never chosen (the action is then the
+    uniform draw, as without candidates)."""
+    inference = dataclasses.replace(TINY_IBC.inference, sampler="uniform",
+                                    num_action_samples=1)
+    agent = IBCAgent(dataclasses.replace(TINY_IBC, inference=inference), 2, 2)
+    rng = np.random.default_rng(0)
+    obs, act = rng.normal(size=(64, 2)), rng.uniform(-1, 1, size=(64, 2))
+    state = agent.init(jax.random.key(0), fit_normalization(obs, act, -1.0, 1.0))
+    energy = agent.energy_fn(state.variables())
+    norm = state.normalization
+    for i in range(8):
+        o, key = jnp.asarray(obs[i], jnp.float32), jax.random.key(i)
+        cands = jnp.asarray(rng.uniform(-0.9, 0.9, size=(3, 2)), jnp.float32)
+        alone = agent.act(state, o, key)
+        got = agent.act(state, o, key, candidates=cands)
+        pool = jnp.concatenate([alone[None], cands])
+        e = energy(norm.obs.normalize(o), norm.act.normalize(pool))
+        np.testing.assert_allclose(got, pool[int(jnp.argmin(e))], atol=1e-5)
+        none = agent.act(state, o, key, candidates=cands, candidates_valid=jnp.zeros(3, bool))
+        np.testing.assert_allclose(none, alone, atol=1e-6)
