@@ -317,20 +317,20 @@ def run(config, progress: bool = True) -> dict:
             rows += session_rows(label, fold, 0, rule, runs, test_s)
             clip_runs.setdefault(rule, {}).update(runs)
         for seed in t.seeds:
-            when = None
-            if cfg.target == "hazard":
+            hazard = cfg.target == "hazard"
+            when_agent = when_state = when_operative = None
+            if hazard:
                 when_agent, when_state, _, when_operative, secs = train_selector(
                     config.when, cfg, train_s, t.train_stride, seed, t.runs_dir,
                     f"{cell}_seed{seed}", progress, model="when")
-                when = (when_agent, when_state, when_operative)
                 cli.note(f"when (hazard) seed {seed}: train {secs:.0f} s")
             for agent_name in ("ibc", "mse"):
                 agent, state, workdir, operative, secs = train_selector(
                     config[agent_name], cfg, train_s, t.train_stride, seed, t.runs_dir,
                     f"{cell}_seed{seed}", progress)
-                agent_cfg, states, when_agent = cfg, state, None
-                if when is not None:
-                    when_agent, states = when[0], {"where": state, "when": when[1]}
+                agent_cfg, states = cfg, state
+                if hazard:
+                    states = {"where": state, "when": when_state}
                     t0 = time.time()
                     agent_cfg = calibrate_hazard(cfg, agent, when_agent, states, train_s, seed,
                                                  t.calibrate_frames)
@@ -341,7 +341,7 @@ def run(config, progress: bool = True) -> dict:
                 runs = evaluate(agent_cfg, selector_fn, states, test_s, seed)
                 new = session_rows(label, fold, seed, agent_name, runs, test_s)
                 for r in new:
-                    r["hazard_gain"] = agent_cfg.hazard_gain if when is not None else None
+                    r["hazard_gain"] = agent_cfg.hazard_gain if hazard else None
                 rows += new
                 if seed == t.seeds[0]:
                     clip_runs.setdefault(agent_name, {}).update(runs)
@@ -352,10 +352,9 @@ def run(config, progress: bool = True) -> dict:
                          f"(train {secs:.0f} s)")
                 if agent_name == "ibc" and seed == t.seeds[0]:
                     export(os.path.join(t.runs_dir, "export", cell), operative, state,
-                           agent_cfg,
-                           label=label, trained_on=train_names,
+                           agent_cfg, label=label, trained_on=train_names,
                            record={"workdir": workdir},
-                           when=None if when is None else (when[2], when[1]))
+                           when=(when_operative, when_state) if hazard else None)
     cli.stage("report")
     md = markdown(rows)
     clip = t.clip_session if t.clip_session in data else next(iter(data))

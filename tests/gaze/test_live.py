@@ -307,3 +307,13 @@ def _final_state(cfg, selector, stream, key):
 
     return jax.jit(lambda s: jax.lax.scan(body, s, (obs, jnp.arange(stream.num_frames)))[0])(
         state)
+
+
+def test_face_candidates_with_warm_started_inference_are_refused():
+    from types import SimpleNamespace
+
+    warm = SimpleNamespace(config=SimpleNamespace(
+        inference=SimpleNamespace(warm_start=object(), coherence=0.0)))
+    with pytest.raises(ValueError, match="face_candidates"):
+        live.agent_selector(warm, None, face_candidates=True)
+    live.agent_selector(warm, None)          # without them: fine

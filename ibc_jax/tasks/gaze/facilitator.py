@@ -183,9 +183,8 @@ class Facilitator:
         # `selector_state` (a pytree: one compilation for any trained state).
         self.selector_fn = selector_fn = live.learned_selector(
             agent, None if when is None else when[0], cfg.hazard_gain, cfg.face_candidates)
-        self.selector_state = agent_state if when is None else {"where": agent_state,
-                                                                "when": when[1]}
-        agent_state = self.selector_state
+        self.selector_state = states = (agent_state if when is None
+                                        else {"where": agent_state, "when": when[1]})
 
         def one_tick(astate, state, obs, key):
             return live.tick(cfg, selector_fn(astate), state, obs, key)
@@ -198,9 +197,9 @@ class Facilitator:
                          np.zeros(MAX_PARTICIPANTS + 1))
         pos0 = jnp.zeros(2, jnp.float32)
         # Compiled now: the first step of a session runs at the speed of every other one.
-        self._start = jax.jit(start).lower(agent_state, pos0, obs0, self._key).compile()
-        state0 = self._start(agent_state, pos0, obs0, self._key)
-        self._tick = jax.jit(one_tick).lower(agent_state, state0, obs0, self._key).compile()
+        self._start = jax.jit(start).lower(states, pos0, obs0, self._key).compile()
+        state0 = self._start(states, pos0, obs0, self._key)
+        self._tick = jax.jit(one_tick).lower(states, state0, obs0, self._key).compile()
         self.reset({})
 
     @classmethod

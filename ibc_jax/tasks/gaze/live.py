@@ -443,22 +443,25 @@ def agent_selector(agent, agent_state, face_candidates: bool = False) -> Selecto
     inference = getattr(agent.config, "inference", None)
     stateful = inference is not None and (inference.warm_start is not None
                                           or inference.coherence > 0)
-    if not stateful:
-        def act(feat, key):
-            if face_candidates and inference is not None:
-                return agent.act(agent_state, feat, key,
-                                 candidates=LIVE_LAYOUT.get(feat, "faces").reshape(P, 2),
-                                 candidates_valid=LIVE_LAYOUT.get(feat, "present") > 0)
-            return agent.act(agent_state, feat, key)
+    if face_candidates and stateful:
+        raise ValueError("live: face_candidates are scored by cold inference only; drop "
+                         "inference.warm_start and inference.coherence, or face_candidates")
 
+    def act(feat, key, **kwargs):
+        if face_candidates and inference is not None:
+            kwargs.update(candidates=LIVE_LAYOUT.get(feat, "faces").reshape(P, 2),
+                          candidates_valid=LIVE_LAYOUT.get(feat, "present") > 0)
+        return agent.act(agent_state, feat, key, **kwargs)
+
+    if not stateful:
         return Selector(init=lambda key, feat: jnp.zeros(2, jnp.float32),
                         propose=lambda c, feat, key: (act(feat, key), c))
 
     def propose(previous, feat, key):
-        target = agent.act(agent_state, feat, key, previous=previous)
+        target = act(feat, key, previous=previous)
         return target, target
 
-    return Selector(init=lambda key, feat: agent.act(agent_state, feat, key), propose=propose)
+    return Selector(init=lambda key, feat: act(feat, key), propose=propose)
 
 
 def hazard_selector(where: Selector, when_agent, when_state, gain: float = 1.0) -> Selector:
