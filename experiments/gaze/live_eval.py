@@ -143,19 +143,27 @@ def calibrate_hazard(cfg: live.LiveConfig, agent, when_agent, states, train_stre
     """`cfg` with the `hazard_gain` under which the facilitator, run live over the first
     `frames` frames of each training session, makes as many shifts per minute as the human
     did there (`rounds` fixed-point steps gain ← gain · human / robot, from 1): the *when*
-    model is calibrated on the human's frames, and the robot's own gaze shifts what it sees."""
+    model is calibrated on the human's frames, and the robot's own gaze shifts what it sees.
+    With `cfg.rate_tau_s` > 0 also the `launch_rate` (launches per fixating tick) that the
+    last step aims at — the last run's, times the same ratio — which the rate control then
+    holds on line. The runs here have a fixed gain."""
     streams = [s.window(0, min(frames, s.num_frames)) for s in train_streams]
     human = np.mean([sm.session_figures(s.fac, s, s.fac_valid.astype(bool))["shifts_per_min"]
                      for s in streams])
+    fixed = dataclasses.replace(cfg, rate_tau_s=0.0)
     for _ in range(rounds):
-        runs = evaluate(cfg, live.learned_selector(agent, when_agent, cfg.hazard_gain,
-                                                   cfg.face_candidates), states, streams, seed)
+        runs = evaluate(fixed, live.learned_selector(agent, when_agent, fixed), states,
+                        streams, seed)
         robot = np.mean([sm.session_figures(runs[s.name]["pos"], s,
                                             s.fac_valid.astype(bool))["shifts_per_min"]
                          for s in streams])
-        cfg = dataclasses.replace(cfg, hazard_gain=float(
-            np.clip(cfg.hazard_gain * human / max(robot, 1e-6), 0.25, 4.0)))
-    return cfg
+        ratio = human / max(robot, 1e-6)
+        launched = sum(int(r["launched"].sum()) for r in runs.values())
+        asked = sum(int((~r["shifting"]).sum() + r["launched"].sum()) for r in runs.values())
+        fixed = dataclasses.replace(fixed, hazard_gain=float(
+            np.clip(fixed.hazard_gain * ratio, *live.GAIN_RANGE)))
+    rate = min(launched / max(asked, 1) * ratio, 0.5) if cfg.rate_tau_s > 0 else 0.0
+    return dataclasses.replace(cfg, hazard_gain=fixed.hazard_gain, launch_rate=float(rate))
 
 
 def session_rows(label, fold, seed, policy, runs, streams) -> list[dict]:
@@ -335,13 +343,14 @@ def run(config, progress: bool = True) -> dict:
                     agent_cfg = calibrate_hazard(cfg, agent, when_agent, states, train_s, seed,
                                                  t.calibrate_frames)
                     cli.note(f"{agent_name} seed {seed}: hazard gain "
-                             f"{agent_cfg.hazard_gain:.3f} ({time.time() - t0:.0f} s)")
-                selector_fn = live.learned_selector(agent, when_agent, agent_cfg.hazard_gain,
-                                                    agent_cfg.face_candidates)
+                             f"{agent_cfg.hazard_gain:.3f}, launch rate "
+                             f"{agent_cfg.launch_rate:.4f} ({time.time() - t0:.0f} s)")
+                selector_fn = live.learned_selector(agent, when_agent, agent_cfg)
                 runs = evaluate(agent_cfg, selector_fn, states, test_s, seed)
                 new = session_rows(label, fold, seed, agent_name, runs, test_s)
                 for r in new:
                     r["hazard_gain"] = agent_cfg.hazard_gain if hazard else None
+                    r["launch_rate"] = agent_cfg.launch_rate if hazard else None
                 rows += new
                 if seed == t.seeds[0]:
                     clip_runs.setdefault(agent_name, {}).update(runs)

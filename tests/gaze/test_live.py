@@ -292,7 +292,35 @@ def test_the_hazard_selector_fires_at_the_when_models_rate_and_asks_where_only_t
         assert abs(n - p * fixating) <= 4 * sigma, (p, n, fixating)
         # The where model's carry counts its calls: one per launched shift (the same run:
         # the runner's keys).
-        assert int(_final_state(cfg, selector, stream, jax.random.key(1)).selector) == n
+        assert int(_final_state(cfg, selector, stream, jax.random.key(1)).selector[0]) == n
+
+
+def test_rate_control_holds_the_launch_rate_whatever_the_starting_gain():
+    """Started at a gain 3× too low or too high, the on-line rate control brings the launches
+    per fixating tick to `launch_rate` (within 15 % over the last two thirds of the run, three
+    keys), where the same gains left fixed miss it by a factor of 2 or more."""
+    alternate = live.Selector(
+        init=lambda key, feat: jnp.zeros((), jnp.int32),
+        propose=lambda c, feat, key: (jnp.where(c % 2 == 0, jnp.asarray(B), jnp.asarray(A))
+                                      .astype(jnp.float32), c + 1))
+    rate, p, t = 0.03, 0.03, 15000
+    cfg = live.LiveConfig(target="hazard", min_dwell_s=0.0, launch_rate=rate, rate_tau_s=5.0)
+    assert cfg.rate_control is not None and live.LiveConfig(target="hazard").rate_control is None
+    stream = stream_of(np.broadcast_to(A, (t, 2)))
+
+    def launch_rate(gain, control, key):
+        selector = live.hazard_selector(alternate, _ConstantHazard(p), None, gain, control)
+        out = live.session_runner(cfg, lambda _, s=selector: s)(None, stream, key)
+        late = slice(t // 3, None)
+        launched = out["launched"][late]
+        return launched.sum() / ((~out["shifting"][late]).sum() + launched.sum())
+
+    for gain in (1 / 3, 3.0):
+        fixed = launch_rate(gain, None, jax.random.key(0))
+        assert abs(np.log(fixed / rate)) > np.log(2), (gain, fixed)
+        for k in range(3):
+            held = launch_rate(gain, cfg.rate_control, jax.random.key(k))
+            assert abs(held - rate) <= 0.15 * rate, (gain, k, held)
 
 
 def _final_state(cfg, selector, stream, key):

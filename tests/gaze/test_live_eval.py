@@ -103,8 +103,7 @@ def test_the_hazard_gain_makes_the_robot_shift_as_often_as_the_human():
         out = live_eval.calibrate_hazard(cfg, _Stub(), _Stub(p), {"where": 0, "when": 0},
                                          [stream], seed=0, frames=18000, rounds=3)
         assert np.sign(np.log(out.hazard_gain)) == direction, (p, out.hazard_gain)
-        runs = live_eval.evaluate(out, live.learned_selector(_Stub(), _Stub(p),
-                                                             out.hazard_gain),
+        runs = live_eval.evaluate(out, live.learned_selector(_Stub(), _Stub(p), out),
                                   {"where": 0, "when": 0}, [stream], 0)
         robot = sm.session_figures(runs[stream.name]["pos"], stream, ok)["shifts_per_min"]
         assert abs(robot - human) <= 0.15 * human, (p, robot, human)

@@ -182,7 +182,7 @@ class Facilitator:
         # What the tick runs: the selector of `agent` (and of the *when* model), a function of
         # `selector_state` (a pytree: one compilation for any trained state).
         self.selector_fn = selector_fn = live.learned_selector(
-            agent, None if when is None else when[0], cfg.hazard_gain, cfg.face_candidates)
+            agent, None if when is None else when[0], cfg)
         self.selector_state = states = (agent_state if when is None
                                         else {"where": agent_state, "when": when[1]})
 

@@ -63,7 +63,10 @@ class LiveConfig:
     tick; when it fires, the agent draws where the next fixation lands, trained on the last
     `where_frames` fixation frames before each of the human's shifts; `hazard_gain` scales
     its probability, fitted so that the facilitator run live over its training sessions shifts
-    as often as the human did there; `face_candidates`: an IBC agent scores the present
+    as often as the human did there; `launch_rate`, `rate_tau_s` > 0: the gain is then
+    steered on line so that the robot launches `launch_rate` shifts per fixating tick (what
+    it needed on the training sessions), time constant `rate_tau_s` (`RateControl`);
+    `face_candidates`: an IBC agent scores the present
     participants' faces beside its uniform candidates);
     `launch_rad` (a target this far from the current fixation starts a shift; smaller moves
     are left to the eyes), `min_dwell_s` (no new shift sooner after landing),
@@ -77,6 +80,8 @@ class LiveConfig:
     onset_scale_s: float = 0.1
     where_frames: int = 6
     hazard_gain: float = 1.0
+    launch_rate: float = 0.0
+    rate_tau_s: float = 0.0
     face_candidates: bool = False
     launch_rad: float = 0.2
     min_dwell_s: float = 0.2
@@ -93,11 +98,12 @@ class LiveConfig:
         if (self.lookahead_frames < 0 or self.launch_rad <= 0 or self.min_dwell_s < 0
                 or self.onset_scale_s <= 0 or self.confirm_frames < 1 or self.confirm_rad <= 0
                 or self.where_frames < 1 or not (np.isfinite(self.hazard_gain)
-                                                 and self.hazard_gain > 0)):
+                                                 and self.hazard_gain > 0)
+                or not (0 <= self.launch_rate < 1) or self.rate_tau_s < 0):
             raise ValueError("LiveConfig: lookahead_frames >= 0, launch_rad > 0, "
                              "onset_scale_s > 0, min_dwell_s >= 0, confirm_frames >= 1, "
-                             "confirm_rad > 0, where_frames >= 1 and hazard_gain > 0 are "
-                             "required")
+                             "confirm_rad > 0, where_frames >= 1, hazard_gain > 0, "
+                             "0 <= launch_rate < 1 and rate_tau_s >= 0 are required")
 
     @property
     def act_dim(self) -> int:
@@ -121,6 +127,27 @@ class LiveConfig:
 
     def encode_onset(self, onset_s):
         return np.arcsinh(np.asarray(onset_s) / self.onset_scale_s)
+
+    @property
+    def rate_control(self) -> RateControl | None:
+        """The on-line steering of the hazard gain, or None (off: `rate_tau_s` or
+        `launch_rate` is 0)."""
+        if self.rate_tau_s <= 0 or self.launch_rate <= 0:
+            return None
+        return RateControl(self.launch_rate, self.rate_tau_s * self.fps, self.launch_rad)
+
+
+class RateControl(NamedTuple):
+    """Keeps a hazard selector's launches at `rate` per fixating tick: after every fixating
+    tick, log gain += (rate − launched) / (rate · `tau_ticks`) — a launch lowers the gain, a
+    quiet tick raises it, and a rate error decays with a time constant of about `tau_ticks`
+    ticks; the gain stays in [`GAIN_RANGE`]. A fire counts as launched when its target lies
+    more than `launch_rad` from the head (the executor's rule without a minimum dwell).
+    It sees only the robot's own launches: no access to the human's."""
+
+    rate: float
+    tau_ticks: float
+    launch_rad: float
 
 
 _FIELDS = (("gaze", 2), ("since_shift", 1), ("faces", 2 * P), ("present", P),
@@ -464,32 +491,51 @@ def agent_selector(agent, agent_state, face_candidates: bool = False) -> Selecto
     return Selector(init=lambda key, feat: act(feat, key), propose=propose)
 
 
-def hazard_selector(where: Selector, when_agent, when_state, gain: float = 1.0) -> Selector:
+GAIN_RANGE = (0.25, 4.0)
+
+
+def hazard_selector(where: Selector, when_agent, when_state, gain: float = 1.0,
+                    rate: RateControl | None = None) -> Selector:
     """*When* and *where* apart (`LiveConfig.target = "hazard"`): on every tick the *when*
     model (an agent regressing `shift_starts`: the per-tick probability that a shift starts,
-    times `gain`, clipped to [0, 1]) is drawn; when it fires, `where` proposes the landing point of the next
-    fixation (only then: the *where* model runs on a firing tick alone). Proposes
-    `[yaw, pitch, fire]`; carries `where`'s carry."""
+    times the gain, clipped to [0, 1]) is drawn; when it fires, `where` proposes the landing
+    point of the next fixation (only then: the *where* model runs on a firing tick alone).
+    The gain starts at `gain`; with `rate` it is steered on line (`RateControl`). Proposes
+    `[yaw, pitch, fire]`; carries `(where's carry, log gain)`."""
+    lo, hi = np.log(GAIN_RANGE[0]), np.log(GAIN_RANGE[1])
+
+    def init(key, feat):
+        return where.init(key, feat), jnp.float32(np.log(gain))
 
     def propose(carry, feat, key):
+        where_carry, log_gain = carry
         k_when, k_where = jax.random.split(key)
-        p = jnp.clip(gain * when_agent.act(when_state, feat)[0], 0.0, 1.0)
+        p = jnp.clip(jnp.exp(log_gain) * when_agent.act(when_state, feat)[0], 0.0, 1.0)
         fire = jax.random.uniform(k_when) < p
-        target, carry = jax.lax.cond(
-            fire, lambda: where.propose(carry, feat, k_where),
-            lambda: (LIVE_LAYOUT.get(feat, "gaze"), carry))
-        return jnp.concatenate([target, fire.astype(jnp.float32)[None]]), carry
+        gaze = LIVE_LAYOUT.get(feat, "gaze")
+        target, where_carry = jax.lax.cond(
+            fire, lambda: where.propose(where_carry, feat, k_where),
+            lambda: (gaze, where_carry))
+        if rate is not None:
+            launched = fire & (jnp.linalg.norm(target - gaze) > rate.launch_rad)
+            step = (rate.rate - launched.astype(jnp.float32)) / (rate.rate * rate.tau_ticks)
+            log_gain = jnp.clip(log_gain + step, lo, hi)
+        return (jnp.concatenate([target, fire.astype(jnp.float32)[None]]),
+                (where_carry, log_gain))
 
-    return Selector(init=where.init, propose=propose)
+    return Selector(init=init, propose=propose)
 
 
-def learned_selector(agent, when_agent=None, hazard_gain: float = 1.0,
-                     face_candidates: bool = False) -> Callable[[Any], Selector]:
+def learned_selector(agent, when_agent=None, cfg: LiveConfig | None = None
+                     ) -> Callable[[Any], Selector]:
     """`states -> Selector` of a trained agent: `agent_selector(agent, states)`, or with a
     *when* agent (`target = "hazard"`), `hazard_selector` of `states = {"where": …, "when":
-    …}` — one function of a pytree, so one compilation serves every trained state."""
+    …}` with `cfg`'s gain and rate control — one function of a pytree, so one compilation
+    serves every trained state."""
+    cfg = LiveConfig() if cfg is None else cfg
     if when_agent is None:
-        return lambda states: agent_selector(agent, states, face_candidates)
+        return lambda states: agent_selector(agent, states, cfg.face_candidates)
     return lambda states: hazard_selector(agent_selector(agent, states["where"],
-                                                         face_candidates),
-                                          when_agent, states["when"], hazard_gain)
+                                                         cfg.face_candidates),
+                                          when_agent, states["when"], cfg.hazard_gain,
+                                          cfg.rate_control)
