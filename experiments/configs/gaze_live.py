@@ -23,7 +23,10 @@ several; MSE regresses the same landing point. The executor launches every shift
 hazard holds the head on a fixation as long as the human's would). The *when* model learns
 from the human's frames, but live the robot's own gaze changes what it sees; its probability is
 scaled by a gain fitted on the training sessions (`task.calibrate_frames` of each, run live:
-two steps of gain ← gain · human shifts per minute / robot shifts per minute).
+two steps of gain ← gain · human shifts per minute / robot shifts per minute), and steered on
+line from there (`live.rate_tau_s` = 60 s): the robot keeps launching as many shifts per
+fixating tick as it needed on the training sessions, whatever the held-out conversation
+(`ibc_jax.tasks.gaze.live.RateControl`; `--config.live.rate_tau_s=0` fixes the gain).
 
 The earlier design, one proposal per tick of the fixation one frame ahead with a 0.35-s
 minimum dwell, is the override `--config.live.target=fixation_ahead
@@ -52,7 +55,7 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
     ))
     live = ml_collections.ConfigDict(dict(
         target="hazard", where_frames=6, lookahead_frames=1, launch_rad=0.05, min_dwell_s=0.0,
-        confirm_frames=1, clip_s=4.0, face_candidates=False, rate_tau_s=0.0))
+        confirm_frames=1, clip_s=4.0, face_candidates=False, rate_tau_s=60.0))
     ibc, mse, when = base_config("ibc"), base_config("mse"), base_config("mse")
     for agent in (ibc, mse, when):
         agent.network.width = 128
