@@ -4,6 +4,7 @@ run (slow: training and the whole-session scans)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -107,6 +108,37 @@ def test_the_hazard_gain_makes_the_robot_shift_as_often_as_the_human():
                                   {"where": 0, "when": 0}, [stream], 0)
         robot = sm.session_figures(runs[stream.name]["pos"], stream, ok)["shifts_per_min"]
         assert abs(robot - human) <= 0.15 * human, (p, robot, human)
+        assert out.launch_rate == 0.0 and out.rate_control is None
+
+
+def test_the_calibrated_launch_rate_held_on_line_matches_the_human():
+    """With rate control on, calibration also returns the launch rate it aims at; the robot
+    run live with that rate held on line, its gain started at 1 under a hazard too low for the
+    human's rate, shifts within 15 % as often as the human; the same hazard at a fixed gain
+    of 1 misses by more than 30 %."""
+    from data_prep.gaze.simulator import SimConfig, simulate_session
+    from data_prep.gaze.windows import session_stream
+    from ibc_jax.tasks.gaze import live
+    from ibc_jax.tasks.gaze import session_metrics as sm
+
+    table, _ = simulate_session(SimConfig(num_people=4, num_frames=18000), seed=3)
+    stream = session_stream(table)
+    ok = stream.fac_valid.astype(bool)
+    human = sm.session_figures(stream.fac, stream, ok)["shifts_per_min"]
+    cfg = live.LiveConfig(target="hazard", launch_rad=0.05, min_dwell_s=0.0, rate_tau_s=20.0)
+    p = 0.01
+    out = live_eval.calibrate_hazard(cfg, _Stub(), _Stub(p), {"where": 0, "when": 0},
+                                     [stream], seed=0, frames=6000, rounds=2)
+    assert 0 < out.launch_rate < 0.5 and out.rate_control is not None, out
+    shifts = {}
+    for name, c in (("held", dataclasses.replace(out, hazard_gain=1.0)),
+                    ("fixed", dataclasses.replace(out, hazard_gain=1.0, rate_tau_s=0.0))):
+        runs = live_eval.evaluate(c, live.learned_selector(_Stub(), _Stub(p), c),
+                                  {"where": 0, "when": 0}, [stream], 1)
+        shifts[name] = sm.session_figures(runs[stream.name]["pos"], stream,
+                                          ok)["shifts_per_min"]
+    assert abs(shifts["held"] - human) <= 0.15 * human, (shifts, human)
+    assert abs(shifts["fixed"] - human) > 0.3 * human, (shifts, human)
 
 
 @pytest.mark.slow
