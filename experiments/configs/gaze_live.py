@@ -55,7 +55,8 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
     ))
     live = ml_collections.ConfigDict(dict(
         target="hazard", where_frames=6, lookahead_frames=1, launch_rad=0.05, min_dwell_s=0.0,
-        confirm_frames=1, clip_s=4.0, face_candidates=False, rate_tau_s=60.0))
+        confirm_frames=1, clip_s=4.0, face_candidates=False, rate_tau_s=60.0,
+        where_frame="world"))
     ibc, mse, when = base_config("ibc"), base_config("mse"), base_config("mse")
     for agent in (ibc, mse, when):
         agent.network.width = 128

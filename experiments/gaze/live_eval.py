@@ -87,8 +87,11 @@ def training_pairs(cfg: live.LiveConfig, streams, stride: int, model: str = "whe
         labels, usable = (live.shift_starts(s) if model == "when"
                           else live.training_targets(cfg, s))
         ok = usable[::stride]
-        obs.append(live.teacher_features(cfg, s)[::stride][ok])
-        act.append(labels[::stride][ok])
+        feat, lab = live.teacher_features(cfg, s)[::stride][ok], labels[::stride][ok]
+        if model == "where":
+            feat, lab = live.where_pairs(cfg, feat, lab)
+        obs.append(feat)
+        act.append(lab)
     return {"observation": np.concatenate(obs).astype(np.float32),
             "action": np.concatenate(act).astype(np.float32)}
 
@@ -116,6 +119,8 @@ def train_selector(agent_config, cfg: live.LiveConfig, train_streams, stride: in
                       "features": [list(f) for f in live.LIVE_LAYOUT.fields]}
     if model == "where" and cfg.target == "hazard":
         record["data"]["where_frames"] = cfg.where_frames
+    if model == "where" and cfg.where_frame != "world":   # earlier run directories keep names
+        record["data"]["where_frame"] = cfg.where_frame
     workdir = os.path.join(runs_dir, f"{config.agent}-{_hash(record)}", cell)
     configs.check_rerun(workdir, record, "delete the run directory to retrain it")
     data = training_pairs(cfg, train_streams, stride, model)

@@ -345,3 +345,64 @@ def test_face_candidates_with_warm_started_inference_are_refused():
     with pytest.raises(ValueError, match="face_candidates"):
         live.agent_selector(warm, None, face_candidates=True)
     live.agent_selector(warm, None)          # without them: fine
+
+
+def _feature_rows(gaze, faces, present):
+    feat = np.zeros((len(gaze), live.LIVE_LAYOUT.dim), np.float32)
+    for name, value in (("gaze", gaze), ("faces", faces.reshape(len(gaze), -1)),
+                        ("present", present)):
+        feat[:, live.LIVE_LAYOUT.slice(name)] = value
+    return feat
+
+
+def test_the_head_frame_sees_each_present_face_from_the_head_and_round_trips_the_labels():
+    rng = np.random.default_rng(0)
+    gaze, faces = rng.uniform(-1, 1, (4, 2)), rng.uniform(-1.5, 1.5, (4, 5, 2))
+    present = np.array([[1, 1, 0, 1, 0]] * 4, np.float32)
+    feat = _feature_rows(gaze, faces, present)
+    seen = live.head_frame(feat)
+    rel = live.LIVE_LAYOUT.get(seen, "faces").reshape(4, 5, 2)
+    np.testing.assert_allclose(rel[:, [0, 1, 3]], faces[:, [0, 1, 3]] - gaze[:, None], atol=1e-6)
+    assert (rel[:, [2, 4]] == 0).all()
+    other = [n for n, _ in live.LIVE_LAYOUT.fields if n != "faces"]
+    for name in other:                                   # everything else as it was
+        np.testing.assert_array_equal(live.LIVE_LAYOUT.get(seen, name),
+                                      live.LIVE_LAYOUT.get(feat, name))
+    np.testing.assert_allclose(np.asarray(live.head_frame(jnp.asarray(feat))), seen, atol=1e-6)
+    labels = rng.uniform(-1, 1, (4, 2)).astype(np.float32)
+    cfg = live.LiveConfig(target="hazard", where_frame="head")
+    inputs, targets = live.where_pairs(cfg, feat, labels)
+    np.testing.assert_allclose(targets + gaze, labels, atol=1e-6)
+    np.testing.assert_array_equal(inputs, seen)
+    world = live.where_pairs(live.LiveConfig(target="hazard"), feat, labels)
+    assert world[0] is feat and world[1] is labels
+    with pytest.raises(ValueError, match="where_frame"):
+        live.LiveConfig(where_frame="robot")
+
+
+def test_a_head_frame_selector_turns_the_agents_shift_into_a_world_target():
+    """An agent that proposes its input's first face lands on that face in the world from
+    any head position (the features it sees are the head's); one that proposes a constant
+    c moves the head by c in the head frame and to c in the world frame."""
+    from types import SimpleNamespace
+
+    def stub(act):
+        return SimpleNamespace(config=SimpleNamespace(), act=act)
+
+    first_face = stub(lambda state, feat, key: live.LIVE_LAYOUT.get(feat, "faces")[:2])
+    shift = jnp.asarray([0.2, -0.05], jnp.float32)
+    constant_shift = stub(lambda state, feat, key: shift)
+    rng = np.random.default_rng(1)
+    faces = rng.uniform(-1.5, 1.5, (1, 5, 2))
+    for gaze in ([0.0, 0.0], [0.7, -0.3], [-1.1, 0.2]):
+        feat = jnp.asarray(_feature_rows(np.array([gaze]), faces, np.ones((1, 5)))[0])
+        key = jax.random.key(0)
+        for frame in ("world", "head"):
+            sel = live.agent_selector(first_face, None, where_frame=frame)
+            target, _ = sel.propose(sel.init(key, feat), feat, key)
+            np.testing.assert_allclose(target, faces[0, 0], atol=1e-6)
+        sel = live.agent_selector(constant_shift, None, where_frame="head")
+        np.testing.assert_allclose(sel.propose(None, feat, key)[0], np.add(gaze, shift),
+                                   atol=1e-6)
+        sel = live.agent_selector(constant_shift, None)
+        np.testing.assert_allclose(sel.propose(None, feat, key)[0], shift, atol=1e-6)

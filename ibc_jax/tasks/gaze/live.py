@@ -49,6 +49,7 @@ P = MAX_PARTICIPANTS
 
 
 TARGETS = ("next_fixation", "fixation_ahead", "hazard")
+WHERE_FRAMES = ("world", "head")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +69,10 @@ class LiveConfig:
     it needed on the training sessions), time constant `rate_tau_s` (`RateControl`);
     `face_candidates`: an IBC agent scores the present
     participants' faces beside its uniform candidates);
+    `where_frame` — where the agent's targets are measured from: `"world"` (the robot's
+    frame) or `"head"` (from the head's current gaze: the agent learns the shift `landing −
+    gaze` from features whose faces are seen from the head too, `head_frame`, so "stay where
+    it looks" and "turn to that face" are the same input whatever the head's position);
     `launch_rad` (a target this far from the current fixation starts a shift; smaller moves
     are left to the eyes), `min_dwell_s` (no new shift sooner after landing),
     `confirm_frames` (a shift is launched once that many proposals in a row agree, within
@@ -83,6 +88,7 @@ class LiveConfig:
     launch_rate: float = 0.0
     rate_tau_s: float = 0.0
     face_candidates: bool = False
+    where_frame: str = "world"
     launch_rad: float = 0.2
     min_dwell_s: float = 0.2
     confirm_frames: int = 1
@@ -95,6 +101,9 @@ class LiveConfig:
             raise ValueError(f"LiveConfig.fps must be > 0, got {self.fps}")
         if self.target not in TARGETS:
             raise ValueError(f"LiveConfig.target must be one of {TARGETS}, got {self.target!r}")
+        if self.where_frame not in WHERE_FRAMES:
+            raise ValueError(f"LiveConfig.where_frame must be one of {WHERE_FRAMES}, got "
+                             f"{self.where_frame!r}")
         if (self.lookahead_frames < 0 or self.launch_rad <= 0 or self.min_dwell_s < 0
                 or self.onset_scale_s <= 0 or self.confirm_frames < 1 or self.confirm_rad <= 0
                 or self.where_frames < 1 or not (np.isfinite(self.hazard_gain)
@@ -233,6 +242,29 @@ def features(cfg: LiveConfig, pos, since_shift, obs: LiveObs, since_change, sinc
     return jnp.concatenate([f32(pos), f32(since_shift), f32(obs.faces), f32(obs.present),
                             f32(distance), f32(obs.participants), f32(obs.gaze_valid), f32(obs.speaking),
                             f32(since_change), f32(since_turn)])
+
+
+def head_frame(feat):
+    """`feat [..., 51]` with every present face seen from the head (`faces − gaze`, absent
+    faces 0): the *where* model's input under `where_frame = "head"` (numpy or jax)."""
+    xp = jnp if isinstance(feat, jax.Array) else np
+    gaze = LIVE_LAYOUT.get(feat, "gaze")
+    faces = LIVE_LAYOUT.get(feat, "faces").reshape(feat.shape[:-1] + (P, 2))
+    present = LIVE_LAYOUT.get(feat, "present")[..., None] > 0
+    rel = xp.where(present, faces - gaze[..., None, :], 0.0).astype(feat.dtype)
+    cut = LIVE_LAYOUT.slice("faces")
+    return xp.concatenate([feat[..., :cut.start], rel.reshape(feat.shape[:-1] + (2 * P,)),
+                           feat[..., cut.stop:]], axis=-1)
+
+
+def where_pairs(cfg: LiveConfig, feat, labels):
+    """`(inputs, targets)` of the *where* agent from world-frame features `[N, 51]` and
+    labels `[N, act_dim]` (yaw, pitch first): as they are, or under `where_frame = "head"`
+    `head_frame(feat)` and the landing relative to the head's gaze."""
+    if cfg.where_frame == "world":
+        return feat, labels
+    gaze = LIVE_LAYOUT.get(feat, "gaze")
+    return head_frame(feat), np.concatenate([labels[:, :2] - gaze, labels[:, 2:]], axis=-1)
 
 
 def _speech_timers(cfg: LiveConfig, state: LiveState, speaking):
@@ -462,11 +494,17 @@ def training_targets(cfg: LiveConfig, stream: SessionStream) -> tuple[np.ndarray
     return labels, usable
 
 
-def agent_selector(agent, agent_state, face_candidates: bool = False) -> Selector:
+def agent_selector(agent, agent_state, face_candidates: bool = False,
+                   where_frame: str = "world") -> Selector:
     """A trained `IBCAgent` / `MSEAgent` (on `LIVE_LAYOUT` features, 2-D targets) as a
     selector. An IBC agent carries its previous target, so with `inference.warm_start` or
     `inference.coherence` each proposal starts from (or prefers) it; MSE carries nothing.
-    `face_candidates`: an IBC agent also scores the present participants' faces."""
+    `face_candidates`: an IBC agent also scores the present participants' faces.
+    `where_frame = "head"`: the agent was trained by `where_pairs` in the head's frame; its
+    proposals are turned back into the robot's (gaze + shift)."""
+    if where_frame not in WHERE_FRAMES:
+        raise ValueError(f"live: where_frame must be one of {WHERE_FRAMES}, got {where_frame!r}")
+    head = where_frame == "head"
     inference = getattr(agent.config, "inference", None)
     stateful = inference is not None and (inference.warm_start is not None
                                           or inference.coherence > 0)
@@ -475,10 +513,15 @@ def agent_selector(agent, agent_state, face_candidates: bool = False) -> Selecto
                          "inference.warm_start and inference.coherence, or face_candidates")
 
     def act(feat, key, **kwargs):
+        gaze = LIVE_LAYOUT.get(feat, "gaze")
+        seen = head_frame(feat) if head else feat
         if face_candidates and inference is not None:
-            kwargs.update(candidates=LIVE_LAYOUT.get(feat, "faces").reshape(P, 2),
+            kwargs.update(candidates=LIVE_LAYOUT.get(seen, "faces").reshape(P, 2),
                           candidates_valid=LIVE_LAYOUT.get(feat, "present") > 0)
-        return agent.act(agent_state, feat, key, **kwargs)
+        if head and "previous" in kwargs:
+            kwargs["previous"] = kwargs["previous"].at[:2].add(-gaze)
+        out = agent.act(agent_state, seen, key, **kwargs)
+        return out.at[:2].add(gaze) if head else out
 
     if not stateful:
         return Selector(init=lambda key, feat: jnp.zeros(2, jnp.float32),
@@ -534,8 +577,9 @@ def learned_selector(agent, when_agent=None, cfg: LiveConfig | None = None
     serves every trained state."""
     cfg = LiveConfig() if cfg is None else cfg
     if when_agent is None:
-        return lambda states: agent_selector(agent, states, cfg.face_candidates)
+        return lambda states: agent_selector(agent, states, cfg.face_candidates,
+                                             cfg.where_frame)
     return lambda states: hazard_selector(agent_selector(agent, states["where"],
-                                                         cfg.face_candidates),
+                                                         cfg.face_candidates, cfg.where_frame),
                                           when_agent, states["when"], cfg.hazard_gain,
                                           cfg.rate_control)
