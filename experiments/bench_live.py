@@ -14,11 +14,11 @@ Each configuration runs in a process of its own (XLA's threading is fixed at sta
   L2CS forward on all cores) runs beside it — as is, and at a lower priority (`nice 10`).
 
 Latency is wall time per `step` call, proposals included (the *when* model on every tick that
-is not in a shift, the *where* draw — 512 candidates scored — on the ticks it fires), timed
-with `time.perf_counter` after a warm-up; p50, p99 and max over `--steps` steps, and the
-number of shifts launched. The models' parameters are random (latency does not depend on
-training; the *when* model's normaliser is fitted to a 3 % shift-start rate, about the
-human's): the bench needs no trained export.
+is not in a shift, the *where* draw — 512 candidates scored by each member of the default
+*where* ensemble — on the ticks it fires), timed with `time.perf_counter` after a warm-up;
+p50, p99 and max over `--steps` steps, and the number of shifts launched. The models'
+parameters are random (latency does not depend on training; the *when* model's normaliser
+is fitted to a 3 % shift-start rate, about the human's): the bench needs no trained export.
 """
 
 from __future__ import annotations
@@ -70,6 +70,7 @@ def time_steps(steps: int) -> dict:
     from data_prep.gaze.simulator import SimConfig, simulate_session
     from experiments.configs.gaze_live import get_config
     from ibc_jax import configs
+    from ibc_jax.agents.ensemble import stack_states
     from ibc_jax.normalizers import fit_normalization
     from ibc_jax.tasks.gaze import live
     from ibc_jax.tasks.gaze.facilitator import Facilitator, export
@@ -84,7 +85,9 @@ def time_steps(steps: int) -> dict:
         norm = fit_normalization(obs, act, act.min(0), act.max(0), agent.action_norm)
         return agent, agent.init(jax.random.key(0), norm)
 
-    agent, state = random_agent(c.ibc, rng.normal(size=(64, cfg.act_dim)))
+    members = int(c.task.where_members)    # the default *where* model: an ensemble
+    where = [random_agent(c.ibc, rng.normal(size=(64, cfg.act_dim))) for _ in range(members)]
+    state = where[0][1] if members == 1 else stack_states([s for _, s in where])
     when = None
     if cfg.target == "hazard":   # fires on about as many ticks as the human starts a shift on
         _, when_state = random_agent(c.when, (rng.uniform(size=(64, 1)) < 0.03).astype(float))
@@ -92,7 +95,7 @@ def time_steps(steps: int) -> dict:
     table, _ = simulate_session(SimConfig(num_people=6, num_frames=steps + 200), seed=4)
     with tempfile.TemporaryDirectory() as tmp:
         path = export(os.path.join(tmp, "fac"), configs.operative(c.ibc), state, cfg,
-                      when=when)
+                      when=when, members=members)
         t0 = time.perf_counter()
         fac = Facilitator.load(path)
         load_s = time.perf_counter() - t0
@@ -114,7 +117,8 @@ def time_steps(steps: int) -> dict:
     return {"steps": steps, "p50_ms": float(np.percentile(ms, 50)),
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
             "mean_ms": float(ms.mean()), "load_and_compile_s": load_s,
-            "ticks_in_a_shift": int(shifting), "shifts": int(launches)}
+            "ticks_in_a_shift": int(shifting), "shifts": int(launches),
+            "where_members": members}
 
 
 def run_mode(name: str, steps: int) -> dict:

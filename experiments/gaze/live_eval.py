@@ -37,6 +37,7 @@ from data_prep.gaze.table import read_meta, read_table
 from data_prep.gaze.windows import session_stream
 from experiments.gaze.pipeline import own_tables
 from ibc_jax import cli, configs
+from ibc_jax.agents.ensemble import ensemble_of, stack_states
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_directory, atomic_json, atomic_write, undefined_to_null
 from ibc_jax.normalizers import fit_normalization
@@ -135,6 +136,30 @@ def train_selector(agent_config, cfg: live.LiveConfig, train_streams, stride: in
     state, _ = train(agent, agent.init(jax.random.key(seed), norm), data,
                      configs.make_train_config(config), workdir=workdir, progress=progress)
     return agent, state, workdir, configs.operative(config), time.time() - t0
+
+
+def member_seeds(seed: int, members: int) -> list[int]:
+    """The training seeds of the `members` *where* models of training seed `seed`: seed 0's
+    are 0 … K − 1, seed 1's K … 2K − 1 (independent of every other seed's)."""
+    return [seed * members + i for i in range(members)]
+
+
+def train_where(agent_config, cfg: live.LiveConfig, train_streams, stride: int, seed: int,
+                members: int, runs_dir: str, cell: str, progress: bool = True):
+    """The *where* agent of training seed `seed`: one trained agent (`members` = 1) or the
+    ensemble of `members` trained with `member_seeds` (`agents.ensemble`: the mean energy /
+    prediction, their stacked state); `(agent, state, workdir(s), record, seconds)`."""
+    if members < 1:
+        raise UserError(f"task.where_members must be >= 1, got {members}")
+    trained = [train_selector(agent_config, cfg, train_streams, stride, s, runs_dir,
+                              f"{cell}_seed{s}", progress)
+               for s in member_seeds(seed, members)]
+    agent, state, workdir, operative, _ = trained[0]
+    seconds = sum(x[4] for x in trained)
+    if members == 1:
+        return agent, state, workdir, operative, seconds
+    return (ensemble_of(agent), stack_states([x[1] for x in trained]),
+            [x[2] for x in trained], operative, seconds)
 
 
 def evaluate(cfg, selector_fn, selector_state, streams, seed: int) -> dict:
@@ -338,9 +363,9 @@ def run(config, progress: bool = True) -> dict:
                     f"{cell}_seed{seed}", progress, model="when")
                 cli.note(f"when (hazard) seed {seed}: train {secs:.0f} s")
             for agent_name in ("ibc", "mse"):
-                agent, state, workdir, operative, secs = train_selector(
-                    config[agent_name], cfg, train_s, t.train_stride, seed, t.runs_dir,
-                    f"{cell}_seed{seed}", progress)
+                agent, state, workdir, operative, secs = train_where(
+                    config[agent_name], cfg, train_s, t.train_stride, seed, t.where_members,
+                    t.runs_dir, cell, progress)
                 agent_cfg, states = cfg, state
                 if hazard:
                     states = {"where": state, "when": when_state}
@@ -368,7 +393,8 @@ def run(config, progress: bool = True) -> dict:
                     export(os.path.join(t.runs_dir, "export", cell), operative, state,
                            agent_cfg, label=label, trained_on=train_names,
                            record={"workdir": workdir},
-                           when=(when_operative, when_state) if hazard else None)
+                           when=(when_operative, when_state) if hazard else None,
+                           members=t.where_members)
     cli.stage("report")
     md = markdown(rows)
     clip = t.clip_session if t.clip_session in data else next(iter(data))

@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -221,7 +222,7 @@ def test_a_hazard_export_needs_its_when_model(hazard_export, exported, tmp_path)
 
     path, cfg = hazard_export
     meta = json.loads(open(os.path.join(path, "facilitator.json")).read())
-    assert meta["format"] == 2 and meta["when"]["act_dim"] == 1
+    assert meta["format"] == 3 and meta["when"]["act_dim"] == 1 and meta["members"] == 1
     fac = Facilitator.load(path)
     with pytest.raises(FacilitatorError, match="needs a \\*when\\* model"):
         export(str(tmp_path / "a"), meta["agent_config"], fac.agent_state, cfg)
@@ -314,3 +315,35 @@ def test_a_whole_session_stream_runs_in_bounded_memory(exported):
                   err=io.StringIO())
     assert code == 0 and out.lines == 32_000
     assert sizes[32_001] - sizes[4_001] < 8 * 2 ** 20, sizes
+
+
+def test_an_ensemble_export_loads_back_as_the_mean_energy_of_its_members(hazard_export,
+                                                                         tmp_path):
+    """Two *where* members stacked and exported with `members=2` load back as an
+    `IBCEnsemble` whose energy is the mean of the two members' (each member restored from
+    the same file); a state that does not stack `members` is refused."""
+    from ibc_jax.agents.ensemble import IBCEnsemble, num_members, stack_states
+
+    path, cfg = hazard_export
+    fac = Facilitator.load(path)
+    meta = json.loads(open(os.path.join(path, "facilitator.json")).read())
+    one = fac.selector_state["where"]
+    other = one.replace(params=jax.tree_util.tree_map(lambda x: x * 1.1 + 0.01, one.params))
+    when = (meta["when"]["agent_config"], fac.selector_state["when"])
+    ens_path = export(str(tmp_path / "ens"), meta["agent_config"], stack_states([one, other]),
+                      cfg, when=when, members=2)
+    loaded = Facilitator.load(ens_path)
+    assert isinstance(loaded.agent, IBCEnsemble)
+    assert num_members(loaded.selector_state["where"]) == 2
+    obs = jnp.asarray(np.random.default_rng(0).normal(size=live.LIVE_LAYOUT.dim), jnp.float32)
+    actions = jnp.asarray(np.random.default_rng(1).uniform(-1, 1, (20, 2)), jnp.float32)
+    got = loaded.agent.energy_fn(loaded.selector_state["where"].variables())(obs, actions)
+    each = [fac.agent.energy_fn(s.variables())(obs, actions) for s in (one, other)]
+    np.testing.assert_allclose(got, (each[0] + each[1]) / 2, rtol=1e-5, atol=1e-5)
+    assert np.abs(np.asarray(each[0]) - np.asarray(each[1])).max() > 1e-3
+    loaded.reset(seats={"a": {"azimuth": 0.5}, "b": {"azimuth": -0.5}}, robot={"azimuth": 0.0})
+    cmd = loaded.step({"stamp": 0.0, "persons": [{"id": "a", "is_speaking": True}]})
+    assert np.isfinite(cmd["yaw"]) and np.isfinite(cmd["pitch"])
+    with pytest.raises(FacilitatorError, match="members 2, but the state stacks 3"):
+        export(str(tmp_path / "bad"), meta["agent_config"], stack_states([one] * 3), cfg,
+               when=when, members=2)

@@ -7,7 +7,8 @@
     # {"stamp": 0.0, "yaw": …, "pitch": …, "target_id": "anna" | None, "state": "fixating"}
 
 An export (`export`) holds everything acting needs: the agent's config and state
-(`state.msgpack`), for a `"hazard"` target the *when* model's too (`when.msgpack`), the
+(`state.msgpack`; for an ensemble of `members` trained agents, `agents.ensemble`, their
+stacked state), for a `"hazard"` target the *when* model's too (`when.msgpack`), the
 `live.LiveConfig` (frame rate, executor, shift timing) and the input layout, in
 `facilitator.json` with a format version. `load` rebuilds the agents, restores their states
 and compiles one tick (`live.tick`) ahead of time for batch 1.
@@ -45,6 +46,7 @@ import numpy as np
 from flax import serialization
 
 from ibc_jax import geometry
+from ibc_jax.agents.ensemble import ensemble_of, num_members, stack_states
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json, atomic_write
 from ibc_jax.normalizers import fit_normalization
@@ -52,8 +54,8 @@ from ibc_jax.tasks.gaze import live, metrics
 from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS
 from ibc_jax.tasks.gaze.primitives import ShiftTiming
 
-EXPORT_FORMAT = 2
-READS_FORMATS = (1, 2)  # 1: no *when* model (targets other than "hazard")
+EXPORT_FORMAT = 3
+READS_FORMATS = (1, 2, 3)  # 1: no *when* model (targets other than "hazard"); 3: `members`
 META = "facilitator.json"
 STATE = "state.msgpack"
 WHEN_STATE = "when.msgpack"
@@ -66,19 +68,23 @@ class FacilitatorError(UserError):
 
 def export(path: str, agent_config: dict, agent_state, cfg: live.LiveConfig,
            label: str = "", trained_on=(), record: dict | None = None,
-           when: tuple | None = None) -> str:
+           when: tuple | None = None, members: int = 1) -> str:
     """Writes the export directory `path` (atomically, file by file): `facilitator.json`
     (format, agent config, dimensions, live config, layout, label, training sessions, the
     training record, the *when* model's config) and `state.msgpack` (+ `when.msgpack`);
     returns `path`. `when`: `(agent config, state)` of the *when* model, required for
-    `cfg.target = "hazard"` and refused otherwise."""
+    `cfg.target = "hazard"` and refused otherwise. `members` > 1: `agent_state` stacks that
+    many trained agents (`agents.ensemble.stack_states`), loaded back as their ensemble."""
     if (when is None) != (cfg.target != "hazard"):
         raise FacilitatorError(f"{path}: target {cfg.target!r} "
                                + ("needs a *when* model" if when is None else
                                   "takes no *when* model"))
+    if members < 1 or (members > 1 and num_members(agent_state) != members):
+        raise FacilitatorError(f"{path}: members {members}, but the state stacks "
+                               f"{num_members(agent_state) if members > 1 else 1}")
     meta = {
         "format": EXPORT_FORMAT, "agent": agent_config["agent"], "agent_config": agent_config,
-        "obs_dim": live.LIVE_LAYOUT.dim, "act_dim": cfg.act_dim,
+        "obs_dim": live.LIVE_LAYOUT.dim, "act_dim": cfg.act_dim, "members": members,
         "live": {**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
                     if f.name != "timing"}, "timing": dataclasses.asdict(cfg.timing)},
         "layout": [list(f) for f in live.LIVE_LAYOUT.fields], "label": label,
@@ -94,12 +100,15 @@ def export(path: str, agent_config: dict, agent_state, cfg: live.LiveConfig,
     return path
 
 
-def _restore(agent, state_path: str):
-    """The agent's state from `state_path` (msgpack), into a template of its structure."""
+def _restore(agent, state_path: str, members: int = 1):
+    """The agent's state from `state_path` (msgpack), into a template of its structure
+    (`members` > 1: a stacked ensemble state)."""
     zeros_obs = np.zeros((2, agent.obs_dim), np.float32)
     zeros_act = np.stack([-np.ones(agent.act_dim), np.ones(agent.act_dim)]).astype(np.float32)
     template = agent.init(jax.random.key(0),
                           fit_normalization(zeros_obs, zeros_act, -1.0, 1.0, agent.action_norm))
+    if members > 1:
+        template = stack_states([template] * members)
     try:
         with open(state_path, "rb") as f:
             return serialization.from_bytes(template, f.read())
@@ -139,6 +148,11 @@ def load_export(path: str):
             raise ValueError(f"act_dim {meta['act_dim']} does not fit target {cfg.target!r}")
         agent = configs.make_agent(ml_collections.ConfigDict(meta["agent_config"]),
                                    int(meta["obs_dim"]), int(meta["act_dim"]))
+        members = int(meta.get("members", 1))
+        if members < 1:
+            raise ValueError(f"members {members} (must be >= 1)")
+        if members > 1:
+            agent = ensemble_of(agent)
         when_meta = meta.get("when")
         if (when_meta is None) != (cfg.target != "hazard"):
             raise ValueError(f"field 'when' is {when_meta!r}, target {cfg.target!r}")
@@ -147,7 +161,7 @@ def load_export(path: str):
             int(when_meta["act_dim"]))
     except (KeyError, TypeError, ValueError) as e:
         raise FacilitatorError(f"{meta_path}: bad field ({type(e).__name__}: {e})") from None
-    state = _restore(agent, os.path.join(path, STATE))
+    state = _restore(agent, os.path.join(path, STATE), members)
     when = None if when_agent is None else (
         when_agent, _restore(when_agent, os.path.join(path, WHEN_STATE)))
     return meta, agent, state, cfg, when
