@@ -141,6 +141,17 @@ def test_the_calibrated_launch_rate_held_on_line_matches_the_human():
     assert abs(shifts["fixed"] - human) > 0.3 * human, (shifts, human)
 
 
+def test_member_seeds_of_different_training_seeds_never_overlap():
+    seen = set()
+    for seed in range(4):
+        members = live_eval.member_seeds(seed, 2)
+        assert len(members) == 2 and not seen & set(members)
+        seen |= set(members)
+    assert live_eval.member_seeds(0, 1) == [0] and live_eval.member_seeds(3, 1) == [3]
+    with pytest.raises(live_eval.UserError, match="where_members"):
+        live_eval.train_where(None, None, [], 1, 0, 0, "runs", "cell")
+
+
 @pytest.mark.slow
 def test_live_eval_end_to_end(tmp_path):
     from experiments.configs import gaze_live
@@ -170,4 +181,7 @@ def test_live_eval_end_to_end(tmp_path):
     assert "| average | ibc |" in md and "| target (IBC, averaged over types) |" in md
     for name in ("facilitator.json", "state.msgpack", "when.msgpack"):   # the hazard design
         assert os.path.exists(os.path.join(t.runs_dir, "export", "teacher_fold0", name))
+    meta = json.load(open(os.path.join(t.runs_dir, "export", "teacher_fold0",
+                                       "facilitator.json")))
+    assert meta["members"] == t.where_members == 2     # the default *where* ensemble
     assert out["replay"]["exit_code"] == 0 and np.isfinite(out["replay"]["max_gap_rad"])
