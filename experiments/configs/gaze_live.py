@@ -19,8 +19,9 @@ human's shifts. IBC is trained with 64 uniform counter-examples (InfoNCE estimat
 of every target against a uniform proposal) and acts by drawing one of 512 uniform candidates
 with probability softmax(−E / T), T = 0.8 — it picks one person where the human might turn to
 several; MSE regresses the same landing point. Each *where* model is the ensemble of
-`task.where_members` = 2 trained with their own seeds (IBC: the mean energy; MSE: the mean
-prediction; `ibc_jax.agents.ensemble`). The executor launches every shift of more than
+`task.where_members` trained with their own seeds (IBC: the mean energy; MSE: the mean
+prediction; `ibc_jax.agents.ensemble`): 2 in `run` (within `make live-facilitator`'s 25
+minutes), 4 in `table` and `original`. The executor launches every shift of more than
 `launch_rad` = 0.05 rad (smaller ones are left to the eyes) with no minimum dwell (the
 hazard holds the head on a fixation as long as the human's would). The *when* model learns
 from the human's frames, but live the robot's own gaze changes what it sees; its probability is
@@ -51,7 +52,8 @@ def get_config(schedule: str = "run") -> ml_collections.ConfigDict:
     task = ml_collections.ConfigDict(dict(
         corpus_dir="data/gaze/corpus", num_frames=30_000, scheme="paper_2fold", k=3,
         folds=(0, 1), labels="", seeds=(0,) if schedule == "run" else (0, 1),
-        train_stride=2, calibrate_frames=9_000, runs_dir="runs/live", where_members=2,
+        train_stride=2, calibrate_frames=9_000, runs_dir="runs/live",
+        where_members=2 if schedule == "run" else 4,
         results_dir=f"experiments/results/live_{schedule}",
         clip_session="s01_teacher_6p", clip_start_s=120.0, clip_seconds=60.0,
     ))
