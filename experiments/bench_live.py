@@ -2,7 +2,8 @@
 `experiments/configs/gaze_live.py`): per-step latency over a replayed session, alone and with
 the 360° video → gaze pipeline running beside it on the same cores.
 
-    python -m experiments.bench_live [--steps=12000] [--out=experiments/results/bench_live.json]
+    python -m experiments.bench_live [--steps=12000] [--where_members=4]
+        [--out=experiments/results/bench_live.json]
 
 Each configuration runs in a process of its own (XLA's threading is fixed at start-up):
 
@@ -48,6 +49,8 @@ def define_flags() -> None:
     flags.DEFINE_list("modes", list(MODES), "Configurations to run.")
     flags.DEFINE_string("out", "experiments/results/bench_live.json", "JSON output.")
     flags.DEFINE_string("child", None, "Internal: run one timing in this process.")
+    flags.DEFINE_integer("where_members", 0, "Members of the *where* ensemble (0: the `run` "
+                         "schedule's, the default model).")
 
 
 def cpu_model() -> str:
@@ -61,7 +64,7 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def time_steps(steps: int) -> dict:
+def time_steps(steps: int, where_members: int = 0) -> dict:
     """In this process: a facilitator with the default config and random parameters, stepped
     over a simulated six-person session; per-step latencies (ms)."""
     import jax
@@ -85,7 +88,7 @@ def time_steps(steps: int) -> dict:
         norm = fit_normalization(obs, act, act.min(0), act.max(0), agent.action_norm)
         return agent, agent.init(jax.random.key(0), norm)
 
-    members = int(c.task.where_members)    # the default *where* model: an ensemble
+    members = where_members or int(c.task.where_members)   # default: the `run` schedule's
     where = [random_agent(c.ibc, rng.normal(size=(64, cfg.act_dim))) for _ in range(members)]
     state = where[0][1] if members == 1 else stack_states([s for _, s in where])
     when = None
@@ -121,7 +124,7 @@ def time_steps(steps: int) -> dict:
             "where_members": members}
 
 
-def run_mode(name: str, steps: int) -> dict:
+def run_mode(name: str, steps: int, where_members: int = 0) -> dict:
     flags_, beside, niced = MODES[name]
     env = dict(os.environ)
     if flags_:
@@ -137,8 +140,8 @@ def run_mode(name: str, steps: int) -> dict:
         time.sleep(20)                  # let it reach its forward passes
     try:
         r = subprocess.run([sys.executable, "-m", "experiments.bench_live", f"--child={name}",
-                            f"--steps={steps}"], env=env, capture_output=True, text=True,
-                           timeout=3600)
+                            f"--steps={steps}", f"--where_members={where_members}"],
+                           env=env, capture_output=True, text=True, timeout=3600)
     finally:
         if video is not None:
             video.kill()
@@ -153,7 +156,7 @@ def run_mode(name: str, steps: int) -> dict:
 def main(_):
     f = flags.FLAGS
     if f.child:
-        print(json.dumps(time_steps(f.steps)))
+        print(json.dumps(time_steps(f.steps, f.where_members)))
         return
     cli.quiet_libraries()
     results = {"cpu": cpu_model(), "cores": os.cpu_count(), "modes": []}
@@ -161,7 +164,7 @@ def main(_):
           f"{results['cores']} cores")
     print("| mode | p50 ms | p99 ms | max ms | load + compile s |\n|---|---|---|---|---|")
     for name in f.modes:
-        r = run_mode(name, f.steps)
+        r = run_mode(name, f.steps, f.where_members)
         results["modes"].append(r)
         print(f"| {name} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {r['max_ms']:.1f} | "
               f"{r['load_and_compile_s']:.1f} |", flush=True)

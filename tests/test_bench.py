@@ -26,3 +26,12 @@ def test_warm_started_inference_kernel_counts_its_own_samples_and_iterations():
     assert (r["samples"], r["iterations"]) == (6, 3)
     flops = 2 * 6 * (2 * 3 + 1) * bench_core.trunk_forward_flops(34, 1)
     assert np.isclose(r["gflops"], flops / r["seconds_per_call"] / 1e9)
+
+
+def test_the_live_bench_steps_the_default_ensemble_and_orders_its_percentiles():
+    from experiments import bench_live
+
+    r = bench_live.time_steps(200)
+    assert r["steps"] == 200 and r["where_members"] == 2       # the `run` schedule's model
+    assert 0 < r["p50_ms"] <= r["p99_ms"] <= r["max_ms"]
+    assert bench_live.time_steps(50, where_members=3)["where_members"] == 3
