@@ -36,6 +36,7 @@ import numpy as np
 from absl import flags
 
 from ibc_jax import cli
+from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json
 
 ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -155,6 +156,9 @@ def run_mode(name: str, steps: int, where_members: int = 0) -> dict:
 
 def main(_):
     f = flags.FLAGS
+    if f.where_members < 0:
+        raise UserError(f"--where_members must be >= 0 (0: the run schedule's), got "
+                        f"{f.where_members}")
     if f.child:
         print(json.dumps(time_steps(f.steps, f.where_members)))
         return
