@@ -82,6 +82,9 @@ EXECUTIONS = {
     "shift_frame": dict(replan="frame", micro_motion=0.003),
     "shift_event": dict(replan="event", micro_motion=0.003),
     "shift_frame_still": dict(replan="frame"),
+    # ... and a shift under way when the episode begins continued with its velocity, not
+    # restarted from rest (needs the start-velocity cue).
+    "shift_frame_continue": dict(replan="frame", micro_motion=0.003, continue_start=True),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -124,7 +127,8 @@ ABLATIONS = {"facilitator": {"action": ("goal_offset_steps", "setpoint_chunks",
              "decisive": {"action": ("shift_onset",),
                           "cues": ("time_speech_age_open_loop", "time_speech_open_loop"),
                           "inference": ("argmin", "mean64"),
-                          "execution": ("shift_event", "shift_frame_still")}}
+                          "execution": ("shift_event", "shift_frame_still",
+                                        "shift_frame_continue")}}
 
 
 def ablations(base: str) -> dict[str, Recipe]:

@@ -243,3 +243,46 @@ def test_the_decisive_design_resolves():
                                    feedback=False, replan="frame", micro_motion=0.003)
     assert d.ibc["inference.average"] == 16 and d.ibc["ibc.num_counter_examples"] == 16
     assert gaze_designs.get("decisive-execution-shift_event").gaze.replan == "event"
+
+
+def test_a_shift_under_way_at_the_start_is_continued(episodes):
+    """`continue_start`: episodes whose head moves at 4 rad/s towards the goal at frame 0 keep
+    that velocity on the first frame (from rest: almost still) and land on the goal at rest;
+    a shift due later than `CONTINUE_WITHIN`, or a start velocity away from the goal, starts
+    from rest as without the option."""
+    from ibc_jax.tasks.gaze.policy import CONTINUE_WITHIN
+
+    ep = episodes.take(np.arange(4))
+    ep.fac[:, -1] = ep.fac[:, 0] + np.array([[0.6, 0.1], [-0.5, 0.2], [0.4, -0.3], [-0.7, 0.0]])
+    direction = ep.goal - ep.fac[:, 0]
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    ep.vel[:, 0] = 4.0 * direction * np.array([[1], [1], [1], [-1]])  # the last one away
+    base = dataclasses.replace(SHIFT, shifts=1, start_velocity=True)
+    cont = dataclasses.replace(base, continue_start=True)
+    params = GazeParams.create(ep, np.array([[-1.5, -1.5], [1.5, 1.5]]), action_kind="setpoint",
+                               time_to_go=True, speaking=True, speech_age=True, feedback=False,
+                               start_velocity=True)
+
+    def run(d, t1):
+        return np.asarray(make_rollouts(lambda s: design_policy(d, PlanAgent(d, t1), s, FPS))(
+            None, params, jax.random.key(0))[0])
+
+    moved = run(cont, 0.0)
+    step = np.linalg.norm(moved[:, 1] - moved[:, 0], axis=-1) * FPS     # rad/s on frame 1
+    np.testing.assert_allclose(step[:3], 4.0, rtol=0.15)
+    rest = run(base, 0.0)
+    assert np.all(np.linalg.norm(rest[:, 1] - rest[:, 0], axis=-1) * FPS < 0.3)
+    assert step[3] < 0.3                                                # away: from rest
+    np.testing.assert_allclose(moved[:, -1], ep.goal, atol=2e-3)
+    speed = np.linalg.norm(np.diff(moved, axis=1), axis=-1) * FPS
+    assert np.all(speed[:3, -5:] < 1e-2)                                # landed, at rest
+    # Continued shifts are shorter than from rest (they began before the episode).
+    assert np.all(np.argmax(speed[:3] < 1e-2, 1) < np.argmax(
+        np.linalg.norm(np.diff(rest, axis=1), axis=-1)[:3] * FPS < 1e-2, 1))
+    late = run(cont, CONTINUE_WITHIN + 3)
+    np.testing.assert_allclose(late, run(base, CONTINUE_WITHIN + 3), atol=1e-6)
+    with pytest.raises(UserError, match="continue_start"):
+        dataclasses.replace(SHIFT, continue_start=True)               # no start-velocity cue
+    assert cont.training_record() == base.training_record()
+    assert cont.execution_record()["continue_start"] is True
+    assert "continued" in cont.describe()

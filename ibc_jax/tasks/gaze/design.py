@@ -48,7 +48,11 @@
   (`"event"`: the first frame, a change of the speaking cue, a landing) until a shift is
   launched, then never during it; `micro_motion` σ (rad) adds N(0, σ²) per frame and axis to
   the executed setpoints (a head's fixational micro-motion and its estimator's noise, which the
-  human's trajectories carry). Open loop only (`feedback=False`), one step per plan.
+  human's trajectories carry); `continue_start` — a shift under way when the episode begins
+  (start speed above the I-VT threshold, towards where the plan's first shift lands, due within
+  `policy.CONTINUE_WITHIN` frames) is continued from frame 0 with that velocity
+  (`primitives.continuation`) instead of started from rest. Open loop only
+  (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
   the episode's start velocity (frames −1 → 0: a shift under way when the episode begins)
@@ -85,7 +89,8 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 # Fields added with the "shift" action: in a record only where they differ from their defaults,
 # so the designs that came before them keep their run directories.
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
-NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad")
+NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
+                        "continue_start")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,6 +117,7 @@ class GazeDesign:
     micro_motion: float = 0.0
     shift_t0_s: float = 0.25
     shift_k_s_per_rad: float = 0.22
+    continue_start: bool = False
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -154,6 +160,9 @@ class GazeDesign:
                             f"got {self.shift_t0_s!r}, {self.shift_k_s_per_rad!r}")
         if self.start_velocity and self.feedback:
             raise UserError("design.start_velocity is an open-loop cue (feedback=False)")
+        if self.continue_start and not (self.action == "shift" and self.start_velocity):
+            raise UserError("design.continue_start continues a shift under way at the episode's "
+                            "start: it needs action='shift' and the start_velocity cue")
         if self.action == "shift" and (self.feedback or self.horizon != 1 or self.basis
                                        or self.ensemble is not None or self.servo_lead):
             raise UserError("design.action='shift' plans whole shifts open loop: it needs "
@@ -245,6 +254,8 @@ class GazeDesign:
                  "; re-planned on events (speech change, landing) until launched")
         if self.micro_motion:
             what += f"; micro-motion {self.micro_motion:g} rad"
+        if self.continue_start:
+            what += "; a shift under way at the start continued"
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

@@ -23,7 +23,7 @@ from flax import struct
 
 from ibc_jax import rollout
 from ibc_jax.errors import UserError
-from ibc_jax.tasks.gaze import primitives, shifts
+from ibc_jax.tasks.gaze import metrics, primitives, shifts
 from ibc_jax.tasks.gaze.design import GazeDesign, decode, encode
 from ibc_jax.tasks.gaze.observation import HISTORY
 
@@ -72,19 +72,27 @@ def design_policy(design: GazeDesign, agent, agent_state, fps: float | None = No
 AT_GOAL = 0.005
 # An intermediate landing this close (rad) to the goal is the goal: the plan is one shift.
 SNAP = 0.05
+# `design.continue_start`: a shift under way at frame 0 is continued when the plan's first onset
+# is due within this many frames (the plan's onset of a shift already begun is ≈ 0, and a mean
+# of samples rounds it up).
+CONTINUE_WITHIN = 2.0
 
 
 class ShiftCarry(struct.PyTreeNode):
     """What the shift policy carries, per episode `[E]` (angles rad, times in frames):
     the current movement from `origin [E, 2]` to `landing [E, 2]` starting at step `onset` and
     lasting `duration` frames (a fixation at `landing` once over; `duration` 0 before the first
-    shift), `count` shifts made (2 = the one to the goal made), the `plan [E, 4]` (absolute
+    shift) with the start velocity `velocity [E, 2]` (rad per frame; zero but for a continued
+    shift, `design.continue_start`), `start_velocity [E, 2]` the episode's (rad per frame),
+    `count` shifts made (2 = the one to the goal made), the `plan [E, 4]` (absolute
     onsets T1, T2 in frames and the first landing L1, world rad) and the frame `k` (scalar)."""
 
     origin: jnp.ndarray
     landing: jnp.ndarray
     onset: jnp.ndarray
     duration: jnp.ndarray
+    velocity: jnp.ndarray
+    start_velocity: jnp.ndarray
     count: jnp.ndarray
     plan: jnp.ndarray
     k: jnp.ndarray
@@ -105,7 +113,10 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     launched shift is executed to its end without re-planning: the setpoint of frame k + 1 is
     `primitives.shift_position(origin, landing, onset, D, k + 1)`, D = the design's timing of
     its amplitude in whole frames, plus N(0, micro_motion²) per axis. No shift is launched
-    within `AT_GOAL` of the goal. With `inference.average` = m > 1 the plan is the mean of the
+    within `AT_GOAL` of the goal. With `design.continue_start`, a head moving at frame 0 faster
+    than the I-VT threshold (`metrics.SHIFT_SPEED`) towards the first shift's landing, whose plan
+    has that shift due within `CONTINUE_WITHIN` frames, launches it at frame 0 with the start
+    velocity (`primitives.continuation`, duration `primitives.continuation_frames`). With `inference.average` = m > 1 the plan is the mean of the
     agent's m best samples, decoded first."""
     layout = design.layout
     dim = layout.dim
@@ -131,8 +142,11 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     def init(key, obs, hist):
         start = layout.get(obs, "gaze")                       # open loop: the episode's start
         e = start.shape[0]
+        # Open loop with the start_velocity cue, the velocity field is the episode's (rad/s).
+        v0 = layout.get(obs, "velocity") / fps
         return ShiftCarry(origin=start, landing=start, onset=jnp.zeros(e),
-                          duration=jnp.zeros(e), count=jnp.zeros(e, jnp.int32),
+                          duration=jnp.zeros(e), velocity=jnp.zeros((e, 2)),
+                          start_velocity=v0, count=jnp.zeros(e, jnp.int32),
                           plan=jnp.full((e, 4), shifts.NONE_ONSET),
                           k=jnp.zeros((), jnp.int32))
 
@@ -163,18 +177,31 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
                    & (kf + d_mid + d_back <= last))
         due = jnp.where(c.count == 0, plan[:, 0] <= kf, plan[:, 3] <= kf)
         deadline = kf + d_goal >= last
-        launch = (~moving) & (c.count < 2) & (to_goal > AT_GOAL) & (due | deadline)
         use_mid = use_mid & ~deadline
         target = jnp.where(use_mid[:, None], mid, goal)
         duration = jnp.where(use_mid, d_mid, d_goal)
+        if design.continue_start:
+            v0 = c.start_velocity
+            toward = jnp.sum(v0 * (target - pos), -1) > 0
+            under_way = ((c.k == 0) & (jnp.linalg.norm(v0, axis=-1) * fps > metrics.SHIFT_SPEED)
+                         & toward & (plan[:, 0] <= CONTINUE_WITHIN))
+            due = due | under_way
+            velocity = jnp.where(under_way[:, None], v0, 0.0)
+            duration = jnp.where(under_way, primitives.continuation_frames(
+                pos, target, v0, duration, xp=jnp), duration)
+        else:
+            velocity = jnp.zeros_like(pos)
+        launch = (~moving) & (c.count < 2) & (to_goal > AT_GOAL) & (due | deadline)
         c = c.replace(
             origin=jnp.where(launch[:, None], pos, c.origin),
             landing=jnp.where(launch[:, None], target, c.landing),
             onset=jnp.where(launch, kf, c.onset),
             duration=jnp.where(launch, duration, c.duration),
+            velocity=jnp.where(launch[:, None], velocity, c.velocity),
             count=jnp.where(launch, jnp.where(use_mid, 1, 2), c.count), plan=plan)
         setpoint = primitives.shift_position(c.origin, c.landing, c.onset,
-                                             jnp.maximum(c.duration, 1.0), kf + 1.0, xp=jnp)
+                                             jnp.maximum(c.duration, 1.0), kf + 1.0,
+                                             start_velocity=c.velocity, xp=jnp)
         if design.micro_motion:
             setpoint = setpoint + design.micro_motion * jax.random.normal(k_noise,
                                                                           setpoint.shape)

@@ -3,7 +3,10 @@ lands, over a duration that grows with the amplitude, as people's head shifts do
 
     x(t) = x0 + (x1 − x0) · m((t − onset) / T),   m(τ) = 10τ³ − 15τ⁴ + 6τ⁵ on [0, 1]
 
-(Flash & Hogan 1985; peak speed 1.875 · A / T). `ShiftTiming` is T = t0 + k · A (s, A in rad),
+(Flash & Hogan 1985; peak speed 1.875 · A / T). A shift already under way carries its velocity
+v0 (rad per frame) in: x(t) = x0 + (x1 − x0) · m(τ) + v0 · T · c(τ), c(τ) = τ − 6τ³ + 8τ⁴ − 3τ⁵,
+the minimum-jerk movement that starts at (x0, v0, zero acceleration) and ends at rest on x1
+(`continuation`; it never turns back while v0 · T ≤ 2.5 (x1 − x0) along the movement). `ShiftTiming` is T = t0 + k · A (s, A in rad),
 fitted to a recording's own shifts by `fit_shift_timing`; the simulator renders T = 0.25 s +
 0.22 s/rad · A (0.33 s for 20°, 0.60 s for 90°). Every function takes numpy or jax arrays
 (`xp`) and broadcasts over leading axes; positions are (yaw, pitch) in rad, times in frames
@@ -25,6 +28,13 @@ def min_jerk(tau, xp=np):
     return tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
 
 
+def continuation(tau, xp=np):
+    """c(τ) = τ − 6τ³ + 8τ⁴ − 3τ⁵, τ clipped to [0, 1]: c(0) = c(1) = 0, c'(0) = 1, c'(1) =
+    c''(0) = c''(1) = 0 — the part of a minimum-jerk movement that a start velocity adds."""
+    tau = xp.clip(tau, 0.0, 1.0)
+    return tau * (1.0 + tau ** 2 * (-6.0 + tau * (8.0 - 3.0 * tau)))
+
+
 @dataclasses.dataclass(frozen=True)
 class ShiftTiming:
     """Shift duration T = `t0_s` + `k_s_per_rad` · amplitude (s), at least one frame."""
@@ -37,12 +47,29 @@ class ShiftTiming:
         return xp.maximum((self.t0_s + self.k_s_per_rad * amplitude) * fps, 1.0)
 
 
-def shift_position(start, target, onset, duration, k, xp=np):
+def shift_position(start, target, onset, duration, k, start_velocity=None, xp=np):
     """Position `[..., 2]` at frame `k` of a shift from `start [..., 2]` to `target [..., 2]`
     that begins at frame `onset` and lasts `duration` frames (`start` before it, `target`
-    after it)."""
+    after it); `start_velocity [..., 2]` (rad per frame): the velocity it starts with (a shift
+    under way, module doc; None: from rest)."""
     tau = (xp.asarray(k, dtype=float) - onset) / duration
-    return start + (target - start) * min_jerk(tau, xp)[..., None]
+    x = start + (target - start) * min_jerk(tau, xp)[..., None]
+    if start_velocity is None:
+        return x
+    return x + start_velocity * (duration * continuation(tau, xp))[..., None]
+
+
+def continuation_frames(start, target, start_velocity, frames, xp=np):
+    """`[...]` the duration (frames, whole, 1 … `frames`) of a shift from `start` to `target`
+    (`[..., 2]` rad) that starts with `start_velocity [..., 2]` (rad per frame): the remaining
+    time of a minimum-jerk shift at its peak speed, 1.875 · R / v∥ (R the distance, v∥ the
+    velocity along the movement), at most `frames` (the shift's own duration from rest);
+    `frames` where the velocity does not point at the target."""
+    d = target - start
+    dist = xp.linalg.norm(d, axis=-1)
+    along = xp.sum(start_velocity * d, axis=-1) / xp.maximum(dist, 1e-9)
+    peak = xp.ceil(1.875 * dist / xp.maximum(along, 1e-9))
+    return xp.where(along > 0, xp.clip(peak, 1.0, frames), frames)
 
 
 def shift_extents(traj: np.ndarray, fps: float, valid: np.ndarray | None = None,
