@@ -8,7 +8,7 @@
 * `task` — corpus, shards, splits, evaluation and output directories (`experiments.gaze.
   settings.TaskSettings` validates them), and `designs`, the policy designs every run trains
   and evaluates (names of `experiments/configs/gaze_designs.py`, comma-separated: the paper's
-  protocol, then the product default `facilitator`);
+  protocol, then the product default `decisive`);
 * `ibc`, `mse` — each agent and its training schedule (`ibc_jax.configs.base_config`: the
   original particle defaults, then the schedule's changes).
 
@@ -38,8 +38,8 @@ import ml_collections
 from ibc_jax.configs import base_config
 
 SCHEDULES = ("run", "table", "original")
-# The paper's protocol, then the product default (docs/gaze_study.md).
-DEFAULT_DESIGNS = "paper,facilitator"
+# The paper's protocol, then the product default (docs/gaze_study.md §D).
+DEFAULT_DESIGNS = "paper,decisive"
 
 
 def task_config(schedule: str) -> ml_collections.ConfigDict:

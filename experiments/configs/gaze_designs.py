@@ -85,6 +85,10 @@ EXECUTIONS = {
     # ... and a shift under way when the episode begins continued with its velocity, not
     # restarted from rest (needs the start-velocity cue).
     "shift_frame_continue": dict(replan="frame", micro_motion=0.003, continue_start=True),
+    # ... and, as well, a last shift planned too late to land by frame 49 passes the goal in
+    # flight there, as the human's head does when an episode ends mid-shift.
+    "shift_frame_flight": dict(replan="frame", micro_motion=0.003, continue_start=True,
+                               end_in_flight=True),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -111,9 +115,11 @@ DESIGNS = {
     "paper": Recipe("per_frame_change", "none", "original", "argmin", "every_step"),
     "facilitator": Recipe("goal_offset_chunks", "time_speech_open_loop", "near_expert",
                           "coherent_mean16", "replan4_soft"),
-    # Decisive shifts (issue #22): a plan of up to two minimum-jerk shifts, its onsets learned.
+    # The product default, decisive shifts: a plan of up to two minimum-jerk shifts, its onsets
+    # and first landing learned; a shift under way at the start continued, a late one ending
+    # in flight.
     "decisive": Recipe("shift_plan", "time_speech_age_velocity_open_loop", "near_expert",
-                       "mean16", "shift_frame"),
+                       "mean16", "shift_frame_flight"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
 # design: without chunks there are no 4 steps per plan to execute.
@@ -127,8 +133,8 @@ ABLATIONS = {"facilitator": {"action": ("goal_offset_steps", "setpoint_chunks",
              "decisive": {"action": ("shift_onset",),
                           "cues": ("time_speech_age_open_loop", "time_speech_open_loop"),
                           "inference": ("argmin", "mean64"),
-                          "execution": ("shift_event", "shift_frame_still",
-                                        "shift_frame_continue")}}
+                          "execution": ("shift_frame", "shift_frame_continue", "shift_event",
+                                        "shift_frame_still")}}
 
 
 def ablations(base: str) -> dict[str, Recipe]:

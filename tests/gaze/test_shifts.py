@@ -240,9 +240,14 @@ def test_the_decisive_design_resolves():
     d = gaze_designs.get("decisive")
     assert d.gaze == gd.GazeDesign(action="shift", shifts=2, asinh_scale=0.02, time_to_go=True,
                                    speaking=True, speech_age=True, start_velocity=True,
-                                   feedback=False, replan="frame", micro_motion=0.003)
+                                   feedback=False, replan="frame", micro_motion=0.003,
+                                   continue_start=True, end_in_flight=True)
     assert d.ibc["inference.average"] == 16 and d.ibc["ibc.num_counter_examples"] == 16
     assert gaze_designs.get("decisive-execution-shift_event").gaze.replan == "event"
+    # The execution measured before (docs/gaze_study.md §D2–D3): from rest, landing at rest.
+    before = gaze_designs.get("decisive-execution-shift_frame").gaze
+    assert not (before.continue_start or before.end_in_flight)
+    assert before.training_record() == d.gaze.training_record()
 
 
 def test_a_shift_under_way_at_the_start_is_continued(episodes):
@@ -286,3 +291,43 @@ def test_a_shift_under_way_at_the_start_is_continued(episodes):
     assert cont.training_record() == base.training_record()
     assert cont.execution_record()["continue_start"] is True
     assert "continued" in cont.describe()
+
+
+@pytest.mark.parametrize("t1, onset", [(42.0, 42), (46.0, 43), (60.0, 38)])
+def test_a_late_last_shift_passes_the_goal_in_flight(episodes, t1, onset):
+    """`end_in_flight`, a 0.5 rad shift (D = 11 frames, from-rest deadline frame 38): planned at
+    42 it starts at 42 and passes the goal on frame 49 at phase 7/11; planned at 46 it is held
+    only until frame 43 (phase 6/11 ≥ `IN_FLIGHT_PHASE` · D + 1 frame); not planned in the
+    episode (60) it starts at the deadline and lands at rest, as without the option."""
+    from ibc_jax.tasks.gaze.policy import IN_FLIGHT_PHASE
+
+    ep = episodes.take(np.arange(2))
+    ep.fac[:, -1] = ep.fac[:, 0] + np.array([[0.5, 0.0], [0.0, -0.5]])
+    d = dataclasses.replace(SHIFT, shifts=1, end_in_flight=True)
+    params = GazeParams.create(ep, np.array([[-1.5, -1.5], [1.5, 1.5]]), action_kind="setpoint",
+                               time_to_go=True, speaking=True, speech_age=True, feedback=False)
+    run = lambda d: np.asarray(make_rollouts(lambda s: design_policy(d, PlanAgent(d, t1), s, FPS))(
+        None, params, jax.random.key(0))[0])
+    pred = run(d)
+    dur = float(np.ceil(d.timing.frames(0.5, FPS)))
+    assert dur == 11.0 and (t1 > 49 or 49 - onset >= IN_FLIGHT_PHASE * dur)
+    phase = (49 - onset) / dur
+    k = np.arange(50)
+    for e in range(2):
+        start, goal = ep.fac[e, 0], ep.goal[e]
+        landing = primitives.in_flight_landing(start, goal, phase)
+        want = primitives.shift_position(start, landing, float(onset), dur, k)
+        np.testing.assert_allclose(pred[e], want, atol=2e-3)
+        np.testing.assert_allclose(pred[e, -1], goal, atol=2e-3)   # the goal on frame 49
+    speed = np.linalg.norm(np.diff(pred, axis=1), axis=-1) * FPS
+    assert np.all(speed[:, :onset - 1] < 1e-2) and np.all(speed[:, onset] > 1e-2)
+    if t1 < 49:   # in flight on the last frame; without the option launched at 38, at rest
+        assert np.all(speed[:, -1] > 1.0)
+        still = run(dataclasses.replace(d, end_in_flight=False))
+        s2 = np.linalg.norm(np.diff(still, axis=1), axis=-1) * FPS
+        # From rest at 38: the last frame is the min-jerk's tail, 0.5 · 10 / 11³ · 30 ≈ 0.11 rad/s.
+        assert np.all(s2[:, 38] > 1e-2) and np.all(s2[:, -1] < 0.2)
+    else:
+        assert np.all(speed[:, -1] < 0.2)
+    with pytest.raises(UserError, match="end_in_flight"):
+        gd.GazeDesign(end_in_flight=True)

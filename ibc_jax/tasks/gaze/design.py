@@ -51,7 +51,10 @@
   human's trajectories carry); `continue_start` — a shift under way when the episode begins
   (start speed above the I-VT threshold, towards where the plan's first shift lands, due within
   `policy.CONTINUE_WITHIN` frames) is continued from frame 0 with that velocity
-  (`primitives.continuation`) instead of started from rest. Open loop only
+  (`primitives.continuation`) instead of started from rest; `end_in_flight` — the shift to the
+  goal whose planned onset leaves too little time to land by frame 49 passes the goal on frame 49
+  in flight (as the human's head does when an episode ends mid-shift) instead of being launched
+  early to land at rest (`policy.shift_policy`). Open loop only
   (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
@@ -90,7 +93,7 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 # so the designs that came before them keep their run directories.
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
-                        "continue_start")
+                        "continue_start", "end_in_flight")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,6 +121,7 @@ class GazeDesign:
     shift_t0_s: float = 0.25
     shift_k_s_per_rad: float = 0.22
     continue_start: bool = False
+    end_in_flight: bool = False
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -163,6 +167,9 @@ class GazeDesign:
         if self.continue_start and not (self.action == "shift" and self.start_velocity):
             raise UserError("design.continue_start continues a shift under way at the episode's "
                             "start: it needs action='shift' and the start_velocity cue")
+        if self.end_in_flight and self.action != "shift":
+            raise UserError("design.end_in_flight is a way of executing shifts: it needs "
+                            "action='shift'")
         if self.action == "shift" and (self.feedback or self.horizon != 1 or self.basis
                                        or self.ensemble is not None or self.servo_lead):
             raise UserError("design.action='shift' plans whole shifts open loop: it needs "
@@ -256,6 +263,8 @@ class GazeDesign:
             what += f"; micro-motion {self.micro_motion:g} rad"
         if self.continue_start:
             what += "; a shift under way at the start continued"
+        if self.end_in_flight:
+            what += "; a late last shift passes the goal in flight"
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

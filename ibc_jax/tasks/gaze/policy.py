@@ -76,6 +76,9 @@ SNAP = 0.05
 # is due within this many frames (the plan's onset of a shift already begun is ≈ 0, and a mean
 # of samples rounds it up).
 CONTINUE_WITHIN = 2.0
+# `design.end_in_flight`: the least phase of its duration at which a shift may pass the goal on
+# frame 49 (its landing at most 1 / m(0.5) = 2× as far as the goal).
+IN_FLIGHT_PHASE = 0.5
 
 
 class ShiftCarry(struct.PyTreeNode):
@@ -116,7 +119,13 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     within `AT_GOAL` of the goal. With `design.continue_start`, a head moving at frame 0 faster
     than the I-VT threshold (`metrics.SHIFT_SPEED`) towards the first shift's landing, whose plan
     has that shift due within `CONTINUE_WITHIN` frames, launches it at frame 0 with the start
-    velocity (`primitives.continuation`, duration `primitives.continuation_frames`). With `inference.average` = m > 1 the plan is the mean of the
+    velocity (`primitives.continuation`, duration `primitives.continuation_frames`). With
+    `design.end_in_flight`, the shift to the goal whose planned onset lies after its from-rest
+    deadline (49 − D) and before frame 49 is held past the deadline — at most until waiting a
+    frame more would leave less than `IN_FLIGHT_PHASE` of D — and launched then as a shift of
+    duration D that passes the goal at frame 49 in flight (`primitives.in_flight_landing`), as the
+    human's head does when an episode ends mid-shift; a shift launched after its deadline for any
+    reason flies the same way. With `inference.average` = m > 1 the plan is the mean of the
     agent's m best samples, decoded first."""
     layout = design.layout
     dim = layout.dim
@@ -175,8 +184,13 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         use_mid = ((c.count == 0) & (design.shifts == 2)
                    & (jnp.linalg.norm(mid - goal, axis=-1) > SNAP)
                    & (kf + d_mid + d_back <= last))
-        due = jnp.where(c.count == 0, plan[:, 0] <= kf, plan[:, 3] <= kf)
+        onset_next = jnp.where(c.count == 0, plan[:, 0], plan[:, 3])
+        due = onset_next <= kf
         deadline = kf + d_goal >= last
+        if design.end_in_flight:  # hold a shift planned to be under way on frame 49
+            hold = ((onset_next > kf) & (onset_next < last)
+                    & ((last - kf - 1.0) >= IN_FLIGHT_PHASE * d_goal))
+            deadline = deadline & ~hold
         use_mid = use_mid & ~deadline
         target = jnp.where(use_mid[:, None], mid, goal)
         duration = jnp.where(use_mid, d_mid, d_goal)
@@ -192,6 +206,12 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         else:
             velocity = jnp.zeros_like(pos)
         launch = (~moving) & (c.count < 2) & (to_goal > AT_GOAL) & (due | deadline)
+        if design.end_in_flight:  # a shift to the goal after its deadline passes it in flight
+            late = (~use_mid) & (kf + duration > last)
+            phase = jnp.clip((last - kf) / jnp.maximum(duration, 1.0), IN_FLIGHT_PHASE, 1.0)
+            target = jnp.where(late[:, None], primitives.in_flight_landing(pos, goal, phase,
+                                                                           xp=jnp), target)
+            duration = jnp.where(late, (last - kf) / phase, duration)
         c = c.replace(
             origin=jnp.where(launch[:, None], pos, c.origin),
             landing=jnp.where(launch[:, None], target, c.landing),

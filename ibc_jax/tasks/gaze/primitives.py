@@ -6,7 +6,9 @@ lands, over a duration that grows with the amplitude, as people's head shifts do
 (Flash & Hogan 1985; peak speed 1.875 · A / T). A shift already under way carries its velocity
 v0 (rad per frame) in: x(t) = x0 + (x1 − x0) · m(τ) + v0 · T · c(τ), c(τ) = τ − 6τ³ + 8τ⁴ − 3τ⁵,
 the minimum-jerk movement that starts at (x0, v0, zero acceleration) and ends at rest on x1
-(`continuation`; it never turns back while v0 · T ≤ 2.5 (x1 − x0) along the movement). `ShiftTiming` is T = t0 + k · A (s, A in rad),
+(`continuation`; it never turns back while v0 · T ≤ 2.5 (x1 − x0) along the movement). A shift
+still under way when an episode ends passes its last point x_e at phase τ_e: it is the shift to
+x0 + (x_e − x0) / m(τ_e) (`in_flight_landing`). `ShiftTiming` is T = t0 + k · A (s, A in rad),
 fitted to a recording's own shifts by `fit_shift_timing`; the simulator renders T = 0.25 s +
 0.22 s/rad · A (0.33 s for 20°, 0.60 s for 90°). Every function takes numpy or jax arrays
 (`xp`) and broadcasts over leading axes; positions are (yaw, pitch) in rad, times in frames
@@ -57,6 +59,12 @@ def shift_position(start, target, onset, duration, k, start_velocity=None, xp=np
     if start_velocity is None:
         return x
     return x + start_velocity * (duration * continuation(tau, xp))[..., None]
+
+
+def in_flight_landing(start, passing, phase, xp=np):
+    """`[..., 2]` where a minimum-jerk shift from `start` lands when it passes `passing` (both
+    `[..., 2]` rad) at `phase` τ ∈ (0, 1] of its duration: start + (passing − start) / m(τ)."""
+    return start + (passing - start) / min_jerk(phase, xp)[..., None]
 
 
 def continuation_frames(start, target, start_velocity, frames, xp=np):
