@@ -17,6 +17,11 @@ simulator's timing) whose onset is
 beside the scripted ramp and min-jerk, and the oracle with N(0, σ²) micro-motion per frame and
 axis (what SPARC makes of it). A shift not begun by the deadline (49 − its duration) starts there.
 
+Then the human's own two-shift plan (`shifts.plans`: T1, L1, T2, what the `shift_plan` action
+learns) executed as `policy.shift_policy` executes a plan, with σ = 0.003: from rest and landing
+at rest; with a shift under way at frame 0 continued (`design.continue_start`); and with a
+late last shift passing the goal in flight on frame 49 as well (`design.end_in_flight`).
+
     python -m experiments.gaze.shift_bounds
 """
 
@@ -26,8 +31,9 @@ import numpy as np
 
 from data_prep.gaze.simulator import default_corpus
 from data_prep.gaze.windows import make_episodes
-from ibc_jax.tasks.gaze import evaluation, primitives
+from ibc_jax.tasks.gaze import evaluation, metrics, primitives, shifts
 from ibc_jax.tasks.gaze.episodes import Episodes
+from ibc_jax.tasks.gaze.policy import CONTINUE_WITHIN, IN_FLIGHT_PHASE, SNAP
 
 FPS = 30.0
 TEST = ("s01", "s04", "s06")  # fold 0 of paper_2fold holds these out
@@ -110,6 +116,52 @@ def fit_logistic(x, y, steps=300, lr=1.0, l2=1e-3):
     return w, b
 
 
+def _leg(origin, target, onset, timing, last_leg, end_in_flight, velocity=None, frames=None):
+    """One shift per episode `[E]` from `origin` to `target` (`[E, 2]`) planned at `onset`: its
+    (landing, onset, duration) as the policy executes it — begun at the latest at its deadline,
+    or, the last leg with `end_in_flight`, passing `target` on frame 49 in flight."""
+    dur = np.ceil(timing.frames(np.linalg.norm(target - origin, axis=-1), FPS))
+    if frames is not None:
+        dur = frames
+    fly = end_in_flight & last_leg & (onset > 49 - dur) & (onset < 49)
+    phase = np.clip((49 - onset) / dur, IN_FLIGHT_PHASE, 1.0)
+    landing = np.where(fly[:, None], primitives.in_flight_landing(origin, target, phase), target)
+    start = np.where(fly, 49 - phase * dur, np.minimum(onset, 49 - dur))
+    return landing, start, dur
+
+
+def execute_plans(eps, plan, timing, continue_start=False, end_in_flight=False, sigma=0.003):
+    """`[E, 50, 2]` the plans `[E, 4]` (T1, L1 yaw / pitch, T2; frames, rad) executed as
+    `policy.shift_policy` does (two legs when L1 is more than `SNAP` from the goal and T2 falls
+    in the episode, else one to the goal), plus N(0, σ²) per frame and axis after frame 0."""
+    x0, goal = eps.fac[:, 0], eps.goal
+    t1, mid, t2 = plan[:, 0], plan[:, 1:3], plan[:, 3]
+    two = (np.linalg.norm(mid - goal, axis=-1) > SNAP) & (t2 < 49) & (t1 < t2)
+    first = np.where(two[:, None], mid, goal)
+    t1 = np.where(t1 < 49, t1, 99.0)
+    v0 = eps.vel[:, 0] / FPS
+    dur1 = np.ceil(timing.frames(np.linalg.norm(first - x0, axis=-1), FPS))
+    under_way = np.zeros(len(x0), bool)
+    if continue_start:
+        under_way = ((np.linalg.norm(v0, axis=-1) > metrics.SHIFT_SPEED / FPS)
+                     & (np.sum(v0 * (first - x0), -1) > 0) & (t1 <= CONTINUE_WITHIN))
+        dur1 = np.where(under_way, primitives.continuation_frames(x0, first, v0, dur1), dur1)
+        t1 = np.where(under_way, 0.0, t1)
+    land1, on1, dur1 = _leg(x0, first, t1, timing, ~two, end_in_flight, frames=dur1)
+    vel = np.where(under_way[:, None], v0, 0.0)
+    land2, on2, dur2 = _leg(first, goal, np.maximum(t2, on1 + dur1), timing, two, end_in_flight)
+    k = np.arange(50)[None, :]
+    leg1 = primitives.shift_position(x0[:, None], land1[:, None], on1[:, None], dur1[:, None], k,
+                                     start_velocity=vel[:, None])
+    leg2 = primitives.shift_position(first[:, None], land2[:, None], on2[:, None],
+                                     dur2[:, None], k)
+    traj = np.where((two[:, None] & (k >= on2[:, None]))[..., None], leg2, leg1)
+    if sigma:
+        traj = traj + sigma * np.random.default_rng(1).standard_normal(traj.shape)
+        traj[:, 0] = x0
+    return traj
+
+
 def main():
     train, s_tr, c_tr = _load(test=False)
     test, s_te, c_te = _load(test=True)
@@ -142,6 +194,11 @@ def main():
     rows += [(f"one shift at frame {t}", shift(np.full(len(test), float(t)))) for t in (12, 18)]
     rows += [(f"oracle first onset, σ = {s}", shift(np.where(np.isfinite(first), first, 99), s))
              for s in (0.002, 0.003, 0.004)]
+    plans, timing = shifts.plans(test.fac, FPS), primitives.ShiftTiming()
+    rows += [("oracle plan, from rest", execute_plans(test, plans, timing)),
+             ("oracle plan, start continued", execute_plans(test, plans, timing, True)),
+             ("oracle plan, continued, ends in flight",
+              execute_plans(test, plans, timing, True, True))]
     print("| policy | ASM | R² pitch / yaw | SPARC pitch / yaw | shifts / episode | dwell median "
           "(s) | dwell W1 (s) | shift amp. W1 (rad) |\n|---|---|---|---|---|---|---|---|")
     for name, traj in rows:
