@@ -89,6 +89,10 @@ EXECUTIONS = {
     # flight there, as the human's head does when an episode ends mid-shift.
     "shift_frame_flight": dict(replan="frame", micro_motion=0.003, continue_start=True,
                                end_in_flight=True),
+    # ... with the first landing the mean of the averaged samples within 0.15 rad of the best
+    # one's (IBC: the mode's landing; a mean of all of them falls between faces).
+    "shift_frame_flight_mode": dict(replan="frame", micro_motion=0.003, continue_start=True,
+                                    end_in_flight=True, landing_mode_radius=0.15),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -134,7 +138,7 @@ ABLATIONS = {"facilitator": {"action": ("goal_offset_steps", "setpoint_chunks",
                           "cues": ("time_speech_age_open_loop", "time_speech_open_loop"),
                           "inference": ("argmin", "mean64"),
                           "execution": ("shift_frame", "shift_frame_continue", "shift_event",
-                                        "shift_frame_still")}}
+                                        "shift_frame_still", "shift_frame_flight_mode")}}
 
 
 def ablations(base: str) -> dict[str, Recipe]:

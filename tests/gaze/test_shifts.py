@@ -331,3 +331,41 @@ def test_a_late_last_shift_passes_the_goal_in_flight(episodes, t1, onset):
         assert np.all(speed[:, -1] < 0.2)
     with pytest.raises(UserError, match="end_in_flight"):
         gd.GazeDesign(end_in_flight=True)
+
+
+def test_the_landing_of_the_mode_not_of_the_mean(episodes):
+    """Samples landing on two faces either side of the goal: their mean is the goal (one shift),
+    the mode's landing (`landing_mode_radius`) is the best sample's face (two shifts)."""
+    from ibc_jax.tasks.gaze.policy import mode_landing
+
+    land = jnp.asarray([[[0.0, 0.0], [0.5, 0.0], [0.05, 0.0], [-0.5, 0.0]]])
+    w = jnp.full((1, 4), 0.25)
+    np.testing.assert_allclose(mode_landing(land, w, 0.15), [[0.025, 0.0]], atol=1e-7)
+    np.testing.assert_allclose(mode_landing(land, w, 10.0), [[0.0125, 0.0]], atol=1e-7)
+
+    class SampleAgent:  # the four best plans, best first: L1 on the goal ± 0.4 rad in pitch,
+        config = SimpleNamespace(inference=SimpleNamespace(average=4))  # T1 = 10, T2 = 30
+
+        def best_actions(self, state, hist, key):
+            k = jnp.round(49.0 * (1.0 - SHIFT.layout.latest(hist, "time_to_go")))[:, :1]
+            off = jnp.asarray([[0.0, 0.4], [0.0, -0.4], [0.0, 0.41], [0.0, -0.41]])
+            e = k.shape[0]
+            plans = jnp.concatenate([jnp.broadcast_to(10.0 - k[:, None], (e, 4, 1)),
+                                     jnp.broadcast_to(off, (e, 4, 2)),
+                                     jnp.broadcast_to(30.0 - k[:, None], (e, 4, 1))], -1)
+            return shifts.encode(plans, 0.02, xp=jnp), jnp.full((e, 4), 0.25)
+
+    ep = episodes.take(np.arange(1))
+    params = GazeParams.create(ep, np.array([[-1.5, -1.5], [1.5, 1.5]]), action_kind="setpoint",
+                               time_to_go=True, speaking=True, speech_age=True, feedback=False)
+    counts = {}
+    for r in (0.0, 0.15):
+        d = dataclasses.replace(SHIFT, landing_mode_radius=r)
+        pred = np.asarray(make_rollouts(lambda s, d=d: design_policy(d, SampleAgent(), s, FPS))(
+            None, params, jax.random.key(0))[0])[0]
+        counts[r] = len(primitives.shift_extents(pred, FPS)[0])
+        if r:   # the first shift lands on the best sample's face, 0.405 rad from the goal
+            np.testing.assert_allclose(pred[25], ep.goal[0] + [0.0, 0.405], atol=2e-3)
+    assert counts == {0.0: 1, 0.15: 2}
+    with pytest.raises(UserError, match="landing_mode_radius"):
+        dataclasses.replace(SHIFT, landing_mode_radius=-1.0)

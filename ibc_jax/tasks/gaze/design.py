@@ -54,7 +54,9 @@
   (`primitives.continuation`) instead of started from rest; `end_in_flight` — the shift to the
   goal whose planned onset leaves too little time to land by frame 49 passes the goal on frame 49
   in flight (as the human's head does when an episode ends mid-shift) instead of being launched
-  early to land at rest (`policy.shift_policy`). Open loop only
+  early to land at rest (`policy.shift_policy`); `landing_mode_radius` r (rad, > 0; IBC with
+  `inference.average`) — the first landing is the mean of the averaged samples within r of the
+  best sample's landing (its mode), not of all of them. Open loop only
   (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
@@ -93,7 +95,7 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 # so the designs that came before them keep their run directories.
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
-                        "continue_start", "end_in_flight")
+                        "continue_start", "end_in_flight", "landing_mode_radius")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,6 +124,7 @@ class GazeDesign:
     shift_k_s_per_rad: float = 0.22
     continue_start: bool = False
     end_in_flight: bool = False
+    landing_mode_radius: float = 0.0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -167,6 +170,9 @@ class GazeDesign:
         if self.continue_start and not (self.action == "shift" and self.start_velocity):
             raise UserError("design.continue_start continues a shift under way at the episode's "
                             "start: it needs action='shift' and the start_velocity cue")
+        if not (np.isfinite(self.landing_mode_radius) and self.landing_mode_radius >= 0):
+            raise UserError(f"design.landing_mode_radius must be a distance >= 0 rad, got "
+                            f"{self.landing_mode_radius!r}")
         if self.end_in_flight and self.action != "shift":
             raise UserError("design.end_in_flight is a way of executing shifts: it needs "
                             "action='shift'")
@@ -265,6 +271,8 @@ class GazeDesign:
             what += "; a shift under way at the start continued"
         if self.end_in_flight:
             what += "; a late last shift passes the goal in flight"
+        if self.landing_mode_radius:
+            what += f"; the landing's mode (radius {self.landing_mode_radius:g} rad)"
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

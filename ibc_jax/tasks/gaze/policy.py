@@ -81,6 +81,15 @@ CONTINUE_WITHIN = 2.0
 IN_FLIGHT_PHASE = 0.5
 
 
+def mode_landing(landings, weights, radius: float):
+    """`[E, 2]` the weighted mean of the landings `[E, m, 2]` (rad, best sample first) within
+    `radius` rad of the best one's: the mode's landing, where a mean over all samples would
+    fall between two faces or, with landings on either side, on the goal itself."""
+    near = jnp.linalg.norm(landings - landings[:, :1], axis=-1) <= radius             # [E, m]
+    w = jnp.where(near, weights, 0.0)
+    return jnp.sum(w[..., None] * landings, -2) / jnp.sum(w, -1, keepdims=True)
+
+
 class ShiftCarry(struct.PyTreeNode):
     """What the shift policy carries, per episode `[E]` (angles rad, times in frames):
     the current movement from `origin [E, 2]` to `landing [E, 2]` starting at step `onset` and
@@ -126,7 +135,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     duration D that passes the goal at frame 49 in flight (`primitives.in_flight_landing`), as the
     human's head does when an episode ends mid-shift; a shift launched after its deadline for any
     reason flies the same way. With `inference.average` = m > 1 the plan is the mean of the
-    agent's m best samples, decoded first."""
+    agent's m best samples, decoded first; with `design.landing_mode_radius` r > 0 the first
+    landing is the mean of those within r of the best sample's (`mode_landing`)."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -140,7 +150,11 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     def predict(hist, key):  # [E, 4] env units: Δ1, L1 − goal, Δ2 (zeros for what is unused)
         if average:
             best, w = agent.best_actions(agent_state, hist, key)
-            raw = jnp.sum(w[..., None] * shifts.decode(best, design.asinh_scale, xp=jnp), -2)
+            samples = shifts.decode(best, design.asinh_scale, xp=jnp)         # [E, m, A]
+            raw = jnp.sum(w[..., None] * samples, -2)
+            if design.shifts == 2 and design.landing_mode_radius > 0:
+                raw = raw.at[:, 1:3].set(mode_landing(samples[..., 1:3], w,
+                                                      design.landing_mode_radius))
         else:
             raw = shifts.decode(agent.act(agent_state, hist, key), design.asinh_scale, xp=jnp)
         if design.shifts == 1:
