@@ -26,10 +26,13 @@ run: install
 gaze-table: install
 	$(BIN)/python -m experiments.gaze.run --config=experiments/configs/gaze.py:table
 
-## The design study: the default's one-change ablations, both folds, run schedule (docs/gaze_study.md).
+## The design study: a design's one-change ablations, both folds, run schedule (docs/gaze_study.md).
+## BASE: decisive (the default) or facilitator (the best setpoint design; its record).
+BASE ?= decisive
 gaze-study: install
 	$(BIN)/python -m experiments.gaze.study --config=experiments/configs/gaze.py:run \
-	  --config.task.folds=0,1 --base=facilitator --out=experiments/results/gaze_study
+	  --config.task.folds=0,1 --base=$(BASE) \
+	  --out=experiments/results/$(if $(filter facilitator,$(BASE)),gaze_study,gaze_study_$(BASE)_ablations)
 
 ## The live facilitator: selectors trained, run live over whole held-out sessions, exported,
 ## replayed through the stream interface (docs/live.md).

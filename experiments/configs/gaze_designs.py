@@ -89,6 +89,8 @@ EXECUTIONS = {
     # flight there, as the human's head does when an episode ends mid-shift.
     "shift_frame_flight": dict(replan="frame", micro_motion=0.003, continue_start=True,
                                end_in_flight=True),
+    # ... only the end in flight (for cues without the start velocity).
+    "shift_frame_end_flight": dict(replan="frame", micro_motion=0.003, end_in_flight=True),
     # ... with the first landing the mean of the averaged samples within 0.15 rad of the best
     # one's (IBC: the mode's landing; a mean of all of them falls between faces).
     "shift_frame_flight_mode": dict(replan="frame", micro_motion=0.003, continue_start=True,
@@ -126,9 +128,12 @@ DESIGNS = {
                        "mean16", "shift_frame_flight"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
-# design: without chunks there are no 4 steps per plan to execute.
-_COUPLED = {("action", "goal_offset_steps"): {"execution": "every_step_soft"}}
-# The one-change ablations of the product default worth a row each in the study table.
+# design: without chunks there are no 4 steps per plan to execute; without the start-velocity
+# cue there is no shift under way to continue.
+_COUPLED = {("facilitator", "action", "goal_offset_steps"): {"execution": "every_step_soft"},
+            ("decisive", "cues", "time_speech_age_open_loop"): {"execution": "shift_frame_end_flight"},
+            ("decisive", "cues", "time_speech_open_loop"): {"execution": "shift_frame_end_flight"}}
+# The one-change ablations of the designs worth a row each in the study table.
 ABLATIONS = {"facilitator": {"action": ("goal_offset_steps", "setpoint_chunks",
                                         "goal_offset_chunks_linear"),
                              "cues": ("time_open_loop", "open_loop"),
@@ -148,7 +153,7 @@ def ablations(base: str) -> dict[str, Recipe]:
     out = {}
     for part, presets in ABLATIONS.get(base, {}).items():
         for preset in presets:
-            swap = {part: preset, **_COUPLED.get((part, preset), {})}
+            swap = {part: preset, **_COUPLED.get((base, part, preset), {})}
             out[f"{base}-{part}-{preset}"] = dataclasses.replace(recipe, **swap)
     return out
 

@@ -27,15 +27,16 @@ def test_the_paper_and_the_product_default():
     gaze_designs.apply(gaze.get_config("table").ibc, d.ibc)
 
 
-def test_ablations_swap_one_part_each():
-    base = gaze_designs.DESIGNS["facilitator"]
-    ablations = gaze_designs.ablations("facilitator")
-    assert len(ablations) == sum(len(v) for v in gaze_designs.ABLATIONS["facilitator"].values())
+@pytest.mark.parametrize("base_name", ["facilitator", "decisive"])
+def test_ablations_swap_one_part_each(base_name):
+    base = gaze_designs.DESIGNS[base_name]
+    ablations = gaze_designs.ablations(base_name)
+    assert len(ablations) == sum(len(v) for v in gaze_designs.ABLATIONS[base_name].values())
     for name, recipe in ablations.items():
         changed = {f.name for f in dataclasses.fields(recipe)
                    if getattr(recipe, f.name) != getattr(base, f.name)}
         part = name.split("-")[1]
-        assert part in changed and (len(changed) == 1 or changed == {"action", "execution"})
+        assert part in changed and (len(changed) == 1 or changed == {part, "execution"})
         gaze_designs.get(name)  # resolves to a valid GazeDesign
 
 
