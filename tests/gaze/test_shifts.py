@@ -369,3 +369,26 @@ def test_the_landing_of_the_mode_not_of_the_mean(episodes):
     assert counts == {0.0: 1, 0.15: 2}
     with pytest.raises(UserError, match="landing_mode_radius"):
         dataclasses.replace(SHIFT, landing_mode_radius=-1.0)
+
+
+def test_a_two_shift_plan_fits_when_its_second_shift_may_end_in_flight(episodes):
+    """Goal 0.5 rad from the start, L1 0.3 rad beyond it (12 + 10 frames from rest): launched at
+    30 the two shifts need until frame 52 at rest, so without `end_in_flight` the plan is one
+    shift; ending in flight the first lands on L1 at 42 and the second, planned at 44, passes
+    the goal on frame 49 at half its duration."""
+    ep = episodes.take(np.arange(1))
+    ep.fac[:, -1] = ep.fac[:, 0] + np.array([[-0.5, 0.0]])
+    params = GazeParams.create(ep, np.array([[-1.5, -1.5], [1.5, 1.5]]), action_kind="setpoint",
+                               time_to_go=True, speaking=True, speech_age=True, feedback=False)
+    pred = {}
+    for fly in (False, True):
+        d = dataclasses.replace(SHIFT, end_in_flight=fly)
+        agent = PlanAgent(d, 30.0, offset=(0.0, 0.3), t2=44.0)
+        pred[fly] = np.asarray(make_rollouts(lambda s, d=d, a=agent: design_policy(d, a, s, FPS))(
+            None, params, jax.random.key(0))[0])[0]
+        np.testing.assert_allclose(pred[fly][-1], ep.goal[0], atol=2e-3)
+    assert len(primitives.shift_extents(pred[False], FPS)[0]) == 1
+    assert len(primitives.shift_extents(pred[True], FPS)[0]) == 2
+    np.testing.assert_allclose(pred[True][42:45], np.broadcast_to(ep.goal[0] + [0.0, 0.3],
+                                                                  (3, 2)), atol=2e-3)
+    assert np.linalg.norm(pred[True][-1] - pred[True][-2]) * FPS > 1.0

@@ -134,7 +134,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     frame more would leave less than `IN_FLIGHT_PHASE` of D — and launched then as a shift of
     duration D that passes the goal at frame 49 in flight (`primitives.in_flight_landing`), as the
     human's head does when an episode ends mid-shift; a shift launched after its deadline for any
-    reason flies the same way. With `inference.average` = m > 1 the plan is the mean of the
+    reason flies the same way, and a first shift to L1 needs only the time for the second to pass
+    the goal at `IN_FLIGHT_PHASE` of its duration. With `inference.average` = m > 1 the plan is the mean of the
     agent's m best samples, decoded first; with `design.landing_mode_radius` r > 0 the first
     landing is the mean of those within r of the best sample's (`mode_landing`)."""
     layout = design.layout
@@ -195,9 +196,12 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         mid = plan[:, 1:3]
         d_mid = frames(jnp.linalg.norm(mid - pos, axis=-1))
         d_back = frames(jnp.linalg.norm(goal - mid, axis=-1))
+        # Both shifts must fit before frame 49; ending in flight, the second may pass the goal
+        # there from half its duration on.
+        back = IN_FLIGHT_PHASE * d_back if design.end_in_flight else d_back
         use_mid = ((c.count == 0) & (design.shifts == 2)
                    & (jnp.linalg.norm(mid - goal, axis=-1) > SNAP)
-                   & (kf + d_mid + d_back <= last))
+                   & (kf + d_mid + back <= last))
         onset_next = jnp.where(c.count == 0, plan[:, 0], plan[:, 3])
         due = onset_next <= kf
         deadline = kf + d_goal >= last
