@@ -135,8 +135,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     duration D that passes the goal at frame 49 in flight (`primitives.in_flight_landing`), as the
     human's head does when an episode ends mid-shift; a shift launched after its deadline for any
     reason flies the same way, and a first shift to L1 needs only the time for the second to pass
-    the goal at `IN_FLIGHT_PHASE` of its duration. With `inference.average` = m > 1 the plan is the mean of the
-    agent's m best samples, decoded first; with `design.landing_mode_radius` r > 0 the first
+    the goal at `IN_FLIGHT_PHASE` of its duration. With `inference.average` = m > 1 the plan is
+    the mean of the agent's m best samples, decoded first; with `design.landing_mode_radius` r > 0 the first
     landing is the mean of those within r of the best sample's (`mode_landing`)."""
     layout = design.layout
     dim = layout.dim
