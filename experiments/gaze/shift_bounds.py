@@ -31,9 +31,9 @@ import numpy as np
 
 from data_prep.gaze.simulator import default_corpus
 from data_prep.gaze.windows import make_episodes
-from ibc_jax.tasks.gaze import evaluation, metrics, primitives, shifts
+from ibc_jax.tasks.gaze import evaluation, primitives, shifts
 from ibc_jax.tasks.gaze.episodes import Episodes
-from ibc_jax.tasks.gaze.policy import CONTINUE_WITHIN, IN_FLIGHT_PHASE, SNAP
+from ibc_jax.tasks.gaze.policy import CONTINUE_SPEED, CONTINUE_WITHIN, IN_FLIGHT_PHASE, SNAP
 
 FPS = 30.0
 TEST = ("s01", "s04", "s06")  # fold 0 of paper_2fold holds these out
@@ -143,7 +143,7 @@ def execute_plans(eps, plan, timing, continue_start=False, end_in_flight=False, 
     dur1 = np.ceil(timing.frames(np.linalg.norm(first - x0, axis=-1), FPS))
     under_way = np.zeros(len(x0), bool)
     if continue_start:
-        under_way = ((np.linalg.norm(v0, axis=-1) > metrics.SHIFT_SPEED / FPS)
+        under_way = ((np.linalg.norm(v0, axis=-1) > CONTINUE_SPEED / FPS)
                      & (np.sum(v0 * (first - x0), -1) > 0) & (t1 <= CONTINUE_WITHIN))
         dur1 = np.where(under_way, primitives.continuation_frames(x0, first, v0, dur1), dur1)
         t1 = np.where(under_way, 0.0, t1)

@@ -76,6 +76,8 @@ SNAP = 0.05
 # is due within this many frames (the plan's onset of a shift already begun is ≈ 0, and a mean
 # of samples rounds it up).
 CONTINUE_WITHIN = 2.0
+# ... and when the head moves at frame 0 faster than this (rad/s, the I-VT threshold: mid-shift).
+CONTINUE_SPEED = metrics.SHIFT_SPEED
 # `design.end_in_flight`: the least phase of its duration at which a shift may pass the goal on
 # frame 49 (its landing at most 1 / m(0.5) = 2× as far as the goal).
 IN_FLIGHT_PHASE = 0.5
@@ -215,7 +217,7 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         if design.continue_start:
             v0 = c.start_velocity
             toward = jnp.sum(v0 * (target - pos), -1) > 0
-            under_way = ((c.k == 0) & (jnp.linalg.norm(v0, axis=-1) * fps > metrics.SHIFT_SPEED)
+            under_way = ((c.k == 0) & (jnp.linalg.norm(v0, axis=-1) * fps > CONTINUE_SPEED)
                          & toward & (plan[:, 0] <= CONTINUE_WITHIN))
             due = due | under_way
             velocity = jnp.where(under_way[:, None], v0, 0.0)
@@ -238,8 +240,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
             velocity=jnp.where(launch[:, None], velocity, c.velocity),
             count=jnp.where(launch, jnp.where(use_mid, 1, 2), c.count), plan=plan)
         setpoint = primitives.shift_position(c.origin, c.landing, c.onset,
-                                             jnp.maximum(c.duration, 1.0), kf + 1.0,
-                                             start_velocity=c.velocity, xp=jnp)
+                                             jnp.maximum(c.duration, 1.0), kf + 1.0, jnp,
+                                             start_velocity=c.velocity)
         if design.micro_motion:
             setpoint = setpoint + design.micro_motion * jax.random.normal(k_noise,
                                                                           setpoint.shape)

@@ -49,7 +49,7 @@ class ShiftTiming:
         return xp.maximum((self.t0_s + self.k_s_per_rad * amplitude) * fps, 1.0)
 
 
-def shift_position(start, target, onset, duration, k, start_velocity=None, xp=np):
+def shift_position(start, target, onset, duration, k, xp=np, start_velocity=None):
     """Position `[..., 2]` at frame `k` of a shift from `start [..., 2]` to `target [..., 2]`
     that begins at frame `onset` and lasts `duration` frames (`start` before it, `target`
     after it); `start_velocity [..., 2]` (rad per frame): the velocity it starts with (a shift
