@@ -116,13 +116,13 @@ def fit_logistic(x, y, steps=300, lr=1.0, l2=1e-3):
     return w, b
 
 
-def _leg(origin, target, onset, timing, last_leg, end_in_flight, velocity=None, frames=None):
+def _leg(origin, target, onset, timing, last_leg, end_in_flight, frames=None):
     """One shift per episode `[E]` from `origin` to `target` (`[E, 2]`) planned at `onset`: its
     (landing, onset, duration) as the policy executes it — begun at the latest at its deadline,
-    or, the last leg with `end_in_flight`, passing `target` on frame 49 in flight."""
-    dur = np.ceil(timing.frames(np.linalg.norm(target - origin, axis=-1), FPS))
-    if frames is not None:
-        dur = frames
+    or, the last leg with `end_in_flight`, passing `target` on frame 49 in flight; `frames`: its
+    duration where known (else the timing's, from rest)."""
+    dur = (np.ceil(timing.frames(np.linalg.norm(target - origin, axis=-1), FPS))
+           if frames is None else frames)
     fly = end_in_flight & last_leg & (onset > 49 - dur) & (onset < 49)
     phase = np.clip((49 - onset) / dur, IN_FLIGHT_PHASE, 1.0)
     landing = np.where(fly[:, None], primitives.in_flight_landing(origin, target, phase), target)

@@ -97,16 +97,15 @@ class ShiftCarry(struct.PyTreeNode):
     the current movement from `origin [E, 2]` to `landing [E, 2]` starting at step `onset` and
     lasting `duration` frames (a fixation at `landing` once over; `duration` 0 before the first
     shift) with the start velocity `velocity [E, 2]` (rad per frame; zero but for a continued
-    shift, `design.continue_start`), `start_velocity [E, 2]` the episode's (rad per frame),
-    `count` shifts made (2 = the one to the goal made), the `plan [E, 4]` (absolute
-    onsets T1, T2 in frames and the first landing L1, world rad) and the frame `k` (scalar)."""
+    shift, `design.continue_start`), `count` shifts made (2 = the one to the goal made), the
+    `plan [E, 4]` (absolute onsets T1, T2 in frames and the first landing L1, world rad) and the
+    frame `k` (scalar)."""
 
     origin: jnp.ndarray
     landing: jnp.ndarray
     onset: jnp.ndarray
     duration: jnp.ndarray
     velocity: jnp.ndarray
-    start_velocity: jnp.ndarray
     count: jnp.ndarray
     plan: jnp.ndarray
     k: jnp.ndarray
@@ -138,8 +137,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     human's head does when an episode ends mid-shift; a shift launched after its deadline for any
     reason flies the same way, and a first shift to L1 needs only the time for the second to pass
     the goal at `IN_FLIGHT_PHASE` of its duration. With `inference.average` = m > 1 the plan is
-    the mean of the agent's m best samples, decoded first; with `design.landing_mode_radius` r > 0 the first
-    landing is the mean of those within r of the best sample's (`mode_landing`)."""
+    the mean of the agent's m best samples, decoded first; with `design.landing_mode_radius`
+    r > 0 the first landing is the mean of those within r of the best sample's
+    (`mode_landing`)."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -168,11 +168,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     def init(key, obs, hist):
         start = layout.get(obs, "gaze")                       # open loop: the episode's start
         e = start.shape[0]
-        # Open loop with the start_velocity cue, the velocity field is the episode's (rad/s).
-        v0 = layout.get(obs, "velocity") / fps
         return ShiftCarry(origin=start, landing=start, onset=jnp.zeros(e),
                           duration=jnp.zeros(e), velocity=jnp.zeros((e, 2)),
-                          start_velocity=v0, count=jnp.zeros(e, jnp.int32),
+                          count=jnp.zeros(e, jnp.int32),
                           plan=jnp.full((e, 4), shifts.NONE_ONSET),
                           k=jnp.zeros((), jnp.int32))
 
@@ -215,7 +213,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         target = jnp.where(use_mid[:, None], mid, goal)
         duration = jnp.where(use_mid, d_mid, d_goal)
         if design.continue_start:
-            v0 = c.start_velocity
+            # Open loop with the start_velocity cue, the velocity field is the episode's start
+            # velocity on every frame (rad/s).
+            v0 = layout.get(obs, "velocity") / fps
             toward = jnp.sum(v0 * (target - pos), -1) > 0
             under_way = ((c.k == 0) & (jnp.linalg.norm(v0, axis=-1) * fps > CONTINUE_SPEED)
                          & toward & (plan[:, 0] <= CONTINUE_WITHIN))
