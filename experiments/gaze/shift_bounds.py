@@ -14,7 +14,11 @@ simulator's timing) whose onset is
   whether it points at the goal, × k),
 * a fixed frame,
 
-beside the scripted ramp and min-jerk, and the oracle with N(0, σ²) micro-motion per frame and
+beside the causal conditional mean (no decisive shift: on each frame k the start + the fraction
+of the start → goal displacement the human has covered by k, predicted from the same features
+at k by a ridge regression weighted by the squared displacement, fitted on the training
+sessions — an estimate of the best R² any policy with these cues reaches, hedging or not),
+ the scripted ramp and min-jerk, and the oracle with N(0, σ²) micro-motion per frame and
 axis (what SPARC makes of it). A shift not begun by the deadline (49 − its duration) starts there.
 
 Then the human's own two-shift plan (`shifts.plans`: T1, L1, T2, what the `shift_plan` action
@@ -116,6 +120,25 @@ def fit_logistic(x, y, steps=300, lr=1.0, l2=1e-3):
     return w, b
 
 
+def fit_fraction(x, frac, weight, l2=1e-2):
+    """Weighted ridge regression of `frac [N]` on `x [N, F]` (weights `[N]`): `(w, b)`."""
+    xb = np.concatenate([x, np.ones((len(x), 1))], -1) * np.sqrt(weight)[:, None]
+    yb = frac * np.sqrt(weight)
+    reg = l2 * np.eye(xb.shape[1])
+    reg[-1, -1] = 0.0
+    wb = np.linalg.solve(xb.T @ xb + reg, xb.T @ yb)
+    return wb[:-1], wb[-1]
+
+
+def progress(eps) -> tuple[np.ndarray, np.ndarray]:
+    """`([E, 50] the fraction of the start → goal displacement the human's gaze has covered on
+    each frame, its projection; [E] the squared start → goal distance, rad²)`."""
+    d = eps.goal - eps.fac[:, 0]
+    d2 = np.sum(d * d, -1)
+    frac = np.sum((eps.fac - eps.fac[:, :1]) * d[:, None], -1) / np.maximum(d2, 1e-12)[:, None]
+    return frac, d2
+
+
 def _leg(origin, target, onset, timing, last_leg, end_in_flight, frames=None):
     """One shift per episode `[E]` from `origin` to `target` (`[E, 2]`) planned at `onset`: its
     (landing, onset, duration) as the policy executes it — begun at the latest at its deadline,
@@ -183,10 +206,17 @@ def main():
             traj[:, 0] = x0
         return traj
 
+    frac, d2 = progress(train)
+    wf, bf = fit_fraction(x.reshape(-1, x.shape[-1]), np.clip(frac, -0.5, 1.5).reshape(-1),
+                          np.repeat(d2, 50))
+    g = features(test, s_te, c_te) @ wf + bf                                       # [E, 50]
+    g[:, 0], g[:, -1] = 0.0, 1.0   # the start and the goal are given
+    hedged = x0[:, None] + (goal - x0)[:, None] * g[..., None]
     first = first_onsets(test.fac)
     scripted = evaluation.baseline_rows(test, ("ramp", "min_jerk"))
     rows = [("human", test.fac), ("ramp", scripted["ramp"]),
             ("min-jerk over the episode", scripted["min_jerk"]),
+            ("causal conditional mean (hedged, no decisive shift)", hedged),
             ("oracle first onset", shift(np.where(np.isfinite(first), first, 99)))]
     for th in (0.4, 0.5, 0.6, 0.7):
         rows.append((f"causal rule, P >= {th}",

@@ -4,7 +4,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from experiments.gaze.shift_bounds import execute_plans
+from experiments.gaze.shift_bounds import execute_plans, fit_fraction, progress
 from ibc_jax.tasks.gaze import primitives, shifts
 
 FPS = 30.0
@@ -55,3 +55,25 @@ def test_a_shift_under_way_at_the_start_is_continued():
     err = lambda x: np.abs(x - eps.fac).max()
     assert err(cont) < 0.5 * err(rest)
     np.testing.assert_allclose(cont[0, 1] - cont[0, 0], eps.vel[0, 0] / FPS, atol=0.02)
+
+
+def test_progress_is_the_covered_fraction_of_the_start_to_goal_displacement():
+    eps = episode([(10, (0.5, 0.0)), (30, (0.0, -0.45))])
+    frac, d2 = progress(eps)
+    np.testing.assert_allclose(d2, [0.5 ** 2 + 0.45 ** 2])
+    np.testing.assert_allclose(frac[0, [0, 49]], [0.0, 1.0], atol=1e-12)
+    # After the first shift the head is at (0.5, 0): its projection on the way to the goal.
+    np.testing.assert_allclose(frac[0, 25], 0.25 / (0.25 + 0.2025), rtol=1e-9)
+
+
+def test_the_weighted_ridge_fit_recovers_a_linear_relation():
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((500, 3))
+    frac = x @ np.array([0.5, -0.2, 0.1]) + 0.3
+    w, b = fit_fraction(x, frac, rng.uniform(0.1, 2.0, 500), l2=1e-9)
+    np.testing.assert_allclose(w, [0.5, -0.2, 0.1], atol=1e-6)
+    np.testing.assert_allclose(b, 0.3, atol=1e-6)
+    # A heavier weight pulls the fit towards its rows.
+    y = np.where(np.arange(500) < 250, 1.0, 0.0)
+    one = np.ones((500, 0))
+    assert fit_fraction(one, y, np.where(np.arange(500) < 250, 3.0, 1.0))[1] > 0.7
