@@ -17,8 +17,9 @@ simulator's timing) whose onset is
 beside the causal conditional mean (no decisive shift: on each frame k the start + the fraction
 of the start → goal displacement the human has covered by k, predicted from the same features
 at k by a ridge regression weighted by the squared displacement, fitted on the training
-sessions — an estimate of the best R² any policy with these cues reaches, hedging or not),
- the scripted ramp and min-jerk, and the oracle with N(0, σ²) micro-motion per frame and
+sessions, pooled over frames or one fit per frame — an estimate of the best R² any policy with
+these cues reaches, hedging or not; also on all of fold 0's held-out episodes), the scripted
+ramp and min-jerk, and the oracle with N(0, σ²) micro-motion per frame and
 axis (what SPARC makes of it). A shift not begun by the deadline (49 − its duration) starts there.
 
 Then the human's own two-shift plan (`shifts.plans`: T1, L1, T2, what the `shift_plan` action
@@ -207,16 +208,23 @@ def main():
         return traj
 
     frac, d2 = progress(train)
-    wf, bf = fit_fraction(x.reshape(-1, x.shape[-1]), np.clip(frac, -0.5, 1.5).reshape(-1),
-                          np.repeat(d2, 50))
-    g = features(test, s_te, c_te) @ wf + bf                                       # [E, 50]
-    g[:, 0], g[:, -1] = 0.0, 1.0   # the start and the goal are given
-    hedged = x0[:, None] + (goal - x0)[:, None] * g[..., None]
+    frac = np.clip(frac, -0.5, 1.5)
+    wf, bf = fit_fraction(x.reshape(-1, x.shape[-1]), frac.reshape(-1), np.repeat(d2, 50))
+    per_frame = [fit_fraction(x[:, k], frac[:, k], d2) for k in range(50)]
+
+    def hedged(eps, feats, pooled=True):   # the start + the predicted fraction of the way
+        g = (feats @ wf + bf if pooled else
+             np.stack([feats[:, k] @ w + b for k, (w, b) in enumerate(per_frame)], 1))
+        g[:, 0], g[:, -1] = 0.0, 1.0   # the start and the goal are given
+        return eps.fac[:, :1] + (eps.goal - eps.fac[:, 0])[:, None] * g[..., None]
+
+    test_feats = features(test, s_te, c_te)
     first = first_onsets(test.fac)
     scripted = evaluation.baseline_rows(test, ("ramp", "min_jerk"))
     rows = [("human", test.fac), ("ramp", scripted["ramp"]),
             ("min-jerk over the episode", scripted["min_jerk"]),
-            ("causal conditional mean (hedged, no decisive shift)", hedged),
+            ("causal conditional mean (hedged, no decisive shift)", hedged(test, test_feats)),
+            ("… one fit per frame", hedged(test, test_feats, pooled=False)),
             ("oracle first onset", shift(np.where(np.isfinite(first), first, 99)))]
     for th in (0.4, 0.5, 0.6, 0.7):
         rows.append((f"causal rule, P >= {th}",
@@ -237,6 +245,12 @@ def main():
               f"{r['sparc_pitch']:.2f} / {r['sparc_yaw']:.2f} | {r['shifts_per_episode']:.2f} | "
               f"{r['dwell_median_s']:.2f} | {r['dwell_w1_s']:.2f} | "
               f"{r['shift_amp_w1_rad']:.2f} |")
+    every, s_all, c_all = _load(test=True)
+    rs = {"causal conditional mean": evaluation.score(hedged(every, features(every, s_all, c_all)),
+                                                      every),
+          **evaluation.baseline_rows(every, ("ramp", "min_jerk"))}
+    print(f"\nAll {len(every)} held-out episodes, R² pitch / yaw: " + "; ".join(
+        f"{n} {r['r2_pitch']:.3f} / {r['r2_yaw']:.3f}" for n, r in rs.items()))
 
 
 if __name__ == "__main__":
