@@ -95,6 +95,9 @@ EXECUTIONS = {
     # one's (IBC: the mode's landing; a mean of all of them falls between faces).
     "shift_frame_flight_mode": dict(replan="frame", micro_motion=0.003, continue_start=True,
                                     end_in_flight=True, landing_mode_radius=0.15),
+    # ... the samples first vote on one shift or two, then the winners' mean is the plan (IBC).
+    "shift_frame_flight_vote": dict(replan="frame", micro_motion=0.003, continue_start=True,
+                                    end_in_flight=True, landing_vote=0.5),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -143,7 +146,8 @@ ABLATIONS = {"facilitator": {"action": ("goal_offset_steps", "setpoint_chunks",
                           "cues": ("time_speech_age_open_loop", "time_speech_open_loop"),
                           "inference": ("argmin", "mean64"),
                           "execution": ("shift_frame", "shift_frame_continue", "shift_event",
-                                        "shift_frame_still", "shift_frame_flight_mode")}}
+                                        "shift_frame_still", "shift_frame_flight_mode",
+                                        "shift_frame_flight_vote")}}
 
 
 def ablations(base: str) -> dict[str, Recipe]:

@@ -392,3 +392,26 @@ def test_a_two_shift_plan_fits_when_its_second_shift_may_end_in_flight(episodes)
     np.testing.assert_allclose(pred[True][42:45], np.broadcast_to(ep.goal[0] + [0.0, 0.3],
                                                                   (3, 2)), atol=2e-3)
     assert np.linalg.norm(pred[True][-1] - pred[True][-2]) * FPS > 1.0
+
+
+def test_the_samples_vote_on_one_shift_or_two():
+    from ibc_jax.tasks.gaze.policy import SNAP, vote_plan
+
+    # Samples (Δ1, L1 − goal, Δ2): two far landings with onsets 5 / 25, two near the goal with
+    # one shift at 15 (Δ2 = 60, none).
+    s = jnp.asarray([[[5.0, 0.4, 0.0, 25.0], [7.0, 0.3, 0.0, 27.0],
+                      [15.0, 0.01, 0.0, 60.0], [17.0, -0.01, 0.0, 60.0]]])
+    plain = jnp.asarray([[0.4, 0.3, 0.2, 0.1]])
+    np.testing.assert_allclose(vote_plan(s, plain, 0.5), [[(2 + 2.1) / 0.7, 0.25 / 0.7, 0.0,
+                                                           (10 + 8.1) / 0.7]], rtol=1e-6)
+    # The far samples carry 0.7 of the weight: below a share of 0.8 the plan is the near pair's.
+    near = vote_plan(s, plain, 0.8)
+    np.testing.assert_allclose(near, [[(3.0 + 1.7) / 0.3, 0.001 / 0.3, 0.0, 60.0]], rtol=1e-5)
+    assert float(jnp.linalg.norm(near[0, 1:3])) < SNAP
+    # The plain mean would average the onsets of both kinds of plan.
+    mean = jnp.sum(plain[..., None] * s, -2)
+    assert float(mean[0, 0]) > 8.0 and float(vote_plan(s, plain, 0.5)[0, 0]) < 6.0
+    with pytest.raises(UserError, match="landing_vote"):
+        dataclasses.replace(SHIFT, landing_vote=1.5)
+    with pytest.raises(UserError, match="set one of them"):
+        dataclasses.replace(SHIFT, landing_vote=0.5, landing_mode_radius=0.15)

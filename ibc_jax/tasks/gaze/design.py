@@ -56,7 +56,11 @@
   in flight (as the human's head does when an episode ends mid-shift) instead of being launched
   early to land at rest (`policy.shift_policy`); `landing_mode_radius` r (rad, > 0; IBC with
   `inference.average`) — the first landing is the mean of the averaged samples within r of the
-  best sample's landing (its mode), not of all of them. Open loop only
+  best sample's landing (its mode), not of all of them; `landing_vote` q (a share in (0, 1];
+  IBC with `inference.average`) — the averaged samples vote: the plan has an intermediate
+  landing when the samples whose first landing lies farther than `policy.SNAP` from the goal
+  carry at least q of the weight, and is then their mean, else the mean of the others (a
+  discrete *whether* before the continuous *when* and *where*). Open loop only
   (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
@@ -95,7 +99,8 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 # so the designs that came before them keep their run directories.
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
-                        "continue_start", "end_in_flight", "landing_mode_radius")
+                        "continue_start", "end_in_flight", "landing_mode_radius",
+                        "landing_vote")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,6 +130,7 @@ class GazeDesign:
     continue_start: bool = False
     end_in_flight: bool = False
     landing_mode_radius: float = 0.0
+    landing_vote: float = 0.0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -173,6 +179,12 @@ class GazeDesign:
         if not (np.isfinite(self.landing_mode_radius) and self.landing_mode_radius >= 0):
             raise UserError(f"design.landing_mode_radius must be a distance >= 0 rad, got "
                             f"{self.landing_mode_radius!r}")
+        if not (np.isfinite(self.landing_vote) and 0 <= self.landing_vote <= 1):
+            raise UserError(f"design.landing_vote must be a share in [0, 1], got "
+                            f"{self.landing_vote!r}")
+        if self.landing_vote and self.landing_mode_radius:
+            raise UserError("design.landing_vote and design.landing_mode_radius are two ways of "
+                            "choosing the first landing: set one of them")
         if self.end_in_flight and self.action != "shift":
             raise UserError("design.end_in_flight is a way of executing shifts: it needs "
                             "action='shift'")
@@ -273,6 +285,8 @@ class GazeDesign:
             what += "; a late last shift passes the goal in flight"
         if self.landing_mode_radius:
             what += f"; the landing's mode (radius {self.landing_mode_radius:g} rad)"
+        if self.landing_vote:
+            what += f"; two shifts when {self.landing_vote:g} of the samples vote for them"
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

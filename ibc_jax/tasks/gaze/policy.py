@@ -92,6 +92,18 @@ def mode_landing(landings, weights, radius: float):
     return jnp.sum(w[..., None] * landings, -2) / jnp.sum(w, -1, keepdims=True)
 
 
+def vote_plan(samples, weights, share: float):
+    """`[E, 4]` a plan from the samples `[E, m, 4]` (env units: Δ1, L1 − goal, Δ2) with weights
+    `[E, m]` (summing to 1): the weighted mean of those whose first landing lies farther than
+    `SNAP` from the goal (two shifts) when they carry at least `share` of the weight, else of
+    the others (one shift). A mean over both kinds would average an onset of the first of two
+    shifts with one of a single shift and pull an intermediate landing onto the goal."""
+    far = jnp.linalg.norm(samples[..., 1:3], axis=-1) > SNAP                           # [E, m]
+    two = jnp.sum(jnp.where(far, weights, 0.0), -1) >= share                           # [E]
+    w = jnp.where(far == two[:, None], weights, 0.0)
+    return jnp.sum(w[..., None] * samples, -2) / jnp.sum(w, -1, keepdims=True)
+
+
 class ShiftCarry(struct.PyTreeNode):
     """What the shift policy carries, per episode `[E]` (angles rad, times in frames):
     the current movement from `origin [E, 2]` to `landing [E, 2]` starting at step `onset` and
@@ -139,7 +151,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     the goal at `IN_FLIGHT_PHASE` of its duration. With `inference.average` = m > 1 the plan is
     the mean of the agent's m best samples, decoded first; with `design.landing_mode_radius`
     r > 0 the first landing is the mean of those within r of the best sample's
-    (`mode_landing`)."""
+    (`mode_landing`); with `design.landing_vote` q > 0 the samples first vote on one shift or
+    two (`vote_plan`)."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -155,6 +168,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
             best, w = agent.best_actions(agent_state, hist, key)
             samples = shifts.decode(best, design.asinh_scale, xp=jnp)         # [E, m, A]
             raw = jnp.sum(w[..., None] * samples, -2)
+            if design.shifts == 2 and design.landing_vote > 0:
+                raw = vote_plan(samples, w, design.landing_vote)
             if design.shifts == 2 and design.landing_mode_radius > 0:
                 raw = raw.at[:, 1:3].set(mode_landing(samples[..., 1:3], w,
                                                       design.landing_mode_radius))
