@@ -98,6 +98,11 @@ EXECUTIONS = {
     # ... the samples first vote on one shift or two, then the winners' mean is the plan (IBC).
     "shift_frame_flight_vote": dict(replan="frame", micro_motion=0.003, continue_start=True,
                                     end_in_flight=True, landing_vote=0.5),
+    # ... the vote against a share drawn per episode (two shifts as often as the samples say),
+    # the plan the mean of the 16 best of the winning kind (with the mean64 inference: 64 vote).
+    "shift_frame_flight_sampled_vote": dict(replan="frame", micro_motion=0.003,
+                                            continue_start=True, end_in_flight=True,
+                                            sampled_vote=16),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -129,6 +134,10 @@ DESIGNS = {
     # in flight.
     "decisive": Recipe("shift_plan", "time_speech_age_velocity_open_loop", "near_expert",
                        "mean16", "shift_frame_flight"),
+    # ... one shift or two drawn as the 64 best samples vote, then the mean of the winners' 16
+    # best (docs/gaze_study.md §D4).
+    "decisive_sampled_vote": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                    "near_expert", "mean64", "shift_frame_flight_sampled_vote"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
 # design: without chunks there are no 4 steps per plan to execute; without the start-velocity

@@ -415,3 +415,49 @@ def test_the_samples_vote_on_one_shift_or_two():
         dataclasses.replace(SHIFT, landing_vote=1.5)
     with pytest.raises(UserError, match="set one of them"):
         dataclasses.replace(SHIFT, landing_vote=0.5, landing_mode_radius=0.15)
+    # Only the `best` first of the winning kind; a share per episode.
+    np.testing.assert_allclose(vote_plan(s, plain, 0.5, best=1)[0], s[0, 0], rtol=1e-6)
+    both = vote_plan(jnp.concatenate([s, s]), jnp.concatenate([plain, plain]),
+                     jnp.asarray([0.5, 0.8]))
+    np.testing.assert_allclose(both, jnp.concatenate([vote_plan(s, plain, 0.5), near]),
+                               rtol=1e-5)
+
+
+class VoteAgent:
+    """Four samples seen from frame k, best first: one plans two shifts (T1 = 10 to 0.4 rad
+    above the goal, T2 = 30), three one shift to the goal at T1 = 20."""
+
+    config = SimpleNamespace(inference=SimpleNamespace(average=4))
+
+    def best_actions(self, state, hist, key):
+        k = jnp.round(49.0 * (1.0 - SHIFT.layout.latest(hist, "time_to_go")))[:, :1]
+        e = k.shape[0]
+        plans = jnp.asarray([[10.0, 0.0, 0.4, 30.0]] + [[20.0, 0.0, 0.0, 60.0]] * 3)
+        plans = jnp.broadcast_to(plans, (e, 4, 4)) - jnp.concatenate(
+            [k, jnp.zeros((e, 2)), k], -1)[:, None]
+        return shifts.encode(plans, 0.02, xp=jnp), jnp.full((e, 4), 0.25)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_sampled_vote_makes_two_shifts_as_often_as_the_samples_say(episodes, seed):
+    """A quarter of the weight votes for two shifts: with a share drawn per episode about a
+    quarter of 400 rollouts make two (binomial sd 0.022), a fixed vote at 0.5 never does."""
+    ep = episodes.take(np.zeros(400, int))
+    ep.fac[:, -1] = ep.fac[:, 0] + np.array([[-0.5, 0.0]])
+    params = GazeParams.create(ep, np.array([[-1.5, -1.5], [1.5, 1.5]]), action_kind="setpoint",
+                               time_to_go=True, speaking=True, speech_age=True, feedback=False)
+    share = {}
+    for name, d in (("sampled", dataclasses.replace(SHIFT, sampled_vote=4)),
+                    ("fixed", dataclasses.replace(SHIFT, landing_vote=0.5))):
+        pred = np.asarray(make_rollouts(lambda s, d=d: design_policy(d, VoteAgent(), s, FPS))(
+            None, params, jax.random.key(seed))[0])
+        np.testing.assert_allclose(pred[:, -1], ep.goal, atol=2e-3)
+        two = np.abs(pred[:, 25, 1] - (ep.goal[:, 1] + 0.4)) < 5e-3   # on L1 between the shifts
+        one = np.abs(pred[:, 15] - ep.fac[:, 0]).max(-1) < 0.02        # still at the start
+        assert np.all(two | one)
+        share[name] = two.mean()
+    assert abs(share["sampled"] - 0.25) < 0.07 and share["fixed"] == 0.0
+    with pytest.raises(UserError, match="sampled_vote"):
+        dataclasses.replace(SHIFT, sampled_vote=-1)
+    with pytest.raises(UserError, match="replaces"):
+        dataclasses.replace(SHIFT, sampled_vote=4, landing_vote=0.5)

@@ -60,7 +60,11 @@
   IBC with `inference.average`) — the averaged samples vote: the plan has an intermediate
   landing when the samples whose first landing lies farther than `policy.SNAP` from the goal
   carry at least q of the weight, and is then their mean, else the mean of the others (a
-  discrete *whether* before the continuous *when* and *where*). Open loop only
+  discrete *whether* before the continuous *when* and *where*); `sampled_vote` m' (> 0) — the
+  same vote against a share drawn once per episode from U(0, 1), so that a plan has two
+  shifts as often as the samples' weight says, the plan the mean of the m' best samples of
+  the winning kind (with `inference.average` > m': the vote counts more samples than the mean
+  averages). Open loop only
   (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
@@ -100,7 +104,7 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
                         "continue_start", "end_in_flight", "landing_mode_radius",
-                        "landing_vote")
+                        "landing_vote", "sampled_vote")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +135,7 @@ class GazeDesign:
     end_in_flight: bool = False
     landing_mode_radius: float = 0.0
     landing_vote: float = 0.0
+    sampled_vote: int = 0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -182,7 +187,13 @@ class GazeDesign:
         if not (np.isfinite(self.landing_vote) and 0 <= self.landing_vote <= 1):
             raise UserError(f"design.landing_vote must be a share in [0, 1], got "
                             f"{self.landing_vote!r}")
-        if self.landing_vote and self.landing_mode_radius:
+        if not (isinstance(self.sampled_vote, int) and self.sampled_vote >= 0):
+            raise UserError(f"design.sampled_vote must be a number of samples >= 0, got "
+                            f"{self.sampled_vote!r}")
+        if self.sampled_vote and self.landing_vote:
+            raise UserError("design.sampled_vote draws the vote's share per episode: it "
+                            "replaces design.landing_vote (set one of them)")
+        if (self.landing_vote or self.sampled_vote) and self.landing_mode_radius:
             raise UserError("design.landing_vote and design.landing_mode_radius are two ways of "
                             "choosing the first landing: set one of them")
         if self.end_in_flight and self.action != "shift":
@@ -287,6 +298,9 @@ class GazeDesign:
             what += f"; the landing's mode (radius {self.landing_mode_radius:g} rad)"
         if self.landing_vote:
             what += f"; two shifts when {self.landing_vote:g} of the samples vote for them"
+        if self.sampled_vote:
+            what += (f"; one shift or two drawn as the samples vote, the mean of the "
+                     f"{self.sampled_vote} best of the winner")
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

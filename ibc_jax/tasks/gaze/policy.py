@@ -92,15 +92,19 @@ def mode_landing(landings, weights, radius: float):
     return jnp.sum(w[..., None] * landings, -2) / jnp.sum(w, -1, keepdims=True)
 
 
-def vote_plan(samples, weights, share: float):
-    """`[E, 4]` a plan from the samples `[E, m, 4]` (env units: Δ1, L1 − goal, Δ2) with weights
-    `[E, m]` (summing to 1): the weighted mean of those whose first landing lies farther than
-    `SNAP` from the goal (two shifts) when they carry at least `share` of the weight, else of
-    the others (one shift). A mean over both kinds would average an onset of the first of two
-    shifts with one of a single shift and pull an intermediate landing onto the goal."""
+def vote_plan(samples, weights, share, best: int = 0):
+    """`[E, 4]` a plan from the samples `[E, m, 4]` (env units: Δ1, L1 − goal, Δ2; best first)
+    with weights `[E, m]` (summing to 1): the weighted mean of those whose first landing lies
+    farther than `SNAP` from the goal (two shifts) when they carry at least `share` (scalar or
+    `[E]`) of the weight, else of the others (one shift); `best` > 0: of the `best` first of the
+    winning kind only. A mean over both kinds would average an onset of the first of two shifts
+    with one of a single shift and pull an intermediate landing onto the goal."""
     far = jnp.linalg.norm(samples[..., 1:3], axis=-1) > SNAP                           # [E, m]
     two = jnp.sum(jnp.where(far, weights, 0.0), -1) >= share                           # [E]
-    w = jnp.where(far == two[:, None], weights, 0.0)
+    won = far == two[:, None]
+    if best:
+        won = won & (jnp.cumsum(won, -1) <= best)
+    w = jnp.where(won, weights, 0.0)
     return jnp.sum(w[..., None] * samples, -2) / jnp.sum(w, -1, keepdims=True)
 
 
@@ -110,8 +114,10 @@ class ShiftCarry(struct.PyTreeNode):
     lasting `duration` frames (a fixation at `landing` once over; `duration` 0 before the first
     shift) with the start velocity `velocity [E, 2]` (rad per frame; zero but for a continued
     shift, `design.continue_start`), `count` shifts made (2 = the one to the goal made), the
-    `plan [E, 4]` (absolute onsets T1, T2 in frames and the first landing L1, world rad) and the
-    frame `k` (scalar)."""
+    `plan [E, 4]` (absolute onsets T1, T2 in frames and the first landing L1, world rad), the
+    share of the samples' weight that votes for two shifts (`vote [E]`, `design.landing_vote`
+    or, with `design.sampled_vote`, drawn once per episode from U(0, 1)) and the frame `k`
+    (scalar)."""
 
     origin: jnp.ndarray
     landing: jnp.ndarray
@@ -120,6 +126,7 @@ class ShiftCarry(struct.PyTreeNode):
     velocity: jnp.ndarray
     count: jnp.ndarray
     plan: jnp.ndarray
+    vote: jnp.ndarray
     k: jnp.ndarray
 
 
@@ -152,7 +159,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     the mean of the agent's m best samples, decoded first; with `design.landing_mode_radius`
     r > 0 the first landing is the mean of those within r of the best sample's
     (`mode_landing`); with `design.landing_vote` q > 0 the samples first vote on one shift or
-    two (`vote_plan`)."""
+    two (`vote_plan`), with `design.sampled_vote` m' > 0 against a share drawn once per episode
+    (two shifts as often as the samples' weight says), the plan the mean of the m' best samples
+    of the winning kind."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -163,13 +172,13 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     def frames(amplitude):
         return jnp.ceil(timing.frames(amplitude, fps, xp=jnp))
 
-    def predict(hist, key):  # [E, 4] env units: Δ1, L1 − goal, Δ2 (zeros for what is unused)
+    def predict(hist, key, vote):  # [E, 4] env units: Δ1, L1 − goal, Δ2 (zeros: unused)
         if average:
             best, w = agent.best_actions(agent_state, hist, key)
             samples = shifts.decode(best, design.asinh_scale, xp=jnp)         # [E, m, A]
             raw = jnp.sum(w[..., None] * samples, -2)
-            if design.shifts == 2 and design.landing_vote > 0:
-                raw = vote_plan(samples, w, design.landing_vote)
+            if design.shifts == 2 and (design.landing_vote > 0 or design.sampled_vote):
+                raw = vote_plan(samples, w, vote, design.sampled_vote)
             if design.shifts == 2 and design.landing_mode_radius > 0:
                 raw = raw.at[:, 1:3].set(mode_landing(samples[..., 1:3], w,
                                                       design.landing_mode_radius))
@@ -187,13 +196,15 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
                           duration=jnp.zeros(e), velocity=jnp.zeros((e, 2)),
                           count=jnp.zeros(e, jnp.int32),
                           plan=jnp.full((e, 4), shifts.NONE_ONSET),
+                          vote=(jax.random.uniform(key, (e,)) if design.sampled_vote else
+                                jnp.full((e,), design.landing_vote)),
                           k=jnp.zeros((), jnp.int32))
 
     def act(c: ShiftCarry, obs, hist, key):
         k_plan, k_noise = jax.random.split(key)
         kf = c.k.astype(jnp.float32)
         goal = layout.get(obs, "goal")
-        raw = predict(hist, k_plan)
+        raw = predict(hist, k_plan, c.vote)
         new = jnp.concatenate([kf + raw[:, :1], goal + raw[:, 1:3], kf + raw[:, 3:]], -1)
         end = c.onset + c.duration
         landed = (c.count > 0) & (kf == end)
