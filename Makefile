@@ -27,7 +27,7 @@ gaze-table: install
 	$(BIN)/python -m experiments.gaze.run --config=experiments/configs/gaze.py:table
 
 ## The design study: a design's one-change ablations, both folds, run schedule (docs/gaze_study.md).
-## BASE: decisive (the default's base: its ablations) or facilitator (the best setpoint design).
+## BASE: decisive (the default) or facilitator (the best setpoint design; its record).
 BASE ?= decisive
 gaze-study: install
 	$(BIN)/python -m experiments.gaze.study --config=experiments/configs/gaze.py:run \

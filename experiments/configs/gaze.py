@@ -39,7 +39,7 @@ from ibc_jax.configs import base_config
 
 SCHEDULES = ("run", "table", "original")
 # The paper's protocol, then the product default (docs/gaze_study.md §D).
-DEFAULT_DESIGNS = "paper,decisive_sampled_vote"
+DEFAULT_DESIGNS = "paper,decisive"
 
 
 def task_config(schedule: str) -> ml_collections.ConfigDict:

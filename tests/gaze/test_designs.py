@@ -22,7 +22,7 @@ def test_the_paper_and_the_product_default():
                      "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
                      "ibc.num_counter_examples": 16, "inference.coherence": 2.0,
                      "inference.average": 16}
-    assert gaze_designs.names(gaze.DEFAULT_DESIGNS) == ["paper", "decisive_sampled_vote"]
+    assert gaze_designs.names(gaze.DEFAULT_DESIGNS) == ["paper", "decisive"]
     # Every override names a field the IBC config has.
     gaze_designs.apply(gaze.get_config("table").ibc, d.ibc)
 
