@@ -188,7 +188,8 @@ def execute_plans(eps, plan, timing, continue_start=False, end_in_flight=False, 
 
 def main():
     train, s_tr, c_tr = _load(test=False)
-    test, s_te, c_te = _load(test=True)
+    every, s_all, c_all = _load(test=True)
+    test, s_te, c_te = every, s_all, c_all
     sel = np.sort(np.random.default_rng(0).choice(len(test), 768, replace=False))
     test, s_te, c_te = test.take(sel), s_te[sel], c_te[sel]
     x = features(train, s_tr, c_tr)
@@ -245,7 +246,6 @@ def main():
               f"{r['sparc_pitch']:.2f} / {r['sparc_yaw']:.2f} | {r['shifts_per_episode']:.2f} | "
               f"{r['dwell_median_s']:.2f} | {r['dwell_w1_s']:.2f} | "
               f"{r['shift_amp_w1_rad']:.2f} |")
-    every, s_all, c_all = _load(test=True)
     rs = {"causal conditional mean": evaluation.score(hedged(every, features(every, s_all, c_all)),
                                                       every),
           **evaluation.baseline_rows(every, ("ramp", "min_jerk"))}
