@@ -8,7 +8,7 @@
 * `task` — corpus, shards, splits, evaluation and output directories (`experiments.gaze.
   settings.TaskSettings` validates them), and `designs`, the policy designs every run trains
   and evaluates (names of `experiments/configs/gaze_designs.py`, comma-separated: the paper's
-  protocol, then the product default `decisive`);
+  protocol, then the schedule's product default, `DEFAULT_DESIGNS`);
 * `ibc`, `mse` — each agent and its training schedule (`ibc_jax.configs.base_config`: the
   original particle defaults, then the schedule's changes).
 
@@ -38,8 +38,13 @@ import ml_collections
 from ibc_jax.configs import base_config
 
 SCHEDULES = ("run", "table", "original")
-# The paper's protocol, then the product default (docs/gaze_study.md §D).
-DEFAULT_DESIGNS = "paper,decisive"
+# The paper's protocol, then the product default of the schedule (docs/gaze_study.md §D6–D7).
+# The sampled vote draws one shift or two as the energy's samples weigh them, so it needs an
+# energy trained as `table` trains it: on `run`'s smaller, shorter-trained model it makes 1.24
+# shifts per episode where the human makes 0.97, and `decisive` (0.92) is the default there.
+DEFAULT_DESIGNS = {"run": "paper,decisive",
+                   "table": "paper,decisive_sampled_vote",
+                   "original": "paper,decisive_sampled_vote"}
 
 
 def task_config(schedule: str) -> ml_collections.ConfigDict:
@@ -57,7 +62,7 @@ def task_config(schedule: str) -> ml_collections.ConfigDict:
         eval_episodes=256,
         eval_seed=0,
         runs_dir="runs/gaze",
-        designs=DEFAULT_DESIGNS,
+        designs=DEFAULT_DESIGNS[schedule],
         results_dir=f"experiments/results/gaze_{schedule}",
     ))
     if schedule == "run":

@@ -22,7 +22,12 @@ def test_the_paper_and_the_product_default():
                      "chains.fraction_near_expert": 0.5, "chains.near_expert_std": 0.02,
                      "ibc.num_counter_examples": 16, "inference.coherence": 2.0,
                      "inference.average": 16}
-    assert gaze_designs.names(gaze.DEFAULT_DESIGNS) == ["paper", "decisive"]
+    assert set(gaze.DEFAULT_DESIGNS) == set(gaze.SCHEDULES)
+    for schedule, default in (("run", "decisive"), ("table", "decisive_sampled_vote"),
+                              ("original", "decisive_sampled_vote")):
+        designs = gaze.get_config(schedule).task.designs
+        assert designs == gaze.DEFAULT_DESIGNS[schedule]
+        assert gaze_designs.names(designs) == ["paper", default]
     # Every override names a field the IBC config has.
     gaze_designs.apply(gaze.get_config("table").ibc, d.ibc)
 
