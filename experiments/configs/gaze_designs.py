@@ -103,6 +103,10 @@ EXECUTIONS = {
     "shift_frame_flight_sampled_vote": dict(replan="frame", micro_motion=0.003,
                                             continue_start=True, end_in_flight=True,
                                             sampled_vote=16),
+    # ... the share drawn compared with the mean vote over the frames so far, not the frame's.
+    "shift_frame_flight_pooled_vote": dict(replan="frame", micro_motion=0.003,
+                                           continue_start=True, end_in_flight=True,
+                                           sampled_vote=16, vote_pool=True),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -129,15 +133,18 @@ DESIGNS = {
     "paper": Recipe("per_frame_change", "none", "original", "argmin", "every_step"),
     "facilitator": Recipe("goal_offset_chunks", "time_speech_open_loop", "near_expert",
                           "coherent_mean16", "replan4_soft"),
-    # The product default, decisive shifts: a plan of up to two minimum-jerk shifts, its onsets
-    # and first landing learned; a shift under way at the start continued, a late one ending
-    # in flight.
+    # Decisive shifts (the `run` schedule's default): a plan of up to two minimum-jerk shifts,
+    # its onsets and first landing learned; a shift under way at the start continued, a late
+    # one ending in flight.
     "decisive": Recipe("shift_plan", "time_speech_age_velocity_open_loop", "near_expert",
                        "mean16", "shift_frame_flight"),
     # ... one shift or two drawn as the 64 best samples vote, then the mean of the winners' 16
-    # best (docs/gaze_study.md §D4).
+    # best (the `table` and `original` schedules' default; docs/gaze_study.md §D6).
     "decisive_sampled_vote": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                     "near_expert", "mean64", "shift_frame_flight_sampled_vote"),
+    # ... the vote of every frame so far against the share drawn (§D6).
+    "decisive_pooled_vote": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                   "near_expert", "mean64", "shift_frame_flight_pooled_vote"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
 # design: without chunks there are no 4 steps per plan to execute; without the start-velocity

@@ -461,3 +461,46 @@ def test_a_sampled_vote_makes_two_shifts_as_often_as_the_samples_say(episodes, s
         dataclasses.replace(SHIFT, sampled_vote=-1)
     with pytest.raises(UserError, match="replaces"):
         dataclasses.replace(SHIFT, sampled_vote=4, landing_vote=0.5)
+
+
+class FlickerAgent:
+    """Four samples seen from frame k, best first: on even frames two of them plan two shifts
+    (T1 = 10 to 0.4 rad above the goal, T2 = 30) and two one shift to the goal at T1 = 20; on odd
+    frames all four plan the one shift. The vote for two shifts flickers 0.5, 0, 0.5, …"""
+
+    config = SimpleNamespace(inference=SimpleNamespace(average=4))
+
+    def best_actions(self, state, hist, key):
+        k = jnp.round(49.0 * (1.0 - SHIFT.layout.latest(hist, "time_to_go")))[:, :1]
+        e = k.shape[0]
+        two, one = jnp.asarray([10.0, 0.0, 0.4, 30.0]), jnp.asarray([20.0, 0.0, 0.0, 60.0])
+        even = (jnp.mod(k, 2.0) == 0.0)[:, :, None]                                # [E, 1, 1]
+        plans = jnp.where(even, jnp.stack([two, two, one, one]), jnp.stack([one] * 4))
+        plans = plans - jnp.concatenate([k, jnp.zeros((e, 2)), k], -1)[:, None]
+        return shifts.encode(plans, 0.02, xp=jnp), jnp.full((e, 4), 0.25)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_pooled_vote_counts_every_frame_so_far(episodes, seed):
+    """A vote for two shifts that flickers between 0.5 and 0 from frame to frame: re-planned
+    every frame, the frame's own vote makes two shifts whenever the share drawn is ≤ 0.5 (the
+    two-shift plan is due on frame 10, an even frame), in about half of 400 rollouts; pooled,
+    the vote on frame 10 is 6 × 0.5 / 11 = 0.27 and falls after it, so about 0.27 of them do
+    (binomial sd 0.025)."""
+    ep = episodes.take(np.zeros(400, int))
+    ep.fac[:, -1] = ep.fac[:, 0] + np.array([[-0.5, 0.0]])
+    params = GazeParams.create(ep, np.array([[-1.5, -1.5], [1.5, 1.5]]), action_kind="setpoint",
+                               time_to_go=True, speaking=True, speech_age=True, feedback=False)
+    share = {}
+    for pool in (False, True):
+        d = dataclasses.replace(SHIFT, sampled_vote=4, vote_pool=pool)
+        pred = np.asarray(make_rollouts(lambda s, d=d: design_policy(d, FlickerAgent(), s, FPS))(
+            None, params, jax.random.key(seed))[0])
+        np.testing.assert_allclose(pred[:, -1], ep.goal, atol=2e-3)
+        two = np.abs(pred[:, 25, 1] - (ep.goal[:, 1] + 0.4)) < 5e-3
+        one = np.abs(pred[:, 15] - ep.fac[:, 0]).max(-1) < 0.02
+        assert np.all(two | one)
+        share[pool] = two.mean()
+    assert abs(share[False] - 0.5) < 0.08 and abs(share[True] - 6 * 0.5 / 11) < 0.07
+    with pytest.raises(UserError, match="vote_pool"):
+        dataclasses.replace(SHIFT, vote_pool=True)

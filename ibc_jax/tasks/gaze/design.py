@@ -64,7 +64,10 @@
   same vote against a share drawn once per episode from U(0, 1), so that a plan has two
   shifts as often as the samples' weight says, the plan the mean of the m' best samples of
   the winning kind (with `inference.average` > m': the vote counts more samples than the mean
-  averages). Open loop only
+  averages); `vote_pool` (with `sampled_vote`) — the share drawn is compared with the mean vote
+  over the frames so far, every frame's samples pooled, not with the frame's own (a plan
+  re-made every frame until launch would otherwise take two shifts the first time one frame's
+  noisy vote reaches the share). Open loop only
   (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
@@ -104,7 +107,7 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
                         "continue_start", "end_in_flight", "landing_mode_radius",
-                        "landing_vote", "sampled_vote")
+                        "landing_vote", "sampled_vote", "vote_pool")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,6 +139,7 @@ class GazeDesign:
     landing_mode_radius: float = 0.0
     landing_vote: float = 0.0
     sampled_vote: int = 0
+    vote_pool: bool = False
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -193,6 +197,9 @@ class GazeDesign:
         if self.sampled_vote and self.landing_vote:
             raise UserError("design.sampled_vote draws the vote's share per episode: it "
                             "replaces design.landing_vote (set one of them)")
+        if self.vote_pool and not self.sampled_vote:
+            raise UserError("design.vote_pool pools the votes that design.sampled_vote compares "
+                            "with its drawn share: set design.sampled_vote too")
         if (self.landing_vote or self.sampled_vote) and self.landing_mode_radius:
             raise UserError("design.landing_vote and design.landing_mode_radius are two ways of "
                             "choosing the first landing: set one of them")
@@ -299,8 +306,9 @@ class GazeDesign:
         if self.landing_vote:
             what += f"; two shifts when {self.landing_vote:g} of the samples vote for them"
         if self.sampled_vote:
-            what += (f"; one shift or two drawn as the samples vote, the mean of the "
-                     f"{self.sampled_vote} best of the winner")
+            what += (f"; one shift or two drawn as the samples"
+                     f"{' of every frame so far' if self.vote_pool else ''} vote, the mean of "
+                     f"the {self.sampled_vote} best of the winner")
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

@@ -92,15 +92,24 @@ def mode_landing(landings, weights, radius: float):
     return jnp.sum(w[..., None] * landings, -2) / jnp.sum(w, -1, keepdims=True)
 
 
-def vote_plan(samples, weights, share, best: int = 0):
+def two_shift_weight(samples, weights):
+    """`[E]` the weight `[E, m]` carried by the samples `[E, m, 4]` (env units: Δ1, L1 − goal,
+    Δ2) whose first landing lies farther than `SNAP` from the goal: the vote for two shifts."""
+    far = jnp.linalg.norm(samples[..., 1:3], axis=-1) > SNAP
+    return jnp.sum(jnp.where(far, weights, 0.0), -1)
+
+
+def vote_plan(samples, weights, share, best: int = 0, votes=None):
     """`[E, 4]` a plan from the samples `[E, m, 4]` (env units: Δ1, L1 − goal, Δ2; best first)
     with weights `[E, m]` (summing to 1): the weighted mean of those whose first landing lies
-    farther than `SNAP` from the goal (two shifts) when they carry at least `share` (scalar or
-    `[E]`) of the weight, else of the others (one shift); `best` > 0: of the `best` first of the
-    winning kind only. A mean over both kinds would average an onset of the first of two shifts
-    with one of a single shift and pull an intermediate landing onto the goal."""
+    farther than `SNAP` from the goal (two shifts) when the votes for two shifts (`votes [E]`;
+    default: these samples', `two_shift_weight`) reach `share` (scalar or `[E]`), else of the
+    others (one shift); `best` > 0: of the `best` first of the winning kind only. A mean over
+    both kinds would average an onset of the first of two shifts with one of a single shift and
+    pull an intermediate landing onto the goal."""
     far = jnp.linalg.norm(samples[..., 1:3], axis=-1) > SNAP                           # [E, m]
-    two = jnp.sum(jnp.where(far, weights, 0.0), -1) >= share                           # [E]
+    votes = two_shift_weight(samples, weights) if votes is None else votes
+    two = votes >= share                                                               # [E]
     won = far == two[:, None]
     if best:
         won = won & (jnp.cumsum(won, -1) <= best)
@@ -116,8 +125,9 @@ class ShiftCarry(struct.PyTreeNode):
     shift, `design.continue_start`), `count` shifts made (2 = the one to the goal made), the
     `plan [E, 4]` (absolute onsets T1, T2 in frames and the first landing L1, world rad), the
     share of the samples' weight that votes for two shifts (`vote [E]`, `design.landing_vote`
-    or, with `design.sampled_vote`, drawn once per episode from U(0, 1)) and the frame `k`
-    (scalar)."""
+    or, with `design.sampled_vote`, drawn once per episode from U(0, 1)), the votes for two
+    shifts summed over the frames so far (`votes [E]`, for `design.vote_pool`) and the frame
+    `k` (scalar)."""
 
     origin: jnp.ndarray
     landing: jnp.ndarray
@@ -127,6 +137,7 @@ class ShiftCarry(struct.PyTreeNode):
     count: jnp.ndarray
     plan: jnp.ndarray
     vote: jnp.ndarray
+    votes: jnp.ndarray
     k: jnp.ndarray
 
 
@@ -161,7 +172,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     (`mode_landing`); with `design.landing_vote` q > 0 the samples first vote on one shift or
     two (`vote_plan`), with `design.sampled_vote` m' > 0 against a share drawn once per episode
     (two shifts as often as the samples' weight says), the plan the mean of the m' best samples
-    of the winning kind."""
+    of the winning kind; with `design.vote_pool` too, the share drawn is compared with the mean
+    vote over the frames so far (every frame's samples pooled), not with the frame's own."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -172,13 +184,20 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     def frames(amplitude):
         return jnp.ceil(timing.frames(amplitude, fps, xp=jnp))
 
-    def predict(hist, key, vote):  # [E, 4] env units: Δ1, L1 − goal, Δ2 (zeros: unused)
+    voting = design.shifts == 2 and (design.landing_vote > 0 or design.sampled_vote > 0)
+
+    def predict(hist, key, c):
+        """`[E, 4]` the plan in env units (Δ1, L1 − goal, Δ2; zeros: unused) and `[E]` this
+        frame's votes for two shifts (zeros without a vote)."""
+        votes = jnp.zeros(c.vote.shape)
         if average:
             best, w = agent.best_actions(agent_state, hist, key)
             samples = shifts.decode(best, design.asinh_scale, xp=jnp)         # [E, m, A]
             raw = jnp.sum(w[..., None] * samples, -2)
-            if design.shifts == 2 and (design.landing_vote > 0 or design.sampled_vote):
-                raw = vote_plan(samples, w, vote, design.sampled_vote)
+            if voting:
+                votes = two_shift_weight(samples, w)
+                pooled = (c.votes + votes) / (c.k + 1.0) if design.vote_pool else votes
+                raw = vote_plan(samples, w, c.vote, design.sampled_vote, votes=pooled)
             if design.shifts == 2 and design.landing_mode_radius > 0:
                 raw = raw.at[:, 1:3].set(mode_landing(samples[..., 1:3], w,
                                                       design.landing_mode_radius))
@@ -186,8 +205,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
             raw = shifts.decode(agent.act(agent_state, hist, key), design.asinh_scale, xp=jnp)
         if design.shifts == 1:
             return jnp.concatenate([raw, jnp.zeros(raw.shape[:-1] + (2,)),
-                                    jnp.full(raw.shape[:-1] + (1,), shifts.NONE_ONSET)], -1)
-        return raw
+                                    jnp.full(raw.shape[:-1] + (1,), shifts.NONE_ONSET)],
+                                   -1), votes
+        return raw, votes
 
     def init(key, obs, hist):
         start = layout.get(obs, "gaze")                       # open loop: the episode's start
@@ -198,13 +218,13 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
                           plan=jnp.full((e, 4), shifts.NONE_ONSET),
                           vote=(jax.random.uniform(key, (e,)) if design.sampled_vote else
                                 jnp.full((e,), design.landing_vote)),
-                          k=jnp.zeros((), jnp.int32))
+                          votes=jnp.zeros(e), k=jnp.zeros((), jnp.int32))
 
     def act(c: ShiftCarry, obs, hist, key):
         k_plan, k_noise = jax.random.split(key)
         kf = c.k.astype(jnp.float32)
         goal = layout.get(obs, "goal")
-        raw = predict(hist, k_plan, c.vote)
+        raw, votes = predict(hist, k_plan, c)
         new = jnp.concatenate([kf + raw[:, :1], goal + raw[:, 1:3], kf + raw[:, 3:]], -1)
         end = c.onset + c.duration
         landed = (c.count > 0) & (kf == end)
@@ -264,7 +284,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
             onset=jnp.where(launch, kf, c.onset),
             duration=jnp.where(launch, duration, c.duration),
             velocity=jnp.where(launch[:, None], velocity, c.velocity),
-            count=jnp.where(launch, jnp.where(use_mid, 1, 2), c.count), plan=plan)
+            count=jnp.where(launch, jnp.where(use_mid, 1, 2), c.count), plan=plan,
+            votes=c.votes + votes)
         setpoint = primitives.shift_position(c.origin, c.landing, c.onset,
                                              jnp.maximum(c.duration, 1.0), kf + 1.0, jnp,
                                              start_velocity=c.velocity)
