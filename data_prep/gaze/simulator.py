@@ -128,16 +128,32 @@ def _speaker_track(cfg: SimConfig, style: Style, rng) -> tuple[np.ndarray, np.nd
     return starts[keep], speakers[keep]
 
 
-def _segments(cfg: SimConfig, person: int, dwell_median: float, turn_starts, rng):
-    """Dwell-segment start times (s) for one person: log-normal dwells + turn re-orientations."""
+@dataclasses.dataclass(frozen=True)
+class DwellEvents:
+    """One person's candidate segment starts (s) before merging: `natural [N]` the ticks of the
+    log-normal dwell clock (its origin is t = 0), and per turn `reorient_at [R]` the turn's start
+    + a latency and `reorients [R]` whether this person re-orients after it."""
+
+    natural: np.ndarray
+    reorient_at: np.ndarray
+    reorients: np.ndarray
+
+
+def _dwell_events(cfg: SimConfig, dwell_median: float, turn_starts, rng) -> DwellEvents:
     total = cfg.num_frames / cfg.fps
     n = int(3 * total / dwell_median) + 10
     natural = np.cumsum(_lognormal(rng, dwell_median, cfg.dwell_sigma, n))
     lat = rng.uniform(*cfg.reorient_latency_s, len(turn_starts))
-    reorient = (turn_starts + lat)[rng.random(len(turn_starts)) < cfg.reorient_prob]
-    starts = np.sort(np.concatenate([[0.0], natural, reorient[1:]]))
+    return DwellEvents(natural, turn_starts + lat, rng.random(len(turn_starts)) < cfg.reorient_prob)
+
+
+def merge_segments(cfg: SimConfig, events: DwellEvents) -> np.ndarray:
+    """Dwell-segment start times (s): t = 0, the clock's ticks and the re-orientations but the
+    first, those within `min_segment_s` of the candidate before them merged into it."""
+    total = cfg.num_frames / cfg.fps
+    reorient = events.reorient_at[events.reorients]
+    starts = np.sort(np.concatenate([[0.0], events.natural, reorient[1:]]))
     starts = starts[starts < total]
-    # Merge segments shorter than min_segment_s into their predecessor.
     keep = np.concatenate([[True], np.diff(starts) >= cfg.min_segment_s])
     return starts[keep]
 
@@ -229,6 +245,49 @@ def _dropouts(cfg, rng) -> np.ndarray:
     return np.cumsum(delta)[:-1] == 0
 
 
+def _draw_people(cfg, style, rng, turn_starts, speakers, angles):
+    """Per person in seat order, the draws of `simulate_session`: `(DwellEvents, segment starts
+    [S] (s), targets [S, 2] (rad), target ids [S])`."""
+    out = []
+    for person in range(cfg.num_people):  # a loop over people (<= 6), not frames
+        dwell = style.dwell_median_s if person == 0 else cfg.dwell_median_s
+        events = _dwell_events(cfg, dwell, turn_starts, rng)
+        segs = merge_segments(cfg, events)
+        targets, ids = _targets(cfg, style, person, segs, turn_starts, speakers, angles, rng)
+        out.append((events, segs, targets, ids))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class FacilitatorDraws:
+    """What `simulate_session` drew for the facilitator (seat 0) and the turns: `turn_starts [U]`
+    (s) and `speakers [U]`; its `events` (`DwellEvents`), merged segment starts `segments [S]`
+    (s), `targets [S, 2]` and `target_ids [S]` (-1 = away); its head sway `sway [T, 2]` (rad);
+    `faces [P, 2]` the (yaw, pitch) at which it looks at each seat."""
+
+    turn_starts: np.ndarray
+    speakers: np.ndarray
+    events: DwellEvents
+    segments: np.ndarray
+    targets: np.ndarray
+    target_ids: np.ndarray
+    sway: np.ndarray
+    faces: np.ndarray
+
+
+def replay_facilitator(cfg: SimConfig, seed: int) -> FacilitatorDraws:
+    """The facilitator's hidden draws in the session `simulate_session(cfg, seed)` makes, drawn
+    again in its order (`render(segments, targets, …)` is its `SessionTruth.clean[:, 0]`)."""
+    rng = np.random.default_rng(seed)
+    style = STYLES[cfg.facilitator_type]
+    angles = look_at_angles(seat_azimuths(cfg.num_people), None, cfg.seat_radius_m)
+    turn_starts, speakers = _speaker_track(cfg, style, rng)
+    (events, segs, targets, ids), *_ = _draw_people(cfg, style, rng, turn_starts, speakers,
+                                                     angles)
+    sway = _sway(rng, cfg.num_frames, cfg.fps, cfg.sway_amplitude)  # seat 0's is drawn first
+    return FacilitatorDraws(turn_starts, speakers, events, segs, targets, ids, sway, angles[0])
+
+
 @dataclasses.dataclass
 class SessionTruth:
     """What the simulator knows and a recording would not: `speaker [T]`, `target [T, P]`
@@ -255,10 +314,8 @@ def simulate_session(cfg: SimConfig, seed: int, name: str = "session"):
     p = cfg.num_people
     clean = np.zeros((cfg.num_frames, p, 2))
     looked = np.zeros((cfg.num_frames, p), int)
-    for person in range(p):  # a loop over people (<= 6), not frames
-        dwell = style.dwell_median_s if person == 0 else cfg.dwell_median_s
-        segs = _segments(cfg, person, dwell, turn_starts, rng)
-        targets, ids = _targets(cfg, style, person, segs, turn_starts, speakers, angles, rng)
+    for person, (_, segs, targets, ids) in enumerate(
+            _draw_people(cfg, style, rng, turn_starts, speakers, angles)):
         clean[:, person] = render(segs, targets, cfg.fps, cfg.num_frames,
                                   cfg.shift_t0_s, cfg.shift_k_s_per_rad)
         looked[:, person] = ids[np.searchsorted(segs, t, side="right") - 1]

@@ -7,6 +7,7 @@ from data_prep.gaze.simulator import (
     look_at_angles,
     min_jerk,
     render,
+    replay_facilitator,
     seat_azimuths,
     simulate_session,
 )
@@ -68,3 +69,23 @@ def test_geometry_and_corpus():
     np.testing.assert_allclose(np.rad2deg(np.abs(ang6[0, 1:, 0])), [60, 30, 0, 30, 60], atol=1e-9)
     assert sum(p == 6 for _, p, _ in CORPUS) == 7 and sum(p == 4 for _, p, _ in CORPUS) == 9
     assert {ft for _, _, ft in CORPUS} == {"teacher", "music_teacher", "musician"}
+
+
+@pytest.mark.parametrize("ft,people", [("teacher", 6), ("musician", 4)])
+def test_the_facilitators_draws_replay_the_session(ft, people):
+    """`replay_facilitator` draws what `simulate_session` drew: its segments and targets render
+    the noiseless head exactly, and the recorded head less that and the sway is the estimator's
+    noise (`noise_std`)."""
+    cfg = SimConfig(num_people=people, num_frames=6000, facilitator_type=ft)
+    table, truth = simulate_session(cfg, seed=5)
+    d = replay_facilitator(cfg, 5)
+    clean = render(d.segments, d.targets, cfg.fps, cfg.num_frames, cfg.shift_t0_s,
+                   cfg.shift_k_s_per_rad)
+    np.testing.assert_array_equal(clean, truth.clean[:, 0])
+    t = np.arange(cfg.num_frames) / cfg.fps
+    np.testing.assert_array_equal(d.target_ids[np.searchsorted(d.segments, t, side="right") - 1],
+                                  truth.target[:, 0])
+    v = table.valid[:, 0]
+    rest = np.stack([table.yaw[v, 0], table.pitch[v, 0]], -1) - clean[v] - d.sway[v]
+    np.testing.assert_allclose(rest.std(0), cfg.noise_std, rtol=0.1)
+    assert np.all(np.abs(rest.mean(0)) < 3e-4)
