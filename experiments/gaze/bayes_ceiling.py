@@ -46,7 +46,7 @@ from scipy.special import ndtr, ndtri
 from data_prep.gaze import simulator
 from data_prep.gaze.windows import make_episodes
 from ibc_jax.io import atomic_write
-from ibc_jax.tasks.gaze import evaluation
+from ibc_jax.tasks.gaze import baselines, evaluation, metrics, primitives
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, Episodes
 
 FOLDS = {0: ("s01", "s04", "s06"), 1: ("s02", "s05")}  # what paper_2fold holds out
@@ -452,8 +452,25 @@ def ceiling_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 8) -> d
         sway.shape)
     for k in ("most typical human path", "re-drawn human"):
         out[k][:, 0] = eps.fac[:, 0]
+    out["best single shift"] = nearest_single_shift(out["posterior mean"], eps)
     out["var"], out["ess"] = cat["var"], cat["ess"]
     return out
+
+
+def nearest_single_shift(mean, eps: Episodes):
+    """`[E, 50, 2]` per episode the one minimum-jerk shift start → goal (the simulator's
+    duration for its amplitude, in whole frames; onset any frame that lands by frame 49) nearest
+    `mean [E, 50, 2]`: the best a policy making one shift gets when the mean is the posterior's
+    (a fixed path's expected squared error is its distance to the mean plus the variance)."""
+    x0, goal = eps.fac[:, 0], eps.goal
+    dur = np.ceil(primitives.ShiftTiming().frames(np.linalg.norm(goal - x0, axis=-1), eps.fps))
+    onsets = np.arange(EPISODE_LENGTH)[:, None]                                  # [O, 1]
+    tau = (np.arange(EPISODE_LENGTH)[None, None] - onsets[None]) / dur[:, None, None]
+    paths = x0[:, None, None] + (goal - x0)[:, None, None] * simulator.min_jerk(tau)[..., None]
+    late = onsets[None, :, 0] + dur[:, None] > EPISODE_LENGTH - 1                 # [E, O]
+    dist = np.where(late, np.inf, np.sum((paths - mean[:, None]) ** 2, (2, 3)))
+    dist[:, 0] = np.sum((paths[:, 0] - mean) ** 2, (1, 2))    # onset 0 always lands
+    return paths[np.arange(len(x0)), np.argmin(dist, 1)]
 
 
 def calibration(paths: dict, eps: Episodes) -> float:
@@ -464,7 +481,8 @@ def calibration(paths: dict, eps: Episodes) -> float:
 
 
 ROWS = ("posterior mean", "posterior mean, half A", "posterior mean, half B",
-        "most typical human path", "re-drawn human", "ramp", "min_jerk", "human")
+        "most typical human path", "best single shift", "re-drawn human", "ramp", "min_jerk",
+        "human")
 COLUMNS = ("asm", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw", "shifts_per_episode",
            "dwell_median_s", "dwell_w1_s", "shift_amp_w1_rad")
 
@@ -472,7 +490,7 @@ COLUMNS = ("asm", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw", "shifts_per_
 def session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
     """One row per `ROWS` entry for one held-out session (`evaluation.score` and context)."""
     paths = ceiling_paths(ses, eps, rng, m)
-    scored = {k: evaluation.score(paths[k], eps) for k in ROWS[:5]}
+    scored = {k: evaluation.score(paths[k], eps) for k in ROWS[:6]}
     scored.update(evaluation.baseline_rows(eps, ("ramp", "min_jerk")))
     scored["human"] = evaluation.score(eps.fac, eps)
     extra = {"calibration": calibration(paths, eps), "ess_median": float(np.median(paths["ess"])),
@@ -483,67 +501,147 @@ def session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
 
 
 def averaged(rows: list[dict]) -> dict:
-    """`{row: {column: mean over facilitator types of the mean over folds}}` (as the tables)
-    plus the posterior mean's R² extrapolated to infinitely many samples (`r2_*_limit`)."""
+    """`{row: {column: mean over facilitator types of the mean over folds}}` (as the tables'
+    averages), rows in their order, plus each posterior mean's R² extrapolated to infinitely
+    many samples (`r2_*_limit`, from its halves A and B: the Monte Carlo error falls as 1 / M)."""
     out = {}
-    for row in ROWS:
+    for row in dict.fromkeys(r["row"] for r in rows):
         per_type = {}
         for r in rows:
             if r["row"] == row:
                 per_type.setdefault(r["facilitator_type"], []).append(r)
+        keys = [k for k, v in rows[0].items() if isinstance(v, float)]
         out[row] = {c: float(np.mean([np.mean([r[c] for r in rs]) for rs in per_type.values()]))
-                    for c in (*COLUMNS, "calibration", "ess_median", "ess_p05")}
-    for axis in ("r2_pitch", "r2_yaw"):
-        halves = (out["posterior mean, half A"][axis] + out["posterior mean, half B"][axis]) / 2
-        out["posterior mean"][f"{axis}_limit"] = 2 * out["posterior mean"][axis] - halves
+                    for c in keys}
+    for row in out:
+        if f"{row}, half A" in out:
+            for axis in ("r2_pitch", "r2_yaw"):
+                halves = (out[f"{row}, half A"][axis] + out[f"{row}, half B"][axis]) / 2
+                out[row][f"{axis}_limit"] = 2 * out[row][axis] - halves
     return out
 
 
 def table(avg: dict) -> str:
-    """The markdown table of `averaged`'s rows."""
-    lines = ["| path | ASM | R² pitch / yaw | SPARC pitch / yaw | shifts / episode | dwell median "
-             "(s) | dwell W1 (s) | shift amp. W1 (rad) |", "|---|---|---|---|---|---|---|---|"]
+    """The markdown table of `averaged`'s rows (the human-likeness columns where scored)."""
+    full = "asm" in next(iter(avg.values()))
+    head = ("| path | ASM | R² pitch / yaw | SPARC pitch / yaw | shifts / episode | dwell median "
+            "(s) | dwell W1 (s) | shift amp. W1 (rad) |\n|---|---|---|---|---|---|---|---|"
+            if full else "| path | R² pitch / yaw |\n|---|---|")
+    lines = [head]
     for row, v in avg.items():
-        lines.append(f"| {row} | {v['asm']:.2f} | {v['r2_pitch']:.3f} / {v['r2_yaw']:.3f} | "
-                     f"{v['sparc_pitch']:.2f} / {v['sparc_yaw']:.2f} | "
+        line = f"| {row} | "
+        if full:
+            line += f"{v['asm']:.2f} | "
+        line += f"{v['r2_pitch']:.3f} / {v['r2_yaw']:.3f} |"
+        if full:
+            line += (f" {v['sparc_pitch']:.2f} / {v['sparc_yaw']:.2f} | "
                      f"{v['shifts_per_episode']:.2f} | {v['dwell_median_s']:.2f} | "
                      f"{v['dwell_w1_s']:.2f} | {v['shift_amp_w1_rad']:.2f} |")
-    pm = avg["posterior mean"]
-    lines.append(f"\nPosterior mean, extrapolated to infinitely many samples: R² "
-                 f"{pm['r2_pitch_limit']:.3f} / {pm['r2_yaw_limit']:.3f}. Calibration (the "
-                 f"human's squared distance from the mean / the posterior's variance): "
-                 f"{pm['calibration']:.3f}; effective samples per episode: median "
-                 f"{pm['ess_median']:.0f}, 5th percentile {pm['ess_p05']:.0f}.")
+        lines.append(line)
+    for row, v in avg.items():
+        if "r2_pitch_limit" in v:
+            lines.append(f"\n{row}, extrapolated to infinitely many samples: R² "
+                         f"{v['r2_pitch_limit']:.3f} / {v['r2_yaw_limit']:.3f}.")
+    v = next(iter(avg.values()))
+    lines.append(f"\nCalibration (the human's squared distance from the first row / its "
+                 f"posterior variance, frames 1-48): {v['calibration']:.3f}; effective samples "
+                 f"per episode: median {v['ess_median']:.0f}, 5th percentile {v['ess_p05']:.0f}.")
     return "\n".join(lines) + "\n"
+
+
+CAUSAL_FRAMES = tuple(range(4, 49, 4))   # the frames the causal posterior is computed on
+
+
+def causal_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 8) -> dict:
+    """`{name: [E, F, 2]}` on frames `(0, *CAUSAL_FRAMES, 49)` (rad, sway added): the causal
+    posterior mean from each of two independent halves of `m` samples and from both (frame 0
+    the recorded start, 49 the goal), with `"var"` (half A's) and `"ess"`, `"usable"` `[E, F]`."""
+    start = np.asarray(eps.start)
+    prev = eps.fac[:, 0] - eps.vel[:, 0] / eps.fps
+    frames = (0, *CAUSAL_FRAMES, EPISODE_LENGTH - 1)
+    halves = np.zeros((2, len(eps), len(frames), 2))
+    var = np.zeros((len(eps), len(frames), 2))
+    ess = np.zeros((len(eps), len(frames)))
+    usable = np.zeros((len(eps), len(frames)))
+    for j, k in enumerate(CAUSAL_FRAMES, start=1):
+        for lo in range(0, len(eps), batch):
+            sl = slice(lo, lo + batch)
+            for h in range(2):
+                mean, v, e, u = causal_posterior(ses, start[sl], prev[sl], eps.fac[sl, 0],
+                                                 eps.goal[sl], k, rng, m)
+                halves[h, sl, j] = mean
+                if h == 0:
+                    var[sl, j], ess[sl, j], usable[sl, j] = v, e, u
+    sway = ses.draws.sway[start[:, None] + np.asarray(frames)]
+    halves += sway
+    halves[:, :, 0], halves[:, :, -1] = eps.fac[:, 0], eps.goal
+    return {"causal posterior mean, half A": halves[0], "causal posterior mean, half B":
+            halves[1], "causal posterior mean": halves.mean(0), "var": var, "ess": ess,
+            "usable": usable}
+
+
+CAUSAL_ROWS = ("causal posterior mean", "causal posterior mean, half A",
+               "causal posterior mean, half B", "posterior mean", "most typical human path",
+               "best single shift", "re-drawn human", "ramp", "min_jerk")
+
+
+def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
+    """R² pitch / yaw on frames `(0, *CAUSAL_FRAMES, 49)` of every `CAUSAL_ROWS` entry (the
+    privileged posterior's from `ceiling_paths` on the same episodes) for one session."""
+    frames = np.asarray((0, *CAUSAL_FRAMES, EPISODE_LENGTH - 1))
+    paths = causal_paths(ses, eps, rng, m)
+    full = ceiling_paths(ses, eps, rng, m)
+    full.update({k: baselines.BASELINES[k](eps.fac) for k in ("ramp", "min_jerk")})
+    true = eps.fac[:, frames]
+    cal = float(np.sum((true - paths["causal posterior mean"])[:, 1:-1] ** 2)
+                / np.sum(paths["var"][:, 1:-1]))
+    out = []
+    for row in CAUSAL_ROWS:
+        pred = paths[row] if row.startswith("causal") else full[row][:, frames]
+        out.append({"fold": fold, "session": name, "facilitator_type": ft, "row": row,
+                    "episodes": len(eps), "frames": frames.tolist(),
+                    "r2_pitch": metrics.r2(pred[..., 1], true[..., 1]),
+                    "r2_yaw": metrics.r2(pred[..., 0], true[..., 0]), "calibration": cal,
+                    "ess_median": float(np.median(paths["ess"][:, 1:-1])),
+                    "ess_p05": float(np.percentile(paths["ess"][:, 1:-1], 5)),
+                    "usable_median": float(np.median(paths["usable"][:, 1:-1])),
+                    "num_samples": m})
+    return out
 
 
 FLAGS = flags.FLAGS
 flags.DEFINE_integer("num_samples", 2048, "Monte Carlo samples per episode in each half")
 flags.DEFINE_integer("max_episodes", 0, "episodes per session (evenly spaced); 0 = all")
+flags.DEFINE_bool("causal", False, "the causal posterior (what a policy can know) on frames "
+                  "0, 4, ..., 48, 49 beside the privileged one, instead of the privileged one "
+                  "on every frame")
 flags.DEFINE_integer("seed", 0, "Monte Carlo seed")
-flags.DEFINE_string("out", "experiments/results/gaze_study_motion/bayes_ceiling",
-                    "directory for rows.jsonl and table.md")
+flags.DEFINE_string("out", None, "directory for rows.jsonl and table.md (default: "
+                    "experiments/results/gaze_study_motion/bayes_ceiling[_causal])")
 
 
 def main(argv):
     del argv
     rng = np.random.default_rng(FLAGS.seed)
+    out = FLAGS.out or ("experiments/results/gaze_study_motion/bayes_ceiling"
+                        + ("_causal" if FLAGS.causal else ""))
+    make_rows = causal_session_rows if FLAGS.causal else session_rows
     rows = []
     for fold in FOLDS:
         for name, ft, ses, eps in held_out(fold):
             if FLAGS.max_episodes:
                 eps = eps.take(np.unique(np.linspace(0, len(eps) - 1,
                                                      FLAGS.max_episodes).astype(int)))
-            rows += session_rows(name, ft, fold, ses, eps, rng, FLAGS.num_samples)
-            pm = rows[-len(ROWS)]
-            print(f"fold {fold} {name}: {len(eps)} episodes, posterior mean R² "
-                  f"{pm['r2_pitch']:.3f} / {pm['r2_yaw']:.3f}, calibration "
-                  f"{pm['calibration']:.3f}", flush=True)
+            new = make_rows(name, ft, fold, ses, eps, rng, FLAGS.num_samples)
+            rows += new
+            print(f"fold {fold} {name}: {len(eps)} episodes, {new[0]['row']} R² "
+                  f"{new[0]['r2_pitch']:.3f} / {new[0]['r2_yaw']:.3f}, calibration "
+                  f"{new[0]['calibration']:.3f}", flush=True)
     text = table(averaged(rows))
-    os.makedirs(FLAGS.out, exist_ok=True)
-    atomic_write(os.path.join(FLAGS.out, "rows.jsonl"),
+    os.makedirs(out, exist_ok=True)
+    atomic_write(os.path.join(out, "rows.jsonl"),
                  lambda f: f.writelines(json.dumps(r) + "\n" for r in rows))
-    atomic_write(os.path.join(FLAGS.out, "table.md"), lambda f: f.write(text))
+    atomic_write(os.path.join(out, "table.md"), lambda f: f.write(text))
     print(text)
 
 

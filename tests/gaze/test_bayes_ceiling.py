@@ -90,15 +90,68 @@ def test_the_posterior_mean_bounds_every_path_on_a_session():
     eps = eps.take(np.arange(0, len(eps), 7))
     paths = bc.ceiling_paths(bc.Session.replay(cfg, 11), eps, np.random.default_rng(0), 256)
     r2 = {k: evaluation.score(paths[k], eps) for k in
-          ("posterior mean", "most typical human path", "re-drawn human")}
+          ("posterior mean", "most typical human path", "best single shift", "re-drawn human")}
     ramp = evaluation.baseline_rows(eps, ("ramp",))["ramp"]
     human = evaluation.score(eps.fac, eps)
     for axis in ("r2_pitch", "r2_yaw"):
         best = r2["posterior mean"][axis]
         assert best > r2["most typical human path"][axis] - 0.01
+        assert best > r2["best single shift"][axis] - 0.01
         assert best > r2["re-drawn human"][axis] + 0.05
         assert best > ramp[axis] + 0.03
     assert abs(r2["re-drawn human"]["shifts_per_episode"] - human["shifts_per_episode"]) < 0.25
     assert 0.6 < bc.calibration(paths, eps) < 1.6
+    assert r2["best single shift"]["asm"] == 1.0 and r2["best single shift"]["shifts_per_episode"] < 1.01
     np.testing.assert_array_equal(paths["posterior mean"][:, 0], eps.fac[:, 0])
     np.testing.assert_array_equal(paths["posterior mean"][:, -1], eps.goal)
+
+
+def test_the_turns_after_frame_k_are_drawn_and_those_before_kept():
+    cfg = simulator.SimConfig(num_people=4, num_frames=9000, facilitator_type="teacher")
+    ses = bc.Session.replay(cfg, 2)
+    d = ses.draws
+    t_k = np.array([40.0, 150.0, 251.3])
+    at, spk = bc._turns_after(ses, t_k, np.random.default_rng(0), 64)
+    for i, t in enumerate(t_k):
+        past = d.turn_starts <= t
+        real = at[i] > -bc.NEVER / 2
+        known = real & (at[i] <= t)
+        np.testing.assert_array_equal(at[i][known].reshape(64, -1)[0],
+                                      d.turn_starts[past][-known[0].sum():])
+        np.testing.assert_array_equal(spk[i][known].reshape(64, -1)[0],
+                                      d.speakers[past][-known[0].sum():])
+        drawn = at[i][:, bc.PAST_TURNS:]
+        assert np.all(drawn > t) and np.all(np.diff(drawn, axis=-1) > 0)
+        assert np.std(drawn[:, 0]) > 0.1                  # the current turn's end is drawn
+
+
+def test_the_causal_posterior_lies_between_the_ramp_and_the_privileged_one():
+    cfg = simulator.SimConfig(num_people=6, num_frames=9000, facilitator_type="music_teacher")
+    table, _ = simulator.simulate_session(cfg, seed=4)
+    eps, _ = make_episodes(table, stride=10)
+    eps = eps.take(np.arange(0, len(eps), 25))
+    rows = {r["row"]: r for r in bc.causal_session_rows(
+        "s", "music_teacher", 0, bc.Session.replay(cfg, 4), eps, np.random.default_rng(1), 256)}
+    for axis in ("r2_pitch", "r2_yaw"):
+        causal = rows["causal posterior mean"][axis]
+        # ≤ the privileged posterior in expectation; 32 episodes leave a few hundredths of noise
+        assert rows["ramp"][axis] + 0.02 < causal < rows["posterior mean"][axis] + 0.05
+    assert rows["causal posterior mean"]["usable_median"] > 50
+
+
+def test_the_nearest_single_shift_is_the_one_the_mean_is():
+    """A mean that is one shift at frame 12 (the simulator's duration) gives back that shift;
+    a mean between two onsets gives the onset nearer in squared distance."""
+    fac = np.zeros((2, 50, 2))
+    fac[:, :, 0] = 0.6 * (np.arange(50) >= 30)                    # only the start and goal count
+    eps = SimpleNamespace(fac=fac, goal=fac[:, -1], fps=30.0)
+    dur = np.ceil((0.25 + 0.22 * 0.6) * 30)
+    shift = lambda onset: 0.6 * simulator.min_jerk((np.arange(50) - onset) / dur)
+    mean = np.zeros((2, 50, 2))
+    mean[0, :, 0] = shift(12)
+    mean[1, :, 0] = 0.7 * shift(20) + 0.3 * shift(30)
+    got = bc.nearest_single_shift(mean, eps)
+    np.testing.assert_allclose(got[0, :, 0], shift(12), atol=1e-12)
+    errors = {o: np.sum((shift(o) - mean[1, :, 0]) ** 2) for o in range(50 - int(dur))}
+    np.testing.assert_allclose(got[1, :, 0], shift(min(errors, key=errors.get)), atol=1e-12)
+    assert np.all(got[..., 1] == 0.0)
