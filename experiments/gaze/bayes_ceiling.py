@@ -46,7 +46,7 @@ from scipy.special import ndtr, ndtri
 from data_prep.gaze import simulator
 from data_prep.gaze.windows import make_episodes
 from ibc_jax.io import atomic_write
-from ibc_jax.tasks.gaze import baselines, evaluation, metrics, primitives
+from ibc_jax.tasks.gaze import baselines, evaluation, primitives
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, Episodes
 
 FOLDS = {0: ("s01", "s04", "s06"), 1: ("s02", "s05")}  # what paper_2fold holds out
@@ -164,6 +164,7 @@ class Posterior:
     typical: np.ndarray
     drawn: np.ndarray
     ess: np.ndarray
+    usable: np.ndarray | None = None
 
 
 def posterior(ses: Session, start_frames, obs_prev, obs0, goal, rng, m):
@@ -298,16 +299,17 @@ def _speaker_at(turn_at, turn_spk, t):
     return np.take_along_axis(turn_spk, np.maximum(i, 0), -1)
 
 
-def causal_posterior(ses: Session, start_frames, obs_prev, obs0, goal, k: int, rng, m):
-    """The posterior of the facilitator's head on frame `k` (1..48) of episodes starting at
-    `start_frames [B]`, given only what a causal policy can know (the module doc's Π_k): the
-    session's turns up to frame k, the recorded gaze `obs_prev`, `obs0` (frames −1, 0) and
-    `goal` (frame 49) `[B, 2]` (rad). The facilitator is drawn afresh from `BURN_IN_S` before
-    frame 0 (a segment and a clock tick there) on the turns, the later turns drawn too.
+def causal_posterior(ses: Session, start_frames, obs_prev, obs0, goal, k: int, rng, m,
+                     predict=None) -> Posterior:
+    """The posterior of the facilitator's head on the frames `predict` (default `(k,)`) of
+    episodes starting at `start_frames [B]`, given only what a causal policy can know on frame
+    `k` (the module doc's Π_k): the session's turns up to frame k, the recorded gaze
+    `obs_prev`, `obs0` (frames −1, 0) and `goal` (frame 49) `[B, 2]` (rad). The facilitator is
+    drawn afresh from `BURN_IN_S` before frame 0 (a segment and a clock tick there) on the
+    turns, the later turns drawn too.
 
-    Returns `(mean [B, 2], var [B, 2], ess [B], usable [B])` of the noiseless head (sway not
-    added): the posterior's mean and variance, the samples' effective number and how many
-    samples agree with the shift under way on frame 0."""
+    Returns a `Posterior` of the noiseless head (sway not added) on the frames `predict`, with
+    `usable [B]`: how many samples agree with the shift under way on frame 0."""
     cfg, d = ses.cfg, ses.draws
     style = simulator.STYLES[cfg.facilitator_type]
     fps, sd_noise = cfg.fps, cfg.noise_std
@@ -345,10 +347,12 @@ def causal_posterior(ses: Session, start_frames, obs_prev, obs0, goal, k: int, r
     near = np.abs(np.take_along_axis(starts, c0[..., None], -1)[..., 0] - s0[:, None]) <= 1 / fps
     fix = moving[:, None] & near
     starts = np.where(fix[..., None] & (seg == c0[..., None]), s0[:, None, None], starts)
-    # Frames −1, 0, k, 49 and the segment each falls in.
-    frames = start_frames[:, None] + np.array([-1, 0, k, EPISODE_LENGTH - 1])
-    tf = np.broadcast_to((frames / fps)[:, None], (b, m, 4))
-    c = np.maximum((starts[..., None, :] <= tf[..., None]).sum(-1) - 1, 0)   # [B, M, 4]
+    # The observed frames −1, 0, 49, then those predicted, and the segment each falls in.
+    predict = (k,) if predict is None else tuple(predict)
+    offsets = np.array([-1, 0, EPISODE_LENGTH - 1, *predict])
+    frames = start_frames[:, None] + offsets
+    tf = np.broadcast_to((frames / fps)[:, None], (b, m, len(offsets)))
+    c = np.maximum((starts[..., None, :] <= tf[..., None]).sum(-1) - 1, 0)   # [B, M, F]
     # Targets: the style's prior given the speaker; the segments under way on frames 0 and 49
     # drawn half at the target nearest the recorded gaze there (importance-weighted back).
     speaker = _speaker_at(turn_at, turn_spk, starts)
@@ -356,11 +360,11 @@ def causal_posterior(ses: Session, start_frames, obs_prev, obs0, goal, k: int, r
     centres = np.concatenate([d.faces, [[style.away_yaw, style.away_pitch]]], 0)
     centres[0] = np.inf
     sway = d.sway[np.maximum(frames, 0)]                                     # [B, 4, 2]
-    y = np.stack([obs_prev, obs0, goal], 1) - sway[:, [0, 1, 3]]             # [B, 3, 2]
+    y = np.stack([obs_prev, obs0, goal], 1) - sway[:, :3]                    # [B, 3, 2]
     near = np.argmin(np.linalg.norm(centres[None, None] - y[:, 1:, None], axis=-1), -1)
     hint = ((seg == c[..., 1, None])[..., None] * (np.arange(len(centres)) == near[:, None, None,
                                                                                None, 0])
-            + (seg == c[..., 3, None])[..., None] * (np.arange(len(centres)) == near[:, None,
+            + (seg == c[..., 2, None])[..., None] * (np.arange(len(centres)) == near[:, None,
                                                                                   None, None, 1]))
     n_hint = hint.sum(-1, keepdims=True)
     proposal = np.where(n_hint > 0, 0.5 * prior + 0.5 * hint / np.maximum(n_hint, 1), prior)
@@ -388,26 +392,39 @@ def causal_posterior(ses: Session, start_frames, obs_prev, obs0, goal, k: int, r
     cp = np.maximum(c - 1, 0)
     eye = np.eye(kk)
     coef = (1 - mj)[..., None] * eye[cp] + mj[..., None] * eye[c]            # [B, M, 4, K]
-    mean = np.einsum("bmfk,bmka->bmfa", coef, base)                          # [B, M, 4, 2]
-    cov = np.einsum("bmfk,bmka,bmgk->bmafg", coef, sd2, coef)                # [B, M, 2, 4, 4]
-    obs = [0, 1, 3]
-    noise = np.full(3, sd_noise ** 2)
-    c_oo = cov[..., obs, :][..., :, obs] + np.diag(noise)
+    mean = np.einsum("bmfk,bmka->bmfa", coef, base)                          # [B, M, F, 2]
+    c_o, c_p = coef[:, :, :3], coef[:, :, 3:]
+    c_oo = np.einsum("bmok,bmka,bmqk->bmaoq", c_o, sd2, c_o) + sd_noise ** 2 * np.eye(3)
     # A session's first frame has no frame −1: its observation is dropped (a huge variance).
     c_oo[..., 0, 0] += np.where(start_frames == 0, 1e6, 0.0)[:, None, None]
-    resid = (y[:, None] - mean[:, :, obs]).transpose(0, 1, 3, 2)             # [B, M, 2, 3]
+    resid = (y[:, None] - mean[:, :, :3]).transpose(0, 1, 3, 2)              # [B, M, 2, 3]
     alpha = np.linalg.solve(c_oo, resid[..., None])[..., 0]
     _, logdet = np.linalg.slogdet(c_oo)
     log_w += -0.5 * np.sum(np.sum(resid * alpha, -1) + logdet, -1)
     w = np.exp(log_w - log_w.max(1, keepdims=True))
     w /= w.sum(1, keepdims=True)
-    c_ko = cov[..., 2, obs]                                                  # [B, M, 2, 3]
-    cond = mean[:, :, 2] + np.sum(c_ko * alpha, -1)                          # [B, M, 2]
-    gain = np.linalg.solve(c_oo, c_ko[..., None])[..., 0]
-    cond_var = cov[..., 2, 2] - np.sum(c_ko * gain, -1)
-    post = np.einsum("bm,bma->ba", w, cond)
-    var = np.einsum("bm,bma->ba", w, (cond - post[:, None]) ** 2 + cond_var)
-    return post, var, 1.0 / np.sum(w ** 2, 1), usable.sum(1)
+    c_po = np.einsum("bmpk,bmka,bmok->bmapo", c_p, sd2, c_o)                 # [B, M, 2, P, 3]
+    cond = mean[:, :, 3:] + np.einsum("bmapo,bmao->bmpa", c_po, alpha)      # [B, M, P, 2]
+    gain = np.linalg.solve(c_oo[:, :, :, None], c_po[..., None])[..., 0]      # [B, M, 2, P, 3]
+    cond_var = (np.einsum("bmpk,bmka->bmpa", c_p ** 2, sd2)
+                - np.einsum("bmapo,bmapo->bmpa", c_po, gain))
+    post = np.einsum("bm,bmpa->bpa", w, cond)
+    var = np.einsum("bm,bmpa->bpa", w, (cond - post[:, None]) ** 2 + cond_var)
+    rows = np.arange(b)
+    far = np.sum((cond - post[:, None]) ** 2, (2, 3))
+    typical = np.argmin(np.where(w >= PLAUSIBLE * w.max(1, keepdims=True), far, np.inf), 1)
+    # One draw: a sample by its weight, its jitter drawn given the three frames (pathwise).
+    pick = (rng.random((b, 1)) > np.cumsum(w, 1)).sum(1).clip(0, m - 1)
+    s2 = sd2[rows, pick]                                                     # [B, K, 2]
+    jit = rng.standard_normal(s2.shape) * np.sqrt(s2)
+    a_o = c_o[rows, pick]                                                    # [B, 3, K]
+    innov = (resid[rows, pick] - np.einsum("bok,bka->bao", a_o, jit)
+             - sd_noise * rng.standard_normal((b, 2, 3)))
+    upd = np.linalg.solve(c_oo[rows, pick], innov[..., None])[..., 0]        # [B, 2, 3]
+    jit = jit + s2 * np.einsum("bok,bao->bka", a_o, upd)
+    drawn = mean[rows, pick, 3:] + np.einsum("bpk,bka->bpa", c_p[rows, pick], jit)
+    return Posterior(mean=post, var=var, typical=cond[rows, typical], drawn=drawn,
+                     ess=1.0 / np.sum(w ** 2, 1), usable=usable.sum(1))
 
 
 def held_out(fold: int):
@@ -510,7 +527,8 @@ def averaged(rows: list[dict]) -> dict:
         for r in rows:
             if r["row"] == row:
                 per_type.setdefault(r["facilitator_type"], []).append(r)
-        keys = [k for k, v in rows[0].items() if isinstance(v, float)]
+        keys = [k for k, v in per_type[next(iter(per_type))][0].items()
+                if isinstance(v, float)]
         out[row] = {c: float(np.mean([np.mean([r[c] for r in rs]) for rs in per_type.values()]))
                     for c in keys}
     for row in out:
@@ -526,13 +544,23 @@ def table(avg: dict) -> str:
     full = "asm" in next(iter(avg.values()))
     head = ("| path | ASM | R² pitch / yaw | SPARC pitch / yaw | shifts / episode | dwell median "
             "(s) | dwell W1 (s) | shift amp. W1 (rad) |\n|---|---|---|---|---|---|---|---|"
-            if full else "| path | R² pitch / yaw |\n|---|---|")
+            if full else "| path | R² pitch / yaw (frames 0, 4, …, 48, 49, weighted) | R² pitch / yaw "
+            "(every frame) | SPARC pitch / yaw | shifts / episode | dwell median (s) | dwell W1 "
+            "(s) | shift amp. W1 (rad) |\n|---|---|---|---|---|---|---|---|")
     lines = [head]
     for row, v in avg.items():
         line = f"| {row} | "
         if full:
             line += f"{v['asm']:.2f} | "
         line += f"{v['r2_pitch']:.3f} / {v['r2_yaw']:.3f} |"
+        if not full and "r2_pitch_every_frame" in v:
+            e = {k[:-len("_every_frame")]: x for k, x in v.items() if k.endswith("_every_frame")}
+            line += (f" {e['r2_pitch']:.3f} / {e['r2_yaw']:.3f} | {e['sparc_pitch']:.2f} / "
+                     f"{e['sparc_yaw']:.2f} | {e['shifts_per_episode']:.2f} | "
+                     f"{e['dwell_median_s']:.2f} | {e['dwell_w1_s']:.2f} | "
+                     f"{e['shift_amp_w1_rad']:.2f} |")
+        elif not full:
+            line += " – | – | – | – | – | – |"
         if full:
             line += (f" {v['sparc_pitch']:.2f} / {v['sparc_yaw']:.2f} | "
                      f"{v['shifts_per_episode']:.2f} | {v['dwell_median_s']:.2f} | "
@@ -567,11 +595,11 @@ def causal_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 8) -> di
         for lo in range(0, len(eps), batch):
             sl = slice(lo, lo + batch)
             for h in range(2):
-                mean, v, e, u = causal_posterior(ses, start[sl], prev[sl], eps.fac[sl, 0],
-                                                 eps.goal[sl], k, rng, m)
-                halves[h, sl, j] = mean
+                post = causal_posterior(ses, start[sl], prev[sl], eps.fac[sl, 0],
+                                        eps.goal[sl], k, rng, m)
+                halves[h, sl, j] = post.mean[:, 0]
                 if h == 0:
-                    var[sl, j], ess[sl, j], usable[sl, j] = v, e, u
+                    var[sl, j], ess[sl, j], usable[sl, j] = post.var[:, 0], post.ess, post.usable
     sway = ses.draws.sway[start[:, None] + np.asarray(frames)]
     halves += sway
     halves[:, :, 0], halves[:, :, -1] = eps.fac[:, 0], eps.goal
@@ -580,17 +608,60 @@ def causal_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 8) -> di
             "usable": usable}
 
 
+# Each computed frame stands for the frames up to the next (frames 0 and 49: themselves), so
+# the R² on them estimates the R² on every frame (`weighted_r2`; checked on the other rows).
+FRAME_WEIGHTS = np.array([1.0, *[4.0] * len(CAUSAL_FRAMES), 1.0])
+
+
+def weighted_r2(pred, true, weights):
+    """`metrics.r2` with per-frame `weights [F]`: pooled, on displacements from `true[:, 0]`."""
+    d_true, d_pred = true - true[:, :1], pred - true[:, :1]
+    w = np.broadcast_to(weights, d_true.shape)
+    mean = np.sum(w * d_true) / np.sum(w)
+    return float(1.0 - np.sum(w * (d_pred - d_true) ** 2) / np.sum(w * (d_true - mean) ** 2))
+
+
+def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4) -> dict:
+    """`{name: [E, 50, 2]}` (rad, sway added; draws with the estimator's noise) of the causal
+    posterior given what is known on frame 0 (`causal_posterior` with k = 0): its mean (frames
+    0 and 49 the recorded start and goal), most typical and one drawn path — a plan made on
+    frame 0 and never revised."""
+    start = np.asarray(eps.start)
+    prev = eps.fac[:, 0] - eps.vel[:, 0] / eps.fps
+    parts = {"mean": [], "typical": [], "drawn": []}
+    for lo in range(0, len(eps), batch):
+        sl = slice(lo, lo + batch)
+        post = causal_posterior(ses, start[sl], prev[sl], eps.fac[sl, 0], eps.goal[sl], 0, rng,
+                                m, predict=range(EPISODE_LENGTH))
+        for key in parts:
+            parts[key].append(getattr(post, key))
+    sway = ses.draws.sway[start[:, None] + np.arange(EPISODE_LENGTH)]
+    out = {f"open-loop {name}": np.concatenate(parts[key]) + sway for key, name in
+           (("mean", "posterior mean"), ("typical", "most typical human path"),
+            ("drawn", "re-drawn human"))}
+    out["open-loop re-drawn human"] += ses.cfg.noise_std * rng.standard_normal(sway.shape)
+    for key in out:
+        out[key][:, 0] = eps.fac[:, 0]
+    out["open-loop posterior mean"][:, -1] = eps.goal
+    return out
+
+
 CAUSAL_ROWS = ("causal posterior mean", "causal posterior mean, half A",
-               "causal posterior mean, half B", "posterior mean", "most typical human path",
-               "best single shift", "re-drawn human", "ramp", "min_jerk")
+               "causal posterior mean, half B", "open-loop posterior mean",
+               "open-loop most typical human path", "open-loop re-drawn human", "posterior mean",
+               "most typical human path", "best single shift", "re-drawn human", "ramp",
+               "min_jerk")
 
 
 def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
-    """R² pitch / yaw on frames `(0, *CAUSAL_FRAMES, 49)` of every `CAUSAL_ROWS` entry (the
-    privileged posterior's from `ceiling_paths` on the same episodes) for one session."""
+    """R² pitch / yaw on frames `(0, *CAUSAL_FRAMES, 49)` (`FRAME_WEIGHTS`: an estimate of the
+    R² on every frame) of every `CAUSAL_ROWS` entry for one session — the privileged
+    posterior's rows from `ceiling_paths` on the same episodes, with their R² on every frame
+    (`r2_*_every_frame`) beside."""
     frames = np.asarray((0, *CAUSAL_FRAMES, EPISODE_LENGTH - 1))
     paths = causal_paths(ses, eps, rng, m)
     full = ceiling_paths(ses, eps, rng, m)
+    full.update(open_loop_paths(ses, eps, rng, m))
     full.update({k: baselines.BASELINES[k](eps.fac) for k in ("ramp", "min_jerk")})
     true = eps.fac[:, frames]
     cal = float(np.sum((true - paths["causal posterior mean"])[:, 1:-1] ** 2)
@@ -598,10 +669,14 @@ def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
     out = []
     for row in CAUSAL_ROWS:
         pred = paths[row] if row.startswith("causal") else full[row][:, frames]
+        every = {} if row.startswith("causal") else {
+            f"{k}_every_frame": v for k, v in evaluation.score(full[row], eps).items()
+            if k in COLUMNS}
         out.append({"fold": fold, "session": name, "facilitator_type": ft, "row": row,
                     "episodes": len(eps), "frames": frames.tolist(),
-                    "r2_pitch": metrics.r2(pred[..., 1], true[..., 1]),
-                    "r2_yaw": metrics.r2(pred[..., 0], true[..., 0]), "calibration": cal,
+                    "r2_pitch": weighted_r2(pred[..., 1], true[..., 1], FRAME_WEIGHTS),
+                    "r2_yaw": weighted_r2(pred[..., 0], true[..., 0], FRAME_WEIGHTS), **every,
+                    "calibration": cal,
                     "ess_median": float(np.median(paths["ess"][:, 1:-1])),
                     "ess_p05": float(np.percentile(paths["ess"][:, 1:-1], 5)),
                     "usable_median": float(np.median(paths["usable"][:, 1:-1])),
