@@ -7,7 +7,7 @@ export TF_CPP_MIN_LOG_LEVEL ?= 2
 export TF_ENABLE_ONEDNN_OPTS ?= 0
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install run demo gaze-table gaze-study live-facilitator gaze-sim-report test test-slow test-all bench lint clean video-gaze bench-video import-recordings example-recordings
+.PHONY: install run demo gaze-table gaze-study live-facilitator gaze-sim-report gaze-ceiling test test-slow test-all bench lint clean video-gaze bench-video import-recordings example-recordings
 .PHONY: install-beam video-beam test-scale gpu-check bench-beam-video
 
 $(STAMP): pyproject.toml
@@ -42,6 +42,12 @@ live-facilitator: install
 ## Simulator statistics against the literature (experiments/results/gaze_simulator_stats.md).
 gaze-sim-report: install
 	$(BIN)/python -m experiments.gaze.sim_report
+
+## The best R² the simulator allows: its own posterior of the facilitator's head on every held-out
+## episode, privileged (about 40 min on 2 cores) and, with CAUSAL=1, what a causal policy can know
+## (128 episodes per session, about 35 min) (docs/gaze_study.md §D8).
+gaze-ceiling: install
+	$(BIN)/python -m experiments.gaze.bayes_ceiling $(if $(CAUSAL),--causal --max_episodes=128)
 
 ## The library's classic picture: IBC keeps both branches of y = ±x, MSE averages them.
 demo: install
