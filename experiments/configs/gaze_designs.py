@@ -107,6 +107,10 @@ EXECUTIONS = {
     "shift_frame_flight_pooled_vote": dict(replan="frame", micro_motion=0.003,
                                            continue_start=True, end_in_flight=True,
                                            sampled_vote=16, vote_pool=True),
+    # ... the plan the sample whose path lies nearest the samples' mean path (§D8's most
+    # typical path, from the energy's samples).
+    "shift_frame_flight_medoid": dict(replan="frame", micro_motion=0.003, continue_start=True,
+                                      end_in_flight=True, medoid=True),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -145,6 +149,9 @@ DESIGNS = {
     # ... the vote of every frame so far against the share drawn (§D6).
     "decisive_pooled_vote": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                    "near_expert", "mean64", "shift_frame_flight_pooled_vote"),
+    # ... the plan the one of the 64 best samples whose path lies nearest their mean (§D8).
+    "decisive_medoid": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                              "near_expert", "mean64", "shift_frame_flight_medoid"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
 # design: without chunks there are no 4 steps per plan to execute; without the start-velocity

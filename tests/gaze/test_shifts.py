@@ -504,3 +504,30 @@ def test_a_pooled_vote_counts_every_frame_so_far(episodes, seed):
     assert abs(share[False] - 0.5) < 0.08 and abs(share[True] - 6 * 0.5 / 11) < 0.07
     with pytest.raises(UserError, match="vote_pool"):
         dataclasses.replace(SHIFT, vote_pool=True)
+
+
+def test_the_medoid_plan_is_the_sample_nearest_the_mean_path():
+    """Three one-shift plans to a goal 0.5 rad away launched at frames 10, 20 and 30 with equal
+    weights: the mean path is centred on the middle one, which is picked whole; with the weight
+    moved onto the late ones the late one is; a two-shift plan (by way of a landing 0.4 rad off
+    the goal) far from the others is never the centre (all checked against paths made here)."""
+    from ibc_jax.tasks.gaze.policy import medoid_plan
+
+    frames = lambda a: jnp.ceil((0.25 + 0.22 * a) * FPS)
+    one = lambda t1: [t1, 0.0, 0.0, 60.0]
+    samples = jnp.asarray([[one(10.0), one(20.0), one(30.0), [5.0, 0.0, 0.4, 40.0]]])
+    pos, goal = jnp.zeros((1, 2)), jnp.asarray([[0.5, 0.0]])
+    even = jnp.asarray([[0.3, 0.4, 0.3, 0.0]])
+    np.testing.assert_array_equal(medoid_plan(samples, even, pos, goal, 0.0, frames),
+                                  samples[:, 1])
+    late = jnp.asarray([[0.0, 0.1, 0.8, 0.1]])
+    np.testing.assert_array_equal(medoid_plan(samples, late, pos, goal, 0.0, frames),
+                                  samples[:, 2])
+    # By hand: every path on frames 1..49 and its distance to the mean, the least picked.
+    t = np.arange(50)
+    d = np.ceil((0.25 + 0.22 * 0.5) * FPS)
+    paths = [0.5 * primitives.min_jerk((t - t1) / d) for t1 in (10, 20, 30)]
+    mean = 0.3 * paths[0] + 0.4 * paths[1] + 0.3 * paths[2]
+    assert np.argmin([np.sum((p - mean)[1:] ** 2) for p in paths]) == 1
+    with pytest.raises(UserError, match="medoid"):
+        dataclasses.replace(SHIFT, medoid=True, sampled_vote=4)

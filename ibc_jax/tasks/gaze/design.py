@@ -107,7 +107,7 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
                         "continue_start", "end_in_flight", "landing_mode_radius",
-                        "landing_vote", "sampled_vote", "vote_pool")
+                        "landing_vote", "sampled_vote", "vote_pool", "medoid")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,6 +140,7 @@ class GazeDesign:
     landing_vote: float = 0.0
     sampled_vote: int = 0
     vote_pool: bool = False
+    medoid: bool = False
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -200,6 +201,11 @@ class GazeDesign:
         if self.vote_pool and not self.sampled_vote:
             raise UserError("design.vote_pool pools the votes that design.sampled_vote compares "
                             "with its drawn share: set design.sampled_vote too")
+        if self.medoid and (self.landing_vote or self.sampled_vote or self.landing_mode_radius
+                            or self.shifts != 2):
+            raise UserError("design.medoid picks one of the samples' two-shift plans whole: it "
+                            "needs shifts=2 and replaces design.landing_vote, "
+                            "design.sampled_vote and design.landing_mode_radius")
         if (self.landing_vote or self.sampled_vote) and self.landing_mode_radius:
             raise UserError("design.landing_vote and design.landing_mode_radius are two ways of "
                             "choosing the first landing: set one of them")
@@ -309,6 +315,8 @@ class GazeDesign:
             what += (f"; one shift or two drawn as the samples"
                      f"{' of every frame so far' if self.vote_pool else ''} vote, the mean of "
                      f"the {self.sampled_vote} best of the winner")
+        if self.medoid:
+            what += "; the plan the sample whose path lies nearest the samples' mean path"
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

@@ -117,6 +117,34 @@ def vote_plan(samples, weights, share, best: int = 0, votes=None):
     return jnp.sum(w[..., None] * samples, -2) / jnp.sum(w, -1, keepdims=True)
 
 
+def medoid_plan(samples, weights, pos, goal, k, frames):
+    """`[E, 4]` the sample `[E, m, 4]` (env units: Δ1, L1 − goal, Δ2) whose path — from `pos
+    [E, 2]` at frame `k`, one shift to the goal or two by way of L1 when L1 lies farther than
+    `SNAP` from it, each of `frames(amplitude)` frames — lies nearest the weighted mean path of
+    all (`weights [E, m]`, summing to 1) over the frames after `k`: a plan the samples hold,
+    at their centre (a fixed path's expected squared error is its distance to the mean plus
+    the spread), not a draw nor a mean of plans."""
+    t = jnp.arange(shifts.LAST_FRAME + 1, dtype=jnp.float32)[None, None, :]   # [1, 1, T]
+    goal_ = goal[:, None]
+    mid = goal_ + samples[..., 1:3]                                               # [E, m, 2]
+    two = jnp.linalg.norm(samples[..., 1:3], axis=-1) > SNAP
+    first = jnp.where(two[..., None], mid, goal_)
+    on1 = k + samples[..., 0]
+    d1 = frames(jnp.linalg.norm(first - pos[:, None], axis=-1))
+    on2 = jnp.maximum(k + samples[..., 3], on1 + d1)
+    d2 = frames(jnp.linalg.norm(goal_ - mid, axis=-1))
+    leg1 = primitives.shift_position(pos[:, None, None], first[:, :, None], on1[..., None],
+                                     jnp.maximum(d1, 1.0)[..., None], t, jnp)
+    leg2 = primitives.shift_position(mid[:, :, None], goal_[:, :, None], on2[..., None],
+                                     jnp.maximum(d2, 1.0)[..., None], t, jnp)
+    path = jnp.where((two[..., None] & (t >= on2[..., None]))[..., None], leg2, leg1)
+    mean = jnp.sum(weights[..., None, None] * path, 1, keepdims=True)          # [E, 1, T, 2]
+    ahead = (t > k)[..., None]
+    dist = jnp.sum(jnp.where(ahead, (path - mean) ** 2, 0.0), (2, 3))          # [E, m]
+    pick = jnp.argmin(jnp.where(weights > 0, dist, jnp.inf), -1)
+    return jnp.take_along_axis(samples, pick[:, None, None], 1)[:, 0]
+
+
 class ShiftCarry(struct.PyTreeNode):
     """What the shift policy carries, per episode `[E]` (angles rad, times in frames):
     the current movement from `origin [E, 2]` to `landing [E, 2]` starting at step `onset` and
@@ -173,7 +201,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     two (`vote_plan`), with `design.sampled_vote` m' > 0 against a share drawn once per episode
     (two shifts as often as the samples' weight says), the plan the mean of the m' best samples
     of the winning kind; with `design.vote_pool` too, the share drawn is compared with the mean
-    vote over the frames so far (every frame's samples pooled), not with the frame's own."""
+    vote over the frames so far (every frame's samples pooled), not with the frame's own; with
+    `design.medoid` the plan is the sample whose path lies nearest the samples' mean path
+    (`medoid_plan`)."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -186,7 +216,7 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
 
     voting = design.shifts == 2 and (design.landing_vote > 0 or design.sampled_vote > 0)
 
-    def predict(hist, key, c):
+    def predict(hist, key, c, goal):
         """`[E, 4]` the plan in env units (Δ1, L1 − goal, Δ2; zeros: unused) and `[E]` this
         frame's votes for two shifts (zeros without a vote)."""
         votes = jnp.zeros(c.vote.shape)
@@ -194,6 +224,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
             best, w = agent.best_actions(agent_state, hist, key)
             samples = shifts.decode(best, design.asinh_scale, xp=jnp)         # [E, m, A]
             raw = jnp.sum(w[..., None] * samples, -2)
+            if design.medoid and design.shifts == 2:
+                raw = medoid_plan(samples, w, c.landing, goal, c.k.astype(jnp.float32), frames)
             if voting:
                 votes = two_shift_weight(samples, w)
                 pooled = (c.votes + votes) / (c.k + 1.0) if design.vote_pool else votes
@@ -224,7 +256,7 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         k_plan, k_noise = jax.random.split(key)
         kf = c.k.astype(jnp.float32)
         goal = layout.get(obs, "goal")
-        raw, votes = predict(hist, k_plan, c)
+        raw, votes = predict(hist, k_plan, c, goal)
         new = jnp.concatenate([kf + raw[:, :1], goal + raw[:, 1:3], kf + raw[:, 3:]], -1)
         end = c.onset + c.duration
         landed = (c.count > 0) & (kf == end)
