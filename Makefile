@@ -44,8 +44,8 @@ gaze-sim-report: install
 	$(BIN)/python -m experiments.gaze.sim_report
 
 ## The best R² the simulator allows: its own posterior of the facilitator's head on every held-out
-## episode, privileged (about 40 min on 2 cores) and, with CAUSAL=1, what a causal policy can know
-## (128 episodes per session, about 35 min) (docs/gaze_study.md §D8).
+## episode, privileged (about 30 min on 2 cores) and, with CAUSAL=1, what a causal policy can know
+## (128 episodes per session, about 20 min) (docs/gaze_study.md §D8).
 gaze-ceiling: install
 	$(BIN)/python -m experiments.gaze.bayes_ceiling $(if $(CAUSAL),--causal --max_episodes=128)
 

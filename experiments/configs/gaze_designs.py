@@ -111,6 +111,10 @@ EXECUTIONS = {
     # typical path, from the energy's samples).
     "shift_frame_flight_medoid": dict(replan="frame", micro_motion=0.003, continue_start=True,
                                       end_in_flight=True, medoid=True),
+    # ... its first landing the mean of the samples' within 0.15 rad of its own.
+    "shift_frame_flight_medoid_mode": dict(replan="frame", micro_motion=0.003,
+                                           continue_start=True, end_in_flight=True, medoid=True,
+                                           landing_mode_radius=0.15),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -152,6 +156,9 @@ DESIGNS = {
     # ... the plan the one of the 64 best samples whose path lies nearest their mean (§D8).
     "decisive_medoid": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                               "near_expert", "mean64", "shift_frame_flight_medoid"),
+    # ... with the first landing averaged over the samples near the medoid's.
+    "decisive_medoid_mode": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                   "near_expert", "mean64", "shift_frame_flight_medoid_mode"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
 # design: without chunks there are no 4 steps per plan to execute; without the start-velocity

@@ -531,3 +531,13 @@ def test_the_medoid_plan_is_the_sample_nearest_the_mean_path():
     assert np.argmin([np.sum((p - mean)[1:] ** 2) for p in paths]) == 1
     with pytest.raises(UserError, match="medoid"):
         dataclasses.replace(SHIFT, medoid=True, sampled_vote=4)
+
+
+def test_the_mode_landing_around_a_centre_averages_the_landings_near_it():
+    from ibc_jax.tasks.gaze.policy import mode_landing
+
+    landings = jnp.asarray([[[0.0, 0.0], [0.5, 0.0], [0.6, 0.1], [0.55, -0.1]]])
+    w = jnp.full((1, 4), 0.25)
+    np.testing.assert_allclose(mode_landing(landings, w, 0.15, jnp.asarray([[0.55, 0.0]])),
+                               [[0.55, 0.0]], atol=1e-6)                  # the three near it
+    np.testing.assert_allclose(mode_landing(landings, w, 0.15), [[0.0, 0.0]], atol=1e-6)

@@ -201,11 +201,9 @@ class GazeDesign:
         if self.vote_pool and not self.sampled_vote:
             raise UserError("design.vote_pool pools the votes that design.sampled_vote compares "
                             "with its drawn share: set design.sampled_vote too")
-        if self.medoid and (self.landing_vote or self.sampled_vote or self.landing_mode_radius
-                            or self.shifts != 2):
-            raise UserError("design.medoid picks one of the samples' two-shift plans whole: it "
-                            "needs shifts=2 and replaces design.landing_vote, "
-                            "design.sampled_vote and design.landing_mode_radius")
+        if self.medoid and (self.landing_vote or self.sampled_vote or self.shifts != 2):
+            raise UserError("design.medoid picks one of the samples' two-shift plans: it needs "
+                            "shifts=2 and replaces design.landing_vote and design.sampled_vote")
         if (self.landing_vote or self.sampled_vote) and self.landing_mode_radius:
             raise UserError("design.landing_vote and design.landing_mode_radius are two ways of "
                             "choosing the first landing: set one of them")
@@ -308,7 +306,9 @@ class GazeDesign:
         if self.end_in_flight:
             what += "; a late last shift passes the goal in flight"
         if self.landing_mode_radius:
-            what += f"; the landing's mode (radius {self.landing_mode_radius:g} rad)"
+            what += (f"; the landing the mean of the samples' within "
+                     f"{self.landing_mode_radius:g} rad of the medoid's" if self.medoid else
+                     f"; the landing's mode (radius {self.landing_mode_radius:g} rad)")
         if self.landing_vote:
             what += f"; two shifts when {self.landing_vote:g} of the samples vote for them"
         if self.sampled_vote:

@@ -83,11 +83,13 @@ CONTINUE_SPEED = metrics.SHIFT_SPEED
 IN_FLIGHT_PHASE = 0.5
 
 
-def mode_landing(landings, weights, radius: float):
+def mode_landing(landings, weights, radius: float, centre=None):
     """`[E, 2]` the weighted mean of the landings `[E, m, 2]` (rad, best sample first) within
-    `radius` rad of the best one's: the mode's landing, where a mean over all samples would
-    fall between two faces or, with landings on either side, on the goal itself."""
-    near = jnp.linalg.norm(landings - landings[:, :1], axis=-1) <= radius             # [E, m]
+    `radius` rad of the best one's (or of `centre [E, 2]`): the mode's landing, where a mean
+    over all samples would fall between two faces or, with landings on either side, on the goal
+    itself."""
+    centre = landings[:, 0] if centre is None else centre
+    near = jnp.linalg.norm(landings - centre[:, None], axis=-1) <= radius             # [E, m]
     w = jnp.where(near, weights, 0.0)
     return jnp.sum(w[..., None] * landings, -2) / jnp.sum(w, -1, keepdims=True)
 
@@ -203,7 +205,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     of the winning kind; with `design.vote_pool` too, the share drawn is compared with the mean
     vote over the frames so far (every frame's samples pooled), not with the frame's own; with
     `design.medoid` the plan is the sample whose path lies nearest the samples' mean path
-    (`medoid_plan`)."""
+    (`medoid_plan`), its first landing, with `design.landing_mode_radius` r too, the mean of
+    those within r of its own."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -231,8 +234,10 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
                 pooled = (c.votes + votes) / (c.k + 1.0) if design.vote_pool else votes
                 raw = vote_plan(samples, w, c.vote, design.sampled_vote, votes=pooled)
             if design.shifts == 2 and design.landing_mode_radius > 0:
+                # With the medoid, the mean landing of the samples near the medoid's.
+                centre = raw[:, 1:3] if design.medoid else None
                 raw = raw.at[:, 1:3].set(mode_landing(samples[..., 1:3], w,
-                                                      design.landing_mode_radius))
+                                                      design.landing_mode_radius, centre))
         else:
             raw = shifts.decode(agent.act(agent_state, hist, key), design.asinh_scale, xp=jnp)
         if design.shifts == 1:
