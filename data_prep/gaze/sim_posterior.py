@@ -131,6 +131,22 @@ def _target_prior(ses: Session, speaker):
     return w / w.sum(-1, keepdims=True)
 
 
+def _summary(log_w, cond, cond_var, rng):
+    """From the samples' log weights `[B, M]` and their paths' conditional means and variances
+    `[B, M, F, 2]`: `(weights [B, M], posterior mean [B, F, 2], variance [B, F, 2], the most
+    typical sample [B], a sample drawn by weight [B])`. The most typical is the plausible one
+    (weight ≥ `PLAUSIBLE` × the largest) nearest the mean: a fixed path's expected squared
+    error is its distance to the mean plus the posterior's variance."""
+    w = np.exp(log_w - log_w.max(1, keepdims=True))
+    w /= w.sum(1, keepdims=True)
+    mean = np.einsum("bm,bmfa->bfa", w, cond)
+    var = np.einsum("bm,bmfa->bfa", w, (cond - mean[:, None]) ** 2 + cond_var)
+    far = np.sum((cond - mean[:, None]) ** 2, (2, 3))
+    typical = np.argmin(np.where(w >= PLAUSIBLE * w.max(1, keepdims=True), far, np.inf), 1)
+    drawn = (rng.random((len(w), 1)) > np.cumsum(w, 1)).sum(1).clip(0, w.shape[1] - 1)
+    return w, mean, var, typical, drawn
+
+
 @dataclasses.dataclass(frozen=True)
 class Posterior:
     """Of the head on frames 0..49 of `B` episodes, all `[B, 50, 2]` (rad) but `ess [B]`: the
@@ -216,20 +232,12 @@ def posterior(ses: Session, start_frames, obs_prev, obs0, goal, rng, m):
     var = np.einsum("bmk,bmka->bma", a49 ** 2, sd ** 2) + sd_noise ** 2       # [B, M, 2]
     resid = g_clean[:, None] - mean[:, :, -1]
     log_w += -0.5 * np.sum(resid ** 2 / var + np.log(var), -1)
-    w = np.exp(log_w - log_w.max(1, keepdims=True))
-    w /= w.sum(1, keepdims=True)
     cov = np.einsum("bmfk,bmk,bmka->bmfa", coef, a49, sd ** 2)               # [B, M, F, 2]
     cond = mean + cov * (resid / var)[:, :, None]
     cond_var = np.einsum("bmfk,bmka->bmfa", coef ** 2, sd ** 2) - cov ** 2 / var[:, :, None]
-    post_mean = np.einsum("bm,bmfa->bfa", w, cond)
-    post_var = np.einsum("bm,bmfa->bfa", w, (cond - post_mean[:, None]) ** 2 + cond_var)
+    w, post_mean, post_var, typical, pick_m = _summary(log_w, cond, cond_var, rng)
     rows = np.arange(b)
-    # The most typical human path: the plausible sample nearest the mean (a fixed path's
-    # expected squared error is its distance to the mean plus the posterior's variance).
-    far = np.sum((cond - post_mean[:, None]) ** 2, (2, 3))
-    typical = np.argmin(np.where(w >= PLAUSIBLE * w.max(1, keepdims=True), far, np.inf), 1)
-    # One draw: a sample by its weight, its jitter drawn given the goal (pathwise update).
-    pick_m = (rng.random((b, 1)) > np.cumsum(w, 1)).sum(1).clip(0, m - 1)
+    # The draw's jitter drawn given the goal (pathwise update).
     jit = rng.standard_normal((b, kk, 2)) * sd[rows, pick_m]
     eps_goal = sd_noise * rng.standard_normal((b, 2))
     a = a49[rows, pick_m]                                                     # [B, K]
@@ -380,20 +388,14 @@ def causal_posterior(ses: Session, start_frames, obs_prev, obs0, goal, k: int, r
     alpha = np.linalg.solve(c_oo, resid[..., None])[..., 0]
     _, logdet = np.linalg.slogdet(c_oo)
     log_w += -0.5 * np.sum(np.sum(resid * alpha, -1) + logdet, -1)
-    w = np.exp(log_w - log_w.max(1, keepdims=True))
-    w /= w.sum(1, keepdims=True)
     c_po = np.einsum("bmpk,bmka,bmok->bmapo", c_p, sd2, c_o)                 # [B, M, 2, P, 3]
     cond = mean[:, :, 3:] + np.einsum("bmapo,bmao->bmpa", c_po, alpha)      # [B, M, P, 2]
     gain = np.linalg.solve(c_oo[:, :, :, None], c_po[..., None])[..., 0]      # [B, M, 2, P, 3]
     cond_var = (np.einsum("bmpk,bmka->bmpa", c_p ** 2, sd2)
                 - np.einsum("bmapo,bmapo->bmpa", c_po, gain))
-    post = np.einsum("bm,bmpa->bpa", w, cond)
-    var = np.einsum("bm,bmpa->bpa", w, (cond - post[:, None]) ** 2 + cond_var)
+    w, post, var, typical, pick = _summary(log_w, cond, cond_var, rng)
     rows = np.arange(b)
-    far = np.sum((cond - post[:, None]) ** 2, (2, 3))
-    typical = np.argmin(np.where(w >= PLAUSIBLE * w.max(1, keepdims=True), far, np.inf), 1)
-    # One draw: a sample by its weight, its jitter drawn given the three frames (pathwise).
-    pick = (rng.random((b, 1)) > np.cumsum(w, 1)).sum(1).clip(0, m - 1)
+    # The draw's jitter drawn given the three frames (pathwise update).
     s2 = sd2[rows, pick]                                                     # [B, K, 2]
     jit = rng.standard_normal(s2.shape) * np.sqrt(s2)
     a_o = c_o[rows, pick]                                                    # [B, 3, K]
