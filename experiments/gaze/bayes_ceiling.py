@@ -36,7 +36,7 @@ from data_prep.gaze import simulator
 from data_prep.gaze.sim_posterior import Session, causal_posterior, posterior
 from data_prep.gaze.windows import make_episodes
 from ibc_jax.io import atomic_write
-from ibc_jax.tasks.gaze import baselines, evaluation, primitives
+from ibc_jax.tasks.gaze import evaluation, primitives
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, Episodes
 
 FOLDS = {0: ("s01", "s04", "s06"), 1: ("s02", "s05")}  # what paper_2fold holds out
@@ -224,16 +224,8 @@ def causal_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 8) -> di
 
 
 # Each computed frame stands for the frames up to the next (frames 0 and 49: themselves), so
-# the R² on them estimates the R² on every frame (`weighted_r2`; checked on the other rows).
+# the R² on them estimates the R² on every frame (checked on the other rows).
 FRAME_WEIGHTS = np.array([1.0, *[4.0] * len(CAUSAL_FRAMES), 1.0])
-
-
-def weighted_r2(pred, true, weights):
-    """`metrics.r2` with per-frame `weights [F]`: pooled, on displacements from `true[:, 0]`."""
-    d_true, d_pred = true - true[:, :1], pred - true[:, :1]
-    w = np.broadcast_to(weights, d_true.shape)
-    mean = np.sum(w * d_true) / np.sum(w)
-    return float(1.0 - np.sum(w * (d_pred - d_true) ** 2) / np.sum(w * (d_true - mean) ** 2))
 
 
 def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4) -> dict:
@@ -277,7 +269,7 @@ def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
     paths = causal_paths(ses, eps, rng, m)
     full = ceiling_paths(ses, eps, rng, m)
     full.update(open_loop_paths(ses, eps, rng, m))
-    full.update({k: baselines.BASELINES[k](eps.fac) for k in ("ramp", "min_jerk")})
+    full.update(evaluation.baseline_paths(eps, ("ramp", "min_jerk")))
     true = eps.fac[:, frames]
     cal = float(np.sum((true - paths["causal posterior mean"])[:, 1:-1] ** 2)
                 / np.sum(paths["var"][:, 1:-1]))
@@ -289,8 +281,7 @@ def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
             if k in COLUMNS}
         out.append({"fold": fold, "session": name, "facilitator_type": ft, "row": row,
                     "episodes": len(eps), "frames": frames.tolist(),
-                    "r2_pitch": weighted_r2(pred[..., 1], true[..., 1], FRAME_WEIGHTS),
-                    "r2_yaw": weighted_r2(pred[..., 0], true[..., 0], FRAME_WEIGHTS), **every,
+                    **evaluation.r2_on_frames(pred, true, FRAME_WEIGHTS), **every,
                     "calibration": cal,
                     "ess_median": float(np.median(paths["ess"][:, 1:-1])),
                     "ess_p05": float(np.percentile(paths["ess"][:, 1:-1], 5)),
@@ -299,30 +290,31 @@ def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
     return out
 
 
-FLAGS = flags.FLAGS
-flags.DEFINE_integer("num_samples", 2048, "Monte Carlo samples per episode in each half")
-flags.DEFINE_integer("max_episodes", 0, "episodes per session (evenly spaced); 0 = all")
-flags.DEFINE_bool("causal", False, "the causal posterior (what a policy can know) on frames "
-                  "0, 4, ..., 48, 49 beside the privileged one, instead of the privileged one "
-                  "on every frame")
-flags.DEFINE_integer("seed", 0, "Monte Carlo seed")
-flags.DEFINE_string("out", None, "directory for rows.jsonl and table.md (default: "
-                    "experiments/results/gaze_study_motion/bayes_ceiling[_causal])")
+def define_flags() -> None:
+    flags.DEFINE_integer("num_samples", 2048, "Monte Carlo samples per episode in each half")
+    flags.DEFINE_integer("max_episodes", 0, "episodes per session (evenly spaced); 0 = all")
+    flags.DEFINE_bool("causal", False, "the causal posterior (what a policy can know) on frames "
+                      "0, 4, ..., 48, 49 beside the privileged one, instead of the privileged "
+                      "one on every frame")
+    flags.DEFINE_integer("seed", 0, "Monte Carlo seed")
+    flags.DEFINE_string("out", None, "directory for rows.jsonl and table.md (default: "
+                        "experiments/results/gaze_study_motion/bayes_ceiling[_causal])")
 
 
 def main(argv):
     del argv
-    rng = np.random.default_rng(FLAGS.seed)
-    out = FLAGS.out or ("experiments/results/gaze_study_motion/bayes_ceiling"
-                        + ("_causal" if FLAGS.causal else ""))
-    make_rows = causal_session_rows if FLAGS.causal else session_rows
+    f = flags.FLAGS
+    rng = np.random.default_rng(f.seed)
+    out = f.out or ("experiments/results/gaze_study_motion/bayes_ceiling"
+                    + ("_causal" if f.causal else ""))
+    make_rows = causal_session_rows if f.causal else session_rows
     rows = []
     for fold in FOLDS:
         for name, ft, ses, eps in held_out(fold):
-            if FLAGS.max_episodes:
+            if f.max_episodes:
                 eps = eps.take(np.unique(np.linspace(0, len(eps) - 1,
-                                                     FLAGS.max_episodes).astype(int)))
-            new = make_rows(name, ft, fold, ses, eps, rng, FLAGS.num_samples)
+                                                     f.max_episodes).astype(int)))
+            new = make_rows(name, ft, fold, ses, eps, rng, f.num_samples)
             rows += new
             print(f"fold {fold} {name}: {len(eps)} episodes, {new[0]['row']} R² "
                   f"{new[0]['r2_pitch']:.3f} / {new[0]['r2_yaw']:.3f}, calibration "
@@ -336,4 +328,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    define_flags()
     app.run(main)

@@ -144,3 +144,14 @@ def test_sparc_joined_is_the_whole_profile():
     # Longer joined profiles reach far more negative values than per-episode SPARC.
     per = np.mean(sparc_axes(traj, 30.0)[0])
     assert yaw < per - 2
+
+
+def test_weighted_r2_is_r2_with_frames_repeated():
+    """Weights of ones give the plain R²; an integer weight counts a frame that many times."""
+    rng = np.random.default_rng(0)
+    true = np.cumsum(rng.normal(size=(6, 5)), 1)
+    pred = true + 0.3 * rng.normal(size=true.shape)
+    assert r2(pred, true, np.ones(5)) == pytest.approx(r2(pred, true))
+    w = np.array([1, 3, 1, 2, 1])
+    rep = np.repeat(np.arange(5), w)
+    assert r2(pred, true, w) == pytest.approx(r2(pred[:, rep], true[:, rep]))

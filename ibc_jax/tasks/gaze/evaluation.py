@@ -34,7 +34,19 @@ def score(pred: np.ndarray, eps: Episodes) -> dict:
 
 def baseline_rows(eps: Episodes, names=baselines.REPORTED) -> dict[str, dict]:
     """`{name: score(...)}` of the scripted baselines `names` on `eps`."""
-    return {name: score(baselines.BASELINES[name](eps.fac), eps) for name in names}
+    return {name: score(path, eps) for name, path in baseline_paths(eps, names).items()}
+
+
+def baseline_paths(eps: Episodes, names=baselines.REPORTED) -> dict[str, np.ndarray]:
+    """`{name: [E, 50, 2]}` the scripted baselines' trajectories on `eps` (rad)."""
+    return {name: baselines.BASELINES[name](eps.fac) for name in names}
+
+
+def r2_on_frames(pred: np.ndarray, true: np.ndarray, weights) -> dict:
+    """`{"r2_pitch", "r2_yaw"}` of `pred` against `true` (`[E, F, 2]` rad, on F frames of the
+    episodes, the first frame 0) with per-frame `weights [F]` (`metrics.r2`)."""
+    return {"r2_pitch": metrics.r2(pred[..., 1], true[..., 1], weights),
+            "r2_yaw": metrics.r2(pred[..., 0], true[..., 0], weights)}
 
 
 def rollout_agent(agent, state, params: GazeParams, eps: Episodes, seed: int,

@@ -59,13 +59,18 @@ def asm_reached(traj: np.ndarray, goal: np.ndarray, threshold: float = SUCCESS_R
     return float(np.mean(d.min(axis=1) <= threshold))
 
 
-def r2(pred: np.ndarray, true: np.ndarray) -> float:
-    """`pred`, `true` `[E, K]` one axis; pooled R² of displacements from `true[:, 0]`."""
+def r2(pred: np.ndarray, true: np.ndarray, weights=None) -> float:
+    """`pred`, `true` `[E, K]` one axis; pooled R² of displacements from `true[:, 0]`;
+    `weights [K]`: per-frame weights (e.g. frames kept from a longer episode, each standing for
+    those up to the next)."""
     pred, true = np.asarray(pred, float), np.asarray(true, float)
     d_true = true - true[:, :1]
     d_pred = pred - true[:, :1]
-    ss_res = np.sum((d_pred - d_true) ** 2)
-    ss_tot = np.sum((d_true - d_true.mean()) ** 2)
+    w = np.ones_like(d_true) if weights is None else np.broadcast_to(
+        np.asarray(weights, float), d_true.shape)
+    mean = np.sum(w * d_true) / np.sum(w)
+    ss_res = np.sum(w * (d_pred - d_true) ** 2)
+    ss_tot = np.sum(w * (d_true - mean) ** 2)
     return float(1.0 - ss_res / ss_tot) if ss_tot > 0 else float("nan")
 
 
