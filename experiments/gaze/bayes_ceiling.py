@@ -30,12 +30,14 @@ import json
 import os
 
 import numpy as np
-from absl import app, flags
+from absl import flags
 
 from data_prep.gaze import simulator
 from data_prep.gaze.sim_posterior import Session, causal_posterior, posterior
 from data_prep.gaze.windows import make_episodes
-from ibc_jax.io import atomic_write
+from ibc_jax import cli
+from ibc_jax.errors import UserError
+from ibc_jax.io import atomic_write, check_writable
 from ibc_jax.tasks.gaze import evaluation, primitives
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, Episodes
 
@@ -301,12 +303,21 @@ def define_flags() -> None:
                         "experiments/results/gaze_study_motion/bayes_ceiling[_causal])")
 
 
+def check_settings(num_samples, max_episodes) -> None:
+    """`UserError` naming the first bad flag: `num_samples` an integer >= 2 (two halves are
+    compared), `max_episodes` an integer >= 0."""
+    for name, value, least in (("num_samples", num_samples, 2), ("max_episodes", max_episodes, 0)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise UserError(f"--{name} must be an integer >= {least}, got {value!r}")
+
+
 def main(argv):
     del argv
     f = flags.FLAGS
+    check_settings(f.num_samples, f.max_episodes)
+    out = check_writable(f.out or ("experiments/results/gaze_study_motion/bayes_ceiling"
+                                   + ("_causal" if f.causal else "")), "--out")
     rng = np.random.default_rng(f.seed)
-    out = f.out or ("experiments/results/gaze_study_motion/bayes_ceiling"
-                    + ("_causal" if f.causal else ""))
     make_rows = causal_session_rows if f.causal else session_rows
     rows = []
     for fold in FOLDS:
@@ -320,7 +331,6 @@ def main(argv):
                   f"{new[0]['r2_pitch']:.3f} / {new[0]['r2_yaw']:.3f}, calibration "
                   f"{new[0]['calibration']:.3f}", flush=True)
     text = table(averaged(rows))
-    os.makedirs(out, exist_ok=True)
     atomic_write(os.path.join(out, "rows.jsonl"),
                  lambda f: f.writelines(json.dumps(r) + "\n" for r in rows))
     atomic_write(os.path.join(out, "table.md"), lambda f: f.write(text))
@@ -329,4 +339,4 @@ def main(argv):
 
 if __name__ == "__main__":
     define_flags()
-    app.run(main)
+    cli.run(main)

@@ -3,11 +3,13 @@
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from data_prep.gaze import sim_posterior as sp
 from data_prep.gaze import simulator
 from data_prep.gaze.windows import make_episodes
 from experiments.gaze import bayes_ceiling as bc
+from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze import evaluation
 
 
@@ -67,3 +69,11 @@ def test_the_nearest_single_shift_is_the_one_the_mean_is():
     errors = {o: np.sum((shift(o) - mean[1, :, 0]) ** 2) for o in range(50 - int(dur))}
     np.testing.assert_allclose(got[1, :, 0], shift(min(errors, key=errors.get)), atol=1e-12)
     assert np.all(got[..., 1] == 0.0)
+
+
+@pytest.mark.parametrize("samples,episodes,flag", [(1, 0, "num_samples"), (64, -1, "max_episodes"),
+                                                   (True, 0, "num_samples")])
+def test_bad_settings_are_refused_naming_the_flag(samples, episodes, flag):
+    with pytest.raises(UserError, match=f"--{flag}"):
+        bc.check_settings(samples, episodes)
+    bc.check_settings(64, 0)
