@@ -115,6 +115,13 @@ EXECUTIONS = {
     "shift_frame_flight_medoid_mode": dict(replan="frame", micro_motion=0.003,
                                            continue_start=True, end_in_flight=True, medoid=True,
                                            landing_mode_radius=0.15),
+    # ... the onsets averaged over the frames' plans (memory μ per frame), not the frame's own.
+    "shift_frame_flight_medoid_mode_memory50": dict(
+        replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
+        landing_mode_radius=0.15, onset_memory=0.5),
+    "shift_frame_flight_medoid_mode_memory80": dict(
+        replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
+        landing_mode_radius=0.15, onset_memory=0.8),
 }
 PARTS = {"action": ACTIONS, "cues": CUES, "sampler": SAMPLERS, "inference": INFERENCES,
          "execution": EXECUTIONS}
@@ -159,6 +166,13 @@ DESIGNS = {
     # ... with the first landing averaged over the samples near the medoid's.
     "decisive_medoid_mode": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                    "near_expert", "mean64", "shift_frame_flight_medoid_mode"),
+    # ... with the onsets averaged over the frames' plans (μ = 0.5 and 0.8 per frame).
+    "decisive_medoid_memory50": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                       "near_expert", "mean64",
+                                       "shift_frame_flight_medoid_mode_memory50"),
+    "decisive_medoid_memory80": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                       "near_expert", "mean64",
+                                       "shift_frame_flight_medoid_mode_memory80"),
 }
 # Where a one-change ablation swaps two parts at once because the first alone is not a
 # design: without chunks there are no 4 steps per plan to execute; without the start-velocity

@@ -1,5 +1,6 @@
 """The gaze runs' report: a summary table (every policy, the scripted baselines and the human,
-averaged over facilitator labels and folds: ASM, R², SPARC and the human-likeness figures) and
+averaged over facilitator labels and folds: ASM, R², SPARC, the human-likeness figures and the
+timing error of the shifts) and
 the paper's three tables per label (ASM; R² pitch / yaw; SPARC pitch / yaw), as Markdown and
 CSV, with trajectory plots; `write_report` writes them all (used by `run.py` and
 `make_tables.py`).
@@ -41,7 +42,7 @@ KEYS = ("asm", "asm_reached", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw",
         "final_distance", "dwell_w1_s", "shift_amp_w1_rad", "dwell_median_s",
         "dwell_median_s_human", "shift_amp_median_rad", "shift_amp_median_rad_human",
         "shifts_per_episode", "shifts_per_episode_human", "speaker_gaze", "speaker_gaze_human",
-        "train_s", "eval_s")
+        "timing_mae_frames", "timing_constant_mae_frames", "train_s", "eval_s")
 
 
 def policies_of(rows: list[dict]) -> list[tuple[str, str]]:
@@ -120,10 +121,10 @@ def summary_table(rows: list[dict]) -> str:
     md = io.StringIO()
     md.write("| policy | ASM | " + ("ASM per fold (min–max) | " if spread else "") +
              "R² pitch / yaw | SPARC pitch / yaw | shifts / episode | dwell median (s) | "
-             "dwell W1 (s) | shift amp. W1 (rad) | looks at speaker | episodes | train s | "
-             "eval s |\n")
+             "dwell W1 (s) | shift amp. W1 (rad) | timing MAE (frames) | looks at speaker | "
+             "episodes | train s | eval s |\n")
     md.write("|---|---|" + ("---|" if spread else "") + "---|---|---|---|---|---|---|---|---|"
-             "---|\n")
+             "---|---|\n")
     for d, a in pol:
         v = agg[(d, a, "average")]
         g = lambda k, nd=2, v=v: _f(v.get(k), nd)
@@ -131,20 +132,21 @@ def summary_table(rows: list[dict]) -> str:
                  (f"{g('asm_fold_min')}–{g('asm_fold_max')} | " if spread else "") +
                  f"{g('r2_pitch')} / {g('r2_yaw')} | {g('sparc_pitch')} / {g('sparc_yaw')} | "
                  f"{g('shifts_per_episode')} | {g('dwell_median_s')} | {g('dwell_w1_s')} | "
-                 f"{g('shift_amp_w1_rad')} | {g('speaker_gaze')} | {v['num_episodes']} | "
+                 f"{g('shift_amp_w1_rad')} | {g('timing_mae_frames', 1)} | "
+                 f"{g('speaker_gaze')} | {v['num_episodes']} | "
                  f"{g('train_s', 0)} | {g('eval_s', 0)} |\n")
     if pol:
         v = agg[(pol[0][0], pol[0][1], "average")]
         g = lambda k, nd=2: _f(v.get(k), nd)
         md.write("| human | 1.00 | " + ("| " if spread else "") +
                  f"1.00 / 1.00 | {g('sparc_pitch_human')} / {g('sparc_yaw_human')} | "
-                 f"{g('shifts_per_episode_human')} | {g('dwell_median_s_human')} | 0 | 0 | "
+                 f"{g('shifts_per_episode_human')} | {g('dwell_median_s_human')} | 0 | 0 | 0 | "
                  f"{g('speaker_gaze_human')} | {v['num_episodes']} | | |\n")
     if is_simulated(rows):
         for i, a in enumerate(AGENTS):
             (rp, ry) = PUBLISHED["r2"]["average"][i]
             md.write(f"| {a.upper()} (published) | {PUBLISHED['asm']['average'][i]:.2f} | " +
-                     ("| " if spread else "") + f"{rp:.2f} / {ry:.2f} | | | | | | | | | |\n")
+                     ("| " if spread else "") + f"{rp:.2f} / {ry:.2f} | | | | | | | | | | |\n")
     return md.getvalue()
 
 
@@ -207,6 +209,12 @@ def make_tables(rows: list[dict]) -> tuple[str, str]:
         for d in designs) + ".\n\n")
     md.write("### Summary (averaged over facilitator labels and folds)\n\n")
     md.write(summary_table(rows))
+    constant = _nanmean([_value(r, "timing_constant_mae_frames") for r in rows
+                         if r["design"] != "scripted"])
+    if np.isfinite(constant):
+        md.write(f"\nTiming MAE: the frames by which a policy's half-way crossing of start → goal "
+                 f"misses the human's (goals ≥ 0.15 rad away); one on the human's median frame, "
+                 f"knowing nothing of when, misses by {constant:.1f}.\n")
     if not published:
         md.write("\nA corpus of your own recordings: no published figures beside it; "
                  "'episodes' is the number of held-out episodes each figure rests on.\n")

@@ -11,6 +11,8 @@ those. `--table`: only print the
 table of existing rows files. One line per (design, agent, fold), averaged over facilitator
 labels: ASM, ASM reached, R² pitch / yaw, per-episode SPARC pitch / yaw with the human's, SPARC
 of the joined profiles (yaw), dwell-time and shift-amplitude Wasserstein-1, shifts per episode,
+the timing error of the shifts (the frames by which the half-way crossing of start → goal misses
+the human's, beside a constant crossing's: `metrics.timing_error`),
 the fraction of participant-speech frames spent looking at a speaker (the human's in the last
 line), train and evaluation seconds (summed over labels).
 """
@@ -30,7 +32,8 @@ from ibc_jax.errors import UserError
 
 COLUMNS = (("asm", 2), ("asm_reached", 2), ("r2_pitch", 2), ("r2_yaw", 2), ("sparc_pitch", 2),
            ("sparc_yaw", 2), ("sparc_joined_yaw", 1), ("dwell_w1_s", 2),
-           ("shift_amp_w1_rad", 2), ("shifts_per_episode", 1), ("speaker_gaze", 2))
+           ("shift_amp_w1_rad", 2), ("shifts_per_episode", 1), ("timing_mae_frames", 1),
+           ("timing_constant_mae_frames", 1), ("speaker_gaze", 2))
 SUMMED = ("train_s", "eval_s")
 
 
@@ -75,8 +78,8 @@ def markdown(rows: list[dict]) -> str:
     s = summarise(rows)
     lines = ["| design | agent | fold | ASM | reached | R² pitch | R² yaw | SPARC pitch (human) | "
              "SPARC yaw (human) | SPARC joined yaw | dwell W1 s | shift W1 rad | shifts/ep | "
-             "looks at speaker | train s | eval s |",
-             "|" + "---|" * 16]
+             "timing MAE frames (constant's) | looks at speaker | train s | eval s |",
+             "|" + "---|" * 17]
     for (d, a, fold), v in s.items():
         lines.append(
             f"| {d} | {a.upper()} | {fold} | {_f(v['asm'], 2)} | {_f(v['asm_reached'], 2)} | "
@@ -84,14 +87,15 @@ def markdown(rows: list[dict]) -> str:
             f"({_f(v['sparc_pitch_human'], 2)}) | {_f(v['sparc_yaw'], 2)} "
             f"({_f(v['sparc_yaw_human'], 2)}) | {_f(v['sparc_joined_yaw'], 1)} | "
             f"{_f(v['dwell_w1_s'], 2)} | {_f(v['shift_amp_w1_rad'], 2)} | "
-            f"{_f(v['shifts_per_episode'], 1)} | {_f(v['speaker_gaze'], 2)} | "
+            f"{_f(v['shifts_per_episode'], 1)} | {_f(v['timing_mae_frames'], 1)} "
+            f"({_f(v['timing_constant_mae_frames'], 1)}) | {_f(v['speaker_gaze'], 2)} | "
             f"{v['train_s']:.0f} | {v['eval_s']:.0f} |")
     for fold in sorted({k[2] for k in s}):
         h = [v for k, v in s.items() if k[2] == fold]
         m = lambda key, h=h: float(np.nanmean([v[key] for v in h]))
         lines.append(f"| human | | {fold} | 1 | 1 | 1 | 1 | {_f(m('sparc_pitch_human'), 2)} | "
                      f"{_f(m('sparc_yaw_human'), 2)} | {_f(m('sparc_joined_yaw_human'), 1)} | "
-                     f"0 | 0 | {_f(m('shifts_per_episode_human'), 1)} | "
+                     f"0 | 0 | {_f(m('shifts_per_episode_human'), 1)} | 0 | "
                      f"{_f(m('speaker_gaze_human'), 2)} | | |")
     return "\n".join(lines) + "\n"
 

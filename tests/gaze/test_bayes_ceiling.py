@@ -16,7 +16,7 @@ from ibc_jax.tasks.gaze import evaluation
 def test_the_posterior_mean_bounds_every_path_on_a_session():
     """On a short session's episodes the posterior mean scores above the most typical and the
     re-drawn human path and above the ramp; the drawn path shifts about as often as the human;
-    the human's error is about the posterior's own variance."""
+    the human's error is about the posterior's own variance; the typical path times its shifts."""
     cfg = simulator.SimConfig(num_people=6, num_frames=9000, facilitator_type="teacher")
     table, _ = simulator.simulate_session(cfg, seed=11)
     eps, _ = make_episodes(table, stride=10)
@@ -34,6 +34,11 @@ def test_the_posterior_mean_bounds_every_path_on_a_session():
         assert best > ramp[axis] + 0.03
     assert abs(r2["re-drawn human"]["shifts_per_episode"] - human["shifts_per_episode"]) < 0.25
     assert 0.6 < bc.calibration(paths, eps) < 1.6
+    # The posterior knows when: its typical path's half-way crossings miss the human's by far
+    # fewer frames than a crossing on the human's median frame (the human's own miss by none).
+    assert human["timing_mae_frames"] == 0 and human["timing_episodes"] > 20
+    assert (r2["most typical human path"]["timing_mae_frames"]
+            < 0.85 * r2["most typical human path"]["timing_constant_mae_frames"])
     assert r2["best single shift"]["asm"] == 1.0 and r2["best single shift"]["shifts_per_episode"] < 1.01
     np.testing.assert_array_equal(paths["posterior mean"][:, 0], eps.fac[:, 0])
     np.testing.assert_array_equal(paths["posterior mean"][:, -1], eps.goal)

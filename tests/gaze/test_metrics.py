@@ -1,7 +1,16 @@
 import numpy as np
 import pytest
 
-from ibc_jax.tasks.gaze.metrics import asm, asm_reached, evaluate, r2, sparc, sparc_axes
+from ibc_jax.tasks.gaze.metrics import (
+    asm,
+    asm_reached,
+    crossing_frame,
+    evaluate,
+    r2,
+    sparc,
+    sparc_axes,
+    timing_error,
+)
 
 
 def test_asm_threshold_inclusive():
@@ -155,3 +164,43 @@ def test_weighted_r2_is_r2_with_frames_repeated():
     w = np.array([1, 3, 1, 2, 1])
     rep = np.repeat(np.arange(5), w)
     assert r2(pred, true, w) == pytest.approx(r2(pred[:, rep], true[:, rep]))
+
+
+def test_crossing_frame_on_a_ramp_a_step_and_a_path_that_never_arrives():
+    k = np.arange(50)
+    traj = np.zeros((4, 50, 2))
+    goal = np.array([[0.49, 0.0], [0.0, -0.3], [0.4, 0.3], [0.0, 0.0]])
+    traj[0, :, 0] = 0.01 * k                       # a ramp: half of 0.49 rad after 24.5 frames
+    traj[1, 10:, 1] = -0.3                         # a step on frame 10
+    traj[2, :, :] = 0.2 * np.array([0.4, 0.3])     # holds 0.2 of the way from frame 0 on
+    traj[2, 0] = 0.0
+    # The fourth episode's goal is its start: nothing to cross.
+    assert crossing_frame(traj, goal).tolist() == [25, 10, 50, 50]
+    assert crossing_frame(traj, goal, fraction=0.1).tolist() == [5, 10, 1, 50]
+    # Sideways motion does not count: only the projection on start → goal.
+    side = np.zeros((1, 50, 2))
+    side[0, 5:, 1] = 1.0
+    assert crossing_frame(side, np.array([[1.0, 0.0]])).tolist() == [50]
+
+
+def test_timing_error_against_hand_counted_crossings():
+    rng = np.random.default_rng(0)
+    e, k = 40, 50
+    onset = rng.integers(5, 40, e)
+    goal = np.column_stack([rng.uniform(0.2, 0.8, e), np.zeros(e)])
+    goal[-5:] = 0.05                                # too small a shift: not scored
+    true = np.zeros((e, k, 2))
+    pred = np.zeros((e, k, 2))
+    late = onset + 3
+    for i in range(e):
+        true[i, onset[i]:] = goal[i]
+        pred[i, late[i]:] = goal[i]
+    pred[:, 0] += 0.01                              # a policy's own frame 0 is not its start
+    out = timing_error(pred, true, goal)
+    kept = onset[:-5]
+    assert out["episodes"] == e - 5
+    assert out["mae_frames"] == pytest.approx(3.0) and out["bias_frames"] == pytest.approx(3.0)
+    assert out["constant_mae_frames"] == pytest.approx(np.mean(np.abs(kept - np.median(kept))))
+    assert out["correlation"] == pytest.approx(1.0)
+    none = timing_error(pred, true, goal, min_amplitude=10.0)
+    assert none["episodes"] == 0 and np.isnan(none["mae_frames"])

@@ -125,3 +125,26 @@ def test_write_report_refuses_a_directory_holding_other_files(tmp_path):
     with pytest.raises(FileSystemError, match=r"holds \['notes.md'\]"):
         write_report(_rows_with_rollouts(tmp_path), str(tmp_path / "results"))
     assert os.listdir(tmp_path / "results") == ["notes.md"]
+
+
+def test_the_summary_shows_the_timing_error_and_the_constant_crossing_beside_it():
+    rows = [dict(row("ibc", "teacher", 0, 1.0), timing_mae_frames=11.0,
+                 timing_constant_mae_frames=12.0),
+            dict(row("ibc", "teacher", 1, 1.0), timing_mae_frames=9.0,
+                 timing_constant_mae_frames=13.0),
+            row("ramp", "teacher", 0, 1.0, design="scripted")]
+    md, _ = make_tables(rows)
+    lines = md.splitlines()
+    header = next(ln for ln in lines if ln.startswith("| policy |"))
+    cols = [c.strip() for c in header.strip("|").split("|")]
+    ibc = next(ln for ln in lines if ln.startswith("| IBC paper |"))
+    human = next(ln for ln in lines if ln.startswith("| human |"))
+    for line in (ibc, human):
+        assert len(line.strip("|").split("|")) == len(cols)
+    at = cols.index("timing MAE (frames)")
+    assert ibc.strip("|").split("|")[at].strip() == "10.0"
+    assert human.strip("|").split("|")[at].strip() == "0"
+    assert "knowing nothing of when, misses by 12.5." in md
+    # Rows made before the timing error: a dash, and no constant line.
+    md_old, _ = make_tables([row("ibc", "teacher", 0, 1.0)])
+    assert "misses by" not in md_old

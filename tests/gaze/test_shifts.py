@@ -541,3 +541,60 @@ def test_the_mode_landing_around_a_centre_averages_the_landings_near_it():
     np.testing.assert_allclose(mode_landing(landings, w, 0.15, jnp.asarray([[0.55, 0.0]])),
                                [[0.55, 0.0]], atol=1e-6)                  # the three near it
     np.testing.assert_allclose(mode_landing(landings, w, 0.15), [[0.0, 0.0]], atol=1e-6)
+
+
+class FlickerOnsetAgent:
+    """One shift to the goal whose absolute onset flickers with the frame: T1 = 10 on even
+    frames, 30 on odd ones (a noisy estimate of the same onset)."""
+
+    config = SimpleNamespace(inference=None)
+
+    def __init__(self, design):
+        self.design = design
+
+    def act(self, state, hist, key):
+        k = jnp.round(49.0 * (1.0 - self.design.layout.latest(hist, "time_to_go")))  # [E, 1]
+        t1 = jnp.where(k % 2 == 0, 10.0, 30.0)
+        return shifts.encode(t1 - k, self.design.asinh_scale, xp=jnp)
+
+
+def hand_memory_launch(mu: float) -> int:
+    """The launch frame of `FlickerOnsetAgent` with the carried onset μ · carried + (1 − μ) ·
+    new (the first frame's as it is): the first k at which it is due."""
+    carried = None
+    for k in range(49):
+        new = 10.0 if k % 2 == 0 else 30.0
+        carried = new if carried is None else mu * carried + (1 - mu) * new
+        if carried <= k:
+            return k
+    raise AssertionError("never due")
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.5, 0.8])
+def test_onset_memory_averages_the_frames_onsets_before_launch(episodes, mu):
+    """Without memory the flickering plan launches the first time a frame says 'now' (frame
+    10); with memory μ the carried onset is the exponential average of the frames' (hand
+    loop: frames 18 and 20 for μ = 0.5 and 0.8), between the two estimates; the rollout equals
+    the hand loop with that onset."""
+    d = dataclasses.replace(SHIFT, shifts=1, onset_memory=mu)
+    params = GazeParams.create(episodes, np.array([[-1.5, -1.5], [1.5, 1.5]]),
+                               action_kind="setpoint", time_to_go=True, speaking=True,
+                               speech_age=True, feedback=False)
+    pred, _ = make_rollouts(lambda s: design_policy(d, FlickerOnsetAgent(d), s, FPS))(
+        None, params, jax.random.key(0))
+    launch = hand_memory_launch(mu)
+    assert launch == {0.0: 10, 0.5: 18, 0.8: 20}[mu]
+    for e in range(len(episodes)):
+        start, goal = episodes.fac[e, 0], episodes.goal[e]
+        want = hand_rollout(start, goal, (launch, goal, shifts.NONE_ONSET), d)
+        np.testing.assert_allclose(np.asarray(pred)[e], want, atol=2e-3)
+
+
+def test_onset_memory_is_a_share_of_frame_replans():
+    with pytest.raises(UserError, match="onset_memory must be a share"):
+        dataclasses.replace(SHIFT, onset_memory=1.0)
+    with pytest.raises(UserError, match="replan='frame'"):
+        dataclasses.replace(SHIFT, onset_memory=0.5, replan="event")
+    d = dataclasses.replace(SHIFT, onset_memory=0.8)
+    assert d.execution_record()["onset_memory"] == 0.8 and "memory 0.8" in d.describe()
+    assert "onset_memory" not in SHIFT.execution_record()      # old records keep their hash

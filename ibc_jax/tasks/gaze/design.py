@@ -67,7 +67,11 @@
   averages); `vote_pool` (with `sampled_vote`) — the share drawn is compared with the mean vote
   over the frames so far, every frame's samples pooled, not with the frame's own (a plan
   re-made every frame until launch would otherwise take two shifts the first time one frame's
-  noisy vote reaches the share). Open loop only
+  noisy vote reaches the share); `onset_memory` μ ∈ [0, 1) (with `replan = "frame"`) — each
+  re-plan's absolute onsets T1, T2 enter the carried plan as μ · carried + (1 − μ) · new (an
+  exponential average over the frames, the first frame's plan as it is): every frame's plan
+  targets the same human onsets, so averaging them removes the sampling noise of one frame's
+  plan, which a launch at the first frame whose onset is due would otherwise act on. Open loop only
   (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
@@ -107,7 +111,7 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
                         "continue_start", "end_in_flight", "landing_mode_radius",
-                        "landing_vote", "sampled_vote", "vote_pool", "medoid")
+                        "landing_vote", "sampled_vote", "vote_pool", "medoid", "onset_memory")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,6 +145,7 @@ class GazeDesign:
     sampled_vote: int = 0
     vote_pool: bool = False
     medoid: bool = False
+    onset_memory: float = 0.0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -207,6 +212,12 @@ class GazeDesign:
         if (self.landing_vote or self.sampled_vote) and self.landing_mode_radius:
             raise UserError("design.landing_vote and design.landing_mode_radius are two ways of "
                             "choosing the first landing: set one of them")
+        if not (np.isfinite(self.onset_memory) and 0 <= self.onset_memory < 1):
+            raise UserError(f"design.onset_memory must be a share in [0, 1), got "
+                            f"{self.onset_memory!r}")
+        if self.onset_memory and not (self.action == "shift" and self.replan == "frame"):
+            raise UserError("design.onset_memory averages the onsets of plans re-made every "
+                            "frame: it needs action='shift' and replan='frame'")
         if self.end_in_flight and self.action != "shift":
             raise UserError("design.end_in_flight is a way of executing shifts: it needs "
                             "action='shift'")
@@ -317,6 +328,9 @@ class GazeDesign:
                      f"the {self.sampled_vote} best of the winner")
         if self.medoid:
             what += "; the plan the sample whose path lies nearest the samples' mean path"
+        if self.onset_memory:
+            what += (f"; onsets averaged over the re-plans (memory {self.onset_memory:g} per "
+                     "frame)")
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

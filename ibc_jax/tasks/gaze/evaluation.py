@@ -26,10 +26,19 @@ def score(pred: np.ndarray, eps: Episodes) -> dict:
     out = metrics.evaluate(pred, eps.fac, eps.goal, eps.fps)
     speaking = None if eps.speaking is None or eps.faces is None else eps.speaking[:, :, 1:]
     out.update(metrics.human_likeness(pred, eps.fac, eps.fps, eps.faces, eps.mask, speaking))
+    out.update(timing(pred, eps.fac, eps.goal))
     out.update({"goal_distance": float(np.mean(np.linalg.norm(eps.goal - eps.fac[:, 0],
                                                               axis=-1))),
                 "fps": eps.fps})
     return out
+
+
+def timing(pred: np.ndarray, true: np.ndarray, goal: np.ndarray, fraction: float = 0.5) -> dict:
+    """`metrics.timing_error` of `pred` against `true` `[E, 50, 2]` (rad) as row fields
+    `timing_episodes`, `timing_mae_frames`, `timing_constant_mae_frames`, `timing_bias_frames`,
+    `timing_correlation`."""
+    return {f"timing_{k}": v for k, v in
+            metrics.timing_error(pred, true, goal, fraction).items()}
 
 
 def baseline_rows(eps: Episodes, names=baselines.REPORTED) -> dict[str, dict]:

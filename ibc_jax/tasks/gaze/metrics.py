@@ -29,6 +29,14 @@ by the episode's window, the same for policy and human) and the one looked-at ru
 * `speaker_gaze_fraction`: of the frames on which a participant speaks, the fraction on which
   the facilitator looks at a speaking participant — looking at seat j meaning the gaze is
   within `LOOK_TOLERANCE` rad of the direction of j's face (the nearest such seat).
+
+Timing (what R² of a decisive shift hinges on):
+
+* `crossing_frame`: the first frame on which a path has covered a fraction q of its episode's
+  start → goal displacement (its projection on it); `timing_error`: the mean |frame error| of
+  a policy's crossings against the human's, beside a constant crossing's (the human's median,
+  a policy that knows nothing of *when*), on the episodes whose goal is at least
+  `TIMING_MIN_AMPLITUDE` from the start.
 """
 
 from __future__ import annotations
@@ -44,6 +52,8 @@ SHIFT_SPEED = 0.5      # rad/s
 # mean error on Gaze360, below half of the 30° between neighbouring faces seen by a six-person
 # circle's facilitator, so two faces' regions never overlap.
 LOOK_TOLERANCE = 0.25  # rad
+# Timing is scored where there is a shift to time: a goal 0.15 rad (8.6°) or more from the start.
+TIMING_MIN_AMPLITUDE = 0.15  # rad
 
 
 def asm(final: np.ndarray, goal: np.ndarray, threshold: float = SUCCESS_RAD) -> float:
@@ -72,6 +82,41 @@ def r2(pred: np.ndarray, true: np.ndarray, weights=None) -> float:
     ss_res = np.sum(w * (d_pred - d_true) ** 2)
     ss_tot = np.sum(w * (d_true - mean) ** 2)
     return float(1.0 - ss_res / ss_tot) if ss_tot > 0 else float("nan")
+
+
+def crossing_frame(traj: np.ndarray, goal: np.ndarray, fraction: float = 0.5) -> np.ndarray:
+    """`traj [E, K, 2]`, `goal [E, 2]` (rad) → `[E]` int: the first frame k on which the
+    projection of traj[k] − traj[0] on goal − traj[0] reaches `fraction` of ‖goal − traj[0]‖,
+    K where it never does (or the goal is the start)."""
+    traj, goal = np.asarray(traj, float), np.asarray(goal, float)
+    d = goal - traj[:, 0]
+    norm2 = np.sum(d ** 2, axis=-1)
+    covered = np.einsum("ekc,ec->ek", traj - traj[:, :1], d) / np.where(norm2 > 0, norm2, 1)[:, None]
+    hit = (covered >= fraction) & (norm2 > 0)[:, None]
+    return np.where(hit.any(axis=1), hit.argmax(axis=1), traj.shape[1])
+
+
+def timing_error(pred: np.ndarray, true: np.ndarray, goal: np.ndarray, fraction: float = 0.5,
+                 min_amplitude: float = TIMING_MIN_AMPLITUDE) -> dict:
+    """`pred`, `true [E, K, 2]`, `goal [E, 2]` (rad; `true[:, 0]` the start of both) → on the
+    episodes with ‖goal − start‖ ≥ `min_amplitude`: `episodes`, `mae_frames` (mean |crossing of
+    pred − crossing of true|), `constant_mae_frames` (the same for a crossing on the human's
+    median frame), `bias_frames` (mean signed error, + = late) and `correlation` (of the two
+    crossings; NaN when either is constant). NaNs when no episode qualifies."""
+    pred, true = np.asarray(pred, float), np.asarray(true, float)
+    keep = np.linalg.norm(np.asarray(goal, float) - true[:, 0], axis=-1) >= min_amplitude
+    if not keep.any():
+        return dict(episodes=0, mae_frames=np.nan, constant_mae_frames=np.nan,
+                    bias_frames=np.nan, correlation=np.nan)
+    # The policy's crossing measured from the human's start: what R²'s displacements use.
+    start = true[keep, :1]
+    t = crossing_frame(true[keep], goal[keep], fraction)
+    p = crossing_frame(np.concatenate([start, pred[keep, 1:]], axis=1), goal[keep], fraction)
+    err = (p - t).astype(float)
+    corr = (float(np.corrcoef(p, t)[0, 1]) if np.std(p) > 0 and np.std(t) > 0 else np.nan)
+    return dict(episodes=int(keep.sum()), mae_frames=float(np.mean(np.abs(err))),
+                constant_mae_frames=float(np.mean(np.abs(t - np.median(t)))),
+                bias_frames=float(np.mean(err)), correlation=corr)
 
 
 def sparc(speed: np.ndarray, fs: float, padlevel: int = 4, fc: float = 10.0,

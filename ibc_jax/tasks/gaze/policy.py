@@ -206,7 +206,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     vote over the frames so far (every frame's samples pooled), not with the frame's own; with
     `design.medoid` the plan is the sample whose path lies nearest the samples' mean path
     (`medoid_plan`), its first landing, with `design.landing_mode_radius` r too, the mean of
-    those within r of its own."""
+    those within r of its own; with `design.onset_memory` μ the carried onsets are the
+    exponential average μ · carried + (1 − μ) · new over the frames' plans."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -263,6 +264,12 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         goal = layout.get(obs, "goal")
         raw, votes = predict(hist, k_plan, c, goal)
         new = jnp.concatenate([kf + raw[:, :1], goal + raw[:, 1:3], kf + raw[:, 3:]], -1)
+        if design.onset_memory:
+            # Every frame's plan aims at the same absolute onsets: average them over frames.
+            mu = design.onset_memory
+            mixed = mu * c.plan + (1.0 - mu) * new
+            new = jnp.where(c.k == 0, new, new.at[:, 0].set(mixed[:, 0]).at[:, 3].set(
+                mixed[:, 3]))
         end = c.onset + c.duration
         landed = (c.count > 0) & (kf == end)
         if design.replan == "frame":

@@ -1,0 +1,124 @@
+"""When a policy's shifts happen against the human's, from runs already evaluated (NumPy).
+
+    python -m experiments.gaze.timing 'runs/gaze/ibc-*/*/evals/*' [--fraction=0.5]
+
+Each argument is an evaluation directory of `experiments.gaze.run` (a glob is expanded):
+its `eval.json` names the design, agent and cell, `rollouts.npz` holds the paths. One line per
+(design, agent, training seed, stride, episodes per cell), averaged over folds, then over facilitator
+types as the tables are: the mean |frame error| of the half-way crossing of start → goal against
+the human's (`evaluation.timing`, goals ≥ 0.15 rad away), a crossing on the human's median
+frame beside it (what knowing nothing of *when* gives), the mean signed error (+ = late) and
+the correlation of the two crossings. Evaluations made since the timing error joined
+`evaluation.score` carry the same figures in their rows; this reads the runs made before.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+
+import numpy as np
+from absl import flags
+
+from ibc_jax import cli
+from ibc_jax.errors import UserError
+from ibc_jax.tasks.gaze import evaluation
+
+FIGURES = ("mae_frames", "constant_mae_frames", "bias_frames", "correlation")
+
+
+def define_flags() -> None:
+    flags.DEFINE_float("fraction", 0.5, "the fraction of start → goal whose crossing is timed")
+
+
+def load_eval(eval_dir: str, fraction: float) -> dict:
+    """One evaluation directory → its key fields and `metrics.timing_error` figures."""
+    paths = {name: os.path.join(eval_dir, name) for name in ("eval.json", "rollouts.npz")}
+    for path in paths.values():
+        if not os.path.isfile(path):
+            raise UserError(f"{eval_dir}: no {os.path.basename(path)} (not a finished "
+                            "evaluation directory of experiments.gaze.run)")
+    with open(paths["eval.json"]) as f:
+        row = json.load(f)
+    missing = [k for k in ("design", "agent", "facilitator_type", "fold") if k not in row]
+    if missing:
+        raise UserError(f"{paths['eval.json']}: missing field(s) {', '.join(missing)}")
+    # The training seed and stride (the schedule) from the cell's record, the episodes asked
+    # for (0 = every held-out episode) from the evaluation's.
+    seed = stride = asked = None
+    cell = os.path.dirname(os.path.dirname(os.path.normpath(eval_dir)))
+    if os.path.isfile(os.path.join(cell, "operative_config.json")):
+        with open(os.path.join(cell, "operative_config.json")) as f:
+            config = json.load(f)
+        seed = config.get("train", {}).get("seed")
+        stride = config.get("data", {}).get("stride")
+    if os.path.isfile(os.path.join(eval_dir, "eval_record.json")):
+        with open(os.path.join(eval_dir, "eval_record.json")) as f:
+            asked = json.load(f).get("eval", {}).get("episodes")
+    with np.load(paths["rollouts.npz"]) as z:
+        timing = {k.removeprefix("timing_"): v for k, v in
+                  evaluation.timing(z["pred"], z["true"], z["goal"], fraction).items()}
+    return {"design": row["design"], "agent": row["agent"], "seed": seed, "stride": stride,
+            "asked": asked, "facilitator_type": row["facilitator_type"], "fold": row["fold"],
+            "episodes": int(row.get("num_episodes", 0)), **timing}
+
+
+def summarise(evals: list[dict]) -> list[dict]:
+    """Per (design, agent, seed, stride, episodes asked per cell): each figure averaged over
+    folds, then over types."""
+    groups = {}
+    for e in evals:
+        key = (e["design"], e["agent"], e["seed"], e["stride"], e["asked"])
+        groups.setdefault(key, []).append(e)
+    out = []
+    for (design, agent, seed, stride, asked), es in sorted(groups.items(), key=str):
+        per_type = {}
+        for e in es:
+            per_type.setdefault(e["facilitator_type"], []).append(e)
+        line = {"design": design, "agent": agent, "seed": seed, "stride": stride,
+                "asked": asked, "cells": len(es),
+                "episodes": sum(e["episodes"] for e in es)}
+        for k in FIGURES:
+            line[k] = float(np.nanmean([np.nanmean([e[k] for e in v]) for v in per_type.values()]))
+        out.append(line)
+    return out
+
+
+def table(lines: list[dict], fraction: float) -> str:
+    head = (f"| design | agent | seed | stride | per cell | cells | episodes | crossing of "
+            f"{fraction:g}: MAE (frames) | constant's MAE | bias (frames, + late) | correlation |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+    return head + "".join(
+        f"| {ln['design']} | {ln['agent'].upper()} | {ln['seed']} | {ln['stride']} | "
+        f"{'all' if ln['asked'] == 0 else ln['asked']} | {ln['cells']} | "
+        f"{ln['episodes']} | {ln['mae_frames']:.2f} | {ln['constant_mae_frames']:.2f} | "
+        f"{ln['bias_frames']:+.2f} | {ln['correlation']:.3f} |\n" for ln in lines)
+
+
+def main(argv):
+    patterns = argv[1:]
+    if not patterns:
+        raise UserError("name the evaluation directories, e.g. 'runs/gaze/ibc-*/*/evals/*'")
+    f = flags.FLAGS
+    if not 0 < f.fraction < 1:
+        raise UserError(f"--fraction must lie strictly between 0 and 1, got {f.fraction!r}")
+    dirs = []
+    for pattern in patterns:
+        if not glob.has_magic(pattern):
+            dirs.append(pattern)              # named alone: it must be a finished evaluation
+            continue
+        found = sorted(glob.glob(pattern))
+        if not found:
+            raise UserError(f"{pattern}: matches nothing")
+        # A glob may catch evaluations still running (no eval.json yet): they are left out.
+        dirs += [d for d in found if os.path.isfile(os.path.join(d, "eval.json"))]
+    if not dirs:
+        raise UserError(f"no finished evaluation among {', '.join(patterns)}")
+    evals = [load_eval(d, f.fraction) for d in dict.fromkeys(dirs)]
+    print(table(summarise(evals), f.fraction), end="")
+
+
+if __name__ == "__main__":
+    define_flags()
+    cli.run(main)

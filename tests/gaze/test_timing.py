@@ -1,0 +1,62 @@
+"""`experiments.gaze.timing`: the timing error read back from evaluation directories."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from experiments.gaze import timing
+from ibc_jax.errors import UserError
+
+
+def _eval_dir(root, agent_hash, cell, design, ft, fold, lag, seed=0, n=20):
+    """An evaluation directory whose policy makes the human's step `lag` frames late."""
+    cell_dir = os.path.join(root, f"ibc-{agent_hash}", cell)
+    d = os.path.join(cell_dir, "evals", "e1")
+    os.makedirs(d)
+    with open(os.path.join(cell_dir, "operative_config.json"), "w") as f:
+        json.dump({"train": {"seed": seed}, "data": {"stride": 10}}, f)
+    with open(os.path.join(d, "eval_record.json"), "w") as f:
+        json.dump({"eval": {"episodes": 256}}, f)
+    with open(os.path.join(d, "eval.json"), "w") as f:
+        json.dump({"design": design, "agent": "ibc", "facilitator_type": ft, "fold": fold,
+                   "num_episodes": n}, f)
+    onset = np.arange(n) + 10
+    true = np.zeros((n, 50, 2))
+    pred = np.zeros((n, 50, 2))
+    goal = np.tile([0.5, 0.0], (n, 1))
+    for i in range(n):
+        true[i, onset[i]:] = goal[i]
+        pred[i, onset[i] + lag:] = goal[i]
+    np.savez(os.path.join(d, "rollouts.npz"), pred=pred, true=true, goal=goal)
+    return d
+
+
+def test_folds_then_types_are_averaged_and_seeds_kept_apart(tmp_path):
+    root = str(tmp_path)
+    dirs = [_eval_dir(root, "a", "teacher_fold0", "x", "teacher", 0, lag=2),
+            _eval_dir(root, "a", "teacher_fold1", "x", "teacher", 1, lag=4),
+            _eval_dir(root, "a", "musician_fold0", "x", "musician", 0, lag=9),
+            _eval_dir(root, "b", "musician_fold0", "x", "musician", 0, lag=1, seed=1)]
+    lines = timing.summarise([timing.load_eval(d, 0.5) for d in dirs])
+    by_seed = {ln["seed"]: ln for ln in lines}
+    assert by_seed[0]["cells"] == 3 and by_seed[0]["episodes"] == 60
+    assert by_seed[0]["mae_frames"] == pytest.approx(((2 + 4) / 2 + 9) / 2)   # folds, then types
+    assert by_seed[0]["bias_frames"] == pytest.approx(6.0)
+    assert by_seed[1]["mae_frames"] == pytest.approx(1.0)
+    assert by_seed[0]["constant_mae_frames"] == pytest.approx(5.0)        # onsets 10 … 29
+    text = timing.table(lines, 0.5)
+    assert "| x | IBC | 0 | 10 | 256 | 3 | 60 | 6.00 | 5.00 | +6.00 |" in text
+
+
+def test_an_unfinished_directory_is_named(tmp_path):
+    d = _eval_dir(str(tmp_path), "a", "teacher_fold0", "x", "teacher", 0, lag=2)
+    os.remove(os.path.join(d, "rollouts.npz"))
+    with pytest.raises(UserError, match=r"e1: no rollouts.npz"):
+        timing.load_eval(d, 0.5)
+    out = subprocess.run([sys.executable, "-m", "experiments.gaze.timing",
+                          str(tmp_path / "nothing*")], capture_output=True, text=True)
+    assert out.returncode != 0 and "matches nothing" in out.stderr
