@@ -118,7 +118,8 @@ ROWS = ("posterior mean", "posterior mean, half A", "posterior mean, half B",
         "most typical human path", "best single shift", "re-drawn human", "ramp", "min_jerk",
         "human")
 COLUMNS = ("asm", "r2_pitch", "r2_yaw", "sparc_pitch", "sparc_yaw", "shifts_per_episode",
-           "dwell_median_s", "dwell_w1_s", "shift_amp_w1_rad")
+           "dwell_median_s", "dwell_w1_s", "shift_amp_w1_rad", "timing_mae_frames",
+           "timing_constant_mae_frames")
 
 
 def session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
@@ -156,14 +157,20 @@ def averaged(rows: list[dict]) -> dict:
     return out
 
 
+def _timing(v: dict) -> str:
+    x = v.get("timing_mae_frames")
+    return "–" if x is None or not np.isfinite(x) else f"{x:.1f}"
+
+
 def table(avg: dict) -> str:
     """The markdown table of `averaged`'s rows (the human-likeness columns where scored)."""
     full = "asm" in next(iter(avg.values()))
     head = ("| path | ASM | R² pitch / yaw | SPARC pitch / yaw | shifts / episode | dwell median "
-            "(s) | dwell W1 (s) | shift amp. W1 (rad) |\n|---|---|---|---|---|---|---|---|"
+            "(s) | dwell W1 (s) | shift amp. W1 (rad) | timing MAE (frames) |\n"
+            "|---|---|---|---|---|---|---|---|---|"
             if full else "| path | R² pitch / yaw (frames 0, 4, …, 48, 49, weighted) | R² pitch / yaw "
             "(every frame) | SPARC pitch / yaw | shifts / episode | dwell median (s) | dwell W1 "
-            "(s) | shift amp. W1 (rad) |\n|---|---|---|---|---|---|---|---|")
+            "(s) | shift amp. W1 (rad) | timing MAE (frames) |\n|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for row, v in avg.items():
         line = f"| {row} | "
@@ -175,18 +182,25 @@ def table(avg: dict) -> str:
             line += (f" {e['r2_pitch']:.3f} / {e['r2_yaw']:.3f} | {e['sparc_pitch']:.2f} / "
                      f"{e['sparc_yaw']:.2f} | {e['shifts_per_episode']:.2f} | "
                      f"{e['dwell_median_s']:.2f} | {e['dwell_w1_s']:.2f} | "
-                     f"{e['shift_amp_w1_rad']:.2f} |")
+                     f"{e['shift_amp_w1_rad']:.2f} | {_timing(e)} |")
         elif not full:
-            line += " – | – | – | – | – | – |"
+            line += " – | – | – | – | – | – | – |"
         if full:
             line += (f" {v['sparc_pitch']:.2f} / {v['sparc_yaw']:.2f} | "
                      f"{v['shifts_per_episode']:.2f} | {v['dwell_median_s']:.2f} | "
-                     f"{v['dwell_w1_s']:.2f} | {v['shift_amp_w1_rad']:.2f} |")
+                     f"{v['dwell_w1_s']:.2f} | {v['shift_amp_w1_rad']:.2f} | {_timing(v)} |")
         lines.append(line)
     for row, v in avg.items():
         if "r2_pitch_limit" in v:
             lines.append(f"\n{row}, extrapolated to infinitely many samples: R² "
                          f"{v['r2_pitch_limit']:.3f} / {v['r2_yaw_limit']:.3f}.")
+    constant = [x.get("timing_constant_mae_frames", x.get(
+        "timing_constant_mae_frames_every_frame")) for x in avg.values()]
+    constant = [c for c in constant if c is not None]
+    if constant:
+        lines.append(f"\nTiming MAE: the frames by which the half-way crossing of start → goal "
+                     f"misses the human's; a crossing on the human's median frame misses by "
+                     f"{constant[0]:.1f}.")
     v = next(iter(avg.values()))
     lines.append(f"\nCalibration (the human's squared distance from the first row / its "
                  f"posterior variance, frames 1-48): {v['calibration']:.3f}; effective samples "

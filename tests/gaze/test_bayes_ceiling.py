@@ -56,6 +56,15 @@ def test_the_causal_posterior_lies_between_the_ramp_and_the_privileged_one():
         # ≤ the privileged posterior in expectation; 32 episodes leave a few hundredths of noise
         assert rows["ramp"][axis] + 0.02 < causal < rows["posterior mean"][axis] + 0.05
     assert rows["causal posterior mean"]["usable_median"] > 50
+    # The table: every row as wide as its header, the timing column filled where the paths
+    # are scored on every frame, the constant crossing's line under it.
+    text = bc.table(bc.averaged(list(rows.values())))
+    lines = [ln for ln in text.splitlines() if ln.startswith("|")]
+    width = len(lines[0].split("|"))
+    assert all(len(ln.split("|")) == width for ln in lines)
+    ramp = next(ln for ln in lines if ln.startswith("| ramp |"))
+    assert ramp.split("|")[-2].strip() == f"{rows['ramp']['timing_mae_frames_every_frame']:.1f}"
+    assert "a crossing on the human's median frame misses by" in text
 
 
 def test_the_nearest_single_shift_is_the_one_the_mean_is():
