@@ -280,6 +280,37 @@ def _turns_after(ses: Session, t_k, rng, m):
     return all_at, all_spk
 
 
+def _turns_drawn_before(ses: Session, t0, rng, m):
+    """`(starts [B, M, U], speakers [B, M, U])` as `_turns_after(ses, t0)`, but with only the
+    speaker holding the floor at `t0 [B]` (s) known: when its turn began and the turns before
+    are drawn as the simulator's turns are (i.i.d. speakers by `speak_share`, log-normal
+    durations). At a time the process does not know of, the turn under way is length-biased:
+    its duration L ~ LogNormal(ln median + σ², σ), the time since it began U · L, U ~ U(0, 1)."""
+    cfg, d = ses.cfg, ses.draws
+    style = simulator.STYLES[cfg.facilitator_type]
+    b = len(t0)
+    sigma = cfg.turn_sigma
+    med = lambda spk: np.where(spk == 0, style.turn_median_s, cfg.turn_median_s)
+    spk_now = d.speakers[np.searchsorted(d.turn_starts, t0, side="right") - 1]
+    length = med(spk_now)[:, None] * np.exp(sigma ** 2 + sigma * rng.standard_normal((b, m)))
+    age = rng.random((b, m)) * length
+    began = t0[:, None] - age
+    fac = rng.random((b, m, PAST_TURNS - 1)) < style.speak_share
+    before = np.where(fac, 0, rng.integers(1, cfg.num_people, (b, m, PAST_TURNS - 1)))
+    dur = med(before) * np.exp(sigma * rng.standard_normal(before.shape))
+    past_at = began[..., None] - np.cumsum(dur, -1)[..., ::-1]               # earliest first
+    fac = rng.random((b, m, FUTURE_TURNS)) < style.speak_share
+    spk = np.where(fac, 0, rng.integers(1, cfg.num_people, (b, m, FUTURE_TURNS)))
+    dur = med(spk) * np.exp(sigma * rng.standard_normal((b, m, FUTURE_TURNS)))
+    end = began + length
+    after = end[..., None] + np.concatenate([np.zeros((b, m, 1)),
+                                             np.cumsum(dur[..., :-1], -1)], -1)
+    starts = np.concatenate([past_at, began[..., None], after], -1)
+    speakers = np.concatenate([before[..., ::-1],
+                               np.broadcast_to(spk_now[:, None, None], (b, m, 1)), spk], -1)
+    return starts, speakers
+
+
 def _speaker_at(turn_at, turn_spk, t):
     """`[B, M, N]` who holds the floor at times `t [B, M, N]` on each sample's turns."""
     i = (turn_at[..., None, :] <= t[..., None]).sum(-1) - 1
@@ -287,7 +318,7 @@ def _speaker_at(turn_at, turn_spk, t):
 
 
 def causal_posterior(ses: Session, start_frames, obs_prev, obs0, goal, k: int, rng, m,
-                     predict=None) -> Posterior:
+                     predict=None, past_turns: str = "known") -> Posterior:
     """The posterior of the facilitator's head on the frames `predict` (default `(k,)`) of
     episodes starting at `start_frames [B]`, given only what a causal policy can know on frame
     `k` (the module doc's Π_k): the session's turns up to frame k, the recorded gaze
@@ -295,15 +326,23 @@ def causal_posterior(ses: Session, start_frames, obs_prev, obs0, goal, k: int, r
     drawn afresh from `BURN_IN_S` before frame 0 (a segment and a clock tick there) on the
     turns, the later turns drawn too.
 
+    `past_turns`: "known" (the session's turns before frame 0 as they were) or "drawn" (k = 0
+    only: only who holds the floor on frame 0 is known, as in an episode's observation; when
+    that turn began and the turns before are drawn, `_turns_drawn_before`).
+
     Returns a `Posterior` of the noiseless head (sway not added) on the frames `predict`, with
     `usable [B]`: how many samples agree with the shift under way on frame 0."""
+    if past_turns not in ("known", "drawn") or (past_turns == "drawn" and k != 0):
+        raise ValueError(f"past_turns must be 'known', or 'drawn' with k = 0; got "
+                         f"{past_turns!r} with k = {k}")
     cfg, d = ses.cfg, ses.draws
     style = simulator.STYLES[cfg.facilitator_type]
     fps, sd_noise = cfg.fps, cfg.noise_std
     b = len(start_frames)
     t0 = start_frames / fps
     t_b = np.maximum(t0 - BURN_IN_S, 0.0)
-    turn_at, turn_spk = _turns_after(ses, t0 + k / fps, rng, m)              # [B, M, U]
+    turn_at, turn_spk = (_turns_after(ses, t0 + k / fps, rng, m) if past_turns == "known"
+                         else _turns_drawn_before(ses, t0, rng, m))          # [B, M, U]
     # Re-orientations after every turn change since shortly before t_b; ticks from t_b.
     lo_lat, hi_lat = cfg.reorient_latency_s
     lat = rng.uniform(lo_lat, hi_lat, turn_at.shape)

@@ -19,7 +19,9 @@ causal policy can know) scored as the tables score a policy, beside the scripted
 
 `--causal` computes the causal posterior on frames 0, 4, …, 48, 49 (`CAUSAL_FRAMES`, weighted
 to estimate the R² on every frame) and the open-loop posterior of a plan made on frame 0 on
-every frame, beside the privileged rows on the same episodes.
+every frame — given the session's turns before frame 0, and given only who speaks on frame 0
+(what an episode's observation holds; the turns before drawn) — beside the privileged rows on
+the same episodes.
 
     python -m experiments.gaze.bayes_ceiling [--num_samples=2048] [--max_episodes=0] [--causal]
 """
@@ -244,18 +246,20 @@ def causal_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 8) -> di
 FRAME_WEIGHTS = np.array([1.0, *[4.0] * len(CAUSAL_FRAMES), 1.0])
 
 
-def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4) -> dict:
+def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4,
+                    past_turns: str = "known") -> dict:
     """`{name: [E, 50, 2]}` (rad, sway added; draws with the estimator's noise) of the causal
     posterior given what is known on frame 0 (`causal_posterior` with k = 0): its mean (frames
     0 and 49 the recorded start and goal), most typical and one drawn path — a plan made on
-    frame 0 and never revised."""
+    frame 0 and never revised. `past_turns="drawn"`: only the speaker on frame 0 known, as in
+    an episode's observation (the names get `OBSERVATION_ONLY` appended)."""
     start = np.asarray(eps.start)
     prev = eps.fac[:, 0] - eps.vel[:, 0] / eps.fps
     parts = {"mean": [], "typical": [], "drawn": []}
     for lo in range(0, len(eps), batch):
         sl = slice(lo, lo + batch)
         post = causal_posterior(ses, start[sl], prev[sl], eps.fac[sl, 0], eps.goal[sl], 0, rng,
-                                m, predict=range(EPISODE_LENGTH))
+                                m, predict=range(EPISODE_LENGTH), past_turns=past_turns)
         for key in parts:
             parts[key].append(getattr(post, key))
     sway = ses.draws.sway[start[:, None] + np.arange(EPISODE_LENGTH)]
@@ -266,12 +270,19 @@ def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4) ->
     for key in out:
         out[key][:, 0] = eps.fac[:, 0]
     out["open-loop posterior mean"][:, -1] = eps.goal
+    if past_turns == "drawn":
+        out = {k + OBSERVATION_ONLY: v for k, v in out.items()}
     return out
+
+
+OBSERVATION_ONLY = ", turns before frame 0 drawn"
 
 
 CAUSAL_ROWS = ("causal posterior mean", "causal posterior mean, half A",
                "causal posterior mean, half B", "open-loop posterior mean",
-               "open-loop most typical human path", "open-loop re-drawn human", "posterior mean",
+               "open-loop most typical human path", "open-loop re-drawn human",
+               "open-loop posterior mean" + OBSERVATION_ONLY,
+               "open-loop most typical human path" + OBSERVATION_ONLY, "posterior mean",
                "most typical human path", "best single shift", "re-drawn human", "ramp",
                "min_jerk")
 
@@ -285,6 +296,7 @@ def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
     paths = causal_paths(ses, eps, rng, m)
     full = ceiling_paths(ses, eps, rng, m)
     full.update(open_loop_paths(ses, eps, rng, m))
+    full.update(open_loop_paths(ses, eps, rng, m, past_turns="drawn"))
     full.update(evaluation.baseline_paths(eps, ("ramp", "min_jerk")))
     true = eps.fac[:, frames]
     cal = float(np.sum((true - paths["causal posterior mean"])[:, 1:-1] ** 2)

@@ -55,6 +55,11 @@ def test_the_causal_posterior_lies_between_the_ramp_and_the_privileged_one():
         causal = rows["causal posterior mean"][axis]
         # ≤ the privileged posterior in expectation; 32 episodes leave a few hundredths of noise
         assert rows["ramp"][axis] + 0.02 < causal < rows["posterior mean"][axis] + 0.05
+        # Knowing less (only the speaker on frame 0, the turns before drawn) the open-loop mean
+        # is no better than with the session's turns, and still above the ramp.
+        known = rows["open-loop posterior mean"][f"{axis}_every_frame"]
+        drawn = rows["open-loop posterior mean" + bc.OBSERVATION_ONLY][f"{axis}_every_frame"]
+        assert rows["ramp"][f"{axis}_every_frame"] < drawn < known + 0.03
     assert rows["causal posterior mean"]["usable_median"] > 50
     # The table: every row as wide as its header, the timing column filled where the paths
     # are scored on every frame, the constant crossing's line under it.

@@ -96,3 +96,30 @@ def test_the_turns_after_frame_k_are_drawn_and_those_before_kept():
         drawn = at[i][:, sp.PAST_TURNS:]
         assert np.all(drawn > t) and np.all(np.diff(drawn, axis=-1) > 0)
         assert np.std(drawn[:, 0]) > 0.1                  # the current turn's end is drawn
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_turn_of_unknown_start_is_drawn_as_the_sessions_are(seed):
+    """With only the speaker on frame 0 known, the drawn time since its turn began is
+    distributed as the session's actual one at times the turns do not know of: the probability
+    integral transform of the actual age is uniform (KS < 0.1 on 297 times 12 s apart; drawing
+    the turn's length without the length bias gives 0.16–0.20); the drawn turns are ordered and
+    the turn under way is the known speaker's."""
+    cfg = simulator.SimConfig(num_people=6, num_frames=108_000, facilitator_type="music_teacher")
+    ses = sp.Session.replay(cfg, seed)
+    d = ses.draws
+    rng = np.random.default_rng(seed + 20)
+    t0 = np.arange(20.0, 3580.0, 12.0) + rng.uniform(0, 1, 297)
+    at, spk = sp._turns_drawn_before(ses, t0, rng, 1000)
+    i = np.searchsorted(d.turn_starts, t0, side="right") - 1
+    assert np.all(np.diff(at, axis=-1) > 0)
+    now = sp.PAST_TURNS - 1
+    np.testing.assert_array_equal(spk[:, 0, now], d.speakers[i])
+    assert np.all(at[..., now] <= t0[:, None]) and np.all(at[..., now + 1] > t0[:, None])
+    drawn_age = t0[:, None] - at[..., now]
+    pit = np.sort((drawn_age < (t0 - d.turn_starts[i])[:, None]).mean(1))
+    ks = np.max(np.abs(pit - (np.arange(1, len(pit) + 1) - 0.5) / len(pit)))
+    assert ks < 0.1, ks
+    with pytest.raises(ValueError, match="past_turns"):
+        sp.causal_posterior(ses, np.array([600]), np.zeros((1, 2)), np.zeros((1, 2)),
+                            np.zeros((1, 2)), 4, rng, 16, past_turns="drawn")
