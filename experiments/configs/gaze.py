@@ -38,13 +38,13 @@ import ml_collections
 from ibc_jax.configs import base_config
 
 SCHEDULES = ("run", "table", "original")
-# The paper's protocol, then the product default of the schedule (docs/gaze_study.md §D6–D7).
-# The sampled vote draws one shift or two as the energy's samples weigh them, so it needs an
-# energy trained as `table` trains it: on `run`'s smaller, shorter-trained model it makes 1.24
-# shifts per episode where the human makes 0.97, and `decisive` (0.92) is the default there.
+# The paper's protocol, then the product default of the schedule (docs/gaze_study.md §D6–D9).
+# The medoid plan (the sample whose path lies nearest the samples' mean path, its first landing
+# averaged with the samples near it) needs an energy trained as `table` trains it; on `run`'s
+# smaller, shorter-trained model `decisive` (the mean of the best samples) is the default.
 DEFAULT_DESIGNS = {"run": "paper,decisive",
-                   "table": "paper,decisive_sampled_vote",
-                   "original": "paper,decisive_sampled_vote"}
+                   "table": "paper,decisive_medoid_mode",
+                   "original": "paper,decisive_medoid_mode"}
 
 
 def task_config(schedule: str) -> ml_collections.ConfigDict:

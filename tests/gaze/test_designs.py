@@ -23,8 +23,8 @@ def test_the_paper_and_the_product_default():
                      "ibc.num_counter_examples": 16, "inference.coherence": 2.0,
                      "inference.average": 16}
     assert set(gaze.DEFAULT_DESIGNS) == set(gaze.SCHEDULES)
-    for schedule, default in (("run", "decisive"), ("table", "decisive_sampled_vote"),
-                              ("original", "decisive_sampled_vote")):
+    for schedule, default in (("run", "decisive"), ("table", "decisive_medoid_mode"),
+                              ("original", "decisive_medoid_mode")):
         designs = gaze.get_config(schedule).task.designs
         assert designs == gaze.DEFAULT_DESIGNS[schedule]
         assert gaze_designs.names(designs) == ["paper", default]
