@@ -59,9 +59,10 @@ def load_eval(eval_dir: str, fraction: float) -> dict:
     with np.load(paths["rollouts.npz"]) as z:
         timing = {k.removeprefix("timing_"): v for k, v in
                   evaluation.timing(z["pred"], z["true"], z["goal"], fraction).items()}
+    timed = timing.pop("episodes")
     return {"design": row["design"], "agent": row["agent"], "seed": seed, "stride": stride,
             "asked": asked, "facilitator_type": row["facilitator_type"], "fold": row["fold"],
-            "episodes": int(row.get("num_episodes", 0)), **timing}
+            "timed": int(timed), **timing}
 
 
 def summarise(evals: list[dict]) -> list[dict]:
@@ -77,8 +78,7 @@ def summarise(evals: list[dict]) -> list[dict]:
         for e in es:
             per_type.setdefault(e["facilitator_type"], []).append(e)
         line = {"design": design, "agent": agent, "seed": seed, "stride": stride,
-                "asked": asked, "cells": len(es),
-                "episodes": sum(e["episodes"] for e in es)}
+                "asked": asked, "cells": len(es), "timed": sum(e["timed"] for e in es)}
         for k in FIGURES:
             line[k] = float(np.nanmean([np.nanmean([e[k] for e in v]) for v in per_type.values()]))
         out.append(line)
@@ -86,13 +86,13 @@ def summarise(evals: list[dict]) -> list[dict]:
 
 
 def table(lines: list[dict], fraction: float) -> str:
-    head = (f"| design | agent | seed | stride | per cell | cells | episodes | crossing of "
+    head = (f"| design | agent | seed | stride | per cell | cells | episodes timed | crossing of "
             f"{fraction:g}: MAE (frames) | constant's MAE | bias (frames, + late) | correlation |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|\n")
     return head + "".join(
         f"| {ln['design']} | {ln['agent'].upper()} | {ln['seed']} | {ln['stride']} | "
         f"{'all' if ln['asked'] == 0 else ln['asked']} | {ln['cells']} | "
-        f"{ln['episodes']} | {ln['mae_frames']:.2f} | {ln['constant_mae_frames']:.2f} | "
+        f"{ln['timed']} | {ln['mae_frames']:.2f} | {ln['constant_mae_frames']:.2f} | "
         f"{ln['bias_frames']:+.2f} | {ln['correlation']:.3f} |\n" for ln in lines)
 
 

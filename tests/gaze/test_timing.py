@@ -43,7 +43,7 @@ def test_folds_then_types_are_averaged_and_seeds_kept_apart(tmp_path):
             _eval_dir(root, "b", "musician_fold0", "x", "musician", 0, lag=1, seed=1)]
     lines = timing.summarise([timing.load_eval(d, 0.5) for d in dirs])
     by_seed = {ln["seed"]: ln for ln in lines}
-    assert by_seed[0]["cells"] == 3 and by_seed[0]["episodes"] == 60
+    assert by_seed[0]["cells"] == 3 and by_seed[0]["timed"] == 60
     assert by_seed[0]["mae_frames"] == pytest.approx(((2 + 4) / 2 + 9) / 2)   # folds, then types
     assert by_seed[0]["bias_frames"] == pytest.approx(6.0)
     assert by_seed[1]["mae_frames"] == pytest.approx(1.0)
