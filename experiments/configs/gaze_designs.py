@@ -49,6 +49,10 @@ CUES = {
     # ... and the head's velocity on the episode's first frame (a shift under way at its start).
     "time_speech_age_velocity_open_loop": dict(time_to_go=True, speaking=True, speech_age=True,
                                                start_velocity=True, feedback=False),
+    # ... and where each participant's face is, from the goal and from the start.
+    "time_speech_age_velocity_faces_open_loop": dict(time_to_go=True, speaking=True,
+                                                     speech_age=True, start_velocity=True,
+                                                     faces=True, feedback=False),
 }
 # Short-run Langevin chains: 10 iterations sized like the original 100 (step 1.0, noise 0.3,
 # per-step clip 0.5); "near_expert": 16 counter-examples, half of them started at the expert
@@ -166,6 +170,9 @@ DESIGNS = {
     # ... with the first landing averaged over the samples near the medoid's.
     "decisive_medoid_mode": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                    "near_expert", "mean64", "shift_frame_flight_medoid_mode"),
+    # ... trained with the faces cue too (docs/gaze_study.md §D10).
+    "decisive_medoid_faces": Recipe("shift_plan", "time_speech_age_velocity_faces_open_loop",
+                                    "near_expert", "mean64", "shift_frame_flight_medoid_mode"),
     # ... with the onsets averaged over the frames' plans (μ = 0.5 and 0.8 per frame).
     "decisive_medoid_memory50": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                        "near_expert", "mean64",

@@ -143,7 +143,7 @@ def prepare_training(agent_config, train_eps: Episodes, design: GazeDesign):
                                servo_omega=float(design.servo_omega),
                                time_to_go=design.time_to_go, speaking=design.speaking,
                                speech_age=design.speech_age, feedback=design.feedback,
-                               start_velocity=design.start_velocity)
+                               start_velocity=design.start_velocity, faces=design.faces)
     agent = configs.make_agent(agent_config, data["observation"].shape[1], design.act_dim)
     norm = fit_normalization(data["observation"], data["action"], data["action"].min(0),
                              data["action"].max(0), agent.action_norm)

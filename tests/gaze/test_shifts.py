@@ -598,3 +598,40 @@ def test_onset_memory_is_a_share_of_frame_replans():
     d = dataclasses.replace(SHIFT, onset_memory=0.8)
     assert d.execution_record()["onset_memory"] == 0.8 and "memory 0.8" in d.describe()
     assert "onset_memory" not in SHIFT.execution_record()      # old records keep their hash
+
+
+def test_the_faces_cue_by_hand_and_in_the_env(episodes):
+    """Each face from the goal, then from the start, zero where the face is not seen; the env
+    shows the training pairs' cue on every frame; old designs' records are unchanged."""
+    assert episodes.faces is not None
+    d = dataclasses.replace(SHIFT, start_velocity=True, faces=True)
+    assert d.layout.dim == SHIFT.layout.dim + 20 and d.training_record()["faces"] is True
+    assert "faces" not in SHIFT.training_record() and "faces" in d.describe()
+    ep = episodes.take(np.arange(4))
+    ep.valid = np.ones((4, 50, 5))
+    ep.valid[0, 10:, 2] = 0.0                             # participant 2 unseen from frame 10
+    obs = episode_observations(ep, d.layout)              # [4, 50, dim]
+    got = d.layout.get(obs, "faces")
+    want_goal = (ep.faces - ep.goal[:, None, None]) * ep.frame_mask[..., None]
+    want_start = (ep.faces - ep.fac[:, :1, None]) * ep.frame_mask[..., None]
+    np.testing.assert_allclose(got[..., :10], want_goal.reshape(4, 50, 10), atol=1e-6)
+    np.testing.assert_allclose(got[..., 10:], want_start.reshape(4, 50, 10), atol=1e-6)
+    assert np.all(got[0, 10:, [4, 5, 14, 15]] == 0.0) and np.any(got[0, :10, 4] != 0.0)
+    pairs, env_actions = gd.training_data(d, ep)
+    params = GazeParams.create(ep, env_actions, action_kind="setpoint", time_to_go=True,
+                               speaking=True, speech_age=True, start_velocity=True, faces=True,
+                               feedback=False)
+    hold = rollout.Policy(init=lambda k, o, h: jnp.zeros((), jnp.int32),
+                          act=lambda t, o, h, k: (jnp.asarray(ep.fac[:, 0]), t + 1))
+    traj, _ = rollout.make_rollout(ENV, lambda _: hold, 2, batch_policy=True)(
+        None, params, jax.random.key(0))
+    dim = d.layout.dim
+    seen = np.asarray(traj["history"]).reshape(4, 49, 2 * dim)[..., dim:]
+    np.testing.assert_allclose(d.layout.get(seen, "faces"),
+                               d.layout.get(pairs["observation"].reshape(4, 49, 2 * dim)[..., dim:],
+                                            "faces"), atol=1e-5)
+    no_faces = dataclasses.replace(ep, faces=None)
+    with pytest.raises(UserError, match="faces cue"):
+        episode_observations(no_faces, d.layout)
+    with pytest.raises(UserError, match="faces cue"):
+        GazeParams.create(no_faces, env_actions, faces=True)

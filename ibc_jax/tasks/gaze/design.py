@@ -76,7 +76,9 @@
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
   the episode's start velocity (frames −1 → 0: a shift under way when the episode begins)
-  instead of zero.
+  instead of zero; `faces` — where each participant's face is, from the goal and from the start
+  (`observation.face_offsets`: whether the goal is a face, which one, and whether the head is on
+  one now — what the simulator's posterior reads the timing from, docs/gaze_study.md §D10).
 
 The fields split into what a design trains (`TRAINING_FIELDS`: the action representation and
 the cues) and how its plans are executed (`EXECUTION_FIELDS`); designs that differ only in the
@@ -108,7 +110,7 @@ TRAINING_FIELDS = ("action", "horizon", "scale", "asinh_scale", "time_to_go", "s
 EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 # Fields added with the "shift" action: in a record only where they differ from their defaults,
 # so the designs that came before them keep their run directories.
-NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity")
+NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity", "faces")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
                         "continue_start", "end_in_flight", "landing_mode_radius",
                         "landing_vote", "sampled_vote", "vote_pool", "medoid", "onset_memory")
@@ -134,6 +136,7 @@ class GazeDesign:
     shifts: int = 1
     speech_age: bool = False
     start_velocity: bool = False
+    faces: bool = False
     replan: str = "frame"
     micro_motion: float = 0.0
     shift_t0_s: float = 0.25
@@ -253,7 +256,7 @@ class GazeDesign:
     def layout(self) -> ObservationLayout:
         """The frame observation this design's policy sees (its cues)."""
         return ObservationLayout(time_to_go=self.time_to_go, speaking=self.speaking,
-                                 speech_age=self.speech_age)
+                                 speech_age=self.speech_age, faces=self.faces)
 
     @property
     def timing(self) -> primitives.ShiftTiming:
@@ -306,7 +309,8 @@ class GazeDesign:
         what += (f", minimum-jerk over {self.shift_t0_s:g} s + {self.shift_k_s_per_rad:g} s/rad")
         cues = [c for c, on in (("time to go", self.time_to_go), ("speech", self.speaking),
                                 ("speech age", self.speech_age),
-                                ("start velocity", self.start_velocity)) if on]
+                                ("start velocity", self.start_velocity),
+                                ("faces", self.faces)) if on]
         what += "; cues: " + (", ".join(cues) if cues else "none") + "; open loop"
         what += ("; re-planned every frame until launched" if self.replan == "frame" else
                  "; re-planned on events (speech change, landing) until launched")

@@ -46,6 +46,7 @@ from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze.episodes import SPEAKING_DIM, Episodes
 from ibc_jax.tasks.gaze.observation import (
     HISTORY,
+    face_offsets,
     frame_observations,
     speech_age_fraction,
     time_to_go_fraction,
@@ -60,7 +61,8 @@ class EpisodeData:
     `mask [50, 5]` the per-frame participant mask (`Episodes.frame_mask`: 1 = present and gaze
     usable on that frame, 0 = padding or missing there, its gaze zeroed), `goal [2]`, `start
     [2]` (gaze at frame 0), `start_vel [2]` (its velocity), `speaking [50, 6]` (0/1 per seat,
-    the facilitator first; zeros when unknown)."""
+    the facilitator first; zeros when unknown), `faces [50, 5, 2]` (each participant's face
+    direction, rad; zeros when unknown)."""
 
     participants: jnp.ndarray
     mask: jnp.ndarray
@@ -68,16 +70,18 @@ class EpisodeData:
     start: jnp.ndarray
     start_vel: jnp.ndarray
     speaking: jnp.ndarray
+    faces: jnp.ndarray
 
     @classmethod
     def from_episodes(cls, eps: Episodes) -> EpisodeData:
         f32 = lambda x: jnp.asarray(np.asarray(x, np.float32))
         speaking = (eps.speaking if eps.speaking is not None
                     else np.zeros(eps.fac.shape[:2] + (SPEAKING_DIM,)))
+        faces = eps.faces if eps.faces is not None else np.zeros(eps.participants.shape)
         return cls(participants=f32(eps.participants), mask=f32(eps.frame_mask),
                    goal=f32(eps.goal),
                    start=f32(eps.fac[:, 0]), start_vel=f32(eps.vel[:, 0]),
-                   speaking=f32(speaking))
+                   speaking=f32(speaking), faces=f32(faces))
 
 
 @struct.dataclass
@@ -109,6 +113,9 @@ class GazeParams:
     # Open loop only: the velocity field shows the episode's start velocity (frames −1 → 0, the
     # recorded head's; causal) instead of zero.
     start_velocity: bool = struct.field(pytree_node=False, default=False)
+    # Where each participant's face is, from the goal and from the start (`observation.
+    # face_offsets`).
+    faces: bool = struct.field(pytree_node=False, default=False)
     action_kind: str = struct.field(pytree_node=False, default="change")
 
     @classmethod
@@ -121,6 +128,8 @@ class GazeParams:
                             f"{kwargs['action_kind']!r}")
         if (kwargs.get("speaking") or kwargs.get("speech_age")) and episodes.speaking is None:
             raise UserError("the speaking cue needs episodes with speech activity")
+        if kwargs.get("faces") and episodes.faces is None:
+            raise UserError("the faces cue needs episodes with face directions")
         a = np.asarray(actions).reshape(-1, 2)
         low = np.maximum(a.min(0), -np.pi / 2).astype(np.float32)
         high = np.minimum(a.max(0), np.pi / 2).astype(np.float32)
@@ -135,6 +144,8 @@ class GazeParams:
                             f"{self.fps} fps (the training data's)")
         if (self.speaking or self.speech_age) and episodes.speaking is None:
             raise UserError("the speaking cue needs episodes with speech activity")
+        if self.faces and episodes.faces is None:
+            raise UserError("the faces cue needs episodes with face directions")
         return self.replace(episode=EpisodeData.from_episodes(episodes))
 
     def batch_axes(self) -> GazeParams:
@@ -173,11 +184,14 @@ def _frame_obs(params: GazeParams, state_pos, obs_vel, k):
            if params.speaking else None)
     age = (jnp.reshape(speech_age_fraction(data.speaking, k, last, xp=jnp), (1, 1))
            if params.speech_age else None)
+    faces = (face_offsets(jax.lax.dynamic_index_in_dim(data.faces, k, axis=0, keepdims=True),
+                          mask, data.goal, data.start, xp=jnp) if params.faces else None)
     if not params.feedback:
         state_pos = data.start
         obs_vel = data.start_vel if params.start_velocity else jnp.zeros_like(obs_vel)
     return frame_observations(state_pos[None], obs_vel[None], data.goal, parts, mask,
-                              xp=jnp, time_to_go=ttg, speaking=spk, speech_age=age)[0]
+                              xp=jnp, time_to_go=ttg, speaking=spk, speech_age=age,
+                              faces=faces)[0]
 
 
 def reset(key: jax.Array, params: GazeParams):

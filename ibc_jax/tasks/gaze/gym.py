@@ -15,7 +15,8 @@ from ibc_jax.tasks.gaze.observation import HISTORY, ObservationLayout
 
 def observation_space(params: GazeParams) -> gym.spaces.Box:
     """What the policy sees: `HISTORY` frames of `frame_obs_dim` values."""
-    dim = HISTORY * ObservationLayout(params.time_to_go, params.speaking, params.speech_age).dim
+    dim = HISTORY * ObservationLayout(params.time_to_go, params.speaking, params.speech_age,
+                                       params.faces).dim
     return gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
 
 

@@ -13,6 +13,7 @@ rad/s, 0/1):
 | `time_to_go` | 1 | optional cue: the fraction of the episode still to go, (49 − k) / 49 |
 | `speaking` | 6 | optional cue: speech per seat, the facilitator first, then the participants |
 | `speech_age` | 1 | optional causal cue: frames since the speaker last changed in the episode, / 49 |
+| `faces` | 20 | optional cue: each face's (yaw, pitch) from the goal, then from the start (rad; 0: unseen) |
 
 Padding to 5 participants lets 4- and 6-person sessions share one model (one `dim`). A policy
 sees the last `HISTORY` = 2 frames concatenated, [obs[k−1], obs[k]] (obs[0] tiled at k = 0).
@@ -31,6 +32,7 @@ HISTORY = 2
 _BASE_FIELDS = (("gaze", 2), ("velocity", 2), ("goal", 2),
                 ("participants", 2 * MAX_PARTICIPANTS), ("mask", MAX_PARTICIPANTS))
 FRAME_OBS_DIM = sum(n for _, n in _BASE_FIELDS)  # 21: the paper's observation
+FACES_DIM = 4 * MAX_PARTICIPANTS  # each face from the goal, then from the start
 
 
 class FieldLayout:
@@ -61,32 +63,46 @@ class FieldLayout:
 
 @dataclasses.dataclass(frozen=True)
 class ObservationLayout(FieldLayout):
-    """The frame observation's fields (module table); `time_to_go`, `speaking`, `speech_age`:
-    the cues. `dim`: values per frame, 21, + 1 with `time_to_go`, + 6 with `speaking`, + 1 with
-    `speech_age`."""
+    """The frame observation's fields (module table); `time_to_go`, `speaking`, `speech_age`,
+    `faces`: the cues. `dim`: values per frame, 21, + 1 with `time_to_go`, + 6 with `speaking`,
+    + 1 with `speech_age`, + 20 with `faces`."""
 
     time_to_go: bool = False
     speaking: bool = False
     speech_age: bool = False
+    faces: bool = False
     what = "observation"
 
     @property
     def fields(self) -> tuple[tuple[str, int], ...]:
         return _BASE_FIELDS + ((("time_to_go", 1),) if self.time_to_go else ()) + (
             (("speaking", SPEAKING_DIM),) if self.speaking else ()) + (
-            (("speech_age", 1),) if self.speech_age else ())
+            (("speech_age", 1),) if self.speech_age else ()) + (
+            (("faces", FACES_DIM),) if self.faces else ())
 
     def latest(self, history, name: str):
         """Field `name` of the newest frame of a history `[..., HISTORY * dim]`."""
         return self.get(history[..., -self.dim:], name)
 
 
+def face_offsets(faces, mask, goal, start, xp=np):
+    """The `faces` cue `[..., K, 20]`: each face's (yaw, pitch) `faces [..., K, 5, 2]` minus the
+    goal `[..., 2]`, then minus the start `[..., 2]` (rad), zero where `mask [..., K, 5]` is 0
+    (padding, or a face not seen on that frame)."""
+    m = xp.asarray(mask, faces.dtype)[..., None]
+    to_goal = (faces - goal[..., None, None, :]) * m
+    to_start = (faces - start[..., None, None, :]) * m
+    flat = lambda a: a.reshape(a.shape[:-2] + (2 * MAX_PARTICIPANTS,))
+    return xp.concatenate([flat(to_goal), flat(to_start)], axis=-1)
+
+
 def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=None,
-                       speaking=None, speech_age=None):
+                       speaking=None, speech_age=None, faces=None):
     """Per-frame observations `[..., K, dim]` (layout order) from `fac [..., K, 2]`,
     `vel [..., K, 2]`, `goal [..., 2]`, `participants [..., K, 5, 2]`, `mask [..., 5]` (per
     episode) or `[..., K, 5]` (per frame), and the optional cues `time_to_go [..., K, 1]`,
-    `speaking [..., K, 6]`, `speech_age [..., K, 1]`; `xp`: numpy or jax.numpy."""
+    `speaking [..., K, 6]`, `speech_age [..., K, 1]`, `faces [..., K, 20]` (`face_offsets`);
+    `xp`: numpy or jax.numpy."""
     k = fac.shape[-2]
     goal_k = xp.broadcast_to(goal[..., None, :], fac.shape[:-1] + (2,))
     flat_p = participants.reshape(participants.shape[:-2] + (2 * MAX_PARTICIPANTS,))
@@ -100,6 +116,8 @@ def frame_observations(fac, vel, goal, participants, mask, xp=np, time_to_go=Non
         parts.append(xp.asarray(speaking, fac.dtype))
     if speech_age is not None:
         parts.append(xp.asarray(speech_age, fac.dtype))
+    if faces is not None:
+        parts.append(xp.asarray(faces, fac.dtype))
     return xp.concatenate(parts, axis=-1)
 
 
@@ -141,10 +159,15 @@ def episode_observations(eps: Episodes, layout: ObservationLayout = ObservationL
         raise UserError("the speech_age cue needs episodes with speech activity")
     age = (speech_age_fraction(eps.speaking, np.arange(length), length - 1)[..., None]
            if layout.speech_age else None)
+    if layout.faces and eps.faces is None:
+        raise UserError("the faces cue needs episodes with face directions (Episodes.faces: "
+                        "shards of version 1.4.0 or later)")
+    faces = (face_offsets(eps.faces, eps.frame_mask, eps.goal, eps.fac[:, 0])
+             if layout.faces else None)
     return frame_observations(eps.fac, eps.vel, eps.goal, eps.participants, eps.frame_mask,
                               time_to_go=ttg,
                               speaking=eps.speaking if layout.speaking else None,
-                              speech_age=age)
+                              speech_age=age, faces=faces)
 
 
 def stack_history(frame_obs: np.ndarray) -> np.ndarray:
