@@ -40,8 +40,9 @@ from ibc_jax.configs import base_config
 SCHEDULES = ("run", "table", "original")
 # The paper's protocol, then the product default of the schedule (docs/gaze_study.md §D6–D9).
 # The medoid plan (the sample whose path lies nearest the samples' mean path, its first landing
-# averaged with the samples near it) needs an energy trained as `table` trains it; on `run`'s
-# smaller, shorter-trained model `decisive` (the mean of the best samples) is the default.
+# averaged with the samples near it) needs an energy trained as `table` trains it: on `run`'s
+# smaller, shorter-trained model it makes 1.25 shifts per episode where the human makes 0.97
+# (amplitude W1 0.26 rad), and `decisive` (the mean of the best samples) is the default there.
 DEFAULT_DESIGNS = {"run": "paper,decisive",
                    "table": "paper,decisive_medoid_mode",
                    "original": "paper,decisive_medoid_mode"}
