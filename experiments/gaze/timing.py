@@ -8,8 +8,8 @@ its `eval.json` names the design, agent and cell, `rollouts.npz` holds the paths
 types as the tables are: the mean |frame error| of the half-way crossing of start → goal against
 the human's (`evaluation.timing`, goals ≥ 0.15 rad away), a crossing on the human's median
 frame beside it (what knowing nothing of *when* gives), the mean signed error (+ = late) and
-the correlation of the two crossings. Evaluations made since the timing error joined
-`evaluation.score` carry the same figures in their rows; this reads the runs made before.
+the correlation of the two crossings. Every evaluation row carries the same figures
+(`evaluation.score`); this reads them from the paths of any run directory, older ones too.
 """
 
 from __future__ import annotations
