@@ -78,7 +78,7 @@
   the episode's start velocity (frames −1 → 0: a shift under way when the episode begins)
   instead of zero; `faces` — where each participant's face is, from the goal and from the start
   (`observation.face_offsets`: whether the goal is a face, which one, and whether the head is on
-  one now — what the simulator's posterior reads the timing from, docs/gaze_study.md §D10).
+  one now; measured in docs/gaze_study.md §D10).
 
 The fields split into what a design trains (`TRAINING_FIELDS`: the action representation and
 the cues) and how its plans are executed (`EXECUTION_FIELDS`); designs that differ only in the

@@ -267,9 +267,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         if design.onset_memory:
             # Every frame's plan aims at the same absolute onsets: average them over frames.
             mu = design.onset_memory
-            mixed = mu * c.plan + (1.0 - mu) * new
-            new = jnp.where(c.k == 0, new, new.at[:, 0].set(mixed[:, 0]).at[:, 3].set(
-                mixed[:, 3]))
+            onsets = mu * c.plan[:, 0::3] + (1.0 - mu) * new[:, 0::3]         # T1, T2
+            new = jnp.where(c.k == 0, new, new.at[:, 0::3].set(onsets))
         end = c.onset + c.duration
         landed = (c.count > 0) & (kf == end)
         if design.replan == "frame":
