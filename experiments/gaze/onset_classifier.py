@@ -1,0 +1,225 @@
+"""What a network can learn of *when* the human shifts, from the policy's own observation.
+
+The learned decisive policies time their shifts no better than a constant (docs/gaze_study.md
+§D10), while the simulator's posterior reads 3 frames from the same observation. This script
+asks whether the timing is learnable from the observation of a design (default
+`decisive_medoid_mode`'s: start, goal, time to go, speech, speech age, start velocity, the
+others' gaze) by the most direct learner: a classifier of the frame C on which the human's
+gaze covers half of start → goal (`metrics.crossing_frame`, what the timing metric compares;
+C ∈ {0, …, 49, never}: 51 classes — an exhaustive energy over C, trained with every frame as a
+counter-example), an MLP trained by cross-entropy weighted by the squared start → goal distance
+(R²'s weights) on the training pairs of each `table` cell. A causal stopping rule acts on it:
+on frame k the policy launches one minimum-jerk shift start → goal (`primitives.ShiftTiming`,
+0.003 rad of micro-motion), whose half-way point comes d/2 frames after its onset (d its
+duration), when P(C ≤ k + d/2 | observation at k) reaches `--threshold`; beside it, the shift
+timed on the training episodes' median C (a constant) and on the human's own C (the oracle).
+
+    python -m experiments.gaze.onset_classifier [--seeds=0,1] [--steps=4000]
+
+Per cell (facilitator label × fold, the `table` schedule's 256 evaluation episodes of
+`experiments.gaze.run`), averaged over folds, then labels; R² and timing as in every report.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from absl import app, flags
+
+from experiments.configs import gaze as gaze_config
+from experiments.configs import gaze_designs
+from experiments.gaze import pipeline
+from experiments.gaze.settings import TaskSettings
+from ibc_jax import io
+from ibc_jax.tasks.gaze import evaluation, metrics, primitives, shifts
+from ibc_jax.tasks.gaze.design import training_data
+
+NUM_CLASSES = shifts.LAST_FRAME + 2           # crossing frames 0 … 49 and "never" (50)
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("design", "decisive_medoid_mode", "Whose observation the classifier sees.")
+flags.DEFINE_list("seeds", ["0"], "Training seeds.")
+flags.DEFINE_integer("steps", 4000, "Adam steps per cell.")
+flags.DEFINE_integer("batch", 512, "Pairs per step.")
+flags.DEFINE_integer("width", 256, "Hidden units per layer (two layers).")
+flags.DEFINE_list("thresholds", ["0.5"], "Launch when P(C <= k + d/2 | observation at k) "
+                  "reaches it (one row per threshold).")
+flags.DEFINE_string("labels", "", "Facilitator labels (comma-separated; '' = every label).")
+flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
+
+
+class OnsetClassifier(nn.Module):
+    """Logits `[..., NUM_CLASSES]` of the crossing frame from an observation `[..., D]`."""
+
+    width: int
+
+    @nn.compact
+    def __call__(self, x):
+        for _ in range(2):
+            x = nn.relu(nn.Dense(self.width)(x))
+        return nn.Dense(NUM_CLASSES)(x)
+
+
+def crossing_classes(eps) -> np.ndarray:
+    """`[E]` int: the human's crossing frame (`metrics.crossing_frame`; 50: never)."""
+    return metrics.crossing_frame(eps.fac, eps.goal).astype(np.int32)
+
+
+def distance2(eps) -> np.ndarray:
+    """`[E]` the squared start → goal distance (rad²)."""
+    return np.sum((eps.goal - eps.fac[:, 0]) ** 2, axis=-1)
+
+
+def train(obs: np.ndarray, labels: np.ndarray, weights: np.ndarray, key, steps: int,
+          batch: int, width: int):
+    """AdamW (1e-3) on the `weights`-weighted cross-entropy, all under one `jit` (`lax.scan`
+    over steps); returns `apply(obs) -> log-probabilities` and the losses. `obs [N, D]`
+    (normalised here), `labels`, `weights [N]`."""
+    mean, std = obs.mean(0), obs.std(0) + 1e-6
+    x = jnp.asarray((obs - mean) / std, jnp.float32)
+    y = jnp.asarray(labels)
+    w = jnp.asarray(weights / weights.mean(), jnp.float32)
+    model = OnsetClassifier(width)
+    k_init, k_batches = jax.random.split(key)
+    params = model.init(k_init, x[:1])
+    opt = optax.adamw(1e-3, weight_decay=1e-4)
+
+    def loss(p, idx):
+        logits = model.apply(p, x[idx])
+        return jnp.mean(w[idx] * optax.softmax_cross_entropy_with_integer_labels(logits, y[idx]))
+
+    @jax.jit
+    def fit(params):
+        def step(carry, k):
+            p, s = carry
+            idx = jax.random.randint(k, (batch,), 0, len(y))
+            value, grads = jax.value_and_grad(loss)(p, idx)
+            updates, s = opt.update(grads, s, p)
+            return (optax.apply_updates(p, updates), s), value
+        (p, _), losses = jax.lax.scan(step, (params, opt.init(params)),
+                                      jax.random.split(k_batches, steps))
+        return p, losses
+
+    params, losses = fit(params)
+    apply = jax.jit(lambda o: jax.nn.log_softmax(model.apply(params, (o - mean) / std)))
+    return apply, np.asarray(losses)
+
+
+def durations(eps) -> np.ndarray:
+    """`[E]` frames of a minimum-jerk shift start → goal (`primitives.ShiftTiming`)."""
+    amp = np.linalg.norm(eps.goal - eps.fac[:, 0], axis=-1)
+    return np.ceil(primitives.ShiftTiming().frames(amp, eps.fps))
+
+
+def stopping_onsets(log_probs: np.ndarray, half: np.ndarray, threshold: float) -> np.ndarray:
+    """`[E]` the first frame k with P(C ≤ k + half | observation at k) ≥ `threshold`
+    (`log_probs [E, K, NUM_CLASSES]` from the frames k = 0 … K − 1, `half [E]` frames from a
+    shift's onset to its half-way point); 99 where none does."""
+    cdf = np.cumsum(np.exp(log_probs), axis=-1)                          # [E, K, C]
+    k = np.arange(log_probs.shape[1])
+    c = np.clip(k[None] + np.round(half)[:, None], 0, NUM_CLASSES - 1).astype(int)   # [E, K]
+    due = np.take_along_axis(cdf, c[..., None], axis=-1)[..., 0] >= threshold
+    return np.where(due.any(1), np.argmax(due, 1), 99).astype(float)
+
+
+def one_shift(eps, onset: np.ndarray, sigma: float = 0.003, seed: int = 1) -> np.ndarray:
+    """`[E, 50, 2]` one minimum-jerk shift start → goal launched on `onset [E]` (or at the
+    last frame that still lands by frame 49), with N(0, σ²) per frame and axis after frame 0."""
+    x0, goal = eps.fac[:, 0], eps.goal
+    dur = np.ceil(primitives.ShiftTiming().frames(np.linalg.norm(goal - x0, axis=-1), eps.fps))
+    start = np.minimum(onset, 49 - dur)
+    tau = (np.arange(50)[None] - start[:, None]) / dur[:, None]
+    traj = x0[:, None] + (goal - x0)[:, None] * primitives.min_jerk(tau)[..., None]
+    traj = traj + sigma * np.random.default_rng(seed).standard_normal(traj.shape)
+    traj[:, 0] = x0
+    return traj
+
+
+KEYS = ("r2_pitch", "r2_yaw", "timing_mae_frames", "timing_constant_mae_frames",
+        "timing_correlation", "shifts_per_episode")
+
+
+def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, thresholds):
+    """`{policy: score}` on one cell's evaluation episodes."""
+    pairs, _ = training_data(design, train_eps)
+    frames = train_eps.fac.shape[1] - 1
+    classes = crossing_classes(train_eps)
+    labels, weights = np.repeat(classes, frames), np.repeat(distance2(train_eps), frames)
+    test_pairs, _ = training_data(design, test_eps)
+    test_obs = test_pairs["observation"].reshape(len(test_eps), -1,
+                                                 pairs["observation"].shape[-1])
+    half = durations(test_eps) / 2
+    big = distance2(train_eps) >= metrics.TIMING_MIN_AMPLITUDE ** 2
+    median = float(np.median(classes[big]))
+    rows = {"a shift timed on the training episodes' median crossing":
+            evaluation.score(one_shift(test_eps, np.full(len(test_eps), median) - half),
+                             test_eps),
+            "a shift timed on the human's own crossing (oracle)":
+            evaluation.score(one_shift(test_eps, crossing_classes(test_eps) - half), test_eps)}
+    for seed in seeds:
+        apply, losses = train(pairs["observation"], labels, weights, jax.random.PRNGKey(seed),
+                              steps, batch, width)
+        log_probs = np.asarray(apply(jnp.asarray(test_obs)))
+        for th in thresholds:
+            name = f"classifier, P >= {th:g}, seed {seed}"
+            rows[name] = evaluation.score(
+                one_shift(test_eps, stopping_onsets(log_probs, half, th)), test_eps)
+            rows[name]["final_loss"] = float(losses[-200:].mean())
+    return rows
+
+
+def main(_):
+    config = gaze_config.get_config("table")
+    config.task.labels = FLAGS.labels
+    s = TaskSettings.from_config(config.task)
+    design = gaze_designs.get(FLAGS.design).gaze
+    from data_prep.gaze.tfds import cells as dataset_cells
+
+    builder = pipeline.write_shards(s)
+    cells = [(lab, f) for lab, f in dataset_cells(builder) if s.runs_label(lab) and f in s.folds]
+    per_label: dict[str, list[dict]] = {}
+    t0 = time.time()
+    for label, fold in cells:
+        train_eps, test_eps = pipeline.load_fold(builder, label, fold)
+        test_eps = pipeline.eval_subset(test_eps, s.eval_episodes, s.eval_seed)
+        rows = cell_rows(design, train_eps, test_eps, [int(x) for x in FLAGS.seeds],
+                         FLAGS.steps, FLAGS.batch, FLAGS.width,
+                         [float(x) for x in FLAGS.thresholds])
+        per_label.setdefault(label, []).append(rows)
+        for name, r in rows.items():
+            print(f"{label} fold {fold} | {name} | R² {r['r2_pitch']:.3f} / {r['r2_yaw']:.3f} | "
+                  f"timing {r['timing_mae_frames']:.2f} (constant "
+                  f"{r['timing_constant_mae_frames']:.2f}) | {time.time() - t0:.0f} s",
+                  flush=True)
+    lines = summary(per_label, title=(
+        f"{FLAGS.design}'s observation, {FLAGS.steps} steps, width {FLAGS.width}, seeds "
+        f"{','.join(FLAGS.seeds)}; averaged over folds, then labels; {time.time() - t0:.0f} s"))
+    print("\n" + "\n".join(lines))
+    if FLAGS.out:
+        command = "python -m experiments.gaze.onset_classifier " + " ".join(sys.argv[1:])
+        io.atomic_write(FLAGS.out, lambda f: f.write("\n".join([f"`{command}`", ""] + lines)
+                                                      + "\n"))
+
+
+def summary(per_label: dict[str, list[dict]], title: str) -> list[str]:
+    """Markdown lines: `title`, then one row per policy of `per_label[label][cell][policy]`,
+    each figure averaged over a label's cells, then over labels."""
+    names = list(next(iter(per_label.values()))[0])
+    lines = [title, "", "| policy | R² pitch / yaw | timing MAE (frames) | constant's | "
+             "correlation | shifts / episode |", "|---|---|---|---|---|---|"]
+    for name in names:
+        m = {k: np.mean([np.mean([c[name][k] for c in cs]) for cs in per_label.values()])
+             for k in KEYS}
+        lines.append(f"| {name} | {m['r2_pitch']:.3f} / {m['r2_yaw']:.3f} | "
+                     f"{m['timing_mae_frames']:.2f} | {m['timing_constant_mae_frames']:.2f} | "
+                     f"{m['timing_correlation']:.2f} | {m['shifts_per_episode']:.2f} |")
+    return lines
+
+if __name__ == "__main__":
+    app.run(main)

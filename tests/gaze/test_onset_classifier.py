@@ -1,0 +1,100 @@
+"""`experiments.gaze.onset_classifier`: the crossing-frame classifier and its stopping rule."""
+
+import jax
+import numpy as np
+
+from experiments.gaze import onset_classifier as oc
+from ibc_jax.tasks.gaze import metrics
+from ibc_jax.tasks.gaze.episodes import Episodes
+
+
+def _episodes(goals):
+    """Episodes at rest on (0, 0) whose goal is `goals [E, 2]`, reached by a step on frame 30."""
+    goals = np.asarray(goals, float)
+    fac = np.zeros((len(goals), 50, 2))
+    fac[:, 30:] = goals[:, None]
+    e = len(goals)
+    return Episodes(fac=fac, vel=np.zeros_like(fac), participants=np.zeros((e, 50, 5, 2)),
+                    mask=np.ones((e, 5), bool), session=np.array(["s"] * e),
+                    facilitator_type=np.array(["teacher"] * e), start=np.zeros(e, int),
+                    fps=30.0)
+
+
+def test_stopping_rule_launches_on_the_first_frame_whose_cdf_reaches_the_threshold():
+    rng = np.random.default_rng(0)
+    e, k, c = 6, 49, oc.NUM_CLASSES
+    logits = rng.normal(size=(e, k, c)) * 2
+    log_probs = logits - np.log(np.exp(logits).sum(-1, keepdims=True))
+    half = np.array([0.0, 3.0, 4.4, 7.6, 10.0, 60.0])
+    for th in (0.3, 0.5, 0.8):
+        got = oc.stopping_onsets(log_probs, half, th)
+        for i in range(e):   # a hand loop over the frames
+            want = 99.0
+            for j in range(k):
+                upto = min(j + int(np.round(half[i])), c - 1)
+                if np.exp(log_probs[i, j, :upto + 1]).sum() >= th:
+                    want = float(j)
+                    break
+            assert got[i] == want, (th, i, got[i], want)
+
+
+def test_a_certain_classifier_launches_half_a_shift_before_its_crossing():
+    # Every frame's distribution puts all its mass on frame 30: the launch is 30 - d/2.
+    log_probs = np.full((3, 49, oc.NUM_CLASSES), -1e9)
+    log_probs[..., 30] = 0.0
+    half = np.array([4.0, 6.0, 9.0])
+    assert np.array_equal(oc.stopping_onsets(log_probs, half, 0.5), [26.0, 24.0, 21.0])
+
+
+def test_one_shift_crosses_half_way_where_it_is_timed():
+    eps = _episodes([[0.3, 0.0], [0.0, -0.6], [0.8, 0.4]])
+    crossing = np.array([20.0, 25.0, 33.0])
+    half = oc.durations(eps) / 2
+    path = oc.one_shift(eps, crossing - half, sigma=0.0)
+    got = metrics.crossing_frame(path, eps.goal)
+    assert np.all(np.abs(got - crossing) <= 1), (got, crossing)
+    assert np.allclose(path[:, 0], eps.fac[:, 0]) and np.allclose(path[:, -1], eps.goal)
+
+
+def test_a_late_launch_still_lands_by_the_last_frame():
+    eps = _episodes([[0.9, 0.0]])
+    path = oc.one_shift(eps, np.array([99.0]), sigma=0.0)
+    assert np.allclose(path[0, -1], eps.goal[0], atol=1e-9)
+
+
+def test_crossing_classes_are_the_metric_s_crossing_frames():
+    eps = _episodes([[0.3, 0.0], [0.0, 0.0]])
+    assert list(oc.crossing_classes(eps)) == [30, 50]   # a goal on the start never crosses
+
+
+def test_the_classifier_learns_a_deterministic_onset_of_the_observation():
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(4096, 3)).astype(np.float32)
+    labels = np.where(obs[:, 0] > 0, 10, 35).astype(np.int32)
+    weights = np.ones(len(labels))
+    apply, losses = oc.train(obs, labels, weights, jax.random.PRNGKey(0), steps=400, batch=256,
+                             width=32)
+    test = rng.normal(size=(512, 3)).astype(np.float32)
+    pred = np.asarray(apply(test)).argmax(-1)
+    assert np.mean(pred == np.where(test[:, 0] > 0, 10, 35)) > 0.95
+    assert losses[-50:].mean() < 0.2 * losses[:50].mean()
+
+
+def test_weights_decide_which_pairs_the_classifier_fits():
+    # Observations that say nothing, two labels: the heavier pairs win the argmax.
+    obs = np.random.default_rng(2).normal(size=(2000, 2)).astype(np.float32)
+    labels = np.where(np.arange(2000) % 2 == 0, 5, 40).astype(np.int32)
+    weights = np.where(labels == 40, 3.0, 1.0)
+    apply, _ = oc.train(obs, labels, weights, jax.random.PRNGKey(0), steps=600, batch=256,
+                        width=16)
+    p = np.exp(np.asarray(apply(obs))).mean(0)
+    assert p.argmax() == 40 and 0.65 < p[40] < 0.85   # 3 / (3 + 1) = 0.75
+
+
+def test_summary_averages_folds_then_labels():
+    def row(r2):
+        return {k: r2 for k in oc.KEYS}
+    per_label = {"a": [{"x": row(0.2)}, {"x": row(0.4)}], "b": [{"x": row(0.9)}]}
+    lines = oc.summary(per_label, "title")
+    assert lines[0] == "title"
+    assert lines[-1].startswith("| x | 0.600 / 0.600 | 0.60 |")   # (0.3 + 0.9) / 2
