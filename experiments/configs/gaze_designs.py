@@ -56,13 +56,15 @@ CUES = {
 }
 # Short-run Langevin chains: 10 iterations sized like the original 100 (step 1.0, noise 0.3,
 # per-step clip 0.5); "near_expert": 16 counter-examples, half of them started at the expert
-# action + N(0, 0.02²) (sharper minima).
+# action + N(0, 0.02²) (sharper minima); "spread": the same 16, every one started uniformly
+# (counter-examples spread over the onsets, as a classifier of the onset sees every frame).
 SHORT_RUN = {"langevin.num_iterations": 10, "langevin.stepsize_init": 1.0,
              "langevin.noise_scale": 0.3, "langevin.delta_action_clip": 0.5}
 SAMPLERS = {
     "original": {},
     "near_expert": {**SHORT_RUN, "chains.fraction_near_expert": 0.5,
                     "chains.near_expert_std": 0.02, "ibc.num_counter_examples": 16},
+    "spread": {**SHORT_RUN, "chains.fraction_near_expert": 0.0, "ibc.num_counter_examples": 16},
 }
 INFERENCES = {
     "argmin": {},  # the original: the lowest-energy final sample
@@ -174,6 +176,9 @@ DESIGNS = {
     "decisive_medoid_faces": Recipe("shift_plan", "time_speech_age_velocity_faces_open_loop",
                                     "near_expert", "mean64", "shift_frame_flight_medoid_mode"),
     # ... with the onsets averaged over the frames' plans (μ = 0.5 and 0.8 per frame).
+    # ... its counter-examples spread over the action range, none near the expert's.
+    "decisive_medoid_spread": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                     "spread", "mean64", "shift_frame_flight_medoid_mode"),
     "decisive_medoid_memory50": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                        "near_expert", "mean64",
                                        "shift_frame_flight_medoid_mode_memory50"),

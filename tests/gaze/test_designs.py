@@ -32,6 +32,18 @@ def test_the_paper_and_the_product_default():
     gaze_designs.apply(gaze.get_config("table").ibc, d.ibc)
 
 
+def test_the_spread_sampler_is_near_expert_with_no_chain_near_the_expert():
+    spread, near = gaze_designs.SAMPLERS["spread"], gaze_designs.SAMPLERS["near_expert"]
+    assert spread["chains.fraction_near_expert"] == 0.0 < near["chains.fraction_near_expert"]
+    drop = ("chains.fraction_near_expert", "chains.near_expert_std")
+    assert ({k: v for k, v in spread.items() if k not in drop}
+            == {k: v for k, v in near.items() if k not in drop})
+    d, base = gaze_designs.get("decisive_medoid_spread"), gaze_designs.get("decisive_medoid_mode")
+    assert d.gaze == base.gaze and d.recipe.sampler == "spread"
+    config = gaze_designs.apply(gaze.get_config("table").ibc, d.ibc)
+    assert config.chains.fraction_near_expert == 0.0 and config.ibc.num_counter_examples == 16
+
+
 @pytest.mark.parametrize("base_name", ["facilitator", "decisive"])
 def test_ablations_swap_one_part_each(base_name):
     base = gaze_designs.DESIGNS[base_name]
