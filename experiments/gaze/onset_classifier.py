@@ -51,6 +51,8 @@ flags.DEFINE_integer("width", 256, "Hidden units per layer (two layers).")
 flags.DEFINE_list("thresholds", ["0.5"], "Launch when P(C <= k + d/2 | observation at k) "
                   "reaches it (one row per threshold).")
 flags.DEFINE_string("labels", "", "Facilitator labels (comma-separated; '' = every label).")
+flags.DEFINE_bool("training_fit", False, "Also score the classifiers on as many of the "
+                  "training episodes (drawn with the evaluation seed).")
 flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
 
 
@@ -145,32 +147,35 @@ KEYS = ("r2_pitch", "r2_yaw", "timing_mae_frames", "timing_constant_mae_frames",
         "timing_correlation", "shifts_per_episode")
 
 
-def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, thresholds):
-    """`{policy: score}` on one cell's evaluation episodes."""
+def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, thresholds,
+              fit_eps=None):
+    """`{policy: score}` on one cell's evaluation episodes `test_eps`; with `fit_eps` (some of
+    the training episodes) the classifiers' rows on those as well (how much of what they learn
+    holds on sessions they were not trained on)."""
     pairs, _ = training_data(design, train_eps)
     frames = train_eps.fac.shape[1] - 1
     classes = crossing_classes(train_eps)
     labels, weights = np.repeat(classes, frames), np.repeat(distance2(train_eps), frames)
-    test_pairs, _ = training_data(design, test_eps)
-    test_obs = test_pairs["observation"].reshape(len(test_eps), -1,
-                                                 pairs["observation"].shape[-1])
-    half = durations(test_eps) / 2
     big = distance2(train_eps) >= metrics.TIMING_MIN_AMPLITUDE ** 2
     median = float(np.median(classes[big]))
+    half = durations(test_eps) / 2
     rows = {"a shift timed on the training episodes' median crossing":
             evaluation.score(one_shift(test_eps, np.full(len(test_eps), median) - half),
                              test_eps),
             "a shift timed on the human's own crossing (oracle)":
             evaluation.score(one_shift(test_eps, crossing_classes(test_eps) - half), test_eps)}
+    sets = {"": test_eps, **({" (training episodes)": fit_eps} if fit_eps is not None else {})}
     for seed in seeds:
         apply, losses = train(pairs["observation"], labels, weights, jax.random.PRNGKey(seed),
                               steps, batch, width)
-        log_probs = np.asarray(apply(jnp.asarray(test_obs)))
-        for th in thresholds:
-            name = f"classifier, P >= {th:g}, seed {seed}"
-            rows[name] = evaluation.score(
-                one_shift(test_eps, stopping_onsets(log_probs, half, th)), test_eps)
-            rows[name]["final_loss"] = float(losses[-200:].mean())
+        for suffix, eps in sets.items():
+            obs = training_data(design, eps)[0]["observation"].reshape(len(eps), frames, -1)
+            log_probs = np.asarray(apply(jnp.asarray(obs)))
+            for th in thresholds:
+                name = f"classifier, P >= {th:g}, seed {seed}{suffix}"
+                rows[name] = evaluation.score(
+                    one_shift(eps, stopping_onsets(log_probs, durations(eps) / 2, th)), eps)
+                rows[name]["final_loss"] = float(losses[-200:].mean())
     return rows
 
 
@@ -190,7 +195,9 @@ def main(_):
         test_eps = pipeline.eval_subset(test_eps, s.eval_episodes, s.eval_seed)
         rows = cell_rows(design, train_eps, test_eps, [int(x) for x in FLAGS.seeds],
                          FLAGS.steps, FLAGS.batch, FLAGS.width,
-                         [float(x) for x in FLAGS.thresholds])
+                         [float(x) for x in FLAGS.thresholds],
+                         pipeline.eval_subset(train_eps, s.eval_episodes, s.eval_seed)
+                         if FLAGS.training_fit else None)
         per_label.setdefault(label, []).append(rows)
         for name, r in rows.items():
             print(f"{label} fold {fold} | {name} | R² {r['r2_pitch']:.3f} / {r['r2_yaw']:.3f} | "

@@ -98,3 +98,27 @@ def test_summary_averages_folds_then_labels():
     lines = oc.summary(per_label, "title")
     assert lines[0] == "title"
     assert lines[-1].startswith("| x | 0.600 / 0.600 | 0.60 |")   # (0.3 + 0.9) / 2
+
+
+def test_cell_rows_on_simulated_sessions_score_every_policy_on_both_sets():
+    from data_prep.gaze.simulator import SimConfig, simulate_session
+    from data_prep.gaze.windows import make_episodes
+    from experiments.configs import gaze_designs
+
+    train_eps, _ = make_episodes(simulate_session(SimConfig(num_frames=1500), seed=3)[0],
+                                 stride=10)
+    test_eps, _ = make_episodes(simulate_session(SimConfig(num_frames=900), seed=4)[0],
+                                stride=10)
+    design = gaze_designs.get("decisive_medoid_mode").gaze
+    rows = oc.cell_rows(design, train_eps, test_eps, seeds=[0], steps=50, batch=64, width=16,
+                        thresholds=[0.5], fit_eps=train_eps.take(np.arange(20)))
+    assert set(rows) == {"a shift timed on the training episodes' median crossing",
+                         "a shift timed on the human's own crossing (oracle)",
+                         "classifier, P >= 0.5, seed 0",
+                         "classifier, P >= 0.5, seed 0 (training episodes)"}
+    oracle = rows["a shift timed on the human's own crossing (oracle)"]
+    assert oracle["timing_mae_frames"] <= 1.5 < rows[
+        "a shift timed on the training episodes' median crossing"]["timing_mae_frames"]
+    for r in rows.values():
+        assert r["asm"] == 1.0 and np.isfinite(r["r2_pitch"])
+    assert rows["classifier, P >= 0.5, seed 0 (training episodes)"]["timing_episodes"] <= 20
