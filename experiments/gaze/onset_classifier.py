@@ -51,6 +51,11 @@ flags.DEFINE_integer("width", 256, "Hidden units per layer (two layers).")
 flags.DEFINE_list("thresholds", ["0.5"], "Launch when P(C <= k + d/2 | observation at k) "
                   "reaches it (one row per threshold).")
 flags.DEFINE_string("labels", "", "Facilitator labels (comma-separated; '' = every label).")
+flags.DEFINE_enum("features", "design", ["design", "relative", "relative_no_gaze"],
+                  "What the classifier sees: the design's observation as it is; `relative`: "
+                  "without absolute directions (the goal from the head, the velocity, the "
+                  "participants' gaze and mask, the cues); `relative_no_gaze`: that without "
+                  "the participants' gaze.")
 flags.DEFINE_bool("training_fit", False, "Also score the classifiers on as many of the "
                   "training episodes (drawn with the evaluation seed).")
 flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
@@ -147,12 +152,38 @@ KEYS = ("r2_pitch", "r2_yaw", "timing_mae_frames", "timing_constant_mae_frames",
         "timing_correlation", "shifts_per_episode")
 
 
+def relative_features(obs: np.ndarray, layout, participants: bool = True) -> np.ndarray:
+    """`[..., F]` from design observations `obs [..., HISTORY · layout.dim]`: per frame of the
+    history the goal from the head (rad), the velocity, the participants' gaze (unless
+    `participants` is False) and mask, and every cue — no absolute direction, which names a
+    seat of one session's layout rather than anything that carries to another session."""
+    d = layout.dim
+    cues = [n for n, _ in layout.fields if n not in ("gaze", "velocity", "goal", "participants",
+                                                     "mask")]
+    out = []
+    for h in range(obs.shape[-1] // d):
+        x = obs[..., h * d:(h + 1) * d]
+        part = [layout.get(x, "goal") - layout.get(x, "gaze"), layout.get(x, "velocity")]
+        part += [layout.get(x, "participants")] if participants else []
+        part += [layout.get(x, "mask")] + [layout.get(x, n) for n in cues]
+        out.append(np.concatenate(part, axis=-1))
+    return np.concatenate(out, axis=-1)
+
+
+def observations(design, eps, features: str) -> np.ndarray:
+    """`[E · 49, F]` what the classifier sees on `eps` (`--features`)."""
+    obs = training_data(design, eps)[0]["observation"]
+    if features == "design":
+        return obs
+    return relative_features(obs, design.layout, participants=features == "relative")
+
+
 def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, thresholds,
-              fit_eps=None):
+              fit_eps=None, features="design"):
     """`{policy: score}` on one cell's evaluation episodes `test_eps`; with `fit_eps` (some of
     the training episodes) the classifiers' rows on those as well (how much of what they learn
     holds on sessions they were not trained on)."""
-    pairs, _ = training_data(design, train_eps)
+    train_obs = observations(design, train_eps, features)
     frames = train_eps.fac.shape[1] - 1
     classes = crossing_classes(train_eps)
     labels, weights = np.repeat(classes, frames), np.repeat(distance2(train_eps), frames)
@@ -166,10 +197,10 @@ def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, threshold
             evaluation.score(one_shift(test_eps, crossing_classes(test_eps) - half), test_eps)}
     sets = {"": test_eps, **({" (training episodes)": fit_eps} if fit_eps is not None else {})}
     for seed in seeds:
-        apply, losses = train(pairs["observation"], labels, weights, jax.random.PRNGKey(seed),
-                              steps, batch, width)
+        apply, losses = train(train_obs, labels, weights, jax.random.PRNGKey(seed), steps,
+                              batch, width)
         for suffix, eps in sets.items():
-            obs = training_data(design, eps)[0]["observation"].reshape(len(eps), frames, -1)
+            obs = observations(design, eps, features).reshape(len(eps), frames, -1)
             log_probs = np.asarray(apply(jnp.asarray(obs)))
             for th in thresholds:
                 name = f"classifier, P >= {th:g}, seed {seed}{suffix}"
@@ -197,7 +228,7 @@ def main(_):
                          FLAGS.steps, FLAGS.batch, FLAGS.width,
                          [float(x) for x in FLAGS.thresholds],
                          pipeline.eval_subset(train_eps, s.eval_episodes, s.eval_seed)
-                         if FLAGS.training_fit else None)
+                         if FLAGS.training_fit else None, FLAGS.features)
         per_label.setdefault(label, []).append(rows)
         for name, r in rows.items():
             print(f"{label} fold {fold} | {name} | R² {r['r2_pitch']:.3f} / {r['r2_yaw']:.3f} | "
@@ -205,7 +236,7 @@ def main(_):
                   f"{r['timing_constant_mae_frames']:.2f}) | {time.time() - t0:.0f} s",
                   flush=True)
     lines = summary(per_label, title=(
-        f"{FLAGS.design}'s observation, {FLAGS.steps} steps, width {FLAGS.width}, seeds "
+        f"{FLAGS.design}'s observation ({FLAGS.features}), {FLAGS.steps} steps, width {FLAGS.width}, seeds "
         f"{','.join(FLAGS.seeds)}; averaged over folds, then labels; {time.time() - t0:.0f} s"))
     print("\n" + "\n".join(lines))
     if FLAGS.out:

@@ -122,3 +122,24 @@ def test_cell_rows_on_simulated_sessions_score_every_policy_on_both_sets():
     for r in rows.values():
         assert r["asm"] == 1.0 and np.isfinite(r["r2_pitch"])
     assert rows["classifier, P >= 0.5, seed 0 (training episodes)"]["timing_episodes"] <= 20
+
+
+def test_relative_features_drop_every_absolute_direction():
+    from experiments.configs import gaze_designs
+
+    layout = gaze_designs.get("decisive_medoid_mode").gaze.layout
+    rng = np.random.default_rng(3)
+    obs = rng.normal(size=(7, 2 * layout.dim))
+    turned = obs.copy()
+    for h in range(2):   # every absolute direction turned by the same angle
+        for name in ("gaze", "goal"):
+            sl = layout.slice(name)
+            turned[:, h * layout.dim + sl.start:h * layout.dim + sl.stop] += [0.4, -0.1]
+    a = oc.relative_features(obs, layout)
+    assert np.allclose(a, oc.relative_features(turned, layout))
+    x = obs[:, layout.dim:]
+    newest = a[:, a.shape[1] // 2:]
+    assert np.allclose(newest[:, :2], layout.get(x, "goal") - layout.get(x, "gaze"))
+    assert np.allclose(newest[:, -1:], layout.get(x, "speech_age"))
+    dropped = oc.relative_features(obs, layout, participants=False)
+    assert a.shape[1] - dropped.shape[1] == 2 * layout.get(x, "participants").shape[1]
