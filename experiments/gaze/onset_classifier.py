@@ -5,16 +5,17 @@ The learned decisive policies time their shifts no better than a constant (docs/
 asks whether the timing is learnable from the observation of a design (default
 `decisive_medoid_mode`'s: start, goal, time to go, speech, speech age, start velocity, the
 others' gaze) by the most direct learner: a classifier of the frame C on which the human's
-gaze covers half of start → goal (`metrics.crossing_frame`, what the timing metric compares;
+gaze covers half of start → goal (`evaluation.crossing_frames`, what the timing metric compares;
 C ∈ {0, …, 49, never}: 51 classes — an exhaustive energy over C, trained with every frame as a
 counter-example), an MLP trained by cross-entropy weighted by the squared start → goal distance
 (R²'s weights) on the training pairs of each `table` cell. A causal stopping rule acts on it:
 on frame k the policy launches one minimum-jerk shift start → goal (`primitives.ShiftTiming`,
 0.003 rad of micro-motion), whose half-way point comes d/2 frames after its onset (d its
-duration), when P(C ≤ k + d/2 | observation at k) reaches `--threshold`; beside it, the shift
+duration), when P(C ≤ k + d/2 | observation at k) reaches a threshold (`--thresholds`); beside it, the shift
 timed on the training episodes' median C (a constant) and on the human's own C (the oracle).
 
-    python -m experiments.gaze.onset_classifier [--seeds=0,1] [--steps=4000]
+    python -m experiments.gaze.onset_classifier [--seeds=0,1] [--steps=1000] [--features=design]
+        [--thresholds=0.5] [--training_fit] [--out=table.md]
 
 Per cell (facilitator label × fold, the `table` schedule's 256 evaluation episodes of
 `experiments.gaze.run`), averaged over folds, then labels; R² and timing as in every report.
@@ -37,28 +38,32 @@ from experiments.configs import gaze_designs
 from experiments.gaze import pipeline
 from experiments.gaze.settings import TaskSettings
 from ibc_jax import io
-from ibc_jax.tasks.gaze import evaluation, metrics, primitives, shifts
+from ibc_jax.tasks.gaze import evaluation, primitives, shifts
 from ibc_jax.tasks.gaze.design import training_data
 
 NUM_CLASSES = shifts.LAST_FRAME + 2           # crossing frames 0 … 49 and "never" (50)
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("design", "decisive_medoid_mode", "Whose observation the classifier sees.")
-flags.DEFINE_list("seeds", ["0"], "Training seeds.")
-flags.DEFINE_integer("steps", 4000, "Adam steps per cell.")
-flags.DEFINE_integer("batch", 512, "Pairs per step.")
-flags.DEFINE_integer("width", 256, "Hidden units per layer (two layers).")
-flags.DEFINE_list("thresholds", ["0.5"], "Launch when P(C <= k + d/2 | observation at k) "
-                  "reaches it (one row per threshold).")
-flags.DEFINE_string("labels", "", "Facilitator labels (comma-separated; '' = every label).")
-flags.DEFINE_enum("features", "design", ["design", "relative", "relative_no_gaze"],
-                  "What the classifier sees: the design's observation as it is; `relative`: "
-                  "without absolute directions (the goal from the head, the velocity, the "
-                  "participants' gaze and mask, the cues); `relative_no_gaze`: that without "
-                  "the participants' gaze.")
-flags.DEFINE_bool("training_fit", False, "Also score the classifiers on as many of the "
-                  "training episodes (drawn with the evaluation seed).")
-flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
+
+
+def define_flags() -> None:
+    flags.DEFINE_string("design", "decisive_medoid_mode",
+                        "Whose observation the classifier sees.")
+    flags.DEFINE_list("seeds", ["0"], "Training seeds.")
+    flags.DEFINE_integer("steps", 1000, "AdamW steps per cell.")
+    flags.DEFINE_integer("batch", 512, "Pairs per step.")
+    flags.DEFINE_integer("width", 256, "Hidden units per layer (two layers).")
+    flags.DEFINE_list("thresholds", ["0.5"], "Launch when P(C <= k + d/2 | observation at k) "
+                      "reaches it (one row per threshold).")
+    flags.DEFINE_string("labels", "", "Facilitator labels (comma-separated; '' = every label).")
+    flags.DEFINE_enum("features", "design", ["design", "relative", "relative_no_gaze"],
+                      "What the classifier sees: the design's observation as it is; `relative`: "
+                      "without absolute directions (the goal from the head, the velocity, the "
+                      "participants' gaze and mask, the cues); `relative_no_gaze`: that without "
+                      "the participants' gaze.")
+    flags.DEFINE_bool("training_fit", False, "Also score the classifiers on as many of the "
+                      "training episodes (drawn with the evaluation seed).")
+    flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
 
 
 class OnsetClassifier(nn.Module):
@@ -74,8 +79,8 @@ class OnsetClassifier(nn.Module):
 
 
 def crossing_classes(eps) -> np.ndarray:
-    """`[E]` int: the human's crossing frame (`metrics.crossing_frame`; 50: never)."""
-    return metrics.crossing_frame(eps.fac, eps.goal).astype(np.int32)
+    """`[E]` int: the human's crossing frame (`evaluation.crossing_frames`; 50: never)."""
+    return evaluation.crossing_frames(eps.fac, eps.goal).astype(np.int32)
 
 
 def distance2(eps) -> np.ndarray:
@@ -187,7 +192,7 @@ def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, threshold
     frames = train_eps.fac.shape[1] - 1
     classes = crossing_classes(train_eps)
     labels, weights = np.repeat(classes, frames), np.repeat(distance2(train_eps), frames)
-    big = distance2(train_eps) >= metrics.TIMING_MIN_AMPLITUDE ** 2
+    big = distance2(train_eps) >= evaluation.TIMING_MIN_AMPLITUDE ** 2
     median = float(np.median(classes[big]))
     half = durations(test_eps) / 2
     rows = {"a shift timed on the training episodes' median crossing":
@@ -260,4 +265,5 @@ def summary(per_label: dict[str, list[dict]], title: str) -> list[str]:
     return lines
 
 if __name__ == "__main__":
+    define_flags()
     app.run(main)

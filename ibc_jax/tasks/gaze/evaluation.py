@@ -41,6 +41,16 @@ def timing(pred: np.ndarray, true: np.ndarray, goal: np.ndarray, fraction: float
             metrics.timing_error(pred, true, goal, fraction).items()}
 
 
+def crossing_frames(traj: np.ndarray, goal: np.ndarray, fraction: float = 0.5) -> np.ndarray:
+    """`[E]` the frame on which `traj [E, K, 2]` covers `fraction` of its start → `goal [E, 2]`
+    (`metrics.crossing_frame`: what `timing` compares; K where it never does)."""
+    return metrics.crossing_frame(traj, goal, fraction)
+
+
+# The start → goal distance (rad) from which `timing` compares an episode's crossings.
+TIMING_MIN_AMPLITUDE = metrics.TIMING_MIN_AMPLITUDE
+
+
 def baseline_rows(eps: Episodes, names=baselines.REPORTED) -> dict[str, dict]:
     """`{name: score(...)}` of the scripted baselines `names` on `eps`."""
     return {name: score(path, eps) for name, path in baseline_paths(eps, names).items()}
