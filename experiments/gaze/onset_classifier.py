@@ -40,6 +40,7 @@ from experiments.gaze.settings import TaskSettings
 from ibc_jax import io
 from ibc_jax.tasks.gaze import evaluation, primitives, shifts
 from ibc_jax.tasks.gaze.design import training_data
+from ibc_jax.tasks.gaze.episodes import Episodes
 
 NUM_CLASSES = shifts.LAST_FRAME + 2           # crossing frames 0 … 49 and "never" (50)
 
@@ -63,6 +64,10 @@ def define_flags() -> None:
                       "the participants' gaze.")
     flags.DEFINE_bool("training_fit", False, "Also score the classifiers on as many of the "
                       "training episodes (drawn with the evaluation seed).")
+    flags.DEFINE_integer("extra_corpus_seed", -1, "With a seed >= 0, each cell also trains on "
+                         "the 16 sessions of the simulated corpus drawn with that seed (new "
+                         "conversations of the default corpus' layouts) of the cell's label; "
+                         "the evaluation episodes stay the same. -1: off.")
     flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
 
 
@@ -183,6 +188,20 @@ def observations(design, eps, features: str) -> np.ndarray:
     return relative_features(obs, design.layout, participants=features == "relative")
 
 
+def extra_sessions(seed: int, num_frames: int, stride: int, max_gap: int) -> dict:
+    """`{facilitator label: [Episodes]}` of the 16 simulated sessions drawn with `seed`
+    (`simulator.default_corpus`; another seed than the corpus' own 0 makes other
+    conversations of the same seat layouts and styles), cut as the task cuts its shards."""
+    from data_prep.gaze.simulator import default_corpus
+    from data_prep.gaze.windows import make_episodes
+
+    out: dict[str, list] = {}
+    for _, table, _ in default_corpus(num_frames, seed=seed):
+        eps, _ = make_episodes(table, stride=stride, max_gap=max_gap)
+        out.setdefault(table.facilitator_type, []).append(eps)
+    return out
+
+
 def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, thresholds,
               fit_eps=None, features="design"):
     """`{policy: score}` on one cell's evaluation episodes `test_eps`; with `fit_eps` (some of
@@ -226,8 +245,12 @@ def main(_):
     cells = [(lab, f) for lab, f in dataset_cells(builder) if s.runs_label(lab) and f in s.folds]
     per_label: dict[str, list[dict]] = {}
     t0 = time.time()
+    extra = (extra_sessions(FLAGS.extra_corpus_seed, s.num_frames, s.stride, s.max_gap)
+             if FLAGS.extra_corpus_seed >= 0 else {})
     for label, fold in cells:
         train_eps, test_eps = pipeline.load_fold(builder, label, fold)
+        if extra:
+            train_eps = Episodes.concatenate([train_eps] + extra.get(label, []))
         test_eps = pipeline.eval_subset(test_eps, s.eval_episodes, s.eval_seed)
         rows = cell_rows(design, train_eps, test_eps, [int(x) for x in FLAGS.seeds],
                          FLAGS.steps, FLAGS.batch, FLAGS.width,
@@ -241,7 +264,9 @@ def main(_):
                   f"{r['timing_constant_mae_frames']:.2f}) | {time.time() - t0:.0f} s",
                   flush=True)
     lines = summary(per_label, title=(
-        f"{FLAGS.design}'s observation ({FLAGS.features}), {FLAGS.steps} steps, width {FLAGS.width}, seeds "
+        f"{FLAGS.design}'s observation ({FLAGS.features}), "
+        + (f"+ the corpus of seed {FLAGS.extra_corpus_seed}, " if extra else "")
+        + f"{FLAGS.steps} steps, width {FLAGS.width}, seeds "
         f"{','.join(FLAGS.seeds)}; averaged over folds, then labels; {time.time() - t0:.0f} s"))
     print("\n" + "\n".join(lines))
     if FLAGS.out:

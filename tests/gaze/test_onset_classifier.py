@@ -143,3 +143,14 @@ def test_relative_features_drop_every_absolute_direction():
     assert np.allclose(newest[:, -1:], layout.get(x, "speech_age"))
     dropped = oc.relative_features(obs, layout, participants=False)
     assert a.shape[1] - dropped.shape[1] == 2 * layout.get(x, "participants").shape[1]
+
+
+def test_extra_sessions_are_other_conversations_of_the_corpus_layouts():
+    from data_prep.gaze.simulator import CORPUS, default_corpus
+
+    extra = oc.extra_sessions(seed=1, num_frames=600, stride=50, max_gap=5)
+    assert set(extra) == {ft for _, _, ft in CORPUS}
+    assert sum(len(v) for v in extra.values()) == len(CORPUS)
+    own = next(default_corpus(600, seed=0))[1]
+    other = next(default_corpus(600, seed=1))[1]
+    assert own.num_people == other.num_people and not np.allclose(own.yaw, other.yaw)
