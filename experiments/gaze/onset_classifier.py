@@ -38,6 +38,7 @@ from experiments.configs import gaze_designs
 from experiments.gaze import pipeline
 from experiments.gaze.settings import TaskSettings
 from ibc_jax import io
+from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze import evaluation, primitives, shifts
 from ibc_jax.tasks.gaze.design import training_data
 from ibc_jax.tasks.gaze.episodes import Episodes
@@ -64,10 +65,10 @@ def define_flags() -> None:
                       "the participants' gaze.")
     flags.DEFINE_bool("training_fit", False, "Also score the classifiers on as many of the "
                       "training episodes (drawn with the evaluation seed).")
-    flags.DEFINE_integer("extra_corpus_seed", -1, "With a seed >= 0, each cell also trains on "
-                         "the 16 sessions of the simulated corpus drawn with that seed (new "
-                         "conversations of the default corpus' layouts) of the cell's label; "
-                         "the evaluation episodes stay the same. -1: off.")
+    flags.DEFINE_list("extra_corpus_seeds", [], "Each cell also trains on the 16 sessions of "
+                      "the simulated corpus drawn with each of these seeds (> 0: new "
+                      "conversations of the default corpus' layouts) of the cell's label; the "
+                      "evaluation episodes stay the same.")
     flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
 
 
@@ -188,6 +189,18 @@ def observations(design, eps, features: str) -> np.ndarray:
     return relative_features(obs, design.layout, participants=features == "relative")
 
 
+def corpus_seeds(values) -> list[int]:
+    """`--extra_corpus_seeds` as integers ≥ 1; `UserError` naming the flag and the value
+    otherwise (seed 0 draws the corpus' own sessions, held-out ones among them)."""
+    out = []
+    for v in values:
+        if not (str(v).strip().isdigit() and int(v) >= 1):
+            raise UserError(f"--extra_corpus_seeds: {v!r} is not a seed >= 1 (seed 0 draws the "
+                            "corpus' own sessions, the held-out ones among them)")
+        out.append(int(v))
+    return out
+
+
 def extra_sessions(seed: int, num_frames: int, stride: int, max_gap: int) -> dict:
     """`{facilitator label: [Episodes]}` of the 16 simulated sessions drawn with `seed`
     (`simulator.default_corpus`; another seed than the corpus' own 0 makes other
@@ -239,14 +252,17 @@ def main(_):
     config.task.labels = FLAGS.labels
     s = TaskSettings.from_config(config.task)
     design = gaze_designs.get(FLAGS.design).gaze
+    extra_seeds = corpus_seeds(FLAGS.extra_corpus_seeds)
     from data_prep.gaze.tfds import cells as dataset_cells
 
     builder = pipeline.write_shards(s)
     cells = [(lab, f) for lab, f in dataset_cells(builder) if s.runs_label(lab) and f in s.folds]
     per_label: dict[str, list[dict]] = {}
     t0 = time.time()
-    extra = (extra_sessions(FLAGS.extra_corpus_seed, s.num_frames, s.stride, s.max_gap)
-             if FLAGS.extra_corpus_seed >= 0 else {})
+    extra: dict[str, list] = {}
+    for seed in extra_seeds:
+        for label, eps in extra_sessions(seed, s.num_frames, s.stride, s.max_gap).items():
+            extra.setdefault(label, []).extend(eps)
     for label, fold in cells:
         train_eps, test_eps = pipeline.load_fold(builder, label, fold)
         if extra:
@@ -265,7 +281,7 @@ def main(_):
                   flush=True)
     lines = summary(per_label, title=(
         f"{FLAGS.design}'s observation ({FLAGS.features}), "
-        + (f"+ the corpus of seed {FLAGS.extra_corpus_seed}, " if extra else "")
+        + (f"+ the corpora of seeds {','.join(FLAGS.extra_corpus_seeds)}, " if extra else "")
         + f"{FLAGS.steps} steps, width {FLAGS.width}, seeds "
         f"{','.join(FLAGS.seeds)}; averaged over folds, then labels; {time.time() - t0:.0f} s"))
     print("\n" + "\n".join(lines))

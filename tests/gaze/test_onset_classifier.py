@@ -154,3 +154,14 @@ def test_extra_sessions_are_other_conversations_of_the_corpus_layouts():
     own = next(default_corpus(600, seed=0))[1]
     other = next(default_corpus(600, seed=1))[1]
     assert own.num_people == other.num_people and not np.allclose(own.yaw, other.yaw)
+
+
+def test_the_corpus_own_seed_is_refused_as_extra_sessions():
+    import pytest
+
+    from ibc_jax.errors import UserError
+
+    assert oc.corpus_seeds(["1", " 3"]) == [1, 3] and oc.corpus_seeds([]) == []
+    for bad in ("0", "-2", "x"):
+        with pytest.raises(UserError, match=f"--extra_corpus_seeds: '{bad}'"):
+            oc.corpus_seeds([bad])
