@@ -149,11 +149,10 @@ def stopping_onsets(log_probs: np.ndarray, half: np.ndarray, threshold: float) -
 def one_shift(eps, onset: np.ndarray, sigma: float = 0.003, seed: int = 1) -> np.ndarray:
     """`[E, 50, 2]` one minimum-jerk shift start → goal launched on `onset [E]` (or at the
     last frame that still lands by frame 49), with N(0, σ²) per frame and axis after frame 0."""
-    x0, goal = eps.fac[:, 0], eps.goal
-    dur = np.ceil(primitives.ShiftTiming().frames(np.linalg.norm(goal - x0, axis=-1), eps.fps))
-    start = np.minimum(onset, 49 - dur)
-    tau = (np.arange(50)[None] - start[:, None]) / dur[:, None]
-    traj = x0[:, None] + (goal - x0)[:, None] * primitives.min_jerk(tau)[..., None]
+    x0, goal, dur = eps.fac[:, 0], eps.goal, durations(eps)
+    start = np.minimum(onset, shifts.LAST_FRAME - dur)
+    k = np.arange(eps.fac.shape[1])[None]
+    traj = primitives.shift_position(x0[:, None], goal[:, None], start[:, None], dur[:, None], k)
     traj = traj + sigma * np.random.default_rng(seed).standard_normal(traj.shape)
     traj[:, 0] = x0
     return traj
@@ -233,12 +232,14 @@ def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, threshold
             "a shift timed on the human's own crossing (oracle)":
             evaluation.score(one_shift(test_eps, crossing_classes(test_eps) - half), test_eps)}
     sets = {"": test_eps, **({" (training episodes)": fit_eps} if fit_eps is not None else {})}
+    set_obs = {suffix: jnp.asarray(observations(design, eps, features)
+                                   .reshape(len(eps), frames, -1))
+               for suffix, eps in sets.items()}
     for seed in seeds:
         apply, losses = train(train_obs, labels, weights, jax.random.PRNGKey(seed), steps,
                               batch, width)
         for suffix, eps in sets.items():
-            obs = observations(design, eps, features).reshape(len(eps), frames, -1)
-            log_probs = np.asarray(apply(jnp.asarray(obs)))
+            log_probs = np.asarray(apply(set_obs[suffix]))
             for th in thresholds:
                 name = f"classifier, P >= {th:g}, seed {seed}{suffix}"
                 rows[name] = evaluation.score(
