@@ -65,6 +65,9 @@ def task_config(schedule: str) -> ml_collections.ConfigDict:
         runs_dir="runs/gaze",
         designs=DEFAULT_DESIGNS[schedule],
         results_dir=f"experiments/results/gaze_{schedule}",
+        # Seeds s >= 1 of more simulated corpora whose sessions every cell also trains on
+        # (16 each, built in <corpus_dir>_seed<s>; the held-out sessions stay the corpus' own).
+        extra_corpus_seeds=(),
     ))
     if schedule == "run":
         c.stride = 25

@@ -13,6 +13,7 @@ inference or execution. Each evaluation writes `evals/<hash of its eval record>/
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import hashlib
 import json
@@ -76,6 +77,10 @@ def train_record(agent_config, settings: TaskSettings, design: GazeDesign,
     record = configs.training_sections(agent_config)
     record["data"] = {**settings.data_record(), "corpus": corpus_fingerprint(settings.corpus_dir),
                       "design": design.training_record()}
+    if settings.extra_corpus_seeds:  # only then: the runs of the corpus alone keep their keys
+        record["data"]["extra_corpora"] = {
+            str(seed): corpus_fingerprint(settings.extra_corpus_dir(seed))
+            for seed in settings.extra_corpus_seeds}
     record["devices"] = devices
     return record
 
@@ -114,6 +119,48 @@ def write_shards(settings: TaskSettings):
                         f"({'missing directory' if not os.path.isdir(corpus) else 'empty'}); "
                         "build one with `python -m experiments.gaze.build_corpus` or `make run`")
     return build(settings.data_dir, corpus, shard_config(settings))
+
+
+def extra_builders(settings: TaskSettings) -> dict:
+    """`{seed: TFDS builder}` of `task.extra_corpus_seeds`: each seed's simulated corpus
+    (`build_corpus`, a no-op once complete) and its shards (fold 0 of the scheme, whose
+    training and held-out sessions are together every session of each label), built unless
+    present. {} without extra seeds. Refused for a corpus of your own tables: simulated
+    sessions are never mixed into recordings."""
+    from data_prep.gaze.simulator import build_corpus
+
+    if not settings.extra_corpus_seeds:
+        return {}
+    own = own_tables(settings.corpus_dir)
+    if own:
+        raise UserError(f"task.extra_corpus_seeds={list(settings.extra_corpus_seeds)} adds "
+                        f"simulated sessions, but task.corpus_dir {settings.corpus_dir!r} holds "
+                        f"tables of your own ({', '.join(own[:3])}{', …' if len(own) > 3 else ''}"
+                        "); leave task.extra_corpus_seeds empty for recordings")
+    out = {}
+    for seed in settings.extra_corpus_seeds:
+        extra = dataclasses.replace(settings, corpus_dir=settings.extra_corpus_dir(seed),
+                                    folds=(0,), extra_corpus_seeds=())
+        build_corpus(extra.corpus_dir, settings.num_frames, seed=seed)
+        out[seed] = write_shards(extra)
+    return out
+
+
+def extra_episodes(builders: dict, label: str) -> list[Episodes]:
+    """Every episode of facilitator `label` in each extra corpus of `builders`
+    (`extra_builders`), its sessions named `<session>@seed<s>` (the extra corpora reuse the
+    default corpus' session names)."""
+    from data_prep.gaze.tfds import cells
+
+    out = []
+    for seed, builder in builders.items():
+        if (label, 0) not in cells(builder):
+            raise UserError(f"task.extra_corpus_seeds: the corpus of seed {seed} has no "
+                            f"sessions of label {label!r} (it has {sorted({c[0] for c in cells(builder)})})")
+        for eps in load_fold(builder, label, 0):
+            eps.session = np.char.add(eps.session.astype(str), f"@seed{seed}")
+            out.append(eps)
+    return out
 
 
 def load_fold(builder, label: str, fold: int) -> tuple[Episodes, Episodes]:
@@ -190,6 +237,9 @@ def train_eval(agent_config, settings: TaskSettings, builder, label: str, fold: 
     workdir = os.path.join(settings.runs_dir, f"{agent_name}-{record_hash(record)}", cell)
     configs.check_rerun(workdir, record, RERUN_HINT)
     train_eps, test_eps = load_fold(builder, label, fold)
+    extra = extra_episodes(extra_builders(settings), label)
+    if extra:
+        train_eps = Episodes.concatenate([train_eps, *extra])
     data, params, agent, state = prepare_training(config, train_eps, design.gaze)
     train_cfg = configs.make_train_config(config)
     check_data(data, train_cfg)
@@ -214,6 +264,7 @@ def train_eval(agent_config, settings: TaskSettings, builder, label: str, fold: 
         "design": design_name, "design_description": design.gaze.describe(),
         "agent": agent_name, "facilitator_type": label, "fold": fold, "corpus": corpus,
         "train_sessions": sorted(set(train_eps.session)),
+        "extra_corpus_seeds": list(settings.extra_corpus_seeds),
         "test_sessions": sorted(set(test_eps.session)),
         "test_episodes": int(len(test_eps)),
         "train_pairs": int(len(data["action"])), "train_steps": int(state.step),

@@ -25,7 +25,7 @@ import time
 
 from absl import flags
 
-from data_prep.gaze.simulator import build_corpus
+from data_prep.gaze.simulator import CORPUS, build_corpus
 from experiments.gaze import pipeline, report
 from experiments.gaze.settings import TaskSettings
 from ibc_jax import cli, configs, devices, distributed, io
@@ -51,6 +51,11 @@ def run(config, progress: bool = True) -> dict:
         cli.note("present")
     cli.stage(f"shards: {s.data_dir} ({s.scheme}, stride {s.stride}, max gap {s.max_gap})")
     builder = distributed.primary_first(lambda: pipeline.write_shards(s), "shards")
+    if s.extra_corpus_seeds:
+        cli.stage(f"extra training corpora: seeds {list(s.extra_corpus_seeds)} "
+                  f"({s.extra_corpus_dir(s.extra_corpus_seeds[0])}, …)")
+        distributed.primary_first(lambda: pipeline.extra_builders(s), "extra corpora")
+        cli.note(f"{len(CORPUS) * len(s.extra_corpus_seeds)} more simulated sessions to train on")
     cells = [(label, fold) for label, fold in dataset_cells(builder)
              if s.runs_label(label) and fold in s.folds]
     cli.note(f"{len(builder.info.splits)} splits; cells {cells}")

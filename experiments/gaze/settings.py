@@ -25,13 +25,39 @@ def _path(name, value):
     return value
 
 
+def corpus_seeds(value) -> tuple:
+    """`task.extra_corpus_seeds` (a tuple, a list, one integer or a comma-separated string) as
+    a tuple of distinct integers ≥ 1; `UserError` naming the field and the value otherwise
+    (seed 0 draws the corpus' own sessions, the held-out ones among them)."""
+    if isinstance(value, str):
+        items = [v.strip() for v in value.split(",") if v.strip()]
+    elif isinstance(value, (tuple, list)):
+        items = list(value)
+    else:
+        items = [value]
+    out = []
+    for v in items:
+        ok = (isinstance(v, int) and not isinstance(v, bool)) or (
+            isinstance(v, str) and v.isdigit())
+        if not ok or int(v) < 1:
+            raise UserError(f"task.extra_corpus_seeds: {v!r} is not a seed >= 1 (seed 0 draws "
+                            "the corpus' own sessions, the held-out ones among them)")
+        if int(v) in out:
+            raise UserError(f"task.extra_corpus_seeds: seed {int(v)} is given twice")
+        out.append(int(v))
+    return tuple(out)
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskSettings:
     """Corpus (`corpus_dir`, `num_frames` per simulated session), shards (`data_dir`, `scheme`,
     `k`, `stride` frames between episode starts, `max_gap` interpolated frames,
     `require_participants`, `folds`), which facilitator `labels` to run ("" = all), evaluation
     (`eval_episodes` per cell, 0 = all held-out episodes; `eval_seed`), outputs (`runs_dir`,
-    `results_dir`) and the `designs` to compare."""
+    `results_dir`), the `designs` to compare, and `extra_corpus_seeds`: each seed s ≥ 1 adds
+    the 16 sessions the simulator draws with it (other conversations of the default corpus'
+    seat layouts and styles, built in `<corpus_dir>_seed<s>`) to every cell's training
+    episodes of the same label; the held-out episodes stay the corpus' own."""
 
     corpus_dir: str
     num_frames: int
@@ -48,6 +74,7 @@ class TaskSettings:
     runs_dir: str
     results_dir: str
     designs: tuple
+    extra_corpus_seeds: tuple
 
     @classmethod
     def from_config(cls, section) -> TaskSettings:
@@ -81,9 +108,14 @@ class TaskSettings:
         labels = d["labels"]
         if not isinstance(labels, str):
             raise UserError(f"task.labels must be a comma-separated string, got {labels!r}")
-        d.update(folds=folds, labels=tuple(x.strip() for x in labels.split(",") if x.strip()),
+        d.update(extra_corpus_seeds=corpus_seeds(d["extra_corpus_seeds"]), folds=folds,
+                 labels=tuple(x.strip() for x in labels.split(",") if x.strip()),
                  designs=tuple(gaze_designs.names(d["designs"])))
         return cls(**d)
+
+    def extra_corpus_dir(self, seed: int) -> str:
+        """Where the simulated sessions of extra corpus `seed` are built."""
+        return f"{self.corpus_dir.rstrip('/')}_seed{seed}"
 
     def runs_label(self, label: str) -> bool:
         """Whether cells of facilitator `label` are run ("" labels: all)."""

@@ -122,7 +122,7 @@ def test_run_directories_are_keyed_by_what_the_agent_trains(tmp_path):
         t = copy.deepcopy(c.task)
         t[key] = value
         assert _train_hash(mse, TaskSettings.from_config(t)) == base, key
-    for key, value in (("stride", 10), ("max_gap", 3)):
+    for key, value in (("stride", 10), ("max_gap", 3), ("extra_corpus_seeds", (1,))):
         t = copy.deepcopy(c.task)
         t[key] = value
         assert _train_hash(mse, TaskSettings.from_config(t)) != base, key
@@ -172,6 +172,58 @@ def test_designs_that_differ_only_in_inference_share_checkpoints(tmp_path, monke
     var_pred = np.load(os.path.join(var["workdir"], "rollouts.npz"))["pred"]
     assert not np.array_equal(src_pred, var_pred)  # the averaged plans differ
     assert json.load(open(os.path.join(src["workdir"], "eval.json")))["asm"] == src["asm"]
+
+
+def test_extra_corpora_add_training_sessions_and_keep_the_held_out_ones(tmp_path):
+    """`task.extra_corpus_seeds`: each seed's simulated corpus is built beside the corpus (its
+    own manifest seed), its sessions of the cell's label join the training episodes under
+    names of their own, the held-out episodes and the scripted rows stay the corpus' own, and
+    the checkpoints go to a directory of their own."""
+    from data_prep.gaze.simulator import build_corpus
+
+    c = tiny_config(tmp_path)
+    s = TaskSettings.from_config(c.task)
+    build_corpus(s.corpus_dir, s.num_frames)
+    builder = pipeline.write_shards(s)
+    base = pipeline.train_eval(c.mse, s, builder, "teacher", 0, "paper", progress=False)
+    c.task.extra_corpus_seeds = (1, 2)
+    extra = TaskSettings.from_config(c.task)
+    row = pipeline.train_eval(c.mse, extra, builder, "teacher", 0, "paper", progress=False)
+    for seed in (1, 2):
+        manifest = json.load(open(os.path.join(f"{s.corpus_dir}_seed{seed}", "corpus.json")))
+        assert manifest["seed"] == seed
+    own = set(base["train_sessions"])
+    added = set(row["train_sessions"]) - own
+    assert own <= set(row["train_sessions"]) and added
+    assert {name.rsplit("@", 1)[1] for name in added} == {"seed1", "seed2"}
+    # Every teacher session of each extra corpus: fold 0's training and held-out ones.
+    assert len(added) == 2 * len(own | set(base["test_sessions"]))
+    assert row["train_pairs"] > 2 * base["train_pairs"]
+    assert row["test_sessions"] == base["test_sessions"]
+    assert row["test_episodes"] == base["test_episodes"]
+    assert row["extra_corpus_seeds"] == [1, 2] and base["extra_corpus_seeds"] == []
+    assert row["checkpoints"] != base["checkpoints"]
+    base_ro = np.load(os.path.join(base["workdir"], "rollouts.npz"))
+    ro = np.load(os.path.join(row["workdir"], "rollouts.npz"))
+    np.testing.assert_array_equal(ro["true"], base_ro["true"])  # the same held-out episodes
+    # The extra sessions are other conversations, not copies of the corpus' own.
+    builders = pipeline.extra_builders(extra)
+    eps = pipeline.extra_episodes(builders, "teacher")
+    train_eps, test_eps = pipeline.load_fold(builder, "teacher", 0)
+    assert len(eps) == 4 and not any(
+        e.fac.shape == o.fac.shape and np.allclose(e.fac, o.fac)
+        for e in eps for o in (train_eps, test_eps))
+
+
+def test_extra_corpora_are_refused_for_your_own_tables(tmp_path):
+    c = tiny_config(tmp_path)
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    (corpus / "lab_2024_teacher.csv").write_text("")
+    c.task.extra_corpus_seeds = (1,)
+    with pytest.raises(UserError, match=r"task.extra_corpus_seeds=\[1\] .*\(lab_2024_teacher\)"):
+        pipeline.extra_builders(TaskSettings.from_config(c.task))
+    assert not os.path.exists(f"{corpus}_seed1")
 
 
 def test_a_run_directory_of_an_older_format_is_refused(tmp_path):
@@ -254,6 +306,11 @@ def test_cli_missing_corpus_is_one_line(tmp_path):
     ("require_participants", "no", "task.require_participants must be True or False, got 'no'"),
     ("designs", "paper,nope", "unknown design 'nope'"),
     ("labels", 3, "task.labels must be a comma-separated string"),
+    ("extra_corpus_seeds", (0,), "task.extra_corpus_seeds: 0 is not a seed >= 1"),
+    ("extra_corpus_seeds", (2, -1), "task.extra_corpus_seeds: -1 is not a seed >= 1"),
+    ("extra_corpus_seeds", "1,x", "task.extra_corpus_seeds: 'x' is not a seed >= 1"),
+    ("extra_corpus_seeds", (1, True), "task.extra_corpus_seeds: True is not a seed"),
+    ("extra_corpus_seeds", (3, 3), "task.extra_corpus_seeds: seed 3 is given twice"),
 ])
 def test_bad_task_settings_are_named(key, value, message):
     task = dict(gaze.get_config("run").task)  # a plain dict: ConfigDicts refuse other types
