@@ -23,8 +23,13 @@ run: install
 	$(BIN)/python -m experiments.gaze.run --config=experiments/configs/gaze.py:run
 
 ## Every facilitator type and fold of the paper's scheme, larger CPU schedule (docs/gaze.md).
+## EXTRA_SEEDS=1,2,3: every cell also trains on the 16 simulated sessions of each seed
+## (task.extra_corpus_seeds; its report in experiments/results/gaze_table_extra<seeds>).
+comma := ,
 gaze-table: install
-	$(BIN)/python -m experiments.gaze.run --config=experiments/configs/gaze.py:table
+	$(BIN)/python -m experiments.gaze.run --config=experiments/configs/gaze.py:table \
+	  $(if $(EXTRA_SEEDS),--config.task.extra_corpus_seeds=$(EXTRA_SEEDS) \
+	  --config.task.results_dir=experiments/results/gaze_table_extra$(subst $(comma),_,$(EXTRA_SEEDS)))
 
 ## The design study: a design's one-change ablations, both folds, run schedule (docs/gaze_study.md).
 ## BASE: decisive (the default) or facilitator (the best setpoint design; its record).
