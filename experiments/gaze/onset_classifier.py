@@ -203,7 +203,9 @@ def corpus_seeds(values) -> list[int]:
 def extra_sessions(seed: int, num_frames: int, stride: int, max_gap: int) -> dict:
     """`{facilitator label: [Episodes]}` of the 16 simulated sessions drawn with `seed`
     (`simulator.default_corpus`; another seed than the corpus' own 0 makes other
-    conversations of the same seat layouts and styles), cut as the task cuts its shards."""
+    conversations of the same seat layouts and styles), cut as the task cuts its shards: the
+    episodes `task.extra_corpus_seeds` adds to a cell's training (`pipeline.extra_episodes`),
+    here at the simulator's full precision rather than read back from tables."""
     from data_prep.gaze.simulator import default_corpus
     from data_prep.gaze.windows import make_episodes
 

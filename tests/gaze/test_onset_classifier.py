@@ -165,3 +165,29 @@ def test_the_corpus_own_seed_is_refused_as_extra_sessions():
     for bad in ("0", "-2", "x"):
         with pytest.raises(UserError, match=f"--extra_corpus_seeds: '{bad}'"):
             oc.corpus_seeds([bad])
+
+
+def test_extra_sessions_are_the_pipeline_s_extra_training_episodes(tmp_path):
+    """The classifier draws its extra sessions from the simulator directly; the pipeline
+    (`task.extra_corpus_seeds`) reads the same episodes back from their tables' shards."""
+    from experiments.configs import gaze
+    from experiments.gaze import pipeline
+    from experiments.gaze.settings import TaskSettings
+
+    c = gaze.get_config("run").task
+    c.corpus_dir, c.data_dir = str(tmp_path / "corpus"), str(tmp_path / "tfds")
+    c.num_frames, c.extra_corpus_seeds = 450, (1,)
+    s = TaskSettings.from_config(c)
+    shards = pipeline.extra_episodes(pipeline.extra_builders(s), "teacher")
+    direct = oc.extra_sessions(1, s.num_frames, s.stride, s.max_gap)["teacher"]
+    a, b = Episodes.concatenate(shards), Episodes.concatenate(direct)
+    names = np.array([str(n).rsplit("@seed1", 1)[0] for n in a.session])
+    order = np.lexsort((a.start, names))
+    assert len(a) == len(b) > 0 and list(names[order]) == [str(n) for n in b.session]
+    np.testing.assert_array_equal(a.start[order], b.start)
+    # The shards are read from the tables, which hold angles to 6 decimals (rad): directions
+    # agree to 1e-6 rad, velocities (frame differences × fps) to 2e-6 × fps rad/s.
+    for field in ("fac", "participants", "faces"):
+        np.testing.assert_allclose(getattr(a, field)[order], getattr(b, field), atol=1e-6)
+    np.testing.assert_allclose(a.vel[order], b.vel, atol=2e-6 * b.fps)
+    np.testing.assert_array_equal(a.frame_mask[order], b.frame_mask)
