@@ -35,10 +35,9 @@ from absl import app, flags
 
 from experiments.configs import gaze as gaze_config
 from experiments.configs import gaze_designs
-from experiments.gaze import pipeline
+from experiments.gaze import pipeline, settings
 from experiments.gaze.settings import TaskSettings
 from ibc_jax import io
-from ibc_jax.errors import UserError
 from ibc_jax.tasks.gaze import evaluation, primitives, shifts
 from ibc_jax.tasks.gaze.design import training_data
 from ibc_jax.tasks.gaze.episodes import Episodes
@@ -189,15 +188,9 @@ def observations(design, eps, features: str) -> np.ndarray:
 
 
 def corpus_seeds(values) -> list[int]:
-    """`--extra_corpus_seeds` as integers ≥ 1; `UserError` naming the flag and the value
-    otherwise (seed 0 draws the corpus' own sessions, held-out ones among them)."""
-    out = []
-    for v in values:
-        if not (str(v).strip().isdigit() and int(v) >= 1):
-            raise UserError(f"--extra_corpus_seeds: {v!r} is not a seed >= 1 (seed 0 draws the "
-                            "corpus' own sessions, the held-out ones among them)")
-        out.append(int(v))
-    return out
+    """`--extra_corpus_seeds` as integers ≥ 1 (`settings.corpus_seeds`, errors naming the
+    flag)."""
+    return list(settings.corpus_seeds(values, "--extra_corpus_seeds"))
 
 
 def extra_sessions(seed: int, num_frames: int, stride: int, max_gap: int) -> dict:

@@ -25,10 +25,10 @@ def _path(name, value):
     return value
 
 
-def corpus_seeds(value) -> tuple:
-    """`task.extra_corpus_seeds` (a tuple, a list, one integer or a comma-separated string) as
-    a tuple of distinct integers ≥ 1; `UserError` naming the field and the value otherwise
-    (seed 0 draws the corpus' own sessions, the held-out ones among them)."""
+def corpus_seeds(value, field: str = "task.extra_corpus_seeds") -> tuple:
+    """Extra corpus seeds (a tuple, a list, one integer or a comma-separated string) as a tuple
+    of distinct integers ≥ 1; `UserError` naming `field` and the value otherwise (seed 0 draws
+    the corpus' own sessions, the held-out ones among them)."""
     if isinstance(value, str):
         items = [v.strip() for v in value.split(",") if v.strip()]
     elif isinstance(value, (tuple, list)):
@@ -38,12 +38,12 @@ def corpus_seeds(value) -> tuple:
     out = []
     for v in items:
         ok = (isinstance(v, int) and not isinstance(v, bool)) or (
-            isinstance(v, str) and v.isdigit())
+            isinstance(v, str) and v.strip().isdigit())
         if not ok or int(v) < 1:
-            raise UserError(f"task.extra_corpus_seeds: {v!r} is not a seed >= 1 (seed 0 draws "
-                            "the corpus' own sessions, the held-out ones among them)")
+            raise UserError(f"{field}: {v!r} is not a seed >= 1 (seed 0 draws the corpus' own "
+                            "sessions, the held-out ones among them)")
         if int(v) in out:
-            raise UserError(f"task.extra_corpus_seeds: seed {int(v)} is given twice")
+            raise UserError(f"{field}: seed {int(v)} is given twice")
         out.append(int(v))
     return tuple(out)
 
