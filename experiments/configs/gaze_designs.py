@@ -122,6 +122,11 @@ EXECUTIONS = {
                                            continue_start=True, end_in_flight=True, medoid=True,
                                            landing_mode_radius=0.15),
     # ... the onsets averaged over the frames' plans (memory μ per frame), not the frame's own.
+    # ... the first shift launched when the crossing-frame energy (`onset`) gives P ≥ 0.5 that
+    # the human's gaze is half-way by its half-way point; the plan says where and whether two.
+    "shift_frame_flight_medoid_mode_timed": dict(
+        replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
+        landing_mode_radius=0.15, onset_threshold=0.5),
     "shift_frame_flight_medoid_mode_memory50": dict(
         replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
         landing_mode_radius=0.15, onset_memory=0.5),
@@ -179,6 +184,11 @@ DESIGNS = {
     # ... its counter-examples spread over the action range, none near the expert's.
     "decisive_medoid_spread": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                      "spread", "mean64", "shift_frame_flight_medoid_mode"),
+    # ... *when* the first shift starts from an exhaustive energy over the crossing frame
+    # (docs/gaze_study.md §D11, §D13), *where* and whether two from the plan's medoid.
+    "decisive_medoid_timed": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                    "near_expert", "mean64",
+                                    "shift_frame_flight_medoid_mode_timed"),
     "decisive_medoid_memory50": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                        "near_expert", "mean64",
                                        "shift_frame_flight_medoid_mode_memory50"),

@@ -30,7 +30,7 @@ from ibc_jax import configs
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json, atomic_write, undefined_to_null
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.tasks.gaze import evaluation
+from ibc_jax.tasks.gaze import evaluation, onset
 from ibc_jax.tasks.gaze.design import GazeDesign, training_data
 from ibc_jax.tasks.gaze.env import GazeParams
 from ibc_jax.tasks.gaze.episodes import Episodes
@@ -91,7 +91,24 @@ def eval_record(agent_config, settings: TaskSettings, design: GazeDesign) -> dic
     return {"format": configs.RUN_FORMAT,
             "inference": configs.inference_sections(agent_config),
             "execution": design.execution_record(),
-            "eval": {"episodes": settings.eval_episodes, "seed": settings.eval_seed}}
+            "eval": {"episodes": settings.eval_episodes, "seed": settings.eval_seed},
+            # The crossing-frame energy is trained at evaluation (seconds): its schedule.
+            **({"onset": {"steps": onset.STEPS, "batch": onset.BATCH, "width": onset.WIDTH,
+                          "learning_rate": onset.LEARNING_RATE,
+                          "weight_decay": onset.WEIGHT_DECAY}}
+               if design.onset_threshold else {})}
+
+
+def fit_onset(design: GazeDesign, train_eps: Episodes, seed: int):
+    """`(model, row fields)`: the crossing-frame energy (`onset.fit` on the training episodes,
+    keyed by the training seed) that `design.onset_threshold` times the first shift with;
+    `(None, {})` for a design without."""
+    if not design.onset_threshold:
+        return None, {}
+    t0 = time.time()
+    model, losses = onset.fit(*onset.training_pairs(design, train_eps), jax.random.key(seed))
+    return model, {"onset_final_loss": float(losses[-200:].mean()),
+                   "onset_train_s": round(time.time() - t0, 1)}
 
 
 def shard_config(settings: TaskSettings):
@@ -257,9 +274,11 @@ def train_eval(agent_config, settings: TaskSettings, builder, label: str, fold: 
     atomic_json(os.path.join(eval_dir, "eval_record.json"), erecord, sort_keys=True)
     n = settings.eval_episodes
     sel = test_eps if n == 0 else eval_subset(test_eps, n, settings.eval_seed)
+    onset_model, onset_fields = fit_onset(design.gaze, train_eps, train_cfg.seed)
     t0 = time.time()
     row, pred = evaluation.evaluate_agent(agent, state, params, sel, settings.eval_seed,
-                                          design.gaze)
+                                          design.gaze, onset_model)
+    row.update(onset_fields)
     row.update({
         "design": design_name, "design_description": design.gaze.describe(),
         "agent": agent_name, "facilitator_type": label, "fold": fold, "corpus": corpus,

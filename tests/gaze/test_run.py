@@ -174,6 +174,35 @@ def test_designs_that_differ_only_in_inference_share_checkpoints(tmp_path, monke
     assert json.load(open(os.path.join(src["workdir"], "eval.json")))["asm"] == src["asm"]
 
 
+def test_a_design_timed_by_the_onset_energy_shares_the_agents_checkpoints(tmp_path):
+    """`decisive_medoid_timed` is `decisive_medoid_mode` with the first shift timed by the
+    crossing-frame energy: the same checkpoints, an evaluation of its own whose record holds
+    the energy's schedule, its row the energy's training loss, and other rollouts."""
+    from data_prep.gaze.simulator import build_corpus
+    from ibc_jax.tasks.gaze import onset
+
+    c = tiny_config(tmp_path)
+    s = TaskSettings.from_config(c.task)
+    build_corpus(s.corpus_dir, s.num_frames)
+    builder = pipeline.write_shards(s)
+    base = pipeline.train_eval(c.mse, s, builder, "teacher", 0, "decisive_medoid_mode",
+                               progress=False)
+    timed = pipeline.train_eval(c.mse, s, builder, "teacher", 0, "decisive_medoid_timed",
+                                progress=False)
+    assert timed["checkpoints"] == base["checkpoints"] and timed["workdir"] != base["workdir"]
+    assert not timed["trained_now"] and "onset_final_loss" not in base
+    # Below chance (ln 51 nats) once trained, above 0: what 1,000 steps fit of 4 sessions.
+    assert 0.0 < timed["onset_final_loss"] < np.log(onset.NUM_CLASSES)
+    record = json.load(open(os.path.join(timed["workdir"], "eval_record.json")))
+    assert record["execution"]["onset_threshold"] == 0.5
+    assert record["onset"]["steps"] == onset.STEPS
+    assert "onset" not in json.load(open(os.path.join(base["workdir"], "eval_record.json")))
+    pred = {r["design"]: np.load(os.path.join(r["workdir"], "rollouts.npz"))["pred"]
+            for r in (base, timed)}
+    assert not np.array_equal(pred["decisive_medoid_mode"], pred["decisive_medoid_timed"])
+    assert timed["asm"] >= 0.75
+
+
 def test_extra_corpora_add_training_sessions_and_keep_the_held_out_ones(tmp_path):
     """`task.extra_corpus_seeds`: each seed's simulated corpus is built beside the corpus (its
     own manifest seed), its sessions of the cell's label join the training episodes under

@@ -71,8 +71,13 @@
   re-plan's absolute onsets T1, T2 enter the carried plan as μ · carried + (1 − μ) · new (an
   exponential average over the frames, the first frame's plan as it is): every frame's plan
   targets the same human onsets, so averaging them removes the sampling noise of one frame's
-  plan, which a launch at the first frame whose onset is due would otherwise act on. Open loop only
-  (`feedback=False`), one step per plan.
+  plan, which a launch at the first frame whose onset is due would otherwise act on;
+  `onset_threshold` θ ∈ (0, 1] — *when* from a second energy (`ibc_jax.tasks.gaze.onset`: over
+  the frame the human's gaze crosses half of start → goal, exhaustive, trained beside the agent):
+  the first shift is launched on the first frame k with P(crossing ≤ k + d/2 | observation) ≥ θ
+  (d its duration to the goal), not when the plan's T1 is due, and the plan's T2 moves with it;
+  the agent still says where the first shift lands and whether there is a second. Open loop
+  only (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
   the episode's start velocity (frames −1 → 0: a shift under way when the episode begins)
@@ -113,7 +118,8 @@ EXECUTION_FIELDS = ("execute", "ensemble", "servo_omega", "servo_lead")
 NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity", "faces")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
                         "continue_start", "end_in_flight", "landing_mode_radius",
-                        "landing_vote", "sampled_vote", "vote_pool", "medoid", "onset_memory")
+                        "landing_vote", "sampled_vote", "vote_pool", "medoid", "onset_memory",
+                        "onset_threshold")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,6 +155,7 @@ class GazeDesign:
     vote_pool: bool = False
     medoid: bool = False
     onset_memory: float = 0.0
+    onset_threshold: float = 0.0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -221,6 +228,12 @@ class GazeDesign:
         if self.onset_memory and not (self.action == "shift" and self.replan == "frame"):
             raise UserError("design.onset_memory averages the onsets of plans re-made every "
                             "frame: it needs action='shift' and replan='frame'")
+        if not (np.isfinite(self.onset_threshold) and 0 <= self.onset_threshold <= 1):
+            raise UserError(f"design.onset_threshold must be a probability in [0, 1] (0: off), "
+                            f"got {self.onset_threshold!r}")
+        if self.onset_threshold and self.action != "shift":
+            raise UserError("design.onset_threshold times the first of the planned shifts: it "
+                            "needs action='shift'")
         if self.end_in_flight and self.action != "shift":
             raise UserError("design.end_in_flight is a way of executing shifts: it needs "
                             "action='shift'")
@@ -335,6 +348,9 @@ class GazeDesign:
         if self.onset_memory:
             what += (f"; onsets averaged over the re-plans (memory {self.onset_memory:g} per "
                      "frame)")
+        if self.onset_threshold:
+            what += ("; the first shift launched when the crossing-frame energy's P(half-way "
+                     f"by then) reaches {self.onset_threshold:g}")
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

@@ -69,18 +69,21 @@ def r2_on_frames(pred: np.ndarray, true: np.ndarray, weights) -> dict:
 
 
 def rollout_agent(agent, state, params: GazeParams, eps: Episodes, seed: int,
-                  design: GazeDesign = PAPER_PROTOCOL) -> np.ndarray:
+                  design: GazeDesign = PAPER_PROTOCOL, onset_model=None) -> np.ndarray:
     """`[E, 50, 2]`: closed-loop rollouts of `agent` (its `state`) under `design` on `eps`, at
     their frame rate (which must be the training data's, `params.fps`), executed by the servo
-    of `design.servo_omega`; one jitted scan over the steps, the episodes batched."""
+    of `design.servo_omega`; one jitted scan over the steps, the episodes batched;
+    `onset_model` (`onset.OnsetModel`) for `design.onset_threshold`."""
     params = params.with_episodes(eps).replace(servo_omega=float(design.servo_omega))
-    rollouts = make_rollouts(lambda s: design_policy(design, agent, s, float(params.fps)))
-    pred, _ = rollouts(state, params, jax.random.key(seed))
+    rollouts = make_rollouts(lambda s: design_policy(design, agent, s[0], float(params.fps),
+                                                     s[1]))
+    pred, _ = rollouts((state, onset_model), params, jax.random.key(seed))
     return np.asarray(pred)
 
 
 def evaluate_agent(agent, state, params: GazeParams, eps: Episodes, seed: int,
-                   design: GazeDesign = PAPER_PROTOCOL) -> tuple[dict, np.ndarray]:
+                   design: GazeDesign = PAPER_PROTOCOL, onset_model=None
+                   ) -> tuple[dict, np.ndarray]:
     """`(score row, predicted [E, 50, 2])` of `agent` rolled out under `design` on `eps`."""
-    pred = rollout_agent(agent, state, params, eps, seed, design)
+    pred = rollout_agent(agent, state, params, eps, seed, design, onset_model)
     return score(pred, eps), pred

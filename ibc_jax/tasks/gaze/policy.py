@@ -23,19 +23,20 @@ from flax import struct
 
 from ibc_jax import rollout
 from ibc_jax.errors import UserError
-from ibc_jax.tasks.gaze import metrics, primitives, shifts
+from ibc_jax.tasks.gaze import metrics, onset, primitives, shifts
 from ibc_jax.tasks.gaze.design import GazeDesign, decode, encode
 from ibc_jax.tasks.gaze.observation import HISTORY
 
 
-def design_policy(design: GazeDesign, agent, agent_state, fps: float | None = None
-                  ) -> rollout.Policy:
+def design_policy(design: GazeDesign, agent, agent_state, fps: float | None = None,
+                  onset_model: onset.OnsetModel | None = None) -> rollout.Policy:
     """The batch policy of a trained `IBCAgent` / `MSEAgent` under `design` (module doc);
-    `fps` (the episodes' frame rate) is needed by the `"shift"` action's shift durations."""
+    `fps` (the episodes' frame rate) is needed by the `"shift"` action's shift durations,
+    `onset_model` (`onset.fit` on the same training episodes) by `design.onset_threshold`."""
     if design.action == "shift":
         if fps is None:
             raise UserError("design.action='shift' needs the episodes' frame rate (fps)")
-        return shift_policy(design, agent, agent_state, fps)
+        return shift_policy(design, agent, agent_state, fps, onset_model)
     if design.horizon == 1 and design.action == "change" and design.scale == "linear":
         return rollout.agent_policy(agent, agent_state)
     layout = design.layout
@@ -156,8 +157,9 @@ class ShiftCarry(struct.PyTreeNode):
     `plan [E, 4]` (absolute onsets T1, T2 in frames and the first landing L1, world rad), the
     share of the samples' weight that votes for two shifts (`vote [E]`, `design.landing_vote`
     or, with `design.sampled_vote`, drawn once per episode from U(0, 1)), the votes for two
-    shifts summed over the frames so far (`votes [E]`, for `design.vote_pool`) and the frame
-    `k` (scalar)."""
+    shifts summed over the frames so far (`votes [E]`, for `design.vote_pool`), the frames the
+    first shift was launched after the plan's T1 (`delay [E]`, for `design.onset_threshold`:
+    the plan's T2 moves with it) and the frame `k` (scalar)."""
 
     origin: jnp.ndarray
     landing: jnp.ndarray
@@ -168,10 +170,12 @@ class ShiftCarry(struct.PyTreeNode):
     plan: jnp.ndarray
     vote: jnp.ndarray
     votes: jnp.ndarray
+    delay: jnp.ndarray
     k: jnp.ndarray
 
 
-def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.Policy:
+def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
+                 onset_model: onset.OnsetModel | None = None) -> rollout.Policy:
     """Decisive shifts (`design.action == "shift"`), a batch policy for the env's `"setpoint"`
     actions.
 
@@ -207,7 +211,11 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     `design.medoid` the plan is the sample whose path lies nearest the samples' mean path
     (`medoid_plan`), its first landing, with `design.landing_mode_radius` r too, the mean of
     those within r of its own; with `design.onset_memory` μ the carried onsets are the
-    exponential average μ · carried + (1 − μ) · new over the frames' plans."""
+    exponential average μ · carried + (1 − μ) · new over the frames' plans; with
+    `design.onset_threshold` θ > 0 the first shift is due on the first frame k with
+    P(crossing ≤ k + D/2 | the observation at k) ≥ θ under `onset_model` (`onset.launch_due`,
+    D the duration of a shift to the goal), not when the plan's T1 is, and the second onset is
+    the plan's T2 moved by as many frames as the first launch came after T1."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -218,6 +226,11 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
     def frames(amplitude):
         return jnp.ceil(timing.frames(amplitude, fps, xp=jnp))
 
+    gated = design.onset_threshold > 0
+    if gated and onset_model is None:
+        raise UserError("design.onset_threshold times the first shift with an onset model: "
+                        "pass onset_model (ibc_jax.tasks.gaze.onset.fit on the training "
+                        "episodes)")
     voting = design.shifts == 2 and (design.landing_vote > 0 or design.sampled_vote > 0)
 
     def predict(hist, key, c, goal):
@@ -256,7 +269,7 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
                           plan=jnp.full((e, 4), shifts.NONE_ONSET),
                           vote=(jax.random.uniform(key, (e,)) if design.sampled_vote else
                                 jnp.full((e,), design.landing_vote)),
-                          votes=jnp.zeros(e), k=jnp.zeros((), jnp.int32))
+                          votes=jnp.zeros(e), delay=jnp.zeros(e), k=jnp.zeros((), jnp.int32))
 
     def act(c: ShiftCarry, obs, hist, key):
         k_plan, k_noise = jax.random.split(key)
@@ -291,7 +304,13 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
         use_mid = ((c.count == 0) & (design.shifts == 2)
                    & (jnp.linalg.norm(mid - goal, axis=-1) > SNAP)
                    & (kf + d_mid + back <= last))
-        onset_next = jnp.where(c.count == 0, plan[:, 0], plan[:, 3])
+        if gated:  # when from the onset energy; the plan's T2 keeps its distance to the first
+            first_due = onset.launch_due(onset.log_probs(onset_model, hist), kf, d_goal / 2.0,
+                                         design.onset_threshold)
+            first = jnp.where(first_due, kf, jnp.maximum(plan[:, 0], kf + 1.0))
+            onset_next = jnp.where(c.count == 0, first, plan[:, 3] + c.delay)
+        else:
+            onset_next = jnp.where(c.count == 0, plan[:, 0], plan[:, 3])
         due = onset_next <= kf
         deadline = kf + d_goal >= last
         if design.end_in_flight:  # hold a shift planned to be under way on frame 49
@@ -328,7 +347,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float) -> rollout.
             duration=jnp.where(launch, duration, c.duration),
             velocity=jnp.where(launch[:, None], velocity, c.velocity),
             count=jnp.where(launch, jnp.where(use_mid, 1, 2), c.count), plan=plan,
-            votes=c.votes + votes)
+            votes=c.votes + votes,
+            delay=jnp.where(launch & (c.count == 0), kf - plan[:, 0], c.delay))
         setpoint = primitives.shift_position(c.origin, c.landing, c.onset,
                                              jnp.maximum(c.duration, 1.0), kf + 1.0, jnp,
                                              start_velocity=c.velocity)
