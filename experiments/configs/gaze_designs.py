@@ -127,6 +127,11 @@ EXECUTIONS = {
     "shift_frame_flight_medoid_mode_timed": dict(
         replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
         landing_mode_radius=0.15, onset_threshold=0.5),
+    # ... the plan placed so that its own path (by way of the first landing) crosses half-way
+    # when the energy says.
+    "shift_frame_flight_medoid_mode_timed_plan": dict(
+        replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
+        landing_mode_radius=0.15, onset_threshold=0.5, onset_from_plan=True),
     "shift_frame_flight_medoid_mode_memory50": dict(
         replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
         landing_mode_radius=0.15, onset_memory=0.5),
@@ -189,6 +194,9 @@ DESIGNS = {
     "decisive_medoid_timed": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                     "near_expert", "mean64",
                                     "shift_frame_flight_medoid_mode_timed"),
+    "decisive_medoid_timed_plan": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                         "near_expert", "mean64",
+                                         "shift_frame_flight_medoid_mode_timed_plan"),
     "decisive_medoid_memory50": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                        "near_expert", "mean64",
                                        "shift_frame_flight_medoid_mode_memory50"),

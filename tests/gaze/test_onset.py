@@ -144,3 +144,28 @@ def test_onset_threshold_checks():
     assert TIMED.execution_record()["onset_threshold"] == 0.5
     assert "onset_threshold" not in SHIFT.execution_record()
     assert "crossing-frame energy" in TIMED.describe()
+
+
+def test_plan_crossing_offset_is_the_crossing_of_the_plans_own_path(episodes):  # noqa: F811
+    """From the first onset (frame 0 here), the frame on which the hand loop's path — one shift,
+    or two by way of L1 (ahead of half-way, short of it, or behind the start) — first covers
+    half of start → goal (`metrics.crossing_frame`)."""
+    from ibc_jax.tasks.gaze import metrics
+    from ibc_jax.tasks.gaze.policy import plan_crossing_offset
+
+    frames = lambda a: jnp.ceil(SHIFT.timing.frames(a, FPS, xp=jnp))
+    start, goal = episodes.fac[:, 0], episodes.goal
+    for share, gap in ((0.0, 60), (0.8, 12), (0.3, 10), (-0.4, 14), (1.3, 5)):
+        mid = start + share * (goal - start) if share else goal
+        got = np.asarray(plan_crossing_offset(jnp.asarray(start), jnp.asarray(goal),
+                                              jnp.asarray(mid), jnp.full(len(goal), gap),
+                                              frames))
+        paths = np.stack([hand_rollout(start[e], goal[e], (0, mid[e], gap), SHIFT)
+                          for e in range(len(goal))])
+        want = metrics.crossing_frame(paths, goal)
+        # Where both are defined: a shift to time, and two of them where the plan says two.
+        far = np.linalg.norm(goal - start, axis=-1) > 0.05
+        if share:
+            far &= np.linalg.norm(mid - goal, axis=-1) > 0.05
+        assert far.sum() >= 2
+        np.testing.assert_array_equal(got[far], want[far])

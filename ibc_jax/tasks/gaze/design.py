@@ -76,7 +76,9 @@
   the frame the human's gaze crosses half of start → goal, exhaustive, trained beside the agent):
   the first shift is launched on the first frame k with P(crossing ≤ k + d/2 | observation) ≥ θ
   (d its duration to the goal), not when the plan's T1 is due, and the plan's T2 moves with it;
-  the agent still says where the first shift lands and whether there is a second. Open loop
+  the agent still says where the first shift lands and whether there is a second;
+  `onset_from_plan` — d/2 is the frames from the plan's first onset to its own half-way crossing
+  (by way of the first landing for two shifts), so that the plan crosses when the energy says. Open loop
   only (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
@@ -119,7 +121,7 @@ NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity", "faces")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
                         "continue_start", "end_in_flight", "landing_mode_radius",
                         "landing_vote", "sampled_vote", "vote_pool", "medoid", "onset_memory",
-                        "onset_threshold")
+                        "onset_threshold", "onset_from_plan")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,6 +158,7 @@ class GazeDesign:
     medoid: bool = False
     onset_memory: float = 0.0
     onset_threshold: float = 0.0
+    onset_from_plan: bool = False
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -234,6 +237,9 @@ class GazeDesign:
         if self.onset_threshold and self.action != "shift":
             raise UserError("design.onset_threshold times the first of the planned shifts: it "
                             "needs action='shift'")
+        if self.onset_from_plan and not self.onset_threshold:
+            raise UserError("design.onset_from_plan aligns the plan with the onset energy's "
+                            "crossing: set design.onset_threshold too")
         if self.end_in_flight and self.action != "shift":
             raise UserError("design.end_in_flight is a way of executing shifts: it needs "
                             "action='shift'")
@@ -351,6 +357,8 @@ class GazeDesign:
         if self.onset_threshold:
             what += ("; the first shift launched when the crossing-frame energy's P(half-way "
                      f"by then) reaches {self.onset_threshold:g}")
+            if self.onset_from_plan:
+                what += ", half-way on the plan's own path"
         return what + f"; servo ω = {self.servo_omega:g} rad/s"
 
 

@@ -148,6 +148,31 @@ def medoid_plan(samples, weights, pos, goal, k, frames):
     return jnp.take_along_axis(samples, pick[:, None, None], 1)[:, 0]
 
 
+def plan_crossing_offset(pos, goal, mid, gap, frames):
+    """`[E]` frames from the first onset of a plan to the first frame on which its path covers
+    half of `pos` → `goal` (`metrics.crossing_frame`'s rule): one shift to the goal, or, with the
+    first landing `mid` farther than `SNAP` from the goal, two by way of it, the second `gap`
+    frames after the first's onset (at least when it lands); each of `frames(amplitude)`
+    frames. All `[E, 2]` rad but `gap [E]`; `frames(goal − pos) / 2` where the path never
+    does."""
+    t = jnp.arange(2 * shifts.LAST_FRAME + 2, dtype=jnp.float32)[None]            # [1, T]
+    two = jnp.linalg.norm(mid - goal, axis=-1) > SNAP
+    first = jnp.where(two[:, None], mid, goal)
+    d1 = jnp.maximum(frames(jnp.linalg.norm(first - pos, axis=-1)), 1.0)
+    on2 = jnp.maximum(gap, d1)
+    d2 = jnp.maximum(frames(jnp.linalg.norm(goal - mid, axis=-1)), 1.0)
+    leg1 = primitives.shift_position(pos[:, None], first[:, None], 0.0, d1[:, None], t, jnp)
+    leg2 = primitives.shift_position(mid[:, None], goal[:, None], on2[:, None], d2[:, None],
+                                     t, jnp)
+    path = jnp.where((two[:, None] & (t >= on2[:, None]))[..., None], leg2, leg1)  # [E, T, 2]
+    d = goal - pos
+    covered = jnp.einsum("etc,ec->et", path - pos[:, None], d) / jnp.maximum(
+        jnp.sum(d * d, -1), 1e-12)[:, None]
+    hit = covered >= 0.5
+    return jnp.where(hit.any(-1), jnp.argmax(hit, -1).astype(jnp.float32),
+                     frames(jnp.linalg.norm(d, axis=-1)) / 2.0)
+
+
 class ShiftCarry(struct.PyTreeNode):
     """What the shift policy carries, per episode `[E]` (angles rad, times in frames):
     the current movement from `origin [E, 2]` to `landing [E, 2]` starting at step `onset` and
@@ -215,7 +240,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
     `design.onset_threshold` θ > 0 the first shift is due on the first frame k with
     P(crossing ≤ k + D/2 | the observation at k) ≥ θ under `onset_model` (`onset.launch_due`,
     D the duration of a shift to the goal), not when the plan's T1 is, and the second onset is
-    the plan's T2 moved by as many frames as the first launch came after T1."""
+    the plan's T2 moved by as many frames as the first launch came after T1; with
+    `design.onset_from_plan` too, D/2 is replaced by the frames from T1 to the plan's own
+    half-way crossing (`plan_crossing_offset`: by way of L1 for a two-shift plan)."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -305,7 +332,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
                    & (jnp.linalg.norm(mid - goal, axis=-1) > SNAP)
                    & (kf + d_mid + back <= last))
         if gated:  # when from the onset energy; the plan's T2 keeps its distance to the first
-            first_due = onset.launch_due(onset.log_probs(onset_model, hist), kf, d_goal / 2.0,
+            half = (plan_crossing_offset(pos, goal, mid, plan[:, 3] - plan[:, 0], frames)
+                    if design.onset_from_plan else d_goal / 2.0)
+            first_due = onset.launch_due(onset.log_probs(onset_model, hist), kf, half,
                                          design.onset_threshold)
             first = jnp.where(first_due, kf, jnp.maximum(plan[:, 0], kf + 1.0))
             onset_next = jnp.where(c.count == 0, first, plan[:, 3] + c.delay)
