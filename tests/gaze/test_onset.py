@@ -169,3 +169,26 @@ def test_plan_crossing_offset_is_the_crossing_of_the_plans_own_path(episodes):  
             far &= np.linalg.norm(mid - goal, axis=-1) > 0.05
         assert far.sum() >= 2
         np.testing.assert_array_equal(got[far], want[far])
+
+
+def test_a_shift_the_energy_calls_late_ends_in_flight(episodes):  # noqa: F811
+    """Certain of a crossing on frame 49 and with a plan of no shift at all, the policy holds
+    the shift past its from-rest deadline and passes the goal on frame 49 in flight
+    (`end_in_flight`), as the human's head does; without `end_in_flight` it lands at rest."""
+    from ibc_jax.tasks.gaze import metrics
+
+    params = GazeParams.create(episodes, np.array([[-1.5, -1.5], [1.5, 1.5]]),
+                               action_kind="setpoint", time_to_go=True, speaking=True,
+                               speech_age=True, feedback=False)
+    model = peaked(49, 2 * TIMED.layout.dim)
+    far = np.linalg.norm(episodes.goal - episodes.fac[:, 0], axis=-1) > 0.1
+    assert far.sum() >= 2
+    speeds = {}
+    for flight in (True, False):
+        d = dataclasses.replace(TIMED, shifts=1, end_in_flight=flight)
+        pred = np.asarray(make_rollouts(lambda s, d=d: design_policy(
+            d, PlanAgent(d, 60), s[0], FPS, s[1]))((None, model), params,
+                                                    jax.random.key(0))[0])
+        np.testing.assert_allclose(pred[far, -1], episodes.goal[far], atol=2e-3)
+        speeds[flight] = np.linalg.norm(pred[far, -1] - pred[far, -2], axis=-1) * FPS
+    assert np.all(speeds[True] > metrics.SHIFT_SPEED) and np.all(speeds[False] < 0.5)

@@ -336,7 +336,10 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
                     if design.onset_from_plan else d_goal / 2.0)
             first_due = onset.launch_due(onset.log_probs(onset_model, hist), kf, half,
                                          design.onset_threshold)
-            first = jnp.where(first_due, kf, jnp.maximum(plan[:, 0], kf + 1.0))
+            # Not yet due: "next frame", so that a shift the energy has not called by its
+            # from-rest deadline is held and ends in flight (`end_in_flight`) as when the plan's
+            # onset lies late in the episode.
+            first = jnp.where(first_due, kf, kf + 1.0)
             onset_next = jnp.where(c.count == 0, first, plan[:, 3] + c.delay)
         else:
             onset_next = jnp.where(c.count == 0, plan[:, 0], plan[:, 3])
