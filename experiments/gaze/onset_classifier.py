@@ -26,11 +26,9 @@ from __future__ import annotations
 import sys
 import time
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from absl import app, flags
 
 from experiments.configs import gaze as gaze_config
@@ -38,11 +36,11 @@ from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, settings
 from experiments.gaze.settings import TaskSettings
 from ibc_jax import io
-from ibc_jax.tasks.gaze import evaluation, primitives, shifts
+from ibc_jax.tasks.gaze import evaluation, onset, primitives, shifts
 from ibc_jax.tasks.gaze.design import training_data
 from ibc_jax.tasks.gaze.episodes import Episodes
 
-NUM_CLASSES = shifts.LAST_FRAME + 2           # crossing frames 0 … 49 and "never" (50)
+NUM_CLASSES = onset.NUM_CLASSES               # crossing frames 0 … 49 and "never" (50)
 
 FLAGS = flags.FLAGS
 
@@ -71,21 +69,9 @@ def define_flags() -> None:
     flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
 
 
-class OnsetClassifier(nn.Module):
-    """Logits `[..., NUM_CLASSES]` of the crossing frame from an observation `[..., D]`."""
-
-    width: int
-
-    @nn.compact
-    def __call__(self, x):
-        for _ in range(2):
-            x = nn.relu(nn.Dense(self.width)(x))
-        return nn.Dense(NUM_CLASSES)(x)
-
-
 def crossing_classes(eps) -> np.ndarray:
-    """`[E]` int: the human's crossing frame (`evaluation.crossing_frames`; 50: never)."""
-    return evaluation.crossing_frames(eps.fac, eps.goal).astype(np.int32)
+    """`[E]` int: the human's crossing frame (`onset.crossing_classes`; 50: never)."""
+    return onset.crossing_classes(eps.fac, eps.goal)
 
 
 def distance2(eps) -> np.ndarray:
@@ -95,37 +81,10 @@ def distance2(eps) -> np.ndarray:
 
 def train(obs: np.ndarray, labels: np.ndarray, weights: np.ndarray, key, steps: int,
           batch: int, width: int):
-    """AdamW (1e-3) on the `weights`-weighted cross-entropy, all under one `jit` (`lax.scan`
-    over steps); returns `apply(obs) -> log-probabilities` and the losses. `obs [N, D]`
-    (normalised here), `labels`, `weights [N]`."""
-    mean, std = obs.mean(0), obs.std(0) + 1e-6
-    x = jnp.asarray((obs - mean) / std, jnp.float32)
-    y = jnp.asarray(labels)
-    w = jnp.asarray(weights / weights.mean(), jnp.float32)
-    model = OnsetClassifier(width)
-    k_init, k_batches = jax.random.split(key)
-    params = model.init(k_init, x[:1])
-    opt = optax.adamw(1e-3, weight_decay=1e-4)
-
-    def loss(p, idx):
-        logits = model.apply(p, x[idx])
-        return jnp.mean(w[idx] * optax.softmax_cross_entropy_with_integer_labels(logits, y[idx]))
-
-    @jax.jit
-    def fit(params):
-        def step(carry, k):
-            p, s = carry
-            idx = jax.random.randint(k, (batch,), 0, len(y))
-            value, grads = jax.value_and_grad(loss)(p, idx)
-            updates, s = opt.update(grads, s, p)
-            return (optax.apply_updates(p, updates), s), value
-        (p, _), losses = jax.lax.scan(step, (params, opt.init(params)),
-                                      jax.random.split(k_batches, steps))
-        return p, losses
-
-    params, losses = fit(params)
-    apply = jax.jit(lambda o: jax.nn.log_softmax(model.apply(params, (o - mean) / std)))
-    return apply, np.asarray(losses)
+    """`onset.fit` (AdamW on the weighted InfoNCE over every frame, one `jit`); returns
+    `apply(obs) -> log-probabilities` and the losses."""
+    model, losses = onset.fit(obs, labels, weights, key, steps, batch, width)
+    return jax.jit(lambda o: onset.log_probs(model, o)), losses
 
 
 def durations(eps) -> np.ndarray:
@@ -145,11 +104,11 @@ def stopping_onsets(log_probs: np.ndarray, half: np.ndarray, threshold: float) -
     return np.where(due.any(1), np.argmax(due, 1), 99).astype(float)
 
 
-def one_shift(eps, onset: np.ndarray, sigma: float = 0.003, seed: int = 1) -> np.ndarray:
-    """`[E, 50, 2]` one minimum-jerk shift start → goal launched on `onset [E]` (or at the
+def one_shift(eps, onsets: np.ndarray, sigma: float = 0.003, seed: int = 1) -> np.ndarray:
+    """`[E, 50, 2]` one minimum-jerk shift start → goal launched on `onsets [E]` (or at the
     last frame that still lands by frame 49), with N(0, σ²) per frame and axis after frame 0."""
     x0, goal, dur = eps.fac[:, 0], eps.goal, durations(eps)
-    start = np.minimum(onset, shifts.LAST_FRAME - dur)
+    start = np.minimum(onsets, shifts.LAST_FRAME - dur)
     k = np.arange(eps.fac.shape[1])[None]
     traj = primitives.shift_position(x0[:, None], goal[:, None], start[:, None], dur[:, None], k)
     traj = traj + sigma * np.random.default_rng(seed).standard_normal(traj.shape)
