@@ -132,6 +132,14 @@ EXECUTIONS = {
     "shift_frame_flight_medoid_mode_timed_plan": dict(
         replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
         landing_mode_radius=0.15, onset_threshold=0.5, onset_from_plan=True),
+    # ... the threshold drawn per episode from U(0, 1): the crossing a draw from the energy.
+    "shift_frame_flight_medoid_mode_timed_sampled": dict(
+        replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
+        landing_mode_radius=0.15, onset_threshold=0.5, onset_spread=0.5),
+    # ... a later quantile, 0.6.
+    "shift_frame_flight_medoid_mode_timed60": dict(
+        replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
+        landing_mode_radius=0.15, onset_threshold=0.6),
     "shift_frame_flight_medoid_mode_memory50": dict(
         replan="frame", micro_motion=0.003, continue_start=True, end_in_flight=True, medoid=True,
         landing_mode_radius=0.15, onset_memory=0.5),
@@ -197,6 +205,12 @@ DESIGNS = {
     "decisive_medoid_timed_plan": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                          "near_expert", "mean64",
                                          "shift_frame_flight_medoid_mode_timed_plan"),
+    "decisive_medoid_timed_sampled": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                            "near_expert", "mean64",
+                                            "shift_frame_flight_medoid_mode_timed_sampled"),
+    "decisive_medoid_timed60": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
+                                      "near_expert", "mean64",
+                                      "shift_frame_flight_medoid_mode_timed60"),
     "decisive_medoid_memory50": Recipe("shift_plan", "time_speech_age_velocity_open_loop",
                                        "near_expert", "mean64",
                                        "shift_frame_flight_medoid_mode_memory50"),

@@ -192,3 +192,26 @@ def test_a_shift_the_energy_calls_late_ends_in_flight(episodes):  # noqa: F811
         np.testing.assert_allclose(pred[far, -1], episodes.goal[far], atol=2e-3)
         speeds[flight] = np.linalg.norm(pred[far, -1] - pred[far, -2], axis=-1) * FPS
     assert np.all(speeds[True] > metrics.SHIFT_SPEED) and np.all(speeds[False] < 0.5)
+
+
+def test_onset_spread_draws_the_threshold_per_episode(episodes):  # noqa: F811
+    """An energy that knows nothing (every frame as likely): θ = 0.5 launches every copy of an
+    episode on the same frame, its median; θ drawn from U(0, 1) per episode (`onset_spread`
+    0.5) launches them on frames spread over the episode, around that median."""
+    copies = episodes.take(np.zeros(64, int))
+    params = GazeParams.create(copies, np.array([[-1.5, -1.5], [1.5, 1.5]]),
+                               action_kind="setpoint", time_to_go=True, speaking=True,
+                               speech_age=True, feedback=False)
+    flat = peaked(0, 2 * TIMED.layout.dim)
+    flat = flat.replace(params=jax.tree_util.tree_map(jnp.zeros_like, flat.params))
+    launches = {}
+    for spread in (0.0, 0.5):
+        d = dataclasses.replace(TIMED, shifts=1, onset_spread=spread)
+        pred = np.asarray(make_rollouts(lambda s, d=d: design_policy(
+            d, PlanAgent(d, 60), s[0], FPS, s[1]))((None, flat), params, jax.random.key(2))[0])
+        speed = np.linalg.norm(np.diff(pred, axis=1), axis=-1) * FPS
+        launches[spread] = np.argmax(speed > 1e-2, axis=1)
+    assert np.ptp(launches[0.0]) == 0
+    assert np.ptp(launches[0.5]) >= 20 and abs(np.median(launches[0.5]) - launches[0.0][0]) <= 4
+    with pytest.raises(UserError, match="onset_spread must be in"):
+        dataclasses.replace(TIMED, onset_spread=0.6)

@@ -78,7 +78,10 @@
   (d its duration to the goal), not when the plan's T1 is due, and the plan's T2 moves with it;
   the agent still says where the first shift lands and whether there is a second;
   `onset_from_plan` — d/2 is the frames from the plan's first onset to its own half-way crossing
-  (by way of the first landing for two shifts), so that the plan crosses when the energy says. Open loop
+  (by way of the first landing for two shifts), so that the plan crosses when the energy says;
+  `onset_spread` w — θ is drawn once per episode from U(θ − w, θ + w) (w = θ = 0.5: the crossing
+  frame is a draw from the energy's distribution, as the human's is, where θ alone is its
+  quantile θ: the median for 0.5, the best single time for a squared error). Open loop
   only (`feedback=False`), one step per plan.
 * `speech_age` — a causal cue: frames since the speaking cue last changed inside the episode
   (`observation.speech_age_fraction`); `start_velocity` — open loop, the velocity field shows
@@ -121,7 +124,7 @@ NEW_TRAINING_FIELDS = ("shifts", "speech_age", "start_velocity", "faces")
 NEW_EXECUTION_FIELDS = ("replan", "micro_motion", "shift_t0_s", "shift_k_s_per_rad",
                         "continue_start", "end_in_flight", "landing_mode_radius",
                         "landing_vote", "sampled_vote", "vote_pool", "medoid", "onset_memory",
-                        "onset_threshold", "onset_from_plan")
+                        "onset_threshold", "onset_from_plan", "onset_spread")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,6 +162,7 @@ class GazeDesign:
     onset_memory: float = 0.0
     onset_threshold: float = 0.0
     onset_from_plan: bool = False
+    onset_spread: float = 0.0
 
     def __post_init__(self):
         if self.action not in ACTIONS:
@@ -237,6 +241,11 @@ class GazeDesign:
         if self.onset_threshold and self.action != "shift":
             raise UserError("design.onset_threshold times the first of the planned shifts: it "
                             "needs action='shift'")
+        if not (np.isfinite(self.onset_spread) and 0 <= self.onset_spread
+                and self.onset_spread <= min(self.onset_threshold, 1 - self.onset_threshold)):
+            raise UserError(f"design.onset_spread must be in [0, min(θ, 1 − θ)] for "
+                            f"onset_threshold θ = {self.onset_threshold!r} (the drawn "
+                            f"thresholds stay probabilities), got {self.onset_spread!r}")
         if self.onset_from_plan and not self.onset_threshold:
             raise UserError("design.onset_from_plan aligns the plan with the onset energy's "
                             "crossing: set design.onset_threshold too")
@@ -357,6 +366,8 @@ class GazeDesign:
         if self.onset_threshold:
             what += ("; the first shift launched when the crossing-frame energy's P(half-way "
                      f"by then) reaches {self.onset_threshold:g}")
+            if self.onset_spread:
+                what += f" ± {self.onset_spread:g} (drawn per episode)"
             if self.onset_from_plan:
                 what += ", half-way on the plan's own path"
         return what + f"; servo ω = {self.servo_omega:g} rad/s"

@@ -147,9 +147,9 @@ def fit(observations: np.ndarray, labels: np.ndarray, weights: np.ndarray, key,
 
 
 def launch_due(log_p, k, half, threshold: float, xp=jnp):
-    """`[E]` bool: P(C ≤ k + half | o_k) ≥ `threshold`, from `log_p [E, NUM_CLASSES]` on frame
-    `k` (scalar) and `half [E]` (frames from a shift's onset to its half-way point, rounded to
-    the nearest frame)."""
+    """`[E]` bool: P(C ≤ k + half | o_k) ≥ `threshold` (scalar or `[E]`), from `log_p [E,
+    NUM_CLASSES]` on frame `k` (scalar) and `half [E]` (frames from a shift's onset to its
+    half-way point, rounded to the nearest frame)."""
     cdf = xp.cumsum(xp.exp(log_p), axis=-1)
     c = xp.clip(k + xp.round(half), 0, NUM_CLASSES - 1).astype(xp.int32)
     return xp.take_along_axis(cdf, c[:, None], axis=-1)[:, 0] >= threshold

@@ -184,7 +184,8 @@ class ShiftCarry(struct.PyTreeNode):
     or, with `design.sampled_vote`, drawn once per episode from U(0, 1)), the votes for two
     shifts summed over the frames so far (`votes [E]`, for `design.vote_pool`), the frames the
     first shift was launched after the plan's T1 (`delay [E]`, for `design.onset_threshold`:
-    the plan's T2 moves with it) and the frame `k` (scalar)."""
+    the plan's T2 moves with it), the episode's onset threshold (`threshold [E]`,
+    `design.onset_threshold`, drawn with `design.onset_spread`) and the frame `k` (scalar)."""
 
     origin: jnp.ndarray
     landing: jnp.ndarray
@@ -196,6 +197,7 @@ class ShiftCarry(struct.PyTreeNode):
     vote: jnp.ndarray
     votes: jnp.ndarray
     delay: jnp.ndarray
+    threshold: jnp.ndarray
     k: jnp.ndarray
 
 
@@ -242,7 +244,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
     D the duration of a shift to the goal), not when the plan's T1 is, and the second onset is
     the plan's T2 moved by as many frames as the first launch came after T1; with
     `design.onset_from_plan` too, D/2 is replaced by the frames from T1 to the plan's own
-    half-way crossing (`plan_crossing_offset`: by way of L1 for a two-shift plan)."""
+    half-way crossing (`plan_crossing_offset`: by way of L1 for a two-shift plan); with
+    `design.onset_spread` w, θ is drawn once per episode from U(θ − w, θ + w)."""
     layout = design.layout
     dim = layout.dim
     inference = getattr(agent.config, "inference", None)
@@ -296,7 +299,10 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
                           plan=jnp.full((e, 4), shifts.NONE_ONSET),
                           vote=(jax.random.uniform(key, (e,)) if design.sampled_vote else
                                 jnp.full((e,), design.landing_vote)),
-                          votes=jnp.zeros(e), delay=jnp.zeros(e), k=jnp.zeros((), jnp.int32))
+                          votes=jnp.zeros(e), delay=jnp.zeros(e),
+                          threshold=design.onset_threshold + design.onset_spread
+                          * jax.random.uniform(jax.random.fold_in(key, 1), (e,), minval=-1.0),
+                          k=jnp.zeros((), jnp.int32))
 
     def act(c: ShiftCarry, obs, hist, key):
         k_plan, k_noise = jax.random.split(key)
@@ -335,7 +341,7 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
             half = (plan_crossing_offset(pos, goal, mid, plan[:, 3] - plan[:, 0], frames)
                     if design.onset_from_plan else d_goal / 2.0)
             first_due = onset.launch_due(onset.log_probs(onset_model, hist), kf, half,
-                                         design.onset_threshold)
+                                         c.threshold)
             # Not yet due: "next frame", so that a shift the energy has not called by its
             # from-rest deadline is held and ends in flight (`end_in_flight`) as when the plan's
             # onset lies late in the episode.
