@@ -244,7 +244,8 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
     D the duration of a shift to the goal), not when the plan's T1 is, and the second onset is
     the plan's T2 moved by as many frames as the first launch came after T1; with
     `design.onset_from_plan` too, D/2 is replaced by the frames from T1 to the plan's own
-    half-way crossing (`plan_crossing_offset`: by way of L1 for a two-shift plan); with
+    half-way crossing (`plan_crossing_offset`: by way of L1 for a two-shift plan that still
+    fits); with
     `design.onset_spread` w, θ is drawn once per episode from U(θ − w, θ + w)."""
     layout = design.layout
     dim = layout.dim
@@ -338,7 +339,9 @@ def shift_policy(design: GazeDesign, agent, agent_state, fps: float,
                    & (jnp.linalg.norm(mid - goal, axis=-1) > SNAP)
                    & (kf + d_mid + back <= last))
         if gated:  # when from the onset energy; the plan's T2 keeps its distance to the first
-            half = (plan_crossing_offset(pos, goal, mid, plan[:, 3] - plan[:, 0], frames)
+            # The path a launch now would make: two shifts only where both still fit.
+            half = (plan_crossing_offset(pos, goal, jnp.where(use_mid[:, None], mid, goal),
+                                         plan[:, 3] - plan[:, 0], frames)
                     if design.onset_from_plan else d_goal / 2.0)
             first_due = onset.launch_due(onset.log_probs(onset_model, hist), kf, half,
                                          c.threshold)
