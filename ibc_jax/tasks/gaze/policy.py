@@ -10,9 +10,11 @@ previous plan advanced by `execute` steps (`rollout.shift_plan`), the first plan
 `inference.coherence` prefers, among the samples, the plan nearest that one; `inference.average`
 = m > 1 makes a plan the (weighted) mean of its m best samples, decoded (rad) first.
 
-`shift_policy(design, agent, state, fps)` runs the `"shift"` action (`ibc_jax.tasks.gaze.shifts`):
-decisive minimum-jerk shifts whose onsets (and, with two, the first landing) the agent plans, the
-rest of the time a fixation (module doc of `shift_policy`).
+`shift_policy(design, agent, state, fps, onset_model=None)` runs the `"shift"` action
+(`ibc_jax.tasks.gaze.shifts`): decisive minimum-jerk shifts whose onsets (and, with two, the
+first landing) the agent plans, the rest of the time a fixation; with `design.onset_threshold`
+the first onset comes from `onset_model` instead (`ibc_jax.tasks.gaze.onset`; the docstring of
+`shift_policy`).
 """
 
 from __future__ import annotations
