@@ -74,11 +74,6 @@ def crossing_classes(eps) -> np.ndarray:
     return onset.crossing_classes(eps.fac, eps.goal)
 
 
-def distance2(eps) -> np.ndarray:
-    """`[E]` the squared start → goal distance (rad²)."""
-    return np.sum((eps.goal - eps.fac[:, 0]) ** 2, axis=-1)
-
-
 def train(obs: np.ndarray, labels: np.ndarray, weights: np.ndarray, key, steps: int,
           batch: int, width: int):
     """`onset.fit` (AdamW on the weighted InfoNCE over every frame, one `jit`); returns
@@ -176,8 +171,8 @@ def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, threshold
     train_obs = observations(design, train_eps, features)
     frames = train_eps.fac.shape[1] - 1
     classes = crossing_classes(train_eps)
-    labels, weights = np.repeat(classes, frames), np.repeat(distance2(train_eps), frames)
-    big = distance2(train_eps) >= evaluation.TIMING_MIN_AMPLITUDE ** 2
+    labels, weights = np.repeat(classes, frames), np.repeat(onset.squared_distances(train_eps), frames)
+    big = onset.squared_distances(train_eps) >= evaluation.TIMING_MIN_AMPLITUDE ** 2
     median = float(np.median(classes[big]))
     half = durations(test_eps) / 2
     rows = {"a shift timed on the training episodes' median crossing":

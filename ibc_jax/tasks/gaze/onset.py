@@ -87,15 +87,20 @@ def crossing_classes(fac: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return metrics.crossing_frame(fac, goal).astype(np.int32)
 
 
+def squared_distances(eps) -> np.ndarray:
+    """`[E]` the squared start → goal distance of each episode (rad²): how much its timing
+    weighs in R²."""
+    return np.sum((np.asarray(eps.goal) - np.asarray(eps.fac[:, 0])) ** 2, axis=-1)
+
+
 def training_pairs(design, eps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`(observations [N, D], labels [N], weights [N])`, N = E · 49: the observation the agent
     of `design` sees on every frame of `eps` (`design.training_data`), the episode's crossing
     frame and its squared start → goal distance (rad²)."""
     obs = training_data(design, eps)[0]["observation"]
     steps = eps.fac.shape[1] - 1
-    d2 = np.sum((np.asarray(eps.goal) - np.asarray(eps.fac[:, 0])) ** 2, axis=-1)
     return (obs, np.repeat(crossing_classes(eps.fac, eps.goal), steps),
-            np.repeat(d2, steps).astype(np.float32))
+            np.repeat(squared_distances(eps), steps).astype(np.float32))
 
 
 def fit(observations: np.ndarray, labels: np.ndarray, weights: np.ndarray, key,

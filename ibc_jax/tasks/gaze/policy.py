@@ -122,6 +122,24 @@ def vote_plan(samples, weights, share, best: int = 0, votes=None):
     return jnp.sum(w[..., None] * samples, -2) / jnp.sum(w, -1, keepdims=True)
 
 
+def plan_path(pos, goal, mid, on1, on2, frames, t):
+    """`[..., T, 2]` a plan's path over the frames `t [T]` from `pos` (`pos`, `goal`, `mid`
+    `[..., 2]` rad, `on1`, `on2` `[...]` frames, all broadcast together): one shift to `goal`
+    from frame `on1`, or, with the first landing `mid` farther than `SNAP` from the goal, one to
+    `mid` from `on1` and one to the goal from `on2` (at the earliest when the first lands);
+    each of `frames(amplitude)` frames, as `shift_policy` executes a plan."""
+    two = jnp.linalg.norm(mid - goal, axis=-1) > SNAP
+    first = jnp.where(two[..., None], mid, goal)
+    d1 = jnp.maximum(frames(jnp.linalg.norm(first - pos, axis=-1)), 1.0)
+    on2 = jnp.maximum(on2, on1 + d1)
+    d2 = jnp.maximum(frames(jnp.linalg.norm(goal - mid, axis=-1)), 1.0)
+    leg1 = primitives.shift_position(pos[..., None, :], first[..., None, :], on1[..., None],
+                                     d1[..., None], t, jnp)
+    leg2 = primitives.shift_position(mid[..., None, :], goal[..., None, :], on2[..., None],
+                                     d2[..., None], t, jnp)
+    return jnp.where((two[..., None] & (t >= on2[..., None]))[..., None], leg2, leg1)
+
+
 def medoid_plan(samples, weights, pos, goal, k, frames):
     """`[E, 4]` the sample `[E, m, 4]` (env units: Δ1, L1 − goal, Δ2) whose path — from `pos
     [E, 2]` at frame `k`, one shift to the goal or two by way of L1 when L1 lies farther than
@@ -129,22 +147,12 @@ def medoid_plan(samples, weights, pos, goal, k, frames):
     all (`weights [E, m]`, summing to 1) over the frames after `k`: a plan the samples hold,
     at their centre (a fixed path's expected squared error is its distance to the mean plus
     the spread), not a draw nor a mean of plans."""
-    t = jnp.arange(shifts.LAST_FRAME + 1, dtype=jnp.float32)[None, None, :]   # [1, 1, T]
+    t = jnp.arange(shifts.LAST_FRAME + 1, dtype=jnp.float32)                      # [T]
     goal_ = goal[:, None]
-    mid = goal_ + samples[..., 1:3]                                               # [E, m, 2]
-    two = jnp.linalg.norm(samples[..., 1:3], axis=-1) > SNAP
-    first = jnp.where(two[..., None], mid, goal_)
-    on1 = k + samples[..., 0]
-    d1 = frames(jnp.linalg.norm(first - pos[:, None], axis=-1))
-    on2 = jnp.maximum(k + samples[..., 3], on1 + d1)
-    d2 = frames(jnp.linalg.norm(goal_ - mid, axis=-1))
-    leg1 = primitives.shift_position(pos[:, None, None], first[:, :, None], on1[..., None],
-                                     jnp.maximum(d1, 1.0)[..., None], t, jnp)
-    leg2 = primitives.shift_position(mid[:, :, None], goal_[:, :, None], on2[..., None],
-                                     jnp.maximum(d2, 1.0)[..., None], t, jnp)
-    path = jnp.where((two[..., None] & (t >= on2[..., None]))[..., None], leg2, leg1)
+    path = plan_path(pos[:, None], goal_, goal_ + samples[..., 1:3], k + samples[..., 0],
+                     k + samples[..., 3], frames, t)                              # [E, m, T, 2]
     mean = jnp.sum(weights[..., None, None] * path, 1, keepdims=True)          # [E, 1, T, 2]
-    ahead = (t > k)[..., None]
+    ahead = (t > k)[None, None, :, None]
     dist = jnp.sum(jnp.where(ahead, (path - mean) ** 2, 0.0), (2, 3))          # [E, m]
     pick = jnp.argmin(jnp.where(weights > 0, dist, jnp.inf), -1)
     return jnp.take_along_axis(samples, pick[:, None, None], 1)[:, 0]
@@ -157,16 +165,8 @@ def plan_crossing_offset(pos, goal, mid, gap, frames):
     frames after the first's onset (at least when it lands); each of `frames(amplitude)`
     frames. All `[E, 2]` rad but `gap [E]`; `frames(goal − pos) / 2` where the path never
     does."""
-    t = jnp.arange(2 * shifts.LAST_FRAME + 2, dtype=jnp.float32)[None]            # [1, T]
-    two = jnp.linalg.norm(mid - goal, axis=-1) > SNAP
-    first = jnp.where(two[:, None], mid, goal)
-    d1 = jnp.maximum(frames(jnp.linalg.norm(first - pos, axis=-1)), 1.0)
-    on2 = jnp.maximum(gap, d1)
-    d2 = jnp.maximum(frames(jnp.linalg.norm(goal - mid, axis=-1)), 1.0)
-    leg1 = primitives.shift_position(pos[:, None], first[:, None], 0.0, d1[:, None], t, jnp)
-    leg2 = primitives.shift_position(mid[:, None], goal[:, None], on2[:, None], d2[:, None],
-                                     t, jnp)
-    path = jnp.where((two[:, None] & (t >= on2[:, None]))[..., None], leg2, leg1)  # [E, T, 2]
+    t = jnp.arange(2 * shifts.LAST_FRAME + 2, dtype=jnp.float32)                  # [T]
+    path = plan_path(pos, goal, mid, jnp.zeros(gap.shape), gap, frames, t)        # [E, T, 2]
     d = goal - pos
     covered = jnp.einsum("etc,ec->et", path - pos[:, None], d) / jnp.maximum(
         jnp.sum(d * d, -1), 1e-12)[:, None]
