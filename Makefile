@@ -7,7 +7,7 @@ export TF_CPP_MIN_LOG_LEVEL ?= 2
 export TF_ENABLE_ONEDNN_OPTS ?= 0
 export PYTHONUNBUFFERED := 1
 
-.PHONY: install run demo gaze-table gaze-study live-facilitator gaze-sim-report gaze-ceiling test test-slow test-all bench lint clean video-gaze bench-video import-recordings example-recordings
+.PHONY: install run demo gaze-table gaze-study live-facilitator gaze-sim-report gaze-ceiling gaze-turn-onsets test test-slow test-all bench lint clean video-gaze bench-video import-recordings example-recordings
 .PHONY: install-beam video-beam test-scale gpu-check bench-beam-video
 
 $(STAMP): pyproject.toml
@@ -53,6 +53,12 @@ gaze-sim-report: install
 ## (128 episodes per session, about 20 min) (docs/gaze_study.md §D8).
 gaze-ceiling: install
 	$(BIN)/python -m experiments.gaze.bayes_ceiling $(if $(CAUSAL),--causal --max_episodes=128)
+
+## When the facilitator shifts after a turn starts (seconds, NumPy): the simulated corpus, or with
+## CORPUS=<dir> a directory of gaze tables with speech, e.g. imported recordings (§D14).
+CORPUS ?=
+gaze-turn-onsets: install
+	$(BIN)/python -m experiments.gaze.turn_onsets $(if $(CORPUS),--corpus_dir=$(CORPUS))
 
 ## The library's classic picture: IBC keeps both branches of y = ±x, MSE averages them.
 demo: install

@@ -48,7 +48,8 @@ from ibc_jax.tasks.gaze.primitives import fit_shift_timing
 from ibc_jax.training import train
 
 POLICIES = ("ibc", "mse") + rules.RULES
-FIGURES = ("speaker_gaze", "turn_latency_median_s", "turns_missed", "shifts_per_min",
+FIGURES = ("speaker_gaze", "turn_latency_median_s", "turns_missed", "turn_onset_lift",
+           "shifts_per_min",
            "dwell_median_s", "dwell_w1_s", "shift_amplitude_median_rad", "amplitude_w1_rad",
            "shift_sparc_mean", "latency_w1_s")
 LITERATURE = {"speaker_gaze": "listeners look at the speaker 70–88 % of the time "
@@ -291,9 +292,10 @@ def markdown(rows: list[dict]) -> str:
     agg = summarise(rows)
     labels = sorted({r["label"] for r in rows}) + ["average"]
     head = ("| type | policy | looks at speaker | turn latency median (s) | latency W1 (s) | "
-            "turns missed | shifts / min | dwell median (s) | dwell W1 (s) | "
-            "amplitude median (rad) | amplitude W1 (rad) | SPARC per shift |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "turns missed | shifts in the 1st s after a turn (lift) | shifts / min | "
+            "dwell median (s) | dwell W1 (s) | amplitude median (rad) | amplitude W1 (rad) | "
+            "SPARC per shift |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     md = io.StringIO()
     md.write(head)
     for label in labels:
@@ -304,7 +306,8 @@ def markdown(rows: list[dict]) -> str:
             w1 = lambda k, v=v, policy=policy: "0" if policy == "human" else _f(v.get(k))
             md.write(f"| {label} | {policy.replace('_', ' ')} | {_f(v['speaker_gaze'])} | "
                      f"{_f(v['turn_latency_median_s'])} | {w1('latency_w1_s')} | "
-                     f"{_f(v['turns_missed'])} | {_f(v['shifts_per_min'], 1)} | "
+                     f"{_f(v['turns_missed'])} | {_f(v['turn_onset_lift'])} | "
+                     f"{_f(v['shifts_per_min'], 1)} | "
                      f"{_f(v['dwell_median_s'])} | {w1('dwell_w1_s')} | "
                      f"{_f(v['shift_amplitude_median_rad'])} | {w1('amplitude_w1_rad')} | "
                      f"{_f(v['shift_sparc_mean'])} |\n")

@@ -181,6 +181,9 @@ def test_session_figures_by_hand():
     assert fig["speaker_gaze"] == pytest.approx(on_speaker.mean(), abs=1 / t)
     assert fig["shifts_per_min"] == pytest.approx(1 / (t / FPS / 60))
     assert fig["shift_amplitude_median_rad"] == pytest.approx(0.8, abs=0.01)
+    # Turns start on frames 0 and 60: the one onset lies in the 60 frames of their first
+    # seconds, of 180 counted: lift (1 / 60) / (1 / 180) = 3.
+    assert fig["turn_onset_lift"] == pytest.approx(3.0)
     cmp = sm.compare(fig, sm.session_figures(traj, s))
     assert cmp["amplitude_w1_rad"] == 0 and cmp["latency_w1_s"] == 0
     assert np.isnan(cmp["dwell_w1_s"])  # both fixations touch the ends: no whole dwell
