@@ -15,7 +15,13 @@ duration), when P(C ≤ k + d/2 | observation at k) reaches a threshold (`--thre
 timed on the training episodes' median C (a constant) and on the human's own C (the oracle).
 
     python -m experiments.gaze.onset_classifier [--seeds=0,1] [--steps=1000] [--features=design]
-        [--thresholds=0.5] [--training_fit] [--out=table.md]
+        [--thresholds=0.5] [--training_fit] [--history=none|shift|turn|both] [--out=table.md]
+
+`--history` adds what the session held before the episode's first frame, which the episode's
+observation lacks (docs/gaze_study.md §D14): the seconds since the facilitator's head last moved
+fast (`shift`, what the live facilitator's `since_shift` tracks) and since the latest turn start
+(`turn`, `session_metrics.turn_starts`), each clipped at `HISTORY_CLIP_S`, as a fraction of it
+and as its log.
 
 Per cell (facilitator label × fold, the `table` schedule's 256 evaluation episodes of
 `experiments.gaze.run`), averaged over folds, then labels; R² and timing as in every report.
@@ -23,6 +29,9 @@ Per cell (facilitator label × fold, the `table` schedule's 256 evaluation episo
 
 from __future__ import annotations
 
+import dataclasses
+import glob
+import os
 import sys
 import time
 
@@ -31,14 +40,18 @@ import jax.numpy as jnp
 import numpy as np
 from absl import app, flags
 
+from data_prep.gaze.table import read_table
+from data_prep.gaze.windows import session_stream
 from experiments.configs import gaze as gaze_config
 from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, settings
 from experiments.gaze.settings import TaskSettings
 from ibc_jax import io
 from ibc_jax.tasks.gaze import evaluation, onset, primitives, shifts
+from ibc_jax.tasks.gaze import session_metrics as sm
 from ibc_jax.tasks.gaze.design import training_data
 from ibc_jax.tasks.gaze.episodes import Episodes
+from ibc_jax.tasks.gaze.metrics import SHIFT_SPEED
 
 NUM_CLASSES = onset.NUM_CLASSES               # crossing frames 0 … 49 and "never" (50)
 
@@ -60,6 +73,9 @@ def define_flags() -> None:
                       "without absolute directions (the goal from the head, the velocity, the "
                       "participants' gaze and mask, the cues); `relative_no_gaze`: that without "
                       "the participants' gaze.")
+    flags.DEFINE_enum("history", "none", list(HISTORY_CUES),
+                      "Also the session's history before frame 0: seconds since the head last "
+                      "moved fast (`shift`), since the latest turn start (`turn`), `both`.")
     flags.DEFINE_bool("training_fit", False, "Also score the classifiers on as many of the "
                       "training episodes (drawn with the evaluation seed).")
     flags.DEFINE_list("extra_corpus_seeds", [], "Each cell also trains on the 16 sessions of "
@@ -67,6 +83,44 @@ def define_flags() -> None:
                       "conversations of the default corpus' layouts) of the cell's label; the "
                       "evaluation episodes stay the same.")
     flags.DEFINE_string("out", "", "Also write the summary table to this markdown file.")
+
+
+HISTORY_CUES = {"none": (), "shift": ("shift",), "turn": ("turn",), "both": ("shift", "turn")}
+HISTORY_CLIP_S = 8.0
+
+
+def history_tracks(table, clip_s: float = HISTORY_CLIP_S) -> dict:
+    """`{"shift": [T], "turn": [T]}` s, per frame of a gaze table: since the facilitator's head
+    last moved faster than `metrics.SHIFT_SPEED` (the session stream's gap-filled gaze) and
+    since the latest turn start (`session_metrics.turn_starts`; the session's start before
+    the first), each clipped at `clip_s`."""
+    stream = session_stream(table)
+    t = np.arange(stream.num_frames)
+    fast = np.zeros(len(t), bool)
+    fast[1:] = np.linalg.norm(np.diff(stream.fac, axis=0), axis=-1) * stream.fps > SHIFT_SPEED
+    out = {}
+    for name, event in (("shift", fast), ("turn", np.isin(t, sm.turn_starts(stream.speaking)))):
+        last = np.maximum.accumulate(np.where(event, t, 0))
+        out[name] = np.minimum((t - last) / stream.fps, clip_s)
+    return out
+
+
+def history_features(eps, tracks: dict, cues, clip_s: float = HISTORY_CLIP_S) -> np.ndarray:
+    """`[E, 2 · len(cues)]`: each cue's value on every episode's first frame (`tracks[session]`
+    from `history_tracks`) as a fraction of `clip_s` and as log(s + 1 / fps)."""
+    cols = []
+    for cue in cues:
+        v = np.array([tracks[name][cue][start] for name, start in zip(eps.session, eps.start,
+                                                                       strict=True)])
+        cols += [v / clip_s, np.log(v + 1.0 / eps.fps)]
+    return np.stack(cols, -1) if cols else np.zeros((len(eps), 0))
+
+
+def tag_sessions(eps, seed: int):
+    """`eps` with its session names tagged `<name>@seed<seed>`, as the pipeline's extra shards
+    name them: the corpora of other seeds reuse the default corpus' names for other
+    conversations."""
+    return dataclasses.replace(eps, session=np.array([f"{n}@seed{seed}" for n in eps.session]))
 
 
 def crossing_classes(eps) -> np.ndarray:
@@ -133,12 +187,16 @@ def relative_features(obs: np.ndarray, layout, participants: bool = True) -> np.
     return np.concatenate(out, axis=-1)
 
 
-def observations(design, eps, features: str) -> np.ndarray:
-    """`[E · 49, F]` what the classifier sees on `eps` (`--features`)."""
+def observations(design, eps, features: str, history=None) -> np.ndarray:
+    """`[E · 49, F]` what the classifier sees on `eps` (`--features`), with `history [E, H]`
+    (`history_features`) appended to every frame of its episode."""
     obs = training_data(design, eps)[0]["observation"]
-    if features == "design":
+    if features != "design":
+        obs = relative_features(obs, design.layout, participants=features == "relative")
+    if history is None or history.shape[1] == 0:
         return obs
-    return relative_features(obs, design.layout, participants=features == "relative")
+    return np.concatenate([obs, np.repeat(history, len(obs) // len(eps), 0).astype(obs.dtype)],
+                          -1)
 
 
 def corpus_seeds(values) -> list[int]:
@@ -147,28 +205,36 @@ def corpus_seeds(values) -> list[int]:
     return list(settings.corpus_seeds(values, "--extra_corpus_seeds"))
 
 
-def extra_sessions(seed: int, num_frames: int, stride: int, max_gap: int) -> dict:
+def extra_sessions(seed: int, num_frames: int, stride: int, max_gap: int,
+                   tracks: dict | None = None) -> dict:
     """`{facilitator label: [Episodes]}` of the 16 simulated sessions drawn with `seed`
     (`simulator.default_corpus`; another seed than the corpus' own 0 makes other
     conversations of the same seat layouts and styles), cut as the task cuts its shards: the
     episodes `task.extra_corpus_seeds` adds to a cell's training (`pipeline.extra_episodes`),
-    here at the simulator's full precision rather than read back from tables."""
+    here at the simulator's full precision rather than read back from tables. Sessions are
+    named `<name>@seed<seed>` (`tag_sessions`); with `tracks` (a dict) their `history_tracks`
+    are added to it."""
     from data_prep.gaze.simulator import default_corpus
     from data_prep.gaze.windows import make_episodes
 
     out: dict[str, list] = {}
-    for _, table, _ in default_corpus(num_frames, seed=seed):
+    for name, table, _ in default_corpus(num_frames, seed=seed):
         eps, _ = make_episodes(table, stride=stride, max_gap=max_gap)
-        out.setdefault(table.facilitator_type, []).append(eps)
+        out.setdefault(table.facilitator_type, []).append(tag_sessions(eps, seed))
+        if tracks is not None:
+            tracks[f"{name}@seed{seed}"] = history_tracks(table)
     return out
 
 
 def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, thresholds,
-              fit_eps=None, features="design"):
+              fit_eps=None, features="design", history=None):
     """`{policy: score}` on one cell's evaluation episodes `test_eps`; with `fit_eps` (some of
     the training episodes) the classifiers' rows on those as well (how much of what they learn
-    holds on sessions they were not trained on)."""
-    train_obs = observations(design, train_eps, features)
+    holds on sessions they were not trained on). `history`: `(cues, {session: tracks})`
+    (`history_features`) for the classifier to see beside the observation."""
+    cue = ((lambda eps: None) if history is None or not history[0]
+           else (lambda eps: history_features(eps, history[1], history[0])))
+    train_obs = observations(design, train_eps, features, cue(train_eps))
     frames = train_eps.fac.shape[1] - 1
     classes = crossing_classes(train_eps)
     labels, weights = np.repeat(classes, frames), np.repeat(onset.squared_distances(train_eps), frames)
@@ -181,7 +247,7 @@ def cell_rows(design, train_eps, test_eps, seeds, steps, batch, width, threshold
             "a shift timed on the human's own crossing (oracle)":
             evaluation.score(one_shift(test_eps, crossing_classes(test_eps) - half), test_eps)}
     sets = {"": test_eps, **({" (training episodes)": fit_eps} if fit_eps is not None else {})}
-    set_obs = {suffix: jnp.asarray(observations(design, eps, features)
+    set_obs = {suffix: jnp.asarray(observations(design, eps, features, cue(eps))
                                    .reshape(len(eps), frames, -1))
                for suffix, eps in sets.items()}
     for seed in seeds:
@@ -210,9 +276,16 @@ def main(_):
     per_label: dict[str, list[dict]] = {}
     t0 = time.time()
     extra: dict[str, list] = {}
+    tracks: dict = {}
+    cues = HISTORY_CUES[FLAGS.history]
     for seed in extra_seeds:
-        for label, eps in extra_sessions(seed, s.num_frames, s.stride, s.max_gap).items():
+        for label, eps in extra_sessions(seed, s.num_frames, s.stride, s.max_gap,
+                                         tracks if cues else None).items():
             extra.setdefault(label, []).extend(eps)
+    if cues:
+        for path in sorted(glob.glob(os.path.join(s.corpus_dir, "*.csv"))):
+            table = read_table(path)
+            tracks[table.name] = history_tracks(table)
     for label, fold in cells:
         train_eps, test_eps = pipeline.load_fold(builder, label, fold)
         if extra:
@@ -222,7 +295,8 @@ def main(_):
                          FLAGS.steps, FLAGS.batch, FLAGS.width,
                          [float(x) for x in FLAGS.thresholds],
                          pipeline.eval_subset(train_eps, s.eval_episodes, s.eval_seed)
-                         if FLAGS.training_fit else None, FLAGS.features)
+                         if FLAGS.training_fit else None, FLAGS.features,
+                         (cues, tracks) if cues else None)
         per_label.setdefault(label, []).append(rows)
         for name, r in rows.items():
             print(f"{label} fold {fold} | {name} | R² {r['r2_pitch']:.3f} / {r['r2_yaw']:.3f} | "
@@ -230,7 +304,8 @@ def main(_):
                   f"{r['timing_constant_mae_frames']:.2f}) | {time.time() - t0:.0f} s",
                   flush=True)
     lines = summary(per_label, title=(
-        f"{FLAGS.design}'s observation ({FLAGS.features}), "
+        f"{FLAGS.design}'s observation ({FLAGS.features}"
+        + (f", history before frame 0: {FLAGS.history}" if cues else "") + "), "
         + (f"+ the corpora of seeds {','.join(FLAGS.extra_corpus_seeds)}, " if extra else "")
         + f"{FLAGS.steps} steps, width {FLAGS.width}, seeds "
         f"{','.join(FLAGS.seeds)}; averaged over folds, then labels; {time.time() - t0:.0f} s"))

@@ -181,9 +181,9 @@ def test_extra_sessions_are_the_pipeline_s_extra_training_episodes(tmp_path):
     shards = pipeline.extra_episodes(pipeline.extra_builders(s), "teacher")
     direct = oc.extra_sessions(1, s.num_frames, s.stride, s.max_gap)["teacher"]
     a, b = Episodes.concatenate(shards), Episodes.concatenate(direct)
-    names = np.array([str(n).rsplit("@seed1", 1)[0] for n in a.session])
-    order = np.lexsort((a.start, names))
-    assert len(a) == len(b) > 0 and list(names[order]) == [str(n) for n in b.session]
+    order = np.lexsort((a.start, a.session))
+    assert len(a) == len(b) > 0 and list(a.session[order]) == list(b.session)
+    assert all(str(n).endswith("@seed1") for n in b.session)
     np.testing.assert_array_equal(a.start[order], b.start)
     # The shards are read from the tables, which hold angles to 6 decimals (rad): directions
     # agree to 1e-6 rad, velocities (frame differences × fps) to 2e-6 × fps rad/s.
@@ -191,3 +191,69 @@ def test_extra_sessions_are_the_pipeline_s_extra_training_episodes(tmp_path):
         np.testing.assert_allclose(getattr(a, field)[order], getattr(b, field), atol=1e-6)
     np.testing.assert_allclose(a.vel[order], b.vel, atol=2e-6 * b.fps)
     np.testing.assert_array_equal(a.frame_mask[order], b.frame_mask)
+
+
+def _table_with_a_shift_and_turns(t=120, fps=10.0):
+    """Facilitator (person 0) at rest but for one step on frame 20; person 1 speaks from frame
+    0, person 2 from frame 30, person 1 again from frame 50."""
+    from data_prep.gaze.table import GazeTable
+
+    p = 3
+    yaw = np.zeros((t, p))
+    yaw[20:, 0] = 0.4
+    speaking = np.zeros((t, p), bool)
+    speaking[0:30, 1], speaking[30:50, 2], speaking[50:, 1] = True, True, True
+    return GazeTable(yaw=yaw, pitch=np.zeros((t, p)), valid=np.ones((t, p), bool),
+                     confidence=np.ones((t, p)), fps=fps, facilitator_person=0,
+                     facilitator_type="teacher", seat_azimuths_rad=np.array([0.0, 2.0, -2.0]),
+                     name="hand", speaking=speaking)
+
+
+def test_history_tracks_count_the_seconds_since_the_head_moved_and_the_turn_began_by_hand():
+    tr = oc.history_tracks(_table_with_a_shift_and_turns(), clip_s=5.0)
+    t = np.arange(120)
+    np.testing.assert_allclose(tr["shift"], np.minimum(np.where(t < 20, t, t - 20) / 10, 5.0))
+    last_turn = np.where(t < 30, 0, np.where(t < 50, 30, 50))
+    np.testing.assert_allclose(tr["turn"], np.minimum((t - last_turn) / 10, 5.0))
+
+
+def test_history_features_read_each_episodes_first_frame():
+    tracks = {"a": {"shift": np.arange(100) / 10.0, "turn": np.full(100, 2.0)},
+              "b@seed1": {"shift": np.zeros(100), "turn": np.arange(100) / 20.0}}
+    eps = _episodes([[0.3, 0.0]] * 3)
+    eps.session, eps.start = np.array(["a", "b@seed1", "a"]), np.array([5, 40, 60])
+    eps.speaking = np.zeros((3, 50, 6))
+    got = oc.history_features(eps, tracks, ("shift", "turn"), clip_s=8.0)
+    shift, turn = np.array([0.5, 0.0, 6.0]), np.array([2.0, 2.0, 2.0])
+    want = np.stack([shift / 8, np.log(shift + 1 / 30), turn / 8, np.log(turn + 1 / 30)], -1)
+    np.testing.assert_allclose(got, want)
+    assert oc.history_features(eps, tracks, ()).shape == (3, 0)
+    # The features join every frame's observation of their episode.
+    from experiments.configs import gaze_designs
+
+    design = gaze_designs.get("decisive_medoid_mode").gaze
+    plain = oc.observations(design, eps, "design")
+    joined = oc.observations(design, eps, "design", got)
+    assert joined.shape == (plain.shape[0], plain.shape[1] + 4)
+    np.testing.assert_allclose(joined[:, :plain.shape[1]], plain)
+    np.testing.assert_allclose(joined[49:98, plain.shape[1]:], np.repeat(got[1:2], 49, 0),
+                               rtol=1e-6)
+
+
+def test_cell_rows_train_on_the_history_before_frame_zero():
+    from data_prep.gaze.simulator import SimConfig, simulate_session
+    from data_prep.gaze.windows import make_episodes
+    from experiments.configs import gaze_designs
+
+    tables = [simulate_session(SimConfig(num_frames=n), seed=s, name=f"s{s}")[0]
+              for n, s in ((1500, 3), (900, 4))]
+    tracks = {t.name: oc.history_tracks(t) for t in tables}
+    train_eps, test_eps = (make_episodes(t, stride=10)[0] for t in tables)
+    design = gaze_designs.get("decisive_medoid_mode").gaze
+    rows = oc.cell_rows(design, train_eps, test_eps, seeds=[0], steps=50, batch=64, width=16,
+                        thresholds=[0.5], history=(("shift", "turn"), tracks))
+    r = rows["classifier, P >= 0.5, seed 0"]
+    assert r["asm"] == 1.0 and np.isfinite(r["r2_pitch"]) and np.isfinite(r["final_loss"])
+    # The simulator's head moved fast within 8 s of most episodes' first frame.
+    h = oc.history_features(train_eps, tracks, ("shift",))
+    assert 0 < np.mean(h[:, 0] < 1) and h[:, 0].min() >= 0 and h[:, 0].max() <= 1

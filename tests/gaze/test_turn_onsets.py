@@ -156,7 +156,9 @@ def test_the_script_reads_imported_recordings_and_refuses_tables_without_speech(
     from experiments.gaze import turn_onsets as script
 
     out = tmp_path / "corpus"
-    import_recordings(os.path.join("examples", "recordings", "recordings.json"), str(out))
+    spec = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "recordings",
+                        "recordings.json")
+    import_recordings(spec, str(out))
     items = script.streams(str(out), 0)
     assert [n for n, _, _ in items] == ["ex1", "ex2", "ex3"]
     rows = script.measure(items, bin_s=0.5, max_lag_s=3.0)
