@@ -20,7 +20,7 @@ timed on the training episodes' median C (a constant) and on the human's own C (
 `--history` adds what the session held before the episode's first frame, which the episode's
 observation lacks (docs/gaze_study.md §D14): the seconds since the facilitator's head last moved
 fast (`shift`, what the live facilitator's `since_shift` tracks) and since the latest turn start
-(`turn`, `session_metrics.turn_starts`), each clipped at `HISTORY_CLIP_S`, as a fraction of it
+(`turn`, `turn_timing.turn_starts`), each clipped at `HISTORY_CLIP_S`, as a fraction of it
 and as its log.
 
 Per cell (facilitator label × fold, the `table` schedule's 256 evaluation episodes of
@@ -47,8 +47,7 @@ from experiments.configs import gaze_designs
 from experiments.gaze import pipeline, settings
 from experiments.gaze.settings import TaskSettings
 from ibc_jax import io
-from ibc_jax.tasks.gaze import evaluation, onset, primitives, shifts
-from ibc_jax.tasks.gaze import session_metrics as sm
+from ibc_jax.tasks.gaze import evaluation, onset, primitives, shifts, turn_timing
 from ibc_jax.tasks.gaze.design import training_data
 from ibc_jax.tasks.gaze.episodes import Episodes
 from ibc_jax.tasks.gaze.metrics import SHIFT_SPEED
@@ -92,14 +91,14 @@ HISTORY_CLIP_S = 8.0
 def history_tracks(table, clip_s: float = HISTORY_CLIP_S) -> dict:
     """`{"shift": [T], "turn": [T]}` s, per frame of a gaze table: since the facilitator's head
     last moved faster than `metrics.SHIFT_SPEED` (the session stream's gap-filled gaze) and
-    since the latest turn start (`session_metrics.turn_starts`; the session's start before
+    since the latest turn start (`turn_timing.turn_starts`; the session's start before
     the first), each clipped at `clip_s`."""
     stream = session_stream(table)
     t = np.arange(stream.num_frames)
     fast = np.zeros(len(t), bool)
     fast[1:] = np.linalg.norm(np.diff(stream.fac, axis=0), axis=-1) * stream.fps > SHIFT_SPEED
     out = {}
-    for name, event in (("shift", fast), ("turn", np.isin(t, sm.turn_starts(stream.speaking)))):
+    for name, event in (("shift", fast), ("turn", np.isin(t, turn_timing.turn_starts(stream.speaking)))):
         last = np.maximum.accumulate(np.where(event, t, 0))
         out[name] = np.minimum((t - last) / stream.fps, clip_s)
     return out

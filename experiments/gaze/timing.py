@@ -1,6 +1,7 @@
 """When a policy's shifts happen against the human's, from runs already evaluated (NumPy).
 
     python -m experiments.gaze.timing 'runs/gaze/ibc-*/*/evals/*' [--fraction=0.5]
+        [--corpus_dir=data/gaze/corpus]
 
 Each argument is an evaluation directory of `experiments.gaze.run` (a glob is expanded):
 its `eval.json` names the design, agent and cell, `rollouts.npz` holds the paths. One line per
@@ -10,6 +11,11 @@ the human's (`evaluation.timing`, goals ≥ 0.15 rad away), a crossing on the hu
 frame beside it (what knowing nothing of *when* gives), the mean signed error (+ = late) and
 the correlation of the two crossings. Every evaluation row carries the same figures
 (`evaluation.score`); this reads them from the paths of any run directory, older ones too.
+
+With `--corpus_dir` (the gaze tables the cells were cut from) also when the shifts begin after
+a turn of talk starts, the policy's and the human's: the rate of shift onsets in the first
+second after the latest turn start (the session's turns before the episode included) over the
+rate on every frame (`turn_timing.episode_turn_onsets`; 1: the turns do not time the shifts).
 """
 
 from __future__ import annotations
@@ -21,19 +27,56 @@ import os
 import numpy as np
 from absl import flags
 
+from data_prep.gaze.table import read_table
 from ibc_jax import cli
 from ibc_jax.errors import UserError
-from ibc_jax.tasks.gaze import evaluation
+from ibc_jax.tasks.gaze import evaluation, turn_timing
 
 FIGURES = ("mae_frames", "constant_mae_frames", "bias_frames", "correlation")
+TURN_FIGURES = ("turn_lift", "turn_lift_human")
+TURN_WINDOW_S = 1.0
 
 
 def define_flags() -> None:
     flags.DEFINE_float("fraction", 0.5, "the fraction of start → goal whose crossing is timed")
+    flags.DEFINE_string("corpus_dir", None, "The gaze tables the evaluated cells were cut from "
+                        "(e.g. data/gaze/corpus): adds the shifts' lift after turn starts.")
 
 
-def load_eval(eval_dir: str, fraction: float) -> dict:
-    """One evaluation directory → its key fields and `metrics.timing_error` figures."""
+def session_lags(corpus_dir: str) -> dict:
+    """`{session: [T] frames since its latest turn start}` (`turn_timing.lag_frames`) of every
+    gaze table in `corpus_dir`."""
+    paths = sorted(glob.glob(os.path.join(corpus_dir, "*.csv")))
+    if not paths:
+        raise UserError(f"--corpus_dir {corpus_dir!r}: no gaze tables (*.csv)")
+    out = {}
+    for path in paths:
+        table = read_table(path)
+        if table.speaking is None:
+            raise UserError(f"{path}: no 'speaking' column: the turn lift needs speech")
+        out[table.name] = turn_timing.lag_frames(table.speaking)
+    return out
+
+
+def turn_lifts(z, lags: dict, where: str) -> dict:
+    """`{turn_lift, turn_lift_human}` of rollouts `z` (pred, true, session, start, fps): the
+    onset rate in the first `TURN_WINDOW_S` after a turn start over the rate on every frame."""
+    missing = sorted({str(n) for n in z["session"]} - set(lags))
+    if missing:
+        raise UserError(f"{where}: session(s) {', '.join(missing[:3])} are not in --corpus_dir")
+    k = np.arange(z["pred"].shape[1])
+    ep_lags = np.stack([lags[str(n)][s + k] for n, s in zip(z["session"], z["start"],
+                                                            strict=True)])
+    fps = float(z["fps"])
+    lift = {name: turn_timing.episode_turn_onsets(z[key], ep_lags, fps, TURN_WINDOW_S,
+                                                  TURN_WINDOW_S)["lift"][0]
+            for name, key in (("turn_lift", "pred"), ("turn_lift_human", "true"))}
+    return {k: float(v) for k, v in lift.items()}
+
+
+def load_eval(eval_dir: str, fraction: float, lags: dict | None = None) -> dict:
+    """One evaluation directory → its key fields and `metrics.timing_error` figures (and, with
+    `lags` from `session_lags`, `turn_lifts`)."""
     paths = {name: os.path.join(eval_dir, name) for name in ("eval.json", "rollouts.npz")}
     for path in paths.values():
         if not os.path.isfile(path):
@@ -59,6 +102,8 @@ def load_eval(eval_dir: str, fraction: float) -> dict:
     with np.load(paths["rollouts.npz"]) as z:
         timing = {k.removeprefix("timing_"): v for k, v in
                   evaluation.timing(z["pred"], z["true"], z["goal"], fraction).items()}
+        if lags is not None:
+            timing.update(turn_lifts(z, lags, paths["rollouts.npz"]))
     timed = timing.pop("episodes")
     return {"design": row["design"], "agent": row["agent"], "seed": seed, "stride": stride,
             "asked": asked, "facilitator_type": row["facilitator_type"], "fold": row["fold"],
@@ -79,21 +124,33 @@ def summarise(evals: list[dict]) -> list[dict]:
             per_type.setdefault(e["facilitator_type"], []).append(e)
         line = {"design": design, "agent": agent, "seed": seed, "stride": stride,
                 "asked": asked, "cells": len(es), "timed": sum(e["timed"] for e in es)}
-        for k in FIGURES:
-            line[k] = float(np.nanmean([np.nanmean([e[k] for e in v]) for v in per_type.values()]))
+        for k in FIGURES + TURN_FIGURES:
+            if all(k in e for e in es):
+                line[k] = _mean([_mean([e[k] for e in v]) for v in per_type.values()])
         out.append(line)
     return out
 
 
+def _mean(values) -> float:
+    """The mean of the finite `values`; NaN when none is (a cell without a turn or a shift)."""
+    x = np.asarray(values, float)
+    return float(x[np.isfinite(x)].mean()) if np.isfinite(x).any() else float("nan")
+
+
 def table(lines: list[dict], fraction: float) -> str:
+    turns = bool(lines) and all("turn_lift" in ln for ln in lines)
     head = (f"| design | agent | seed | stride | per cell | cells | episodes timed | crossing of "
-            f"{fraction:g}: MAE (frames) | constant's MAE | bias (frames, + late) | correlation |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+            f"{fraction:g}: MAE (frames) | constant's MAE | bias (frames, + late) | correlation |"
+            + (f" shifts in the first {TURN_WINDOW_S:g} s after a turn: lift (human's) |"
+               if turns else "") + "\n|---|---|---|---|---|---|---|---|---|---|---|"
+            + ("---|" if turns else "") + "\n")
     return head + "".join(
         f"| {ln['design']} | {ln['agent'].upper()} | {ln['seed']} | {ln['stride']} | "
         f"{'all' if ln['asked'] == 0 else ln['asked']} | {ln['cells']} | "
         f"{ln['timed']} | {ln['mae_frames']:.2f} | {ln['constant_mae_frames']:.2f} | "
-        f"{ln['bias_frames']:+.2f} | {ln['correlation']:.3f} |\n" for ln in lines)
+        f"{ln['bias_frames']:+.2f} | {ln['correlation']:.3f} |"
+        + (f" {ln['turn_lift']:.2f} ({ln['turn_lift_human']:.2f}) |" if turns else "") + "\n"
+        for ln in lines)
 
 
 def main(argv):
@@ -115,7 +172,8 @@ def main(argv):
         dirs += [d for d in found if os.path.isfile(os.path.join(d, "eval.json"))]
     if not dirs:
         raise UserError(f"no finished evaluation among {', '.join(patterns)}")
-    evals = [load_eval(d, f.fraction) for d in dict.fromkeys(dirs)]
+    lags = session_lags(f.corpus_dir) if f.corpus_dir else None
+    evals = [load_eval(d, f.fraction, lags) for d in dict.fromkeys(dirs)]
     print(table(summarise(evals), f.fraction), end="")
 
 

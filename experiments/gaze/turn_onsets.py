@@ -1,7 +1,7 @@
 """What the speaking cue says about *when* the facilitator shifts (docs/gaze_study.md §D14).
 
 For every session of a corpus, the facilitator's shift onsets against the turn starts of its
-speech (`session_metrics.turn_onsets`: the onset rate per second of the frames that lie a given
+speech (`turn_timing.turn_onsets`: the onset rate per second of the frames that lie a given
 time after the latest turn start, over the rate on every frame; lift 1: the turns say nothing
 about when the head moves), pooled per facilitator label and over the corpus:
 
@@ -30,7 +30,7 @@ from data_prep.gaze.windows import session_stream
 from ibc_jax import cli
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_write, check_writable
-from ibc_jax.tasks.gaze import session_metrics as sm
+from ibc_jax.tasks.gaze import turn_timing as tt
 
 EARLY_S = 1.0   # the table's summary column: the lift over the first second after a turn start
 
@@ -100,13 +100,13 @@ def measure(items, bin_s: float, max_lag_s: float) -> list[dict]:
     """Rows: every session's, then each label's pooled, then every session pooled ("all")."""
     per_session, by_label = [], {}
     for name, label, s in items:
-        r = sm.turn_onsets(s.fac, s, s.fac_valid, max_lag_s=max_lag_s, bin_s=bin_s)
+        r = tt.turn_onsets(s.fac, s, s.fac_valid, max_lag_s=max_lag_s, bin_s=bin_s)
         per_session.append(row(name, label, r, 1))
         by_label.setdefault(label, []).append(r)
-    pooled = [row("pooled", label, sm.pooled_turn_onsets(rs), len(rs))
+    pooled = [row("pooled", label, tt.pooled_turn_onsets(rs), len(rs))
               for label, rs in by_label.items()]
     every = [r for rs in by_label.values() for r in rs]
-    return per_session + pooled + [row("pooled", "all", sm.pooled_turn_onsets(every),
+    return per_session + pooled + [row("pooled", "all", tt.pooled_turn_onsets(every),
                                        len(every))]
 
 

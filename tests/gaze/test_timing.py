@@ -60,3 +60,44 @@ def test_an_unfinished_directory_is_named(tmp_path):
     out = subprocess.run([sys.executable, "-m", "experiments.gaze.timing",
                           str(tmp_path / "nothing*")], capture_output=True, text=True)
     assert out.returncode != 0 and "matches nothing" in out.stderr
+
+
+def test_the_turn_lift_reads_each_episodes_lags_from_its_session(tmp_path):
+    """Turns start every 60 frames of a session; the human's step comes 10 frames after the
+    turn before it, the policy's 40 frames after (outside the first second at 30 fps)."""
+    from data_prep.gaze.table import GazeTable, write_table
+    from ibc_jax.tasks.gaze import turn_timing
+
+    t, p = 1200, 3
+    speaking = np.zeros((t, p), bool)
+    for i, s in enumerate(range(0, t, 60)):
+        speaking[s:s + 60, 1 + i % 2] = True
+    table = GazeTable(yaw=np.zeros((t, p)), pitch=np.zeros((t, p)), valid=np.ones((t, p), bool),
+                      confidence=np.ones((t, p)), fps=30.0, facilitator_person=0,
+                      facilitator_type="teacher", seat_azimuths_rad=np.array([0.0, 2.0, -2.0]),
+                      name="sess", speaking=speaking)
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    write_table(table, str(corpus / "sess.csv"))
+    d = _eval_dir(str(tmp_path / "runs"), "a", "teacher_fold0", "x", "teacher", 0, lag=2)
+    n = 12
+    start = 60 * np.arange(n) + 35                        # frame 0 lies 35 frames into a turn
+    k = np.arange(50)
+    true = np.where((k >= 35)[None, :, None], [0.5, 0.0], 0.0) * np.ones((n, 1, 1))
+    pred = np.where((k >= 5)[None, :, None], [0.5, 0.0], 0.0) * np.ones((n, 1, 1))
+    np.savez(os.path.join(d, "rollouts.npz"), pred=pred, true=true, goal=true[:, -1],
+             session=np.array(["sess"] * n), start=start, fps=30.0)
+    lags = timing.session_lags(str(corpus))
+    row = timing.load_eval(d, 0.5, lags)
+    ep_lags = np.stack([lags["sess"][s + k] for s in start])
+    for key, path in (("turn_lift_human", true), ("turn_lift", pred)):
+        want = turn_timing.episode_turn_onsets(path, ep_lags, 30.0, 1.0, 1.0)["lift"][0]
+        assert row[key] == pytest.approx(want)
+    # The human's steps come 10 frames after a turn start, the policy's 40 frames after.
+    assert row["turn_lift_human"] > 1.5 and row["turn_lift"] == 0.0
+    line = timing.summarise([row])[0]
+    assert "0.00 (" in timing.table([line], 0.5)
+    with pytest.raises(UserError, match="not in --corpus_dir"):
+        timing.load_eval(d, 0.5, {"other": lags["sess"]})
+    with pytest.raises(UserError, match="no gaze tables"):
+        timing.session_lags(str(tmp_path / "runs"))

@@ -28,6 +28,7 @@ import numpy as np
 from ibc_jax.tasks.gaze import metrics
 from ibc_jax.tasks.gaze.primitives import shift_extents
 from ibc_jax.tasks.gaze.session import SessionStream
+from ibc_jax.tasks.gaze.turn_timing import turn_onsets
 
 MAX_LATENCY_S = 3.0
 TURN_ONSET_WINDOW_S = 1.0   # `turn_onset_lift`: the onset rate in the first second after a turn
@@ -124,95 +125,3 @@ def compare(robot: dict, human: dict) -> dict:
     out["amplitude_w1_rad"] = metrics.wasserstein1(robot["_amplitudes"], human["_amplitudes"])
     out["latency_w1_s"] = metrics.wasserstein1(robot["_latencies"], human["_latencies"])
     return out
-
-
-def turn_starts(speaking: np.ndarray) -> np.ndarray:
-    """`[N]` the frames on which someone (any slot of `speaking [T, S]`) starts to speak who
-    did not on the frame before: the turn starts (overlapping speech counts each new voice)."""
-    spk = np.asarray(speaking) > 0
-    return np.flatnonzero(np.concatenate([spk[:1].any(-1), (spk[1:] & ~spk[:-1]).any(-1)]))
-
-
-TURN_SHIFT_MIN_RAD = 0.1   # a shift from one person to another (neighbouring faces ≥ 0.26 rad
-                           # apart at six seats); an estimator's noise blip is far smaller
-TURN_SMOOTH_S = 0.2        # head-pose noise of 0.01 rad per frame at 25 fps alone crosses the
-                           # I-VT threshold (median speed 0.45 rad/s); a 0.2 s mean removes it
-
-
-def moving_average(traj: np.ndarray, valid: np.ndarray, width: int):
-    """`(smoothed [T, 2], valid [T])`: the centred mean of `traj [T, 2]` over `width` (odd)
-    frames, shorter at the ends; a frame is valid when every frame of its window is."""
-    x = np.asarray(traj, float)
-    ok = np.asarray(valid, bool)
-    h = width // 2
-    c = np.concatenate([np.zeros((1, 2)), np.cumsum(np.where(ok[:, None], x, 0.0), 0)])
-    bad = np.concatenate([[0], np.cumsum(~ok)])
-    t = np.arange(len(x))
-    lo, hi = np.maximum(t - h, 0), np.minimum(t + h + 1, len(x))
-    out = (c[hi] - c[lo]) / (hi - lo)[:, None]
-    return out, (bad[hi] - bad[lo]) == 0
-
-
-def shift_onsets(traj: np.ndarray, fps: float, valid=None, smooth_s: float = TURN_SMOOTH_S,
-                 min_amplitude: float = TURN_SHIFT_MIN_RAD) -> np.ndarray:
-    """`[N]` the frames on which the shifts of `traj [T, 2]` begin: the shifts
-    (`primitives.shift_extents`: I-VT runs with their slow start and end) of the trajectory
-    averaged over `smooth_s` (`moving_average`; 0: as it is) that move at least
-    `min_amplitude` rad from onset to end. The mean moves an onset up to `smooth_s / 2`
-    earlier."""
-    ok = np.ones(len(traj), bool) if valid is None else np.asarray(valid, bool)
-    width = 2 * int(round(smooth_s * fps / 2)) + 1
-    x, ok = moving_average(traj, ok, width) if width > 1 else (np.asarray(traj, float), ok)
-    on, off = shift_extents(x, fps, ok)
-    return on[np.linalg.norm(x[off] - x[on], axis=-1) >= min_amplitude]
-
-
-def turn_onsets(traj: np.ndarray, stream: SessionStream, valid=None, max_lag_s: float = 3.0,
-                bin_s: float = 0.25, smooth_s: float = TURN_SMOOTH_S,
-                min_amplitude: float = TURN_SHIFT_MIN_RAD) -> dict:
-    """When the shifts of `traj [T, 2]` (`shift_onsets`) begin after the turns of `stream`
-    start: per lag bin `[i · bin_s, (i + 1) · bin_s)` s after the latest turn start (up to
-    `max_lag_s`), the shift onsets and the exposure (usable frames at that lag, s); frames
-    before the first turn start or unusable under `valid [T]` do not count.
-
-    Returns `edges_s [B + 1]`, `onsets [B]` int, `exposure_s [B]`, `rate_per_s [B]` (onsets /
-    exposure), `lift [B]` (the rate / the rate over every counted frame, lags past `max_lag_s`
-    included), `onsets_total`, `exposure_total_s`, `rate_total_per_s`. Pooled over sessions by
-    summing `onsets` and `exposure_s` (`pooled_turn_onsets`)."""
-    t_len = len(traj)
-    ok = np.ones(t_len, bool) if valid is None else np.asarray(valid, bool)
-    starts = turn_starts(stream.speaking)
-    idx = np.searchsorted(starts, np.arange(t_len), side="right") - 1     # latest start ≤ t
-    counted = ok & (idx >= 0)
-    lag = np.where(idx >= 0, np.arange(t_len) - starts[np.maximum(idx, 0)], 0)   # frames
-    nbins = int(round(max_lag_s / bin_s))
-    edges = np.arange(nbins + 1) * bin_s
-    which = np.where(counted, np.floor(lag / stream.fps / bin_s + 1e-9).astype(int), -1)
-    on = shift_onsets(traj, stream.fps, ok, smooth_s, min_amplitude)
-    on = on[counted[on]]
-    onsets = np.bincount(which[on][which[on] < nbins], minlength=nbins)
-    exposure = np.bincount(which[counted & (which < nbins)], minlength=nbins) / stream.fps
-    return _onset_rates(edges, onsets, exposure, len(on), counted.sum() / stream.fps)
-
-
-def _onset_rates(edges, onsets, exposure, total, total_s) -> dict:
-    rate = np.divide(onsets, exposure, out=np.full(len(onsets), np.nan), where=exposure > 0)
-    overall = total / total_s if total_s > 0 else float("nan")
-    return {"edges_s": np.asarray(edges, float), "onsets": np.asarray(onsets, int),
-            "exposure_s": np.asarray(exposure, float), "rate_per_s": rate,
-            "lift": rate / overall if overall > 0 else np.full(len(onsets), np.nan),
-            "onsets_total": int(total), "exposure_total_s": float(total_s),
-            "rate_total_per_s": float(overall)}
-
-
-def pooled_turn_onsets(parts: list[dict]) -> dict:
-    """`turn_onsets` of several sessions (the same bins) pooled: onsets and exposures summed."""
-    if not parts:
-        raise ValueError("pooled_turn_onsets needs at least one session's turn_onsets")
-    edges = parts[0]["edges_s"]
-    if any(not np.array_equal(p["edges_s"], edges) for p in parts):
-        raise ValueError("pooled_turn_onsets: the sessions' lag bins differ")
-    return _onset_rates(edges, sum(p["onsets"] for p in parts),
-                        sum(p["exposure_s"] for p in parts),
-                        sum(p["onsets_total"] for p in parts),
-                        sum(p["exposure_total_s"] for p in parts))

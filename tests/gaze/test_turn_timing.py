@@ -1,4 +1,4 @@
-"""When shifts begin after turn starts: `session_metrics.turn_starts`, `shift_onsets`,
+"""When shifts begin after turn starts: `turn_timing.turn_starts`, `shift_onsets`,
 `turn_onsets`, `pooled_turn_onsets` against hand-made sessions, and the script
 `experiments.gaze.turn_onsets` on the simulator and on imported recordings."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ibc_jax.errors import UserError
-from ibc_jax.tasks.gaze import session_metrics as sm
+from ibc_jax.tasks.gaze import turn_timing as tt
 from ibc_jax.tasks.gaze.primitives import min_jerk
 from ibc_jax.tasks.gaze.session import SessionStream
 
@@ -51,8 +51,8 @@ def test_turn_starts_are_each_new_voice_overlaps_included():
     spk[10:20, 1] = 1         # a turn change on frame 10
     spk[15:25, 2] = 1         # seat 2 starts over seat 1 on frame 15
     spk[30:35, 1] = 1         # after a pause
-    assert sm.turn_starts(spk).tolist() == [0, 10, 15, 30]
-    assert sm.turn_starts(np.zeros((5, 6))).tolist() == []
+    assert tt.turn_starts(spk).tolist() == [0, 10, 15, 30]
+    assert tt.turn_starts(np.zeros((5, 6))).tolist() == []
 
 
 def test_shift_onsets_find_each_shift_under_estimator_noise_and_only_those():
@@ -60,16 +60,16 @@ def test_shift_onsets_find_each_shift_under_estimator_noise_and_only_those():
     clean = shifts_at(400, onsets)
     for seed in range(3):
         noisy = clean + 0.01 * np.random.default_rng(seed).standard_normal(clean.shape)
-        found = sm.shift_onsets(noisy, 25.0)
+        found = tt.shift_onsets(noisy, 25.0)
         assert len(found) == len(onsets)
         # The 0.2 s mean (5 frames at 25 fps) moves an onset at most 2 frames earlier.
         assert np.all((found >= np.array(onsets) - 3) & (found <= np.array(onsets) + 2))
         # Without the mean the same noise crosses the threshold many times.
-        assert len(sm.shift_onsets(noisy, 25.0, smooth_s=0.0, min_amplitude=0.0)) > 3 * len(onsets)
+        assert len(tt.shift_onsets(noisy, 25.0, smooth_s=0.0, min_amplitude=0.0)) > 3 * len(onsets)
     # A shift below the amplitude floor is not one.
     small = shifts_at(200, [50], frames=4, targets=(A, A + [0.08, 0.0]))   # peaks at 0.9 rad/s
-    assert len(sm.shift_onsets(small, 25.0, smooth_s=0.0)) == 0
-    assert sm.shift_onsets(small, 25.0, smooth_s=0.0, min_amplitude=0.05).tolist() in (
+    assert len(tt.shift_onsets(small, 25.0, smooth_s=0.0)) == 0
+    assert tt.shift_onsets(small, 25.0, smooth_s=0.0, min_amplitude=0.05).tolist() in (
         [49], [50], [51])
 
 
@@ -79,7 +79,7 @@ def test_turn_onsets_bins_the_lags_and_exposure_by_hand():
     t, period = 1200, 60
     launch = np.arange(0, t - period, period) + 10
     stream = stream_of(shifts_at(t, launch), turns_every(t, period))
-    r = sm.turn_onsets(stream.fac, stream, max_lag_s=3.0, bin_s=0.25, smooth_s=0.0)
+    r = tt.turn_onsets(stream.fac, stream, max_lag_s=3.0, bin_s=0.25, smooth_s=0.0)
     assert r["onsets_total"] == len(launch)
     assert r["onsets"].tolist() == [0, 0, len(launch)] + [0] * 9
     # Every turn lasts 3 s = 12 bins of 5 frames: each bin's exposure is 20 turns · 0.25 s.
@@ -97,7 +97,7 @@ def test_frames_before_the_first_turn_and_unusable_frames_do_not_count():
     valid = np.ones(t, bool)
     valid[240:280] = False                      # the third falls in a tracking gap
     stream = stream_of(x, spk)
-    r = sm.turn_onsets(x, stream, valid, max_lag_s=5.0, bin_s=1.0, smooth_s=0.0)
+    r = tt.turn_onsets(x, stream, valid, max_lag_s=5.0, bin_s=1.0, smooth_s=0.0)
     assert r["onsets_total"] == 1
     assert r["exposure_total_s"] == pytest.approx((300 - 40) / FPS)
     assert r["onsets"].tolist() == [0, 1, 0, 0, 0]      # frame 130: 1.5 s after frame 100
@@ -109,7 +109,7 @@ def test_onsets_independent_of_the_turns_have_a_lift_near_one():
         rng = np.random.default_rng(seed)
         launch = np.sort(rng.choice(np.arange(20, t - 20, 40), 120, replace=False))
         stream = stream_of(shifts_at(t, launch), turns_every(t, period))
-        r = sm.turn_onsets(stream.fac, stream, max_lag_s=2.5, bin_s=0.5, smooth_s=0.0)
+        r = tt.turn_onsets(stream.fac, stream, max_lag_s=2.5, bin_s=0.5, smooth_s=0.0)
         assert r["onsets_total"] == 120
         assert np.all(np.abs(r["lift"] - 1) < 0.5)
 
@@ -119,19 +119,19 @@ def test_pooled_turn_onsets_sum_the_sessions():
     parts = []
     for k in (1, 2):
         s = stream_of(shifts_at(t, np.arange(20, t - 40, 60 * k) + 5), turns_every(t, 60))
-        parts.append(sm.turn_onsets(s.fac, s, max_lag_s=2.0, bin_s=0.5, smooth_s=0.0))
-    pooled = sm.pooled_turn_onsets(parts)
+        parts.append(tt.turn_onsets(s.fac, s, max_lag_s=2.0, bin_s=0.5, smooth_s=0.0))
+    pooled = tt.pooled_turn_onsets(parts)
     np.testing.assert_array_equal(pooled["onsets"], parts[0]["onsets"] + parts[1]["onsets"])
     np.testing.assert_allclose(pooled["exposure_s"], parts[0]["exposure_s"]
                                + parts[1]["exposure_s"])
     assert pooled["rate_total_per_s"] == pytest.approx(
         (parts[0]["onsets_total"] + parts[1]["onsets_total"]) / (2 * t / FPS))
     still = stream_of(np.zeros((t, 2)), turns_every(t, 60))
-    other = sm.turn_onsets(still.fac, still, bin_s=0.25)
+    other = tt.turn_onsets(still.fac, still, bin_s=0.25)
     with pytest.raises(ValueError, match="lag bins differ"):
-        sm.pooled_turn_onsets([parts[0], other])
+        tt.pooled_turn_onsets([parts[0], other])
     with pytest.raises(ValueError, match="at least one"):
-        sm.pooled_turn_onsets([])
+        tt.pooled_turn_onsets([])
 
 
 def test_the_simulators_facilitator_shifts_after_turn_starts():
@@ -186,3 +186,24 @@ def test_bad_bins_are_named(bin_s, max_lag_s, match):
     with pytest.raises(UserError, match=match):
         script.check_bins(bin_s, max_lag_s)
     script.check_bins(0.5, 3.0)
+
+
+def test_episode_turn_onsets_read_each_frames_lag_from_its_session_by_hand():
+    # Four 50-frame episodes at 20 fps, each with one shift launched on frame 20; their frames
+    # lie `offset + k` frames after their session's latest turn start.
+    offsets = np.array([0, 5, 30, -30])          # the last: no turn before frame 30
+    lags = offsets[:, None] + np.arange(50)[None]
+    lags = np.where(lags >= 0, lags, -1)
+    paths = np.stack([shifts_at(50, [20]) for _ in offsets])
+    r = tt.episode_turn_onsets(paths, lags, FPS, max_lag_s=3.0, bin_s=0.5, smooth_s=0.0)
+    # Onset lags 20, 25, 50 and −1 (not counted): bins 2, 2 and 5 of 0.5 s (10 frames).
+    assert r["onsets_total"] == 3
+    assert r["onsets"].tolist() == [0, 0, 2, 0, 0, 1]
+    assert r["exposure_total_s"] == pytest.approx((50 + 50 + 50 + 20) / FPS)
+    want = np.bincount(np.floor(lags[lags >= 0] / 10).astype(int), minlength=20)[:6] / FPS
+    np.testing.assert_allclose(r["exposure_s"], want)
+    # A shift under way on the first frame is no onset of the episode.
+    under_way = shifts_at(60, [5], frames=10)[8:58]             # frames 5–15 of the recording
+    assert tt.shift_onsets(under_way, FPS, smooth_s=0.0).tolist() == [0]
+    r0 = tt.episode_turn_onsets(under_way[None], np.arange(50)[None], FPS, smooth_s=0.0)
+    assert r0["onsets_total"] == 0
