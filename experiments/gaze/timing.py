@@ -5,12 +5,13 @@
 
 Each argument is an evaluation directory of `experiments.gaze.run` (a glob is expanded):
 its `eval.json` names the design, agent and cell, `rollouts.npz` holds the paths. One line per
-(design, agent, training seed, stride, episodes per cell), averaged over folds, then over facilitator
-types as the tables are: the mean |frame error| of the half-way crossing of start → goal against
-the human's (`evaluation.timing`, goals ≥ 0.15 rad away), a crossing on the human's median
-frame beside it (what knowing nothing of *when* gives), the mean signed error (+ = late) and
-the correlation of the two crossings. Every evaluation row carries the same figures
-(`evaluation.score`); this reads them from the paths of any run directory, older ones too.
+(design, agent, training seed, stride, episodes per cell, extra corpora), averaged over folds,
+then over facilitator types as the tables are: the mean |frame error| of the half-way crossing
+of start → goal against the human's (`evaluation.timing`, goals ≥ 0.15 rad away), a crossing
+on the human's median frame beside it (what knowing nothing of *when* gives), the mean signed
+error (+ = late) and the correlation of the two crossings. Every evaluation row carries the
+same figures (`evaluation.score`); this reads them from the paths of any run directory, older
+ones too.
 
 With `--corpus_dir` (the gaze tables the cells were cut from) also when the shifts begin after
 a turn of talk starts, the policy's and the human's: the rate of shift onsets in the first
@@ -90,12 +91,14 @@ def load_eval(eval_dir: str, fraction: float, lags: dict | None = None) -> dict:
     # The training seed and stride (the schedule) from the cell's record, the episodes asked
     # for (0 = every held-out episode) from the evaluation's.
     seed = stride = asked = None
+    extra = ""
     cell = os.path.dirname(os.path.dirname(os.path.normpath(eval_dir)))
     if os.path.isfile(os.path.join(cell, "operative_config.json")):
         with open(os.path.join(cell, "operative_config.json")) as f:
             config = json.load(f)
         seed = config.get("train", {}).get("seed")
         stride = config.get("data", {}).get("stride")
+        extra = ",".join(sorted(config.get("data", {}).get("extra_corpora", {}), key=int))
     if os.path.isfile(os.path.join(eval_dir, "eval_record.json")):
         with open(os.path.join(eval_dir, "eval_record.json")) as f:
             asked = json.load(f).get("eval", {}).get("episodes")
@@ -106,7 +109,7 @@ def load_eval(eval_dir: str, fraction: float, lags: dict | None = None) -> dict:
             timing.update(turn_lifts(z, lags, paths["rollouts.npz"]))
     timed = timing.pop("episodes")
     return {"design": row["design"], "agent": row["agent"], "seed": seed, "stride": stride,
-            "asked": asked, "facilitator_type": row["facilitator_type"], "fold": row["fold"],
+            "asked": asked, "extra": extra, "facilitator_type": row["facilitator_type"], "fold": row["fold"],
             "timed": int(timed), **timing}
 
 
@@ -115,15 +118,16 @@ def summarise(evals: list[dict]) -> list[dict]:
     folds, then over types."""
     groups = {}
     for e in evals:
-        key = (e["design"], e["agent"], e["seed"], e["stride"], e["asked"])
+        key = (e["design"], e["agent"], e["seed"], e["stride"], e["asked"], e.get("extra", ""))
         groups.setdefault(key, []).append(e)
     out = []
-    for (design, agent, seed, stride, asked), es in sorted(groups.items(), key=str):
+    for (design, agent, seed, stride, asked, extra), es in sorted(groups.items(), key=str):
         per_type = {}
         for e in es:
             per_type.setdefault(e["facilitator_type"], []).append(e)
         line = {"design": design, "agent": agent, "seed": seed, "stride": stride,
-                "asked": asked, "cells": len(es), "timed": sum(e["timed"] for e in es)}
+                "asked": asked, "extra": extra, "cells": len(es),
+                "timed": sum(e["timed"] for e in es)}
         for k in FIGURES + TURN_FIGURES:
             if all(k in e for e in es):
                 line[k] = _mean([_mean([e[k] for e in v]) for v in per_type.values()])
@@ -145,7 +149,8 @@ def table(lines: list[dict], fraction: float) -> str:
                if turns else "") + "\n|---|---|---|---|---|---|---|---|---|---|---|"
             + ("---|" if turns else "") + "\n")
     return head + "".join(
-        f"| {ln['design']} | {ln['agent'].upper()} | {ln['seed']} | {ln['stride']} | "
+        f"| {ln['design']}{' + seeds ' + ln['extra'] if ln.get('extra') else ''} | "
+        f"{ln['agent'].upper()} | {ln['seed']} | {ln['stride']} | "
         f"{'all' if ln['asked'] == 0 else ln['asked']} | {ln['cells']} | "
         f"{ln['timed']} | {ln['mae_frames']:.2f} | {ln['constant_mae_frames']:.2f} | "
         f"{ln['bias_frames']:+.2f} | {ln['correlation']:.3f} |"
