@@ -87,7 +87,7 @@ def turn_onsets(traj: np.ndarray, stream: SessionStream, valid=None, max_lag_s: 
     ok = np.ones(len(traj), bool) if valid is None else np.asarray(valid, bool)
     lags = np.where(ok, lag_frames(stream.speaking), -1)
     on = shift_onsets(traj, stream.fps, ok, smooth_s, min_amplitude)
-    return binned(lags[on], lags, stream.fps, max_lag_s, bin_s)
+    return _binned(lags[on], lags, stream.fps, max_lag_s, bin_s)
 
 
 def episode_turn_onsets(paths: np.ndarray, lags: np.ndarray, fps: float,
@@ -101,12 +101,12 @@ def episode_turn_onsets(paths: np.ndarray, lags: np.ndarray, fps: float,
     for x, lag in zip(np.asarray(paths, float), np.asarray(lags), strict=True):
         on = shift_onsets(x, fps, None, smooth_s, min_amplitude)
         on_lags.append(lag[on[on > 0]])
-    return binned(np.concatenate(on_lags) if on_lags else np.zeros(0, int), np.ravel(lags), fps,
-                  max_lag_s, bin_s)
+    return _binned(np.concatenate(on_lags) if on_lags else np.zeros(0, int), np.ravel(lags),
+                   fps, max_lag_s, bin_s)
 
 
-def binned(onset_lags: np.ndarray, frame_lags: np.ndarray, fps: float, max_lag_s: float,
-           bin_s: float) -> dict:
+def _binned(onset_lags: np.ndarray, frame_lags: np.ndarray, fps: float, max_lag_s: float,
+            bin_s: float) -> dict:
     """The `turn_onsets` dict from the lags (frames; −1 = not counted) of the onsets and of
     every frame."""
     nbins = int(round(max_lag_s / bin_s))
