@@ -1,7 +1,8 @@
 """Files that are never half-written, directories one job at a time, file-system errors as one line.
 
-* `atomic_write` / `atomic_json`: a temp file next to the target (`<path>.tmp-<pid>`), renamed
-  onto it, so no output is half-written; `atomic_directory`: the same for a whole directory.
+* `atomic_write` / `atomic_json` / `atomic_jsonl`: a temp file next to the target
+  (`<path>.tmp-<pid>`), renamed onto it, so no output is half-written; `atomic_directory`: the
+  same for a whole directory.
 * `lock(path, what)`: an inter-process lock (`fcntl.flock` on a lock file holding the holder's
   PID, non-blocking; the OS releases it when the holder exits or crashes). A second job on the
   same directory gets a `LockedError` naming the lock file and the holder's PID.
@@ -89,6 +90,12 @@ def atomic_write(path: str, write_fn: Callable[[IO], Any], binary: bool = False)
 def atomic_json(path: str, obj, **json_kwargs) -> None:
     """`obj` as indented JSON at `path`, atomically; `json_kwargs` go to `json.dump`."""
     atomic_write(path, lambda f: json.dump(obj, f, indent=2, **json_kwargs))
+
+
+def atomic_jsonl(path: str, rows, **json_kwargs) -> None:
+    """`rows` (dicts) as JSON lines at `path`, one object a line, atomically; `json_kwargs`
+    go to `json.dumps`."""
+    atomic_write(path, lambda f: f.writelines(json.dumps(r, **json_kwargs) + "\n" for r in rows))
 
 
 def undefined_to_null(obj):

@@ -13,6 +13,7 @@ from ibc_jax.io import (
     LockedError,
     atomic_directory,
     atomic_json,
+    atomic_jsonl,
     atomic_write,
     check_writable,
     lock,
@@ -33,6 +34,16 @@ def test_failed_write_keeps_old_file_and_leaves_no_temp(tmp_path):
         atomic_write(path, broken)
     assert json.load(open(path)) == {"a": 1}
     assert os.listdir(tmp_path) == ["out.json"]
+
+
+def test_jsonl_rows_one_a_line_and_a_bad_row_keeps_the_old_file(tmp_path):
+    path = str(tmp_path / "rows.jsonl")
+    atomic_jsonl(path, [{"a": 1}, {"b": [2, 3]}])
+    assert [json.loads(line) for line in open(path)] == [{"a": 1}, {"b": [2, 3]}]
+    with pytest.raises(ValueError):
+        atomic_jsonl(path, [{"a": 2}, {"c": float("nan")}], allow_nan=False)
+    assert open(path).read() == '{"a": 1}\n{"b": [2, 3]}\n'
+    assert os.listdir(tmp_path) == ["rows.jsonl"]
 
 
 def test_binary_and_nested_directories(tmp_path):

@@ -28,7 +28,6 @@ the same episodes.
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
@@ -39,7 +38,7 @@ from data_prep.gaze.sim_posterior import Session, causal_posterior, posterior
 from data_prep.gaze.windows import make_episodes
 from ibc_jax import cli
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_write, check_writable
+from ibc_jax.io import atomic_jsonl, atomic_write, check_writable
 from ibc_jax.tasks.gaze import evaluation, primitives
 from ibc_jax.tasks.gaze.episodes import EPISODE_LENGTH, Episodes
 
@@ -357,8 +356,7 @@ def main(argv):
                   f"{new[0]['r2_pitch']:.3f} / {new[0]['r2_yaw']:.3f}, calibration "
                   f"{new[0]['calibration']:.3f}", flush=True)
     text = table(averaged(rows))
-    atomic_write(os.path.join(out, "rows.jsonl"),
-                 lambda f: f.writelines(json.dumps(r) + "\n" for r in rows))
+    atomic_jsonl(os.path.join(out, "rows.jsonl"), rows)
     atomic_write(os.path.join(out, "table.md"), lambda f: f.write(text))
     print(text)
 

@@ -39,7 +39,7 @@ from experiments.gaze.pipeline import own_tables
 from ibc_jax import cli, configs
 from ibc_jax.agents.ensemble import ensemble_of, stack_states
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_directory, atomic_json, atomic_write, undefined_to_null
+from ibc_jax.io import atomic_directory, atomic_json, atomic_jsonl, atomic_write, undefined_to_null
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.tasks.gaze import live, rules
 from ibc_jax.tasks.gaze import session_metrics as sm
@@ -405,8 +405,7 @@ def run(config, progress: bool = True) -> dict:
     with atomic_directory(t.results_dir, expect=RESULT_FILES) as tmp:
         atomic_write(os.path.join(tmp, "sessions.md"), lambda f: f.write(md))
         atomic_write(os.path.join(tmp, "sessions.csv"), lambda f: f.write(to_csv(rows)))
-        atomic_write(os.path.join(tmp, "rows.jsonl"), lambda f: f.writelines(
-            json.dumps(undefined_to_null(r)[0]) + "\n" for r in rows))
+        atomic_jsonl(os.path.join(tmp, "rows.jsonl"), [undefined_to_null(r)[0] for r in rows])
         atomic_json(os.path.join(tmp, "live_replay.json"), replay)
         if all(clip in runs for runs in clip_runs.values()):
             from experiments.gaze import live_plots

@@ -50,7 +50,6 @@ from ibc_jax import io
 from ibc_jax.tasks.gaze import evaluation, onset, primitives, shifts, turn_timing
 from ibc_jax.tasks.gaze.design import training_data
 from ibc_jax.tasks.gaze.episodes import Episodes
-from ibc_jax.tasks.gaze.metrics import SHIFT_SPEED
 
 NUM_CLASSES = onset.NUM_CLASSES               # crossing frames 0 … 49 and "never" (50)
 
@@ -90,18 +89,9 @@ HISTORY_CLIP_S = 8.0
 
 def history_tracks(table, clip_s: float = HISTORY_CLIP_S) -> dict:
     """`{"shift": [T], "turn": [T]}` s, per frame of a gaze table: since the facilitator's head
-    last moved faster than `metrics.SHIFT_SPEED` (the session stream's gap-filled gaze) and
-    since the latest turn start (`turn_timing.turn_starts`; the session's start before
-    the first), each clipped at `clip_s`."""
-    stream = session_stream(table)
-    t = np.arange(stream.num_frames)
-    fast = np.zeros(len(t), bool)
-    fast[1:] = np.linalg.norm(np.diff(stream.fac, axis=0), axis=-1) * stream.fps > SHIFT_SPEED
-    out = {}
-    for name, event in (("shift", fast), ("turn", np.isin(t, turn_timing.turn_starts(stream.speaking)))):
-        last = np.maximum.accumulate(np.where(event, t, 0))
-        out[name] = np.minimum((t - last) / stream.fps, clip_s)
-    return out
+    last moved fast and since the latest turn start (`turn_timing.session_history` of its
+    gap-filled session stream), each clipped at `clip_s`."""
+    return turn_timing.session_history(session_stream(table), clip_s)
 
 
 def history_features(eps, tracks: dict, cues, clip_s: float = HISTORY_CLIP_S) -> np.ndarray:

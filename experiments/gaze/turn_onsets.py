@@ -19,7 +19,6 @@ Writes `table.md` and `rows.jsonl` (one row per session and pooled row) to `--ou
 from __future__ import annotations
 
 import glob
-import json
 import os
 
 import numpy as np
@@ -29,7 +28,7 @@ from data_prep.gaze.table import read_table
 from data_prep.gaze.windows import session_stream
 from ibc_jax import cli
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_write, check_writable
+from ibc_jax.io import atomic_jsonl, atomic_write, check_writable
 from ibc_jax.tasks.gaze import turn_timing as tt
 
 EARLY_S = 1.0   # the table's summary column: the lift over the first second after a turn start
@@ -142,8 +141,7 @@ def main(argv):
     pooled = [r for r in rows if r["session"] == "pooled"]
     text = (f"Shift onsets after a turn start, {source} ({pooled[-1]['sessions']} sessions); "
             f"lift = the onset rate at that lag / the rate on every frame.\n\n" + table(pooled))
-    atomic_write(os.path.join(out, "rows.jsonl"),
-                 lambda fh: fh.writelines(json.dumps(r) + "\n" for r in rows))
+    atomic_jsonl(os.path.join(out, "rows.jsonl"), rows)
     atomic_write(os.path.join(out, "table.md"), lambda fh: fh.write(text))
     print(text)
 

@@ -11,13 +11,16 @@ which re-orients 0.2–0.8 s after 90 % of turn changes, has about 2 in the firs
 * `turn_onsets(traj, stream)`: one whole session (`SessionStream`);
 * `episode_turn_onsets(paths, lags, fps)`: 50-frame episodes, each frame's lag read from its
   session (the turns before the episode's first frame count), e.g. a policy's rollouts;
-* `pooled_turn_onsets`: several of either, onsets and exposures summed.
+* `pooled_turn_onsets`: several of either, onsets and exposures summed;
+* `session_history`: per frame, the seconds since the head last moved and since the latest
+  turn start (what an episode's observation, starting on its first frame, does not hold).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ibc_jax.tasks.gaze import metrics
 from ibc_jax.tasks.gaze.primitives import shift_extents
 from ibc_jax.tasks.gaze.session import SessionStream
 
@@ -70,6 +73,27 @@ def lag_frames(speaking: np.ndarray) -> np.ndarray:
     t = np.arange(len(speaking))
     idx = np.searchsorted(starts, t, side="right") - 1
     return np.where(idx >= 0, t - starts[np.maximum(idx, 0)], -1)
+
+
+def seconds_since(events: np.ndarray, fps: float, clip_s: float) -> np.ndarray:
+    """`[T]` s since the latest frame of `events [T]` (bool) at or before each frame, the
+    session's start counting as one, clipped at `clip_s`."""
+    t = np.arange(len(events))
+    last = np.maximum.accumulate(np.where(events, t, 0))
+    return np.minimum((t - last) / fps, clip_s)
+
+
+def session_history(stream: SessionStream, clip_s: float) -> dict:
+    """`{"shift": [T], "turn": [T]}` s, per frame of a session: since the facilitator's head
+    last moved faster than `metrics.SHIFT_SPEED` (what the live facilitator's `since_shift`
+    tracks) and since the latest turn start, each clipped at `clip_s`."""
+    fast = np.zeros(stream.num_frames, bool)
+    fast[1:] = (np.linalg.norm(np.diff(stream.fac, axis=0), axis=-1) * stream.fps
+                > metrics.SHIFT_SPEED)
+    turns = np.zeros(stream.num_frames, bool)
+    turns[turn_starts(stream.speaking)] = True
+    return {"shift": seconds_since(fast, stream.fps, clip_s),
+            "turn": seconds_since(turns, stream.fps, clip_s)}
 
 
 def turn_onsets(traj: np.ndarray, stream: SessionStream, valid=None, max_lag_s: float = 3.0,
