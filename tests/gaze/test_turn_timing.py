@@ -207,3 +207,11 @@ def test_episode_turn_onsets_read_each_frames_lag_from_its_session_by_hand():
     assert tt.shift_onsets(under_way, FPS, smooth_s=0.0).tolist() == [0]
     r0 = tt.episode_turn_onsets(under_way[None], np.arange(50)[None], FPS, smooth_s=0.0)
     assert r0["onsets_total"] == 0
+
+
+def test_mismatched_lengths_are_named():
+    s = stream_of(np.zeros((100, 2)), turns_every(100, 20))
+    with pytest.raises(ValueError, match="99 frames, session 'hand' 100"):
+        tt.turn_onsets(np.zeros((99, 2)), s)
+    with pytest.raises(ValueError, match=r"lags \(3, 49\) must be the paths' \[episodes, frames\] \(3, 50\)"):
+        tt.episode_turn_onsets(np.zeros((3, 50, 2)), np.zeros((3, 49), int), FPS)

@@ -108,6 +108,9 @@ def turn_onsets(traj: np.ndarray, stream: SessionStream, valid=None, max_lag_s: 
     exposure), `lift [B]` (the rate / the rate over every counted frame, lags past `max_lag_s`
     included), `onsets_total`, `exposure_total_s`, `rate_total_per_s`. Pooled over sessions by
     summing `onsets` and `exposure_s` (`pooled_turn_onsets`)."""
+    if len(traj) != stream.num_frames:
+        raise ValueError(f"turn_onsets: the trajectory has {len(traj)} frames, session "
+                         f"{stream.name!r} {stream.num_frames}")
     ok = np.ones(len(traj), bool) if valid is None else np.asarray(valid, bool)
     lags = np.where(ok, lag_frames(stream.speaking), -1)
     on = shift_onsets(traj, stream.fps, ok, smooth_s, min_amplitude)
@@ -121,6 +124,9 @@ def episode_turn_onsets(paths: np.ndarray, lags: np.ndarray, fps: float,
     """`turn_onsets` of episodes `paths [E, K, 2]` whose frames lie `lags [E, K]` frames after
     their session's latest turn start (−1: none yet, not counted). An onset on an episode's
     first frame is a shift already under way and is not counted."""
+    if np.shape(lags) != np.shape(paths)[:2]:
+        raise ValueError(f"episode_turn_onsets: lags {np.shape(lags)} must be the paths' "
+                         f"[episodes, frames] {np.shape(paths)[:2]}")
     on_lags = []
     for x, lag in zip(np.asarray(paths, float), np.asarray(lags), strict=True):
         on = shift_onsets(x, fps, None, smooth_s, min_amplitude)
