@@ -145,7 +145,8 @@ def test_the_simulators_facilitator_shifts_after_turn_starts():
     # first second after a turn start come well above their share of the time, for every style.
     for label, r in pooled.items():
         assert r["lift_first_1s"] > 1.3, label
-        assert r["lift"][0] > 1.3 and r["lift"][3] < 1.0, label
+        # … and the shifts a turn brought forward are missing after it (1–1.5 s: 0.43–0.78).
+        assert r["lift"][0] > 1.3 and r["lift"][2] < 0.9, label
     text = script.table([r for r in rows if r["session"] == "pooled"])
     assert text.count("\n") == 2 + 4 and "| all | 16 |" in text
 
