@@ -3,7 +3,7 @@
 `data_prep.gaze.tfds.build(data_dir, corpus_dir, config, beam_options=[...])` makes the
 builder's `_generate_examples` return `session_examples(...)`: a PTransform that spreads the
 sessions (one element per gaze table) over the pipeline's workers, each cutting its tables into
-episodes with the same function the in-process builder uses (`tfds.session_examples`); TFDS then
+episodes with the same function the in-process builder uses (`examples.session_examples`); TFDS then
 shuffles, shards and writes them with Beam (the TFRecord files, `dataset_info.json` with the
 shard lengths), and `build` adds the SHA-256 sidecar as for the in-process builder. Runners as
 Beam's options say: the DirectRunner here (`--direct_running_mode=multi_processing
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from tensorflow_datasets.core.utils.lazy_imports_utils import apache_beam as beam
 
+from data_prep.gaze import examples
 from ibc_jax.errors import UserError
 
 
@@ -31,14 +32,12 @@ def pipeline_options(options):
 
 
 def _examples(name: str, corpus: str, settings):
-    from data_prep.gaze import tfds
-
-    return list(tfds.session_examples(corpus, name, settings))
+    return list(examples.session_examples(corpus, name, settings))
 
 
 def session_examples(corpus: str, sessions, settings):
     """PTransform [] -> (key, example) for the episodes of `sessions` (table names in
     `corpus`), one session per element, spread over the workers (`settings`:
-    `tfds.EpisodeSettings`)."""
+    `examples.EpisodeSettings`)."""
     return (beam.Create(sorted(sessions)) | beam.Reshuffle()
             | beam.FlatMap(_examples, corpus=corpus, settings=settings))

@@ -24,7 +24,6 @@ This module is the only place in the gaze task that imports TensorFlow.
 
 from __future__ import annotations
 
-import dataclasses
 import glob
 import os
 import re
@@ -35,9 +34,10 @@ import tensorflow_datasets as tfds
 from etils import epath
 
 from data_prep import shards
+from data_prep.gaze.examples import EpisodeSettings, session_examples
 from data_prep.gaze.splits import PARTS, make_splits, scheme_folds, split_name
-from data_prep.gaze.table import read_meta, read_table
-from data_prep.gaze.windows import check_episode_settings, make_episodes
+from data_prep.gaze.table import read_meta
+from data_prep.gaze.windows import check_episode_settings
 from data_prep.shards import ShardError
 from ibc_jax.errors import UserError
 from ibc_jax.io import lock, remove_litter
@@ -179,42 +179,6 @@ class GazeFacilitation(tfds.core.GeneratorBasedBuilder):
         return (item for name in sessions for item in session_examples(corpus, name, settings))
 
     use_beam = False  # set by `build(..., beam_options=...)`
-
-
-@dataclasses.dataclass(frozen=True)
-class EpisodeSettings:
-    """How a table is cut into episodes (`make_episodes`): every `stride` frames, gaps of at most
-    `max_gap` frames interpolated, and the episode rule."""
-
-    stride: int
-    max_gap: int
-    require_participants: bool
-
-
-def session_examples(corpus: str, name: str, settings: EpisodeSettings):
-    """(key `<session>_<start:06d>`, example) for every episode of table `<corpus>/<name>.csv`:
-    the one definition of an example, used in this process and by Beam workers alike."""
-    table = read_table(os.path.join(corpus, f"{name}.csv"))
-    eps, _ = make_episodes(table, stride=settings.stride, max_gap=settings.max_gap,
-                           require_participants=settings.require_participants)
-    frame_mask = eps.frame_mask
-    known = eps.speaking is not None
-    for i in range(len(eps)):
-        yield f"{name}_{int(eps.start[i]):06d}", {
-            "fac": eps.fac[i].astype(np.float32),
-            "vel": eps.vel[i].astype(np.float32),
-            "participants": eps.participants[i].astype(np.float32),
-            "mask": eps.mask[i].astype(np.float32),
-            "valid": frame_mask[i].astype(np.float32),
-            "session": name,
-            "facilitator_type": table.facilitator_type,
-            "start": int(eps.start[i]),
-            "fps": float(eps.fps),
-            "speaking": (eps.speaking[i] if known else
-                         np.zeros((EPISODE_LENGTH, SPEAKING_DIM))).astype(np.float32),
-            "speaking_known": known,
-            "faces": eps.faces[i].astype(np.float32),
-        }
 
 
 GazeFacilitation.BUILDER_CONFIGS = [
