@@ -1,5 +1,6 @@
 """The package layout's rules, checked on the source: imports point one way
-(experiments → data_prep → ibc_jax), scripts define their flags only when run, and no script
+(experiments → data_prep → ibc_jax), no modules import each other (in a cycle of any length,
+function-level imports included), scripts define their flags only when run, and no script
 imports another script."""
 
 import ast
@@ -116,3 +117,72 @@ def test_the_gaze_experiments_compute_no_metric():
            for line, module in imported_modules(tree)
            if module.startswith(("ibc_jax.tasks.gaze.metrics", "ibc_jax.tasks.gaze.baselines"))]
     assert not bad, "\n".join(bad)
+
+
+def _module_of(path: str) -> str:
+    name = path[:-3].replace(os.sep, ".")
+    return name[: -len(".__init__")] if name.endswith(".__init__") else name
+
+
+def import_graph() -> dict[str, set[str]]:
+    """module -> the project's modules it imports, at any depth (function-level imports too);
+    `from a.b import c` is an edge to `a.b.c` when that is a module, else to `a.b`."""
+    trees = {_module_of(path): tree for package in LOWER for path, tree in sources(package)}
+    graph = {}
+    for module, tree in trees.items():
+        targets = set()
+        for _, name in imported_modules(tree):
+            while name and name not in trees:
+                name = name.rpartition(".")[0]
+            if name and name != module:
+                targets.add(name)
+        graph[module] = targets
+    # `from a.b import c` also yields `a.b`; keep it only when c is not itself a module
+    for module, tree in trees.items():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level and all(
+                    f"{node.module}.{alias.name}" in trees for alias in node.names):
+                graph[module].discard(node.module)
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on_stack, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_cycle_finder_finds_a_cycle_of_three_and_nothing_in_a_chain():
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": set()}) == []
+
+
+def test_no_two_modules_import_each_other():
+    graph = import_graph()
+    assert "data_prep.gaze.examples" in graph["data_prep.gaze.beam"]
+    assert not cycles(graph), cycles(graph)
