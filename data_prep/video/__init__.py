@@ -12,6 +12,9 @@ Modules (one concept each):
   convert         state_dict -> Flax variables.
   contact         contact sheets: per seat a strip of crops with the picked face box.
   scenes          synthetic 360° scenes from real photos with ground truth (tests, benchmarks).
+  decode          OpenCV reading: open and check a video, sample, count and seek frames;
+                  VideoError.
+  parts           the job's resumable parts folder (a CSV part per chunk, the merge record).
   pipeline, cli   the end-to-end video -> gaze table job; the table is written with
                   data_prep.gaze.table (its format and face-relative angle convention).
 """

@@ -43,7 +43,7 @@ import time
 
 import apache_beam as beam
 
-from data_prep.video import pipeline
+from data_prep.video import decode, parts, pipeline
 from data_prep.video import seats as seats_lib
 from ibc_jax import devices
 from ibc_jax.errors import UserError
@@ -56,7 +56,7 @@ SUMMARY = "beam_summary.json"
 class WorkerSettings:
     """Per worker process: CPU devices JAX is asked for before its first operation
     (`ibc_jax.devices.use_cpu_cores_as_devices`; 0 = one per usable core), and whether a chunk
-    is reached by seeking (`pipeline.open_at`; else by decoding the frames before it)."""
+    is reached by seeking (`decode.open_at`; else by decoding the frames before it)."""
 
     cpu_devices: int = 1
     seek: bool = True
@@ -131,7 +131,7 @@ class PlanVideo(beam.DoFn):
         from data_prep.video import faces
 
         cfg.validate()
-        video = pipeline.Video(cfg.video, *pipeline.open_video(cfg.video))
+        video = pipeline.Video(cfg.video, *decode.open_video(cfg.video))
         try:
             kind = (cfg.detector, cfg.yunet_model)
             if kind not in self.detectors:
@@ -145,16 +145,16 @@ class PlanVideo(beam.DoFn):
         if pipeline.table_done(cfg):
             return VideoPlan(**base, done=True)
         limit = cfg.max_frames if cfg.max_frames is not None else (1 << 62)
-        frames, _ = pipeline.count_frames(cfg.video, limit)
+        frames, _ = decode.count_frames(cfg.video, limit)
         num_chunks = -(-frames // cfg.chunk_frames)
         existing = tuple(c for c in range(num_chunks)
-                         if pipeline.part_path(cfg.out, c).exists())
+                         if parts.part_path(cfg.out, c).exists())
         return VideoPlan(**base, frames=frames, num_chunks=num_chunks, existing=existing)
 
 
 class ProcessChunk(beam.DoFn):
     """(key, VideoPlan, chunk) -> (key, ChunkOutcome): the chunk's frames read from its first
-    one on (`pipeline.open_at`), then `pipeline.read_chunk` (its part written atomically).
+    one on (`decode.open_at`), then `pipeline.read_chunk` (its part written atomically).
     The estimator (L2CS weights, folded) and the detector are made once per worker."""
 
     def __init__(self, base: pipeline.PipelineConfig, settings: WorkerSettings):
@@ -186,14 +186,14 @@ class ProcessChunk(beam.DoFn):
                                                cfg.face_margin, cfg.face_size, source=cfg.video)
             self.proc_key = key
         start = chunk * cfg.chunk_frames
-        cap = pipeline.open_at(cfg.video, start, self.settings.seek)
+        cap = decode.open_at(cfg.video, start, self.settings.seek)
         try:
             read = pipeline.read_chunk(cfg, cap, self.proc, self.estimator, chunk)
         finally:
             cap.release()
         expected = min((chunk + 1) * cfg.chunk_frames, plan.frames)
         if read.frame_idx < expected:
-            raise pipeline.VideoError(
+            raise decode.VideoError(
                 f"--video '{cfg.video}': frames {read.frame_idx}..{expected - 1} decoded when "
                 f"counted but not from frame {start} on; rerun with --noseek")
         return read.processed, read.written, tuple(() if read.finished else read.lines)

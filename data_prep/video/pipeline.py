@@ -10,7 +10,7 @@ With `stride` > 1 the table holds every stride-th video frame, so its `fps` is v
 stride (meta `video_fps`, `stride`; table frame k = video frame k * stride).
 
 Work is split into chunks of `chunk_frames` video frame indices. Each finished chunk is written
-atomically to `<out>.parts/part-NNNNNN.csv` (an internal format, `PART_HEADER`); a restart
+atomically to `<out>.parts/part-NNNNNN.csv` (an internal format, `data_prep.video.parts`); a restart
 skips chunks whose part exists (the parts folder's `manifest.json` must match the run's
 settings and fixes the seats), then all parts are merged into `<out>` and its sidecar, and
 `<out>.parts/table.json` records the merged table's digests (`table_done`). The stages
@@ -18,7 +18,7 @@ settings and fixes the seats), then all parts are merged into `<out>` and its si
 (`data_prep.video.beam`), which skips a table `table_done` says is finished.
 
 Errors a user can fix (flags, video, seats, weights, parts folder) are `UserError`s (here
-`VideoError`), checked before any heavy work where possible. A video that decodes fewer frames
+`decode.VideoError`), checked before any heavy work where possible. A video that decodes fewer frames
 than it declares is logged as a warning; the sidecar records `frames_declared` and
 `frames_decoded`.
 """
@@ -35,25 +35,25 @@ import cv2
 import numpy as np
 from absl import logging
 
-from data_prep import shards
 from data_prep.gaze import table as gaze_table
 from data_prep.video import equirect, faces, l2cs, seat_faces
 from data_prep.video import seats as seats_lib
-from ibc_jax.errors import UserError
+from data_prep.video.decode import VideoError, open_video, sample_frames
+from data_prep.video.parts import (
+    PART_FIELDS,
+    PART_FORMAT,
+    is_merged,
+    part_path,
+    parts_dir,
+    read_part,
+    write_merged,
+    write_part,
+)
 from ibc_jax.io import atomic_write, check_writable, lock, remove_litter
 
 WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which the user must "
                 "supply (--weights=...); writing NaN gaze with valid = 0 and the face detection "
                 "score as confidence")
-# Part files (internal, resumable): one row per (video frame, person), crop-frame gaze.
-PART_HEADER = ("video_frame,person,yaw,pitch,detected,score,face_azimuth,face_elevation,"
-               "face_size,track\n")
-PART_FIELDS = PART_HEADER.count(",") + 1
-PART_FORMAT = 3  # in the manifest: parts of an older layout are refused, not misread
-
-
-class VideoError(UserError):
-    """A bad video, flag value or parts folder (the message names it)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,46 +142,6 @@ def build_estimator(cfg: PipelineConfig):
     return est
 
 
-def open_video(path: str):
-    """-> (cv2.VideoCapture, fps, frame_count or -1, width, height); clear errors."""
-    if not os.path.isfile(path):
-        raise VideoError(f"--video '{path}' not found")
-    if os.path.getsize(path) == 0:
-        raise VideoError(f"--video '{path}' is empty (0 bytes): a copy or download that did not "
-                         "finish?")
-    cap = cv2.VideoCapture(path)
-    if not cap.isOpened():
-        raise VideoError(f"--video '{path}': OpenCV cannot open it (unsupported codec/container?)")
-    fps = cap.get(cv2.CAP_PROP_FPS)
-    if not fps or not math.isfinite(fps) or fps <= 0:
-        cap.release()
-        raise VideoError(f"--video '{path}': no valid frame rate (CAP_PROP_FPS = {fps})")
-    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or -1)
-    w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
-    h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-    if w != 2 * h:
-        cap.release()
-        raise VideoError(f"--video '{path}': {w}x{h} is not equirectangular (needs W = 2H)")
-    return cap, float(fps), n, w, h
-
-
-def sample_frames(path: str, total: int, k: int) -> list[np.ndarray]:
-    """`k` frames (H, W, 3) spread evenly over the first `total` frames (for seat discovery and
-    face-width calibration)."""
-    cap = cv2.VideoCapture(path)
-    idx = np.unique(np.linspace(0, max(total - 1, 0), max(1, k)).round().astype(int))
-    out = []
-    for i in idx:
-        cap.set(cv2.CAP_PROP_POS_FRAMES, int(i))
-        ok, fr = cap.read()
-        if ok:
-            out.append(fr)
-    cap.release()
-    if not out:
-        raise VideoError(f"--video '{path}': could not decode any frame")
-    return out
-
-
 class SeatProcessor:
     """Per-frame work for fixed seats: seat crops matched to each seat's face size (remap
     tables precomputed), gated detection, a track per seat (`seat_faces`), face-centred crops.
@@ -256,18 +216,6 @@ def _chunk_rows(frame_ids, dets, num_seats: int, estimator) -> list[str]:
     return lines
 
 
-def _write_part(path, lines) -> None:
-    atomic_write(str(path), lambda f: f.write(PART_HEADER + "".join(lines)))
-
-
-def _read_part(path) -> list[str]:
-    with open(path, newline="") as f:
-        if f.readline() != PART_HEADER:
-            raise VideoError(f"{path}: not a part file of this pipeline (header != "
-                             f"{PART_HEADER.strip()!r}); delete {Path(path).parent}")
-        return [ln if ln.endswith("\n") else ln + "\n" for ln in f if ln.strip()]
-
-
 def _file_sig(path):
     if not path:
         return None
@@ -289,14 +237,6 @@ def _seats_exact(seats: seats_lib.Seats) -> dict:
             "facilitator": seats.facilitator, "names": list(seats.names),
             "facilitator_type": seats.facilitator_type,
             "face_widths_rad": list(seats.face_widths_rad)}
-
-
-def parts_dir(out: str) -> Path:
-    return Path(str(out) + ".parts")
-
-
-def part_path(out: str, chunk: int) -> Path:
-    return parts_dir(out) / f"part-{chunk:06d}.csv"
 
 
 def seats_out_path(out: str) -> str:
@@ -428,30 +368,11 @@ def prepare(cfg: PipelineConfig, video: Video, detector, tag: str) -> seats_lib.
     return seats
 
 
-DONE = "table.json"  # in the parts folder: the merged table's digests and frame limit
-
-
-def _write_done(cfg: PipelineConfig) -> None:
-    record = {"max_frames": cfg.max_frames, "table": shards.digest(cfg.out),
-              "meta": shards.digest(gaze_table.meta_path(cfg.out))}
-    atomic_write(str(parts_dir(cfg.out) / DONE), lambda f: f.write(json.dumps(record, indent=2)))
-
-
 def table_done(cfg: PipelineConfig) -> bool:
     """Whether `cfg.out` is the finished table of its parts folder: written by `finish` with
-    this --max_frames, and table and sidecar unchanged since (sizes and SHA-256 as recorded).
-    Call after `prepare`, which refuses a parts folder of other settings."""
-    path = parts_dir(cfg.out) / DONE
-    meta = gaze_table.meta_path(cfg.out)
-    if not (path.exists() and os.path.exists(cfg.out) and os.path.exists(meta)):
-        return False
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return False
-    return (isinstance(record, dict) and record.get("max_frames") == cfg.max_frames
-            and record.get("table") == shards.digest(cfg.out)
-            and record.get("meta") == shards.digest(meta))
+    this --max_frames, and table and sidecar unchanged since (`parts.is_merged`). Call after
+    `prepare`, which refuses a parts folder of other settings."""
+    return is_merged(cfg.out, cfg.max_frames)
 
 
 def estimator_tag(cfg: PipelineConfig, injected: bool = False) -> str:
@@ -473,7 +394,7 @@ def finish(cfg: PipelineConfig, video: Video, seats: seats_lib.Seats, tag: str,
                                frame_size=(video.width, video.height), frames=frames,
                                parts=parts_dir(cfg.out)))
     gaze_table.write_table(table, cfg.out)
-    _write_done(cfg)
+    write_merged(cfg.out, cfg.max_frames)
     sheets = []
     if cfg.contact_sheets:
         proc = SeatProcessor(seats, video.width, video.height, None, cfg.seat_fov_deg,
@@ -655,45 +576,8 @@ def read_chunk(cfg: PipelineConfig, cap, proc: SeatProcessor, estimator, chunk: 
     finished = frame_idx >= end or eof
     written = finished and bool(ids or start < frame_idx)
     if written:
-        _write_part(part_path(cfg.out, chunk), lines)
+        write_part(part_path(cfg.out, chunk), lines)
     return ChunkRead(lines, frame_idx, eof, len(ids), finished, written)
-
-
-def count_frames(path: str, limit: int) -> tuple[int, bool]:
-    """(frames that decode in order below `limit`, whether decoding stopped at the end of the
-    file): the frame count `run`'s loop would see, for chunking a video before reading it."""
-    cap = cv2.VideoCapture(path)
-    n, eof = 0, False
-    try:
-        while n < limit:
-            if not cap.grab():
-                eof = True
-                break
-            n += 1
-    finally:
-        cap.release()
-    return n, eof
-
-
-def open_at(path: str, frame: int, seek: bool = True):
-    """A `cv2.VideoCapture` of `path` standing at video frame `frame`: by seeking
-    (`CAP_PROP_POS_FRAMES`, frame-exact in FFmpeg for constant-frame-rate streams; checked)
-    or, with `seek=False` or when the seek lands elsewhere, by decoding the frames before it
-    (exact for any stream). VideoError when the video has fewer frames."""
-    cap = cv2.VideoCapture(path)
-    if frame == 0:
-        return cap
-    if seek and cap.set(cv2.CAP_PROP_POS_FRAMES, frame) and \
-            int(round(cap.get(cv2.CAP_PROP_POS_FRAMES))) == frame:
-        return cap
-    cap.release()
-    cap = cv2.VideoCapture(path)
-    for i in range(frame):
-        if not cap.grab():
-            cap.release()
-            raise VideoError(f"--video '{path}': only {i} frames decode, cannot start a chunk "
-                             f"at frame {frame}")
-    return cap
 
 
 def _decoded_counts(cfg: PipelineConfig, video: Video, decoded: int) -> dict:
@@ -713,7 +597,7 @@ def _collect_lines(cfg: PipelineConfig, loop: LoopResult) -> list[str]:
     for c in range(loop.chunks):
         p = part_path(cfg.out, c)
         if p.exists():
-            lines += [ln for ln in _read_part(p) if int(ln.split(",", 1)[0]) < limit]
+            lines += [ln for ln in read_part(p) if int(ln.split(",", 1)[0]) < limit]
     return lines + loop.partial_lines
 
 

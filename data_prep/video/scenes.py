@@ -246,7 +246,7 @@ def table_scene(face_width_deg: float, background: str = "plain", width: int = 1
 
 
 def sample_indices(total: int, k: int) -> np.ndarray:
-    """The frame indices `pipeline.sample_frames` reads: k spread evenly over `total`."""
+    """The frame indices `decode.sample_frames` reads: k spread evenly over `total`."""
     return np.unique(np.linspace(0, max(total - 1, 0), max(1, k)).round().astype(int))
 
 

@@ -15,7 +15,7 @@ import pytest
 pytest.importorskip("apache_beam", reason="Apache Beam is an optional extra: "
                     "pip install -e '.[beam]' (make test-scale)")
 
-from data_prep.video import beam, l2cs, pipeline  # noqa: E402
+from data_prep.video import beam, l2cs, parts, pipeline  # noqa: E402
 from tests.data_prep import synth  # noqa: E402
 from tests.data_prep.torch_fixtures import random_l2cs_state_dict, write_torch_zip  # noqa: E402
 
@@ -74,7 +74,7 @@ def test_in_process_beam_writes_the_pipeline_tables(assets, tmp_path):
     # A table removed (its parts kept): merged again from the parts, nothing recomputed; a part
     # removed on top: only that chunk is.
     (tmp_path / "beam" / "b.csv").unlink()
-    pipeline.part_path(str(tmp_path / "beam" / "b.csv"), 1).unlink()
+    parts.part_path(str(tmp_path / "beam" / "b.csv"), 1).unlink()
     rows = {r["key"]: r for r in beam.run(configs, base, beam.WorkerSettings(), [],
                                           str(tmp_path / "beam"))}
     assert (rows["a"]["status"], rows["c"]["status"]) == ("done", "done")

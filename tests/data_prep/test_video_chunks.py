@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from data_prep.video import pipeline
+from data_prep.video import decode, pipeline
 from tests.data_prep import synth
 
 
@@ -32,16 +32,16 @@ def test_a_chunk_reached_by_seeking_is_the_chunk_read_in_order(tmp_path, fourcc,
                       fourcc=fourcc)
     ref = _frames(path)
     assert len(ref) == 30
-    assert pipeline.count_frames(str(path), 1 << 62) == (30, True)
-    assert pipeline.count_frames(str(path), 12) == (12, False)
+    assert decode.count_frames(str(path), 1 << 62) == (30, True)
+    assert decode.count_frames(str(path), 12) == (12, False)
     for start in (0, 7, 13, 29):
         for seek in (True, False):
-            cap = pipeline.open_at(str(path), start, seek)
+            cap = decode.open_at(str(path), start, seek)
             ok, frame = cap.read()
             cap.release()
             assert ok and np.array_equal(frame, ref[start]), (start, seek)
-    with pytest.raises(pipeline.VideoError, match=r"only 30 frames decode.*frame 31"):
-        pipeline.open_at(str(path), 31, seek=False)
+    with pytest.raises(decode.VideoError, match=r"only 30 frames decode.*frame 31"):
+        decode.open_at(str(path), 31, seek=False)
 
 
 def test_table_done_records_the_merged_table(tmp_path):

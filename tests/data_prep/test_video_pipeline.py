@@ -13,8 +13,8 @@ import pytest
 
 from data_prep.gaze import table as gt
 from data_prep.gaze.windows import make_episodes
+from data_prep.video import decode, l2cs, parts, pipeline
 from data_prep.video import equirect as eq
-from data_prep.video import l2cs, pipeline
 from tests.data_prep import synth
 from tests.data_prep.torch_fixtures import random_l2cs_state_dict, write_torch_zip
 
@@ -101,8 +101,8 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
     assert t.facilitator_person == 0 and t.facilitator_type == "teacher"
     assert t.extra["gaze_available"] is True and t.source.endswith(":l2cs-gaze360")
     assert t.extra["coverage"] == {"0": 1.0, "1": 1.0, "2": 1.0}
-    part0 = pipeline.part_path(str(out), 0)
-    assert part0.exists() and not pipeline.part_path(str(out), 1).exists()
+    part0 = parts.part_path(str(out), 0)
+    assert part0.exists() and not parts.part_path(str(out), 1).exists()
     before = (part0.stat().st_mtime_ns, part0.read_bytes())
 
     # "Restart" without --max_frames: chunk 0 is skipped, 1 and 2 are computed.
@@ -128,7 +128,7 @@ def test_cli_with_tiny_weights_then_resume(assets, tmp_path):
 
     # Resume on the same settings in the same process is bit-exact: drop one part and rerun.
     straight = out2.read_bytes()
-    pipeline.part_path(str(out2), 1).unlink()
+    parts.part_path(str(out2), 1).unlink()
     s3 = pipeline.run(_cfg(assets, out2))
     assert s3["chunks_written"] == [1] and s3["chunks_skipped"] == [0, 2]
     assert out2.read_bytes() == straight
@@ -203,11 +203,11 @@ def test_facilitator_type_must_be_a_gaze_table_type(assets, tmp_path):
     with pytest.raises(ValueError, match=r"facilitator type 'unknown'.*teacher"):
         pipeline.run(pipeline.PipelineConfig(video=assets["video"], out=str(tmp_path / "o.csv"),
                                              progress=False, discover_frames=3))
-    assert not (tmp_path / "o.csv").exists() and not pipeline.parts_dir(tmp_path / "o.csv").exists()
+    assert not (tmp_path / "o.csv").exists() and not parts.parts_dir(tmp_path / "o.csv").exists()
 
 
 def test_bad_inputs(assets, tmp_path):
-    with pytest.raises(pipeline.VideoError, match="nope.mp4"):
+    with pytest.raises(decode.VideoError, match="nope.mp4"):
         pipeline.run(pipeline.PipelineConfig(video=str(tmp_path / "nope.mp4"),
                                              out=str(tmp_path / "o.csv"), progress=False))
     with pytest.raises(ValueError, match="--chunk_frames"):
@@ -279,7 +279,7 @@ def test_user_errors_come_first_and_name_the_input(assets, tmp_path, case, match
     out = tmp_path / "o.csv"
     with pytest.raises(UserError, match=match):
         pipeline.run(_cfg(assets, out, **kw), detector=_never_called)
-    assert not out.exists() and not pipeline.parts_dir(out).exists()
+    assert not out.exists() and not parts.parts_dir(out).exists()
 
 
 @pytest.mark.parametrize("case", ["no_video", "no_type", "bad_devices"])
@@ -395,7 +395,7 @@ def test_too_few_discovered_seats_stop_with_one_line(assets, tmp_path):
     assert m and abs(float(m.group(1)) - 30.0) < 3.0, last
     seats_file = pipeline.seats_out_path(str(out))
     assert f"--seats={seats_file}" in last and os.path.exists(seats_file)
-    assert not out.exists() and not pipeline.parts_dir(out).exists()
+    assert not out.exists() and not parts.parts_dir(out).exists()
     # No face at all: one line too.
     empty = tmp_path / "empty.avi"
     synth.write_video(empty, [synth.background(W, H, seed=i) for i in range(3)])
