@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import flags
 
-from ibc_jax import cli
+from ibc_jax import cli, devices
 from ibc_jax.agents import (
     ChainConfig,
     IBCAgent,
@@ -189,7 +189,7 @@ def main(argv):
                                "mse_train_step_particle", repeats, 50 * f.train_steps))
 
     print(f"\nDevice: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
-          f"{os.cpu_count()} CPU cores; dense f32 matmul peak {peak:.1f} GFLOP/s\n")
+          f"{os.cpu_count()} CPU cores ({devices.cpu_model()}); dense f32 matmul peak {peak:.1f} GFLOP/s\n")
     print(f"{'kernel':36s} {'figure':>20s} {'GFLOP/s':>9s} {'of peak':>8s}")
     for r in results:
         r["fraction_of_peak"] = r["gflops"] / peak
@@ -197,7 +197,8 @@ def main(argv):
                   else f"{r['steps_per_second']:.2f} steps/s")
         print(f"{r['name']:36s} {figure:>20s} {r['gflops']:9.1f} {r['fraction_of_peak']:8.1%}")
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
-              "cpu_count": os.cpu_count(), "machine": platform.machine(),
+              "cpu_count": os.cpu_count(), "cpu_model": devices.cpu_model(),
+              "machine": platform.machine(),
               "jax_version": jax.__version__, "matmul_peak_gflops": peak, "kernels": results}
     atomic_json(f.out, report)
     print(f"\nwritten {f.out}")

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -35,7 +34,7 @@ import time
 import numpy as np
 from absl import flags
 
-from ibc_jax import cli
+from ibc_jax import cli, devices
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json
 
@@ -52,17 +51,6 @@ def define_flags() -> None:
     flags.DEFINE_string("child", None, "Internal: run one timing in this process.")
     flags.DEFINE_integer("where_members", 0, "Members of the *where* ensemble (0: the `run` "
                          "schedule's, the default model).")
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def time_steps(steps: int, where_members: int = 0) -> dict:
@@ -163,7 +151,7 @@ def main(_):
         print(json.dumps(time_steps(f.steps, f.where_members)))
         return
     cli.quiet_libraries()
-    results = {"cpu": cpu_model(), "cores": os.cpu_count(), "modes": []}
+    results = {"cpu": devices.cpu_model(), "cores": os.cpu_count(), "modes": []}
     print(f"live facilitator step latency, {f.steps} steps, {results['cpu']}, "
           f"{results['cores']} cores")
     print("| mode | p50 ms | p99 ms | max ms | load + compile s |\n|---|---|---|---|---|")

@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import math
 import os
-import platform
-import subprocess
 import tempfile
 import time
 
@@ -67,17 +65,6 @@ def define_flags():
     flags.DEFINE_bool("roofline_only", False, "Only the L2CS roofline (matmul rate and forward, "
                       "measured alternately in this process); no videos.")
     flags.DEFINE_string("out", "experiments/results/bench_video.json", "JSON output path.")
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return platform.processor() or platform.machine()
 
 
 def best_time(fn, repeats: int) -> float:
@@ -195,7 +182,7 @@ def main(argv):
     compile_s = time.perf_counter() - t
     roof = l2cs_roofline(est, FLAGS.roofline_rounds)
     results = {"device": str(jax.devices()[0]), "devices": est.mesh.size,
-               "cpu_devices_asked": num_devices, "cpu_model": cpu_model(),
+               "cpu_devices_asked": num_devices, "cpu_model": devices.cpu_model(),
                "cpu_count": os.cpu_count(), "load_average": os.getloadavg(),
                "width": width, "height": width // 2, "face_deg": FLAGS.face_deg,
                "l2cs": "ResNet-50 448x448, random weights", "l2cs_init_compile_s": compile_s,

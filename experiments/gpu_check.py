@@ -24,15 +24,13 @@ script works). Writes the JSON to `--out`.
 from __future__ import annotations
 
 import dataclasses
-import platform
-import subprocess
 import time
 
 import jax
 import numpy as np
 from absl import flags
 
-from ibc_jax import cli
+from ibc_jax import cli, devices
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json
 
@@ -58,17 +56,6 @@ class CheckSettings:
                              train_chunk=2, batch=16, episodes=4, num_frames=400)
 
 
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _timed(fn):
     t = time.perf_counter()
     out = jax.block_until_ready(fn())
@@ -87,14 +74,14 @@ def check_l2cs(s: CheckSettings, accel, cpu) -> dict:
         variables["batch_stats"])}
     faces = [rng.integers(0, 255, (224, 224, 3), dtype=np.uint8) for _ in range(s.faces)]
     out = {}
-    for name, devices in (("accelerator", [d for d in jax.local_devices()
-                                           if d.platform == accel.platform]),
-                          ("cpu", [d for d in jax.local_devices(backend="cpu")])):
+    for name, group in (("accelerator", [d for d in jax.local_devices()
+                                         if d.platform == accel.platform]),
+                        ("cpu", [d for d in jax.local_devices(backend="cpu")])):
         est = l2cs.GazeEstimator(arch, variables, batch_size=s.batch_size,
-                                 mesh=l2cs.faces_mesh(devices))
+                                 mesh=l2cs.faces_mesh(group))
         est(faces[:est.batch_size])  # compile
         (yaw, pitch), seconds = _timed(lambda est=est: est(faces))
-        out[name] = {"devices": len(devices), "platform": devices[0].platform,
+        out[name] = {"devices": len(group), "platform": group[0].platform,
                      "s_per_face": seconds / s.faces, "angles": np.stack([yaw, pitch])}
         if name == "accelerator" and accel.platform != "cpu":
             with jax.default_matmul_precision("highest"):
@@ -185,7 +172,7 @@ def check_train_and_rollout(s: CheckSettings, accel, cpu) -> tuple[dict, dict]:
 def run_checks(s: CheckSettings) -> dict:
     accel, cpu = jax.devices()[0], jax.devices("cpu")[0]
     report = {"accelerator": f"{accel.platform}: {accel.device_kind}",
-              "cpu": cpu_model(), "jax": jax.__version__, "settings": dataclasses.asdict(s)}
+              "cpu": devices.cpu_model(), "jax": jax.__version__, "settings": dataclasses.asdict(s)}
     t0 = time.perf_counter()
     report["l2cs"] = check_l2cs(s, accel, cpu)
     report["train"], report["rollout"] = check_train_and_rollout(s, accel, cpu)

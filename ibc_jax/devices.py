@@ -11,6 +11,7 @@ operation of the process (scripts call it first thing in `main`).
 from __future__ import annotations
 
 import os
+import platform
 import re
 
 import jax
@@ -19,6 +20,20 @@ from absl import logging
 from ibc_jax.errors import UserError
 
 _FLAG = re.compile(r"--xla_force_host_platform_device_count=(\d+)")
+
+
+def cpu_model(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The host CPU's model name (`model name` of `cpuinfo`, e.g. "AMD EPYC"), for the
+    provenance of a measured figure; the platform's processor or machine name where the file
+    is missing (not Linux) or names none."""
+    try:
+        with open(cpuinfo, encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name") and ":" in line:
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
 
 
 def usable_cores() -> int:

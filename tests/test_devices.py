@@ -64,3 +64,19 @@ def test_negative_count_is_a_user_error():
         devices.use_cpu_cores_as_devices(-1)
     with pytest.raises(UserError, match="^--cpu_devices must be >= 0"):
         devices.use_cpu_cores_as_devices(-2, "--cpu_devices")
+
+
+def test_cpu_model_is_the_cpuinfo_model_name_else_the_platforms(tmp_path, monkeypatch):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 9B14\n"
+                    "processor\t: 1\nmodel name\t: AMD EPYC 9B14\n")
+    assert devices.cpu_model(str(info)) == "AMD EPYC 9B14"
+    monkeypatch.setattr(devices.platform, "processor", lambda: "")
+    monkeypatch.setattr(devices.platform, "machine", lambda: "x86_64")
+    assert devices.cpu_model(str(tmp_path / "missing")) == "x86_64"
+    info.write_text("processor\t: 0\nvendor_id\t: GenuineIntel\n")      # names no model
+    assert devices.cpu_model(str(info)) == "x86_64"
+    if os.path.exists("/proc/cpuinfo"):                                  # this machine's, by hand
+        names = [ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo")
+                 if ln.startswith("model name")]
+        assert devices.cpu_model() == (names[0] if names else "x86_64")
