@@ -41,7 +41,7 @@ from ibc_jax.agents.ensemble import ensemble_of, stack_states
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_directory, atomic_json, atomic_jsonl, atomic_write, undefined_to_null
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.tasks.gaze import live, rules
+from ibc_jax.tasks.gaze import live, rules, selectors, teacher
 from ibc_jax.tasks.gaze import session_metrics as sm
 from ibc_jax.tasks.gaze.facilitator import export
 from ibc_jax.tasks.gaze.primitives import fit_shift_timing
@@ -82,14 +82,14 @@ def live_config(section, train_streams) -> live.LiveConfig:
 
 def training_pairs(cfg: live.LiveConfig, streams, stride: int, model: str = "where") -> dict:
     """`{"observation": [N, 51], "action": [N, act_dim]}`: the teacher-forced features of
-    every `stride`-th usable frame and its label — `live.training_targets` (`model="where"`)
-    or, for the *when* model of `target = "hazard"`, `live.shift_starts` (`[N, 1]`)."""
+    every `stride`-th usable frame and its label — `teacher.training_targets` (`model="where"`)
+    or, for the *when* model of `target = "hazard"`, `teacher.shift_starts` (`[N, 1]`)."""
     obs, act = [], []
     for s in streams:
-        labels, usable = (live.shift_starts(s) if model == "when"
-                          else live.training_targets(cfg, s))
+        labels, usable = (teacher.shift_starts(s) if model == "when"
+                          else teacher.training_targets(cfg, s))
         ok = usable[::stride]
-        feat, lab = live.teacher_features(cfg, s)[::stride][ok], labels[::stride][ok]
+        feat, lab = teacher.teacher_features(cfg, s)[::stride][ok], labels[::stride][ok]
         if model == "where":
             feat, lab = live.where_pairs(cfg, feat, lab)
         obs.append(feat)
@@ -183,7 +183,7 @@ def calibrate_hazard(cfg: live.LiveConfig, agent, when_agent, states, train_stre
                      for s in streams])
     fixed = dataclasses.replace(cfg, rate_tau_s=0.0)
     for _ in range(rounds):
-        runs = evaluate(fixed, live.learned_selector(agent, when_agent, fixed), states,
+        runs = evaluate(fixed, selectors.learned_selector(agent, when_agent, fixed), states,
                         streams, seed)
         robot = np.mean([sm.session_figures(runs[s.name]["pos"], s,
                                             s.fac_valid.astype(bool))["shifts_per_min"]
@@ -192,7 +192,7 @@ def calibrate_hazard(cfg: live.LiveConfig, agent, when_agent, states, train_stre
         launched = sum(int(r["launched"].sum()) for r in runs.values())
         asked = sum(int((~r["shifting"]).sum() + r["launched"].sum()) for r in runs.values())
         fixed = dataclasses.replace(fixed, hazard_gain=float(
-            np.clip(fixed.hazard_gain * ratio, *live.GAIN_RANGE)))
+            np.clip(fixed.hazard_gain * ratio, *selectors.GAIN_RANGE)))
     rate = min(launched / max(asked, 1) * ratio, 0.5) if cfg.rate_tau_s > 0 else 0.0
     return dataclasses.replace(cfg, hazard_gain=fixed.hazard_gain, launch_rate=float(rate))
 
@@ -378,7 +378,7 @@ def run(config, progress: bool = True) -> dict:
                     cli.note(f"{agent_name} seed {seed}: hazard gain "
                              f"{agent_cfg.hazard_gain:.3f}, launch rate "
                              f"{agent_cfg.launch_rate:.4f} ({time.time() - t0:.0f} s)")
-                selector_fn = live.learned_selector(agent, when_agent, agent_cfg)
+                selector_fn = selectors.learned_selector(agent, when_agent, agent_cfg)
                 runs = evaluate(agent_cfg, selector_fn, states, test_s, seed)
                 new = session_rows(label, fold, seed, agent_name, runs, test_s)
                 for r in new:

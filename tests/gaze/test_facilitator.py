@@ -19,7 +19,7 @@ from data_prep.gaze.simulator import SimConfig, simulate_session
 from data_prep.gaze.windows import session_stream
 from ibc_jax import configs
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.tasks.gaze import live
+from ibc_jax.tasks.gaze import live, teacher
 from ibc_jax.tasks.gaze.facilitator import (
     Facilitator,
     FacilitatorError,
@@ -55,8 +55,8 @@ def exported(tmp_path_factory):
     other, _ = simulate_session(SimConfig(num_people=4, num_frames=600), seed=9, name="other")
     cfg = live.LiveConfig(target="fixation_ahead", lookahead_frames=1, min_dwell_s=0.3)
     s = session_stream(table)
-    data = {"observation": live.teacher_features(cfg, s).astype(np.float32),
-            "action": live.fixation_targets(s, 1).astype(np.float32)}
+    data = {"observation": teacher.teacher_features(cfg, s).astype(np.float32),
+            "action": teacher.fixation_targets(s, 1).astype(np.float32)}
     c, agent, state = _train("ibc", data, {
         "ibc.fraction_langevin": 0.0, "ibc.num_counter_examples": 16,
         "gradient_penalty.enabled": False, "inference.sampler": "uniform",
@@ -76,9 +76,9 @@ def hazard_export(tmp_path_factory, exported):
     table, _ = simulate_session(SimConfig(num_people=4, num_frames=1800), seed=2)
     cfg = live.LiveConfig(target="hazard", where_frames=6, launch_rad=0.05, min_dwell_s=0.0)
     s = session_stream(table)
-    feats = live.teacher_features(cfg, s).astype(np.float32)
-    labels, usable = live.training_targets(cfg, s)
-    starts, ok = live.shift_starts(s)
+    feats = teacher.teacher_features(cfg, s).astype(np.float32)
+    labels, usable = teacher.training_targets(cfg, s)
+    starts, ok = teacher.shift_starts(s)
     c, _, state = _train("ibc", {"observation": feats[usable],
                                  "action": labels[usable].astype(np.float32)}, {
         "ibc.fraction_langevin": 0.0, "ibc.num_counter_examples": 16,

@@ -92,7 +92,7 @@ def test_the_hazard_gain_makes_the_robot_shift_as_often_as_the_human():
     shifts per minute on the calibration frames are within 15 % of the human's."""
     from data_prep.gaze.simulator import SimConfig, simulate_session
     from data_prep.gaze.windows import session_stream
-    from ibc_jax.tasks.gaze import live
+    from ibc_jax.tasks.gaze import live, selectors
     from ibc_jax.tasks.gaze import session_metrics as sm
 
     table, _ = simulate_session(SimConfig(num_people=4, num_frames=18000), seed=3)
@@ -104,7 +104,7 @@ def test_the_hazard_gain_makes_the_robot_shift_as_often_as_the_human():
         out = live_eval.calibrate_hazard(cfg, _Stub(), _Stub(p), {"where": 0, "when": 0},
                                          [stream], seed=0, frames=18000, rounds=3)
         assert np.sign(np.log(out.hazard_gain)) == direction, (p, out.hazard_gain)
-        runs = live_eval.evaluate(out, live.learned_selector(_Stub(), _Stub(p), out),
+        runs = live_eval.evaluate(out, selectors.learned_selector(_Stub(), _Stub(p), out),
                                   {"where": 0, "when": 0}, [stream], 0)
         robot = sm.session_figures(runs[stream.name]["pos"], stream, ok)["shifts_per_min"]
         assert abs(robot - human) <= 0.15 * human, (p, robot, human)
@@ -118,7 +118,7 @@ def test_the_calibrated_launch_rate_held_on_line_matches_the_human():
     of 1 misses by more than 30 %."""
     from data_prep.gaze.simulator import SimConfig, simulate_session
     from data_prep.gaze.windows import session_stream
-    from ibc_jax.tasks.gaze import live
+    from ibc_jax.tasks.gaze import live, selectors
     from ibc_jax.tasks.gaze import session_metrics as sm
 
     table, _ = simulate_session(SimConfig(num_people=4, num_frames=18000), seed=3)
@@ -133,7 +133,7 @@ def test_the_calibrated_launch_rate_held_on_line_matches_the_human():
     shifts = {}
     for name, c in (("held", dataclasses.replace(out, hazard_gain=1.0)),
                     ("fixed", dataclasses.replace(out, hazard_gain=1.0, rate_tau_s=0.0))):
-        runs = live_eval.evaluate(c, live.learned_selector(_Stub(), _Stub(p), c),
+        runs = live_eval.evaluate(c, selectors.learned_selector(_Stub(), _Stub(p), c),
                                   {"where": 0, "when": 0}, [stream], 1)
         shifts[name] = sm.session_figures(runs[stream.name]["pos"], stream,
                                           ok)["shifts_per_min"]

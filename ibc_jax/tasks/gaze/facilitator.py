@@ -50,7 +50,7 @@ from ibc_jax.agents.ensemble import ensemble_of, num_members, stack_states
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json, atomic_write
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.tasks.gaze import live, metrics
+from ibc_jax.tasks.gaze import live, metrics, selectors
 from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS
 from ibc_jax.tasks.gaze.primitives import ShiftTiming
 
@@ -195,7 +195,7 @@ class Facilitator:
         self._key = jax.random.key(seed)
         # What the tick runs: the selector of `agent` (and of the *when* model), a function of
         # `selector_state` (a pytree: one compilation for any trained state).
-        self.selector_fn = selector_fn = live.learned_selector(
+        self.selector_fn = selector_fn = selectors.learned_selector(
             agent, None if when is None else when[0], cfg)
         self.selector_state = states = (agent_state if when is None
                                         else {"where": agent_state, "when": when[1]})

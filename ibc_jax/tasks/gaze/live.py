@@ -13,15 +13,13 @@ gaze, who speaks) and its own head (`LiveState`), never the future:
    the target over `timing.frames(amplitude)` (`primitives`), executed without re-planning.
 
 A selector is a pair of pure functions like `rollout.Policy`: `init(key, features) -> carry`,
-`propose(carry, features, key) -> (target [2], carry)`; `agent_selector` wraps a trained IBC /
-MSE agent (an IBC carry is its previous target: warm-started, coherent inference),
-`hazard_selector` splits *when* from *where* (`LiveConfig.target = "hazard"`: a model of the
-probability that a shift starts on this tick, drawn every tick, and the agent's draw of where
-the next fixation lands when it fires), `ibc_jax.tasks.gaze.rules` the scripted ones. `tick` is
-one jittable step (the runtime `facilitator.Facilitator` compiles it once); `session_runner`
-scans it over a whole recorded session; `teacher_features` computes the same features with the
-human's own gaze as the head (the training inputs), `fixation_targets` the training labels: the
-landing point of the fixation the human is in `lookahead` frames later.
+`propose(carry, features, key) -> (target [2], carry)`; `selectors` makes them of trained
+models (`agent_selector`: an IBC / MSE agent, whose IBC carry is its previous target;
+`hazard_selector`: *when* apart from *where*, `LiveConfig.target = "hazard"`),
+`ibc_jax.tasks.gaze.rules` the scripted ones. `tick` is one jittable step (the runtime
+`facilitator.Facilitator` compiles it once); `session_runner` scans it over a whole recorded
+session. What the selectors learn from the human — the same features with the human's own gaze
+as the head, and the labels — is `teacher`.
 
 Angles are (yaw, pitch) in rad in the facilitator's convention ((0, 0) = the table's centre,
 the 360° camera; yaw > 0 toward the facilitator's right, pitch > 0 up); times in s unless
@@ -42,7 +40,7 @@ from flax import struct
 from ibc_jax.tasks.gaze import metrics
 from ibc_jax.tasks.gaze.episodes import MAX_PARTICIPANTS, SPEAKING_DIM
 from ibc_jax.tasks.gaze.observation import FieldLayout
-from ibc_jax.tasks.gaze.primitives import ShiftTiming, shift_extents, shift_position
+from ibc_jax.tasks.gaze.primitives import ShiftTiming, shift_position
 from ibc_jax.tasks.gaze.session import SessionStream
 
 P = MAX_PARTICIPANTS
@@ -387,199 +385,3 @@ def session_runner(cfg: LiveConfig, selector_fn: Callable[[Any], Selector]):
         return {k: np.asarray(v) for k, v in out.items()}
 
     return run
-
-
-def teacher_features(cfg: LiveConfig, stream: SessionStream) -> np.ndarray:
-    """`[T, 51]`: the features of every frame with the human's own gaze as the head (the
-    training inputs), computed by the same timers and `features` as the live ticks."""
-    obs = LiveObs.from_stream(stream)
-    fac = jnp.asarray(np.asarray(stream.fac, np.float32))
-
-    @jax.jit
-    def scan(fac, obs):
-        first = jax.tree_util.tree_map(lambda x: x[0], obs)
-        full = jnp.full((SPEAKING_DIM,), cfg.clip_s, jnp.float32)
-        init = (full, jnp.float32(cfg.clip_s), jnp.float32(cfg.clip_s), first.speaking, fac[0])
-
-        def body(carry, inputs):
-            since_change, since_turn, since_shift, last, prev = carry
-            o, pos = inputs
-            changed = o.speaking != last
-            dt = 1.0 / cfg.fps
-            since_change = jnp.where(changed, 0.0, jnp.minimum(since_change + dt, cfg.clip_s))
-            since_turn = jnp.where(changed.any(), 0.0, jnp.minimum(since_turn + dt, cfg.clip_s))
-            fast = jnp.linalg.norm(pos - prev) * cfg.fps > metrics.SHIFT_SPEED
-            since_shift = jnp.where(fast, 0.0, jnp.minimum(since_shift + dt, cfg.clip_s))
-            feat = features(cfg, pos, since_shift, o, since_change, since_turn)
-            return (since_change, since_turn, since_shift, o.speaking, pos), feat
-
-        return jax.lax.scan(body, init, (obs, fac))[1]
-
-    return np.asarray(scan(fac, obs))
-
-
-def _fixations(stream: SessionStream):
-    """`(on, off, medians [F, 2], which [T])`: the human's shift extents, the median gaze of
-    each fixation between them (the first before the first shift), and each frame's fixation
-    (a frame inside a shift: the one it lands in)."""
-    fac = np.asarray(stream.fac, float)
-    t_len = len(fac)
-    on, off = shift_extents(fac, stream.fps, stream.fac_valid.astype(bool))
-    bounds = np.concatenate([[0], off]).astype(int)
-    ends = np.concatenate([on, [t_len]]).astype(int)
-    medians = np.stack([np.median(fac[a:max(b, a + 1)], axis=0)
-                        for a, b in zip(bounds, ends, strict=True)])
-    which = np.minimum(np.searchsorted(ends, np.arange(t_len), side="right"),
-                       len(medians) - 1)
-    return on, off, medians, which
-
-
-def fixation_targets(stream: SessionStream, lookahead_frames: int) -> np.ndarray:
-    """`[T, 2]` labels of the `fixation_ahead` target: at frame t, where the human's fixation
-    at frame t + `lookahead_frames` lands — the median gaze of that fixation, or, inside a
-    shift, of the fixation it lands in (`primitives.shift_extents`)."""
-    _, _, medians, which = _fixations(stream)
-    t_len = len(which)
-    ahead = np.minimum(np.arange(t_len) + lookahead_frames, t_len - 1)
-    return medians[which[ahead]]
-
-
-def _inside(on, off, t_len: int) -> np.ndarray:
-    """`[T]` bool: the frames inside one of the shifts `[on, off)`."""
-    inside = np.zeros(t_len, bool)
-    for a, b in zip(on, off, strict=True):
-        inside[a:b] = True
-    return inside
-
-
-def shift_starts(stream: SessionStream) -> tuple[np.ndarray, np.ndarray]:
-    """`(labels [T, 1], usable [T])` of the *when* model of `target = "hazard"`: 1 on the
-    last fixation frame before each of the human's shifts (a tick launched there moves the head
-    on the shift's first frame), 0 on every other fixation frame; frames inside a shift (when
-    the robot proposes nothing) and on unusable gaze are not usable. A model regressing it
-    estimates the per-tick probability that a shift starts — the discrete-time hazard."""
-    on, off, _, _ = _fixations(stream)
-    t_len = stream.num_frames
-    labels = np.zeros((t_len, 1), np.float32)
-    labels[np.maximum(on - 1, 0), 0] = 1.0
-    return labels, stream.fac_valid.astype(bool) & ~_inside(on, off, t_len)
-
-
-def training_targets(cfg: LiveConfig, stream: SessionStream) -> tuple[np.ndarray, np.ndarray]:
-    """`(labels [T, act_dim], usable [T])` of `cfg.target`. `next_fixation`: at a frame of
-    fixation k, where fixation k + 1 lands and u of the seconds until the shift there starts
-    (the human's `lookahead_frames` are not used); frames inside a shift (when the robot is
-    committed and proposes nothing), after the last shift and on unusable gaze are not
-    usable. `hazard` (its *where* model): where fixation k + 1 lands, on the last
-    `cfg.where_frames` frames of fixation k before the shift (the *when* model's labels:
-    `shift_starts`)."""
-    usable = stream.fac_valid.astype(bool).copy()
-    if cfg.target == "fixation_ahead":
-        return fixation_targets(stream, cfg.lookahead_frames), usable
-    on, off, medians, which = _fixations(stream)
-    t_len = len(which)
-    frame = np.arange(t_len)
-    inside = _inside(on, off, t_len)
-    nxt = np.minimum(which + 1, len(medians) - 1)
-    if cfg.target == "hazard":
-        before = np.zeros(t_len, bool)
-        for a in on:
-            before[max(a - cfg.where_frames, 0):a] = True
-        return medians[nxt], usable & before & ~inside
-    onset = np.concatenate([on, [t_len]])[np.minimum(which, len(on))]
-    usable &= ~inside & (which < len(on))
-    tau = np.maximum(onset - frame, 0) / stream.fps
-    labels = np.concatenate([medians[nxt], cfg.encode_onset(np.minimum(tau, cfg.clip_s))
-                             [:, None]], -1)
-    return labels, usable
-
-
-def agent_selector(agent, agent_state, face_candidates: bool = False,
-                   where_frame: str = "world") -> Selector:
-    """A trained `IBCAgent` / `MSEAgent` (on `LIVE_LAYOUT` features, 2-D targets) as a
-    selector. An IBC agent carries its previous target, so with `inference.warm_start` or
-    `inference.coherence` each proposal starts from (or prefers) it; MSE carries nothing.
-    `face_candidates`: an IBC agent also scores the present participants' faces.
-    `where_frame = "head"`: the agent was trained by `where_pairs` in the head's frame; its
-    proposals are turned back into the robot's (gaze + shift)."""
-    if where_frame not in WHERE_FRAMES:
-        raise ValueError(f"live: where_frame must be one of {WHERE_FRAMES}, got {where_frame!r}")
-    head = where_frame == "head"
-    inference = getattr(agent.config, "inference", None)
-    stateful = inference is not None and (inference.warm_start is not None
-                                          or inference.coherence > 0)
-    if face_candidates and stateful:
-        raise ValueError("live: face_candidates are scored by cold inference only; drop "
-                         "inference.warm_start and inference.coherence, or face_candidates")
-
-    def act(feat, key, **kwargs):
-        gaze = LIVE_LAYOUT.get(feat, "gaze")
-        seen = head_frame(feat) if head else feat
-        if face_candidates and inference is not None:
-            kwargs.update(candidates=LIVE_LAYOUT.get(seen, "faces").reshape(P, 2),
-                          candidates_valid=LIVE_LAYOUT.get(feat, "present") > 0)
-        if head and "previous" in kwargs:
-            kwargs["previous"] = kwargs["previous"].at[:2].add(-gaze)
-        out = agent.act(agent_state, seen, key, **kwargs)
-        return out.at[:2].add(gaze) if head else out
-
-    if not stateful:
-        return Selector(init=lambda key, feat: jnp.zeros(2, jnp.float32),
-                        propose=lambda c, feat, key: (act(feat, key), c))
-
-    def propose(previous, feat, key):
-        target = act(feat, key, previous=previous)
-        return target, target
-
-    return Selector(init=lambda key, feat: act(feat, key), propose=propose)
-
-
-GAIN_RANGE = (0.25, 4.0)
-
-
-def hazard_selector(where: Selector, when_agent, when_state, gain: float = 1.0,
-                    rate: RateControl | None = None) -> Selector:
-    """*When* and *where* apart (`LiveConfig.target = "hazard"`): on every tick the *when*
-    model (an agent regressing `shift_starts`: the per-tick probability that a shift starts,
-    times the gain, clipped to [0, 1]) is drawn; when it fires, `where` proposes the landing
-    point of the next fixation (only then: the *where* model runs on a firing tick alone).
-    The gain starts at `gain`; with `rate` it is steered on line (`RateControl`). Proposes
-    `[yaw, pitch, fire]`; carries `(where's carry, log gain)`."""
-    lo, hi = np.log(GAIN_RANGE[0]), np.log(GAIN_RANGE[1])
-
-    def init(key, feat):
-        return where.init(key, feat), jnp.float32(np.log(gain))
-
-    def propose(carry, feat, key):
-        where_carry, log_gain = carry
-        k_when, k_where = jax.random.split(key)
-        p = jnp.clip(jnp.exp(log_gain) * when_agent.act(when_state, feat)[0], 0.0, 1.0)
-        fire = jax.random.uniform(k_when) < p
-        gaze = LIVE_LAYOUT.get(feat, "gaze")
-        target, where_carry = jax.lax.cond(
-            fire, lambda: where.propose(where_carry, feat, k_where),
-            lambda: (gaze, where_carry))
-        if rate is not None:
-            launched = fire & (jnp.linalg.norm(target - gaze) > rate.launch_rad)
-            step = (rate.rate - launched.astype(jnp.float32)) / (rate.rate * rate.tau_ticks)
-            log_gain = jnp.clip(log_gain + step, lo, hi)
-        return (jnp.concatenate([target, fire.astype(jnp.float32)[None]]),
-                (where_carry, log_gain))
-
-    return Selector(init=init, propose=propose)
-
-
-def learned_selector(agent, when_agent=None, cfg: LiveConfig | None = None
-                     ) -> Callable[[Any], Selector]:
-    """`states -> Selector` of a trained agent: `agent_selector(agent, states)`, or with a
-    *when* agent (`target = "hazard"`), `hazard_selector` of `states = {"where": …, "when":
-    …}` with `cfg`'s gain and rate control — one function of a pytree, so one compilation
-    serves every trained state."""
-    cfg = LiveConfig() if cfg is None else cfg
-    if when_agent is None:
-        return lambda states: agent_selector(agent, states, cfg.face_candidates,
-                                             cfg.where_frame)
-    return lambda states: hazard_selector(agent_selector(agent, states["where"],
-                                                         cfg.face_candidates, cfg.where_frame),
-                                          when_agent, states["when"], cfg.hazard_gain,
-                                          cfg.rate_control)

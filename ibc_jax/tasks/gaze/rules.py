@@ -23,8 +23,9 @@ import numpy as np
 from flax import struct
 
 from ibc_jax.tasks.gaze import metrics
-from ibc_jax.tasks.gaze.live import LIVE_LAYOUT, Selector, fixation_targets
+from ibc_jax.tasks.gaze.live import LIVE_LAYOUT, Selector
 from ibc_jax.tasks.gaze.session import SessionStream
+from ibc_jax.tasks.gaze.teacher import fixation_targets
 
 RULES = ("current_speaker", "last_speaker", "random_dwell")
 
