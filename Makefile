@@ -6,6 +6,9 @@ STAMP  := $(VENV)/.installed-stamp
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 export TF_ENABLE_ONEDNN_OPTS ?= 0
 export PYTHONUNBUFFERED := 1
+# Test processes (pytest-xdist, one test file each at a time): the usable cores, at most 4 (each
+# holds its own JAX and compiles on its own; XLA splits every op over the cores anyway).
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
 
 .PHONY: install run demo gaze-table gaze-study live-facilitator gaze-sim-report gaze-ceiling gaze-turn-onsets test test-slow test-all bench lint clean video-gaze bench-video import-recordings example-recordings
 .PHONY: install-beam video-beam test-scale gpu-check bench-beam-video
@@ -65,8 +68,9 @@ demo: install
 	$(BIN)/python -m experiments.demo_bimodal
 
 ## Default (fast) test suite; slow tests are marked and run by `make test-slow`.
+## TEST_WORKERS=1 runs it in one process.
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(if $(filter-out 0 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 
 test-slow: install
 	$(BIN)/python -m pytest -q -m slow
