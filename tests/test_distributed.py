@@ -112,6 +112,7 @@ def test_two_processes_train_like_one_and_resume(tmp_path):
     assert sorted(os.listdir(workdir / "checkpoints")) == ["20", "40"]
 
 
+# `--config` first: ml_collections' overrides must follow it on the command line.
 TINY_RUN = ["--config=experiments/configs/gaze.py:run", "--config.task.num_frames=450",
             "--config.task.eval_episodes=4", "--config.task.labels=teacher",
             "--config.task.designs=paper", "--config.ibc.langevin.num_iterations=2",
@@ -128,7 +129,7 @@ def test_the_gaze_job_on_two_processes(tmp_path):
     dirs = [f"--config.task.{k}_dir={tmp_path / k}" for k in ("corpus", "data", "runs", "results")]
     procs = [subprocess.Popen(
         [sys.executable, "-m", "experiments.gaze.run", f"--coordinator_address=127.0.0.1:{port}",
-         "--num_processes=2", f"--process_id={rank}", *dirs, *TINY_RUN], cwd=REPO, env=_env(),
+         "--num_processes=2", f"--process_id={rank}", *TINY_RUN, *dirs], cwd=REPO, env=_env(),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for rank in (0, 1)]
     outs = [p.communicate(timeout=900) for p in procs]
     for p, (_, err) in zip(procs, outs, strict=True):

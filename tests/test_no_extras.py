@@ -43,10 +43,14 @@ SCRIPT = textwrap.dedent("""
                                            checkpoint_every=0))
         a = jax.jit(agent.act)(state, obs[0], jax.random.key(1))
         assert a.shape == (2,) and np.isfinite(np.asarray(a)).all() and len(history) == 2
+    print("library example ok", flush=True)
     if {demo!r}:
         sys.argv = ["demo_bimodal", "--steps=30", "--out={out}"]
-        runpy.run_module("experiments.demo_bimodal", run_name="__main__")
-    print("library example ok")
+        try:                                  # absl's app.run ends the process with sys.exit
+            runpy.run_module("experiments.demo_bimodal", run_name="__main__")
+        except SystemExit as e:
+            assert e.code in (0, None), e.code
+        print("demo ok")
 """)
 
 
@@ -68,5 +72,6 @@ def test_the_library_trains_and_acts_without_the_extras(tmp_path):
 @pytest.mark.slow
 def test_the_bimodal_demo_runs_without_the_extras(tmp_path):
     r, out = _run(tmp_path, demo=True)
+    assert "demo ok" in r.stdout
     assert "IBC:" in r.stdout and "MSE:" in r.stdout and "of predictions" in r.stdout
     assert "no plot: matplotlib is not installed" in r.stdout and not out.exists()

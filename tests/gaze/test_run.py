@@ -47,7 +47,7 @@ def test_run_end_to_end(tmp_path):
     agents = [r for r in out["rows"] if r["design"] != "scripted"]
     assert [(r["design"], r["agent"], r["facilitator_type"], r["fold"]) for r in agents] == [
         ("paper", "ibc", "teacher", 0), ("paper", "mse", "teacher", 0),
-        ("facilitator", "ibc", "teacher", 0), ("facilitator", "mse", "teacher", 0)]
+        ("decisive", "ibc", "teacher", 0), ("decisive", "mse", "teacher", 0)]
     scripted = [r for r in out["rows"] if r["design"] == "scripted"]
     assert [r["agent"] for r in scripted] == ["hold", "ramp", "min_jerk"]
     md = (tmp_path / "results" / "tables.md").read_text()
@@ -77,7 +77,7 @@ def test_run_end_to_end(tmp_path):
     assert (f"| Teacher | {ibc_row['r2_pitch']:.2f} / {ibc_row['r2_yaw']:.2f} | "
             f"{mse_row['r2_pitch']:.2f} / {mse_row['r2_yaw']:.2f} | "
             f"{ibc_d['r2_pitch']:.2f} / {ibc_d['r2_yaw']:.2f} |" in md)
-    assert f"| IBC facilitator | {ibc_d['asm']:.2f} |" in md and "| min-jerk |" in md
+    assert f"| IBC decisive | {ibc_d['asm']:.2f} |" in md and "| min-jerk |" in md
     res = tmp_path / "results"
     assert os.path.getsize(res / "trajectories_teacher_fold0.png") > 1000
     assert (res / "tables.csv").read_text().startswith("table,design,facilitator_type")
