@@ -364,16 +364,23 @@ def train(
     Unusable checkpoints are moved to `workdir/bad_checkpoints/` and training resumes from the
     newest good one (`CheckpointError` if none is). `TrainingDiverged` when a chunk's mean loss
     or the state is not finite; that chunk is neither logged nor saved. The run holds
-    `workdir/.lock` throughout (`LockedError` when another job holds it).
+    `workdir/.lock` throughout (`LockedError` when another job holds it; over several
+    processes the primary holds it, each other process `.lock.<process index>`).
     """
     check_data(data, cfg)
     if workdir is None:
         return _train(agent, state, data, cfg, None, eval_fn, mesh, progress)
-    with lock(os.path.join(workdir, LOCK_FILE), f"the training run in {workdir}"):
-        # Under the lock no other job writes here: what is unfinished was left by a killed one.
-        remove_litter(os.path.join(workdir, "checkpoints"), ("*.orbax-checkpoint-tmp*",),
-                      "a killed training job")
-        remove_litter(workdir, ("*.tmp-*",), "a killed training job")
+    # One job over several processes holds one lock per process: the primary's `.lock` keeps
+    # any other job out, the others' `.lock.<process>` keep them from blocking their primary.
+    primary = distributed.is_primary()
+    name = LOCK_FILE if primary else f"{LOCK_FILE}.{distributed.process_index()}"
+    with lock(os.path.join(workdir, name), f"the training run in {workdir}"):
+        # Under the lock no other job writes here: what is unfinished was left by a killed one
+        # (the primary clears it, before the checkpoint manager's first barrier).
+        if primary:
+            remove_litter(os.path.join(workdir, "checkpoints"), ("*.orbax-checkpoint-tmp*",),
+                          "a killed training job")
+            remove_litter(workdir, ("*.tmp-*",), "a killed training job")
         return _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress)
 
 
