@@ -128,21 +128,21 @@ def import_graph() -> dict[str, set[str]]:
     """module -> the project's modules it imports, at any depth (function-level imports too);
     `from a.b import c` is an edge to `a.b.c` when that is a module, else to `a.b`."""
     trees = {_module_of(path): tree for package in LOWER for path, tree in sources(package)}
+
+    def resolve(name: str) -> str:
+        while name and name not in trees:
+            name = name.rpartition(".")[0]
+        return name
+
     graph = {}
     for module, tree in trees.items():
-        targets = set()
-        for _, name in imported_modules(tree):
-            while name and name not in trees:
-                name = name.rpartition(".")[0]
-            if name and name != module:
-                targets.add(name)
-        graph[module] = targets
-    # `from a.b import c` also yields `a.b`; keep it only when c is not itself a module
-    for module, tree in trees.items():
+        names = []
         for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module and not node.level and all(
-                    f"{node.module}.{alias.name}" in trees for alias in node.names):
-                graph[module].discard(node.module)
+            if isinstance(node, ast.Import):
+                names += [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                names += [f"{node.module}.{alias.name}" for alias in node.names]
+        graph[module] = {t for t in map(resolve, names) if t and t != module}
     return graph
 
 
