@@ -19,6 +19,7 @@ import numpy as np
 
 from data_prep.gaze.simulator import CORPUS
 from data_prep.gaze.table import label_problem
+from data_prep.gaze.text_files import read_utf8
 from ibc_jax.errors import UserError
 
 FORMATS = ("openface", "l2cs", "table")
@@ -230,15 +231,9 @@ def _rttm_source(spec: str, obj, where: str, base: str, session: str,
 
 def read_spec(path: str) -> list[SessionSpec]:
     """The sessions of the spec file `path` (module doc; docs/own_recordings.md), checked."""
+    text = read_utf8(path, RecordingsError, what="the spec")
     try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except OSError as e:
-        raise RecordingsError(f"{path}: cannot open the spec ({e.strerror})") from None
-    try:
-        top = json.loads(raw.decode("utf-8-sig"))
-    except UnicodeDecodeError as e:
-        raise RecordingsError(f"{path}: not UTF-8 text (offset {e.start})") from None
+        top = json.loads(text)
     except json.JSONDecodeError as e:
         raise RecordingsError(f"{path}: line {e.lineno}, column {e.colno}: invalid JSON "
                               f"({e.msg})") from None

@@ -16,7 +16,7 @@ Checks, each a `RecordingsError` (a `UserError`: one line naming file, field and
   * the gaze files (the importers' own checks: columns, lines, values);
   * the RTTM file id against the session (a foreign RTTM is refused, naming the id it holds,
     the session it was given for and the `rttm.file_id` override); segments past the end are
-    counted (a warning), none overlapping the session is refused (`importers.speaking_from_rttm`);
+    counted (a warning), none overlapping the session is refused (`rttm.speaking_from_rttm`);
   * the sign convention (`data_prep.gaze.signs`): refused when a flipped yaw or pitch puts the
     gaze on the speaker's face clearly more often than the documented signs, naming the spec's
     `sign_yaw` / `sign_pitch` fix (`accept_signs=True` imports anyway, with a warning);
@@ -36,7 +36,7 @@ import warnings
 
 import numpy as np
 
-from data_prep.gaze import importers, signs
+from data_prep.gaze import importers, rttm, signs
 from data_prep.gaze.recording_spec import RecordingsError, SessionSpec, read_spec
 from data_prep.gaze.splits import make_splits, single_session_folds, split_name
 from data_prep.gaze.table import GazeTable, read_table, write_table
@@ -168,7 +168,7 @@ def _gaze_table(s: SessionSpec) -> GazeTable:
 def _rttm_id(s: SessionSpec, all_sessions: list[SessionSpec]) -> None:
     """A foreign RTTM (its file id is not the session's) is refused, naming the fix."""
     r = s.rttm
-    ids = sorted({seg.file_id for seg in importers.read_rttm(r.file)})
+    ids = sorted({seg.file_id for seg in rttm.read_rttm(r.file)})
     if r.file_id in ids:
         return
     owners = [o.name for o in all_sessions if o is not s and (
@@ -197,13 +197,13 @@ def import_session(s: SessionSpec, all_sessions: list[SessionSpec],
     if s.rttm is not None:
         _rttm_id(s, all_sessions)
         with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", importers.RTTMWarning)
-            speaking = importers.speaking_from_rttm(
+            warnings.simplefilter("always", rttm.RTTMWarning)
+            speaking = rttm.speaking_from_rttm(
                 s.rttm.file, s.rttm.speakers, table.num_frames, table.fps, table.num_people,
                 file_id=s.rttm.file_id, ignore_speakers=s.rttm.ignore)
         result_warnings += [str(w.message) for w in caught
-                            if issubclass(w.category, importers.RTTMWarning)]
-        segments = sum(1 for seg in importers.read_rttm(s.rttm.file)
+                            if issubclass(w.category, rttm.RTTMWarning)]
+        segments = sum(1 for seg in rttm.read_rttm(s.rttm.file)
                        if seg.file_id == s.rttm.file_id and seg.speaker not in s.rttm.ignore)
         table = table.with_speaking(speaking)
     elevations = s.seat_elevations_rad

@@ -8,7 +8,7 @@ looked), then one line per frame: `stamp` (s), and per
 participant its `id`, `face` direction (the table's face columns, else its seat), `gaze`
 (face-relative yaw / pitch, when valid) and `is_speaking`; `robot_is_speaking` is the human
 facilitator's speech (the robot speaks when the facilitator it replaces did). Add speech from
-an RTTM first with `data_prep.gaze.importers.add_rttm` (or `make import-recordings`).
+an RTTM first with `data_prep.gaze.rttm.add_rttm` (or `make import-recordings`).
 """
 
 from __future__ import annotations

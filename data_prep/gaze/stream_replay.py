@@ -8,7 +8,7 @@ in a file (`data_prep.gaze.replay.observation_lines`; docs/live.md).
     python -m data_prep.gaze.stream_replay --video=session.mp4 --weights=L2CSNet_gaze360.pkl \
         --facilitator_type=robot [--rttm=... --speakers=...]
 
-`--rttm` adds speech from a diarization (`importers.add_rttm`, speaker → seat map `--speakers`,
+`--rttm` adds speech from a diarization (`rttm.add_rttm`, speaker → seat map `--speakers`,
 JSON). `--video` first runs the 360° video pipeline (`data_prep.video.pipeline`, resumable;
 its table is written next to the video as `<video>.gaze.csv`, reused when present), then
 replays that table: the L2CS forward costs ~0.14 s per face on a 2-core CPU, so a video is
@@ -59,7 +59,7 @@ def replay_table(table=None, video=None, weights=None, seats=None, facilitator_t
                                              progress=False))
     t = read_table(table)
     if rttm is not None:
-        from data_prep.gaze.importers import add_rttm
+        from data_prep.gaze.rttm import add_rttm
 
         if not speakers:
             raise UserError("--rttm needs --speakers (a JSON map of speakers to seats)")

@@ -30,7 +30,7 @@ the file, line, column and the value expected and found.
 
 The optional last column `speaking` (0/1) says who is talking on each frame (from the
 simulator's turns, or a speaker-diarization RTTM file through
-`data_prep.gaze.importers.import_rttm`). A table without it has unknown speech activity
+`data_prep.gaze.rttm.add_rttm`). A table without it has unknown speech activity
 (`GazeTable.speaking is None`); it is all-or-nothing per table.
 """
 
@@ -47,6 +47,7 @@ import re
 
 import numpy as np
 
+from data_prep.gaze.text_files import decode_utf8
 from ibc_jax import geometry
 from ibc_jax.errors import UserError
 from ibc_jax.geometry import gaze_vector_camera  # noqa: F401  (re-exported)
@@ -268,15 +269,6 @@ TIME_TOL_S = 1e-3     # |time_s - frame / fps| allowed (the writer rounds to 1e-
 SEAT_TOL_RAD = 1e-4   # |seat_azimuth_rad - sidecar| allowed, modulo 2 pi (written to 1e-6)
 
 
-def _decode(path: str, raw: bytes) -> str:
-    try:
-        return raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = raw[: e.start].count(b"\n") + 1
-        raise GazeTableError(f"{path}: line {line}: not UTF-8 text (byte "
-                             f"{raw[e.start:e.start + 1]!r} at offset {e.start})") from None
-
-
 def _is_number(x) -> bool:
     if not isinstance(x, (int, float)) or isinstance(x, bool):
         return False
@@ -324,7 +316,7 @@ def read_meta(path: str) -> dict:
     if not os.path.exists(mpath):
         raise GazeTableError(f"{mpath}: metadata sidecar of {path} is missing")
     with open(mpath, "rb") as f:
-        text = _decode(mpath, f.read())
+        text = decode_utf8(mpath, f.read(), GazeTableError)
     try:
         meta = json.loads(text)
     except json.JSONDecodeError as e:
@@ -519,7 +511,7 @@ def read_table(path: str, max_bytes: int = MAX_TABLE_BYTES) -> GazeTable:
         raise GazeTableError(f"{path}: cannot open ({e.strerror})") from None
     with f:
         head = f.readline()
-        text = _decode(path, head)
+        text = decode_utf8(path, head, GazeTableError)
         header = next(csv.reader([text.rstrip("\n").rstrip("\r")]), None) if head else None
         names = None if header is None else tuple(h.strip() for h in header)
         allowed = [COLUMNS + faces + speaking for faces in ((), FACE_COLUMNS)

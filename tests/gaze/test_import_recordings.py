@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 from data_prep.gaze import example_recordings, recordings, signs
-from data_prep.gaze.importers import RTTMError, add_rttm, import_openface
+from data_prep.gaze.importers import import_openface
 from data_prep.gaze.recordings import RecordingsError, import_recordings
+from data_prep.gaze.rttm import RTTMError, add_rttm
 from data_prep.gaze.table import GazeTable, GazeTableError, read_table
 from ibc_jax.errors import UserError
 from tests.gaze.conftest import small_table

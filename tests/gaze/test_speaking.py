@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from data_prep.gaze.importers import (
+from data_prep.gaze.rttm import (
     RTTMError,
     RTTMWarning,
     add_rttm,
@@ -123,6 +123,18 @@ def test_rttm_malformed_lines_name_file_and_line(tmp_path, line, message):
     with pytest.raises(RTTMError, match=r"bad\.rttm: " + message):
         speaking_from_rttm(str(path), {"alice": 0}, 10, 10.0, 2)
     assert issubclass(RTTMError, UserError)
+
+
+def test_rttm_unreadable_files_raise_rttm_error(tmp_path):
+    # Not UTF-8 (a Latin-1 speaker name on line 2) and missing: the RTTM's own error class,
+    # naming the file and the line.
+    path = tmp_path / "latin.rttm"
+    path.write_bytes(b"SPEAKER s 1 0.0 0.5 <NA> <NA> alice <NA> <NA>\n"
+                     b"SPEAKER s 1 0.5 0.5 <NA> <NA> j\xe9r\xf4me <NA> <NA>\n")
+    with pytest.raises(RTTMError, match=r"latin\.rttm: line 2: not UTF-8 text \(byte b'\\xe9'"):
+        read_rttm(str(path))
+    with pytest.raises(RTTMError, match=r"gone\.rttm: cannot open"):
+        speaking_from_rttm(str(tmp_path / "gone.rttm"), {"alice": 0}, 10, 10.0, 2)
 
 
 def test_rttm_unknown_speaker_and_file_ids(tmp_path):

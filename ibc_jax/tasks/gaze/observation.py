@@ -154,7 +154,7 @@ def episode_observations(eps: Episodes, layout: ObservationLayout = ObservationL
     if layout.speaking and eps.speaking is None:
         raise UserError("the speaking cue needs episodes with speech activity: the gaze tables "
                         "have no 'speaking' column (add one from an RTTM file with "
-                        "data_prep.gaze.importers.add_rttm)")
+                        "data_prep.gaze.rttm.add_rttm)")
     if layout.speech_age and eps.speaking is None:
         raise UserError("the speech_age cue needs episodes with speech activity")
     age = (speech_age_fraction(eps.speaking, np.arange(length), length - 1)[..., None]
