@@ -38,7 +38,7 @@ from absl import flags, logging
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from data_prep.video import faces, l2cs, pipeline, scenes
+from data_prep.video import faces, l2cs, pipeline, scenes, seat_processor
 from data_prep.video import seats as seats_lib
 from ibc_jax import cli, devices
 from ibc_jax.errors import UserError
@@ -133,7 +133,7 @@ def bench_detect(path, seats, width) -> tuple[float, float]:
     import cv2
 
     cap = cv2.VideoCapture(str(path))
-    proc = pipeline.SeatProcessor(seats, width, width // 2, faces.HaarDetector(), 75.0, 1.3, 224)
+    proc = seat_processor.SeatProcessor(seats, width, width // 2, faces.HaarDetector(), 75.0, 1.3, 224)
     n, found, t = 0, 0, time.perf_counter()
     while True:
         ok, fr = cap.read()

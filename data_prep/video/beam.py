@@ -43,7 +43,7 @@ import time
 
 import apache_beam as beam
 
-from data_prep.video import decode, parts, pipeline
+from data_prep.video import decode, parts, pipeline, seat_processor
 from data_prep.video import seats as seats_lib
 from ibc_jax import devices
 from ibc_jax.errors import UserError
@@ -181,7 +181,7 @@ class ProcessChunk(beam.DoFn):
     def _chunk(self, key, plan: VideoPlan, chunk: int):
         cfg = plan.cfg
         if self.proc_key != key:  # crop tables of the last video's seats, reused
-            self.proc = pipeline.SeatProcessor(plan.seats, plan.width, plan.height,
+            self.proc = seat_processor.SeatProcessor(plan.seats, plan.width, plan.height,
                                                self.detector, cfg.seat_fov_deg,
                                                cfg.face_margin, cfg.face_size, source=cfg.video)
             self.proc_key = key

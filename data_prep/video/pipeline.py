@@ -36,19 +36,22 @@ import numpy as np
 from absl import logging
 
 from data_prep.gaze import table as gaze_table
-from data_prep.video import equirect, faces, l2cs, seat_faces
+from data_prep.video import faces, l2cs
 from data_prep.video import seats as seats_lib
 from data_prep.video.decode import VideoError, open_video, sample_frames
 from data_prep.video.parts import (
-    PART_FIELDS,
     PART_FORMAT,
+    MergeInputs,
     is_merged,
+    merge_parts,
     part_path,
+    part_rows,
     parts_dir,
     read_part,
     write_merged,
     write_part,
 )
+from data_prep.video.seat_processor import SeatProcessor
 from ibc_jax.io import atomic_write, check_writable, lock, remove_litter
 
 WEIGHTS_HINT = ("gaze needs the L2CS-Net weights file L2CSNet_gaze360.pkl, which the user must "
@@ -142,60 +145,10 @@ def build_estimator(cfg: PipelineConfig):
     return est
 
 
-class SeatProcessor:
-    """Per-frame work for fixed seats: seat crops matched to each seat's face size (remap
-    tables precomputed), gated detection, a track per seat (`seat_faces`), face-centred crops.
-    `reset()` starts fresh tracks (called at each chunk, so chunks are independent)."""
-
-    def __init__(self, seats: seats_lib.Seats, width: int, height: int, detector,
-                 seat_fov_deg: float, face_margin: float, face_size: int, source: str = "video"):
-        self.seats, self.w, self.h, self.detector = seats, width, height, detector
-        self.source = source
-        self.views = seat_faces.seat_views(
-            seats.azimuths_rad, seats.elevations_rad,
-            [seats.face_width(i) for i in range(seats.num)], width, math.radians(seat_fov_deg))
-        self.maps = [v.crop_maps(width, height) for v in self.views]
-        self.face_margin, self.face_size = face_margin, face_size
-        self.reset()
-
-    def reset(self) -> None:
-        self.trackers = [seat_faces.SeatTracker(v) for v in self.views]
-
-    def seat_crops(self, frame: np.ndarray) -> list[np.ndarray]:
-        padded = equirect.pad_wrap(frame)
-        return [equirect.remap_padded(padded, m) for m in self.maps]
-
-    def detect(self, frame: np.ndarray):
-        """-> list over seats of None or (FacePick, face crop (face_size, face_size, 3) BGR)."""
-        if frame.shape[:2] != (self.h, self.w):
-            raise VideoError(f"--video '{self.source}': frame size {frame.shape[1]}x"
-                             f"{frame.shape[0]} changed mid-video (was {self.w}x{self.h})")
-        padded = equirect.pad_wrap(frame)
-        out = []
-        for view, maps, tracker in zip(self.views, self.maps, self.trackers, strict=True):
-            crop = equirect.remap_padded(padded, maps)
-            pick = tracker.pick(seat_faces.candidates(view, crop, self.detector))
-            if pick is None:
-                out.append(None)
-                continue
-            fov = float(np.clip(pick.width * self.face_margin, math.radians(3),
-                                math.radians(120)))
-            fmaps = equirect.crop_maps(self.w, self.h, pick.theta, pick.phi, fov,
-                                       self.face_size, self.face_size)
-            out.append((pick, equirect.remap_padded(padded, fmaps)))
-        return out
-
-
-def _f(x) -> str:
-    x = float(x)
-    return "nan" if math.isnan(x) else repr(x)
-
-
 def _chunk_rows(frame_ids, dets, num_seats: int, estimator) -> list[str]:
-    """Part-file lines for one chunk. dets[k][s] is None or (FacePick, face crop); all faces of
-    the chunk (several frames) go to the estimator in one call.
-
-    yaw / pitch are the estimator's crop-frame (= gaze-table, face-relative) angles."""
+    """Part rows for one chunk (`parts.part_rows`). dets[k][s] is None or (FacePick, face
+    crop); all faces of the chunk (several frames) go to the estimator in one call, whose yaw /
+    pitch are crop-frame (= gaze-table, face-relative) angles in radians."""
     found = [(k, s) for k, d in enumerate(dets) for s in range(num_seats) if d[s] is not None]
     yaw = np.full((len(dets), num_seats), np.nan)
     pitch = np.full_like(yaw, np.nan)
@@ -203,17 +156,8 @@ def _chunk_rows(frame_ids, dets, num_seats: int, estimator) -> list[str]:
         cy, cp = estimator([dets[k][s][1] for k, s in found])
         for n, (k, s) in enumerate(found):
             yaw[k, s], pitch[k, s] = float(cy[n]), float(cp[n])
-    lines = []
-    for k, fi in enumerate(frame_ids):
-        for s in range(num_seats):
-            d = dets[k][s]
-            if d is None:
-                face = "0,0.0,nan,nan,nan,-1"
-            else:
-                p = d[0]
-                face = f"1,{_f(p.score)},{_f(p.theta)},{_f(p.phi)},{_f(p.width)},{p.track}"
-            lines.append(f"{int(fi)},{s},{_f(yaw[k, s])},{_f(pitch[k, s])},{face}\n")
-    return lines
+    picks = [[None if d is None else d[0] for d in frame] for frame in dets]
+    return part_rows(frame_ids, picks, yaw, pitch)
 
 
 def _file_sig(path):
@@ -389,10 +333,10 @@ def finish(cfg: PipelineConfig, video: Video, seats: seats_lib.Seats, tag: str,
     sheets if asked, the logged report; returns `run`'s summary."""
     frames = _decoded_counts(cfg, video, loop.frames_decoded)
     lines = _collect_lines(cfg, loop)
-    table = _merge(MergeInputs(lines=lines, seats=seats, fps=video.fps, stride=cfg.stride,
-                               video=cfg.video, tag=tag, gaze_available=gaze_available,
-                               frame_size=(video.width, video.height), frames=frames,
-                               parts=parts_dir(cfg.out)))
+    table = merge_parts(MergeInputs(
+        lines=lines, seats=seats, fps=video.fps, stride=cfg.stride, video=cfg.video, tag=tag,
+        gaze_available=gaze_available, frame_size=(video.width, video.height), frames=frames,
+        parts=parts_dir(cfg.out)))
     gaze_table.write_table(table, cfg.out)
     write_merged(cfg.out, cfg.max_frames)
     sheets = []
@@ -644,65 +588,3 @@ def _episode_counts(table) -> dict:
                  "facilitator's gaze must be valid)", out["paper"]["kept"],
                  out["paper"]["candidates"], out["lenient"]["kept"])
     return out
-
-
-@dataclasses.dataclass(frozen=True)
-class MergeInputs:
-    """What `_merge` turns into a gaze table: part lines (sorted by video frame, then person),
-    seats, video fps (Hz), stride, video path, estimator tag, whether gaze was estimated,
-    frame size (W, H) px, declared/decoded frame counts, the parts folder (for messages)."""
-
-    lines: list
-    seats: seats_lib.Seats
-    fps: float
-    stride: int
-    video: str
-    tag: str
-    gaze_available: bool
-    frame_size: tuple
-    frames: dict
-    parts: Path
-
-
-def _merge(m: MergeInputs) -> gaze_table.GazeTable:
-    """Part lines -> the gaze table, with the face columns and per-person coverage."""
-    if not m.lines:
-        raise VideoError(f"--video '{m.video}': no frames decoded, nothing to write")
-    cells = np.array([ln.rstrip("\n").split(",") for ln in m.lines], dtype=float)
-    t, p = len(cells) // m.seats.num, m.seats.num
-    if cells.shape[1] != PART_FIELDS or len(cells) != t * p:
-        raise VideoError(f"{m.parts}: part files are not of this pipeline's layout; delete the "
-                         "folder and rerun")
-    cells = cells.reshape(t, p, PART_FIELDS)
-    video_frames = cells[:, 0, 0].astype(np.int64)
-    if (video_frames != np.arange(t) * m.stride).any() or (cells[..., 1] != np.arange(p)).any():
-        raise VideoError(f"{m.parts}: part files do not hold every {m.stride}-th "
-                         f"frame for each of the {p} seats; delete the folder and rerun")
-    yaw, pitch = cells[..., 2], cells[..., 3]
-    detected = cells[..., 4] > 0
-    score = np.where(detected, np.clip(cells[..., 5], 0, 1), 0.0)
-    box = np.where(detected[..., None], cells[..., 6:9], np.nan)
-    ok = detected & (np.isfinite(yaw) & np.isfinite(pitch) if m.gaze_available else True)
-    coverage = ok.mean(axis=0)
-    tracks = [int(len(np.unique(cells[detected[:, s], s, 9]))) for s in range(p)]
-    s = m.seats
-    return gaze_table.GazeTable(
-        yaw=yaw, pitch=pitch, valid=ok if m.gaze_available else np.zeros((t, p), bool),
-        confidence=score, fps=m.fps / m.stride, facilitator_person=s.facilitator,
-        facilitator_type=s.facilitator_type, seat_azimuths_rad=np.asarray(s.azimuths_rad),
-        source=f"{m.video}:{m.tag}", face_box=box, face_score=score,
-        extra={
-            "seat_elevations_rad": list(s.elevations_rad), "seat_names": list(s.names),
-            "seat_face_widths_rad": [s.face_width(i) for i in range(p)],
-            "gaze_available": m.gaze_available, "video_fps": m.fps, "stride": m.stride,
-            "frames_in_table": t, **m.frames,
-            "coverage": {str(i): float(coverage[i]) for i in range(p)},
-            "face_tracks": {str(i): tracks[i] for i in range(p)},
-            "frame_size": list(m.frame_size),
-            "conventions": "gaze-table (L2CS) angles relative to the line face -> camera, "
-                           "(0, 0) = looking at the camera; gaze_table.to_world for world "
-                           "azimuth/elevation. No gaze (gaze_available false): valid = 0, "
-                           "confidence = face detection score (> 0 iff a face was found). "
-                           "face_* columns: the picked face box's centre direction and width "
-                           "(rad) and its detector score.",
-        })
