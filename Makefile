@@ -67,16 +67,17 @@ gaze-turn-onsets: install
 demo: install
 	$(BIN)/python -m experiments.demo_bimodal
 
-## Default (fast) test suite; slow tests are marked and run by `make test-slow`.
-## TEST_WORKERS=1 runs it in one process.
+## Default (fast) test suite; slow tests are marked and run by `make test-slow`. Each spreads
+## its files over TEST_WORKERS processes; TEST_WORKERS=1 runs it in one.
+PARALLEL = $(if $(filter-out 0 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 test: install
-	$(BIN)/python -m pytest -q $(if $(filter-out 0 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
+	$(BIN)/python -m pytest -q $(PARALLEL)
 
 test-slow: install
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m pytest -q -m slow $(PARALLEL)
 
 test-all: install
-	$(BIN)/python -m pytest -q -m "slow or not slow"
+	$(BIN)/python -m pytest -q -m "slow or not slow" $(PARALLEL)
 
 bench: install
 	$(BIN)/python -m experiments.bench_core --out experiments/results/bench_core.json

@@ -47,7 +47,7 @@ import re
 
 import numpy as np
 
-from data_prep.gaze.text_files import decode_utf8
+from data_prep.gaze.text_files import decode_utf8, read_utf8
 from ibc_jax import geometry
 from ibc_jax.errors import UserError
 from ibc_jax.geometry import gaze_vector_camera  # noqa: F401  (re-exported)
@@ -315,8 +315,7 @@ def read_meta(path: str) -> dict:
     mpath = meta_path(path)
     if not os.path.exists(mpath):
         raise GazeTableError(f"{mpath}: metadata sidecar of {path} is missing")
-    with open(mpath, "rb") as f:
-        text = decode_utf8(mpath, f.read(), GazeTableError)
+    text = read_utf8(mpath, GazeTableError)
     try:
         meta = json.loads(text)
     except json.JSONDecodeError as e:

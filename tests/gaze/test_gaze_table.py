@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -148,6 +150,10 @@ def test_sidecar_not_an_object_or_not_utf8(tmp_path):
         read_table(path)
     open(meta_path(path), "wb").write(b'{"fps": "\xff"}')
     with pytest.raises(GazeTableError, match=r"s\.meta\.json: line 1: not UTF-8"):
+        read_table(path)
+    os.remove(meta_path(path))
+    os.mkdir(meta_path(path))         # unreadable: one line naming it, not a traceback
+    with pytest.raises(GazeTableError, match=r"s\.meta\.json: cannot open \("):
         read_table(path)
 
 
