@@ -42,6 +42,14 @@ def _f(x, nd=2):
     return "–" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 
 
+def _mean(values) -> float:
+    """The mean of the defined values (None and NaN left out); NaN when none is (a rule that
+    never turns after a change of speaker has no latency), without NumPy's warning."""
+    v = np.array([np.nan if x is None else x for x in values], float)
+    v = v[~np.isnan(v)]
+    return float(v.mean()) if len(v) else float("nan")
+
+
 def summarise(rows: list[dict]) -> dict:
     """`{(label, policy): {figure: mean over sessions, folds, seeds}}` plus label "average"
     (the mean over labels), and the human's figures under policy "human"."""
@@ -52,19 +60,18 @@ def summarise(rows: list[dict]) -> dict:
         for label in labels:
             rs = [r for r in rows if r["policy"] == policy and r["label"] == label]
             if rs:
-                mean = lambda k, rs=rs: float(np.nanmean([np.nan if r[k] is None else r[k]
-                                                          for r in rs]))
+                mean = lambda k, rs=rs: _mean([r[k] for r in rs])
                 per[label] = {k: mean(k) for k in FIGURES}
                 per[label]["n"] = len(rs)
                 if policy == "ibc":
                     out[(label, "human")] = {k: mean(f"{k}_human") for k in FIGURES
                                              if f"{k}_human" in rs[0]}
         out.update({(label, policy): v for label, v in per.items()})
-        out[("average", policy)] = {k: float(np.nanmean([v[k] for v in per.values()]))
+        out[("average", policy)] = {k: _mean([v[k] for v in per.values()])
                                     for k in FIGURES}
     humans = [v for (label, p), v in out.items() if p == "human" and label != "average"]
     if humans:
-        out[("average", "human")] = {k: float(np.nanmean([h[k] for h in humans]))
+        out[("average", "human")] = {k: _mean([h[k] for h in humans])
                                      for k in humans[0]}
     return out
 

@@ -4,6 +4,7 @@ closest to the human."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from experiments.gaze import live_report
@@ -62,3 +63,21 @@ def test_closest_names_the_policy_nearest_the_human():
     # the rule is 0.20 from the human's 0.65, IBC (0.35) 0.30 from it
     assert "looks at speaker: current speaker (0.20; IBC 0.30)" in line
     assert "dwell W1: ibc (0.10)" in line
+
+
+def test_a_figure_no_session_defines_averages_to_nan_without_a_warning():
+    import warnings
+
+    rows = _rows()
+    for r in rows:
+        if r["policy"] == "current_speaker":
+            r["turn_latency_median_s"] = None     # a rule that never turns: no latency
+            r["dwell_w1_s"] = None if r["label"] == "teacher" else 2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        agg = live_report.summarise(rows)
+    assert np.isnan(agg[("teacher", "current_speaker")]["turn_latency_median_s"])
+    assert np.isnan(agg[("average", "current_speaker")]["turn_latency_median_s"])
+    # the defined values still average: the musician's 2.0 alone
+    assert agg[("average", "current_speaker")]["dwell_w1_s"] == pytest.approx(2.0)
+    assert "| average | current speaker | 0.85 | – |" in live_report.markdown(rows)
