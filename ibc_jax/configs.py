@@ -28,12 +28,13 @@ from ibc_jax.agents import (
     WarmStartConfig,
 )
 from ibc_jax.agents.common import OptimizerConfig
+from ibc_jax.checkpoints import has_checkpoint
 from ibc_jax.errors import UserError
 from ibc_jax.io import atomic_json
 from ibc_jax.losses import GradientPenaltyConfig
 from ibc_jax.networks import NetworkConfig
 from ibc_jax.samplers import DFOConfig, LangevinConfig
-from ibc_jax.training import TrainConfig, has_checkpoint
+from ibc_jax.training import TrainConfig
 
 AGENTS = ("ibc", "mse")
 # The sections each agent reads; a config's other agent sections are inert (`operative`).

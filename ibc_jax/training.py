@@ -13,21 +13,19 @@ logs, orbax writes each checkpoint once, and `train` returns this process' repli
 Non-finite values never reach a checkpoint or a log: each chunk also returns whether its mean
 loss and every state value are finite, and a run that diverges stops with `TrainingDiverged`.
 A checkpoint that cannot be read, or restores non-finite values, is named in a warning and the
-next older one is used (`CheckpointError` when none is good).
+next older one is used (`ibc_jax.checkpoints`: `CheckpointError` when none is good).
 
 One job at a time per run directory: `train` holds `workdir/.lock` (`ibc_jax.io.lock`; a second
 job gets a `LockedError` naming it and the holder's PID) and, under it, removes what a killed
 job left (unfinished orbax `*.orbax-checkpoint-tmp*` steps, temp files). `metrics.jsonl` is cut
-back to the restored step; a torn last line (a crash mid-write) is dropped with a warning, a
-corrupt line before it is a `UserError` naming the file and line.
+back to the restored step (`ibc_jax.metrics_log`); a torn last line (a crash mid-write) is
+dropped with a warning, a corrupt line before it is a `UserError` naming the file and line.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import glob
-import json
 import os
 import sys
 import time
@@ -37,21 +35,16 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import orbax.checkpoint as ocp
-from absl import logging
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ibc_jax import distributed
+from ibc_jax import checkpoints, distributed
 from ibc_jax.agents.common import AgentState
 from ibc_jax.errors import UserError
-from ibc_jax.io import atomic_write, fs_error, lock, remove_litter
+from ibc_jax.io import lock, remove_litter
+from ibc_jax.metrics_log import MetricsLog
 
 LOCK_FILE = ".lock"  # in the run directory
 MAX_BATCH_SIZE = 1 << 20  # examples per step; more would not fit a machine's memory
-
-
-class CheckpointError(UserError):
-    """No checkpoint of a run directory can be restored (unreadable or non-finite)."""
 
 
 class TrainingDiverged(UserError):
@@ -119,19 +112,12 @@ def make_train_chunk(agent, batch_size: int, num_steps: int, mesh: Mesh | None =
 
         state, metrics = jax.lax.scan(body, state, None, length=num_steps)
         metrics = jax.tree_util.tree_map(jnp.mean, metrics)
-        finite = all_finite(state)
+        finite = checkpoints.all_finite(state)
         if "loss" in metrics:
             finite = finite & jnp.isfinite(metrics["loss"])
         return state, metrics, finite
 
     return jax.jit(chunk, donate_argnums=0)
-
-
-def all_finite(tree) -> jax.Array:
-    """Bool scalar: every floating-point value of `tree` is finite (no NaN, no inf)."""
-    leaves = [x for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else (
-        jnp.bool_(True))
 
 
 def check_data(data: dict[str, Any], cfg: TrainConfig) -> int:
@@ -145,170 +131,6 @@ def check_data(data: dict[str, Any], cfg: TrainConfig) -> int:
         raise UserError(f"train.batch_size ({cfg.batch_size}) is larger than the training set "
                         f"({size} examples): lower train.batch_size or collect more data")
     return size
-
-
-def read_metrics(path: str) -> list[dict]:
-    """The rows of a `metrics.jsonl`. A torn last line (a job killed or out of disk space while
-    writing it) is dropped with a warning naming the file; an unreadable line before the last
-    one, or a row without an integer `step`, is a `UserError` naming the file and line."""
-    try:
-        with open(path, "rb") as f:
-            lines = f.read().split(b"\n")
-    except OSError as e:
-        raise fs_error(e, path, "cannot read") from None
-    numbered = [(i + 1, line) for i, line in enumerate(lines) if line.strip()]
-    rows = []
-    for k, (number, line) in enumerate(numbered):
-        try:
-            row = json.loads(line.decode("utf-8"))
-            if not (isinstance(row, dict) and isinstance(row.get("step"), int)):
-                raise ValueError("not a row with an integer 'step'")
-        except (UnicodeDecodeError, ValueError) as e:
-            if k == len(numbered) - 1:  # the last line: the write a crash cut off
-                logging.warning("%s: line %d is cut off (a run stopped while writing it): "
-                                "dropped", path, number)
-                break
-            reason = e.msg if isinstance(e, json.JSONDecodeError) else str(e)
-            raise UserError(f"{path}: line {number}: not a metrics row ({reason}); delete the "
-                            "line (or the file) to resume") from None
-        rows.append(row)
-    return rows
-
-
-class _MetricsLog:
-    """`metrics.jsonl` plus TensorBoard; rows past a resumed step are dropped first."""
-
-    def __init__(self, workdir: str | None, resume_step: int):
-        self.path = os.path.join(workdir, "metrics.jsonl") if workdir else None
-        self.writer = None
-        if workdir is None:
-            return
-        if os.path.exists(self.path):
-            rows = [r for r in read_metrics(self.path) if r["step"] <= resume_step]
-            atomic_write(self.path, lambda f: f.writelines(json.dumps(r) + "\n" for r in rows))
-        try:
-            from tensorboardX import SummaryWriter
-
-            self.writer = SummaryWriter(os.path.join(workdir, "tensorboard"))
-        except ImportError:  # TensorBoard is optional; metrics.jsonl is always written.
-            self.writer = None
-
-    def write(self, step: int, metrics: dict[str, float]) -> None:
-        if self.path is None:
-            return
-        try:
-            with open(self.path, "a") as f:
-                f.write(json.dumps({"step": step, **metrics}) + "\n")
-        except OSError as e:
-            raise fs_error(e, self.path) from None
-        if self.writer is not None:
-            for name, value in metrics.items():
-                self.writer.add_scalar(name, value, step)
-            self.writer.flush()
-
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-
-
-def checkpoint_manager(workdir: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
-    return ocp.CheckpointManager(
-        os.path.abspath(os.path.join(workdir, "checkpoints")),
-        options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
-    )
-
-
-def has_checkpoint(workdir: str) -> bool:
-    """Whether `workdir/checkpoints` holds a (finished) checkpoint step directory."""
-    path = os.path.join(workdir, "checkpoints")
-    return os.path.isdir(path) and any(name.isdigit() for name in os.listdir(path))
-
-
-def _reason(e: Exception) -> str:
-    """One short line: tensorstore messages run to kilobytes (specs), the cause is at the end."""
-    lines = [line for line in str(e).splitlines() if line.strip()]
-    text = lines[0].split(" [tensorstore_spec")[0] if lines else ""
-    if len(text) > 240:
-        text = f"{text[:80]} ... {text[-150:]}"
-    return f"{type(e).__name__}: {text}" if text else type(e).__name__
-
-
-def _read_all(step_dir: str) -> None:
-    """Reads every value of the step's OCDBT stores one at a time (raises on a bad byte range or
-    checksum). orbax reads them concurrently and, on the first failure, leaves the other reads
-    printing tracebacks into a closed event loop; this check fails first, and quietly."""
-    import tensorstore as ts
-
-    for manifest in sorted(glob.glob(os.path.join(step_dir, "*", "manifest.ocdbt"))):
-        store = ts.KvStore.open({"driver": "ocdbt",
-                                 "base": f"file://{os.path.dirname(manifest)}/"}).result()
-        for key in store.list().result():
-            store.read(key).result()
-
-
-def _restore(mngr: ocp.CheckpointManager, step: int, target: AgentState) -> AgentState:
-    """Restores `step` onto `target` (a checkpoint of another state structure fails)."""
-    return mngr.restore(step, args=ocp.args.StandardRestore(target))
-
-
-def restore_good(mngr: ocp.CheckpointManager, target: AgentState
-                 ) -> tuple[AgentState | None, list[int]]:
-    """`(state, bad steps)`: the newest checkpoint that restores onto `target`'s structure with
-    finite values, and the newer steps that did not (each named in a warning).
-
-    `(None, [])` when there is no checkpoint; `CheckpointError` (naming the checkpoints and what
-    was wrong with the newest) when there are some but none is good.
-    """
-    bad, reasons = [], []
-    for step in sorted(mngr.all_steps(), reverse=True):
-        path = os.path.join(str(mngr.directory), str(step))
-        try:
-            _read_all(path)
-            state = _restore(mngr, step, target)
-        except Exception as e:  # orbax / tensorstore raise ValueError, KeyError, JSONDecodeError...
-            reason = f"cannot be restored ({_reason(e)})"
-        else:
-            if bool(all_finite(state)):
-                return state, bad
-            reason = "holds NaN or inf values"
-        logging.warning("checkpoint %s %s: trying an older one", path, reason)
-        bad.append(step)
-        reasons.append(f"{path} {reason}")
-    if bad:
-        raise CheckpointError(
-            f"no checkpoint under {mngr.directory} is usable: {'; '.join(reasons)}. Delete "
-            f"{mngr.directory} to train from scratch, or use a new --tag")
-    return None, []
-
-
-def restore_latest(workdir: str, target: AgentState) -> AgentState | None:
-    """The newest good checkpoint under `workdir/checkpoints` (see `restore_good`), restored
-    onto `target`'s structure; None if there is none."""
-    if not os.path.isdir(os.path.join(workdir, "checkpoints")):
-        return None
-    with checkpoint_manager(workdir) as mngr:
-        return restore_good(mngr, target)[0]
-
-
-def _set_aside(mngr: ocp.CheckpointManager, workdir: str, steps: list[int]) -> None:
-    """Moves the unusable checkpoints `steps` to `workdir/bad_checkpoints/`, out of the way of
-    the steps about to be saved again."""
-    if not distributed.is_primary():  # the primary moves them; the others wait and reload
-        distributed.barrier("set-aside-bad-checkpoints")
-        if steps:
-            mngr.reload()
-        return
-    for step in steps:
-        src = os.path.join(str(mngr.directory), str(step))
-        dst = os.path.join(workdir, "bad_checkpoints", str(step))
-        os.makedirs(os.path.dirname(dst), exist_ok=True)
-        if os.path.exists(dst):
-            dst = f"{dst}-{os.getpid()}"
-        os.replace(src, dst)
-        logging.warning("moved the unusable checkpoint %s to %s", src, dst)
-    distributed.barrier("set-aside-bad-checkpoints")
-    if steps:
-        mngr.reload()
 
 
 class _Progress:
@@ -384,23 +206,6 @@ def train(
         return _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress)
 
 
-def _save(mngr: ocp.CheckpointManager, step: int, state: AgentState | None) -> None:
-    """Saves `state` at `step` (None: waits for the saves in flight); a file-system error (disk
-    full, read-only) is a one-line `FileSystemError` naming the checkpoint directory."""
-    try:
-        if state is None:
-            mngr.wait_until_finished()
-        else:
-            mngr.save(step, args=ocp.args.StandardSave(state))
-    except Exception as e:
-        cause = e
-        while cause is not None and not isinstance(cause, OSError):
-            cause = cause.__cause__ or cause.__context__
-        if cause is None:
-            raise
-        raise fs_error(cause, str(mngr.directory), "cannot save a checkpoint") from None
-
-
 def _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress):
     chains = state.sampler_state.get("chains") if isinstance(state.sampler_state, dict) else None
     if chains is not None and chains.shape[0] != len(jax.tree_util.tree_leaves(data)[0]):
@@ -412,14 +217,14 @@ def _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress):
     multi = distributed.spans_processes(mesh)
     if multi:
         state = distributed.global_replicated(state, mesh)
-    mngr = checkpoint_manager(workdir, cfg.max_checkpoints) if workdir else None
+    mngr = checkpoints.checkpoint_manager(workdir, cfg.max_checkpoints) if workdir else None
     if mngr is not None:
         try:
-            restored, bad = restore_good(mngr, state)
+            restored, bad = checkpoints.restore_good(mngr, state)
         except BaseException:
             mngr.close()
             raise
-        _set_aside(mngr, workdir, bad)
+        checkpoints.set_aside(mngr, workdir, bad)
         state = state if restored is None else restored
     if multi:
         data = distributed.global_replicated(data, mesh)
@@ -434,7 +239,7 @@ def _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress):
             data = jax.device_put(data)
     start = int(state.step)
     primary = distributed.is_primary()
-    log = _MetricsLog(workdir if primary else None, start)
+    log = MetricsLog(workdir if primary else None, start)
     key = jax.random.key(cfg.seed)
     if multi:
         key = distributed.global_replicated(key, mesh)
@@ -466,7 +271,7 @@ def _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress):
             if mngr is not None and (
                 step == end or (cfg.checkpoint_every and step % cfg.checkpoint_every == 0)
             ):
-                _save(mngr, step, state)
+                checkpoints.save(mngr, step, state)
             if bar is not None:
                 bar.update(n, row.get("train/loss", float("nan")))
     finally:
@@ -474,7 +279,7 @@ def _train(agent, state, data, cfg, workdir, eval_fn, mesh, progress):
             bar.close()
         if mngr is not None:
             try:
-                _save(mngr, step, None)
+                checkpoints.save(mngr, step, None)
             finally:
                 mngr.close()
         log.close()

@@ -9,9 +9,10 @@ import pytest
 
 from ibc_jax.agents import IBCAgent, IBCConfig, MSEAgent, MSEConfig, NetworkConfig
 from ibc_jax.agents.common import OptimizerConfig
+from ibc_jax.checkpoints import restore_latest
 from ibc_jax.errors import UserError
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.training import TrainConfig, restore_latest, train
+from ibc_jax.training import TrainConfig, train
 
 RNG = np.random.default_rng(0)
 X = RNG.uniform(-1, 1, (128, 3)).astype(np.float32)
@@ -73,15 +74,15 @@ def test_a_bad_decay_is_named(decay):
 def test_a_checkpoint_without_the_moving_average_is_not_restored_into_one(tmp_path):
     """A checkpoint of a state without `ema_params` cannot start a run that keeps a moving
     average: it is named (`CheckpointError`), not half-restored."""
-    from ibc_jax import training
+    from ibc_jax import checkpoints
 
     agent = MSEAgent(MSEConfig(network=NetworkConfig(width=8, depth=2)), 3, 2)
     state = agent.init(jax.random.key(0), NORM)
-    with training.checkpoint_manager(str(tmp_path)) as mngr:
+    with checkpoints.checkpoint_manager(str(tmp_path)) as mngr:
         import orbax.checkpoint as ocp
 
         mngr.save(1, args=ocp.args.StandardSave(state))
         mngr.wait_until_finished()
     ema_agent = MSEAgent(MSEConfig(network=NetworkConfig(width=8, depth=2), optimizer=EMA), 3, 2)
-    with pytest.raises(training.CheckpointError):
+    with pytest.raises(checkpoints.CheckpointError):
         restore_latest(str(tmp_path), ema_agent.init(jax.random.key(5), NORM))

@@ -16,9 +16,10 @@ from ibc_jax.agents import (
     NetworkConfig,
     WarmStartConfig,
 )
+from ibc_jax.checkpoints import restore_latest
 from ibc_jax.errors import UserError
 from ibc_jax.normalizers import Bounds, fit_normalization
-from ibc_jax.training import TrainConfig, restore_latest, train
+from ibc_jax.training import TrainConfig, train
 
 TARGET = jnp.array([0.3, 0.4])
 BOUNDS = Bounds.create([-1.0, -1.0], [1.0, 1.0])

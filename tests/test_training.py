@@ -17,16 +17,10 @@ import orbax.checkpoint as ocp
 import pytest
 
 from ibc_jax.agents import MSEAgent, MSEConfig, NetworkConfig, OptimizerConfig
+from ibc_jax.checkpoints import CheckpointError, checkpoint_manager, restore_latest
 from ibc_jax.errors import UserError
 from ibc_jax.normalizers import fit_normalization
-from ibc_jax.training import (
-    CheckpointError,
-    TrainConfig,
-    TrainingDiverged,
-    checkpoint_manager,
-    restore_latest,
-    train,
-)
+from ibc_jax.training import TrainConfig, TrainingDiverged, train
 
 RNG = np.random.default_rng(0)
 X = RNG.uniform(-1, 1, (512, 3)).astype(np.float32)

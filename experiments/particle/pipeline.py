@@ -161,7 +161,7 @@ def load_run(run_dir: str, dataset_path: str):
     import ml_collections
 
     from data_prep.particle import tfds as particle_tfds
-    from ibc_jax import training
+    from ibc_jax import checkpoints
 
     path = os.path.join(run_dir, "operative_config.json")
     if not os.path.exists(path):
@@ -171,7 +171,7 @@ def load_run(run_dir: str, dataset_path: str):
     dim, seq = config.data.dim, config.data.sequence_length
     data = particle_tfds.load_windows(dataset_path, dim, seq)
     agent, norm = agent_and_normalization(config, data)
-    state = training.restore_latest(
+    state = checkpoints.restore_latest(
         run_dir, agent.init(jax.random.key(0), norm, num_examples=len(data["action"])))
     if state is None:
         raise RunDirError(f"no checkpoint under {run_dir}/checkpoints")

@@ -11,7 +11,7 @@ import pytest
 
 from experiments.configs import particle_ibc_langevin, particle_mse
 from experiments.particle import pipeline as te
-from ibc_jax import training
+from ibc_jax import checkpoints
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -34,7 +34,7 @@ def _params(workdir, agent_cfg):
     agent = configs.make_agent(agent_cfg, 16, 2)
     target = agent.init(jax.random.key(0), normalizers.fit_normalization(
         obs, act, 0, 1, agent.action_norm))
-    return training.restore_latest(workdir, target).params
+    return checkpoints.restore_latest(workdir, target).params
 
 
 @pytest.mark.slow
@@ -235,7 +235,7 @@ def test_cli_two_jobs_on_one_run_directory(data_dir, tmp_path):
                              stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 240
-        while not (workdir / "checkpoints").is_dir() or not training.has_checkpoint(str(workdir)):
+        while not (workdir / "checkpoints").is_dir() or not checkpoints.has_checkpoint(str(workdir)):
             assert first.poll() is None and time.time() < deadline, first.stderr.read()
             time.sleep(0.5)
         rows = open(workdir / "metrics.jsonl").read().count("\n")
