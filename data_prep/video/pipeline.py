@@ -36,7 +36,7 @@ import numpy as np
 from absl import logging
 
 from data_prep.gaze import table as gaze_table
-from data_prep.video import faces, l2cs
+from data_prep.video import faces, l2cs, seat_discovery
 from data_prep.video import seats as seats_lib
 from data_prep.video.decode import VideoError, open_video, sample_frames
 from data_prep.video.parts import (
@@ -378,7 +378,7 @@ def _final_seats(cfg: PipelineConfig, video: Video, seats, detector) -> seats_li
     total = video.declared if video.declared > 0 else cfg.discover_frames
     frames = sample_frames(cfg.video, total, cfg.discover_frames)
     if seats is not None:
-        seats = seats_lib.calibrate_face_widths(seats, frames, detector,
+        seats = seat_discovery.calibrate_face_widths(seats, frames, detector,
                                                 math.radians(cfg.seat_fov_deg))
         logging.info("face widths (deg) from %d sampled frames: %s", len(frames),
                      [None if w is None else round(math.degrees(w), 1)
@@ -388,13 +388,13 @@ def _final_seats(cfg: PipelineConfig, video: Video, seats, detector) -> seats_li
                                    math.radians(cfg.seat_fov_deg))
         return seats
     logging.info("discovering seats from %d sampled frames", len(frames))
-    seats, found = seats_lib.discover_seats(frames, detector, facilitator=0,
+    seats, found = seat_discovery.discover_seats(frames, detector, facilitator=0,
                                             facilitator_type=cfg.facilitator_type)
     path = seats_out_path(cfg.out)
     seats_lib.save_seats_json(seats, path, coverage=[f.coverage for f in found])
     logging.info("found %d seat(s) in %d sampled frames, written to %s (edit it and pass "
                  "--seats=%s to override):\n%s", seats.num, len(frames), path, path,
-                 seats_lib.describe(found))
+                 seat_discovery.describe(found))
     if seats.num < MIN_PEOPLE:
         where = ", ".join(f"azimuth {math.degrees(f.theta):.1f}°" for f in found)
         raise seats_lib.SeatsError(

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from data_prep.video import equirect as eq
-from data_prep.video import seat_faces, seats
+from data_prep.video import seat_discovery, seat_faces, seats
 
 D = math.radians
 
@@ -15,7 +15,7 @@ D = math.radians
 def _det(rows):
     """rows of (azimuth deg, elevation deg, width deg, score, frame) -> Detections."""
     a = np.array(rows, float).reshape(-1, 5)
-    return seats.Detections(np.radians(a[:, 0]), np.radians(a[:, 1]), np.radians(a[:, 2]),
+    return seat_discovery.Detections(np.radians(a[:, 0]), np.radians(a[:, 1]), np.radians(a[:, 2]),
                             a[:, 3], a[:, 4].astype(int))
 
 
@@ -27,7 +27,7 @@ def test_persistence_drops_rare_clusters():
     rows = [(0, 0, 9, 1, f) for f in range(8)]          # a face in every frame
     rows += [(90, 0, 9, 1, 3)]                          # a flash: 1 of 8 frames
     rows += [(-120, 5, 9, 1, f) for f in (1, 4, 6)]     # 3 of 8 frames: kept at 30 %
-    found = seats.find_seats(_det(rows), 8, min_fraction=0.3)
+    found = seat_discovery.find_seats(_det(rows), 8, min_fraction=0.3)
     assert _az_deg(found) == [-120.0, 0.0]
     assert [f.coverage for f in found] == [3 / 8, 1.0]
 
@@ -37,7 +37,7 @@ def test_false_positive_below_a_face_is_dropped_not_merged():
     than two faces can be): dropped; the seat keeps the face's elevation (issue 13: clustering by
     azimuth alone moved it from -5° to -18°)."""
     rows = [(30, -5, 9, 1, f) for f in range(8)] + [(30, -17, 8, 0.8, f) for f in range(0, 8, 2)]
-    found = seats.find_seats(_det(rows), 8)
+    found = seat_discovery.find_seats(_det(rows), 8)
     assert len(found) == 1
     assert math.degrees(found[0].phi) == pytest.approx(-5.0, abs=0.3)
 
@@ -47,17 +47,17 @@ def test_same_track_clusters_join():
     frame; closer than two faces can be) is one seat, between them, not one seat of half the
     coverage; two people 20° apart, seen together, stay two."""
     rows = [(0 if f % 2 else 16, 0, 12, 1, f) for f in range(8)]
-    found = seats.find_seats(_det(rows), 8)
+    found = seat_discovery.find_seats(_det(rows), 8)
     assert len(found) == 1 and math.degrees(found[0].theta) == pytest.approx(8.0, abs=0.5)
     assert found[0].coverage == 1.0
     rows = [(0, 0, 12, 1, f) for f in range(8)] + [(20, 0, 12, 1, f) for f in range(8)]
-    assert _az_deg(seats.find_seats(_det(rows), 8)) == [0.0, 20.0]
+    assert _az_deg(seat_discovery.find_seats(_det(rows), 8)) == [0.0, 20.0]
 
 
 def test_clusters_use_elevation_and_wrap_at_the_seam():
     rows = [(100, 25, 8, 1, f) for f in range(4)] + [(100, -5, 8, 1, f) for f in range(4)]
     rows += [(179 if f % 2 else -179, 0, 8, 1, f) for f in range(4)]
-    found = seats.find_seats(_det(rows), 4)
+    found = seat_discovery.find_seats(_det(rows), 4)
     assert len(found) == 3
     seam = [f for f in found if abs(math.degrees(f.theta)) > 170]
     assert len(seam) == 1
@@ -132,7 +132,7 @@ def test_a_small_false_positive_inside_a_big_face_cluster_does_not_move_it():
     face's size on one frame counts once (a face appears once per frame)."""
     rows = [(80, 12, 20, 1, f) for f in range(4)] + [(65, -2, 6, 0.6, f) for f in (1, 2)]
     rows += [(84, 12, 19, 0.7, 2)]
-    found = seats.find_seats(_det(rows), 4, min_fraction=0.75)
+    found = seat_discovery.find_seats(_det(rows), 4, min_fraction=0.75)
     assert len(found) == 1
     assert math.degrees(found[0].theta) == pytest.approx(80.0, abs=0.01)
     assert math.degrees(found[0].phi) == pytest.approx(12.0, abs=0.01)

@@ -7,7 +7,7 @@ import pytest
 from skimage import data
 
 from data_prep.video import equirect as eq
-from data_prep.video import faces, seats
+from data_prep.video import faces, seat_discovery, seats
 from tests.data_prep import synth
 
 W, H = 512, 256
@@ -40,11 +40,11 @@ def test_haar_finds_astronaut_face(detector):
 
 
 def test_no_faces_in_background(detector):
-    assert len(seats.detect_faces_360(synth.background(W, H, 3), detector)[0]) == 0
+    assert len(seat_discovery.detect_faces_360(synth.background(W, H, 3), detector)[0]) == 0
 
 
 def test_discover_seats_finds_known_azimuths(detector, frames):
-    s, found = seats.discover_seats(frames, detector)
+    s, found = seat_discovery.discover_seats(frames, detector)
     assert s.num == 4 and [f.coverage for f in found] == [1.0] * 4
     assert np.all(_angdiff_deg(s.azimuths_rad, np.deg2rad(AZ)) < 3.0)
     assert np.all(np.abs(np.rad2deg(s.elevations_rad) - EL) < 3.0)
@@ -53,7 +53,7 @@ def test_discover_seats_finds_known_azimuths(detector, frames):
 
 def test_seat_across_seam(detector):
     fr = synth.frame_with_faces(W, H, [-178.0, 60.0], seed=4)
-    s, _ = seats.discover_seats([fr], detector)
+    s, _ = seat_discovery.discover_seats([fr], detector)
     assert s.num == 2
     d = _angdiff_deg(s.azimuths_rad, np.deg2rad([60.0, -178.0]))
     d2 = _angdiff_deg(s.azimuths_rad, np.deg2rad([-178.0, 60.0]))
