@@ -65,7 +65,8 @@ def time_steps(steps: int, where_members: int = 0) -> dict:
     from ibc_jax.agents.ensemble import stack_states
     from ibc_jax.normalizers import fit_normalization
     from ibc_jax.tasks.gaze import live
-    from ibc_jax.tasks.gaze.facilitator import Facilitator, export
+    from ibc_jax.tasks.gaze.facilitator import Facilitator
+    from ibc_jax.tasks.gaze.facilitator_export import export
 
     c = get_config("run")
     cfg = live.LiveConfig(**dict(c.live))

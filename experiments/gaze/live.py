@@ -40,7 +40,8 @@ def define_flags() -> None:
 
 
 def main(_):
-    from ibc_jax.tasks.gaze.facilitator import Facilitator, stream_commands
+    from ibc_jax.tasks.gaze.facilitator import Facilitator
+    from ibc_jax.tasks.gaze.facilitator_stream import stream_commands
 
     f = flags.FLAGS
     cli.quiet_libraries()

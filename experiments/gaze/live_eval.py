@@ -43,7 +43,7 @@ from ibc_jax.io import atomic_directory, atomic_json, atomic_jsonl, atomic_write
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.tasks.gaze import live, rules, selectors, teacher
 from ibc_jax.tasks.gaze import session_metrics as sm
-from ibc_jax.tasks.gaze.facilitator import export
+from ibc_jax.tasks.gaze.facilitator_export import export
 from ibc_jax.tasks.gaze.primitives import fit_shift_timing
 from ibc_jax.training import train
 
@@ -292,11 +292,8 @@ def replay_check(config, data, clip: str, cells, splits) -> dict:
     scan of the same facilitator on the same observations (agreeing to float precision until
     float noise tips one of the stochastic selector's draws)."""
     from data_prep.gaze.replay import observation_lines
-    from ibc_jax.tasks.gaze.facilitator import (
-        Facilitator,
-        replay_observations,
-        stream_commands,
-    )
+    from ibc_jax.tasks.gaze.facilitator import Facilitator
+    from ibc_jax.tasks.gaze.facilitator_stream import replay_observations, stream_commands
 
     t = config.task
     cell = next(((label, fold) for label, fold in cells if clip in splits[(label, fold)][1]),

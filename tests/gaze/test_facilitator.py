@@ -20,13 +20,10 @@ from data_prep.gaze.windows import session_stream
 from ibc_jax import configs
 from ibc_jax.normalizers import fit_normalization
 from ibc_jax.tasks.gaze import live, teacher
-from ibc_jax.tasks.gaze.facilitator import (
-    Facilitator,
-    FacilitatorError,
-    export,
-    replay_observations,
-)
-from ibc_jax.tasks.gaze.facilitator import stream_commands as stream
+from ibc_jax.tasks.gaze.facilitator import Facilitator
+from ibc_jax.tasks.gaze.facilitator_export import FacilitatorError, export
+from ibc_jax.tasks.gaze.facilitator_stream import replay_observations
+from ibc_jax.tasks.gaze.facilitator_stream import stream_commands as stream
 from ibc_jax.training import TrainConfig, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
