@@ -1,12 +1,15 @@
 """Core benchmark: Langevin and DFO inference latency, IBC (Langevin / DFO) and MSE train steps/s,
-against matmul peak.
+against the machine's matmul rate.
 
     python -m experiments.bench_core --out experiments/results/bench_core.json
 
-Each kernel's achieved GFLOP/s is its model FLOPs (dense layers only: 2·in·out per sample and
-layer forward; a backward pass to the inputs counts 1× forward, one that also forms weight
-gradients 2×) divided by its median wall time, and is printed with
-its ratio to the machine's measured dense f32 matmul throughput.
+Each kernel's achieved GFLOP/s is its dense FLOPs divided by its median wall time, printed with
+its ratio to the matmul rate (`matmul_rate`: the best dense f32 matmul throughput measured
+here, one call at a time and as a chain of dependent matmuls at the trunk's shape in one
+program). The FLOPs are those the compiled program does, not a textbook count: a Langevin step
+needs the energy's gradient with respect to the action only, which costs about one forward
+pass (`langevin_step_flops`), and the gradient penalty adds about 3× a forward pass to
+InfoNCE's 3×. tests/test_bench.py holds every count against XLA's own cost analysis.
 """
 
 from __future__ import annotations
@@ -52,14 +55,24 @@ def timed(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
-def matmul_peak(repeats: int) -> float:
-    """Best dense f32 matmul throughput over a few sizes, GFLOP/s."""
+def matmul_rate(repeats: int) -> float:
+    """The best dense f32 matmul throughput, GFLOP/s: square matmuls of 512–2048 one call at a
+    time, and chains of dependent `[4096, WIDTH] × [WIDTH, WIDTH]` and `[1024, 1024] ×
+    [1024, 1024]` matmuls in one jitted scan (the trunk's shape, no dispatch between them)."""
     best = 0.0
     for n in (512, 1024, 2048):
         a = jax.random.normal(jax.random.key(0), (n, n))
         b = jax.random.normal(jax.random.key(1), (n, n))
         f = jax.jit(lambda x, y: x @ y)
         best = max(best, 2 * n**3 / timed(lambda f=f, a=a, b=b: f(a, b), repeats) / 1e9)
+    for m, k in ((4096, WIDTH), (1024, 1024)):
+        steps = max(4, int(4e9 / (2 * m * k * k)))
+        x = jax.random.normal(jax.random.key(2), (m, k))
+        w = jax.random.normal(jax.random.key(3), (k, k)) / np.sqrt(k)  # keeps the chain finite
+        chain = jax.jit(lambda x, w, steps=steps: jax.lax.scan(
+            lambda c, _: (c @ w, None), x, None, length=steps)[0])
+        seconds = timed(lambda chain=chain, x=x, w=w: chain(x, w), repeats)
+        best = max(best, steps * 2 * m * k * k / seconds / 1e9)
     return best
 
 
@@ -68,6 +81,24 @@ def trunk_forward_flops(in_dim: int, out_dim: int, layers: str = "resnet") -> in
     width² layers; MLP = depth layers, the first from the input."""
     hidden = DEPTH if layers == "resnet" else DEPTH - 1
     return 2 * (in_dim * WIDTH + hidden * WIDTH * WIDTH + WIDTH * out_dim)
+
+
+def langevin_step_flops(in_dim: int, act_dim: int, depth: int = DEPTH) -> int:
+    """Dense FLOPs of one Langevin step for one sample (ResNet trunk): the energy's gradient with
+    respect to the action (`act_dim` of the `in_dim` inputs). Forward: the first layer and
+    every square layer but the last (the last one's output meets only the head, whose gradient
+    is one vector for every sample, taken through the last layer once per call, outside the
+    loop); backward: those square layers again and the first layer (XLA takes it to every
+    input, then keeps the action's). About one forward pass, not a forward and a full backward.
+    """
+    del act_dim  # the backward runs to the whole input either way
+    return 4 * in_dim * WIDTH + 4 * (depth - 1) * WIDTH * WIDTH
+
+
+# Dense FLOPs of a train step per example (for IBC per candidate: the example and its
+# counter-examples), in forward passes: the loss forward and backward into the weights 3×; the
+# gradient penalty (its action gradient, differentiated again into the weights) 3× more.
+TRAIN_PASSES, GRADIENT_PENALTY_PASSES = 3, 3
 
 
 def normalization(obs_dim: int, act_dim: int, action_norm: str):
@@ -91,9 +122,9 @@ def bench_langevin_inference(batch: int, repeats: int, warm: WarmStartConfig | N
     seconds = timed(lambda: act(state, obs, jax.random.key(2), previous), repeats)
     if warm is not None:
         samples, iters = warm.num_warm_samples + warm.num_uniform_samples, warm.num_iterations
-    # Each iteration: a forward pass and a backward pass to the inputs only (≈ 1× forward: no
-    # weight gradients), then one final forward for the energies.
-    flops = batch * samples * (2 * iters + 1) * trunk_forward_flops(obs_dim + act_dim, 1)
+    # Each iteration the action gradient, then one final forward for the energies.
+    flops = batch * samples * (iters * langevin_step_flops(obs_dim + act_dim, act_dim)
+                               + trunk_forward_flops(obs_dim + act_dim, 1))
     name = f"langevin_inference_{'warm_' if warm else ''}b{batch}"
     return {"name": name, "batch": batch, "samples": samples,
             "iterations": iters, "seconds_per_call": seconds,
@@ -147,7 +178,7 @@ def main(argv):
     del argv
     f = flags.FLAGS
     repeats = f.repeats
-    peak = matmul_peak(repeats)
+    rate = matmul_rate(repeats)
     results = [bench_langevin_inference(1, repeats), bench_langevin_inference(64, repeats),
                bench_langevin_inference(64, repeats, WARM_START),
                bench_dfo_inference(1, repeats), bench_dfo_inference(64, repeats)]
@@ -157,16 +188,16 @@ def main(argv):
     ibc = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH), num_counter_examples=negatives,
                              langevin=LangevinConfig(iters)), obs_dim, act_dim)
     fwd = trunk_forward_flops(obs_dim + act_dim, 1)
-    # Langevin negatives (fwd + input-bwd per iteration, 2×), InfoNCE fwd + full bwd (3×) on the
-    # N + 1 candidates, and the gradient penalty: its action-gradient (2×) differentiated again
-    # into the weights (≈ 2× that).
-    ibc_flops = batch * fwd * (negatives * 2 * iters + (negatives + 1) * (3 + 6))
+    step = langevin_step_flops(obs_dim + act_dim, act_dim)
+    passes = TRAIN_PASSES + GRADIENT_PENALTY_PASSES
+    # The Langevin negatives' steps, then InfoNCE and the gradient penalty on the N + 1.
+    ibc_flops = batch * (negatives * iters * step + (negatives + 1) * passes * fwd)
     results.append(bench_train(ibc, obs_dim, act_dim, "minmax", ibc_flops,
                                "ibc_train_step_particle", repeats, f.train_steps))
     # The CPU Langevin config: short-run chains (10 iterations, schedule tuned to 10), and the
     # same with persistent chains (one buffer row per training example).
     short = LangevinConfig(10, stepsize_init=1.0, noise_scale=0.3, delta_action_clip=0.5)
-    short_flops = batch * fwd * (negatives * 2 * 10 + (negatives + 1) * (3 + 6))
+    short_flops = batch * (negatives * 10 * step + (negatives + 1) * passes * fwd)
     for name, chains in (("ibc_shortrun_train_step", ChainConfig()),
                          ("ibc_persistent_train_step", ChainConfig(persistent=True))):
         agent = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH),
@@ -184,22 +215,23 @@ def main(argv):
                                "ibc_dfo_train_step_particle", repeats, 20 * f.train_steps))
     mse = MSEAgent(MSEConfig(network=NetworkConfig(WIDTH, DEPTH, dropout_rate=0.1)), obs_dim,
                    act_dim)
-    mse_flops = batch * 3 * trunk_forward_flops(obs_dim, act_dim)
+    mse_flops = batch * TRAIN_PASSES * trunk_forward_flops(obs_dim, act_dim)
     results.append(bench_train(mse, obs_dim, act_dim, "standard", mse_flops,
                                "mse_train_step_particle", repeats, 50 * f.train_steps))
 
     print(f"\nDevice: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
-          f"{os.cpu_count()} CPU cores ({devices.cpu_model()}); dense f32 matmul peak {peak:.1f} GFLOP/s\n")
-    print(f"{'kernel':36s} {'figure':>20s} {'GFLOP/s':>9s} {'of peak':>8s}")
+          f"{os.cpu_count()} CPU cores ({devices.cpu_model()}); dense f32 matmul rate {rate:.1f} "
+          "GFLOP/s\n")
+    print(f"{'kernel':36s} {'figure':>20s} {'GFLOP/s':>9s} {'of matmul':>10s}")
     for r in results:
-        r["fraction_of_peak"] = r["gflops"] / peak
+        r["fraction_of_matmul"] = r["gflops"] / rate
         figure = (f"{r['ms_per_action']:.2f} ms/action" if "ms_per_action" in r
                   else f"{r['steps_per_second']:.2f} steps/s")
-        print(f"{r['name']:36s} {figure:>20s} {r['gflops']:9.1f} {r['fraction_of_peak']:8.1%}")
+        print(f"{r['name']:36s} {figure:>20s} {r['gflops']:9.1f} {r['fraction_of_matmul']:10.1%}")
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
               "cpu_count": os.cpu_count(), "cpu_model": devices.cpu_model(),
               "machine": platform.machine(),
-              "jax_version": jax.__version__, "matmul_peak_gflops": peak, "kernels": results}
+              "jax_version": jax.__version__, "matmul_rate_gflops": rate, "kernels": results}
     atomic_json(f.out, report)
     print(f"\nwritten {f.out}")
 

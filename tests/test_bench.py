@@ -1,12 +1,27 @@
-"""The core benchmark's FLOP model and one of its kernels (timings themselves are not asserted)."""
+"""The core benchmark's FLOP counts, held against XLA's own cost analysis of the compiled
+programs, and its kernels' figures (timings themselves are not asserted)."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from experiments import bench_core
+from ibc_jax.agents import IBCAgent, IBCConfig, MSEAgent, MSEConfig, NetworkConfig
+from ibc_jax.training import make_train_chunk
+
+W = bench_core.WIDTH
+
+
+def _xla_flops(fn, *args) -> float:
+    """FLOPs of `fn(*args)` as XLA counts them in the compiled program (no loop inside: XLA
+    counts a loop's body once)."""
+    cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+    return float((cost[0] if isinstance(cost, list) else cost)["flops"])
 
 
 def test_trunk_flops_by_hand():
-    w = bench_core.WIDTH
+    w = W
     assert bench_core.trunk_forward_flops(18, 1) == 2 * (18 * w + 2 * w * w + w)
     assert bench_core.trunk_forward_flops(18, 1, "mlp") == 2 * (18 * w + w * w + w)
 
@@ -24,8 +39,58 @@ def test_warm_started_inference_kernel_counts_its_own_samples_and_iterations():
     r = bench_core.bench_langevin_inference(batch=2, repeats=1, warm=warm)
     assert r["name"] == "langevin_inference_warm_b2"
     assert (r["samples"], r["iterations"]) == (6, 3)
-    flops = 2 * 6 * (2 * 3 + 1) * bench_core.trunk_forward_flops(34, 1)
+    flops = 2 * 6 * (3 * bench_core.langevin_step_flops(34, 2) + bench_core.trunk_forward_flops(34, 1))
     assert np.isclose(r["gflops"], flops / r["seconds_per_call"] / 1e9)
+
+
+@pytest.mark.parametrize("depth, obs_dim", [(2, 16), (2, 32), (4, 16)])
+def test_a_langevin_step_costs_what_xla_computes_for_the_action_gradient(depth, obs_dim):
+    # XLA's count of three gradient steps less one (the variables an argument, as in the
+    # sampler's loop: what does not change from step to step is computed once) over two.
+    assert bench_core.langevin_step_flops(34, 2) == 4 * 34 * W + 4 * W * W
+    agent = IBCAgent(IBCConfig(network=NetworkConfig(W, depth)), obs_dim, 2)
+    state = agent.init(jax.random.key(0), bench_core.normalization(obs_dim, 2, "minmax"))
+
+    def steps(k):
+        def run(variables, obs, actions):
+            for _ in range(k):
+                actions = actions - 0.01 * jax.grad(
+                    lambda a: agent.energy_fn(variables)(obs, a).sum())(actions)
+            return actions
+        return run
+
+    args = (state.variables(), jnp.zeros(obs_dim), jnp.zeros((64, 2)))
+    per_step = (_xla_flops(steps(3), *args) - _xla_flops(steps(1), *args)) / 2
+    model = 64 * bench_core.langevin_step_flops(obs_dim + 2, 2, depth)
+    assert model == pytest.approx(per_step, rel=0.05)   # XLA's adds the element-wise work
+    if depth == bench_core.DEPTH:  # about half of a forward and a full backward (textbook)
+        assert per_step < 0.6 * 64 * 2 * bench_core.trunk_forward_flops(obs_dim + 2, 1)
+
+
+def _train_step_flops(agent, action_norm, batch=64):
+    state = agent.init(jax.random.key(0), bench_core.normalization(16, 2, action_norm),
+                       num_examples=256)
+    data = {"observation": jnp.zeros((256, 16)), "action": jnp.zeros((256, 2))}
+    # One step (a scan of length 1: its body once); without Langevin negatives, no inner loop.
+    return _xla_flops(make_train_chunk(agent, batch, 1), state, data, jax.random.key(1))
+
+
+def test_the_train_step_passes_are_what_xla_computes():
+    n = 8
+    fwd_resnet = bench_core.trunk_forward_flops(18, 1)
+    uniform = dict(num_counter_examples=n, fraction_langevin=0.0)
+    with_penalty = IBCAgent(IBCConfig(network=NetworkConfig(W, 2), **uniform), 16, 2)
+    passes = bench_core.TRAIN_PASSES + bench_core.GRADIENT_PENALTY_PASSES
+    assert _train_step_flops(with_penalty, "minmax") == pytest.approx(
+        64 * (n + 1) * passes * fwd_resnet, rel=0.1)
+    dfo = IBCAgent(IBCConfig(network=NetworkConfig(W, 2, layers="mlp"), gradient_penalty=None,
+                             **uniform), 16, 2)
+    assert _train_step_flops(dfo, "minmax") == pytest.approx(
+        64 * (n + 1) * bench_core.TRAIN_PASSES * bench_core.trunk_forward_flops(18, 1, "mlp"),
+        rel=0.1)
+    mse = MSEAgent(MSEConfig(network=NetworkConfig(W, 2)), 16, 2)
+    assert _train_step_flops(mse, "standard") == pytest.approx(
+        64 * bench_core.TRAIN_PASSES * bench_core.trunk_forward_flops(16, 2), rel=0.1)
 
 
 def test_the_live_bench_steps_the_default_ensemble_and_orders_its_percentiles():
