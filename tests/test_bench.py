@@ -15,8 +15,13 @@ W = bench_core.WIDTH
 
 def _xla_flops(fn, *args) -> float:
     """FLOPs of `fn(*args)` as XLA counts them in the compiled program (no loop inside: XLA
-    counts a loop's body once)."""
-    cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+    counts a loop's body once). Skips where the compiler hands the matmuls to a library call
+    (its cost analysis counts no FLOPs for those), so the count cannot be checked there."""
+    compiled = jax.jit(fn).lower(*args).compile()
+    if " dot(" not in compiled.as_text():
+        pytest.skip("this XLA build compiles the matmuls to library calls, which its cost "
+                    "analysis does not count")
+    cost = compiled.cost_analysis()
     return float((cost[0] if isinstance(cost, list) else cost)["flops"])
 
 
