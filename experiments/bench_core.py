@@ -83,15 +83,14 @@ def trunk_forward_flops(in_dim: int, out_dim: int, layers: str = "resnet") -> in
     return 2 * (in_dim * WIDTH + hidden * WIDTH * WIDTH + WIDTH * out_dim)
 
 
-def langevin_step_flops(in_dim: int, act_dim: int, depth: int = DEPTH) -> int:
+def langevin_step_flops(in_dim: int, depth: int = DEPTH) -> int:
     """Dense FLOPs of one Langevin step for one sample (ResNet trunk): the energy's gradient with
-    respect to the action (`act_dim` of the `in_dim` inputs). Forward: the first layer and
+    respect to the action (some of the `in_dim` inputs). Forward: the first layer and
     every square layer but the last (the last one's output meets only the head, whose gradient
     is one vector for every sample, taken through the last layer once per call, outside the
     loop); backward: those square layers again and the first layer (XLA takes it to every
     input, then keeps the action's). About one forward pass, not a forward and a full backward.
     """
-    del act_dim  # the backward runs to the whole input either way
     return 4 * in_dim * WIDTH + 4 * (depth - 1) * WIDTH * WIDTH
 
 
@@ -123,7 +122,7 @@ def bench_langevin_inference(batch: int, repeats: int, warm: WarmStartConfig | N
     if warm is not None:
         samples, iters = warm.num_warm_samples + warm.num_uniform_samples, warm.num_iterations
     # Each iteration the action gradient, then one final forward for the energies.
-    flops = batch * samples * (iters * langevin_step_flops(obs_dim + act_dim, act_dim)
+    flops = batch * samples * (iters * langevin_step_flops(obs_dim + act_dim)
                                + trunk_forward_flops(obs_dim + act_dim, 1))
     name = f"langevin_inference_{'warm_' if warm else ''}b{batch}"
     return {"name": name, "batch": batch, "samples": samples,
@@ -188,7 +187,7 @@ def main(argv):
     ibc = IBCAgent(IBCConfig(network=NetworkConfig(WIDTH, DEPTH), num_counter_examples=negatives,
                              langevin=LangevinConfig(iters)), obs_dim, act_dim)
     fwd = trunk_forward_flops(obs_dim + act_dim, 1)
-    step = langevin_step_flops(obs_dim + act_dim, act_dim)
+    step = langevin_step_flops(obs_dim + act_dim)
     passes = TRAIN_PASSES + GRADIENT_PENALTY_PASSES
     # The Langevin negatives' steps, then InfoNCE and the gradient penalty on the N + 1.
     ibc_flops = batch * (negatives * iters * step + (negatives + 1) * passes * fwd)

@@ -44,7 +44,7 @@ def test_warm_started_inference_kernel_counts_its_own_samples_and_iterations():
     r = bench_core.bench_langevin_inference(batch=2, repeats=1, warm=warm)
     assert r["name"] == "langevin_inference_warm_b2"
     assert (r["samples"], r["iterations"]) == (6, 3)
-    flops = 2 * 6 * (3 * bench_core.langevin_step_flops(34, 2) + bench_core.trunk_forward_flops(34, 1))
+    flops = 2 * 6 * (3 * bench_core.langevin_step_flops(34) + bench_core.trunk_forward_flops(34, 1))
     assert np.isclose(r["gflops"], flops / r["seconds_per_call"] / 1e9)
 
 
@@ -52,7 +52,7 @@ def test_warm_started_inference_kernel_counts_its_own_samples_and_iterations():
 def test_a_langevin_step_costs_what_xla_computes_for_the_action_gradient(depth, obs_dim):
     # XLA's count of three gradient steps less one (the variables an argument, as in the
     # sampler's loop: what does not change from step to step is computed once) over two.
-    assert bench_core.langevin_step_flops(34, 2) == 4 * 34 * W + 4 * W * W
+    assert bench_core.langevin_step_flops(34) == 4 * 34 * W + 4 * W * W
     agent = IBCAgent(IBCConfig(network=NetworkConfig(W, depth)), obs_dim, 2)
     state = agent.init(jax.random.key(0), bench_core.normalization(obs_dim, 2, "minmax"))
 
@@ -66,7 +66,7 @@ def test_a_langevin_step_costs_what_xla_computes_for_the_action_gradient(depth, 
 
     args = (state.variables(), jnp.zeros(obs_dim), jnp.zeros((64, 2)))
     per_step = (_xla_flops(steps(3), *args) - _xla_flops(steps(1), *args)) / 2
-    model = 64 * bench_core.langevin_step_flops(obs_dim + 2, 2, depth)
+    model = 64 * bench_core.langevin_step_flops(obs_dim + 2, depth)
     assert model == pytest.approx(per_step, rel=0.05)   # XLA's adds the element-wise work
     if depth == bench_core.DEPTH:  # about half of a forward and a full backward (textbook)
         assert per_step < 0.6 * 64 * 2 * bench_core.trunk_forward_flops(obs_dim + 2, 1)
