@@ -250,8 +250,9 @@ def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4,
     """`{name: [E, 50, 2]}` (rad, sway added; draws with the estimator's noise) of the causal
     posterior given what is known on frame 0 (`causal_posterior` with k = 0): its mean (frames
     0 and 49 the recorded start and goal), most typical and one drawn path — a plan made on
-    frame 0 and never revised. `past_turns="drawn"`: only the speaker on frame 0 known, as in
-    an episode's observation (the names get `OBSERVATION_ONLY` appended)."""
+    frame 0 and never revised — and the typical path moved `HEDGES` of the way to the mean.
+    `past_turns="drawn"`: only the speaker on frame 0 known, as in an episode's observation
+    (the names get `OBSERVATION_ONLY` appended)."""
     start = np.asarray(eps.start)
     prev = eps.fac[:, 0] - eps.vel[:, 0] / eps.fps
     parts = {"mean": [], "typical": [], "drawn": []}
@@ -269,6 +270,9 @@ def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4,
     for key in out:
         out[key][:, 0] = eps.fac[:, 0]
     out["open-loop posterior mean"][:, -1] = eps.goal
+    typical, mean = out["open-loop most typical human path"], out["open-loop posterior mean"]
+    for alpha in HEDGES:
+        out[hedged(alpha)] = typical + alpha * (mean - typical)
     if past_turns == "drawn":
         out = {k + OBSERVATION_ONLY: v for k, v in out.items()}
     return out
@@ -276,10 +280,21 @@ def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4,
 
 OBSERVATION_ONLY = ", turns before frame 0 drawn"
 
+# How far the open-loop typical path is moved toward the posterior mean: (1 - a) typical + a mean.
+# Squared error is convex in the path, so its R² is at least (1 - a) R²(typical) + a R²(mean);
+# the rows say what the hedge costs in human-likeness (shift count, amplitudes, SPARC).
+HEDGES = (0.2, 0.35, 0.5)
+
+
+def hedged(alpha: float) -> str:
+    """The row name of the open-loop typical path moved `alpha` of the way to the mean."""
+    return f"open-loop typical path, {alpha:.2f} of the way to the mean"
+
 
 CAUSAL_ROWS = ("causal posterior mean", "causal posterior mean, half A",
                "causal posterior mean, half B", "open-loop posterior mean",
-               "open-loop most typical human path", "open-loop re-drawn human",
+               "open-loop most typical human path", *map(hedged, HEDGES),
+               "open-loop re-drawn human",
                "open-loop posterior mean" + OBSERVATION_ONLY,
                "open-loop most typical human path" + OBSERVATION_ONLY, "posterior mean",
                "most typical human path", "best single shift", "re-drawn human", "ramp",

@@ -61,6 +61,14 @@ def test_the_causal_posterior_lies_between_the_ramp_and_the_privileged_one():
         drawn = rows["open-loop posterior mean" + bc.OBSERVATION_ONLY][f"{axis}_every_frame"]
         assert rows["ramp"][f"{axis}_every_frame"] < drawn < known + 0.03
     assert rows["causal posterior mean"]["usable_median"] > 50
+    # A hedge of the typical path toward the mean: squared error is convex in the path, so its
+    # R² on every frame is at least the blend of the two R²s (pooled over the same frames).
+    for alpha in bc.HEDGES:
+        for axis in ("r2_pitch", "r2_yaw"):
+            r2 = {k: rows[k][f"{axis}_every_frame"] for k in (
+                "open-loop most typical human path", "open-loop posterior mean", bc.hedged(alpha))}
+            assert r2[bc.hedged(alpha)] >= ((1 - alpha) * r2["open-loop most typical human path"]
+                                            + alpha * r2["open-loop posterior mean"]) - 1e-9
     # The table: every row as wide as its header, the timing column filled where the paths
     # are scored on every frame, the constant crossing's line under it.
     text = bc.table(bc.averaged(list(rows.values())))
@@ -70,6 +78,21 @@ def test_the_causal_posterior_lies_between_the_ramp_and_the_privileged_one():
     ramp = next(ln for ln in lines if ln.startswith("| ramp |"))
     assert ramp.split("|")[-2].strip() == f"{rows['ramp']['timing_mae_frames_every_frame']:.1f}"
     assert "a crossing on the human's median frame misses by" in text
+
+
+def test_a_hedged_path_is_the_blend_of_the_typical_path_and_the_mean():
+    cfg = simulator.SimConfig(num_people=4, num_frames=3000, facilitator_type="musician")
+    table, _ = simulator.simulate_session(cfg, seed=2)
+    eps, _ = make_episodes(table, stride=10)
+    eps = eps.take(np.arange(0, len(eps), 60))
+    paths = bc.open_loop_paths(sp.Session.replay(cfg, 2), eps, np.random.default_rng(3), 64)
+    typical, mean = paths["open-loop most typical human path"], paths["open-loop posterior mean"]
+    assert np.abs(typical - mean).max() > 1e-3          # the two differ, so the blend is tested
+    for alpha in bc.HEDGES:
+        got = paths[bc.hedged(alpha)]
+        np.testing.assert_allclose(got, (1 - alpha) * typical + alpha * mean, atol=1e-12)
+        np.testing.assert_array_equal(got[:, 0], eps.fac[:, 0])     # it starts where the head is
+    assert len({bc.hedged(a) for a in bc.HEDGES}) == len(bc.HEDGES)
 
 
 def test_the_nearest_single_shift_is_the_one_the_mean_is():
