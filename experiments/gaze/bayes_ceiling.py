@@ -250,7 +250,9 @@ def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4,
     """`{name: [E, 50, 2]}` (rad, sway added; draws with the estimator's noise) of the causal
     posterior given what is known on frame 0 (`causal_posterior` with k = 0): its mean (frames
     0 and 49 the recorded start and goal), most typical and one drawn path — a plan made on
-    frame 0 and never revised — and the typical path moved `HEDGES` of the way to the mean.
+    frame 0 and never revised — the typical path moved `HEDGES` of the way to the mean, and
+    the typical path or the mean per episode (`GATES`; the share given the mean under
+    `gated(r) + SHARE`).
     `past_turns="drawn"`: only the speaker on frame 0 known, as in an episode's observation
     (the names get `OBSERVATION_ONLY` appended)."""
     start = np.asarray(eps.start)
@@ -273,6 +275,8 @@ def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4,
     typical, mean = out["open-loop most typical human path"], out["open-loop posterior mean"]
     for alpha in HEDGES:
         out[hedged(alpha)] = typical + alpha * (mean - typical)
+    for radius in GATES:
+        out[gated(radius)], out[gated(radius) + SHARE] = gate(typical, mean, radius)
     if past_turns == "drawn":
         out = {k + OBSERVATION_ONLY: v for k, v in out.items()}
     return out
@@ -291,9 +295,29 @@ def hedged(alpha: float) -> str:
     return f"open-loop typical path, {alpha:.2f} of the way to the mean"
 
 
+# An episode's choice between the two, made on frame 0 from the posterior alone: the mean where
+# the typical path lies farther than r (RMS over the frames and both axes, rad) from it — where
+# the cues leave the timing open — and the typical path elsewhere.
+GATES = (0.05, 0.075, 0.1)
+SHARE = ", share of episodes"   # key suffix: the fraction of episodes given the mean
+
+
+def gate(typical, mean, radius: float):
+    """`(path [E, 50, 2], share)`: per episode `mean` where it lies farther than `radius` (rad,
+    RMS over frames and axes) from `typical`, else `typical`; `share` the fraction given the
+    mean."""
+    unsure = np.sqrt(np.mean((typical - mean) ** 2, axis=(1, 2))) > radius
+    return np.where(unsure[:, None, None], mean, typical), float(np.mean(unsure))
+
+
+def gated(radius: float) -> str:
+    """The row name of the typical path, replaced by the mean where they lie `radius` apart."""
+    return f"open-loop typical path, the mean where they differ by > {radius:.3f} rad"
+
+
 CAUSAL_ROWS = ("causal posterior mean", "causal posterior mean, half A",
                "causal posterior mean, half B", "open-loop posterior mean",
-               "open-loop most typical human path", *map(hedged, HEDGES),
+               "open-loop most typical human path", *map(hedged, HEDGES), *map(gated, GATES),
                "open-loop re-drawn human",
                "open-loop posterior mean" + OBSERVATION_ONLY,
                "open-loop most typical human path" + OBSERVATION_ONLY, "posterior mean",
@@ -324,6 +348,8 @@ def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
         out.append({"fold": fold, "session": name, "facilitator_type": ft, "row": row,
                     "episodes": len(eps), "frames": frames.tolist(),
                     **evaluation.r2_on_frames(pred, true, FRAME_WEIGHTS), **every,
+                    **({"share_given_the_mean": full[row + SHARE]} if row + SHARE in full
+                       else {}),
                     "calibration": cal,
                     "ess_median": float(np.median(paths["ess"][:, 1:-1])),
                     "ess_p05": float(np.percentile(paths["ess"][:, 1:-1], 5)),

@@ -61,6 +61,9 @@ def test_the_causal_posterior_lies_between_the_ramp_and_the_privileged_one():
         drawn = rows["open-loop posterior mean" + bc.OBSERVATION_ONLY][f"{axis}_every_frame"]
         assert rows["ramp"][f"{axis}_every_frame"] < drawn < known + 0.03
     assert rows["causal posterior mean"]["usable_median"] > 50
+    for radius in bc.GATES:
+        assert 0 <= rows[bc.gated(radius)]["share_given_the_mean"] <= 1
+    assert "share_given_the_mean" not in rows["open-loop posterior mean"]
     # A hedge of the typical path toward the mean: squared error is convex in the path, so its
     # R² on every frame is at least the blend of the two R²s (pooled over the same frames).
     for alpha in bc.HEDGES:
@@ -80,7 +83,7 @@ def test_the_causal_posterior_lies_between_the_ramp_and_the_privileged_one():
     assert "a crossing on the human's median frame misses by" in text
 
 
-def test_a_hedged_path_is_the_blend_of_the_typical_path_and_the_mean():
+def test_hedged_and_gated_paths_are_made_of_the_typical_path_and_the_mean():
     cfg = simulator.SimConfig(num_people=4, num_frames=3000, facilitator_type="musician")
     table, _ = simulator.simulate_session(cfg, seed=2)
     eps, _ = make_episodes(table, stride=10)
@@ -93,6 +96,23 @@ def test_a_hedged_path_is_the_blend_of_the_typical_path_and_the_mean():
         np.testing.assert_allclose(got, (1 - alpha) * typical + alpha * mean, atol=1e-12)
         np.testing.assert_array_equal(got[:, 0], eps.fac[:, 0])     # it starts where the head is
     assert len({bc.hedged(a) for a in bc.HEDGES}) == len(bc.HEDGES)
+    for radius in bc.GATES:
+        got, share = bc.gate(typical, mean, radius)
+        np.testing.assert_array_equal(paths[bc.gated(radius)], got)
+        assert paths[bc.gated(radius) + bc.SHARE] == share
+
+
+def test_the_gate_gives_the_mean_where_the_two_lie_apart():
+    """Episodes whose paths differ by a constant c on every frame and axis lie c apart (RMS):
+    those beyond the radius get the mean, the rest the typical path."""
+    typical = np.zeros((4, 50, 2))
+    offsets = np.array([0.0, 0.04, 0.06, 0.2])
+    mean = typical + offsets[:, None, None]
+    got, share = bc.gate(typical, mean, 0.05)
+    np.testing.assert_array_equal(got[:2], typical[:2])
+    np.testing.assert_array_equal(got[2:], mean[2:])
+    assert share == 0.5
+    assert bc.gate(typical, mean, 0.1)[1] == 0.25 and bc.gate(typical, mean, 1.0)[1] == 0.0
 
 
 def test_the_nearest_single_shift_is_the_one_the_mean_is():
