@@ -252,7 +252,7 @@ def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4,
     0 and 49 the recorded start and goal), most typical and one drawn path — a plan made on
     frame 0 and never revised — the typical path moved `HEDGES` of the way to the mean, and
     the typical path or the mean per episode (`GATES`; the share given the mean under
-    `gated(r) + SHARE`).
+    `gated(r) + SHARE`), and `MICRO_ROWS` with micro-motion (`+ MICRO`).
     `past_turns="drawn"`: only the speaker on frame 0 known, as in an episode's observation
     (the names get `OBSERVATION_ONLY` appended)."""
     start = np.asarray(eps.start)
@@ -277,6 +277,10 @@ def open_loop_paths(ses: Session, eps: Episodes, rng, m: int, batch: int = 4,
         out[hedged(alpha)] = typical + alpha * (mean - typical)
     for radius in GATES:
         out[gated(radius)], out[gated(radius) + SHARE] = gate(typical, mean, radius)
+    noise = rng.spawn(1)[0]          # its own stream: every other row's draws stay as they were
+    for name in MICRO_ROWS:
+        out[name + MICRO] = out[name] + ses.cfg.noise_std * noise.standard_normal(sway.shape)
+        out[name + MICRO][:, 0] = eps.fac[:, 0]
     if past_turns == "drawn":
         out = {k + OBSERVATION_ONLY: v for k, v in out.items()}
     return out
@@ -298,7 +302,7 @@ def hedged(alpha: float) -> str:
 # An episode's choice between the two, made on frame 0 from the posterior alone: the mean where
 # the typical path lies farther than r (RMS over the frames and both axes, rad) from it — where
 # the cues leave the timing open — and the typical path elsewhere.
-GATES = (0.05, 0.075, 0.1)
+GATES = (0.05, 0.075, 0.085, 0.1)
 SHARE = ", share of episodes"   # key suffix: the fraction of episodes given the mean
 
 
@@ -315,9 +319,17 @@ def gated(radius: float) -> str:
     return f"open-loop typical path, the mean where they differ by > {radius:.3f} rad"
 
 
+# The rows again with the estimator's noise per frame and axis (`SimConfig.noise_std`, 0.003
+# rad, as the recorded human and the re-drawn one carry, and as a policy's `micro_motion`): a
+# conditional-mean path has none, which SPARC sees.
+MICRO = ", with micro-motion"
+MICRO_ROWS = ("open-loop most typical human path", hedged(0.35), *map(gated, GATES))
+
+
 CAUSAL_ROWS = ("causal posterior mean", "causal posterior mean, half A",
                "causal posterior mean, half B", "open-loop posterior mean",
                "open-loop most typical human path", *map(hedged, HEDGES), *map(gated, GATES),
+               *(name + MICRO for name in MICRO_ROWS),
                "open-loop re-drawn human",
                "open-loop posterior mean" + OBSERVATION_ONLY,
                "open-loop most typical human path" + OBSERVATION_ONLY, "posterior mean",

@@ -100,6 +100,11 @@ def test_hedged_and_gated_paths_are_made_of_the_typical_path_and_the_mean():
         got, share = bc.gate(typical, mean, radius)
         np.testing.assert_array_equal(paths[bc.gated(radius)], got)
         assert paths[bc.gated(radius) + bc.SHARE] == share
+    # With micro-motion: the row plus the estimator's noise (0.003 rad per frame and axis).
+    for name in bc.MICRO_ROWS:
+        noise = (paths[name + bc.MICRO] - paths[name])[:, 1:]
+        assert abs(noise.std() - 0.003) < 0.0006 and abs(noise.mean()) < 0.0008
+        np.testing.assert_array_equal(paths[name + bc.MICRO][:, 0], eps.fac[:, 0])
 
 
 def test_the_gate_gives_the_mean_where_the_two_lie_apart():
