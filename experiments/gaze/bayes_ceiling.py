@@ -21,7 +21,8 @@ causal policy can know) scored as the tables score a policy, beside the scripted
 to estimate the R² on every frame) and the open-loop posterior of a plan made on frame 0 on
 every frame — given the session's turns before frame 0, and given only who speaks on frame 0
 (what an episode's observation holds; the turns before drawn) — beside the privileged rows on
-the same episodes.
+the same episodes; and paths between the open-loop typical path and mean (hedged, gated, with
+micro-motion; docs/gaze_study.md §D15).
 
     python -m experiments.gaze.bayes_ceiling [--num_samples=2048] [--max_episodes=0] [--causal]
 """
