@@ -162,13 +162,18 @@ def test_plan_crossing_offset_is_the_crossing_of_the_plans_own_path(episodes):  
                                               frames))
         paths = np.stack([hand_rollout(start[e], goal[e], (0, mid[e], gap), SHIFT)
                           for e in range(len(goal))])
-        want = metrics.crossing_frame(paths, goal)
+        # A minimum-jerk shift of an even number of frames is half-way exactly on its middle
+        # frame, where float32 and float64 may round either side: there either frame is right.
+        earliest = metrics.crossing_frame(paths, goal, fraction=0.5 - 1e-5)
+        latest = metrics.crossing_frame(paths, goal, fraction=0.5 + 1e-5)
         # Where both are defined: a shift to time, and two of them where the plan says two.
         far = np.linalg.norm(goal - start, axis=-1) > 0.05
         if share:
             far &= np.linalg.norm(mid - goal, axis=-1) > 0.05
         assert far.sum() >= 2
-        np.testing.assert_array_equal(got[far], want[far])
+        assert np.all(latest - earliest <= 1)                   # a tie spans one frame at most
+        assert np.all((got[far] >= earliest[far]) & (got[far] <= latest[far])), (
+            share, got[far], earliest[far], latest[far])
 
 
 def test_a_shift_the_energy_calls_late_ends_in_flight(episodes):  # noqa: F811
