@@ -335,20 +335,21 @@ CAUSAL_ROWS = ("causal posterior mean", "causal posterior mean, half A",
                "open-loop posterior mean" + OBSERVATION_ONLY,
                "open-loop most typical human path" + OBSERVATION_ONLY, "posterior mean",
                "most typical human path", "best single shift", "re-drawn human", "ramp",
-               "min_jerk")
+               "min_jerk", "human")
 
 
 def causal_session_rows(name, ft, fold, ses, eps, rng, m) -> list[dict]:
     """R² pitch / yaw on frames `(0, *CAUSAL_FRAMES, 49)` (`FRAME_WEIGHTS`: an estimate of the
     R² on every frame) of every `CAUSAL_ROWS` entry for one session — the privileged
     posterior's rows from `ceiling_paths` on the same episodes, with their R² on every frame
-    (`r2_*_every_frame`) beside."""
+    (`r2_*_every_frame`) beside; the last row the recorded human, scored as the paths are."""
     frames = np.asarray((0, *CAUSAL_FRAMES, EPISODE_LENGTH - 1))
     paths = causal_paths(ses, eps, rng, m)
     full = ceiling_paths(ses, eps, rng, m)
     full.update(open_loop_paths(ses, eps, rng, m))
     full.update(open_loop_paths(ses, eps, rng, m, past_turns="drawn"))
     full.update(evaluation.baseline_paths(eps, ("ramp", "min_jerk")))
+    full["human"] = eps.fac              # the targets' reference: its SPARC, shifts and dwells
     true = eps.fac[:, frames]
     cal = float(np.sum((true - paths["causal posterior mean"])[:, 1:-1] ** 2)
                 / np.sum(paths["var"][:, 1:-1]))

@@ -61,6 +61,11 @@ def test_the_causal_posterior_lies_between_the_ramp_and_the_privileged_one():
         drawn = rows["open-loop posterior mean" + bc.OBSERVATION_ONLY][f"{axis}_every_frame"]
         assert rows["ramp"][f"{axis}_every_frame"] < drawn < known + 0.03
     assert rows["causal posterior mean"]["usable_median"] > 50
+    # The human's row: its own figures, the reference of every human-likeness target.
+    human, own = rows["human"], evaluation.score(eps.fac, eps)
+    assert human["r2_pitch"] == pytest.approx(1) and human["dwell_w1_s_every_frame"] == 0
+    for key in ("sparc_pitch", "shifts_per_episode", "dwell_median_s"):
+        assert human[f"{key}_every_frame"] == pytest.approx(own[f"{key}_human"])
     for radius in bc.GATES:
         assert 0 <= rows[bc.gated(radius)]["share_given_the_mean"] <= 1
     assert "share_given_the_mean" not in rows["open-loop posterior mean"]
